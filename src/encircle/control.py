@@ -1,0 +1,221 @@
+r"""The enclosing laws (14)-(15) in continuous (exact) and sampled form.
+
+With :math:`\hat r_i = r_{vv,i} - R_i`, :math:`\hat r_{N+1} = r_{vobj}` and
+:math:`R_{N+1} = 0`, both laws read (17)
+
+.. math:: \deg_i u_i = \sum_{j=1}^{N+1} a_{ij}\left[-k_i(\hat r_i - \hat r_j)
+          + \dot{\hat r}_j + \dot R_i\right],
+
+and :math:`\dot{\hat r}_j = u_j - \dot R_j` couples each vehicle's input to its
+neighbours' inputs. Stacked, with the grounded Laplacian
+:math:`M = L_f + \operatorname{diag}(b)`,
+
+.. math:: M U = q, \quad q_i = b_i[\dot r_{vobj} - k_i(\hat r_i - r_{vobj})]
+          - k_i \sum_{j\le N} a_{ij}(\hat r_i - \hat r_j) + (M\dot R)_i.
+
+*Exact mode* solves this linear system at every evaluation (M is factored
+once, sparse LU). Then :math:`e = \hat r - 1\otimes r_{vobj}` obeys
+:math:`\dot e = -K e`: exponential convergence at rate :math:`k_i`.
+
+*Sampled mode* is a digital controller at period :math:`T_s`: at tick k
+vehicle i uses current positions and the input :math:`u_j^{k-1}` its
+neighbours computed at the previous tick,
+
+.. math:: u^k = D^{-1}\left[q^k + \mathcal{A}_f u^{k-1}\right], \quad u^{-1} = 0.
+
+For a common target estimate moving at constant velocity and ideal
+integrators :math:`r_{vv}^{k+1} = r_{vv}^k + T_s u^k`, the errors evolve by the
+linear tick-to-tick map
+
+.. math:: \begin{bmatrix} e^{k+1} \\ w^k \end{bmatrix} =
+          \begin{bmatrix} I - T_s K D^{-1} M & T_s D^{-1}\mathcal{A}_f \\
+                          -K D^{-1} M & D^{-1}\mathcal{A}_f \end{bmatrix}
+          \begin{bmatrix} e^{k} \\ w^{k-1} \end{bmatrix},
+
+:math:`w = u - 1\otimes\dot r_{vobj}`; its spectral radius decides stability.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from .graph import Graph
+
+__all__ = [
+    "LawOperators",
+    "apply_vehicles",
+    "enclosing_rhs",
+    "exact_input",
+    "max_stable_sample_period",
+    "sampled_input",
+    "sampled_spectral_radius",
+    "tick_map",
+]
+
+#: Dense eigenvalue problems up to this many vehicles; sparse Arnoldi beyond.
+DENSE_LIMIT = 1500
+
+
+@dataclass(frozen=True, eq=False)
+class LawOperators:
+    """Precomputed graph operators and gains for (14)-(15).
+
+    Parameters
+    ----------
+    graph : Graph
+        The information-exchange graph.
+    gains : numpy.ndarray, shape (N,)
+        :math:`k_i > 0`, 1/s.
+    """
+
+    graph: Graph
+    gains: np.ndarray
+
+    @property
+    def adjacency(self) -> sp.csr_array:
+        """:math:`\\mathcal{A}_f`, shape (N, N)."""
+        return self.graph.vehicle_adjacency
+
+    @cached_property
+    def leader(self) -> np.ndarray:
+        """:math:`b_i` as floats, shape (N,)."""
+        return self.graph.leader_mask.astype(float)
+
+    @property
+    def degree(self) -> np.ndarray:
+        """:math:`\\deg_i` including the target edge, shape (N,)."""
+        return self.graph.in_degree
+
+    @cached_property
+    def vehicle_degree(self) -> np.ndarray:
+        """In-degree among vehicles only, shape (N,)."""
+        return self.graph.in_degree - self.leader
+
+    @cached_property
+    def lu(self) -> spla.SuperLU:
+        """Sparse LU factors of the grounded Laplacian M, computed once."""
+        return spla.splu(sp.csc_matrix(self.graph.grounded_laplacian))
+
+
+def apply_vehicles(matrix: sp.sparray, x: np.ndarray) -> np.ndarray:
+    """Apply an (N, N) operator along the vehicle axis of ``x`` of shape (T, N, C)."""
+    t, n, c = x.shape
+    y = matrix @ x.transpose(1, 0, 2).reshape(n, t * c)
+    return np.asarray(y).reshape(n, t, c).transpose(1, 0, 2)
+
+
+def enclosing_rhs(
+    ops: LawOperators,
+    rhat: np.ndarray,
+    r_vobj: np.ndarray,
+    v_vobj: np.ndarray,
+    r_dot: np.ndarray | None,
+) -> np.ndarray:
+    """The right-hand side ``q`` of :math:`MU = q` (NOTES section 3).
+
+    Parameters
+    ----------
+    ops : LawOperators
+    rhat : numpy.ndarray, shape (T, N, 2)
+        :math:`\\hat r_i = r_{vv,i} - R_i`, m.
+    r_vobj, v_vobj : numpy.ndarray, shape (T, N, 2) or (T, 1, 2)
+        Each leader's estimate of the virtual target (12) and its velocity;
+        followers' rows are multiplied by :math:`b_i = 0` and must be finite.
+    r_dot : numpy.ndarray, shape (T, N, 2), or None
+        :math:`\\dot R_i` (``None`` for fixed positions).
+
+    Returns
+    -------
+    numpy.ndarray, shape (T, N, 2)
+    """
+    k = ops.gains[:, None]
+    b = ops.leader[:, None]
+    neigh = apply_vehicles(ops.adjacency, rhat)
+    q = b * (v_vobj - k * (rhat - r_vobj)) - k * (ops.vehicle_degree[:, None] * rhat - neigh)
+    if r_dot is not None:
+        q = q + ops.degree[:, None] * r_dot - apply_vehicles(ops.adjacency, r_dot)
+    return q
+
+
+def exact_input(ops: LawOperators, q: np.ndarray) -> np.ndarray:
+    """Solve the algebraic loop :math:`M U = q` exactly, shape (T, N, 2)."""
+    t, n, c = q.shape
+    rhs = np.ascontiguousarray(q.transpose(1, 0, 2).reshape(n, t * c))
+    sol = ops.lu.solve(rhs)
+    return sol.reshape(n, t, c).transpose(1, 0, 2)
+
+
+def sampled_input(ops: LawOperators, q: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
+    """One tick of the digital controller, :math:`u^k = D^{-1}[q^k + \\mathcal{A}_f u^{k-1}]`."""
+    return (q + apply_vehicles(ops.adjacency, u_prev)) / ops.degree[:, None]
+
+
+def tick_map(graph: Graph, gains: np.ndarray, period: float) -> np.ndarray:
+    """The (2N, 2N) tick-to-tick error map of the sampled loop, per coordinate.
+
+    Dense; see the module docstring. Used by :func:`sampled_spectral_radius`.
+    """
+    n = graph.n
+    dinv = 1.0 / graph.in_degree
+    m = graph.grounded_laplacian.toarray()
+    a = graph.vehicle_adjacency.toarray()
+    kdm = (np.asarray(gains) * dinv)[:, None] * m
+    da = dinv[:, None] * a
+    eye = np.eye(n)
+    return np.block([[eye - period * kdm, period * da], [-kdm, da]])
+
+
+def _sparse_tick_map(graph: Graph, gains: np.ndarray, period: float) -> sp.csr_array:
+    dinv = sp.diags_array(1.0 / graph.in_degree)
+    kdm = sp.diags_array(np.asarray(gains)) @ dinv @ graph.grounded_laplacian
+    da = dinv @ graph.vehicle_adjacency
+    eye = sp.eye_array(graph.n)
+    return sp.csr_array(sp.block_array([[eye - period * kdm, period * da], [-kdm, da]]))
+
+
+def sampled_spectral_radius(graph: Graph, gains: np.ndarray | float, period: float) -> float:
+    """Spectral radius of the sampled loop's tick-to-tick map at ``period`` (s).
+
+    The loop is asymptotically stable exactly when the value is below 1.
+    """
+    g = np.broadcast_to(np.asarray(gains, dtype=float), (graph.n,))
+    if graph.n <= DENSE_LIMIT:
+        return float(np.max(np.abs(sla.eigvals(tick_map(graph, g, period)))))
+    op = _sparse_tick_map(graph, g, period)
+    vals = spla.eigs(op, k=1, which="LM", return_eigenvectors=False, maxiter=20000, tol=1e-8)
+    return float(np.max(np.abs(vals)))
+
+
+def max_stable_sample_period(
+    graph: Graph,
+    gains: np.ndarray | float,
+    *,
+    upper: float = 100.0,
+    rtol: float = 1e-6,
+) -> float | None:
+    """Largest :math:`T_s` below which the sampled loop is stable, s.
+
+    Scans a geometric grid from 1e-5 s to ``upper`` for the first period whose
+    spectral radius reaches 1, then bisects. Returns ``None`` when every
+    period up to ``upper`` is stable.
+    """
+    grid = np.geomspace(1e-5, upper, 240)
+    prev = 0.0
+    for period in grid:
+        if sampled_spectral_radius(graph, gains, float(period)) >= 1.0:
+            lo, hi = prev, float(period)
+            while hi - lo > rtol * hi:
+                mid = 0.5 * (lo + hi)
+                if sampled_spectral_radius(graph, gains, mid) >= 1.0:
+                    hi = mid
+                else:
+                    lo = mid
+            return lo
+        prev = float(period)
+    return None

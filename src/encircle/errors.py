@@ -1,0 +1,96 @@
+"""Exception and warning hierarchy of encircle.
+
+Every error subclasses a built-in so that generic handlers still work:
+bad input is a :class:`ValueError`, a run that goes numerically wrong is an
+:class:`ArithmeticError`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = [
+    "EncircleError",
+    "EncircleWarning",
+    "GraphError",
+    "NumericalError",
+    "ScenarioError",
+    "UnstableSettingError",
+]
+
+
+class EncircleError(Exception):
+    """Base class of every error raised by encircle."""
+
+
+class ScenarioError(EncircleError, ValueError):
+    """A parameter is invalid.
+
+    The message is one line of the form ``path: got VALUE, expected WHAT``.
+
+    Parameters
+    ----------
+    path : str
+        Dotted key path of the offending field, e.g. ``"vehicles.offset[0]"``.
+    message : str
+        What is wrong and what was expected.
+    """
+
+    def __init__(self, path: str, message: str) -> None:
+        self.path = path
+        self.detail = message
+        super().__init__(f"{path}: {message}" if path else message)
+
+
+class GraphError(ScenarioError):
+    """The information-exchange graph is invalid (Assumption 2 and friends)."""
+
+
+class UnstableSettingError(ScenarioError):
+    """A sampled-data setting whose closed loop is unstable.
+
+    Attributes
+    ----------
+    spectral_radius : float
+        Spectral radius of the tick-to-tick map at the requested period.
+    max_stable_period : float or None
+        Largest stable sample period for the same gains and graph, in s.
+    """
+
+    def __init__(
+        self,
+        path: str,
+        message: str,
+        spectral_radius: float,
+        max_stable_period: float | None,
+    ) -> None:
+        self.spectral_radius = spectral_radius
+        self.max_stable_period = max_stable_period
+        super().__init__(path, message)
+
+
+class NumericalError(EncircleError, ArithmeticError):
+    """A simulation produced non-finite or runaway values.
+
+    Attributes
+    ----------
+    time : float
+        Simulation time (s) of the first bad state.
+    vehicle : int
+        1-based number of the first vehicle whose state went bad.
+    trial : int
+        Index of the trial in which it happened.
+    result : Any
+        The :class:`~encircle.Result` computed up to the last good state.
+    """
+
+    def __init__(self, message: str, *, time: float, vehicle: int, trial: int, result: Any) -> None:
+        self.time = time
+        self.vehicle = vehicle
+        self.trial = trial
+        self.result = result
+        super().__init__(message)
+
+
+class EncircleWarning(UserWarning):
+    """A setting that runs but that the analysis does not cover."""

@@ -1,0 +1,305 @@
+"""Information-exchange graphs rooted at the target (paper Section II, Assumption 2).
+
+Nodes are the vehicles ``1..N`` and the target, written ``"target"`` (node N+1
+of the paper). An edge ``(j, i)`` means that ``i`` receives ``j``'s
+information, so ``a_ij = 1`` (eq. (1)). Vehicle ``i`` is a *leader* when the
+target is one of its in-neighbours, ``b_i = a_{i,N+1} = 1``.
+
+Internally vehicles are indexed ``0..N-1`` and the target is index ``N``.
+All matrices are :mod:`scipy.sparse` CSR so that teams of 10^5 vehicles fit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import breadth_first_order
+
+from .errors import GraphError
+
+if TYPE_CHECKING:
+    import networkx as nx
+
+__all__ = ["TARGET", "Graph"]
+
+TARGET = "target"
+
+Node = int | str
+
+
+def _node_index(node: Any, n: int, path: str) -> int:
+    """Map a node label to its internal index (vehicles 0..N-1, target N)."""
+    if isinstance(node, str):
+        if node == TARGET:
+            return n
+        try:
+            node = int(node)
+        except ValueError:
+            raise GraphError(
+                path, f"got {node!r}, expected 'target' or a vehicle number 1..{n}"
+            ) from None
+    if isinstance(node, bool) or not isinstance(node, int | np.integer):
+        raise GraphError(path, f"got {node!r}, expected 'target' or a vehicle number 1..{n}")
+    if not 1 <= int(node) <= n:
+        raise GraphError(path, f"got vehicle {node}, expected a vehicle number 1..{n}")
+    return int(node) - 1
+
+
+def _label(index: int, n: int) -> Node:
+    return TARGET if index == n else index + 1
+
+
+@dataclass(frozen=True, eq=False)
+class Graph:
+    r"""A directed information-exchange graph over N vehicles and the target.
+
+    The graph is validated on construction: no self-loops, no duplicate
+    edges, no edge *into* the target, and every vehicle reachable from the
+    target by a directed path (Assumption 2). The last condition is exactly
+    what makes the grounded Laplacian :math:`M = L_f + \operatorname{diag}(b)`
+    nonsingular.
+
+    Parameters
+    ----------
+    n : int
+        Number of vehicles N >= 2.
+    sources, targets : numpy.ndarray of int, shape (E,)
+        Internal indices of the edges ``sources[e] -> targets[e]`` (vehicles
+        ``0..N-1``, target ``N``). Build graphs with :meth:`from_edges` or
+        :meth:`from_networkx` rather than directly.
+
+    Examples
+    --------
+    >>> g = Graph.from_edges(3, [("target", 1), (1, 2), (2, 3)])
+    >>> g.leaders
+    (1,)
+    """
+
+    n: int
+    sources: np.ndarray = field(repr=False)
+    targets: np.ndarray = field(repr=False)
+
+    def __post_init__(self) -> None:
+        if self.n < 2:
+            raise GraphError("vehicles.count", f"got {self.n}, expected at least 2 vehicles")
+        src = np.asarray(self.sources, dtype=np.int64)
+        dst = np.asarray(self.targets, dtype=np.int64)
+        object.__setattr__(self, "sources", src)
+        object.__setattr__(self, "targets", dst)
+        src.setflags(write=False)
+        dst.setflags(write=False)
+        unreachable = self.unreachable()
+        if unreachable:
+            names = ", ".join(str(v) for v in unreachable)
+            raise GraphError(
+                "graph.edges",
+                f"vehicle(s) {names} cannot be reached from the target by a directed "
+                "path; expected a spanning tree rooted at the target (Assumption 2)",
+            )
+
+    # ------------------------------------------------------------------ builders
+    @classmethod
+    def from_edges(
+        cls,
+        n: int,
+        edges: Iterable[Sequence[Node]],
+        *,
+        undirected: bool = False,
+        path: str = "graph.edges",
+    ) -> Graph:
+        """Build a graph from an edge list ``[[from, to], ...]``.
+
+        Parameters
+        ----------
+        n : int
+            Number of vehicles.
+        edges : iterable of pairs
+            Each pair ``(from, to)``: ``to`` receives ``from``'s information.
+            Nodes are vehicle numbers ``1..n`` or ``"target"``.
+        undirected : bool
+            If true, every vehicle-vehicle edge also works in the reverse
+            direction. Target edges stay directed (the target listens to no one).
+        path : str
+            Key path used in error messages.
+        """
+        if n < 2:
+            raise GraphError("vehicles.count", f"got {n}, expected at least 2 vehicles")
+        seen: dict[tuple[int, int], int] = {}
+        src: list[int] = []
+        dst: list[int] = []
+        for k, edge in enumerate(edges):
+            here = f"{path}[{k}]"
+            if isinstance(edge, str | bytes) or len(edge) != 2:
+                raise GraphError(here, f"got {edge!r}, expected a pair [from, to]")
+            a = _node_index(edge[0], n, f"{here}[0]")
+            b = _node_index(edge[1], n, f"{here}[1]")
+            if b == n:
+                raise GraphError(
+                    here,
+                    f"got {list(edge)!r}, expected no edge into the target "
+                    "(the target receives no information)",
+                )
+            if a == b:
+                raise GraphError(here, f"got self-loop {list(edge)!r}, expected from != to")
+            pairs = [(a, b)]
+            if undirected and a != n:
+                pairs.append((b, a))
+            for p in pairs:
+                if p in seen:
+                    first = seen[p]
+                    how = " (the graph is undirected)" if undirected else ""
+                    raise GraphError(
+                        here,
+                        f"got {list(edge)!r}, which duplicates edges[{first}]{how}; "
+                        "expected each edge once",
+                    )
+                seen[p] = k
+                src.append(p[0])
+                dst.append(p[1])
+        return cls(n, np.array(src, dtype=np.int64), np.array(dst, dtype=np.int64))
+
+    @classmethod
+    def from_networkx(cls, graph: nx.DiGraph | nx.Graph, n: int | None = None) -> Graph:
+        """Build from a networkx graph whose nodes are ``"target"`` and ``1..N``.
+
+        An undirected :class:`networkx.Graph` makes vehicle-vehicle edges work
+        both ways; an edge touching the target is taken as ``target -> vehicle``.
+        """
+        import networkx as nx
+
+        vehicles = [v for v in graph.nodes if v != TARGET]
+        count = n if n is not None else len(vehicles)
+        if isinstance(graph, nx.DiGraph):
+            return cls.from_edges(count, list(graph.edges), path="graph")
+        edges: list[tuple[Node, Node]] = []
+        for a, b in graph.edges:
+            if b == TARGET:
+                a, b = b, a
+            edges.append((a, b))
+        return cls.from_edges(count, edges, undirected=True, path="graph")
+
+    def to_networkx(self) -> nx.DiGraph:
+        """The graph as a :class:`networkx.DiGraph` with nodes ``"target"``, ``1..N``."""
+        import networkx as nx
+
+        g = nx.DiGraph()
+        g.add_node(TARGET)
+        g.add_nodes_from(range(1, self.n + 1))
+        g.add_edges_from(
+            (_label(int(a), self.n), _label(int(b), self.n))
+            for a, b in zip(self.sources, self.targets, strict=True)
+        )
+        return g
+
+    # ------------------------------------------------------------------ matrices
+    @property
+    def edges(self) -> list[tuple[Node, Node]]:
+        """Edges as labelled pairs ``(from, to)``."""
+        return [
+            (_label(int(a), self.n), _label(int(b), self.n))
+            for a, b in zip(self.sources, self.targets, strict=True)
+        ]
+
+    @cached_property
+    def adjacency(self) -> sp.csr_array:
+        """Adjacency :math:`\\mathcal{A}_{N+1}`, ``a_ij = 1`` for edge j -> i, shape (N+1, N+1)."""
+        m = self.n + 1
+        data = np.ones(self.sources.size)
+        return sp.csr_array((data, (self.targets, self.sources)), shape=(m, m))
+
+    @cached_property
+    def vehicle_adjacency(self) -> sp.csr_array:
+        """Adjacency among vehicles only, :math:`\\mathcal{A}_f`, shape (N, N)."""
+        keep = self.sources < self.n
+        data = np.ones(int(keep.sum()))
+        return sp.csr_array(
+            (data, (self.targets[keep], self.sources[keep])), shape=(self.n, self.n)
+        )
+
+    @cached_property
+    def leader_mask(self) -> np.ndarray:
+        """``b_i = a_{i,N+1}`` as booleans, shape (N,)."""
+        b = np.zeros(self.n, dtype=bool)
+        b[self.targets[self.sources == self.n]] = True
+        b.setflags(write=False)
+        return b
+
+    @property
+    def leaders(self) -> tuple[int, ...]:
+        """1-based numbers of the vehicles that see the target."""
+        return tuple(int(i) + 1 for i in np.flatnonzero(self.leader_mask))
+
+    @property
+    def followers(self) -> tuple[int, ...]:
+        """1-based numbers of the vehicles that do not see the target."""
+        return tuple(int(i) + 1 for i in np.flatnonzero(~self.leader_mask))
+
+    @cached_property
+    def in_degree(self) -> np.ndarray:
+        """``deg_i = sum_{j=1}^{N+1} a_ij``, counting the target edge, shape (N,)."""
+        d = np.bincount(self.targets, minlength=self.n + 1)[: self.n].astype(float)
+        d.setflags(write=False)
+        return d
+
+    def degree(self) -> sp.csr_array:
+        """Degree matrix :math:`\\mathcal{D}_{N+1}` (2), shape (N+1, N+1)."""
+        d = np.bincount(self.targets, minlength=self.n + 1).astype(float)
+        return sp.diags_array(d, format="csr")
+
+    def laplacian(self) -> sp.csr_array:
+        """Laplacian :math:`\\mathcal{L}_{N+1} = \\mathcal{D} - \\mathcal{A}` (3), shape (N+1, N+1).
+
+        The target's row is zero: it receives nothing.
+        """
+        return sp.csr_array(self.degree() - self.adjacency)
+
+    @cached_property
+    def grounded_laplacian(self) -> sp.csc_array:
+        r"""Grounded Laplacian :math:`M = L_f + \operatorname{diag}(b)`, shape (N, N).
+
+        :math:`L_f` is the Laplacian among vehicles; :math:`M` is the vehicles'
+        block of :math:`\mathcal{L}_{N+1}`. It is a nonsingular M-matrix exactly
+        when every vehicle is reachable from the target.
+        """
+        m = sp.diags_array(self.in_degree) - self.vehicle_adjacency
+        return sp.csc_array(m)
+
+    def leader_subgraph(self) -> tuple[np.ndarray, sp.csr_array]:
+        """Edges among leaders, used by the consensus filter (34).
+
+        Returns
+        -------
+        index : numpy.ndarray of int, shape (m,)
+            0-based vehicle indices of the leaders, ascending.
+        adjacency : scipy.sparse.csr_array, shape (m, m)
+            ``a_pq = 1`` when leader ``index[p]`` receives leader ``index[q]``.
+        """
+        index = np.flatnonzero(self.leader_mask)
+        sub = self.vehicle_adjacency[index][:, index]
+        return index, sp.csr_array(sub)
+
+    # -------------------------------------------------------------- reachability
+    def unreachable(self) -> list[int]:
+        """Vehicles (1-based) with no directed path from the target (Assumption 2)."""
+        m = self.n + 1
+        # Row i of `forward` lists the nodes that i sends to: the transpose of A.
+        forward = sp.csr_array(
+            (np.ones(self.sources.size), (self.sources, self.targets)), shape=(m, m)
+        )
+        order = breadth_first_order(forward, self.n, directed=True, return_predecessors=False)
+        reached = np.zeros(m, dtype=bool)
+        reached[order] = True
+        return [int(i) + 1 for i in np.flatnonzero(~reached[: self.n])]
+
+    @property
+    def num_edges(self) -> int:
+        """Number of directed edges, counting both directions of undirected ones."""
+        return int(self.sources.size)
+
+    def __repr__(self) -> str:
+        return f"Graph(n={self.n}, edges={self.num_edges}, leaders={list(self.leaders)})"

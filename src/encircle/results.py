@@ -1,0 +1,203 @@
+"""Simulation results: recorded signals, C1-C3 metrics and the xarray view."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .metrics import objective_errors, summary_metrics
+
+if TYPE_CHECKING:
+    import xarray as xr
+
+    from .scenario import Scenario
+
+__all__ = ["UNITS", "Result"]
+
+#: Units and meaning of every recorded variable.
+UNITS: dict[str, tuple[str, str]] = {
+    "x": ("m", "vehicle position x, eq. (4)"),
+    "y": ("m", "vehicle position y, eq. (4)"),
+    "theta": ("rad", "vehicle heading, eq. (4)"),
+    "v": ("m/s", "linear speed command, eq. (10)"),
+    "omega": ("rad/s", "angular speed command, eq. (10)"),
+    "u_x": ("m/s", "virtual-vehicle input u_i x, eqs. (14)-(15)"),
+    "u_y": ("m/s", "virtual-vehicle input u_i y, eqs. (14)-(15)"),
+    "x_vv": ("m", "virtual-vehicle position x, eq. (6)"),
+    "y_vv": ("m", "virtual-vehicle position y, eq. (6)"),
+    "R_x": ("m", "enclosing position R_i x, eq. (16) or (25)"),
+    "R_y": ("m", "enclosing position R_i y, eq. (16) or (25)"),
+    "meas_x": ("m", "leader's noisy target measurement x, eq. (32); NaN for followers"),
+    "meas_y": ("m", "leader's noisy target measurement y, eq. (32); NaN for followers"),
+    "filter_x": ("m", "consensus-filter state x, eq. (34); NaN for followers"),
+    "filter_y": ("m", "consensus-filter state y, eq. (34); NaN for followers"),
+    "err_radius": ("m", "C1 error ||r_vv,i - r_vobj|| - xi"),
+    "err_spacing": ("rad", "C2 error wrap(phi_{i+1} - phi_i - assigned spacing)"),
+    "err_heading": ("rad", "C3 error wrap(theta_i - theta_obj)"),
+    "target_x": ("m", "target position x, eq. (11)"),
+    "target_y": ("m", "target position y, eq. (11)"),
+    "target_theta": ("rad", "target heading"),
+    "x_vobj": ("m", "virtual target x, eq. (12)"),
+    "y_vobj": ("m", "virtual target y, eq. (12)"),
+}
+
+#: Variables with dims (trial, time, vehicle); the others have dim (time,).
+VEHICLE_VARS = (
+    "x",
+    "y",
+    "theta",
+    "v",
+    "omega",
+    "u_x",
+    "u_y",
+    "x_vv",
+    "y_vv",
+    "R_x",
+    "R_y",
+    "meas_x",
+    "meas_y",
+    "filter_x",
+    "filter_y",
+)
+TARGET_VARS = ("target_x", "target_y", "target_theta", "x_vobj", "y_vobj")
+
+
+@dataclass(eq=False)
+class Result:
+    """What a run recorded.
+
+    Attributes
+    ----------
+    scenario : Scenario
+        The resolved scenario that produced it.
+    seed : int
+        Root seed; trial ``i`` drew from ``SeedSequence(seed, spawn_key=(i,))``.
+    first_trial : int
+        Index of the first trial held here.
+    time : numpy.ndarray, shape (n_t,)
+        Record times, s.
+    data : dict of numpy.ndarray
+        Vehicle variables of shape (trials, n_t, N) and target variables of
+        shape (n_t,); see :data:`UNITS`.
+    complete : bool
+        False when the run stopped early (see :class:`~encircle.NumericalError`).
+    """
+
+    scenario: Scenario
+    seed: int
+    first_trial: int
+    time: np.ndarray
+    data: dict[str, np.ndarray]
+    complete: bool = True
+    message: str = ""
+
+    @property
+    def trials(self) -> int:
+        """Number of trials held."""
+        return int(self.data["x"].shape[0])
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name in ("err_radius", "err_spacing", "err_heading"):
+            return self.errors[name]
+        return self.data[name]
+
+    @cached_property
+    def errors(self) -> dict[str, np.ndarray]:
+        """C1-C3 error signals, each of shape (trials, n_t, N)."""
+        rad, sp_, hd = objective_errors(
+            self.data["x_vv"],
+            self.data["y_vv"],
+            self.data["theta"],
+            self.data["x_vobj"],
+            self.data["y_vobj"],
+            self.data["target_theta"],
+            self.scenario.formation.radius,
+            self.scenario.angles,
+        )
+        return {"err_radius": rad, "err_spacing": sp_, "err_heading": hd}
+
+    @cached_property
+    def trial_metrics(self) -> dict[str, np.ndarray]:
+        """Per-trial metrics, each of shape (trials,); NaN where a metric is undefined."""
+        e = self.errors
+        out = summary_metrics(
+            self.time,
+            e["err_radius"],
+            e["err_spacing"],
+            e["err_heading"],
+            self.scenario.formation.radius,
+        )
+        out["filter_rmse"] = self._filter_rmse()
+        return out
+
+    def _filter_rmse(self) -> np.ndarray:
+        """RMS over leaders and the second half of the run of filter minus truth, m."""
+        if not self.scenario.filter.enabled:
+            return np.full(self.trials, np.nan)
+        leaders = np.asarray(self.scenario.network.leaders) - 1
+        half = self.time >= self.time[0] + 0.5 * (self.time[-1] - self.time[0])
+        dx = self.data["filter_x"][:, half][:, :, leaders] - self.data["target_x"][half, None]
+        dy = self.data["filter_y"][:, half][:, :, leaders] - self.data["target_y"][half, None]
+        return np.sqrt(np.mean(dx**2 + dy**2, axis=(1, 2)))
+
+    @property
+    def metrics(self) -> dict[str, float | None]:
+        """Summary metrics; with several trials, the worst case over trials.
+
+        Keys: ``final_max_abs_err_radius`` (m), ``final_max_abs_err_spacing``
+        (rad), ``final_max_abs_err_heading`` (rad), ``settling_time_radius``
+        (s, ``None`` if never settled) and ``filter_rmse`` (m, ``None`` when
+        the filter is off).
+        """
+        out: dict[str, float | None] = {}
+        for name, values in self.trial_metrics.items():
+            never = name == "settling_time_radius" and bool(np.isnan(values).any())
+            if never or np.all(np.isnan(values)):
+                out[name] = None
+            else:
+                out[name] = float(np.nanmax(values))
+        return out
+
+    def to_xarray(self) -> xr.Dataset:
+        """The result as an :class:`xarray.Dataset` with units in attributes.
+
+        Dims are ``time`` and ``vehicle`` (1..N), with a leading ``trial``
+        when there is more than one trial.
+        """
+        import xarray as xr
+
+        n = self.scenario.vehicles.count
+        single = self.trials == 1
+        coords: dict[str, Any] = {"time": self.time, "vehicle": np.arange(1, n + 1)}
+        if not single:
+            coords["trial"] = np.arange(self.first_trial, self.first_trial + self.trials)
+        variables: dict[str, Any] = {}
+        vdims = ("time", "vehicle") if single else ("trial", "time", "vehicle")
+        for name in (*VEHICLE_VARS, "err_radius", "err_spacing", "err_heading"):
+            arr = self[name]
+            variables[name] = (vdims, arr[0] if single else arr)
+        for name in TARGET_VARS:
+            variables[name] = (("time",), self.data[name])
+        ds = xr.Dataset(variables, coords=coords)
+        for var in ds.data_vars:
+            unit, meaning = UNITS[str(var)]
+            ds[var].attrs.update(units=unit, long_name=meaning)
+        ds["time"].attrs.update(units="s", long_name="simulation time")
+        ds.attrs.update(
+            seed=self.seed,
+            first_trial=self.first_trial,
+            complete=int(self.complete),
+            scenario_name=self.scenario.name,
+        )
+        return ds
+
+    def __repr__(self) -> str:
+        status = "complete" if self.complete else f"partial: {self.message}"
+        span = f"{self.time[0]:g}..{self.time[-1]:g} s" if self.time.size else "empty"
+        return (
+            f"Result(scenario={self.scenario.name!r}, trials={self.trials}, "
+            f"vehicles={self.scenario.vehicles.count}, time={span}, {status})"
+        )
