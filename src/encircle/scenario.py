@@ -11,7 +11,10 @@ from __future__ import annotations
 
 import difflib
 import math
+import tomllib
 from collections.abc import Mapping
+from importlib import resources
+from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -39,7 +42,9 @@ __all__ = [
     "SensorSpec",
     "VehiclesSpec",
     "default_edges",
+    "load_preset",
     "load_scenario",
+    "preset_names",
 ]
 
 TWO_PI = 2.0 * math.pi
@@ -356,8 +361,47 @@ def set_path(data: dict[str, Any], key: str, value: Any) -> None:
     node[parts[-1]] = value
 
 
-def load_scenario(source: Scenario | Mapping[str, Any]) -> Scenario:
-    """Build a validated :class:`Scenario` from a mapping (or return a Scenario as is).
+def preset_names() -> list[str]:
+    """Names of the built-in scenario presets."""
+    folder = resources.files("encircle") / "presets"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def read_toml(path: str | Path, *, label: str | None = None) -> dict[str, Any]:
+    """Parse a TOML file; a syntax error becomes a ScenarioError with line and column."""
+    where = label or str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError("", f"cannot read scenario file {where}: {exc.strerror}") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError("", f"{where}: invalid TOML: {exc}") from None
+
+
+def load_preset(name: str) -> Scenario:
+    """A built-in preset by name (see :func:`preset_names`)."""
+    names = preset_names()
+    if name not in names:
+        close = difflib.get_close_matches(name, names, n=1, cutoff=0.5)
+        hint = f" did you mean '{close[0]}'?" if close else ""
+        raise ScenarioError(
+            "scenario", f"got {name!r}, expected a file or a preset ({', '.join(names)});{hint}"
+        )
+    res = resources.files("encircle") / "presets" / f"{name}.toml"
+    return Scenario(**tomllib.loads(res.read_text(encoding="utf-8")))
+
+
+def load_scenario(source: Scenario | Mapping[str, Any] | str | Path) -> Scenario:
+    """Build a validated :class:`Scenario`.
+
+    Parameters
+    ----------
+    source : Scenario, mapping, path or preset name
+        A mapping with the scenario-file schema, a path to a TOML file, or
+        the name of a built-in preset (``paper-sim-case1``, ``paper-sim-case2``,
+        ``paper-experiment``). A Scenario is returned as is.
 
     Raises
     ------
@@ -368,7 +412,16 @@ def load_scenario(source: Scenario | Mapping[str, Any]) -> Scenario:
         return source
     if isinstance(source, Mapping):
         return Scenario(**dict(source))
-    raise ScenarioError("", f"got {type(source).__name__}, expected a Scenario or a mapping")
+    if isinstance(source, str | Path):
+        path = Path(source)
+        if path.suffix == ".toml" or path.exists():
+            if not path.exists():
+                raise ScenarioError("scenario", f"got {str(source)!r}, no such file")
+            return Scenario(**read_toml(path))
+        return load_preset(str(source))
+    raise ScenarioError(
+        "scenario", f"got {type(source).__name__}, expected a Scenario, mapping, path or preset"
+    )
 
 
 # ------------------------------------------------------------- error conversion
