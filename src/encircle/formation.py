@@ -15,7 +15,21 @@ adopted (NOTES section 4), literal forms available as options:
 * ``heading_rule = "mean"``: :math:`\psi_i` is the circular mean of the
   neighbours' headings (``"sum"``: their sum, the literal (26));
 * ``speed_rule = "mean"``: :math:`s_i` is the mean of the neighbours' speeds
-  :math:`\|\dot r_{vv,j}\|` (``"sum"``: their sum, the literal (25)).
+  :math:`\|\dot r_{vv,j}\|` (``"sum"``: their sum, the literal (25));
+* ``"reference"`` (both rules): neighbour j contributes the heading of its own
+  enclosing frame, :math:`\bar\Theta_j - a_j e^{-k_r\bar s_j}`, and its speed
+  state :math:`\bar s_j` instead of its body heading and instantaneous speed;
+  the target contributes :math:`\theta_{obj}` and :math:`\|\dot r_{vobj}\|`.
+  This is a consensus on the target's heading and speed through the graph.
+
+Measured (``docs/paper-notes.md``): with the body headings (``"mean"`` or
+``"sum"``) the loop heading -> R -> velocity -> heading has a self-sustained
+rotation: the whole team spins round the target at about
+:math:`\xi\,(\pi/2)/\tau` (6 m/s for the paper's Case 2, a hundred times the
+target's speed), from any start. With instantaneous speeds, transients feed
+back into R. The ``"reference"`` rules remove both loops and agree with the
+literal reading at steady state, where every vehicle moves with the target;
+the ``paper-sim-case2`` preset uses them.
 
 The paper gives no :math:`\dot R_i`; it would need the neighbours'
 accelerations. Both statistics therefore pass through first-order low-pass
@@ -73,7 +87,7 @@ class FormationParams:
         Assigned angles :math:`a_i`, rad.
     k_r : float
         Speed gain of (25), s/m.
-    heading_rule, speed_rule : {"mean", "sum"}
+    heading_rule, speed_rule : {"mean", "sum", "reference"}
         Readings of (26) and (25).
     tau : float
         Low-pass time constant, s.
@@ -85,8 +99,8 @@ class FormationParams:
     radius: float
     angles: np.ndarray
     k_r: float = 10.0
-    heading_rule: Literal["mean", "sum"] = "mean"
-    speed_rule: Literal["mean", "sum"] = "mean"
+    heading_rule: Literal["mean", "sum", "reference"] = "mean"
+    speed_rule: Literal["mean", "sum", "reference"] = "mean"
     tau: float = 0.5
     rate: Literal["filtered", "zero"] = "filtered"
 
@@ -119,7 +133,7 @@ def heading_statistic(
     target_theta: float | np.ndarray,
     adjacency: Any,
     leader: np.ndarray,
-    rule: Literal["mean", "sum"],
+    rule: Literal["mean", "sum", "reference"],
 ) -> np.ndarray:
     """:math:`\\psi_i` of (26) from the in-neighbours' headings.
 
@@ -153,7 +167,7 @@ def speed_statistic(
     adjacency: Any,
     leader: np.ndarray,
     degree: np.ndarray,
-    rule: Literal["mean", "sum"],
+    rule: Literal["mean", "sum", "reference"],
 ) -> np.ndarray:
     """:math:`s_i` of (25): neighbours' virtual-vehicle speeds, shape (T, N).
 

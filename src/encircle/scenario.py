@@ -148,8 +148,8 @@ class FormationSpec(_Spec):
     radius: float = Field(2.0, gt=0)
     angles: list[float] | None = None
     k_r: float = Field(10.0, ge=0)
-    heading_rule: Literal["mean", "sum"] = "mean"
-    speed_rule: Literal["mean", "sum"] = "mean"
+    heading_rule: Literal["mean", "sum", "reference"] = "mean"
+    speed_rule: Literal["mean", "sum", "reference"] = "mean"
     tau: float = Field(0.5, gt=0)
     rate: Literal["filtered", "zero"] = "filtered"
 

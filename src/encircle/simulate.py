@@ -208,8 +208,14 @@ def command(
     fm = plan.formation
     d_angle = d_speed = None
     if fm.adaptive:
-        psi = heading_statistic(theta, tth, plan.law.adjacency, b, fm.heading_rule)
-        raw = adaptive_angle(psi, fm.angles, fm.k_r, state[..., SPEED])
+        raw = adaptive_angle(
+            heading_statistic(
+                _heading_source(fm, state), tth, plan.law.adjacency, b, fm.heading_rule
+            ),
+            fm.angles,
+            fm.k_r,
+            state[..., SPEED],
+        )
         d_angle = wrap_angle(raw - state[..., ANGLE]) / fm.tau
         r_pos, r_dot = positions_from_angle(
             fm.radius, state[..., ANGLE], d_angle if fm.rate == "filtered" else None
@@ -224,8 +230,11 @@ def command(
     v, omega = saturate(v, omega, plan.vehicle.v_max, plan.vehicle.omega_max)
 
     if fm.adaptive:
+        # "reference": neighbours' speed states (a consensus on the target's speed)
+        # instead of their instantaneous speeds, which feed transients back into R.
+        own = state[..., SPEED] if fm.speed_rule == "reference" else np.linalg.norm(u, axis=-1)
         speeds = speed_statistic(
-            np.linalg.norm(u, axis=-1),
+            own,
             np.linalg.norm(v_vobj, axis=-1),
             plan.law.adjacency,
             b,
@@ -234,6 +243,18 @@ def command(
         )
         d_speed = (speeds - state[..., SPEED]) / fm.tau
     return Command(u, v, omega, r_pos, d_filter, d_angle, d_speed)
+
+
+def _heading_source(fm: FormationParams, state: np.ndarray) -> np.ndarray:
+    """Per-vehicle headings that (26) averages: body headings, or reference headings.
+
+    With ``heading_rule = "reference"`` vehicle j contributes the heading of its
+    own enclosing frame, :math:`\\bar\\Theta_j - a_j e^{-k_r \\bar s_j}`, which it
+    can compute from what it broadcasts (R_j and its speed state).
+    """
+    if fm.heading_rule != "reference":
+        return state[..., 2]
+    return state[..., ANGLE] - fm.angles * np.exp(-fm.k_r * state[..., SPEED])
 
 
 def derivative(plan: Plan, state: np.ndarray, cmd: Command) -> np.ndarray:
@@ -316,10 +337,14 @@ def _initial_state(plan: Plan, rngs: list[np.random.Generator], tgt0: TargetStat
             state[k, :, POSE] = lo + (hi - lo) * rng.random((n, 3))
     fm = plan.formation
     if fm.adaptive:
-        th0 = float(tgt0.theta[0])
-        psi = heading_statistic(
-            state[..., 2], th0, plan.law.adjacency, plan.law.leader, fm.heading_rule
-        )
+        if fm.heading_rule == "reference":
+            # Each vehicle starts with its own heading as the reference of its frame.
+            psi = state[..., 2]
+        else:
+            th0 = float(tgt0.theta[0])
+            psi = heading_statistic(
+                state[..., 2], th0, plan.law.adjacency, plan.law.leader, fm.heading_rule
+            )
         state[..., ANGLE] = adaptive_angle(psi, fm.angles, fm.k_r, np.zeros((len(rngs), n)))
     return state
 
