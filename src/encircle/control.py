@@ -14,8 +14,11 @@ neighbours' inputs. Stacked, with the grounded Laplacian
           - k_i \sum_{j\le N} a_{ij}(\hat r_i - \hat r_j) + (M\dot R)_i.
 
 *Exact mode* solves this linear system at every evaluation (M is factored
-once, sparse LU). Then :math:`e = \hat r - 1\otimes r_{vobj}` obeys
-:math:`\dot e = -K e`: exponential convergence at rate :math:`k_i`.
+once, sparse LU). For a common target estimate, since :math:`M\mathbf 1 = b`,
+the error :math:`e = \hat r - 1\otimes r_{vobj}` obeys
+:math:`\dot e = -M^{-1} K M e`, whose eigenvalues are the gains :math:`k_i`;
+with equal gains :math:`\dot e = -k e`, exponential convergence at exactly rate k
+on every graph that satisfies Assumption 2.
 
 *Sampled mode* is a digital controller at period :math:`T_s`: at tick k
 vehicle i uses current positions and the input :math:`u_j^{k-1}` its

@@ -48,7 +48,6 @@ __all__ = [
 ]
 
 TWO_PI = 2.0 * math.pi
-_EPS = 1e-9
 
 
 class _Spec(BaseModel):
@@ -289,7 +288,8 @@ class Scenario(_Spec):
                     "sample_period",
                     f"got {self.sample_period} s, expected a whole multiple of dt = {self.dt} s",
                 )
-        if self.sensor.period < self.dt - _EPS or not _is_multiple(self.sensor.period, self.dt):
+        sensing = self.filter.enabled or np.any(self.covariance != 0)
+        if sensing and not _is_multiple(self.sensor.period, self.dt):
             raise ScenarioError(
                 "sensor.period",
                 f"got {self.sensor.period} s, expected a whole multiple of dt = {self.dt} s",
@@ -332,6 +332,12 @@ class Scenario(_Spec):
         if isinstance(t, CircleSpec):
             return CircleTarget((t.center[0], t.center[1]), t.radius, t.speed, t.phase)
         return WaypointsTarget(tuple((p[0], p[1]) for p in t.points), t.speed, t.loop)
+
+    def __eq__(self, other: object) -> bool:
+        # The cached Graph compares by identity; scenarios are equal when their fields are.
+        return isinstance(other, Scenario) and self.to_dict() == other.to_dict()
+
+    __hash__ = None  # type: ignore[assignment]
 
     def to_dict(self) -> dict[str, Any]:
         """Plain mapping of every field (defaults included) that rebuilds this scenario."""

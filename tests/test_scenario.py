@@ -1,0 +1,123 @@
+"""Scenario schema: defaults, presets, and one clear error line for every bad value."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+import encircle
+from encircle import GraphError, ScenarioError
+from encircle.scenario import preset_names
+
+
+def test_defaults_build() -> None:
+    sc = encircle.load_scenario({})
+    assert sc.vehicles.count == 6
+    assert sc.network.leaders == (1, 2)
+    np.testing.assert_allclose(sc.angles, 2 * np.pi * np.arange(6) / 6)
+    assert sc.target.motion == "line"
+
+
+def test_presets_load() -> None:
+    assert set(preset_names()) >= {"paper-sim-case1", "paper-sim-case2", "paper-experiment"}
+    exp = encircle.load_scenario("paper-experiment")
+    assert exp.mode == "sampled" and exp.sample_period == 0.2
+    assert exp.network.leaders == (1, 2, 3)
+
+
+def test_replace_round_trip() -> None:
+    sc = encircle.load_scenario("paper-sim-case1")
+    other = sc.replace(**{"filter.gain": 2.0, "vehicles.count": 4, "graph.edges": None})
+    assert other.filter.gain == 2.0 and other.vehicles.count == 4
+    assert encircle.load_scenario(sc.to_dict()) == sc
+
+
+NAN = float("nan")
+INF = float("inf")
+
+BAD: list[tuple[dict[str, Any], str]] = [
+    ({"vehicles": {"count": 1}}, r"vehicles.count: got 1, expected greater than or equal to 2"),
+    ({"vehicles": {"offset": [0.0, 0.1]}}, r"vehicles.offset\[0\]: got 0.0, expected alpha != 0"),
+    ({"vehicles": {"gain": 0.0}}, r"vehicles.gain: got 0.0, expected k_i > 0"),
+    ({"vehicles": {"gain": -1.5}}, r"vehicles.gain: got -1.5"),
+    ({"vehicles": {"gain": [1.0, 1.0, -1.0, 1.0, 1.0, 1.0]}}, r"vehicles.gain\[2\]: got -1.0"),
+    ({"vehicles": {"gain": [1.0, 2.0]}}, r"vehicles.gain: got a list of 2 gains, expected .* 6"),
+    ({"vehicles": {"offset": [0.2]}}, r"vehicles.offset: got \[0.2\]"),
+    ({"vehicles": {"initial_poses": [[0, 0, 0]] * 5}}, r"vehicles.initial_poses: got 5 poses"),
+    ({"vehicles": {"initial_poses": [[0, 0]] * 6}}, r"vehicles.initial_poses\[0\]"),
+    ({"formation": {"angles": [0.0, 1.0]}}, r"formation.angles: got 2 angles, expected 6"),
+    ({"formation": {"radius": -2.0}}, r"formation.radius: got -2.0, expected greater than 0"),
+    ({"graph": {"edges": [["target", 1], [1, 2]]}}, r"graph.edges: vehicle\(s\) 3, 4, 5, 6"),
+    ({"graph": {"edges": [["target", 1], [1, 9]]}}, r"graph.edges\[1\]\[1\]: got vehicle 9"),
+    ({"graph": {"edges": [["target", 1], [2, 2]]}}, r"graph.edges\[1\]: got self-loop"),
+    ({"graph": {"edges": [["target", 1], [1, 2], [1, 2]]}}, r"graph.edges\[2\].*duplicates"),
+    (
+        {"mode": "sampled", "sample_period": 0.015},
+        r"sample_period: got 0.015 s, expected a whole multiple of dt",
+    ),
+    ({"dt": 60.0}, r"dt: got 60.0 s, expected at most duration"),
+    ({"dt": NAN}, r"dt: got nan, expected a finite number"),
+    ({"duration": INF}, r"duration: got inf, expected a finite number"),
+    ({"vehicles": {"offset": [0.2, NAN]}}, r"vehicles.offset\[1\]: got nan"),
+    ({"target": {"motion": "line", "speed": NAN}}, r"target.speed: got nan"),
+    (
+        {"sensor": {"covariance": [[1.0, 2.0], [2.0, 1.0]]}},
+        r"sensor.covariance: .* positive semi-definite",
+    ),
+    ({"sensor": {"covariance": [[1.0, 0.5], [0.0, 1.0]]}}, r"sensor.covariance: .* symmetric"),
+    ({"sensor": {"covariance": -0.1}}, r"sensor.covariance: got -0.1, expected a variance >= 0"),
+    ({"vehicles": {"count": "6"}}, r"vehicles.count: got '6', expected a valid integer"),
+    (
+        {"vehicles": {"cuont": 6}},
+        r"vehicles.cuont: unknown key 'cuont' in vehicles; did you mean 'count'\?",
+    ),
+    ({"fliter": {}}, r"fliter: unknown key 'fliter' .* did you mean 'filter'\?"),
+    (
+        {"target": {"motion": "line", "acceleration": 1.0}},
+        r"target.acceleration: unknown key .*\(motion 'line'\)",
+    ),
+    ({"target": {"motion": "spiral"}}, r"target.motion: got 'spiral', expected one of line, ramp"),
+    ({"mode": "fast"}, r"mode: got 'fast', expected 'exact' or 'sampled'"),
+    ({"filter": {"gain": 0.0}}, r"filter.gain: got 0.0, expected greater than 0"),
+    (
+        {"vehicles": {"initial_region": {"x": [1.0, -1.0]}}},
+        r"vehicles.initial_region.x: got \[1.0, -1.0\]",
+    ),
+    (
+        {"filter": {"enabled": True}, "dt": 0.03},
+        r"sensor.period: got 0.2 s, expected a whole multiple of dt",
+    ),
+]
+
+
+@pytest.mark.parametrize(("data", "pattern"), BAD, ids=[p[:40] for _, p in BAD])
+def test_bad_values_name_field_value_and_expectation(data: dict[str, Any], pattern: str) -> None:
+    with pytest.raises(ScenarioError, match=pattern) as info:
+        encircle.load_scenario(data)
+    message = str(info.value)
+    assert "\n" not in message
+    assert isinstance(info.value, ValueError)
+
+
+def test_graph_errors_are_scenario_errors() -> None:
+    with pytest.raises(GraphError):
+        encircle.load_scenario({"graph": {"edges": [["target", 1], [1, 2]]}})
+
+
+def test_unknown_preset_suggests() -> None:
+    with pytest.raises(ScenarioError, match="did you mean 'paper-sim-case1'"):
+        encircle.load_scenario("paper-sim-cse1")
+
+
+def test_toml_syntax_error_gives_line_and_column(tmp_path: Any) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("duration = 5.0\n[vehicles\ncount = 3\n")
+    with pytest.raises(ScenarioError, match=r"line 2, column"):
+        encircle.load_scenario(bad)
+
+
+def test_simulate_rejects_bad_trials() -> None:
+    with pytest.raises(ScenarioError, match="trials: got 0"):
+        encircle.simulate({}, trials=0)
