@@ -6,6 +6,8 @@ reference for the mathematics, and their other names are private.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 from .control import max_stable_sample_period, sampled_spectral_radius
 from .errors import (
     EncircleError,
@@ -29,7 +31,24 @@ from .targets import (
     WaypointsTarget,
 )
 
+if TYPE_CHECKING:
+    from .plotting import animate, plot_result
+    from .report import reproduce
+
 __version__ = "0.1.0"
+
+# Figures and the report import matplotlib: loaded on first use so that
+# ``import encircle`` (and every computation) stays free of plotting.
+_LAZY = {"animate": "plotting", "plot_result": "plotting", "reproduce": "report"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        from importlib import import_module
+
+        return getattr(import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "TARGET",
@@ -50,8 +69,11 @@ __all__ = [
     "UnstableSettingError",
     "WaypointsTarget",
     "__version__",
+    "animate",
     "load_scenario",
     "max_stable_sample_period",
+    "plot_result",
+    "reproduce",
     "sampled_spectral_radius",
     "simulate",
 ]
