@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import json
+import math
 from dataclasses import dataclass
 from functools import cached_property
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .errors import ScenarioError
 from .metrics import objective_errors, summary_metrics
 
 if TYPE_CHECKING:
@@ -15,7 +19,7 @@ if TYPE_CHECKING:
 
     from .scenario import Scenario
 
-__all__ = ["UNITS", "Result"]
+__all__ = ["METRIC_UNITS", "UNITS", "Result", "load_result"]
 
 #: Units and meaning of every recorded variable.
 UNITS: dict[str, tuple[str, str]] = {
@@ -43,6 +47,22 @@ UNITS: dict[str, tuple[str, str]] = {
     "x_vobj": ("m", "virtual target x, eq. (12)"),
     "y_vobj": ("m", "virtual target y, eq. (12)"),
 }
+
+#: Units of the summary metrics (:attr:`Result.metrics`).
+METRIC_UNITS: dict[str, str] = {
+    "final_max_abs_err_radius": "m",
+    "final_max_abs_err_spacing": "rad",
+    "final_max_abs_err_heading": "rad",
+    "settling_time_radius": "s",
+    "filter_rmse": "m",
+}
+
+#: File names written by :meth:`Result.save`.
+NETCDF_FILE = "result.nc"
+METRICS_FILE = "metrics.json"
+SCENARIO_FILE = "scenario.toml"
+CSV_FILE = "result.csv"
+MAT_FILE = "result.mat"
 
 #: Variables with dims (trial, time, vehicle); the others have dim (time,).
 VEHICLE_VARS = (
@@ -194,6 +214,89 @@ class Result:
         )
         return ds
 
+    # ------------------------------------------------------------------ files
+    def save(self, directory: str | Path, *, csv: bool = False, mat: bool = False) -> list[Path]:
+        """Write the result to ``directory`` (created if needed).
+
+        Files: ``result.nc`` (netCDF4 through xarray and h5netcdf: every
+        variable of :meth:`to_xarray` with its units, and as global attributes
+        the resolved scenario as TOML, the encircle version, the seed, the
+        first trial and whether the run completed), ``metrics.json`` (summary
+        and per-trial metrics with units, plus the scenario analysis when
+        ``encircle.analysis`` is installed) and ``scenario.toml`` (resolved).
+        ``csv`` adds ``result.csv``, one row per (trial, time, vehicle) with a
+        column per variable (target variables repeated on each vehicle's
+        row); ``mat`` adds ``result.mat`` (MATLAB, arrays (trials, n_t, N)).
+
+        Returns
+        -------
+        list of pathlib.Path
+            The files written.
+        """
+        from . import __version__
+
+        out = Path(directory)
+        out.mkdir(parents=True, exist_ok=True)
+        toml_text = self.scenario.to_toml()
+        ds = self.to_xarray()
+        ds.attrs.update(
+            scenario=toml_text,
+            encircle_version=__version__,
+            seed=_attr_int(self.seed),
+            trials=self.trials,
+            message=self.message,
+            conventions="time in s, vehicles numbered 1..N as in the paper",
+        )
+        encoding = {str(v): {"compression": "gzip", "compression_opts": 4} for v in ds.data_vars}
+        written = [out / NETCDF_FILE, out / METRICS_FILE, out / SCENARIO_FILE]
+        ds.to_netcdf(written[0], engine="h5netcdf", encoding=encoding)
+        written[1].write_text(
+            json.dumps(self.metrics_document(), indent=2, allow_nan=False) + "\n",
+            encoding="utf-8",
+        )
+        written[2].write_text(toml_text, encoding="utf-8")
+        if csv:
+            frame = ds.to_dataframe().reset_index()
+            if "trial" not in frame.columns:
+                frame.insert(0, "trial", self.first_trial)
+            lead = ["trial", "time", "vehicle"]
+            frame = frame[lead + [c for c in frame.columns if c not in lead]]
+            frame.to_csv(out / CSV_FILE, index=False)
+            written.append(out / CSV_FILE)
+        if mat:
+            from scipy.io import savemat
+
+            arrays: dict[str, Any] = {name: self[name] for name in _SAVED_VEHICLE_VARS}
+            arrays.update({name: self.data[name] for name in TARGET_VARS})
+            arrays.update(
+                time=self.time,
+                vehicle=np.arange(1, self.scenario.vehicles.count + 1),
+                trial=np.arange(self.first_trial, self.first_trial + self.trials),
+                seed=float(self.seed) if self.seed >= 2**63 else np.int64(self.seed),
+                first_trial=np.int64(self.first_trial),
+                complete=np.int64(self.complete),
+                scenario=toml_text,
+                encircle_version=__version__,
+            )
+            savemat(out / MAT_FILE, arrays, do_compression=True, oned_as="column")
+            written.append(out / MAT_FILE)
+        return written
+
+    def metrics_document(self) -> dict[str, Any]:
+        """What ``metrics.json`` holds: metrics, per-trial metrics, units, analysis."""
+        return {
+            "scenario": self.scenario.name,
+            "seed": self.seed,
+            "first_trial": self.first_trial,
+            "trials": self.trials,
+            "complete": self.complete,
+            "message": self.message,
+            "units": METRIC_UNITS,
+            "metrics": self.metrics,
+            "trial_metrics": {k: _jsonable(v) for k, v in self.trial_metrics.items()},
+            "analysis": analysis_document(self.scenario),
+        }
+
     def __repr__(self) -> str:
         status = "complete" if self.complete else f"partial: {self.message}"
         span = f"{self.time[0]:g}..{self.time[-1]:g} s" if self.time.size else "empty"
@@ -201,3 +304,109 @@ class Result:
             f"Result(scenario={self.scenario.name!r}, trials={self.trials}, "
             f"vehicles={self.scenario.vehicles.count}, time={span}, {status})"
         )
+
+
+_SAVED_VEHICLE_VARS = (*VEHICLE_VARS, "err_radius", "err_spacing", "err_heading")
+
+
+def _attr_int(value: int) -> int | str:
+    # netCDF attributes hold at most 64-bit integers; larger seeds go as text.
+    return value if -(2**63) <= value < 2**63 else str(value)
+
+
+def _jsonable(value: Any) -> Any:
+    """Plain JSON data: arrays to lists, NaN and infinities to ``None``, complex to [re, im]."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        return _jsonable(value.item())
+    if isinstance(value, complex):
+        return [_jsonable(value.real), _jsonable(value.imag)]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def analysis_object(scenario: Scenario) -> Any | None:
+    """``encircle.analysis.analyze(scenario)``, or ``None`` when that module is absent."""
+    try:
+        from .analysis import analyze  # type: ignore[import-not-found, unused-ignore]
+    except ImportError:
+        return None
+    return analyze(scenario)
+
+
+def analysis_document(scenario: Scenario, analysis: Any | None = None) -> dict[str, Any] | None:
+    """The JSON form of the scenario's analysis, or ``None`` without ``encircle.analysis``."""
+    obj = analysis if analysis is not None else analysis_object(scenario)
+    if obj is None:
+        return None
+    for method in ("to_dict", "to_json", "as_dict"):
+        fn = getattr(obj, method, None)
+        if callable(fn):
+            doc = fn()
+            return _jsonable(json.loads(doc) if isinstance(doc, str) else doc)
+    import dataclasses
+
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return _jsonable(dataclasses.asdict(obj))
+    raise TypeError(f"cannot turn {type(obj).__name__} into JSON")
+
+
+def load_result(directory: str | Path) -> Result:
+    """Read a result written by :meth:`Result.save`.
+
+    The scenario is rebuilt from the TOML stored in ``result.nc``; the arrays
+    are those that were saved, so metrics and figures work on the loaded
+    object as on the original.
+
+    Raises
+    ------
+    ScenarioError
+        No readable ``result.nc`` in ``directory``, or its stored scenario is
+        not valid.
+    """
+    import tomllib
+
+    import xarray as xr
+
+    from .scenario import Scenario
+
+    path = Path(directory)
+    file = path / NETCDF_FILE if path.is_dir() or path.suffix != ".nc" else path
+    if not file.is_file():
+        raise ScenarioError(
+            "result", f"got {str(directory)!r}, expected a directory with {NETCDF_FILE}"
+        )
+    try:
+        with xr.open_dataset(file, engine="h5netcdf") as opened:
+            ds = opened.load()
+    except (OSError, ValueError) as exc:
+        raise ScenarioError("result", f"cannot read {file}: {exc}") from None
+    attrs = ds.attrs
+    if "scenario" not in attrs:
+        raise ScenarioError("result", f"{file} has no stored scenario; not written by encircle")
+    try:
+        scenario = Scenario(**tomllib.loads(str(attrs["scenario"])))
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError("result", f"{file}: stored scenario is not TOML: {exc}") from None
+    multi = "trial" in ds.dims
+    data: dict[str, np.ndarray] = {}
+    for name in VEHICLE_VARS:
+        arr = np.asarray(ds[name].transpose(*(("trial",) if multi else ()), "time", "vehicle"))
+        data[name] = arr if multi else arr[None]
+    for name in TARGET_VARS:
+        data[name] = np.asarray(ds[name].values)
+    return Result(
+        scenario=scenario,
+        seed=int(attrs["seed"]),
+        first_trial=int(attrs["first_trial"]),
+        time=np.asarray(ds["time"].values),
+        data=data,
+        complete=bool(int(attrs["complete"])),
+        message=str(attrs.get("message", "")),
+    )

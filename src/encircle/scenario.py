@@ -9,10 +9,13 @@ refused with the key path, the value and what was expected, always as one
 
 from __future__ import annotations
 
+import copy
 import difflib
+import json
 import math
+import re
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -41,10 +44,12 @@ __all__ = [
     "Scenario",
     "SensorSpec",
     "VehiclesSpec",
+    "apply_overrides",
     "default_edges",
     "load_preset",
     "load_scenario",
     "preset_names",
+    "read_toml",
 ]
 
 TWO_PI = 2.0 * math.pi
@@ -337,6 +342,15 @@ class Scenario(_Spec):
         """Plain mapping of every field (defaults included) that rebuilds this scenario."""
         return self.model_dump(mode="python", exclude_none=True)
 
+    def to_toml(self) -> str:
+        """The resolved scenario (every key, defaults included) as TOML text.
+
+        ``load_scenario`` of the text (through a file or ``tomllib.loads``)
+        rebuilds an equal scenario; floats are written with ``repr`` so they
+        round-trip exactly.
+        """
+        return dumps_toml(self.to_dict())
+
     def replace(self, **updates: Any) -> Scenario:
         """A copy with dotted-path updates, validated: ``s.replace(**{"filter.gain": 2.0})``."""
         data = self.to_dict()
@@ -374,6 +388,8 @@ def read_toml(path: str | Path, *, label: str | None = None) -> dict[str, Any]:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as exc:
         raise ScenarioError("", f"cannot read scenario file {where}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise ScenarioError("", f"cannot read scenario file {where}: not UTF-8 text") from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -422,6 +438,187 @@ def load_scenario(source: Scenario | Mapping[str, Any] | str | Path) -> Scenario
     raise ScenarioError(
         "scenario", f"got {type(source).__name__}, expected a Scenario, mapping, path or preset"
     )
+
+
+# ------------------------------------------------------------ TOML and --set
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+
+
+def _toml_key(key: str) -> str:
+    return key if _BARE_KEY.fullmatch(key) else json.dumps(key, ensure_ascii=False)
+
+
+def _toml_value(value: Any) -> str:
+    # JSON string escapes are a subset of TOML basic-string escapes.
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)
+    if isinstance(value, Mapping):
+        inner = ", ".join(f"{_toml_key(str(k))} = {_toml_value(v)}" for k, v in value.items())
+        return "{ " + inner + " }" if inner else "{}"
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {type(value).__name__} as TOML")
+
+
+def dumps_toml(data: Mapping[str, Any]) -> str:
+    """A mapping as TOML: scalars and arrays first, then one ``[table]`` per mapping.
+
+    Nested mappings become dotted tables (``[vehicles.initial_region]``);
+    mappings inside arrays become inline tables.
+    """
+    lines: list[str] = []
+
+    def table(node: Mapping[str, Any], prefix: str) -> None:
+        subtables = [(k, v) for k, v in node.items() if isinstance(v, Mapping)]
+        for key, value in node.items():
+            if not isinstance(value, Mapping):
+                lines.append(f"{_toml_key(str(key))} = {_toml_value(value)}")
+        for key, value in subtables:
+            name = f"{prefix}.{_toml_key(str(key))}" if prefix else _toml_key(str(key))
+            lines.extend(["", f"[{name}]"])
+            table(value, name)
+
+    table(data, "")
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
+_PATH_PART = re.compile(r"([A-Za-z_][A-Za-z0-9_-]*)((?:\[\d+\])*)")
+
+
+def _parse_key(key: str) -> list[str | int]:
+    """``"vehicles.offset[0]"`` -> ``["vehicles", "offset", 0]``."""
+    parts: list[str | int] = []
+    for piece in key.split("."):
+        match = _PATH_PART.fullmatch(piece.strip())
+        if match is None:
+            raise ScenarioError(
+                "--set", f"got key {key!r}, expected a dotted path like vehicles.offset[0]"
+            )
+        parts.append(match.group(1))
+        parts.extend(int(i) for i in re.findall(r"\[(\d+)\]", match.group(2)))
+    return parts
+
+
+def _schema_wants_str(parts: Sequence[str | int], data: Mapping[str, Any]) -> bool:
+    """Whether the schema types the key at ``parts`` as free text (``name``, ``description``)."""
+    if not parts or not isinstance(parts[-1], str) or any(isinstance(p, int) for p in parts):
+        return False
+    model = _model_at(tuple(parts[:-1]), data)
+    info = model.model_fields.get(parts[-1]) if model is not None else None
+    return info is not None and info.annotation is str
+
+
+def parse_override(item: str, data: Mapping[str, Any] | None = None) -> tuple[str, Any]:
+    """Split ``"key=value"`` and type the value.
+
+    The value is read as a TOML literal (``3``, ``0.5``, ``true``, ``[0.2, 0.0]``,
+    ``"text"``); anything that is not a TOML literal is taken as a bare string,
+    and so is any value of a free-text key.
+    """
+    key, sep, text = item.partition("=")
+    key, text = key.strip(), text.strip()
+    if not sep or not key:
+        raise ScenarioError("--set", f"got {item!r}, expected key=value (e.g. filter.gain=2.0)")
+    try:
+        value: Any = tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = text
+    if data is not None and not isinstance(value, str):
+        if _schema_wants_str(_parse_key(key), data):
+            value = text
+    return key, value
+
+
+def _format_parts(parts: Sequence[str | int]) -> str:
+    return _format_path(tuple(parts))
+
+
+def _set_parts(data: dict[str, Any], parts: Sequence[str | int], value: Any) -> None:
+    """Set the value at a parsed path, creating tables on the way; lists are indexed."""
+    node: Any = data
+    for i, part in enumerate(parts):
+        last = i == len(parts) - 1
+        here = _format_parts(parts[: i + 1])
+        if isinstance(part, int):
+            if not isinstance(node, list):
+                where = _format_parts(parts[:i])
+                raise ScenarioError(where, f"got {node!r}, expected a list to index")
+            if part >= len(node):
+                raise ScenarioError(
+                    here, f"index {part} out of range: the list has {len(node)} items"
+                )
+            if last:
+                node[part] = value
+            else:
+                node = node[part]
+            continue
+        if not isinstance(node, dict):
+            where = _format_parts(parts[:i])
+            raise ScenarioError(where, f"got {node!r}, expected a table")
+        if last:
+            node[part] = value
+        elif isinstance(parts[i + 1], int):
+            if part not in node:
+                raise ScenarioError(
+                    here,
+                    f"is not set, so it cannot be indexed; set the whole list, e.g. {here}=[...]",
+                )
+            node = node[part]
+        else:
+            node = node.setdefault(part, {})
+
+
+def apply_overrides(
+    source: Scenario | Mapping[str, Any] | str | Path, overrides: Sequence[str]
+) -> Scenario:
+    """A scenario with ``key=value`` overrides applied, validated by the schema.
+
+    Parameters
+    ----------
+    source : Scenario, mapping, path or preset name
+        What :func:`load_scenario` accepts. A mapping that does not validate
+        on its own is overridden as written, so overrides may repair it.
+    overrides : sequence of str
+        ``"dotted.path=value"``, list items by index (``vehicles.offset[0]=0.3``);
+        values typed as in :func:`parse_override`. A change of ``target.motion``
+        is applied first and starts the ``[target]`` table afresh (every motion
+        model has its own keys); the others apply in order.
+
+    Raises
+    ------
+    ScenarioError
+        A malformed override, an unknown key (with "did you mean"), or an
+        invalid value, as one line naming the key path.
+    """
+    data: dict[str, Any]
+    if isinstance(source, Mapping):
+        try:
+            data = Scenario(**copy.deepcopy(dict(source))).to_dict()
+        except ScenarioError:
+            data = copy.deepcopy(dict(source))
+    else:
+        data = load_scenario(source).to_dict()
+    parsed = [parse_override(item, data) for item in overrides]
+    parsed.sort(key=lambda kv: _parse_key(kv[0]) != ["target", "motion"])
+    for key, value in parsed:
+        parts = _parse_key(key)
+        if parts == ["target", "motion"]:
+            current = data.get("target")
+            if not isinstance(current, dict) or current.get("motion", "line") != value:
+                data["target"] = {"motion": value}
+            continue
+        _set_parts(data, parts, value)
+    return Scenario(**data)
 
 
 # ------------------------------------------------------------- error conversion

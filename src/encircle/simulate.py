@@ -404,6 +404,7 @@ def simulate(
     seed: int | None = None,
     first_trial: int = 0,
     target: Target | None = None,
+    progress: Callable[[float], None] | None = None,
 ) -> Result:
     """Simulate the closed loop of (4), (10), (12), (14)-(15) and (34).
 
@@ -423,6 +424,9 @@ def simulate(
         Index of the first trial (to rerun trial ``i`` alone, pass ``i``).
     target : Target, optional
         A motion model overriding ``scenario.target``.
+    progress : callable, optional
+        Called with the fraction of the run done, in [0, 1], about 100 times
+        per run (for progress bars); the last call is ``progress(1.0)``.
 
     Returns
     -------
@@ -479,11 +483,27 @@ def simulate(
         k = rec.filled
         return Result(sc, root, first_trial, time[:k], rec.truncated(), complete=False, message=msg)
 
+    report = _reporter(progress, n_steps)
     if sc.mode == "exact":
-        _run_exact(plan, state, time, meas_at, rec, first_trial, partial)
+        _run_exact(plan, state, time, meas_at, rec, first_trial, partial, report)
     else:
-        _run_sampled(plan, state, time, meas_at, rec, first_trial, partial)
+        _run_sampled(plan, state, time, meas_at, rec, first_trial, partial, report)
+    if progress is not None:
+        progress(1.0)
     return Result(sc, root, first_trial, time, rec.data)
+
+
+def _reporter(progress: Callable[[float], None] | None, n_steps: int) -> Callable[[int], None]:
+    """Step-index callback that forwards every ~1 % of the run to ``progress``."""
+    if progress is None:
+        return lambda k: None
+    every = max(1, n_steps // 100)
+
+    def report(k: int) -> None:
+        if k % every == 0 and k < n_steps:
+            progress(k / n_steps)
+
+    return report
 
 
 def _target_tuple(ts: TargetState, k: int) -> tuple[np.ndarray, np.ndarray, float, float]:
@@ -498,12 +518,14 @@ def _run_exact(
     rec: _Recorder,
     first_trial: int,
     partial: Callable[[str], Result],
+    report: Callable[[int], None] = lambda k: None,
 ) -> None:
     """Classical RK4 with fixed step; the target is sampled on the half-step grid."""
     dt = float(time[1] - time[0])
     n_steps = time.size - 1
     half = plan.target.evaluate(0.5 * dt * np.arange(2 * n_steps + 1))
     for k in range(n_steps + 1):
+        report(k)
         meas = meas_at(time[k])
         tgt = _target_tuple(half, 2 * k)
         c1 = command(plan, state, tgt, meas, None)
@@ -528,6 +550,7 @@ def _run_sampled(
     rec: _Recorder,
     first_trial: int,
     partial: Callable[[str], Result],
+    report: Callable[[int], None] = lambda k: None,
 ) -> None:
     """Digital controller: commands at ticks, exact arcs between records."""
     sc = plan.scenario
@@ -540,6 +563,7 @@ def _run_sampled(
     cmd: Command | None = None
     meas = meas_at(0.0)
     for k in range(n_steps + 1):
+        report(k)
         tgt = _target_tuple(ts, k)
         if k % sub == 0:
             if cmd is not None:
