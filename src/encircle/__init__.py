@@ -16,8 +16,8 @@ from .errors import (
     UnstableSettingError,
 )
 from .graph import TARGET, Graph
-from .results import Result
-from .scenario import Scenario, load_scenario
+from .results import Result, load_result
+from .scenario import Scenario, apply_overrides, load_scenario
 from .simulate import simulate
 from .targets import (
     CallableTarget,
@@ -50,6 +50,8 @@ __all__ = [
     "UnstableSettingError",
     "WaypointsTarget",
     "__version__",
+    "apply_overrides",
+    "load_result",
     "load_scenario",
     "max_stable_sample_period",
     "sampled_spectral_radius",

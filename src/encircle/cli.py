@@ -9,15 +9,29 @@ that parses options, calls the library and reports.
 
 from __future__ import annotations
 
+import json
+import re
 import sys
-from collections.abc import Callable
-from typing import Annotated, Any, TypeVar
+import tempfile
+import time
+import warnings
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from types import TracebackType
+from typing import TYPE_CHECKING, Annotated, Any, TypeVar
 
 import typer
 from rich.console import Console
 
 from . import __version__
 from .errors import EncircleError, NumericalError, ScenarioError
+
+if TYPE_CHECKING:
+    from rich.progress import Progress, TaskID
+
+    from .results import Result
+    from .scenario import Scenario
 
 app = typer.Typer(
     name="encircle",
@@ -77,6 +91,400 @@ def main(
 # ---------------------------------------------------------------- run, check, presets, plot,
 # ---------------------------------------------------------------- reproduce (CLI issue)
 
+DEFAULT_SCENARIO = "paper-sim-case1"
+
+#: Rows of the metrics table: objective, what, key of Result.metrics, unit.
+METRIC_ROWS = (
+    ("C1", "radius error |‖r_vv,i − r_vobj‖ − ξ|, final", "final_max_abs_err_radius", "m"),
+    ("C1", "settling time (within 5 % of ξ)", "settling_time_radius", "s"),
+    ("C2", "spacing error |Δφ − Δa|, final", "final_max_abs_err_spacing", "rad"),
+    ("C3", "heading error |θ_i − θ_obj|, final", "final_max_abs_err_heading", "rad"),
+    ("filter", "RMS error of the leaders' estimate (34)", "filter_rmse", "m"),
+)
+
+ScenarioArg = Annotated[
+    str | None,
+    typer.Argument(
+        help=f"Scenario TOML file or preset name (see `encircle presets`); "
+        f"default {DEFAULT_SCENARIO}.",
+        show_default=False,
+    ),
+]
+SetOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--set",
+        "-s",
+        metavar="KEY=VALUE",
+        help="Override a scenario key by its dotted path, e.g. --set filter.gain=2 "
+        "--set vehicles.offset[0]=0.3 (values are TOML literals). Repeatable.",
+    ),
+]
+
+
+@contextmanager
+def _warnings_as_lines() -> Iterator[None]:
+    """Show library warnings as one 'warning:' line each, not Python's two-line form."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            yield
+        finally:
+            seen: set[str] = set()
+            for w in caught:
+                text = str(w.message)
+                if text not in seen:
+                    seen.add(text)
+                    err_console.print(
+                        f"[yellow]warning:[/] {text}", highlight=False, soft_wrap=True
+                    )
+
+
+def _load(source: str, overrides: list[str]) -> Scenario:
+    from .scenario import apply_overrides, load_scenario
+
+    return apply_overrides(source, overrides) if overrides else load_scenario(source)
+
+
+def _ensure_writable(directory: Path) -> None:
+    """Create ``directory`` and prove it writable before any long computation."""
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=directory, prefix=".encircle-write-test-"):
+            pass
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise fail(f"--out: got '{directory}', expected a writable directory ({reason})") from None
+
+
+def _safe_name(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "-", name).strip("-.") or "run"
+
+
+class _ProgressBar:
+    """A rich progress bar that appears only for runs expected to last over ~1 s.
+
+    Called with the fraction done (see ``simulate(progress=...)``); shows
+    nothing when ``quiet``, before 0.25 s, or when the projected total is
+    under a second.
+    """
+
+    def __init__(self, label: str, quiet: bool) -> None:
+        self.label = label
+        self.quiet = quiet
+        self.start = time.monotonic()
+        self.bar: Progress | None = None
+        self.task: TaskID | None = None
+
+    def __call__(self, fraction: float) -> None:
+        if self.quiet:
+            return
+        if self.bar is None:
+            elapsed = time.monotonic() - self.start
+            if fraction >= 1.0 or elapsed < 0.25 or (fraction > 0 and elapsed / fraction < 1.0):
+                return
+            from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+            self.bar = Progress(
+                TextColumn("{task.description}"),
+                BarColumn(),
+                TextColumn("{task.percentage:>3.0f}%"),
+                TimeRemainingColumn(),
+                console=err_console,
+                transient=True,
+            )
+            self.bar.start()
+            self.task = self.bar.add_task(self.label, total=1.0)
+        assert self.task is not None
+        self.bar.update(self.task, completed=fraction)
+
+    def __enter__(self) -> _ProgressBar:
+        return self
+
+    def __exit__(
+        self,
+        kind: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if self.bar is not None:
+            self.bar.stop()
+
+
+def _show(value: float | None, key: str) -> str:
+    if value is None:
+        return "never" if key == "settling_time_radius" else "off"
+    return f"{value:.4g}"
+
+
+def _metrics_table(result: Result) -> Any:
+    from rich.table import Table
+
+    sc = result.scenario
+    worst = ", worst over trials" if result.trials > 1 else ""
+    status = "" if result.complete else " [red](partial)[/]"
+    table = Table(
+        title=f"{sc.name}: {sc.vehicles.count} vehicles, {result.trials} trial(s){worst}{status}",
+        title_justify="left",
+    )
+    table.add_column("objective")
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    table.add_column("unit")
+    metrics = result.metrics
+    for objective, what, key, unit in METRIC_ROWS:
+        table.add_row(objective, what, _show(metrics.get(key), key), unit)
+    return table
+
+
+def _save(result: Result, directory: Path, csv: bool, mat: bool) -> list[Path]:
+    try:
+        return result.save(directory, csv=csv, mat=mat)
+    except OSError as exc:
+        reason = exc.strerror or str(exc)
+        raise fail(f"--out: cannot write the result to '{directory}' ({reason})") from None
+
+
+def _note(message: str, quiet: bool) -> None:
+    if not quiet:
+        err_console.print(message, highlight=False, soft_wrap=True)
+
+
+def _figures(result: Result, directory: Path, *, plots: bool, animate: bool, quiet: bool) -> None:
+    if not (plots or animate):
+        return
+    try:
+        from . import plotting  # type: ignore[attr-defined, unused-ignore]
+    except ImportError:
+        _note("note: figures skipped, encircle.plotting is not available", quiet)
+        return
+    if plots:
+        files = plotting.plot_result(result, directory / "figures")
+        _note(f"figures: {len(files)} PNG file(s) in {directory / 'figures'}", quiet)
+    if animate:
+        files = plotting.animate(result, directory)
+        _note(f"animation: {', '.join(str(f) for f in files)}", quiet)
+
+
+@app.command()
+def run(
+    scenario: ScenarioArg = None,
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out",
+            "-o",
+            help="Output directory [default: runs/<scenario name>].",
+            show_default=False,
+        ),
+    ] = None,
+    set_: SetOpt = None,
+    trials: Annotated[int, typer.Option("--trials", "-n", help="Independent trials.")] = 1,
+    seed: Annotated[
+        int | None, typer.Option("--seed", help="Root seed (overrides the scenario's seed).")
+    ] = None,
+    no_plots: Annotated[bool, typer.Option("--no-plots", help="Do not write figures.")] = False,
+    animate: Annotated[
+        bool, typer.Option("--animate", help="Also write animation.gif and animation.mp4.")
+    ] = False,
+    csv: Annotated[bool, typer.Option("--csv", help="Also write result.csv (tidy).")] = False,
+    mat: Annotated[bool, typer.Option("--mat", help="Also write result.mat (MATLAB).")] = False,
+    quiet: Annotated[
+        bool, typer.Option("--quiet", "-q", help="No progress bar, table or notes.")
+    ] = False,
+) -> None:
+    """Simulate a scenario, save the result and figures, print the C1-C3 metrics.
+
+    Writes DIR/result.nc, DIR/metrics.json, DIR/scenario.toml and DIR/figures/.
+    """
+    from .simulate import simulate
+
+    overrides = list(set_ or [])
+    if seed is not None:
+        overrides.append(f"seed={seed}")
+    sc = guarded(lambda: _load(scenario or DEFAULT_SCENARIO, overrides))
+    if trials < 1:
+        raise fail(f"--trials: got {trials}, expected a whole number >= 1")
+    directory = out if out is not None else Path("runs") / _safe_name(sc.name)
+    _ensure_writable(directory)
+
+    def save_partial(exc: NumericalError) -> None:
+        partial = exc.result
+        try:
+            partial.save(directory, csv=csv, mat=mat)
+        except Exception as save_exc:  # the numerical error is the one to report
+            err_console.print(f"could not save the partial result: {save_exc}", highlight=False)
+            return
+        span = f"0..{partial.time[-1]:g} s" if partial.time.size else "no steps"
+        err_console.print(
+            f"partial result ({span}) saved to {directory}", highlight=False, soft_wrap=True
+        )
+
+    with _warnings_as_lines(), _ProgressBar(sc.name, quiet) as bar:
+        result = guarded(lambda: simulate(sc, trials=trials, progress=bar), save_partial)
+    _save(result, directory, csv, mat)
+    with _warnings_as_lines():
+        _figures(result, directory, plots=not no_plots, animate=animate, quiet=quiet)
+    if not quiet:
+        console.print(_metrics_table(result))
+        console.print(f"result written to {directory}", highlight=False, soft_wrap=True)
+
+
+@app.command()
+def presets() -> None:
+    """List the built-in scenario presets."""
+    from rich.table import Table
+
+    from .scenario import load_preset, preset_names
+
+    table = Table(title="built-in presets (use the name wherever a scenario file is expected)")
+    table.add_column("name", no_wrap=True)
+    table.add_column("N", justify="right")
+    table.add_column("mode")
+    table.add_column("description")
+    for name in preset_names():
+        sc = load_preset(name)
+        table.add_row(name, str(sc.vehicles.count), sc.mode, sc.description)
+    console.print(table)
+
+
+def scenario_summary(sc: Scenario) -> dict[str, Any]:
+    """Plain facts about a validated scenario (what ``check`` prints without the analysis)."""
+    from .control import max_stable_sample_period, sampled_spectral_radius
+
+    g = sc.network
+    summary: dict[str, Any] = {
+        "name": sc.name,
+        "description": sc.description,
+        "mode": sc.mode,
+        "duration_s": sc.duration,
+        "dt_s": sc.dt,
+        "vehicles": sc.vehicles.count,
+        "leaders": list(g.leaders),
+        "followers": list(g.followers),
+        "edges": [list(e) for e in g.edges],
+        "reachable": not g.unreachable(),
+        "formation": sc.formation.kind,
+        "radius_m": sc.formation.radius,
+        "angles_rad": sc.angles.tolist(),
+        "target_motion": sc.target.motion,
+        "target_max_speed_m_s": sc.build_target().max_speed(sc.duration),
+        "filter_enabled": sc.filter.enabled,
+        "filter_gain": sc.filter.gain,
+        "sensor_covariance_m2": sc.covariance.tolist(),
+        "sensor_period_s": sc.sensor.period,
+    }
+    if sc.mode == "sampled":
+        summary["sample_period_s"] = sc.sample_period
+        summary["sampled_spectral_radius"] = sampled_spectral_radius(
+            g, sc.vehicles.gains, sc.sample_period
+        )
+        summary["max_stable_sample_period_s"] = max_stable_sample_period(g, sc.vehicles.gains)
+    return summary
+
+
+def _check_runnable(sc: Scenario) -> None:
+    """The checks ``simulate`` makes before it starts (sampled stability)."""
+    from .simulate import check_sampled_stability, make_plan
+
+    plan = make_plan(sc)
+    if sc.mode == "sampled" and not sc.allow_unstable:
+        check_sampled_stability(plan)
+
+
+@app.command()
+def check(
+    scenario: Annotated[str, typer.Argument(help="Scenario TOML file or preset name.")],
+    set_: SetOpt = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of text.")] = False,
+) -> None:
+    """Validate a scenario and print its analysis (graph, stability, filter bounds)."""
+    from .results import _jsonable, analysis_document, analysis_object
+
+    try:
+        with _warnings_as_lines():
+            sc = _load(scenario, list(set_ or []))
+            _check_runnable(sc)
+            summary = scenario_summary(sc)
+            analysis = analysis_object(sc)
+    except ScenarioError as exc:
+        if as_json:
+            doc = {"valid": False, "path": exc.path, "error": str(exc)}
+            typer.echo(json.dumps(doc, indent=2))
+        raise fail(str(exc)) from None
+    if as_json:
+        doc = {
+            "valid": True,
+            "summary": _jsonable(summary),
+            "analysis": analysis_document(sc, analysis),
+            "scenario": sc.to_dict(),
+        }
+        typer.echo(json.dumps(doc, indent=2, allow_nan=False))
+        return
+    from rich.table import Table
+
+    table = Table(title=f"{sc.name}: valid", title_justify="left", show_header=False)
+    table.add_column("key", style="bold")
+    table.add_column("value")
+    for key, value in summary.items():
+        shown = f"{value:.6g}" if isinstance(value, float) else str(value)
+        table.add_row(key, shown)
+    console.print(table)
+    if analysis is None:
+        console.print("(analysis not available: encircle.analysis is not installed)")
+    else:
+        text = getattr(analysis, "to_text", None)
+        console.print(text() if callable(text) else str(analysis), highlight=False)
+
+
+@app.command()
+def plot(
+    result_dir: Annotated[Path, typer.Argument(help="Directory written by `encircle run`.")],
+) -> None:
+    """Draw the figures of a saved result into RESULT_DIR/figures."""
+    from .results import load_result
+
+    result = guarded(lambda: load_result(result_dir))
+    try:
+        from . import plotting  # type: ignore[attr-defined, unused-ignore]
+    except ImportError:
+        raise fail("plot: encircle.plotting is not available in this installation", 1) from None
+    _ensure_writable(result_dir / "figures")
+    with _warnings_as_lines():
+        files = plotting.plot_result(result, result_dir / "figures")
+    for f in files:
+        console.print(str(f), highlight=False, soft_wrap=True)
+
+
+@app.command()
+def reproduce(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output directory.")] = Path(
+        "runs/reproduce"
+    ),
+    dt: Annotated[
+        float | None,
+        typer.Option("--dt", help="Override every preset's time step, s (coarser is faster)."),
+    ] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress lines.")] = False,
+) -> None:
+    """Run the paper's three presets and write the reproduction report (Markdown + HTML)."""
+    if dt is not None and not dt > 0:
+        raise fail(f"--dt: got {dt}, expected a step > 0 s")
+    try:
+        from . import report  # type: ignore[attr-defined, unused-ignore]
+    except ImportError:
+        raise fail("reproduce: encircle.report is not available in this installation", 1) from None
+    _ensure_writable(out)
+
+    def progress(line: str) -> None:
+        _note(line, quiet)
+
+    with _warnings_as_lines():
+        path = guarded(lambda: report.reproduce(out, dt=dt, progress=progress))
+    console.print(
+        f"report written to {path} and {Path(path).with_suffix('.html')}", highlight=False
+    )
+
 
 # ---------------------------------------------------------------- sweep (sweeps issue)
 
@@ -88,3 +496,7 @@ def main(
 def entry(argv: list[str] | None = None) -> Any:
     """Console-script entry point."""
     return app(args=argv if argv is not None else sys.argv[1:], prog_name="encircle")
+
+
+if __name__ == "__main__":
+    sys.exit(entry())

@@ -401,9 +401,9 @@ def load_preset(name: str) -> Scenario:
     names = preset_names()
     if name not in names:
         close = difflib.get_close_matches(name, names, n=1, cutoff=0.5)
-        hint = f" did you mean '{close[0]}'?" if close else ""
+        hint = f"; did you mean '{close[0]}'?" if close else ""
         raise ScenarioError(
-            "scenario", f"got {name!r}, expected a file or a preset ({', '.join(names)});{hint}"
+            "scenario", f"got {name!r}, expected a file or a preset ({', '.join(names)}){hint}"
         )
     res = resources.files("encircle") / "presets" / f"{name}.toml"
     return Scenario(**tomllib.loads(res.read_text(encoding="utf-8")))
