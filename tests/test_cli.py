@@ -1,0 +1,418 @@
+"""The ``encircle`` command end to end: files, overrides, checks, exit codes.
+
+Most tests drive the typer app in-process (``CliRunner``, fast); a few run
+``python -m encircle.cli`` in a subprocess to check the real entry point,
+exit codes and the absence of tracebacks.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import encircle
+from encircle.cli import _ProgressBar, app
+from encircle.scenario import dumps_toml
+
+SRC = Path(encircle.__file__).resolve().parent.parent
+
+#: A small scenario: 3 vehicles, 2 s, filter on, noisy sensor.
+SMALL: dict[str, Any] = {
+    "name": "small",
+    "duration": 2.0,
+    "dt": 0.05,
+    "vehicles": {"count": 3, "initial_region": {"x": [-2.0, 0.0], "y": [-1.0, 1.0]}},
+    "formation": {"radius": 1.0},
+    "filter": {"enabled": True, "gain": 2.0},
+    "sensor": {"covariance": 0.01, "period": 0.1},
+}
+
+#: Exact-mode RK4 with k_i dt = 4 > 2.79 (outside RK4's stability interval): diverges.
+DIVERGING = ["--set", "vehicles.gain=40.0", "--set", "dt=0.1", "--set", "duration=10"]
+
+
+def write(path: Path, data: dict[str, Any]) -> Path:
+    path.write_text(dumps_toml(data), encoding="utf-8")
+    return path
+
+
+@pytest.fixture
+def small(tmp_path: Path) -> Path:
+    return write(tmp_path / "small.toml", SMALL)
+
+
+def invoke(*args: str | Path) -> Any:
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def run_module(*args: str | Path, cwd: Path) -> subprocess.CompletedProcess[str]:
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(SRC), os.environ.get("PYTHONPATH", "")]),
+    }
+    return subprocess.run(
+        [sys.executable, "-m", "encircle.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env=env,
+        timeout=120,
+    )
+
+
+# ------------------------------------------------------------------ run
+def test_run_writes_files_that_read_back_equal(small: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    res = invoke("run", small, "--out", out, "--trials", "2", "--seed", "5", "--no-plots")
+    res2 = invoke("run", small, "--out", tmp_path / "o2", "--seed", "5", "--csv", "--mat", "-q")
+    assert res.exit_code == 0, res.output
+    assert res2.exit_code == 0, res2.output
+    for name in ("result.nc", "metrics.json", "scenario.toml"):
+        assert (out / name).is_file()
+
+    expected = encircle.simulate(encircle.load_scenario(SMALL).replace(seed=5), trials=2)
+    loaded = encircle.load_result(out)
+    assert loaded.trials == 2 and loaded.seed == 5 and loaded.complete
+    np.testing.assert_array_equal(loaded.time, expected.time)
+    for name, arr in expected.data.items():
+        np.testing.assert_array_equal(loaded.data[name], arr, err_msg=name)
+    assert loaded.metrics == expected.metrics
+
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["metrics"] == expected.metrics
+    assert doc["trials"] == 2 and doc["seed"] == 5
+    resolved = encircle.load_scenario(out / "scenario.toml")
+    assert resolved.to_dict() == expected.scenario.to_dict()
+    # The table shows the measured C1 value.
+    c1 = expected.metrics["final_max_abs_err_radius"]
+    assert c1 is not None and f"{c1:.4g}" in res.stdout
+    assert "C2" in res.stdout and "C3" in res.stdout
+
+    # --csv / --mat hold the same numbers; -q prints nothing.
+    assert res2.stdout == ""
+    single = encircle.simulate(encircle.load_scenario(SMALL).replace(seed=5))
+    import pandas as pd
+    from scipy.io import loadmat
+
+    frame = pd.read_csv(tmp_path / "o2" / "result.csv")
+    assert len(frame) == single.time.size * 3
+    np.testing.assert_array_equal(frame["x"].to_numpy().reshape(-1, 3), single["x"][0])
+    mat = loadmat(tmp_path / "o2" / "result.mat")
+    np.testing.assert_array_equal(mat["theta"].reshape(single["theta"].shape), single["theta"])
+
+
+def test_set_overrides_reach_the_run(small: Path, tmp_path: Path) -> None:
+    out = tmp_path / "o"
+    res = invoke(
+        "run",
+        small,
+        "-o",
+        out,
+        "--no-plots",
+        "-q",
+        "--set",
+        "filter.gain=2.5",
+        "--set",
+        "vehicles.offset[0]=0.3",
+        "--set",
+        "name=tuned",
+    )
+    assert res.exit_code == 0, res.output
+    stored = tomllib.loads((out / "scenario.toml").read_text())
+    assert stored["filter"]["gain"] == 2.5
+    assert stored["vehicles"]["offset"] == [0.3, 0.0]
+    assert stored["name"] == "tuned"
+    loaded = encircle.load_result(out)
+    # The recorded virtual point sits alpha = 0.3 ahead of the vehicle along its heading.
+    dx = loaded["x_vv"] - loaded["x"]
+    np.testing.assert_allclose(dx, 0.3 * np.cos(loaded["theta"]), atol=1e-12)
+
+
+def test_run_defaults_to_case1_and_runs_dir(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    res = invoke("run", "--set", "duration=0.5", "--no-plots", "-q")
+    assert res.exit_code == 0, res.output
+    stored = encircle.load_scenario(tmp_path / "runs" / "paper-sim-case1" / "scenario.toml")
+    preset = encircle.load_scenario("paper-sim-case1")
+    assert stored.to_dict() == preset.replace(duration=0.5).to_dict()
+
+
+def test_numerical_failure_exits_3_and_keeps_partial(tmp_path: Path) -> None:
+    out = tmp_path / "nf"
+    res = invoke("run", "paper-sim-case1", "-o", out, "--no-plots", *DIVERGING)
+    assert res.exit_code == 3, res.output
+    assert "numerical failure at t = " in res.stderr and "vehicle " in res.stderr
+    partial = encircle.load_result(out)
+    assert not partial.complete
+    assert 0.0 < partial.time[-1] < 10.0
+    assert np.isfinite(partial["x"]).all()
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["complete"] is False and "numerical failure" in doc["message"]
+
+
+# ------------------------------------------------------------------ other commands
+def test_presets_lists_every_preset() -> None:
+    res = invoke("presets")
+    assert res.exit_code == 0
+    for name in ("paper-sim-case1", "paper-sim-case2", "paper-experiment"):
+        assert name in res.stdout
+
+
+def test_version() -> None:
+    res = invoke("--version")
+    assert res.exit_code == 0 and res.stdout.strip() == f"encircle {encircle.__version__}"
+
+
+def test_check_json_parses(small: Path) -> None:
+    res = invoke("check", small, "--json")
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    assert doc["valid"] is True
+    assert doc["summary"]["leaders"] == [1, 2]
+    assert doc["summary"]["followers"] == [3]
+    assert doc["scenario"] == encircle.load_scenario(SMALL).to_dict()
+    assert "analysis" in doc
+
+
+def test_check_sampled_reports_stability_margin() -> None:
+    res = invoke("check", "paper-experiment", "--json")
+    doc = json.loads(res.stdout)
+    from encircle.control import sampled_spectral_radius
+
+    sc = encircle.load_scenario("paper-experiment")
+    rho = sampled_spectral_radius(sc.network, sc.vehicles.gains, 0.2)
+    assert doc["summary"]["sampled_spectral_radius"] == pytest.approx(rho)
+    assert rho < 1.0
+    text = invoke("check", "paper-experiment")
+    assert text.exit_code == 0 and "sampled_spectral_radius" in text.stdout
+
+
+def test_check_json_on_bad_input(tmp_path: Path) -> None:
+    bad = write(tmp_path / "bad.toml", {**SMALL, "formation": {"radius": -1.0}})
+    res = invoke("check", bad, "--json")
+    assert res.exit_code == 2
+    doc = json.loads(res.stdout)
+    assert doc["valid"] is False and doc["path"] == "formation.radius"
+
+
+def test_progress_hook_and_bar() -> None:
+    calls: list[float] = []
+    encircle.simulate({"duration": 5.0, "dt": 0.01}, progress=calls.append)
+    assert 50 <= len(calls) <= 102
+    assert calls == sorted(calls) and calls[0] == 0.0 and calls[-1] == 1.0
+    # A quick run never shows a bar; a slow one does unless quiet.
+    quick = _ProgressBar("x", quiet=False)
+    for f in calls:
+        quick(f)
+    assert quick.bar is None
+    slow = _ProgressBar("x", quiet=False)
+    slow.start -= 10.0
+    with slow:
+        slow(0.1)
+        assert slow.bar is not None
+    quiet = _ProgressBar("x", quiet=True)
+    quiet.start -= 10.0
+    quiet(0.1)
+    assert quiet.bar is None
+
+
+# ------------------------------------------------------------------ bad input: exit 2
+def _bad_file(tmp: Path, name: str, text: str) -> Path:
+    path = tmp / name
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def _with(**sections: Any) -> dict[str, Any]:
+    data = json.loads(json.dumps(SMALL))
+    for key, value in sections.items():
+        if isinstance(value, dict) and isinstance(data.get(key), dict):
+            data[key].update(value)
+        else:
+            data[key] = value
+    return data
+
+
+BAD_SCENARIOS: list[tuple[str, dict[str, Any], str]] = [
+    ("unknown-key", _with(vehicles={"cont": 3}), "vehicles.cont"),
+    ("wrong-type-str", _with(duration="long"), "duration"),
+    ("wrong-type-int", _with(vehicles={"count": 2.5}), "vehicles.count"),
+    ("negative-radius", _with(formation={"radius": -1.0}), "formation.radius"),
+    ("alpha-zero", _with(vehicles={"offset": [0.0, 0.1]}), "vehicles.offset[0]"),
+    ("negative-gain", _with(vehicles={"gain": -1.5}), "vehicles.gain"),
+    (
+        "unreachable",
+        _with(graph={"edges": [["target", 1], [1, 2]]}),
+        "graph.edges",
+    ),
+    (
+        "duplicate-edge",
+        _with(graph={"edges": [["target", 1], [1, 2], [1, 2], [2, 3]]}),
+        "graph.edges[2]",
+    ),
+    (
+        "self-loop",
+        _with(graph={"edges": [["target", 1], [1, 1], [1, 2], [2, 3]]}),
+        "graph.edges[1]",
+    ),
+    (
+        "vehicle-out-of-range",
+        _with(graph={"edges": [["target", 1], [1, 2], [2, 3], [3, 7]]}),
+        "graph.edges[3][1]",
+    ),
+    (
+        "covariance-not-psd",
+        _with(sensor={"covariance": [[1.0, 2.0], [2.0, 1.0]]}),
+        "sensor.covariance",
+    ),
+    ("dt-above-duration", _with(dt=5.0), "dt"),
+    (
+        "sample-period-not-multiple",
+        _with(mode="sampled", dt=0.02, sample_period=0.03, sensor={"period": 0.1}),
+        "sample_period",
+    ),
+    ("sensor-period-not-multiple", _with(sensor={"period": 0.07}), "sensor.period"),
+    ("unknown-motion", _with(target={"motion": "zigzag"}), "target.motion"),
+    (
+        "unstable-sampled",
+        _with(mode="sampled", dt=0.1, sample_period=0.2, vehicles={"gain": 20.0}),
+        "sample_period",
+    ),
+]
+
+
+def _expect_one_line(res: Any, field: str) -> None:
+    assert res.exit_code == 2, res.output
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, res.stderr
+    assert lines[0].startswith("error: ")
+    assert field in lines[0]
+    assert "Traceback" not in res.output
+
+
+@pytest.mark.parametrize(
+    ("data", "field"), [(d, f) for _, d, f in BAD_SCENARIOS], ids=[i for i, _, _ in BAD_SCENARIOS]
+)
+def test_bad_scenario_exits_2_naming_field(
+    tmp_path: Path, data: dict[str, Any], field: str
+) -> None:
+    path = write(tmp_path / "bad.toml", data)
+    _expect_one_line(invoke("run", path, "-o", tmp_path / "o", "--no-plots"), field)
+    _expect_one_line(invoke("check", path), field)
+
+
+def test_nan_in_file_exits_2(tmp_path: Path) -> None:
+    path = _bad_file(tmp_path, "nan.toml", "duration = 2.0\ndt = nan\n")
+    _expect_one_line(invoke("run", path, "-o", tmp_path / "o"), "dt")
+
+
+def test_broken_toml_gives_line_and_column(tmp_path: Path) -> None:
+    path = _bad_file(tmp_path, "broken.toml", "duration = 2.0\n[vehicles\ncount = 3\n")
+    res = invoke("run", path, "-o", tmp_path / "o")
+    _expect_one_line(res, "broken.toml")
+    assert "line 2" in res.stderr and "column" in res.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "field"),
+    [
+        (["run", "paper-sim-cas1"], "did you mean 'paper-sim-case1'"),
+        (["run", "missing.toml"], "missing.toml"),
+        (["run", "--set", "vehicles.cont=3"], "did you mean 'count'"),
+        (["run", "--set", "filter.gain"], "--set"),
+        (["run", "--set", "duration=nan"], "duration"),
+        (["run", "--set", "vehicles.offset[4]=1"], "vehicles.offset[4]"),
+        (["run", "--trials", "0"], "--trials"),
+        (["run", "--seed", "-3"], "seed"),
+        (["check", "nonexistent-preset"], "scenario"),
+        (["plot", "no-such-dir"], "result"),
+        (["reproduce", "--dt", "-1"], "--dt"),
+    ],
+    ids=lambda v: v if isinstance(v, str) else "-".join(v)[:40],
+)
+def test_bad_arguments_exit_2(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, args: list[str], field: str
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    _expect_one_line(invoke(*args), field)
+
+
+def test_unreadable_scenario_files_exit_2(tmp_path: Path) -> None:
+    folder = tmp_path / "dir.toml"
+    folder.mkdir()
+    _expect_one_line(invoke("run", folder, "-o", tmp_path / "o"), "dir.toml")
+    binary = tmp_path / "bin.toml"
+    binary.write_bytes(b"duration = \xff\xfe\n")
+    _expect_one_line(invoke("run", binary, "-o", tmp_path / "o"), "not UTF-8")
+
+
+def test_unwritable_out_exits_2_before_running(small: Path, tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    _expect_one_line(invoke("run", small, "--out", blocker / "sub"), "--out")
+    _expect_one_line(invoke("run", small, "--out", blocker), "--out")
+
+
+# ------------------------------------------------------------------ real subprocesses
+def test_subprocess_run_and_exit_codes(small: Path, tmp_path: Path) -> None:
+    ok = run_module("run", small, "--out", tmp_path / "sp", "--no-plots", cwd=tmp_path)
+    assert ok.returncode == 0, ok.stderr
+    assert (tmp_path / "sp" / "result.nc").is_file()
+    assert encircle.load_result(tmp_path / "sp").metrics == encircle.simulate(SMALL).metrics
+
+    bad = run_module("run", "no-such-preset", cwd=tmp_path)
+    assert bad.returncode == 2
+    assert "Traceback" not in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1 and "scenario" in bad.stderr
+
+    nf = run_module(
+        "run", "paper-sim-case1", "-o", tmp_path / "nf", "--no-plots", *DIVERGING, cwd=tmp_path
+    )
+    assert nf.returncode == 3, nf.stderr
+    assert "Traceback" not in nf.stderr and "vehicle" in nf.stderr
+    assert not encircle.load_result(tmp_path / "nf").complete
+
+
+# ------------------------------------------------------------------ figures (after merge)
+def test_run_writes_figures(small: Path, tmp_path: Path) -> None:
+    pytest.importorskip("encircle.plotting")
+    res = invoke("run", small, "-o", tmp_path / "f", "-q")
+    assert res.exit_code == 0, res.output
+    assert list((tmp_path / "f" / "figures").glob("*.png"))
+
+
+def test_plot_command_redraws_saved_result(small: Path, tmp_path: Path) -> None:
+    pytest.importorskip("encircle.plotting")
+    assert invoke("run", small, "-o", tmp_path / "p", "--no-plots", "-q").exit_code == 0
+    res = invoke("plot", tmp_path / "p")
+    assert res.exit_code == 0, res.output
+    assert list((tmp_path / "p" / "figures").glob("*.png"))
+
+
+def test_animate_writes_gif_and_mp4(small: Path, tmp_path: Path) -> None:
+    pytest.importorskip("encircle.plotting")
+    res = invoke("run", small, "-o", tmp_path / "a", "--no-plots", "--animate", "-q")
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "a" / "animation.gif").is_file()
+    assert (tmp_path / "a" / "animation.mp4").is_file()
+
+
+def test_reproduce_writes_report(tmp_path: Path) -> None:
+    pytest.importorskip("encircle.report")
+    res = invoke("reproduce", "--out", tmp_path / "rep", "--dt", "0.05", "-q")
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "rep" / "report.md").is_file()
+    assert (tmp_path / "rep" / "report.html").is_file()
+    for preset in ("paper-sim-case1", "paper-sim-case2", "paper-experiment"):
+        assert encircle.load_result(tmp_path / "rep" / preset).complete
