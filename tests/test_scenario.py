@@ -1,0 +1,270 @@
+"""Scenario files: TOML writing and reading, ``--set`` overrides, presets, the reference doc."""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pydantic import BaseModel
+
+import encircle
+from encircle.scenario import (
+    CircleSpec,
+    FilterSpec,
+    FormationSpec,
+    GraphSpec,
+    LineSpec,
+    RampSpec,
+    Region,
+    Scenario,
+    SensorSpec,
+    VehiclesSpec,
+    WaypointsSpec,
+    apply_overrides,
+    dumps_toml,
+    parse_override,
+    preset_names,
+    read_toml,
+)
+
+REFERENCE = Path(__file__).resolve().parent.parent / "docs" / "scenario-reference.md"
+
+
+def round_trip(sc: Scenario) -> Scenario:
+    return encircle.load_scenario(tomllib.loads(sc.to_toml()))
+
+
+# ------------------------------------------------------------------ to_toml
+@pytest.mark.parametrize("name", preset_names())
+def test_presets_round_trip_through_toml(name: str) -> None:
+    sc = encircle.load_scenario(name)
+    assert round_trip(sc).to_dict() == sc.to_dict()
+
+
+def test_rich_scenario_round_trips(tmp_path: Path) -> None:
+    sc = encircle.load_scenario(
+        {
+            "name": 'odd "name" \\ with\nnewline, ünïcode',
+            "vehicles": {
+                "count": 3,
+                "gain": [1.0, 2.0, 0.5],
+                "initial_poses": [[0.1, -0.2, 0.3], [1e-7, 2.0, -1.0], [3.0, 1.0, 6.0]],
+                "v_max": 0.5,
+            },
+            "formation": {"angles": [0.0, 2.0, 4.0]},
+            "target": {"motion": "waypoints", "points": [[0, 0], [1, 1], [2, 0]], "loop": True},
+            "graph": {"edges": [["target", 1], [1, 2], [2, 3], [3, 1]]},
+            "sensor": {"covariance": [[0.01, 0.001], [0.001, 0.02]]},
+        }
+    )
+    path = tmp_path / "s.toml"
+    path.write_text(sc.to_toml(), encoding="utf-8")
+    again = encircle.load_scenario(path)
+    assert again.to_dict() == sc.to_dict()
+    assert again.name == sc.name
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    duration=st.floats(0.1, 1e4),
+    radius=st.floats(1e-3, 1e3),
+    gain=st.floats(1e-6, 1e6),
+    offset=st.tuples(st.floats(0.01, 1.0), st.floats(-1.0, 1.0)),
+)
+def test_floats_round_trip_exactly(
+    duration: float, radius: float, gain: float, offset: tuple[float, float]
+) -> None:
+    sc = encircle.load_scenario(
+        {
+            "duration": duration,
+            "dt": duration / 10,
+            "sensor": {"period": duration / 10},
+            "formation": {"radius": radius},
+            "vehicles": {"gain": gain, "offset": list(offset)},
+        }
+    )
+    assert round_trip(sc).to_dict() == sc.to_dict()
+
+
+def test_dumps_toml_layout() -> None:
+    text = dumps_toml({"a": 1, "t": {"b": [1, "x"], "u": {"c": True}}, "z": 2.5})
+    assert text == 'a = 1\nz = 2.5\n\n[t]\nb = [1, "x"]\n\n[t.u]\nc = true\n'
+    assert tomllib.loads(text) == {"a": 1, "z": 2.5, "t": {"b": [1, "x"], "u": {"c": True}}}
+
+
+# ------------------------------------------------------------------ overrides
+def test_parse_override_types() -> None:
+    assert parse_override("a=3") == ("a", 3)
+    assert parse_override("a = 0.5") == ("a", 0.5)
+    assert parse_override("a=true") == ("a", True)
+    assert parse_override("a=[0.2, 0.0]") == ("a", [0.2, 0.0])
+    assert parse_override('a="3"') == ("a", "3")
+    assert parse_override("a=sampled") == ("a", "sampled")
+    assert parse_override("a=x=y") == ("a", "x=y")
+    with pytest.raises(encircle.ScenarioError, match="--set"):
+        parse_override("novalue")
+
+
+def test_apply_overrides_typed_by_schema() -> None:
+    base = encircle.load_scenario("paper-sim-case1")
+    sc = apply_overrides(
+        base,
+        [
+            "filter.gain=2",  # an integer literal for a float field
+            "vehicles.offset[0]=0.3",
+            "graph.edges[0][1]=3",
+            "mode=sampled",
+            "name=2024",  # free text stays text
+            "sensor.covariance=[[0.02, 0.0], [0.0, 0.01]]",
+            "allow_unstable=true",
+        ],
+    )
+    assert sc.filter.gain == 2.0 and isinstance(sc.filter.gain, float)
+    assert sc.vehicles.offset == [0.3, 0.0]
+    assert sc.graph.edges is not None and sc.graph.edges[0] == ["target", 3]
+    assert sc.mode == "sampled" and sc.allow_unstable
+    assert sc.name == "2024"
+    assert sc.covariance[0, 0] == 0.02
+    assert base.filter.gain == 5.0  # the source is untouched
+
+
+def test_apply_overrides_on_paths_and_mappings(tmp_path: Path) -> None:
+    path = tmp_path / "s.toml"
+    path.write_text("duration = 3.0\n[vehicles]\ncount = 4\n")
+    assert apply_overrides(path, ["vehicles.count=5"]).vehicles.count == 5
+    assert apply_overrides("paper-experiment", ["formation.radius=1.5"]).formation.radius == 1.5
+    # An invalid mapping may be repaired by an override.
+    broken = {"vehicles": {"count": 1}}
+    assert apply_overrides(broken, ["vehicles.count=3"]).vehicles.count == 3
+
+
+def test_changing_motion_starts_target_afresh() -> None:
+    sc = apply_overrides("paper-sim-case1", ["target.acceleration=0.01", "target.motion=ramp"])
+    assert isinstance(sc.target, RampSpec) and sc.target.acceleration == 0.01
+    same = apply_overrides("paper-sim-case1", ["target.motion=line", "target.speed=0.1"])
+    assert isinstance(same.target, LineSpec) and same.target.speed == 0.1
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("vehicles.cont=3", "vehicles.cont: unknown key 'cont' in vehicles; did you mean 'count'?"),
+        ("vehicle.count=3", "did you mean 'vehicles'?"),
+        ("filter.gian=1", "did you mean 'gain'?"),
+        ("duration=nan", "duration: got nan"),
+        ("formation.radius=-2", "formation.radius: got -2"),
+        ("vehicles.offset[2]=1", "vehicles.offset[2]: index 2 out of range"),
+        ("formation.angles[0]=1", "formation.angles: is not set"),
+        ("duration.x=1", "duration: got 50.0, expected a table"),
+        ("vehicles.count[0]=1", "vehicles.count: got 6, expected a list"),
+        ("vehicles..count=1", "--set"),
+        ("target.motion=zigzag", "target.motion: got 'zigzag'"),
+    ],
+)
+def test_bad_overrides(override: str, message: str) -> None:
+    with pytest.raises(encircle.ScenarioError) as info:
+        apply_overrides("paper-sim-case1", [override])
+    assert message in str(info.value)
+    assert "\n" not in str(info.value)
+
+
+# ------------------------------------------------------------------ reading files
+def test_toml_syntax_error_has_line_and_column(tmp_path: Path) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text("duration = 1.0\n\n[vehicles]\ncount = = 3\n")
+    with pytest.raises(encircle.ScenarioError, match=r"line 4, column \d+"):
+        read_toml(path)
+
+
+def test_non_utf8_file(tmp_path: Path) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_bytes(b"name = '\xff'\n")
+    with pytest.raises(encircle.ScenarioError, match="not UTF-8"):
+        encircle.load_scenario(path)
+
+
+def test_unknown_preset_suggests_close_name() -> None:
+    with pytest.raises(encircle.ScenarioError, match="did you mean 'paper-experiment'"):
+        encircle.load_scenario("paper-experimnt")
+    with pytest.raises(encircle.ScenarioError) as info:
+        encircle.load_scenario("zzz")
+    assert not str(info.value).endswith(";")
+
+
+# ------------------------------------------------------------------ the reference doc
+SECTIONS: list[tuple[str, type[BaseModel]]] = [
+    ("", Scenario),
+    ("vehicles", VehiclesSpec),
+    ("vehicles.initial_region", Region),
+    ("formation", FormationSpec),
+    ("target:line", LineSpec),
+    ("target:ramp", RampSpec),
+    ("target:circle", CircleSpec),
+    ("target:waypoints", WaypointsSpec),
+    ("graph", GraphSpec),
+    ("filter", FilterSpec),
+    ("sensor", SensorSpec),
+]
+
+
+def _reference_rows() -> dict[str, dict[str, list[str]]]:
+    """Section heading -> key -> table cells, from docs/scenario-reference.md."""
+    rows: dict[str, dict[str, list[str]]] = {}
+    section = None
+    for line in REFERENCE.read_text(encoding="utf-8").splitlines():
+        if line == "## Top level":
+            section = ""
+            rows[section] = {}
+            continue
+        heading = re.match(r'^## `\[([a-z_.]+)\]`(?:, motion = "(\w+)")?$', line)
+        if heading:
+            section = heading.group(1) + (f":{heading.group(2)}" if heading.group(2) else "")
+            rows[section] = {}
+            continue
+        cell = re.match(r"^\| `([a-z_]+)` \|(.*)\|$", line)
+        if cell and section is not None:
+            rows[section][cell.group(1)] = [c.strip() for c in cell.group(2).split("|")]
+    return rows
+
+
+def _default_text(value: Any) -> str:
+    if value is None:
+        return "unset"
+    if isinstance(value, BaseModel):
+        return "table"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return f'"{value}"'
+    return repr(value)
+
+
+@pytest.mark.parametrize(("section", "model"), SECTIONS, ids=[s or "top" for s, _ in SECTIONS])
+def test_reference_lists_every_key_with_its_default(section: str, model: type[BaseModel]) -> None:
+    rows = _reference_rows()
+    assert section in rows, f"no section for [{section}] in {REFERENCE.name}"
+    documented = rows[section]
+    assert set(documented) == set(model.model_fields), section
+    for key, info in model.model_fields.items():
+        cells = documented[key]
+        assert len(cells) == 5, (section, key)  # type, unit, default, valid values, source
+        if info.is_required():
+            assert cells[2] == "required", (section, key)
+        else:
+            default = info.get_default(call_default_factory=True)
+            shown = cells[2].strip("`")
+            assert shown == _default_text(default) or shown == "table", (section, key, shown)
+
+
+def test_reference_defaults_match_a_default_scenario() -> None:
+    # Spot-check numbers users rely on against the live schema.
+    sc = Scenario()
+    rows = _reference_rows()
+    assert rows[""]["duration"][2] == f"`{sc.duration!r}`"
+    assert rows["sensor"]["period"][2] == f"`{sc.sensor.period!r}`"
+    assert rows["filter"]["gain"][2] == f"`{sc.filter.gain!r}`"
