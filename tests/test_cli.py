@@ -416,3 +416,14 @@ def test_reproduce_writes_report(tmp_path: Path) -> None:
     assert (tmp_path / "rep" / "report.html").is_file()
     for preset in ("paper-sim-case1", "paper-sim-case2", "paper-experiment"):
         assert encircle.load_result(tmp_path / "rep" / preset).complete
+
+
+def test_library_warnings_are_one_line(small: Path, tmp_path: Path) -> None:
+    directed = '[["target", 1], ["target", 2], [1, 2], [2, 3]]'
+    res = invoke(
+        "run", small, "-o", tmp_path / "w", "--no-plots", "-q", "--set", f"graph.edges={directed}"
+    )
+    assert res.exit_code == 0, res.output
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert lines == [ln for ln in lines if ln.startswith("warning: graph.edges")]
+    assert len(lines) == 1
