@@ -18,8 +18,8 @@ from .errors import (
     UnstableSettingError,
 )
 from .graph import TARGET, Graph
-from .results import Result
-from .scenario import Scenario, load_scenario
+from .results import Result, load_result
+from .scenario import Scenario, apply_overrides, load_scenario
 from .simulate import simulate
 from .targets import (
     CallableTarget,
@@ -70,6 +70,8 @@ __all__ = [
     "WaypointsTarget",
     "__version__",
     "animate",
+    "apply_overrides",
+    "load_result",
     "load_scenario",
     "max_stable_sample_period",
     "plot_result",
