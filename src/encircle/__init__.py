@@ -6,6 +6,15 @@ reference for the mathematics, and their other names are private.
 
 from __future__ import annotations
 
+from .analysis import (
+    Analysis,
+    FilterFrequencyResponse,
+    FilterRun,
+    analyze,
+    filter_frequency_response,
+    filter_transfer_function,
+    simulate_filter,
+)
 from .control import max_stable_sample_period, sampled_spectral_radius
 from .errors import (
     EncircleError,
@@ -33,10 +42,13 @@ __version__ = "0.1.0"
 
 __all__ = [
     "TARGET",
+    "Analysis",
     "CallableTarget",
     "CircleTarget",
     "EncircleError",
     "EncircleWarning",
+    "FilterFrequencyResponse",
+    "FilterRun",
     "Graph",
     "GraphError",
     "LineTarget",
@@ -50,8 +62,12 @@ __all__ = [
     "UnstableSettingError",
     "WaypointsTarget",
     "__version__",
+    "analyze",
+    "filter_frequency_response",
+    "filter_transfer_function",
     "load_scenario",
     "max_stable_sample_period",
     "sampled_spectral_radius",
     "simulate",
+    "simulate_filter",
 ]
