@@ -214,7 +214,8 @@ class FilterSpec(_Spec):
 class SensorSpec(_Spec):
     """Leaders' target measurements (32): covariance W and sensor period."""
 
-    covariance: float | list[Pair] = 0.0
+    # Any nested list reaches the validator so that a wrong shape gets its own message.
+    covariance: float | list[list[float]] = 0.0
     period: float = Field(0.2, gt=0)
 
     @field_validator("covariance")
