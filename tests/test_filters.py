@@ -260,9 +260,10 @@ def test_asymmetric_leader_graph_warns_naming_the_edge() -> None:
 def test_sampled_filter_beyond_euler_limit_is_refused() -> None:
     sc = encircle.load_scenario("paper-experiment").replace(**{"filter.gain": 2.0})
     # 0.2 s exceeds 2 / (k_c lambda_max) = 0.174 s.
-    with pytest.raises(encircle.UnstableSettingError, match="consensus filter") as info:
-        encircle.simulate(sc)
-    assert info.value.max_stable_period == pytest.approx(1.0 / (4 + np.sqrt(3)))
+    for run in (encircle.simulate, encircle.simulate_filter):
+        with pytest.raises(encircle.UnstableSettingError, match="consensus filter") as info:
+            run(sc)
+        assert info.value.max_stable_period == pytest.approx(1.0 / (4 + np.sqrt(3)))
 
 
 def test_filter_velocity_option_runs_and_differs() -> None:

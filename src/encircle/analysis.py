@@ -37,7 +37,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from .control import DENSE_LIMIT, max_stable_sample_period, sampled_spectral_radius
-from .errors import EncircleWarning, ScenarioError
+from .errors import EncircleWarning, ScenarioError, UnstableSettingError
 from .filters import FilterOperators, epsilon_bound, gershgorin_interval
 from .noise import draw_noise
 from .scenario import Scenario, load_scenario
@@ -708,6 +708,16 @@ def simulate_filter(
         every = 1
     else:
         sub = round(sc.sample_period / dt)
+        rho = ops.euler_spectral_radius(sub * dt)
+        if rho >= 1.0 and not sc.allow_unstable:
+            best = ops.euler_max_period()
+            raise UnstableSettingError(
+                "sample_period",
+                f"got {sc.sample_period} s, which makes the sampled consensus filter unstable "
+                f"(spectral radius {rho:.4f} >= 1); expected a period below {best:.4g} s",
+                rho,
+                best,
+            )
         phi, gam = _step_maps(ops, sub * dt, "euler")
         every = sub
     out = np.empty((trials, n_steps + 1, m, 2))
