@@ -386,14 +386,12 @@ def test_subprocess_run_and_exit_codes(small: Path, tmp_path: Path) -> None:
 
 # ------------------------------------------------------------------ figures (after merge)
 def test_run_writes_figures(small: Path, tmp_path: Path) -> None:
-    pytest.importorskip("encircle.plotting")
     res = invoke("run", small, "-o", tmp_path / "f", "-q")
     assert res.exit_code == 0, res.output
     assert list((tmp_path / "f" / "figures").glob("*.png"))
 
 
 def test_plot_command_redraws_saved_result(small: Path, tmp_path: Path) -> None:
-    pytest.importorskip("encircle.plotting")
     assert invoke("run", small, "-o", tmp_path / "p", "--no-plots", "-q").exit_code == 0
     res = invoke("plot", tmp_path / "p")
     assert res.exit_code == 0, res.output
@@ -401,7 +399,6 @@ def test_plot_command_redraws_saved_result(small: Path, tmp_path: Path) -> None:
 
 
 def test_animate_writes_gif_and_mp4(small: Path, tmp_path: Path) -> None:
-    pytest.importorskip("encircle.plotting")
     res = invoke("run", small, "-o", tmp_path / "a", "--no-plots", "--animate", "-q")
     assert res.exit_code == 0, res.output
     assert (tmp_path / "a" / "animation.gif").is_file()
@@ -409,7 +406,6 @@ def test_animate_writes_gif_and_mp4(small: Path, tmp_path: Path) -> None:
 
 
 def test_reproduce_writes_report(tmp_path: Path) -> None:
-    pytest.importorskip("encircle.report")
     res = invoke("reproduce", "--out", tmp_path / "rep", "--dt", "0.05", "-q")
     assert res.exit_code == 0, res.output
     assert (tmp_path / "rep" / "report.md").is_file()

@@ -8,6 +8,15 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
+from .analysis import (
+    Analysis,
+    FilterFrequencyResponse,
+    FilterRun,
+    analyze,
+    filter_frequency_response,
+    filter_transfer_function,
+    simulate_filter,
+)
 from .control import max_stable_sample_period, sampled_spectral_radius
 from .errors import (
     EncircleError,
@@ -52,10 +61,13 @@ def __getattr__(name: str) -> Any:
 
 __all__ = [
     "TARGET",
+    "Analysis",
     "CallableTarget",
     "CircleTarget",
     "EncircleError",
     "EncircleWarning",
+    "FilterFrequencyResponse",
+    "FilterRun",
     "Graph",
     "GraphError",
     "LineTarget",
@@ -69,8 +81,11 @@ __all__ = [
     "UnstableSettingError",
     "WaypointsTarget",
     "__version__",
+    "analyze",
     "animate",
     "apply_overrides",
+    "filter_frequency_response",
+    "filter_transfer_function",
     "load_result",
     "load_scenario",
     "max_stable_sample_period",
@@ -78,4 +93,5 @@ __all__ = [
     "reproduce",
     "sampled_spectral_radius",
     "simulate",
+    "simulate_filter",
 ]

@@ -399,14 +399,15 @@ def check(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of text.")] = False,
 ) -> None:
     """Validate a scenario and print its analysis (graph, stability, filter bounds)."""
-    from .results import _jsonable, analysis_document, analysis_object
+    from .analysis import analyze
+    from .results import _jsonable
 
     try:
         with _warnings_as_lines():
             sc = _load(scenario, list(set_ or []))
             _check_runnable(sc)
             summary = scenario_summary(sc)
-            analysis = analysis_object(sc)
+            analysis = analyze(sc)
     except ScenarioError as exc:
         if as_json:
             doc = {"valid": False, "path": exc.path, "error": str(exc)}
@@ -416,7 +417,7 @@ def check(
         doc = {
             "valid": True,
             "summary": _jsonable(summary),
-            "analysis": analysis_document(sc, analysis),
+            "analysis": _jsonable(analysis.to_dict()),
             "scenario": sc.to_dict(),
         }
         typer.echo(json.dumps(doc, indent=2, allow_nan=False))
@@ -430,11 +431,7 @@ def check(
         shown = f"{value:.6g}" if isinstance(value, float) else str(value)
         table.add_row(key, shown)
     console.print(table)
-    if analysis is None:
-        console.print("(analysis not available: encircle.analysis is not installed)")
-    else:
-        text = getattr(analysis, "to_text", None)
-        console.print(text() if callable(text) else str(analysis), highlight=False)
+    console.print(analysis.to_text(), highlight=False)
 
 
 @app.command()

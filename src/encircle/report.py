@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import base64
 import html
-import importlib
 import json
 import math
 import platform
@@ -327,36 +326,17 @@ def analysis_rows(scenario: Scenario, *, noise_free: bool = True) -> list[tuple[
     return rows
 
 
-def _analysis_text(scenario: Scenario) -> str | None:
-    """The readable form of ``encircle.analyze(scenario)`` when that API exists."""
-    analyze = getattr(importlib.import_module("encircle"), "analyze", None)
-    if analyze is None:
-        return None
-    try:
-        return str(analyze(scenario))
-    except Exception as exc:  # the report must still be written; show why it is missing
-        return f"encircle.analyze failed: {type(exc).__name__}: {exc}"
+def _analysis_text(scenario: Scenario) -> str:
+    """The readable form of :func:`encircle.analyze` for the scenario."""
+    from .analysis import analyze
+
+    return analyze(scenario).to_text()
 
 
 # ----------------------------------------------------------------- saving runs
 def _save_run(result: Result, directory: Path) -> None:
-    """Save a run with ``Result.save`` when it exists; else metrics and scenario as JSON."""
     directory.mkdir(parents=True, exist_ok=True)
-    save = getattr(result, "save", None)
-    if callable(save):
-        save(directory)
-        return
-    metrics = {
-        "scenario": result.scenario.name,
-        "seed": result.seed,
-        "complete": result.complete,
-        "message": result.message,
-        "metrics": result.metrics,
-    }
-    (directory / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    (directory / "scenario.json").write_text(
-        json.dumps(result.scenario.model_dump(mode="json", exclude_none=True), indent=2) + "\n"
-    )
+    result.save(directory)
 
 
 def _prepare(name: str, dt: float | None, duration: float | None) -> Scenario:

@@ -331,30 +331,11 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
-def analysis_object(scenario: Scenario) -> Any | None:
-    """``encircle.analysis.analyze(scenario)``, or ``None`` when that module is absent."""
-    try:
-        from .analysis import analyze  # type: ignore[import-not-found, unused-ignore]
-    except ImportError:
-        return None
-    return analyze(scenario)
+def analysis_document(scenario: Scenario) -> dict[str, Any]:
+    """The JSON form of :func:`encircle.analyze` for the scenario (stored in metrics.json)."""
+    from .analysis import analyze
 
-
-def analysis_document(scenario: Scenario, analysis: Any | None = None) -> dict[str, Any] | None:
-    """The JSON form of the scenario's analysis, or ``None`` without ``encircle.analysis``."""
-    obj = analysis if analysis is not None else analysis_object(scenario)
-    if obj is None:
-        return None
-    for method in ("to_dict", "to_json", "as_dict"):
-        fn = getattr(obj, method, None)
-        if callable(fn):
-            doc = fn()
-            return _jsonable(json.loads(doc) if isinstance(doc, str) else doc)
-    import dataclasses
-
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return _jsonable(dataclasses.asdict(obj))
-    raise TypeError(f"cannot turn {type(obj).__name__} into JSON")
+    return _jsonable(analyze(scenario).to_dict())
 
 
 def load_result(directory: str | Path) -> Result:
