@@ -19,6 +19,7 @@ from .graph import TARGET, Graph
 from .results import Result
 from .scenario import Scenario, load_scenario
 from .simulate import simulate
+from .sweep import load_sweep, sweep
 from .targets import (
     CallableTarget,
     CircleTarget,
@@ -51,7 +52,9 @@ __all__ = [
     "WaypointsTarget",
     "__version__",
     "load_scenario",
+    "load_sweep",
     "max_stable_sample_period",
     "sampled_spectral_radius",
     "simulate",
+    "sweep",
 ]
