@@ -1159,7 +1159,7 @@ def _run_dask(
             n_workers=workers or os.cpu_count() or 1,
             threads_per_worker=1,
             processes=True,
-            dashboard_address=None,
+            dashboard_address=":0",
         )
         client = Client(cluster)
     elif isinstance(scheduler, Client):

@@ -1,0 +1,382 @@
+"""Sweeps: parsing and validation, seeds, storage and resumption, Dask execution, the CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import xarray as xr
+from typer.testing import CliRunner
+
+import encircle
+from encircle import ScenarioError, load_sweep
+from encircle.cli import app
+from encircle.sweep import cell_seed, load_sweep_spec, study_names
+
+# 8 cells (2 x 2 x zip 2) of 3 trials in tasks of 2: 16 tasks of a few milliseconds.
+TINY: dict[str, Any] = {
+    "base": "paper-sim-case1",
+    "trials": 3,
+    "seed": 11,
+    "trials_per_task": 2,
+    "set": {"duration": 1.0, "dt": 0.05},
+    "axes": {"filter.gain": [1.0, 5.0], "sensor.covariance": [0.001, 0.01]},
+    "zip": {"vehicles.gain": [1.0, 2.0], "formation.radius": [1.5, 2.0]},
+}
+
+# 12 tasks of ~0.1 s: long enough to kill something while they run.
+SLOW: dict[str, Any] = {
+    "base": "paper-sim-case1",
+    "trials": 2,
+    "seed": 3,
+    "trials_per_task": 1,
+    "set": {"duration": 2.0, "dt": 0.01},
+    "axes": {"filter.gain": [1.0, 5.0, 10.0], "sensor.covariance": [0.001, 0.01]},
+}
+
+METRICS = ("final_max_abs_err_radius", "filter_rmse", "settling_time_radius")
+
+
+def _toml_value(v: Any) -> str:
+    return json.dumps(v)
+
+
+def write_sweep(path: Path, spec: dict[str, Any]) -> Path:
+    """Write a sweep mapping as TOML (quoted dotted keys)."""
+    lines = []
+    for key in ("base", "trials", "seed", "trials_per_task"):
+        if key in spec:
+            lines.append(f"{key} = {_toml_value(spec[key])}")
+    for table in ("set", "axes", "zip"):
+        if table in spec:
+            lines.append(f"[{table}]")
+            for key, value in spec[table].items():
+                if isinstance(value, dict):
+                    inner = ", ".join(f"{k} = {_toml_value(v)}" for k, v in value.items())
+                    lines.append(f'"{key}" = {{ {inner} }}')
+                else:
+                    lines.append(f'"{key}" = {_toml_value(value)}')
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+def results(ds: xr.Dataset) -> xr.Dataset:
+    """The numbers of a sweep (no bookkeeping attributes)."""
+    out = ds.drop_vars(["done"])
+    out.attrs = {}
+    return out
+
+
+@pytest.fixture(scope="module")
+def tiny_reference(tmp_path_factory: pytest.TempPathFactory) -> xr.Dataset:
+    return encircle.sweep(TINY, tmp_path_factory.mktemp("tiny") / "out", workers=0)
+
+
+@pytest.fixture(scope="module")
+def slow_reference(tmp_path_factory: pytest.TempPathFactory) -> xr.Dataset:
+    return encircle.sweep(SLOW, tmp_path_factory.mktemp("slow") / "out", workers=0)
+
+
+@pytest.fixture(scope="module")
+def cluster() -> Any:
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0"
+    ) as c:
+        yield c
+
+
+# ------------------------------------------------------------------ reference values
+def test_cell_is_the_direct_simulation(tiny_reference: xr.Dataset) -> None:
+    spec = load_sweep_spec({**TINY, "trials_per_task": 3})
+    cell = 5
+    expected_seed = int(
+        np.random.SeedSequence(11, spawn_key=(cell,)).generate_state(1, np.uint64)[0] >> 1
+    )
+    assert spec.cell_seed(cell) == cell_seed(11, cell) == expected_seed
+    direct = encircle.simulate(spec.cell_scenario(cell), trials=3, seed=expected_seed)
+    pos = dict(zip(["filter.gain", "sensor.covariance", "zip"], spec.position(cell), strict=True))
+    assert spec.assignment(cell) == {
+        "filter.gain": 5.0,
+        "sensor.covariance": 0.001,
+        "vehicles.gain": 2.0,
+        "formation.radius": 2.0,
+    }
+    for name in METRICS:
+        got = tiny_reference[name].isel(pos).values
+        # Trials 0-1 and 2 ran as separate tasks; a trial's numbers do not depend on its batch.
+        np.testing.assert_allclose(got, direct.trial_metrics[name], rtol=1e-12, atol=1e-15)
+    assert int(tiny_reference["cell_seed"].isel(pos)) == expected_seed
+
+
+def test_dataset_layout(tiny_reference: xr.Dataset) -> None:
+    ds = tiny_reference
+    assert ds["final_max_abs_err_radius"].dims == (
+        "filter.gain",
+        "sensor.covariance",
+        "zip",
+        "trial",
+    )
+    assert list(ds["vehicles.gain"].values) == [1.0, 2.0]
+    assert ds["formation.radius"].dims == ("zip",)
+    assert ds.attrs["complete"] == 1
+    assert bool(ds["done"].all())
+    assert not bool(ds["diverged"].any())
+    # Cells differ: different seeds and parameters give different numbers.
+    values = ds["filter_rmse"].values.reshape(-1, 3)
+    assert len({tuple(row) for row in values}) == values.shape[0]
+
+
+def test_ranges_labels_and_nested_keys() -> None:
+    spec = load_sweep_spec(
+        {
+            "base": "paper-sim-case1",
+            "set": {"duration": 1.0, "dt": 0.05},
+            "axes": {
+                "sensor": {"covariance": {"start": 0.001, "stop": 0.1, "num": 3, "scale": "log"}},
+                "filter.gain": {"start": 1, "stop": 2, "step": 0.25},
+                "graph.edges": {
+                    "values": [
+                        [["target", 1], [1, 2], [2, 3], [3, 4], [4, 5], [5, 6]],
+                        [["target", 1], ["target", 2], [1, 2], [2, 3], [3, 4], [4, 5], [5, 6]],
+                    ],
+                    "labels": ["one leader", "two leaders"],
+                },
+            },
+        }
+    )
+    cov, gain, edges = spec.axes
+    assert cov.values[0] == (0.001, 0.01, 0.1)
+    assert gain.values[0] == (1.0, 1.25, 1.5, 1.75, 2.0)
+    assert edges.coordinate(0) == ["one leader", "two leaders"]
+    assert spec.n_cells == 30
+    assert spec.cell_scenario(29).network.leaders == (1, 2)
+    assert spec.cell_scenario(0).network.leaders == (1,)
+
+
+def test_diverged_runs_are_recorded_not_fatal(tmp_path: Path) -> None:
+    # RK4 with k = 100 at dt = 0.05 s is numerically unstable: NumericalError in every trial.
+    spec = {
+        "base": "paper-sim-case1",
+        "trials": 2,
+        "set": {"duration": 2.0, "dt": 0.05},
+        "axes": {"vehicles.gain": [1.0, 100.0]},
+    }
+    ds = encircle.sweep(spec, tmp_path / "out", workers=0)
+    assert ds["diverged"].values.tolist() == [[False, False], [True, True]]
+    assert np.isnan(ds["final_max_abs_err_radius"].values[1]).all()
+    assert np.isfinite(ds["final_max_abs_err_radius"].values[0]).all()
+    t = ds["divergence_time"].values
+    assert np.isnan(t[0]).all() and ((t[1] > 0) & (t[1] <= 2.0)).all()
+
+
+def test_unstable_sampled_cell_refused_unless_allowed() -> None:
+    spec = {
+        "base": "paper-experiment",
+        "set": {"duration": 4.0},
+        "axes": {"sample_period": [0.2, 2.0]},
+    }
+    with pytest.raises(ScenarioError, match=r"^axes\.sample_period: value 2\.0 refused.*unstable"):
+        load_sweep_spec(spec)
+    load_sweep_spec({**spec, "set": {"duration": 4.0, "allow_unstable": True}})
+
+
+# -------------------------------------------------------------- storage, resumption
+def test_interrupted_then_resumed_computes_only_missing(
+    tmp_path: Path, tiny_reference: xr.Dataset
+) -> None:
+    out = tmp_path / "out"
+
+    def stop_after_five(done: int, total: int) -> None:
+        if done == 5:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        encircle.sweep(TINY, out, workers=0, progress=stop_after_five)
+    before = {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in (out / "cells").iterdir()}
+    assert len(before) == 5
+    assert not (out / "sweep.nc").exists()
+    partial = load_sweep(out)
+    assert partial.attrs["complete"] == 0
+    assert int(partial["done"].sum()) < partial["done"].size
+    assert np.isnan(partial["filter_rmse"].where(~partial["done"])).all()
+
+    seen: list[int] = []
+    ds = encircle.sweep(TINY, out, workers=0, progress=lambda d, t: seen.append(d))
+    after = {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in (out / "cells").iterdir()}
+    assert seen == list(range(6, 17))  # 11 of 16 tasks run on resumption
+    assert {k: after[k] for k in before} == before  # stored tasks untouched
+    assert len(after) == 16
+    xr.testing.assert_identical(results(ds), results(tiny_reference))
+    xr.testing.assert_identical(results(load_sweep(out)), results(tiny_reference))
+    # A finished sweep run again computes nothing.
+    again: list[int] = []
+    encircle.sweep(TINY, out, workers=0, progress=lambda d, t: again.append(d))
+    assert again == []
+
+
+def test_killed_process_then_resumed(tmp_path: Path, slow_reference: xr.Dataset) -> None:
+    sweep_file = write_sweep(tmp_path / "slow.toml", SLOW)
+    out = tmp_path / "out"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(encircle.__file__).parents[1])])}
+    cmd = [sys.executable, "-c", "import sys; from encircle.cli import entry; sys.exit(entry())"]
+    proc = subprocess.Popen(
+        [*cmd, "sweep", str(sweep_file), "--out", str(out), "--workers", "0", "-q"],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        cells = out / "cells"
+        if cells.exists() and len(list(cells.glob("*.npz"))) >= 3:
+            break
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    stored = sorted(p.name for p in (out / "cells").glob("*.npz"))
+    assert 3 <= len(stored) < 12, "the process finished before it could be killed"
+    assert not (out / "sweep.nc").exists()
+    seen: list[int] = []
+    ds = encircle.sweep(sweep_file, out, workers=0, progress=lambda d, t: seen.append(d))
+    assert len(seen) == 12 - len(stored)
+    xr.testing.assert_identical(results(ds), results(slow_reference))
+
+
+def test_changed_sweep_refused(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    small = {**TINY, "axes": {"filter.gain": [1.0]}, "zip": {}}
+    encircle.sweep(small, out, workers=0)
+    changed = {**small, "trials": 4, "axes": {"filter.gain": [2.0]}}
+    with pytest.raises(
+        ScenarioError, match=r"different sweep \(changed: trials, axes.filter.gain\)"
+    ):
+        encircle.sweep(changed, out, workers=0)
+
+
+# ---------------------------------------------------------------------------- Dask
+def test_same_numbers_in_process_on_cluster_and_any_worker_count(
+    tmp_path: Path, tiny_reference: xr.Dataset, cluster: Any
+) -> None:
+    on_cluster = encircle.sweep(TINY, tmp_path / "two", scheduler=cluster.scheduler_address)
+    one_worker = encircle.sweep(TINY, tmp_path / "one", workers=1)
+    xr.testing.assert_identical(results(on_cluster), results(tiny_reference))
+    xr.testing.assert_identical(results(one_worker), results(tiny_reference))
+
+
+def test_worker_killed_mid_sweep(tmp_path: Path, slow_reference: xr.Dataset, cluster: Any) -> None:
+    from distributed import Client
+
+    out = tmp_path / "out"
+    with Client(cluster) as client:
+        pids = client.run(os.getpid)
+        victim = sorted(pids.values())[0]
+        state: dict[str, int] = {}
+
+        def killer() -> None:
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline:
+                cells = out / "cells"
+                n = len(list(cells.glob("*.npz"))) if cells.exists() else 0
+                if n >= 2:
+                    os.kill(victim, signal.SIGKILL)
+                    state["killed_at"] = n
+                    return
+                time.sleep(0.005)
+
+        thread = threading.Thread(target=killer)
+        thread.start()
+        ds = encircle.sweep(SLOW, out, scheduler=client)
+        thread.join()
+        assert "killed_at" in state and state["killed_at"] < 12
+        # The nanny restarted the worker: a new process took the victim's place.
+        assert victim not in client.run(os.getpid).values()
+    xr.testing.assert_identical(results(ds), results(slow_reference))
+
+
+# ----------------------------------------------------------------------------- CLI
+runner = CliRunner()
+
+
+@pytest.mark.parametrize(
+    ("content", "field"),
+    [
+        ('[axes]\n"filter.gian" = [1.0, 2.0]\n', "axes.filter.gian"),
+        ('[axes]\n"filter.gain" = []\n', "axes.filter.gain"),
+        ('[zip]\n"filter.gain" = [1.0, 2.0]\n"vehicles.gain" = [1.0]\n', "zip.vehicles.gain"),
+        ('[axes]\n"filter.gain" = [1.0, -2.0]\n', "axes.filter.gain"),
+        (
+            '[axes]\n"sensor.covariance" = { start = 0.0, stop = 1.0, num = 3, scale = "log" }\n',
+            "axes.sensor.covariance",
+        ),
+    ],
+    ids=["unknown-key", "empty-axis", "zip-lengths", "refused-value", "log-range-at-zero"],
+)
+def test_bad_sweep_file_exits_2_naming_the_field(tmp_path: Path, content: str, field: str) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(f'base = "paper-sim-case1"\ntrials = 2\n{content}', encoding="utf-8")
+    res = runner.invoke(app, ["sweep", str(path), "--out", str(tmp_path / "out")])
+    assert res.exit_code == 2, res.output
+    assert res.output.startswith(f"error: {field}:"), res.output
+    assert len(res.output.strip().splitlines()) == 1
+    assert "Traceback" not in res.output
+    assert not (tmp_path / "out").exists()
+
+
+def test_unknown_key_suggests_and_refused_value_explains(tmp_path: Path) -> None:
+    with pytest.raises(ScenarioError, match=r"did you mean 'filter\.gain'"):
+        load_sweep_spec({"base": "paper-sim-case1", "axes": {"filter.gian": [1.0]}})
+    with pytest.raises(ScenarioError, match=r"axes.filter.gain: value -2.0 refused: filter.gain"):
+        load_sweep_spec({"base": "paper-sim-case1", "axes": {"filter.gain": [1.0, -2.0]}})
+
+
+def test_cli_dry_run_then_run(tmp_path: Path, tiny_reference: xr.Dataset) -> None:
+    path = write_sweep(tmp_path / "tiny.toml", TINY)
+    out = tmp_path / "out"
+    dry = runner.invoke(app, ["sweep", str(path), "--dry-run", "--out", str(out)])
+    assert dry.exit_code == 0, dry.output
+    assert "cells 8, trials per cell 3, tasks 16" in dry.output
+    assert "agent-steps (trials x vehicles x steps) 2.88e+03" in dry.output  # 8*3*6*20
+    assert not out.exists()
+    res = runner.invoke(
+        app, ["sweep", str(path), "--out", str(out), "--workers", "0", "-q", "--no-figures"]
+    )
+    assert res.exit_code == 0, res.output
+    xr.testing.assert_identical(results(load_sweep(out)), results(tiny_reference))
+    assert not (out / "figures").exists()
+
+
+def test_summary_figures(tmp_path: Path, tiny_reference: xr.Dataset) -> None:
+    from encircle.sweep_plots import summary_figures
+
+    paths = summary_figures(tiny_reference, tmp_path / "figures", metrics=["filter_rmse"])
+    assert sorted(p.name for p in paths) == ["filter_rmse-heatmap.png", "filter_rmse.png"]
+    assert all(p.stat().st_size > 10_000 for p in paths)
+
+
+def test_sweep_module_does_not_import_heavy_dependencies() -> None:
+    code = (
+        "import sys, encircle, encircle.sweep; "
+        "print(sorted(m for m in ('dask', 'distributed', 'matplotlib', 'xarray', 'rich') "
+        "if m in sys.modules))"
+    )
+    env = {**os.environ, "PYTHONPATH": str(Path(encircle.__file__).parents[1])}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.stdout.strip() == "[]", out.stderr
+
+
+def test_studies_ship_and_validate() -> None:
+    assert {"filter-noise", "sampled-stability"} <= set(study_names())
+    noise = load_sweep_spec("filter-noise")
+    assert noise.shape == (5, 4, 4)
+    stab = load_sweep_spec("sampled-stability")
+    assert stab.base.allow_unstable and not stab.base.filter.enabled
