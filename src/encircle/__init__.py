@@ -30,6 +30,7 @@ from .graph import TARGET, Graph
 from .results import Result, load_result
 from .scenario import Scenario, apply_overrides, load_scenario
 from .simulate import simulate
+from .sweep import load_sweep, sweep
 from .targets import (
     CallableTarget,
     CircleTarget,
@@ -88,10 +89,12 @@ __all__ = [
     "filter_transfer_function",
     "load_result",
     "load_scenario",
+    "load_sweep",
     "max_stable_sample_period",
     "plot_result",
     "reproduce",
     "sampled_spectral_radius",
     "simulate",
     "simulate_filter",
+    "sweep",
 ]
