@@ -56,6 +56,7 @@ __all__ = [
     "sampled_input",
     "sampled_spectral_radius",
     "tick_map",
+    "vehicle_sampled_input",
 ]
 
 #: Dense eigenvalue problems up to this many vehicles; sparse Arnoldi beyond.
@@ -154,6 +155,64 @@ def exact_input(ops: LawOperators, q: np.ndarray) -> np.ndarray:
 def sampled_input(ops: LawOperators, q: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
     """One tick of the digital controller, :math:`u^k = D^{-1}[q^k + \\mathcal{A}_f u^{k-1}]`."""
     return (q + apply_vehicles(ops.adjacency, u_prev)) / ops.degree[:, None]
+
+
+def vehicle_sampled_input(
+    gain: float,
+    leader: float,
+    rhat: np.ndarray,
+    r_vobj: np.ndarray,
+    v_vobj: np.ndarray,
+    rhat_nbrs: np.ndarray,
+    u_prev_nbrs: np.ndarray,
+    r_dot: np.ndarray | None = None,
+    r_dot_nbrs: np.ndarray | None = None,
+) -> np.ndarray:
+    r"""One vehicle's row of the sampled law, :math:`u_i^k = (q_i^k + \sum_j a_{ij} u_j^{k-1})/\deg_i`.
+
+    The row of (17) that vehicle i evaluates from its own data and its
+    in-neighbours' messages only (the decentralized runtime), with
+    :math:`\deg_i = b_i + d_i` and :math:`d_i` the number of in-neighbours given:
+
+    .. math:: q_i = b_i[\dot r_{vobj} - k_i(\hat r_i - r_{vobj})]
+              - k_i\Big(d_i \hat r_i - \sum_j \hat r_j\Big)
+              + \deg_i \dot R_i - \sum_j \dot R_j.
+
+    Stacking it over all vehicles gives :func:`sampled_input` of
+    :func:`enclosing_rhs` (tested to round-off). A vehicle left with no
+    in-neighbour and no target edge (:math:`\deg_i = 0`) gets ``u = 0``.
+
+    Parameters
+    ----------
+    gain : float
+        :math:`k_i`, 1/s.
+    leader : float
+        :math:`b_i`, 0 or 1.
+    rhat : numpy.ndarray, shape (2,)
+        :math:`\hat r_i = r_{vv,i} - R_i`, m.
+    r_vobj, v_vobj : numpy.ndarray, shape (2,)
+        The vehicle's estimate of the virtual target (12) and its velocity
+        (ignored, but must be finite, when ``leader == 0``), m and m/s.
+    rhat_nbrs : numpy.ndarray, shape (d, 2)
+        :math:`\hat r_j` of the in-neighbours used, m.
+    u_prev_nbrs : numpy.ndarray, shape (d, 2)
+        Their inputs of the previous tick, :math:`u_j^{k-1}`, m/s.
+    r_dot, r_dot_nbrs : numpy.ndarray, shapes (2,) and (d, 2), optional
+        :math:`\dot R_i` and :math:`\dot R_j` (``None``: fixed positions).
+
+    Returns
+    -------
+    numpy.ndarray, shape (2,), m/s.
+    """
+    d = rhat_nbrs.shape[0]
+    deg = leader + d
+    if deg == 0:
+        return np.zeros(2)
+    q = leader * (v_vobj - gain * (rhat - r_vobj)) - gain * (d * rhat - rhat_nbrs.sum(axis=0))
+    if r_dot is not None:
+        nbr_dot = r_dot_nbrs.sum(axis=0) if r_dot_nbrs is not None else 0.0
+        q = q + deg * r_dot - nbr_dot
+    return np.asarray((q + u_prev_nbrs.sum(axis=0)) / deg)
 
 
 def tick_map(graph: Graph, gains: np.ndarray, period: float) -> np.ndarray:

@@ -39,6 +39,7 @@ __all__ = [
     "filter_rhs",
     "filter_rhs_nodewise",
     "gershgorin_interval",
+    "leader_filter_rhs",
 ]
 
 
@@ -166,6 +167,41 @@ def filter_rhs_nodewise(
         for j in [*neigh, i]:
             out[i] += gain * (meas[j] - xc[i])
     return out
+
+
+def leader_filter_rhs(
+    gain: float,
+    xc: np.ndarray,
+    meas: np.ndarray,
+    xc_nbrs: np.ndarray,
+    meas_nbrs: np.ndarray,
+) -> np.ndarray:
+    r"""One leader's row of (34)-(35), from its own data and its neighbour leaders'.
+
+    .. math:: \dot x^c_i = k_c\Big[\tilde r_i + \sum_{j\in\mathcal N_i}\tilde r_j
+              - (1 + 2 d_i) x^c_i + \sum_{j\in\mathcal N_i} x^c_j\Big],
+              \qquad d_i = |\mathcal N_i|,
+
+    the row of :math:`-k_c F x^c + k_c G\tilde r` (:func:`filter_rhs`) that the
+    decentralized runtime evaluates on each leader.
+
+    Parameters
+    ----------
+    gain : float
+        :math:`k_c`, 1/s.
+    xc, meas : numpy.ndarray, shape (2,)
+        The leader's filter state and measurement, m.
+    xc_nbrs, meas_nbrs : numpy.ndarray, shape (d, 2)
+        Those of its in-neighbour leaders used this tick, m.
+
+    Returns
+    -------
+    numpy.ndarray, shape (2,), m/s.
+    """
+    d = xc_nbrs.shape[0]
+    drive = meas + meas_nbrs.sum(axis=0)
+    pull = (1.0 + 2.0 * d) * xc - xc_nbrs.sum(axis=0)
+    return np.asarray(gain * (drive - pull))
 
 
 def gershgorin_interval(ops: FilterOperators) -> tuple[float, float]:

@@ -1,0 +1,389 @@
+r"""One vehicle's digital controller and, on a leader, its consensus filter.
+
+At tick k, on its observation from the world (own pose, and on a leader the
+held measurement :math:`\tilde r_i^k` and the target's measured velocity and
+heading), agent i
+
+1. advances its filter by one Euler step of the previous tick's derivative,
+   :math:`x_i^{c,k} = x_i^{c,k-1} + T_s \dot x_i^{c,k-1}` (the first
+   observation initialises :math:`x_i^c = \tilde r_i`), exactly the
+   simulator's ``tick_update``;
+2. publishes its state :math:`(r_{vv,i}^k, R_i, u_i^{k-1}, x_i^{c,k}, \tilde r_i^k)`
+   to its out-neighbours;
+3. waits for the states of tick k of its in-neighbours (at most
+   ``RuntimeConfig.neighbour_wait`` s), then evaluates its own row of the
+   sampled law, :func:`encircle.control.vehicle_sampled_input`,
+   :math:`u_i^k = (q_i^k + \sum_j a_{ij} u_j^{k-1})/\deg_i`, and of the filter,
+   :func:`encircle.filters.leader_filter_rhs` over :math:`\mathcal J_i = \mathcal N_i\cup\{i\}`;
+4. sends :math:`[v, \omega] = \operatorname{sat}(B^{-1}u_i^k)` to the world.
+
+A neighbour whose newest state is older than ``stale_ticks`` ticks is dropped
+from the sums (:math:`\deg_i` renormalised) and logged; it is taken back, and
+logged, as soon as a fresh state arrives. The agent knows only its own row of
+the graph: its in-neighbours, whether it and they see the target, its gain
+and its enclosing position.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..control import vehicle_sampled_input
+from ..errors import ScenarioError
+from ..filters import leader_filter_rhs
+from ..formation import circle_positions
+from ..scenario import Scenario
+from ..vehicles import inverse_input, saturate, virtual_point
+from .clock import NodeBase
+from .config import RuntimeConfig
+from .messages import Message, key
+from .transport import Transport
+
+__all__ = ["Agent", "AgentRow", "check_supported"]
+
+HELLO_PERIOD = 0.1
+
+
+def check_supported(sc: Scenario) -> None:
+    """Refuse scenario features the runtime does not implement, naming the key."""
+    if sc.mode != "sampled":
+        raise ScenarioError(
+            "mode",
+            f"got {sc.mode!r}, expected 'sampled': the runtime is the digital controller "
+            "(set mode = 'sampled' and sample_period)",
+        )
+    if sc.formation.kind != "circle":
+        raise ScenarioError(
+            "formation.kind",
+            f"got {sc.formation.kind!r}, expected 'circle': the runtime implements the fixed "
+            "enclosing positions (16) only",
+        )
+
+
+@dataclass(frozen=True)
+class AgentRow:
+    """What vehicle i knows: its row of the graph and its own parameters.
+
+    Attributes
+    ----------
+    vehicle : int
+        1-based number.
+    in_neighbours : tuple of int
+        1-based numbers j with :math:`a_{ij} = 1` (vehicles only).
+    leader_neighbours : tuple of int
+        Those of them that are leaders (the filter's :math:`\\mathcal N_i`).
+    leader : bool
+        :math:`b_i`.
+    gain : float
+        :math:`k_i`, 1/s.
+    position : numpy.ndarray, shape (2,)
+        :math:`R_i` of (16), m.
+    """
+
+    vehicle: int
+    in_neighbours: tuple[int, ...]
+    leader_neighbours: tuple[int, ...]
+    leader: bool
+    gain: float
+    position: np.ndarray
+
+    @classmethod
+    def from_scenario(cls, sc: Scenario, vehicle: int) -> AgentRow:
+        n = sc.vehicles.count
+        if not 1 <= vehicle <= n:
+            raise ScenarioError("vehicle", f"got {vehicle}, expected a vehicle number 1..{n}")
+        g = sc.network
+        i = vehicle - 1
+        row = g.vehicle_adjacency[[i], :].toarray().ravel()
+        nbrs = tuple(int(j) + 1 for j in np.flatnonzero(row))
+        mask = g.leader_mask
+        lead_nbrs = tuple(j for j in nbrs if mask[j - 1])
+        pos = circle_positions(sc.formation.radius, sc.angles)[i]
+        return cls(vehicle, nbrs, lead_nbrs, bool(mask[i]), float(sc.vehicles.gains[i]), pos)
+
+
+@dataclass
+class _Neighbour:
+    tick: int
+    r_vv: np.ndarray
+    r: np.ndarray
+    u: np.ndarray
+    xc: np.ndarray | None
+    meas: np.ndarray | None
+
+
+class Agent(NodeBase):
+    """The state machine of one vehicle (see the module docstring).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    vehicle : int
+        1-based vehicle number.
+    config : RuntimeConfig
+    net : Transport
+    boot : int
+        Incarnation number (e.g. ``time.time_ns()`` at start).
+    log : callable, optional
+        One line per event.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        vehicle: int,
+        config: RuntimeConfig,
+        net: Transport,
+        boot: int,
+        log: Callable[[str], None] | None = None,
+    ) -> None:
+        check_supported(scenario)
+        super().__init__(config.team, vehicle, net, boot, log)
+        self.row = AgentRow.from_scenario(scenario, vehicle)
+        v = scenario.vehicles
+        self.alpha, self.beta = v.offset[0], v.offset[1]
+        self.v_max, self.omega_max = v.v_max, v.omega_max
+        self.period = scenario.sample_period
+        self.filter_on = scenario.filter.enabled
+        self.filter_gain = scenario.filter.gain
+        self.filter_velocity = scenario.filter.target_velocity == "filter"
+        self.noisy = bool(np.any(scenario.covariance != 0))
+        self.config = config
+        self.wait = config.neighbour_wait(scenario.sample_period)
+        self.stale = config.stale_ticks
+
+        self.tick = -1
+        self.waiting = False
+        self.deadline = math.inf
+        self.obs: Message | None = None
+        self.xc: np.ndarray | None = None
+        self.d_filter: np.ndarray | None = None
+        self.u_last = np.zeros(2)
+        self.neighbours: dict[int, _Neighbour] = {}
+        self.active: set[int] = set(self.row.in_neighbours)
+        self.heard_hello: set[int] = set()
+        self.started = False
+        self.next_hello = 0.0
+        self.last_world = 0.0
+        self.ticks_computed = 0
+        self.waits_expired = 0
+
+    # -------------------------------------------------------------- node API
+    def start(self, now: float) -> None:
+        self._now = now
+        t = self.team
+        i = self.row.vehicle
+        self.net.subscribe(key(t, "obs", i))
+        self.net.subscribe(key(t, "clock", 0))
+        for j in self.row.in_neighbours:
+            # Declared before the hello subscription, so hearing j's hello implies
+            # j's states reach us too.
+            self.net.subscribe(key(t, "state", j))
+        for j in self.row.in_neighbours:
+            self.net.subscribe(key(t, "hello", j))
+        self.last_world = now
+        self.event("started", in_neighbours=list(self.row.in_neighbours), leader=self.row.leader)
+
+    def poll(self, now: float) -> float:
+        self._now = now
+        wake = self.net.flush(now)
+        if self.waiting and now >= self.deadline:
+            self.waits_expired += 1
+            self._compute(now)
+        if self.waiting:
+            wake = min(wake, self.deadline)
+        if not self.started:
+            if now >= self.next_hello:
+                ready = self.heard_hello >= set(self.row.in_neighbours)
+                self.send("hello", self.row.vehicle, -1, 0.0, {"ready": ready})
+                self.next_hello = now + HELLO_PERIOD
+            wake = min(wake, self.next_hello)
+            limit = self.config.startup_timeout
+        else:
+            limit = self.config.idle_timeout
+        if now - self.last_world > limit:
+            self.event("world_silent", seconds=round(now - self.last_world, 3))
+            self.done = True
+        return min(wake, self.last_world + limit)
+
+    def handle(self, key_expr: str, payload: bytes, now: float) -> None:
+        self._now = now
+        msg = self.accept(key_expr, payload)
+        if msg is None:
+            return
+        if msg.type == "obs":
+            self.last_world = now
+            self._on_obs(msg, now)
+        elif msg.type == "state":
+            self._on_state(msg, now)
+        elif msg.type == "hello":
+            self.heard_hello.add(msg.src)
+        elif msg.type == "clock":
+            self.last_world = now
+            if msg.body["done"]:
+                self.event("stop", tick=msg.tick)
+                self.done = True
+
+    # ------------------------------------------------------------ the tick
+    def _on_obs(self, msg: Message, now: float) -> None:
+        if msg.tick <= self.tick:
+            return
+        if self.row.leader and ("meas" not in msg.body or "target" not in msg.body):
+            self.rejected["malformed"] += 1
+            self.event("rejected", reason="malformed", key="obs", detail="leader obs without meas")
+            return
+        if self.waiting:
+            # The next observation came before the neighbours did: finish the old tick.
+            self._compute(now)
+        if not self.started:
+            self.started = True
+            self.event("first_tick", tick=msg.tick)
+        self.obs = msg
+        self.tick = msg.tick
+        pose = np.asarray(msg.body["pose"])
+        meas = np.asarray(msg.body["meas"]) if self.row.leader else None
+        if self.row.leader and self.filter_on:
+            assert meas is not None
+            if self.xc is None:
+                self.xc = meas.copy()
+            elif self.d_filter is not None:
+                self.xc = self.xc + self.period * self.d_filter
+            self.d_filter = None
+        r_vv = virtual_point(pose, self.alpha, self.beta)
+        body: dict[str, Any] = {
+            "r_vv": r_vv.tolist(),
+            "R": self.row.position.tolist(),
+            "u": self.u_last.tolist(),
+        }
+        if self.row.leader:
+            assert meas is not None
+            body["meas"] = meas.tolist()
+            if self.xc is not None:
+                body["xc"] = self.xc.tolist()
+        self.send("state", self.row.vehicle, msg.tick, msg.t, body)
+        self.waiting = True
+        self.deadline = now + self.wait
+        self._maybe_compute(now)
+
+    def _on_state(self, msg: Message, now: float) -> None:
+        j = msg.src
+        if j not in self.row.in_neighbours:
+            return
+        xc = msg.vec("xc")
+        meas = msg.vec("meas")
+        self.neighbours[j] = _Neighbour(
+            msg.tick,
+            np.asarray(msg.body["r_vv"]),
+            np.asarray(msg.body["R"]),
+            np.asarray(msg.body["u"]),
+            None if xc is None else np.asarray(xc),
+            None if meas is None else np.asarray(meas),
+        )
+        if self.waiting:
+            self._maybe_compute(now)
+
+    def _fresh(self, j: int) -> bool:
+        nb = self.neighbours.get(j)
+        return nb is not None and self.tick - nb.tick <= self.stale
+
+    def _maybe_compute(self, now: float) -> None:
+        # Wait for every in-neighbour not yet dropped; a dropped one is not waited for.
+        for j in self.row.in_neighbours:
+            if j not in self.active:
+                continue
+            nb = self.neighbours.get(j)
+            if nb is None or nb.tick < self.tick:
+                return
+        self._compute(now)
+
+    def _compute(self, now: float) -> None:
+        assert self.obs is not None
+        self.waiting = False
+        self.deadline = math.inf
+        k = self.tick
+        use: list[int] = []
+        for j in self.row.in_neighbours:
+            if self._fresh(j):
+                use.append(j)
+                if j not in self.active:
+                    self.active.add(j)
+                    self.event("neighbour_rejoined", neighbour=j, tick=k)
+            elif j in self.active:
+                self.active.discard(j)
+                nb = self.neighbours.get(j)
+                self.event(
+                    "neighbour_dropped",
+                    neighbour=j,
+                    tick=k,
+                    last_heard=None if nb is None else nb.tick,
+                )
+        body = self.obs.body
+        pose = np.asarray(body["pose"])
+        r_vv = virtual_point(pose, self.alpha, self.beta)
+        rhat = r_vv - self.row.position
+        nb = [self.neighbours[j] for j in use]
+        rhat_n = np.array([x.r_vv - x.r for x in nb]).reshape(-1, 2)
+        u_n = np.array([x.u for x in nb]).reshape(-1, 2)
+
+        est = np.zeros(2)
+        est_v = np.zeros(2)
+        off_theta, omega_t = 0.0, 0.0
+        if self.row.leader:
+            tgt = body["target"]
+            meas = np.asarray(body["meas"])
+            off_theta, omega_t = tgt["theta"], tgt["omega"]
+            est_v = np.asarray(tgt["v"])
+            if self.filter_on:
+                assert self.xc is not None
+                fl = [
+                    x
+                    for j, x in zip(use, nb, strict=True)
+                    if j in self.row.leader_neighbours and x.xc is not None and x.meas is not None
+                ]
+                xc_n = np.array([x.xc for x in fl]).reshape(-1, 2)
+                meas_n = np.array([x.meas for x in fl]).reshape(-1, 2)
+                self.d_filter = leader_filter_rhs(self.filter_gain, self.xc, meas, xc_n, meas_n)
+                est = self.xc
+                if self.filter_velocity:
+                    est_v = self.d_filter
+            elif self.noisy:
+                est = meas
+            else:
+                est = np.asarray(tgt["r"])
+        c, s = math.cos(off_theta), math.sin(off_theta)
+        off = np.array([self.alpha * c - self.beta * s, self.alpha * s + self.beta * c])
+        r_vobj = est + off
+        v_vobj = est_v + omega_t * np.array([-off[1], off[0]])
+        u = vehicle_sampled_input(
+            self.row.gain, float(self.row.leader), rhat, r_vobj, v_vobj, rhat_n, u_n
+        )
+        v, omega = inverse_input(u, pose[2], self.alpha, self.beta)
+        v, omega = saturate(np.asarray(v), np.asarray(omega), self.v_max, self.omega_max)
+        self.u_last = u
+        cmd: dict[str, Any] = {
+            "v": float(v),
+            "omega": float(omega),
+            "u": u.tolist(),
+            "R": self.row.position.tolist(),
+        }
+        if self.xc is not None:
+            cmd["xc"] = self.xc.tolist()
+        self.send("cmd", self.row.vehicle, k, self.obs.t, cmd)
+        self.ticks_computed += 1
+
+    def summary(self) -> dict[str, Any]:
+        out = super().summary()
+        out.update(
+            vehicle=self.row.vehicle,
+            boot=self.boot,
+            ticks_computed=self.ticks_computed,
+            last_tick=self.tick,
+            waits_expired=self.waits_expired,
+            faults=getattr(self.net, "counts", {}),
+        )
+        return out

@@ -1,0 +1,131 @@
+"""The node loop shared by the agents and the world, and their common machinery.
+
+A node is a single-threaded state machine with three entry points:
+``start(now)``, ``handle(key, payload, now)`` for each received message and
+``poll(now) -> next wake time`` for its deadlines. :func:`run_node` drives it
+from a real transport with the wall clock (``time.monotonic``);
+:class:`~encircle.runtime.transport.LocalBus` drives it with a virtual clock.
+Which of the two clocks of a run (lock-step or real time) is in force is a
+matter of the world's logic, not of this loop.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from collections import Counter
+from collections.abc import Callable
+from typing import Any
+
+from .messages import REJECT_REASONS, Message, Rejected, SequenceGuard, decode, encode, key
+from .transport import Transport
+
+__all__ = ["NodeBase", "run_node"]
+
+#: Longest sleep of the loop between checks, s (keeps shutdown responsive).
+MAX_SLEEP = 0.05
+
+
+class NodeBase:
+    """Sequencing, validation, counters and the event log of a node.
+
+    Parameters
+    ----------
+    team : str
+    src : int
+        0 for the world, the vehicle number for an agent.
+    net : Transport
+    boot : int
+        Incarnation number (nanoseconds at start), written into every message.
+    log : callable, optional
+        Receives one line per event (default: stderr).
+    """
+
+    def __init__(
+        self,
+        team: str,
+        src: int,
+        net: Transport,
+        boot: int,
+        log: Callable[[str], None] | None = None,
+    ) -> None:
+        self.team = team
+        self.src = src
+        self.net = net
+        self.boot = boot
+        self.done = False
+        self.guard = SequenceGuard()
+        self.rejected: Counter[str] = Counter({r: 0 for r in REJECT_REASONS})
+        self.events: list[dict[str, Any]] = []
+        self._seq: dict[str, int] = {}
+        self._log = log if log is not None else _stderr
+        self._wall: Callable[[], float] = time.time
+        self._now = 0.0
+
+    # ----------------------------------------------------------------- sending
+    def send(self, kind: str, dest: int | str, tick: int, t: float, body: dict[str, Any]) -> None:
+        """Publish a message of ``kind`` on ``encircle/<team>/<kind>/<dest>``."""
+        k = key(self.team, kind, dest)
+        seq = self._seq.get(k, 0) + 1
+        self._seq[k] = seq
+        msg = Message(kind, self.team, self.src, self.boot, seq, self._wall(), tick, t, body)
+        self.net.publish(k, encode(msg))
+
+    # --------------------------------------------------------------- receiving
+    def accept(self, key_expr: str, payload: bytes) -> Message | None:
+        """Decode, validate and sequence-check a message; count and log a rejection."""
+        try:
+            msg = decode(payload, key_expr, self.team)
+            self.guard.check(key_expr, msg)
+        except Rejected as exc:
+            self.rejected[exc.reason] += 1
+            self.event("rejected", reason=exc.reason, key=key_expr, detail=str(exc))
+            return None
+        return msg
+
+    def event(self, what: str, **info: Any) -> None:
+        """Record an event and log it as one line."""
+        entry = {"event": what, "node": self.src, "at": round(self._now, 6), **info}
+        self.events.append(entry)
+        detail = " ".join(f"{k}={v}" for k, v in info.items())
+        who = "world" if self.src == 0 else f"agent {self.src}"
+        self._log(f"[{who}] {what} {detail}".rstrip())
+
+    def summary(self) -> dict[str, Any]:
+        """Counters of the node, JSON-ready."""
+        return {"rejected": dict(self.rejected), "events": self.events}
+
+
+def _stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+def run_node(node: Any, net: Transport, limit: float | None = None) -> None:
+    """Drive ``node`` from ``net`` with the wall clock until it is done.
+
+    ``limit`` (s of wall-clock time) ends the loop regardless, so that no
+    process outlives its purpose.
+    """
+    now = time.monotonic
+    start = now()
+    node.start(start)
+    while not node.done:
+        t = now()
+        if limit is not None and t - start > limit:
+            node.event("gave_up", after=round(t - start, 3))
+            break
+        wake = node.poll(t)
+        if node.done:
+            break
+        timeout = min(max(wake - now(), 0.0), MAX_SLEEP) if math.isfinite(wake) else MAX_SLEEP
+        item = net.receive(timeout)
+        if item is not None:
+            node.handle(item[0], item[1], now())
+
+
+def write_json(path: str, data: dict[str, Any]) -> None:
+    """Write ``data`` as indented JSON (the nodes' summaries)."""
+    with open(path, "w", encoding="utf-8") as fh:
+        json.dump(data, fh, indent=1, default=float)

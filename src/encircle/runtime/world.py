@@ -1,0 +1,395 @@
+r"""The world: plant and camera emulator, and the run's clock and log.
+
+The world integrates the unicycles (4) exactly between commands
+(:func:`encircle.vehicles.arc_step`, substeps of ``dt``) and the target,
+holds each vehicle's latest command until the next one, and at every
+controller tick publishes to each agent its pose and, to each leader, the
+held noisy measurement (32) of the target (with the target's measured
+velocity, heading and turn rate, Assumption 3). It records everything on the
+``dt`` grid in the layout of :class:`encircle.Result`.
+
+Randomness is the simulator's, for the same seed: trial 0's generator
+:func:`encircle.simulate.trial_rng` draws the initial poses first, then
+:func:`encircle.noise.draw_noise` the measurement noise, so a lock-step,
+lossless run reproduces :func:`encircle.simulate` in sampled mode.
+
+Clocks
+------
+``lockstep``
+    Virtual time. At tick k the world publishes the observations and waits
+    until every vehicle's command of tick k has arrived or ``deadline``
+    wall-clock seconds have passed, then integrates to tick k+1.
+``realtime``
+    Wall-clock time: step s happens at ``start + s dt``; a command takes
+    effect at the first ``dt`` boundary after it arrives. A command of tick k
+    not received by tick k+1 is a missed deadline.
+
+Dead agents: the world holds a vehicle's latest command for ``stale_ticks``
+ticks, then stops the vehicle (``v = omega = 0``, a watchdog) until a new
+command arrives; both transitions are logged.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from ..noise import draw_noise
+from ..results import TARGET_VARS, VEHICLE_VARS, Result
+from ..scenario import Scenario
+from ..simulate import _initial_state, check_sampled_stability, make_plan, trial_rng
+from ..targets import TargetState, virtual_target
+from ..vehicles import arc_step, virtual_point
+from .agent import check_supported
+from .clock import NodeBase
+from .config import RuntimeConfig
+from .messages import Message, key
+from .transport import Transport
+
+__all__ = ["World", "result_from_log"]
+
+#: Wall-clock pause between "all agents ready" and tick 0 (lets routes settle).
+SETTLE = 0.2
+
+
+class World(NodeBase):
+    """The plant, the camera and the clock of a run (see the module docstring).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    config : RuntimeConfig
+    net : Transport
+    boot : int
+    log : callable, optional
+    settle : float
+        Pause after all agents are ready, s.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        config: RuntimeConfig,
+        net: Transport,
+        boot: int,
+        log: Callable[[str], None] | None = None,
+        settle: float = SETTLE,
+    ) -> None:
+        check_supported(scenario)
+        super().__init__(config.team, 0, net, boot, log)
+        sc = scenario
+        plan = make_plan(sc)
+        if not sc.allow_unstable:
+            check_sampled_stability(plan)
+        self.scenario = sc
+        self.plan = plan
+        self.config = config
+        self.settle = settle
+        self.seed = sc.seed if config.seed is None else int(config.seed)
+        n = self.n = sc.vehicles.count
+        self.dt = dt = sc.dt
+        self.n_steps = n_steps = max(1, math.ceil(sc.duration / dt - 1e-9))
+        self.sub = round(sc.sample_period / dt)
+        self.time = dt * np.arange(n_steps + 1)
+        self.ts = plan.target.evaluate(self.time)
+        self.leaders = plan.leaders
+        self.leader_slot = {int(v): p for p, v in enumerate(self.leaders)}
+
+        # The simulator's draws, in the simulator's order (trial 0).
+        rng = trial_rng(self.seed, 0)
+        m = self.leaders.size
+        period = sc.sensor.period
+        self.sensor_period = period
+        n_samples = math.floor(n_steps * dt / period + 1e-9) + 1
+        sample_r = plan.target.evaluate(period * np.arange(n_samples)).r
+        state = _initial_state(plan, [rng], plan.target.evaluate(np.array([0.0])))
+        self.pose = state[0, :, :3].copy()
+        if plan.noisy:
+            self.meas_all = sample_r[:, None, :] + draw_noise(rng, n_samples, m, sc.covariance)
+        else:
+            self.meas_all = np.broadcast_to(sample_r[:, None, :], (n_samples, m, 2)).copy()
+
+        self.v = np.zeros(n)
+        self.omega = np.zeros(n)
+        self.u = np.zeros((n, 2))
+        self.r = np.full((n, 2), np.nan)
+        self.xc = np.full((n, 2), np.nan)
+        self.cmd_tick = np.full(n, -1)
+        self.stopped = np.zeros(n, dtype=bool)
+        self.data: dict[str, np.ndarray] = {
+            name: np.full((1, n_steps + 1, n), np.nan) for name in VEHICLE_VARS
+        }
+        for name in TARGET_VARS:
+            self.data[name] = np.full(n_steps + 1, np.nan)
+        self.filled = 0
+
+        self.phase = "startup"
+        self.ready: set[int] = set()
+        self.t_start = 0.0
+        self.run_start = math.inf
+        self.step = 0
+        self.tick = -1
+        self.tick_meas = np.full((m, 2), np.nan)
+        self.received: set[int] = set()
+        self.deadline = math.inf
+        self.obs_wall = 0.0
+        self.missed = np.zeros(n, dtype=int)
+        self.latency: list[float] = []
+        self.overruns = 0
+        self.wall_elapsed = 0.0
+
+    # -------------------------------------------------------------- node API
+    def start(self, now: float) -> None:
+        self._now = now
+        self.t_start = now
+        self.net.subscribe(key(self.team, "hello", "*"))
+        self.net.subscribe(key(self.team, "cmd", "*"))
+        self.event("started", vehicles=self.n, clock=self.config.clock, seed=self.seed)
+
+    def handle(self, key_expr: str, payload: bytes, now: float) -> None:
+        self._now = now
+        msg = self.accept(key_expr, payload)
+        if msg is None:
+            return
+        if not 1 <= msg.src <= self.n:
+            self.rejected["sender"] += 1
+            self.event("rejected", reason="sender", key=key_expr, detail=f"src {msg.src}")
+            return
+        if msg.type == "hello":
+            if msg.body["ready"] and msg.src not in self.ready:
+                self.ready.add(msg.src)
+                if self.phase != "startup":
+                    self.event("agent_hello", vehicle=msg.src, tick=self.tick)
+        elif msg.type == "cmd":
+            self._on_cmd(msg, now)
+
+    def poll(self, now: float) -> float:
+        self._now = now
+        wake = self.net.flush(now)
+        if self.phase == "startup":
+            if len(self.ready) == self.n or now - self.t_start > self.config.startup_timeout:
+                if len(self.ready) < self.n:
+                    missing = sorted(set(range(1, self.n + 1)) - self.ready)
+                    self.event("startup_timeout", missing=missing)
+                self.phase = "settle"
+                self.run_start = now + self.settle
+            else:
+                return min(wake, now + 0.05, self.t_start + self.config.startup_timeout)
+        if self.phase == "settle":
+            if now < self.run_start:
+                return min(wake, self.run_start)
+            self.phase = "run"
+            self.event("run", ready=sorted(self.ready))
+            if self.config.clock == "lockstep":
+                self._begin_tick(now)
+        if self.phase == "run":
+            if self.config.clock == "lockstep":
+                if now >= self.deadline:
+                    self._finish_tick(now)
+                wake = min(wake, self.deadline)
+            else:
+                wake = min(wake, self._realtime(now))
+        return wake
+
+    # ------------------------------------------------------------- commands
+    def _on_cmd(self, msg: Message, now: float) -> None:
+        i = msg.src - 1
+        if self.phase != "run" or msg.tick > self.tick:
+            self.rejected["out_of_order"] += 1
+            self.event("rejected", reason="out_of_order", key="cmd", detail=f"tick {msg.tick}")
+            return
+        if msg.tick == self.tick and msg.src not in self.received:
+            self.received.add(msg.src)
+            self.latency.append(now - self.obs_wall)
+        if msg.tick > self.cmd_tick[i]:
+            self._hold(msg)
+        if self.config.clock == "lockstep" and len(self.received) == self.n:
+            self._finish_tick(now)
+
+    def _hold(self, msg: Message) -> None:
+        """Make ``msg`` the vehicle's held command (the newest one wins)."""
+        i = msg.src - 1
+        body = msg.body
+        self.cmd_tick[i] = msg.tick
+        self.v[i] = body["v"]
+        self.omega[i] = body["omega"]
+        self.u[i] = body["u"]
+        self.r[i] = body["R"]
+        if "xc" in body:
+            self.xc[i] = body["xc"]
+        if self.stopped[i]:
+            self.stopped[i] = False
+            self.event("vehicle_resumed", vehicle=msg.src, tick=msg.tick)
+
+    # ---------------------------------------------------------------- ticks
+    def _begin_tick(self, now: float) -> None:
+        s = self.step
+        k = self.tick = s // self.sub
+        t = float(self.time[s])
+        self.received = set()
+        self.tick_meas = self.meas_all[math.floor(t / self.sensor_period + 1e-9)]
+        target = {
+            "r": self.ts.r[s].tolist(),
+            "v": self.ts.v[s].tolist(),
+            "theta": float(self.ts.theta[s]),
+            "omega": float(self.ts.omega[s]),
+        }
+        self.obs_wall = now
+        for i in range(self.n):
+            body: dict[str, Any] = {"pose": self.pose[i].tolist()}
+            slot = self.leader_slot.get(i)
+            if slot is not None:
+                body["meas"] = self.tick_meas[slot].tolist()
+                body["target"] = target
+            self.send("obs", i + 1, k, t, body)
+        self.send("clock", 0, k, t, {"done": False})
+        self.deadline = now + self.config.deadline
+
+    def _close_tick(self) -> None:
+        """Count the missed deadlines of the tick just ended."""
+        for i in range(self.n):
+            if i + 1 not in self.received:
+                self.missed[i] += 1
+
+    def _finish_tick(self, now: float) -> None:
+        """Lock-step: the tick's commands are in (or the deadline passed); integrate."""
+        self.deadline = math.inf
+        self._apply_watchdog()
+        end = min(self.step + self.sub, self.n_steps + 1)
+        while self.step < end:
+            self._record(self.step)
+            if self.step == self.n_steps:
+                self._close_tick()
+                self._finish(now)
+                return
+            self._arc()
+            self.step += 1
+        self._close_tick()
+        self._begin_tick(now)
+
+    def _apply_watchdog(self) -> None:
+        for i in range(self.n):
+            if not self.stopped[i] and self.tick - self.cmd_tick[i] > self.config.stale_ticks:
+                self.stopped[i] = True
+                self.event(
+                    "vehicle_stopped",
+                    vehicle=i + 1,
+                    tick=self.tick,
+                    last_command=int(self.cmd_tick[i]),
+                )
+
+    def _realtime(self, now: float) -> float:
+        """Real time: do every step that is due; return when the next one is."""
+        while self.step <= self.n_steps:
+            due = self.run_start + float(self.time[self.step])
+            if now < due:
+                return due
+            if now - due > self.dt:
+                self.overruns += 1
+            if self.step % self.sub == 0:
+                if self.tick >= 0:
+                    self._close_tick()
+                self._begin_tick(now)
+                self._apply_watchdog()
+            self._record(self.step)
+            if self.step == self.n_steps:
+                self._finish(now)
+                return math.inf
+            self._arc()
+            self.step += 1
+        return math.inf
+
+    def _arc(self) -> None:
+        v = np.where(self.stopped, 0.0, self.v)
+        omega = np.where(self.stopped, 0.0, self.omega)
+        self.pose = arc_step(self.pose, v, omega, self.dt)
+
+    def _record(self, s: int) -> None:
+        d = self.data
+        plan = self.plan
+        d["x"][0, s] = self.pose[:, 0]
+        d["y"][0, s] = self.pose[:, 1]
+        d["theta"][0, s] = self.pose[:, 2]
+        d["v"][0, s] = np.where(self.stopped, 0.0, self.v)
+        d["omega"][0, s] = np.where(self.stopped, 0.0, self.omega)
+        u = np.where(self.stopped[:, None], 0.0, self.u)
+        d["u_x"][0, s] = u[:, 0]
+        d["u_y"][0, s] = u[:, 1]
+        vv = virtual_point(self.pose, plan.vehicle.alpha, plan.vehicle.beta)
+        d["x_vv"][0, s] = vv[:, 0]
+        d["y_vv"][0, s] = vv[:, 1]
+        d["R_x"][0, s] = self.r[:, 0]
+        d["R_y"][0, s] = self.r[:, 1]
+        lead = self.leaders
+        d["meas_x"][0, s, lead] = self.tick_meas[:, 0]
+        d["meas_y"][0, s, lead] = self.tick_meas[:, 1]
+        if plan.filter_on:
+            d["filter_x"][0, s, lead] = self.xc[lead, 0]
+            d["filter_y"][0, s, lead] = self.xc[lead, 1]
+        r = self.ts.r[s]
+        th = float(self.ts.theta[s])
+        st = TargetState(r[None], self.ts.v[s][None], np.array([th]), self.ts.omega[s : s + 1])
+        rv, _ = virtual_target(st, plan.vehicle.alpha, plan.vehicle.beta)
+        d["target_x"][s], d["target_y"][s] = r
+        d["target_theta"][s] = th
+        d["x_vobj"][s], d["y_vobj"][s] = rv[0]
+        self.filled = s + 1
+
+    def _finish(self, now: float) -> None:
+        self.phase = "finished"
+        self.wall_elapsed = now - self.run_start
+        for _ in range(3):
+            self.send("clock", 0, self.tick, float(self.time[-1]), {"done": True})
+        self.event("finished", ticks=self.tick + 1, wall=round(self.wall_elapsed, 3))
+        self.done = True
+
+    # -------------------------------------------------------------- outputs
+    def result(self) -> Result:
+        """The run as a :class:`encircle.Result` (partial if it did not finish)."""
+        return result_from_log(self.scenario, self.seed, self.time, self.data, self.filled)
+
+    def summary(self) -> dict[str, Any]:
+        out = super().summary()
+        lat = np.asarray(self.latency)
+        out.update(
+            clock=self.config.clock,
+            seed=self.seed,
+            ticks=self.tick + 1,
+            steps_recorded=self.filled,
+            complete=self.phase == "finished",
+            wall_elapsed=self.wall_elapsed,
+            missed_deadlines={str(i + 1): int(c) for i, c in enumerate(self.missed)},
+            overruns=self.overruns,
+            latency_count=int(lat.size),
+            latency_p50=float(np.percentile(lat, 50)) if lat.size else None,
+            latency_p99=float(np.percentile(lat, 99)) if lat.size else None,
+            latency_max=float(lat.max()) if lat.size else None,
+        )
+        return out
+
+    def save_log(self, path: str) -> None:
+        """The recorded arrays and time as an ``.npz`` (read by :func:`load_log`)."""
+        np.savez(path, time=self.time, filled=self.filled, seed=self.seed, **self.data)
+
+
+def result_from_log(
+    scenario: Scenario, seed: int, time: np.ndarray, data: dict[str, np.ndarray], filled: int
+) -> Result:
+    """Build a :class:`encircle.Result` from a world log, truncated to what was recorded."""
+    n_t = time.size
+    if filled >= n_t:
+        return Result(scenario, seed, 0, time, dict(data))
+    cut = {k: (v[:, :filled] if v.ndim == 3 else v[:filled]) for k, v in data.items()}
+    return Result(
+        scenario, seed, 0, time[:filled], cut, complete=False, message="the world stopped early"
+    )
+
+
+def load_log(scenario: Scenario, path: str) -> Result:
+    """Read a world log written by :meth:`World.save_log`."""
+    with np.load(path) as z:
+        data = {name: z[name] for name in (*VEHICLE_VARS, *TARGET_VARS)}
+        return result_from_log(scenario, int(z["seed"]), z["time"], data, int(z["filled"]))
