@@ -168,7 +168,7 @@ def vehicle_sampled_input(
     r_dot: np.ndarray | None = None,
     r_dot_nbrs: np.ndarray | None = None,
 ) -> np.ndarray:
-    r"""One vehicle's row of the sampled law, :math:`u_i^k = (q_i^k + \sum_j a_{ij} u_j^{k-1})/\deg_i`.
+    r"""Vehicle i's row of the sampled law, :math:`u_i^k = (q_i^k + \sum_j a_{ij}u_j^{k-1})/\deg_i`.
 
     The row of (17) that vehicle i evaluates from its own data and its
     in-neighbours' messages only (the decentralized runtime), with

@@ -326,9 +326,9 @@ class Agent(NodeBase):
         pose = np.asarray(body["pose"])
         r_vv = virtual_point(pose, self.alpha, self.beta)
         rhat = r_vv - self.row.position
-        nb = [self.neighbours[j] for j in use]
-        rhat_n = np.array([x.r_vv - x.r for x in nb]).reshape(-1, 2)
-        u_n = np.array([x.u for x in nb]).reshape(-1, 2)
+        nbs = [self.neighbours[j] for j in use]
+        rhat_n = np.array([x.r_vv - x.r for x in nbs]).reshape(-1, 2)
+        u_n = np.array([x.u for x in nbs]).reshape(-1, 2)
 
         est = np.zeros(2)
         est_v = np.zeros(2)
@@ -342,7 +342,7 @@ class Agent(NodeBase):
                 assert self.xc is not None
                 fl = [
                     x
-                    for j, x in zip(use, nb, strict=True)
+                    for j, x in zip(use, nbs, strict=True)
                     if j in self.row.leader_neighbours and x.xc is not None and x.meas is not None
                 ]
                 xc_n = np.array([x.xc for x in fl]).reshape(-1, 2)

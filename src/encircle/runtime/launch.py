@@ -200,15 +200,30 @@ def _child(args: list[str], log_path: Path) -> subprocess.Popen[bytes]:
     src = str(Path(__file__).resolve().parents[2])
     # Children must import this very copy of encircle (e.g. a source checkout).
     env["PYTHONPATH"] = src + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-    fh = open(log_path, "ab")  # noqa: SIM115 - closed by the caller via _close_logs
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "encircle.cli", *args],
-        stdout=fh,
-        stderr=subprocess.STDOUT,
-        env=env,
-    )
-    fh.close()
+    with open(log_path, "ab") as fh:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "encircle.cli", *args],
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            env=env,
+        )
     return proc
+
+
+def _wait_listening(endpoint: str, proc: subprocess.Popen[bytes], timeout: float) -> None:
+    """Wait until a ``tcp/HOST:PORT`` endpoint accepts connections (agents then connect
+    at once instead of through Zenoh's retry back-off)."""
+    proto, _, addr = endpoint.partition("/")
+    host, _, port = addr.rpartition(":")
+    if proto != "tcp" or not port.isdigit():
+        return
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and proc.poll() is None:
+        try:
+            with socket.create_connection((host.strip("[]"), int(port)), timeout=0.2):
+                return
+        except OSError:
+            time.sleep(0.05)
 
 
 def _stop(proc: subprocess.Popen[bytes], grace: float) -> None:
@@ -281,6 +296,7 @@ def launch(
         wargs = ["world", str(scen_path), *world_cfg.to_args()]
         wargs += ["--log", str(logs / "world.npz"), "--summary", str(logs / "world.json")]
         procs["world"] = _child(wargs, logs / "world.log")
+        _wait_listening(cfg.connect[0], procs["world"], timeout=20.0)
         for i in range(1, n + 1):
             start_agent(i)
         if kills:
@@ -379,4 +395,4 @@ def _save_fallback(result: Result, out: Path) -> None:
 
     out.mkdir(parents=True, exist_ok=True)
     write_json(str(out / "metrics.json"), dict(result.metrics))
-    np.savez(out / "result.npz", time=result.time, **result.data)
+    np.savez(out / "result.npz", time=result.time, **result.data)  # type: ignore[arg-type]

@@ -153,8 +153,11 @@ class LocalBus:
         self._endpoints.append(ep)
         return ep
 
-    def attach(self, node: Any, net: LocalTransport) -> None:
-        """Run ``node`` (with ``start``, ``handle``, ``poll``, ``done``) on this bus."""
+    def attach(self, node: Any) -> None:
+        """Run ``node`` (with ``net``, ``start``, ``handle``, ``poll``, ``done``) on this bus."""
+        net = node.net
+        while not isinstance(net, LocalTransport):
+            net = net.inner  # unwrap a FaultyTransport
         self._nodes.append((node, net))
         node.start(self.now)
 
@@ -178,9 +181,13 @@ class LocalBus:
         self,
         until: Callable[[], bool],
         max_time: float = 1e6,
-        on_time: Callable[[float], None] | None = None,
+        hook: Callable[[float], None] | None = None,
     ) -> None:
-        """Deliver and advance virtual time until ``until()`` or ``max_time``."""
+        """Deliver and advance virtual time until ``until()`` or ``max_time``.
+
+        ``hook(now)`` runs after every delivery and every advance of the clock
+        (tests use it to kill, restart or inject).
+        """
         while not until() and self.now <= max_time:
             while self._pending:
                 key_expr, payload = self._pending.popleft()
@@ -188,6 +195,8 @@ class LocalBus:
                 for node, net in list(self._nodes):
                     if not node.done and any(key_matches(p, key_expr) for p in net.patterns):
                         node.handle(key_expr, payload, self.now)
+                if hook is not None:
+                    hook(self.now)
             wake = math.inf
             for node, _ in list(self._nodes):
                 if not node.done:
@@ -197,8 +206,8 @@ class LocalBus:
             if until() or math.isinf(wake):
                 break
             self.now = max(self.now, wake)
-            if on_time is not None:
-                on_time(self.now)
+            if hook is not None:
+                hook(self.now)
 
 
 class LocalTransport:

@@ -372,7 +372,7 @@ class World(NodeBase):
 
     def save_log(self, path: str) -> None:
         """The recorded arrays and time as an ``.npz`` (read by :func:`load_log`)."""
-        np.savez(path, time=self.time, filled=self.filled, seed=self.seed, **self.data)
+        np.savez(path, time=self.time, filled=self.filled, seed=self.seed, **self.data)  # type: ignore[arg-type]
 
 
 def result_from_log(

@@ -1,0 +1,392 @@
+"""The decentralized runtime: per-vehicle law, agents and world, faults, bad messages.
+
+In-process tests drive the real Agent and World state machines on an
+in-memory bus with a virtual clock (fast, deterministic); end-to-end tests
+launch the world and one process per vehicle over Zenoh on loopback.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from encircle import load_scenario, simulate
+from encircle.control import LawOperators, enclosing_rhs, sampled_input, vehicle_sampled_input
+from encircle.filters import FilterOperators, filter_rhs, leader_filter_rhs
+from encircle.graph import Graph
+from encircle.runtime import (
+    Agent,
+    FaultyTransport,
+    Faults,
+    Kill,
+    LocalBus,
+    Message,
+    Rejected,
+    RuntimeConfig,
+    World,
+    decode,
+    encode,
+    launch,
+)
+from encircle.runtime.messages import REJECT_REASONS, key
+from encircle.runtime.transport import fault_rng
+from encircle.scenario import Scenario, load_preset
+
+# --------------------------------------------------------------------- scenarios
+EXPERIMENT = load_preset("paper-experiment").replace(duration=10.0)
+
+#: Five vehicles, leaders {1, 2}, followers 3-5 on an undirected ring, filter and noise on,
+#: an offset with beta != 0.
+FIVE = load_scenario(
+    {
+        "name": "five",
+        "duration": 8.0,
+        "dt": 0.02,
+        "mode": "sampled",
+        "sample_period": 0.1,
+        "seed": 7,
+        "vehicles": {"count": 5, "gain": 0.8, "offset": [0.2, 0.05]},
+        "formation": {"radius": 1.5},
+        "graph": {
+            "edges": [["target", 1], ["target", 2], [1, 2], [2, 3], [3, 4], [4, 5], [1, 5]],
+            "undirected": True,
+        },
+        "filter": {"enabled": True, "gain": 2.0},
+        "sensor": {"covariance": 0.01, "period": 0.2},
+    }
+)
+
+STATE_VARS = ("x", "y", "theta", "v", "omega", "u_x", "u_y", "filter_x", "filter_y", "meas_x")
+
+
+def assert_same_run(got: Any, ref: Any, atol: float) -> None:
+    """Equal time grids and every recorded variable equal to ``atol`` (NaN where NaN)."""
+    np.testing.assert_array_equal(got.time, ref.time)
+    for name in STATE_VARS:
+        np.testing.assert_allclose(got.data[name], ref.data[name], rtol=0, atol=atol, err_msg=name)
+
+
+# ------------------------------------------------------ one row == the stacked law
+def test_vehicle_law_stacks_to_the_sampled_law() -> None:
+    rng = np.random.default_rng(3)
+    n = 7
+    edges: list[list[int | str]] = [["target", 1], ["target", 4]]
+    edges += [[i, i % n + 1] for i in range(1, n + 1)] + [[2, 6], [5, 3]]
+    g = Graph.from_edges(n, edges)
+    ops = LawOperators(g, rng.uniform(0.5, 2.0, n))
+    rhat, r_vobj, v_vobj, r_dot, u_prev = (rng.normal(size=(1, n, 2)) for _ in range(5))
+    stacked = sampled_input(ops, enclosing_rhs(ops, rhat, r_vobj, v_vobj, r_dot), u_prev)
+    a = g.vehicle_adjacency.toarray()
+    for i in range(n):
+        nb = np.flatnonzero(a[i])
+        row = vehicle_sampled_input(
+            float(ops.gains[i]),
+            float(ops.leader[i]),
+            rhat[0, i],
+            r_vobj[0, i],
+            v_vobj[0, i],
+            rhat[0, nb],
+            u_prev[0, nb],
+            r_dot[0, i],
+            r_dot[0, nb],
+        )
+        np.testing.assert_allclose(row, stacked[0, i], rtol=0, atol=1e-12)
+
+
+def test_leader_filter_row_stacks_to_the_matrix_filter() -> None:
+    rng = np.random.default_rng(4)
+    edges: list[list[int | str]] = [["target", i] for i in range(1, 6)] + [[1, 2], [2, 3], [4, 5]]
+    g = Graph.from_edges(6, [*edges, [5, 6]], undirected=True)
+    ops = FilterOperators(g, 3.0)
+    m = ops.index.size
+    xc, meas = rng.normal(size=(1, m, 2)), rng.normal(size=(1, m, 2))
+    stacked = filter_rhs(ops, xc, meas)
+    adj = sp.csr_array(ops.adjacency).toarray()
+    for p in range(m):
+        nb = np.flatnonzero(adj[p])
+        row = leader_filter_rhs(3.0, xc[0, p], meas[0, p], xc[0, nb], meas[0, nb])
+        np.testing.assert_allclose(row, stacked[0, p], rtol=0, atol=1e-12)
+
+
+def test_vehicle_law_without_any_neighbour_stops() -> None:
+    u = vehicle_sampled_input(1.0, 0.0, np.ones(2), np.zeros(2), np.zeros(2), *[np.zeros((0, 2))] * 2)
+    np.testing.assert_array_equal(u, np.zeros(2))
+
+
+# ------------------------------------------------------------------- messages
+def _msg(kind: str = "state", src: int = 1, seq: int = 1, boot: int = 5, **body: Any) -> Message:
+    base = {"r_vv": [0.0, 1.0], "R": [1.0, 0.0], "u": [0.0, 0.0]} if kind == "state" else {}
+    return Message(kind, "blue", src, boot, seq, 1.0, 3, 0.6, {**base, **body})
+
+
+def test_message_round_trip() -> None:
+    m = _msg(xc=[1.0, 2.0], meas=[3.0, 4.0])
+    got = decode(encode(m), key("blue", "state", 1), "blue")
+    assert got == m
+
+
+@pytest.mark.parametrize(
+    ("payload", "key_expr", "reason"),
+    [
+        (b"{not json", "encircle/blue/state/1", "malformed"),
+        (b"[1, 2]", "encircle/blue/state/1", "malformed"),
+        (encode(_msg()).replace(b'"schema":1', b'"schema":2'), "encircle/blue/state/1", "version"),
+        (encode(_msg(r_vv=[0.0, 1.0, 2.0])), "encircle/blue/state/1", "size"),
+        (encode(_msg(u=[math.nan, 0.0])), "encircle/blue/state/1", "nonfinite"),
+        (encode(_msg(R=[math.inf, 0.0])), "encircle/blue/state/1", "nonfinite"),
+        (encode(_msg()), "encircle/red/state/1", "team"),
+        (encode(_msg()).replace(b'"team":"blue"', b'"team":"red"'), "encircle/blue/state/1", "team"),
+        (encode(_msg(src=2)), "encircle/blue/state/1", "sender"),
+        (encode(_msg()).replace(b'"u":[0.0,0.0]', b'"u":"fast"'), "encircle/blue/state/1", "malformed"),
+    ],
+)
+def test_bad_messages_are_rejected_with_a_reason(payload: bytes, key_expr: str, reason: str) -> None:
+    with pytest.raises(Rejected) as info:
+        decode(payload, key_expr, "blue")
+    assert info.value.reason == reason
+
+
+# -------------------------------------------------------------- in-process runs
+class LocalRun:
+    """A world and N agents on a LocalBus (virtual clock)."""
+
+    def __init__(self, sc: Scenario, cfg: RuntimeConfig, fault_seed: int = 1) -> None:
+        self.sc, self.cfg, self.bus, self.lines = sc, cfg, LocalBus(), []
+        self.fault_seed = fault_seed
+        self.world = World(sc, cfg, self.net(0), boot=1, log=self.lines.append, settle=0.0)
+        self.bus.attach(self.world)
+        self.agents = {i: self.new_agent(i, boot=1) for i in range(1, sc.vehicles.count + 1)}
+
+    def net(self, src: int) -> Any:
+        t = self.bus.transport()
+        if self.cfg.faults.active:
+            rng = fault_rng(self.fault_seed, src)
+            return FaultyTransport(t, self.cfg.faults, rng, lambda: self.bus.now)
+        return t
+
+    def new_agent(self, i: int, boot: int) -> Agent:
+        a = Agent(self.sc, i, self.cfg, self.net(i), boot=boot, log=self.lines.append)
+        self.bus.attach(a)
+        return a
+
+    def run(self, **kw: Any) -> None:
+        self.bus.run(lambda: self.world.done, **kw)
+
+
+@pytest.mark.parametrize("sc", [EXPERIMENT, FIVE], ids=["experiment", "five"])
+def test_local_lockstep_equals_simulate(sc: Scenario) -> None:
+    run = LocalRun(sc, RuntimeConfig())
+    run.run()
+    assert run.world.done
+    assert_same_run(run.world.result(), simulate(sc), atol=1e-12)
+    assert sum(run.world.missed) == 0
+
+
+def test_local_bad_messages_are_counted_and_never_acted_on() -> None:
+    run = LocalRun(EXPERIMENT, RuntimeConfig(team="blue"))
+    agent2 = run.agents[2]
+    injected: dict[str, int] = dict.fromkeys(REJECT_REASONS, 0)
+    captured: list[bytes] = []
+
+    def inject(now: float) -> None:
+        # Once, mid-run: every kind of bad message at agent 2 (which listens to 1 and 3).
+        if captured or not run.world.tick == 20:
+            return
+        real = [p for k, p in run.bus.tap if k == "encircle/blue/state/1"]
+        captured.extend(real[-2:])
+        old, new = (json.loads(p) for p in captured)
+        ke = "encircle/blue/state/1"
+        bad = [
+            ("malformed", ke, b"\x00\xff garbage"),
+            ("malformed", ke, json.dumps({**new, "seq": new["seq"] + 50, "r_vv": "x"}).encode()),
+            ("version", ke, json.dumps({**new, "schema": 0, "seq": new["seq"] + 51}).encode()),
+            ("size", ke, json.dumps({**new, "seq": new["seq"] + 52, "u": [1.0]}).encode()),
+            ("nonfinite", ke, encode(_msg("state", 1, 10**6, new["boot"], u=[math.nan, 0.0]))),
+            ("team", ke, json.dumps({**new, "team": "red", "seq": new["seq"] + 53}).encode()),
+            ("sender", ke, json.dumps({**new, "src": 3, "seq": new["seq"] + 54}).encode()),
+            ("replayed", ke, captured[1]),
+            ("replayed", ke, json.dumps({**new, "boot": new["boot"] - 1}).encode()),
+            ("out_of_order", ke, captured[0]),
+            ("nonfinite", key("blue", "obs", 2), json.dumps({**old, "src": 0, "type": "obs",
+             "pose": [math.nan, 0.0, 0.0], "seq": 10**6}).encode()),
+        ]  # fmt: skip
+        for reason, k, payload in bad:
+            injected[reason] += 1
+            run.bus.inject(k, payload)
+        assert old["seq"] < new["seq"]
+
+    ref = simulate(EXPERIMENT)
+    run.run(hook=inject)
+    assert captured, "the injection did not happen"
+    # Agent 2 has seen none of these before; malformed team keys are refused before parsing.
+    got = dict(agent2.rejected)
+    assert got == injected
+    assert_same_run(run.world.result(), ref, atol=1e-12)
+
+
+def test_local_message_loss_is_deterministic_and_still_encloses() -> None:
+    sc = load_preset("paper-experiment").replace(duration=20.0)
+    cfg = RuntimeConfig(deadline=0.1, faults=Faults(loss=0.1))
+    runs = [LocalRun(sc, cfg, fault_seed=11) for _ in range(2)]
+    for run in runs:
+        run.run()
+    a, b = (r.world.result() for r in runs)
+    np.testing.assert_array_equal(a.data["x"], b.data["x"])
+    lost = sum(r.net.counts["lost"] for r in runs[0].agents.values())
+    assert lost > 20  # the faults really happened
+    err = np.abs(a.errors["err_radius"][0])
+    assert err[-err.shape[0] // 4 :].max() < 0.1
+
+
+def test_local_killed_follower_rejoins() -> None:
+    sc = FIVE
+    cfg = RuntimeConfig(deadline=0.2, stale_ticks=3)
+    run = LocalRun(sc, cfg)
+    state: dict[str, Any] = {}
+
+    def schedule(now: float) -> None:
+        w = run.world
+        if "killed" not in state and w.tick >= 30:
+            run.bus.detach(run.agents[4])
+            state["killed"] = w.tick
+        elif "killed" in state and "back" not in state and w.tick >= state["killed"] + 8:
+            run.agents[4] = run.new_agent(4, boot=2)
+            state["back"] = w.tick
+
+    run.run(hook=schedule)
+    w = run.world
+    assert w.done and w.filled == w.time.size
+    res = w.result()
+    assert np.isfinite(res.data["x"]).all()
+    events = [(e["event"], e.get("vehicle"), e.get("neighbour")) for e in w.events]
+    assert ("vehicle_stopped", 4, None) in events and ("vehicle_resumed", 4, None) in events
+    for j in (3, 5):  # vehicle 4's out-neighbours drop it and take it back
+        ev = [(e["event"], e.get("neighbour")) for e in run.agents[j].events]
+        assert ("neighbour_dropped", 4) in ev and ("neighbour_rejoined", 4) in ev
+    assert run.agents[4].ticks_computed > 10
+
+
+# --------------------------------------------------------------- over Zenoh
+pytest.importorskip("zenoh")
+
+
+def _case_path(tmp_path: Path, sc: Scenario) -> Path:
+    path = tmp_path / f"{sc.name}.json"
+    path.write_text(json.dumps(sc.to_dict()), encoding="utf-8")
+    return path
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sc", [EXPERIMENT, FIVE], ids=["experiment", "five"])
+def test_launched_lockstep_equals_simulate(tmp_path: Path, sc: Scenario) -> None:
+    report = launch(_case_path(tmp_path, sc), tmp_path / "out", RuntimeConfig(team="t1"))
+    assert all(code == 0 for code in report.returncodes.values()), report.returncodes
+    assert report.world["complete"]
+    assert_same_run(report.result, simulate(sc), atol=1e-9)
+    assert (tmp_path / "out" / "metrics.json").exists()
+    assert sum(sum(a[0]["rejected"].values()) for a in report.agents.values()) == 0
+
+
+@pytest.mark.slow
+def test_launched_with_loss_encloses(tmp_path: Path) -> None:
+    sc = load_preset("paper-experiment").replace(duration=20.0)
+    cfg = RuntimeConfig(team="t2", deadline=0.1, faults=Faults(loss=0.1, seed=3))
+    report = launch(_case_path(tmp_path, sc), tmp_path / "out", cfg)
+    assert report.world["complete"]
+    lost = sum(a[0]["faults"]["lost"] for a in report.agents.values())
+    assert lost > 10
+    err = np.abs(report.result.errors["err_radius"][0])
+    assert err[-err.shape[0] // 4 :].max() < 0.1
+
+
+@pytest.mark.slow
+def test_launched_kill_and_restart_follower(tmp_path: Path) -> None:
+    cfg = RuntimeConfig(team="t3", deadline=0.25, stale_ticks=3)
+    report = launch(_case_path(tmp_path, FIVE), tmp_path / "out", cfg, kills=[Kill(4, 3.0, 3.3)])
+    w = report.world
+    assert w["complete"], w
+    res = report.result
+    assert res.complete and np.isfinite(res.data["x"]).all()
+    # No gap for the others: every tick has their command.
+    for i in (1, 2, 3, 5):
+        assert w["missed_deadlines"][str(i)] == 0
+    assert w["missed_deadlines"]["4"] > 0
+    names = [(e["event"], e.get("vehicle")) for e in w["events"]]
+    assert ("vehicle_stopped", 4) in names and ("vehicle_resumed", 4) in names
+    second = report.agents[4][1]
+    assert second["ticks_computed"] > 5
+    for j in (3, 5):
+        ev = [(e["event"], e.get("neighbour")) for e in report.agents[j][0]["events"]]
+        assert ("neighbour_dropped", 4) in ev and ("neighbour_rejoined", 4) in ev
+
+
+@pytest.mark.slow
+def test_launched_realtime_rejects_bad_messages(tmp_path: Path) -> None:
+    import zenoh
+
+    from encircle.runtime.launch import free_port
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    sc = load_preset("paper-experiment").replace(duration=4.0)
+    cfg = RuntimeConfig(team="t4", clock="realtime", listen=(ep,), connect=(ep,))
+    box: dict[str, Any] = {}
+    worker = threading.Thread(
+        target=lambda: box.update(report=launch(_case_path(tmp_path, sc), tmp_path / "out", cfg))
+    )
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("connect/endpoints", json.dumps([ep]))
+    conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
+    seen: list[bytes] = []
+    ticks: list[int] = []
+    worker.start()
+    session = zenoh.open(conf)
+    try:
+        sub = session.declare_subscriber(
+            "encircle/t4/state/1", lambda s: seen.append(bytes(s.payload.to_bytes()))
+        )
+        clk = session.declare_subscriber(
+            "encircle/t4/clock/0", lambda s: ticks.append(json.loads(s.payload.to_bytes())["tick"])
+        )
+        end = time.monotonic() + 60
+        while (not ticks or ticks[-1] < 5 or len(seen) < 2) and time.monotonic() < end:
+            time.sleep(0.01)
+        old, new = (json.loads(p) for p in seen[-2:])
+        ke = "encircle/t4/state/1"
+        bad = [
+            ("malformed", b"{{{"),
+            ("version", json.dumps({**new, "schema": 7, "seq": new["seq"] + 100}).encode()),
+            ("size", json.dumps({**new, "r_vv": [1.0, 2.0, 3.0], "seq": new["seq"] + 101})),
+            ("nonfinite", json.dumps({**new, "R": [math.nan, 1.0], "seq": new["seq"] + 102})),
+            ("team", json.dumps({**new, "team": "t5", "seq": new["seq"] + 103}).encode()),
+            ("sender", json.dumps({**new, "src": 2, "seq": new["seq"] + 104}).encode()),
+            ("replayed", json.dumps({**new, "boot": new["boot"] - 1}).encode()),
+            ("out_of_order", json.dumps(old).encode()),
+        ]
+        for _, payload in bad:
+            session.put(ke, payload if isinstance(payload, bytes) else payload.encode())
+        worker.join(timeout=90)
+        sub.undeclare()
+        clk.undeclare()
+    finally:
+        session.close()
+        worker.join(timeout=30)
+    report = box["report"]
+    assert all(code == 0 for code in report.returncodes.values()), report.returncodes
+    assert report.world["complete"]
+    rejected = report.agents[2][0]["rejected"]
+    for reason, _ in bad:
+        assert rejected[reason] >= 1, (reason, rejected)
+    assert sum(rejected.values()) == len(bad)
+    assert report.world["latency_count"] > 0
+    err = np.abs(report.result.errors["err_radius"][0])
+    assert np.isfinite(err).all() and err[-1].max() < err[0].max()
