@@ -24,8 +24,8 @@ from encircle.filters import FilterOperators, filter_rhs, leader_filter_rhs
 from encircle.graph import Graph
 from encircle.runtime import (
     Agent,
-    FaultyTransport,
     Faults,
+    FaultyTransport,
     Kill,
     LocalBus,
     Message,
@@ -117,7 +117,9 @@ def test_leader_filter_row_stacks_to_the_matrix_filter() -> None:
 
 
 def test_vehicle_law_without_any_neighbour_stops() -> None:
-    u = vehicle_sampled_input(1.0, 0.0, np.ones(2), np.zeros(2), np.zeros(2), *[np.zeros((0, 2))] * 2)
+    u = vehicle_sampled_input(
+        1.0, 0.0, np.ones(2), np.zeros(2), np.zeros(2), *[np.zeros((0, 2))] * 2
+    )
     np.testing.assert_array_equal(u, np.zeros(2))
 
 
@@ -143,12 +145,22 @@ def test_message_round_trip() -> None:
         (encode(_msg(u=[math.nan, 0.0])), "encircle/blue/state/1", "nonfinite"),
         (encode(_msg(R=[math.inf, 0.0])), "encircle/blue/state/1", "nonfinite"),
         (encode(_msg()), "encircle/red/state/1", "team"),
-        (encode(_msg()).replace(b'"team":"blue"', b'"team":"red"'), "encircle/blue/state/1", "team"),
+        (
+            encode(_msg()).replace(b'"team":"blue"', b'"team":"red"'),
+            "encircle/blue/state/1",
+            "team",
+        ),
         (encode(_msg(src=2)), "encircle/blue/state/1", "sender"),
-        (encode(_msg()).replace(b'"u":[0.0,0.0]', b'"u":"fast"'), "encircle/blue/state/1", "malformed"),
+        (
+            encode(_msg()).replace(b'"u":[0.0,0.0]', b'"u":"fast"'),
+            "encircle/blue/state/1",
+            "malformed",
+        ),
     ],
 )
-def test_bad_messages_are_rejected_with_a_reason(payload: bytes, key_expr: str, reason: str) -> None:
+def test_bad_messages_are_rejected_with_a_reason(
+    payload: bytes, key_expr: str, reason: str
+) -> None:
     with pytest.raises(Rejected) as info:
         decode(payload, key_expr, "blue")
     assert info.value.reason == reason
