@@ -7,6 +7,7 @@ launch the world and one process per vehicle over Zenoh on loopback.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 import threading
@@ -287,7 +288,9 @@ def test_local_killed_follower_rejoins() -> None:
 
 
 # --------------------------------------------------------------- over Zenoh
-pytest.importorskip("zenoh")
+needs_zenoh = pytest.mark.skipif(
+    importlib.util.find_spec("zenoh") is None, reason="the runtime extra (eclipse-zenoh) is absent"
+)
 
 
 def _case_path(tmp_path: Path, sc: Scenario) -> Path:
@@ -297,6 +300,7 @@ def _case_path(tmp_path: Path, sc: Scenario) -> Path:
 
 
 @pytest.mark.slow
+@needs_zenoh
 @pytest.mark.parametrize("sc", [EXPERIMENT, FIVE], ids=["experiment", "five"])
 def test_launched_lockstep_equals_simulate(tmp_path: Path, sc: Scenario) -> None:
     report = launch(_case_path(tmp_path, sc), tmp_path / "out", RuntimeConfig(team="t1"))
@@ -308,6 +312,7 @@ def test_launched_lockstep_equals_simulate(tmp_path: Path, sc: Scenario) -> None
 
 
 @pytest.mark.slow
+@needs_zenoh
 def test_launched_with_loss_encloses(tmp_path: Path) -> None:
     sc = load_preset("paper-experiment").replace(duration=20.0)
     cfg = RuntimeConfig(team="t2", deadline=0.1, faults=Faults(loss=0.1, seed=3))
@@ -320,6 +325,7 @@ def test_launched_with_loss_encloses(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+@needs_zenoh
 def test_launched_kill_and_restart_follower(tmp_path: Path) -> None:
     cfg = RuntimeConfig(team="t3", deadline=0.25, stale_ticks=3)
     report = launch(_case_path(tmp_path, FIVE), tmp_path / "out", cfg, kills=[Kill(4, 3.0, 3.3)])
@@ -341,6 +347,7 @@ def test_launched_kill_and_restart_follower(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+@needs_zenoh
 def test_launched_realtime_rejects_bad_messages(tmp_path: Path) -> None:
     import zenoh
 

@@ -27,7 +27,7 @@ from ..errors import ScenarioError
 from ..results import Result
 from ..scenario import Scenario, load_scenario
 from ..simulate import check_sampled_stability, make_plan
-from .agent import Agent, check_supported
+from .agent import Agent, AgentRow, check_supported
 from .clock import run_node, write_json
 from .config import DEFAULT_ENDPOINT, RuntimeConfig
 from .messages import Rejected, decode, key
@@ -80,6 +80,7 @@ def run_agent(
     Returns the agent's summary (also written to ``summary`` as JSON).
     """
     check_supported(scenario)
+    AgentRow.from_scenario(scenario, vehicle)  # validate before opening a session
     _terminate_on_signal()
     net = _transport(config, vehicle, _fault_seed(scenario, config))
     agent: Agent | None = None
