@@ -763,6 +763,7 @@ def launch_cmd(
         list[str] | None,
         typer.Option("--kill", help="VEHICLE@T[:T2]: kill at run time T s, restart at T2 s."),
     ] = None,
+    no_plots: Annotated[bool, typer.Option("--no-plots", help="Do not draw figures.")] = False,
 ) -> None:
     """Start the world and one agent process per vehicle, run, stop them, save the result."""
     from .runtime.config import DEFAULT_ENDPOINT
@@ -789,6 +790,10 @@ def launch_cmd(
         for name, value in report.result.metrics.items():
             shown = "never" if value is None else f"{value:.4g}"
             console.print(f"  {name:28s} {shown}", highlight=False)
+        if not no_plots:
+            from .plotting import plot_result
+
+            plot_result(report.result, Path(out) / "figures")
 
     guarded(go)
 

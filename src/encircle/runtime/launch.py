@@ -382,18 +382,5 @@ def _read_json(path: Path) -> dict[str, Any]:
 
 
 def save_result(result: Result, out: Path) -> None:
-    """``Result.save(out)`` when the library has it, else :func:`_save_fallback`."""
-    save = getattr(result, "save", None)
-    if callable(save):
-        save(out)
-    else:
-        _save_fallback(result, out)
-
-
-def _save_fallback(result: Result, out: Path) -> None:
-    """Until ``Result.save`` exists: ``metrics.json`` and the arrays as ``result.npz``."""
-    import numpy as np
-
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(str(out / "metrics.json"), dict(result.metrics))
-    np.savez(out / "result.npz", time=result.time, **result.data)  # type: ignore[arg-type]
+    """Write ``result.nc``, ``metrics.json`` and ``scenario.toml``, as ``encircle run`` does."""
+    result.save(out)
