@@ -15,7 +15,10 @@ if TYPE_CHECKING:
 
     from .scenario import Scenario
 
-__all__ = ["UNITS", "Result"]
+__all__ = ["QUANTILES", "UNITS", "Result"]
+
+#: Probabilities of the ensemble percentiles (:attr:`Result.error_quantiles`).
+QUANTILES = (0.05, 0.5, 0.95)
 
 #: Units and meaning of every recorded variable.
 UNITS: dict[str, tuple[str, str]] = {
@@ -64,6 +67,18 @@ VEHICLE_VARS = (
 )
 TARGET_VARS = ("target_x", "target_y", "target_theta", "x_vobj", "y_vobj")
 
+#: Units of the per-trial metrics and ensemble percentiles (record="metrics").
+SUMMARY_UNITS: dict[str, tuple[str, str]] = {
+    "final_max_abs_err_radius": ("m", "largest over vehicles of the final-window mean |C1|"),
+    "final_max_abs_err_spacing": ("rad", "largest over vehicles of the final-window mean |C2|"),
+    "final_max_abs_err_heading": ("rad", "largest over vehicles of the final-window mean |C3|"),
+    "settling_time_radius": ("s", "time from which every |C1| <= 5% of xi; NaN if never"),
+    "filter_rmse": ("m", "RMS filter error over leaders, second half of the run"),
+    "quantile_err_radius": ("m", "ensemble percentiles over trials of max_i |C1|"),
+    "quantile_err_spacing": ("rad", "ensemble percentiles over trials of max_i |C2|"),
+    "quantile_err_heading": ("rad", "ensemble percentiles over trials of max_i |C3|"),
+}
+
 
 @dataclass(eq=False)
 class Result:
@@ -84,6 +99,17 @@ class Result:
         shape (n_t,); see :data:`UNITS`.
     complete : bool
         False when the run stopped early (see :class:`~encircle.NumericalError`).
+    record : {"full", "metrics"} or int
+        What was kept (see :func:`~encircle.simulate`): with ``"metrics"``,
+        ``data`` holds only the target variables and :attr:`time` is the grid
+        of the ensemble percentiles; with ``K``, every K-th step.
+    summary : dict of numpy.ndarray, optional
+        Per-trial metrics computed during the run on every step; when
+        present, :attr:`trial_metrics` returns them.
+    quantiles : dict of numpy.ndarray, optional
+        Ensemble percentiles computed during the run, each (len(QUANTILES), n_t).
+    trial_count : int, optional
+        Number of trials when no vehicle variable is kept.
     """
 
     scenario: Scenario
@@ -93,20 +119,38 @@ class Result:
     data: dict[str, np.ndarray]
     complete: bool = True
     message: str = ""
+    record: str | int = "full"
+    summary: dict[str, np.ndarray] | None = None
+    quantiles: dict[str, np.ndarray] | None = None
+    trial_count: int | None = None
 
     @property
     def trials(self) -> int:
         """Number of trials held."""
-        return int(self.data["x"].shape[0])
+        if "x" in self.data:
+            return int(self.data["x"].shape[0])
+        if self.trial_count is not None:
+            return self.trial_count
+        return int(next(iter(self.summary.values())).shape[0]) if self.summary else 0
+
+    def _require_vehicles(self, name: str) -> None:
+        if "x" not in self.data:
+            raise KeyError(
+                f"{name}: this result kept only metrics (record={self.record!r}); "
+                "expected a run with record='full' or an integer K"
+            )
 
     def __getitem__(self, name: str) -> np.ndarray:
         if name in ("err_radius", "err_spacing", "err_heading"):
             return self.errors[name]
+        if name in VEHICLE_VARS:
+            self._require_vehicles(name)
         return self.data[name]
 
     @cached_property
     def errors(self) -> dict[str, np.ndarray]:
         """C1-C3 error signals, each of shape (trials, n_t, N)."""
+        self._require_vehicles("errors")
         rad, sp_, hd = objective_errors(
             self.data["x_vv"],
             self.data["y_vv"],
@@ -121,7 +165,13 @@ class Result:
 
     @cached_property
     def trial_metrics(self) -> dict[str, np.ndarray]:
-        """Per-trial metrics, each of shape (trials,); NaN where a metric is undefined."""
+        """Per-trial metrics, each of shape (trials,); NaN where a metric is undefined.
+
+        Computed on every step of the run when the run kept them
+        (``record="metrics"`` or ``K``), else from the recorded signals.
+        """
+        if self.summary is not None:
+            return dict(self.summary)
         e = self.errors
         out = summary_metrics(
             self.time,
@@ -142,6 +192,22 @@ class Result:
         dx = self.data["filter_x"][:, half][:, :, leaders] - self.data["target_x"][half, None]
         dy = self.data["filter_y"][:, half][:, :, leaders] - self.data["target_y"][half, None]
         return np.sqrt(np.mean(dx**2 + dy**2, axis=(1, 2)))
+
+    @cached_property
+    def error_quantiles(self) -> dict[str, np.ndarray]:
+        """Ensemble percentiles over trials of the worst vehicle's |C1|, |C2|, |C3|.
+
+        ``out["err_radius"][q, k]`` is the :data:`QUANTILES` ``[q]`` quantile
+        over trials of :math:`\max_i |e^{rad}_i(t_k)|` at ``time[k]``
+        (linear interpolation); likewise ``err_spacing`` and ``err_heading``.
+        Each array has shape (len(QUANTILES), n_t).
+        """
+        if self.quantiles is not None:
+            return dict(self.quantiles)
+        return {
+            name: np.quantile(np.abs(err).max(axis=2), QUANTILES, axis=0)
+            for name, err in self.errors.items()
+        }
 
     @property
     def metrics(self) -> dict[str, float | None]:
@@ -169,6 +235,8 @@ class Result:
         """
         import xarray as xr
 
+        if "x" not in self.data:
+            return self._summary_xarray()
         n = self.scenario.vehicles.count
         single = self.trials == 1
         coords: dict[str, Any] = {"time": self.time, "vehicle": np.arange(1, n + 1)}
@@ -191,6 +259,36 @@ class Result:
             first_trial=self.first_trial,
             complete=int(self.complete),
             scenario_name=self.scenario.name,
+        )
+        return ds
+
+    def _summary_xarray(self) -> xr.Dataset:
+        """Dataset of a metrics-only result: metrics per trial, percentiles over time."""
+        import xarray as xr
+
+        coords: dict[str, Any] = {
+            "time": self.time,
+            "trial": np.arange(self.first_trial, self.first_trial + self.trials),
+            "quantile": np.asarray(QUANTILES),
+        }
+        variables: dict[str, Any] = {
+            name: (("trial",), values) for name, values in self.trial_metrics.items()
+        }
+        for name, q in self.error_quantiles.items():
+            variables[f"quantile_{name}"] = (("quantile", "time"), q)
+        for name in TARGET_VARS:
+            variables[name] = (("time",), self.data[name])
+        ds = xr.Dataset(variables, coords=coords)
+        for var in ds.data_vars:
+            unit, meaning = {**UNITS, **SUMMARY_UNITS}[str(var)]
+            ds[var].attrs.update(units=unit, long_name=meaning)
+        ds["time"].attrs.update(units="s", long_name="simulation time")
+        ds.attrs.update(
+            seed=self.seed,
+            first_trial=self.first_trial,
+            complete=int(self.complete),
+            scenario_name=self.scenario.name,
+            record=str(self.record),
         )
         return ds
 

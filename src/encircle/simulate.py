@@ -3,10 +3,12 @@ r"""Closed-loop simulation of the team, the target and the leaders' filters.
 Two modes (``scenario.mode``):
 
 ``"exact"``
-    The continuous-time controller: (14)-(15) with the algebraic loop solved
-    exactly (:func:`encircle.control.exact_input`), the consensus filter (35)
-    in continuous form, all integrated by classical fourth-order Runge-Kutta
-    with fixed step ``dt``. Measurements are held over each step.
+    The continuous-time controller: (14)-(15) with the algebraic loop
+    :math:`MU = q` solved exactly at every Runge-Kutta stage (dense
+    :math:`M^{-1}` for small teams, sparse LU factors computed once for large
+    ones), the consensus filter (35) in continuous form, all integrated by
+    classical fourth-order Runge-Kutta with fixed step ``dt``. Measurements
+    are held over each step.
 ``"sampled"``
     The digital controller of period ``sample_period`` (NOTES section 3):
     at each tick the inputs use current positions and the neighbours' inputs
@@ -18,53 +20,62 @@ Two modes (``scenario.mode``):
 State layout: one array of shape (trials, N, 7) with channels
 ``x, y, theta`` (pose), ``xc_x, xc_y`` (filter state, leaders only),
 ``Theta_bar, s_bar`` (low-pass states of the speed-adaptive formation).
-Every step function is array-in/array-out.
+
+The step itself is compiled (:mod:`encircle._kernels`, imported on the first
+run so that ``import encircle`` stays light). This module derives the
+operators, draws initial poses and noise per trial, chooses the schedule
+(parallel across trials, or across vehicles for large teams), processes
+trials in chunks so that memory follows what is recorded, and builds the
+:class:`~encircle.Result`.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
+import scipy.sparse as sp
 
-from .control import (
-    LawOperators,
-    enclosing_rhs,
-    exact_input,
-    max_stable_sample_period,
-    sampled_input,
-    sampled_spectral_radius,
-)
-from .errors import NumericalError, ScenarioError, UnstableSettingError
-from .filters import FilterOperators, filter_rhs
-from .formation import (
-    FormationParams,
-    adaptive_angle,
-    circle_positions,
-    heading_statistic,
-    positions_from_angle,
-    speed_statistic,
-    wrap_angle,
-)
+from .control import LawOperators, max_stable_sample_period, sampled_spectral_radius
+from .errors import EncircleWarning, NumericalError, ScenarioError, UnstableSettingError
+from .filters import FilterOperators
+from .formation import FormationParams, adaptive_angle, circle_positions, heading_statistic
+from .metrics import summary_metrics
 from .noise import draw_noise
-from .results import TARGET_VARS, VEHICLE_VARS, Result
+from .results import QUANTILES, TARGET_VARS, VEHICLE_VARS, Result
 from .scenario import Scenario, load_scenario
 from .targets import Target, TargetState, virtual_target
-from .vehicles import VehicleParams, arc_step, inverse_input, saturate, unicycle_rhs, virtual_point
+from .vehicles import VehicleParams
 
 __all__ = ["Plan", "check_sampled_stability", "make_plan", "simulate", "trial_rng"]
 
 #: Positions beyond this many metres count as a diverged run.
 DIVERGENCE_LIMIT = 1e8
+#: Exact mode applies a dense M^-1 up to this many vehicles, sparse LU factors beyond.
+DENSE_SOLVE_LIMIT = 300
+#: Teams at least this large run parallel across vehicles (else across trials).
+VEHICLE_SCHEDULE_MIN = 1000
+#: Trials processed together; bounds the memory of noise and work arrays.
+CHUNK_TRIALS = 1024
+#: At most this many instants carry the ensemble percentiles of record="metrics".
+ENSEMBLE_POINTS = 201
+#: Largest leader count whose sampled-filter check uses dense eigenvalues.
+DENSE_FILTER_LIMIT = 1500
+#: Above this many vehicles the sampled stability check is skipped with a warning
+#: (an Arnoldi iteration on the 2N x 2N tick map takes longer than the run).
+STABILITY_CHECK_LIMIT = 20000
 
 POSE = slice(0, 3)
 FILT = slice(3, 5)
 ANGLE = 5
 SPEED = 6
 CHANNELS = 7
+
+Record = Literal["full", "metrics"] | int
 
 
 @dataclass(frozen=True, eq=False)
@@ -142,125 +153,6 @@ def trial_rng(seed: int, trial: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(trial,)))
 
 
-# --------------------------------------------------------------------- kernels
-@dataclass(frozen=True)
-class Command:
-    """What the controller computes from a state at one instant."""
-
-    u: np.ndarray  # (T, N, 2) virtual-vehicle input
-    v: np.ndarray  # (T, N)
-    omega: np.ndarray  # (T, N)
-    r: np.ndarray  # (T, N, 2) or (N, 2): enclosing positions R_i
-    d_filter: np.ndarray | None  # (T, m, 2) filter derivative (35)
-    d_angle: np.ndarray | None  # (T, N) raw low-pass drive wrap(Theta - Theta_bar)/tau
-    d_speed: np.ndarray | None  # (T, N) (s - s_bar)/tau
-
-
-def command(
-    plan: Plan,
-    state: np.ndarray,
-    tgt: tuple[np.ndarray, np.ndarray, float, float],
-    meas: np.ndarray,
-    u_prev: np.ndarray | None,
-) -> Command:
-    """Evaluate the controller, filter and formation drives at one instant.
-
-    Parameters
-    ----------
-    plan : Plan
-    state : numpy.ndarray, shape (T, N, 7)
-    tgt : (r, v, theta, omega)
-        True target kinematics (2,), (2,), rad, rad/s.
-    meas : numpy.ndarray, shape (T, m, 2)
-        Leaders' held measurements.
-    u_prev : numpy.ndarray, shape (T, N, 2), or None
-        Previous tick's inputs (sampled mode); ``None`` solves exactly.
-    """
-    sc = plan.scenario
-    alpha, beta = plan.vehicle.alpha, plan.vehicle.beta
-    t_count, n = state.shape[0], plan.n
-    lead = plan.leaders
-    tr, tv, tth, tom = tgt
-    theta = state[..., 2]
-
-    # Each leader's estimate of the target position and velocity (followers: zero rows).
-    est = np.zeros((t_count, n, 2))
-    est_v = np.zeros((t_count, n, 2))
-    d_filter = None
-    if plan.filter_on:
-        xc = state[:, lead, FILT]
-        d_filter = filter_rhs(plan.filt, xc, meas)
-        est[:, lead] = xc
-        est_v[:, lead] = d_filter if sc.filter.target_velocity == "filter" else tv
-    elif plan.noisy:
-        est[:, lead] = meas
-        est_v[:, lead] = tv
-    else:
-        # An ideal sensor (Section IV): leaders see the true target continuously.
-        est[:, lead] = tr
-        est_v[:, lead] = tv
-    c, s = math.cos(tth), math.sin(tth)
-    off = np.array([alpha * c - beta * s, alpha * s + beta * c])
-    r_vobj = est + off
-    v_vobj = est_v + tom * np.array([-off[1], off[0]])
-    b = plan.law.leader
-
-    fm = plan.formation
-    d_angle = d_speed = None
-    if fm.adaptive:
-        psi = heading_statistic(theta, tth, plan.law.adjacency, b, fm.heading_rule)
-        raw = adaptive_angle(psi, fm.angles, fm.k_r, state[..., SPEED])
-        d_angle = wrap_angle(raw - state[..., ANGLE]) / fm.tau
-        r_pos, r_dot = positions_from_angle(
-            fm.radius, state[..., ANGLE], d_angle if fm.rate == "filtered" else None
-        )
-    else:
-        r_pos, r_dot = plan.r_fixed, None
-
-    rhat = virtual_point(state[..., POSE], alpha, beta) - r_pos
-    q = enclosing_rhs(plan.law, rhat, r_vobj, v_vobj, r_dot)
-    u = exact_input(plan.law, q) if u_prev is None else sampled_input(plan.law, q, u_prev)
-    v, omega = inverse_input(u, theta, alpha, beta)
-    v, omega = saturate(v, omega, plan.vehicle.v_max, plan.vehicle.omega_max)
-
-    if fm.adaptive:
-        speeds = speed_statistic(
-            np.linalg.norm(u, axis=-1),
-            np.linalg.norm(v_vobj, axis=-1),
-            plan.law.adjacency,
-            b,
-            plan.law.degree,
-            fm.speed_rule,
-        )
-        d_speed = (speeds - state[..., SPEED]) / fm.tau
-    return Command(u, v, omega, r_pos, d_filter, d_angle, d_speed)
-
-
-def derivative(plan: Plan, state: np.ndarray, cmd: Command) -> np.ndarray:
-    """Time derivative of the full state (T, N, 7) under a command (exact mode)."""
-    d = np.zeros_like(state)
-    d[..., POSE] = unicycle_rhs(state[..., 2], cmd.v, cmd.omega)
-    if cmd.d_filter is not None:
-        d[:, plan.leaders, FILT] = cmd.d_filter
-    if cmd.d_angle is not None and cmd.d_speed is not None:
-        d[..., ANGLE] = cmd.d_angle
-        d[..., SPEED] = cmd.d_speed
-    return d
-
-
-def tick_update(plan: Plan, state: np.ndarray, cmd: Command, period: float) -> np.ndarray:
-    """Discrete update of the filter (Euler) and formation (exact ZOH) states at a tick."""
-    new = state.copy()
-    if cmd.d_filter is not None:
-        new[:, plan.leaders, FILT] += period * cmd.d_filter
-    if cmd.d_angle is not None and cmd.d_speed is not None:
-        tau = plan.formation.tau
-        gain = -math.expm1(-period / tau) * tau
-        new[..., ANGLE] += gain * cmd.d_angle
-        new[..., SPEED] += gain * cmd.d_speed
-    return new
-
-
 # ------------------------------------------------------------------- the runs
 def check_sampled_stability(plan: Plan) -> None:
     """Refuse a sampled setting whose controller or filter is unstable.
@@ -286,9 +178,8 @@ def check_sampled_stability(plan: Plan) -> None:
             best,
         )
     if sc.filter.enabled:
-        frho = plan.filt.euler_spectral_radius(period)
+        frho, best = _check_sampled_filter(plan, period)
         if frho >= 1.0:
-            best = plan.filt.euler_max_period()
             raise UnstableSettingError(
                 "sample_period",
                 f"got {period} s, which makes the sampled consensus filter unstable "
@@ -324,77 +215,168 @@ def _initial_state(plan: Plan, rngs: list[np.random.Generator], tgt0: TargetStat
     return state
 
 
-class _Recorder:
-    """Fills the recorded arrays, one time index at a time."""
-
-    def __init__(self, plan: Plan, trials: int, n_t: int) -> None:
-        n = plan.n
-        self.plan = plan
-        self.data: dict[str, np.ndarray] = {
-            name: np.full((trials, n_t, n), np.nan) for name in VEHICLE_VARS
-        }
-        for name in TARGET_VARS:
-            self.data[name] = np.full(n_t, np.nan)
-        self.filled = 0
-
-    def put(
-        self,
-        k: int,
-        state: np.ndarray,
-        cmd: Command,
-        tgt: tuple[np.ndarray, np.ndarray, float, float],
-        meas: np.ndarray,
-    ) -> None:
-        d = self.data
-        plan = self.plan
-        lead = plan.leaders
-        d["x"][:, k] = state[..., 0]
-        d["y"][:, k] = state[..., 1]
-        d["theta"][:, k] = state[..., 2]
-        d["v"][:, k] = cmd.v
-        d["omega"][:, k] = cmd.omega
-        d["u_x"][:, k] = cmd.u[..., 0]
-        d["u_y"][:, k] = cmd.u[..., 1]
-        vv = virtual_point(state[..., POSE], plan.vehicle.alpha, plan.vehicle.beta)
-        d["x_vv"][:, k] = vv[..., 0]
-        d["y_vv"][:, k] = vv[..., 1]
-        d["R_x"][:, k] = cmd.r[..., 0]
-        d["R_y"][:, k] = cmd.r[..., 1]
-        d["meas_x"][:, k, lead] = meas[..., 0]
-        d["meas_y"][:, k, lead] = meas[..., 1]
-        if plan.filter_on:
-            d["filter_x"][:, k, lead] = state[:, lead, 3]
-            d["filter_y"][:, k, lead] = state[:, lead, 4]
-        r, v, th, om = tgt
-        st = TargetState(r[None], v[None], np.array([th]), np.array([om]))
-        rv, _ = virtual_target(st, plan.vehicle.alpha, plan.vehicle.beta)
-        d["target_x"][k], d["target_y"][k] = r
-        d["target_theta"][k] = th
-        d["x_vobj"][k], d["y_vobj"][k] = rv[0]
-        self.filled = k + 1
-
-    def truncated(self) -> dict[str, np.ndarray]:
-        k = self.filled
-        return {name: (arr[:, :k] if arr.ndim == 3 else arr[:k]) for name, arr in self.data.items()}
 
 
-def _check_finite(
-    state: np.ndarray, t: float, first_trial: int, make_partial: Callable[[str], Result]
-) -> None:
-    pos = state[..., :3]
-    bad = ~np.isfinite(pos).all(axis=-1) | (np.abs(pos[..., :2]) > DIVERGENCE_LIMIT).any(axis=-1)
-    if bad.any():
-        trial, vehicle = (int(i) for i in np.argwhere(bad)[0])
-        value = pos[trial, vehicle]
-        what = "became non-finite" if not np.isfinite(value).all() else "diverged"
-        msg = (
-            f"numerical failure at t = {t:.4g} s: vehicle {vehicle + 1} (trial "
-            f"{first_trial + trial}) {what}, pose {np.array2string(value, precision=4)}; "
-            "the result up to the last good step is kept"
-        )
-        raise NumericalError(
-            msg, time=t, vehicle=vehicle + 1, trial=first_trial + trial, result=make_partial(msg)
-        )
+def _check_sampled_filter(plan: Plan, period: float) -> tuple[float, float]:
+    """Spectral radius of the Euler filter I - T k_c F and its largest stable period."""
+    filt = plan.filt
+    if filt.index.size <= DENSE_FILTER_LIMIT:
+        return filt.euler_spectral_radius(period), filt.euler_max_period()
+    import scipy.sparse.linalg as spla
+
+    op = sp.csr_array(sp.eye_array(filt.index.size) - period * filt.gain * filt.F)
+    vals = spla.eigs(op, k=1, which="LM", return_eigenvectors=False, maxiter=20000, tol=1e-8)
+    lam_max = spla.eigs(
+        sp.csr_array(filt.gain * filt.F), k=1, which="LM", return_eigenvectors=False
+    )
+    # For an undirected leader graph F is symmetric: T < 2 / lambda_max.
+    return float(np.max(np.abs(vals))), float(2.0 / np.max(np.abs(lam_max)))
+
+
+# ------------------------------------------------------------- kernel inputs
+def _topological_order(graph: Any) -> np.ndarray | None:
+    """Vehicles in an order where each receives only from earlier ones, or None (cycles)."""
+    from ._kernels import topological_order
+
+    adj = sp.csr_array(graph.vehicle_adjacency)
+    order = topological_order(
+        graph.n, adj.indptr.astype(np.int64), adj.indices.astype(np.int64)
+    )
+    return order if order.size == graph.n else None
+
+
+def _factors(graph: Any) -> tuple[np.ndarray, ...]:
+    """CSR factors (L unit lower, U upper) and permutations with P_r M P_c = L U.
+
+    When the vehicles' graph is acyclic, M is triangular in a topological
+    order and the factors have no fill; otherwise SuperLU factors M once.
+    """
+    m = sp.csr_array(graph.grounded_laplacian)
+    n = graph.n
+    order = _topological_order(graph)
+    if order is not None:
+        inv = np.empty(n, dtype=np.int64)
+        inv[order] = np.arange(n)
+        t = sp.csr_array(m[order][:, order])
+        diag = t.diagonal()
+        lower = sp.csr_array(sp.tril(t, k=-1) @ sp.diags_array(1.0 / diag))
+        lower = sp.csr_array(lower + sp.eye_array(n))
+        upper = sp.csr_array(sp.diags_array(diag))
+        perm_r = perm_c = inv
+    else:
+        import scipy.sparse.linalg as spla
+
+        lu = spla.splu(sp.csc_matrix(m), permc_spec="MMD_AT_PLUS_A")
+        lower = sp.csr_array(lu.L)
+        upper = sp.csr_array(lu.U)
+        perm_r = lu.perm_r.astype(np.int64)
+        perm_c = lu.perm_c.astype(np.int64)
+    out: list[np.ndarray] = []
+    for f in (lower, upper):
+        f.sort_indices()
+        out += [f.indptr.astype(np.int64), f.indices.astype(np.int64), f.data.astype(float)]
+    return (*out, np.ascontiguousarray(perm_r), np.ascontiguousarray(perm_c))
+
+
+def _csr(mat: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    a = sp.csr_array(mat)
+    a.sort_indices()
+    return a.indptr.astype(np.int64), a.indices.astype(np.int64), a.data.astype(float)
+
+
+def _model(plan: Plan, exact: bool) -> Any:
+    from ._kernels import Model
+
+    sc = plan.scenario
+    graph = sc.network
+    n = plan.n
+    law = plan.law
+    fm = plan.formation
+    lead = plan.leaders.astype(np.int64)
+    lpos = np.full(n, -1, dtype=np.int64)
+    lpos[lead] = np.arange(lead.size)
+    aptr, aidx, _ = _csr(law.adjacency)
+    fptr, fidx, fdat = _csr(plan.filt.F)
+    gptr, gidx, gdat = _csr(plan.filt.G)
+    empty_i = np.zeros(1, dtype=np.int64)
+    empty_f = np.zeros(1)
+    minv = np.zeros((0, 0))
+    factors: tuple[np.ndarray, ...] = (empty_i, empty_i, empty_f) * 2 + (empty_i, empty_i)
+    dense = 1
+    if exact:
+        if n <= DENSE_SOLVE_LIMIT:
+            minv = np.ascontiguousarray(np.linalg.inv(graph.grounded_laplacian.toarray()))
+        else:
+            dense = 0
+            factors = _factors(graph)
+    angles = np.asarray(fm.angles, dtype=float)
+    v = plan.vehicle
+    return Model(
+        alpha=float(v.alpha),
+        beta=float(v.beta),
+        vmax=math.inf if v.v_max is None else float(v.v_max),
+        omax=math.inf if v.omega_max is None else float(v.omega_max),
+        kc=float(sc.filter.gain),
+        radius=float(fm.radius),
+        kr=float(fm.k_r),
+        tau=float(fm.tau),
+        settle=float(_METRIC_DEFAULTS["settle_fraction"]) * float(fm.radius),
+        adaptive=int(fm.adaptive),
+        heading_sum=int(fm.heading_rule == "sum"),
+        speed_sum=int(fm.speed_rule == "sum"),
+        rate_filtered=int(fm.rate == "filtered"),
+        filter_on=int(plan.filter_on),
+        vel_filter=int(sc.filter.target_velocity == "filter"),
+        noisy=int(plan.noisy),
+        dense=dense,
+        gains=np.ascontiguousarray(law.gains, dtype=float),
+        b=np.ascontiguousarray(law.leader, dtype=float),
+        deg=np.ascontiguousarray(law.degree, dtype=float),
+        vdeg=np.ascontiguousarray(law.vehicle_degree, dtype=float),
+        aptr=aptr,
+        aidx=aidx,
+        angles=angles,
+        asg=np.roll(angles, -1) - angles,
+        rfx=np.ascontiguousarray(plan.r_fixed[:, 0]),
+        rfy=np.ascontiguousarray(plan.r_fixed[:, 1]),
+        lead=lead,
+        lpos=lpos,
+        fptr=fptr,
+        fidx=fidx,
+        fdat=fdat,
+        gptr=gptr,
+        gidx=gidx,
+        gdat=gdat,
+        minv=minv,
+        lptr=factors[0],
+        lidx=factors[1],
+        ldat=factors[2],
+        uptr=factors[3],
+        uidx=factors[4],
+        udat=factors[5],
+        perm_r=factors[6],
+        perm_c=factors[7],
+    )
+
+
+_METRIC_DEFAULTS: dict[str, float] = dict(summary_metrics.__kwdefaults__ or {})
+
+
+def _target_table(ts: TargetState) -> np.ndarray:
+    return np.ascontiguousarray(
+        np.column_stack([ts.r[:, 0], ts.r[:, 1], ts.v[:, 0], ts.v[:, 1], ts.theta, ts.omega])
+    )
+
+
+# ----------------------------------------------------------------- the run
+def _parse_record(record: Any) -> tuple[str, int]:
+    if isinstance(record, str) and record in ("full", "metrics"):
+        return record, 1
+    if isinstance(record, int | np.integer) and not isinstance(record, bool) and record >= 1:
+        return "every", int(record)
+    raise ScenarioError(
+        "record", f"got {record!r}, expected 'full', 'metrics' or a whole number K >= 1"
+    )
 
 
 def simulate(
@@ -404,6 +386,9 @@ def simulate(
     seed: int | None = None,
     first_trial: int = 0,
     target: Target | None = None,
+    record: Record = "full",
+    progress: Callable[[float], None] | None = None,
+    schedule: Literal["auto", "trials", "vehicles"] = "auto",
 ) -> Result:
     """Simulate the closed loop of (4), (10), (12), (14)-(15) and (34).
 
@@ -422,7 +407,24 @@ def simulate(
     first_trial : int
         Index of the first trial (to rerun trial ``i`` alone, pass ``i``).
     target : Target, optional
-        A motion model overriding ``scenario.target``.
+        A motion model overriding ``scenario.target``; it is evaluated once
+        on the run's time grid before the compiled loop starts.
+    record : {"full", "metrics"} or int
+        What the result keeps. ``"full"``: every variable of
+        :data:`~encircle.results.VEHICLE_VARS` at every step, memory
+        ``trials * steps * N * 15 * 8`` bytes. ``K`` (an int): every K-th
+        step (times ``0, K dt, 2K dt, ...``), with the summary metrics still
+        computed on every step. ``"metrics"``: only the per-trial summary
+        metrics (:attr:`Result.trial_metrics`, computed on every step, equal
+        to those of a ``"full"`` run) and the ensemble percentiles of the
+        worst vehicle's C1-C3 errors at up to 201 instants
+        (:attr:`Result.error_quantiles`); memory is independent of N times
+        the number of steps.
+    progress : callable, optional
+        Called with the fraction done (0 < f <= 1), at most about 100 times.
+    schedule : {"auto", "trials", "vehicles"}
+        Parallelise across trials or across vehicles; ``"auto"`` picks
+        vehicles for teams of at least 1000. The numbers do not depend on it.
 
     Returns
     -------
@@ -438,120 +440,287 @@ def simulate(
         up to the last good step.
     """
     sc = load_scenario(scenario)
-    if not isinstance(trials, int) or trials < 1:
+    if not isinstance(trials, int) or isinstance(trials, bool) or trials < 1:
         raise ScenarioError("trials", f"got {trials!r}, expected a whole number >= 1")
     if first_trial < 0:
         raise ScenarioError("first_trial", f"got {first_trial!r}, expected >= 0")
     root = sc.seed if seed is None else int(seed)
     if root < 0:
         raise ScenarioError("seed", f"got {root}, expected a non-negative integer")
+    kind, every = _parse_record(record)
+    if schedule not in ("auto", "trials", "vehicles"):
+        raise ScenarioError(
+            "schedule", f"got {schedule!r}, expected 'auto', 'trials' or 'vehicles'"
+        )
     plan = make_plan(sc, target)
     if sc.mode == "sampled" and not sc.allow_unstable:
-        check_sampled_stability(plan)
-
-    dt = sc.dt
-    n_steps = max(1, math.ceil(sc.duration / dt - 1e-9))
-    rngs = [trial_rng(root, first_trial + k) for k in range(trials)]
-    m = plan.leaders.size
-    period = sc.sensor.period
-    n_samples = math.floor(n_steps * dt / period + 1e-9) + 1
-    sample_t = period * np.arange(n_samples)
-    sample_r = plan.target.evaluate(sample_t).r  # (S, 2)
-
-    # Initial poses are drawn before the noise, so they do not depend on the noise setting.
-    state = _initial_state(plan, rngs, plan.target.evaluate(np.array([0.0])))
-    if plan.noisy:
-        noise = np.stack([draw_noise(rng, n_samples, m, sc.covariance) for rng in rngs])
-        meas_all = sample_r[None, :, None, :] + noise  # (T, S, m, 2)
-    else:
-        meas_all = np.broadcast_to(sample_r[None, :, None, :], (trials, n_samples, m, 2))
-    if plan.filter_on:
-        # The filter starts at the first measurement (issue: "initial state").
-        state[:, plan.leaders, FILT] = meas_all[:, 0]
-
-    def meas_at(t: float) -> np.ndarray:
-        return meas_all[:, math.floor(t / period + 1e-9)]
-
-    time = dt * np.arange(n_steps + 1)
-    rec = _Recorder(plan, trials, n_steps + 1)
-
-    def partial(msg: str) -> Result:
-        k = rec.filled
-        return Result(sc, root, first_trial, time[:k], rec.truncated(), complete=False, message=msg)
-
-    if sc.mode == "exact":
-        _run_exact(plan, state, time, meas_at, rec, first_trial, partial)
-    else:
-        _run_sampled(plan, state, time, meas_at, rec, first_trial, partial)
-    return Result(sc, root, first_trial, time, rec.data)
+        if plan.n > STABILITY_CHECK_LIMIT:
+            warnings.warn(
+                f"vehicles.count: got {plan.n} vehicles, above {STABILITY_CHECK_LIMIT}; the "
+                "sampled-mode stability check is skipped (its eigenvalue problem would take "
+                "longer than the run); set allow_unstable = true to silence this warning",
+                EncircleWarning,
+                stacklevel=2,
+            )
+        else:
+            check_sampled_stability(plan)
+    return _Run(plan, trials, root, first_trial, kind, every, progress, schedule).execute()
 
 
-def _target_tuple(ts: TargetState, k: int) -> tuple[np.ndarray, np.ndarray, float, float]:
-    return ts.r[k], ts.v[k], float(ts.theta[k]), float(ts.omega[k])
+class _Run:
+    """One call of :func:`simulate`: grids, chunks, kernel calls and the result."""
 
+    def __init__(
+        self,
+        plan: Plan,
+        trials: int,
+        root: int,
+        first_trial: int,
+        kind: str,
+        every: int,
+        progress: Callable[[float], None] | None,
+        schedule: str,
+    ) -> None:
+        from . import _kernels
 
-def _run_exact(
-    plan: Plan,
-    state: np.ndarray,
-    time: np.ndarray,
-    meas_at: Callable[[float], np.ndarray],
-    rec: _Recorder,
-    first_trial: int,
-    partial: Callable[[str], Result],
-) -> None:
-    """Classical RK4 with fixed step; the target is sampled on the half-step grid."""
-    dt = float(time[1] - time[0])
-    n_steps = time.size - 1
-    half = plan.target.evaluate(0.5 * dt * np.arange(2 * n_steps + 1))
-    for k in range(n_steps + 1):
-        meas = meas_at(time[k])
-        tgt = _target_tuple(half, 2 * k)
-        c1 = command(plan, state, tgt, meas, None)
-        rec.put(k, state, c1, tgt, meas)
-        if k == n_steps:
-            break
-        mid = _target_tuple(half, 2 * k + 1)
-        end = _target_tuple(half, 2 * k + 2)
-        k1 = derivative(plan, state, c1)
-        k2 = derivative(plan, s2 := state + 0.5 * dt * k1, command(plan, s2, mid, meas, None))
-        k3 = derivative(plan, s3 := state + 0.5 * dt * k2, command(plan, s3, mid, meas, None))
-        k4 = derivative(plan, s4 := state + dt * k3, command(plan, s4, end, meas, None))
-        state = state + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        _check_finite(state, float(time[k + 1]), first_trial, partial)
+        self.k = _kernels
+        self.plan = plan
+        sc = plan.scenario
+        self.sc = sc
+        self.trials = trials
+        self.root = root
+        self.first_trial = first_trial
+        self.kind = kind
+        self.every = every
+        self.progress = progress
+        n = plan.n
+        if schedule == "auto":
+            schedule = "vehicles" if n >= VEHICLE_SCHEDULE_MIN else "trials"
+        self.schedule = schedule
+        dt = sc.dt
+        self.exact = sc.mode == "exact"
+        n_steps = max(1, math.ceil(sc.duration / dt - 1e-9))
+        self.n_steps = n_steps
+        self.time = dt * np.arange(n_steps + 1)
+        period = sc.sensor.period
+        n_samples = math.floor(n_steps * dt / period + 1e-9) + 1
+        self.n_samples = n_samples
+        sample_r = np.ascontiguousarray(plan.target.evaluate(period * np.arange(n_samples)).r)
+        self.sample_r = sample_r
+        if self.exact:
+            half = plan.target.evaluate(0.5 * dt * np.arange(2 * n_steps + 1))
+            tgt = _target_table(half)
+            steps = TargetState(half.r[::2], half.v[::2], half.theta[::2], half.omega[::2])
+            sub, tick = 1, dt
+        else:
+            steps = plan.target.evaluate(self.time)
+            tgt = _target_table(steps)
+            sub = round(sc.sample_period / dt)
+            tick = sub * dt
+        self.steps = steps
+        rv, _ = virtual_target(steps, plan.vehicle.alpha, plan.vehicle.beta)
+        truth = np.column_stack([steps.r, rv, steps.theta])
+        t = self.time
+        tail_frac = float(_METRIC_DEFAULTS["tail"])
+        tail = t >= t[0] + (1.0 - tail_frac) * (t[-1] - t[0]) - 1e-12
+        half_w = t >= t[0] + 0.5 * (t[-1] - t[0])
+        self.n_tail = int(tail.sum())
+        self.n_half = int(half_w.sum())
+        midx = np.floor(t / period + 1e-9).astype(np.int64)
+        tau = plan.formation.tau
+        self.tl = _kernels.Timeline(
+            exact=int(self.exact),
+            dt=float(dt),
+            period=float(tick),
+            sub=int(sub),
+            lp_gain=float(-math.expm1(-tick / tau) * tau),
+            n_steps=int(n_steps),
+            tgt=tgt,
+            sample_r=sample_r,
+            midx=midx,
+            truth=np.ascontiguousarray(truth),
+            tail=tail.astype(np.int8),
+            half=half_w.astype(np.int8),
+        )
+        self.md = _model(plan, self.exact)
+        self.ens_every = max(1, -(-n_steps // (ENSEMBLE_POINTS - 1)))
+        self.n_rec = 0 if kind == "metrics" else n_steps // every + 1
+        self.m = int(plan.leaders.size)
 
+    # ----------------------------------------------------------- chunk inputs
+    def _chunk_inputs(self, c0: int, c1: int) -> tuple[np.ndarray, np.ndarray]:
+        plan = self.plan
+        rngs = [trial_rng(self.root, self.first_trial + k) for k in range(c0, c1)]
+        # Initial poses are drawn before the noise, so they do not depend on the noise setting.
+        state = _initial_state(plan, rngs, plan.target.evaluate(np.array([0.0])))
+        if plan.noisy:
+            noise = np.stack(
+                [draw_noise(rng, self.n_samples, self.m, self.sc.covariance) for rng in rngs]
+            )
+            first = self.sample_r[None, 0, None, :] + noise[:, 0]
+        else:
+            noise = np.zeros((1, 1, 1, 2))
+            first = np.broadcast_to(self.sample_r[None, 0, None, :], (c1 - c0, self.m, 2))
+        if plan.filter_on:
+            # The filter starts at the first measurement (issue: "initial state").
+            state[:, plan.leaders, FILT] = first
+        return np.ascontiguousarray(state), np.ascontiguousarray(noise)
 
-def _run_sampled(
-    plan: Plan,
-    state: np.ndarray,
-    time: np.ndarray,
-    meas_at: Callable[[float], np.ndarray],
-    rec: _Recorder,
-    first_trial: int,
-    partial: Callable[[str], Result],
-) -> None:
-    """Digital controller: commands at ticks, exact arcs between records."""
-    sc = plan.scenario
-    dt = float(time[1] - time[0])
-    sub = round(sc.sample_period / dt)
-    period = sub * dt
-    n_steps = time.size - 1
-    ts = plan.target.evaluate(time)
-    u_prev = np.zeros((state.shape[0], plan.n, 2))
-    cmd: Command | None = None
-    meas = meas_at(0.0)
-    for k in range(n_steps + 1):
-        tgt = _target_tuple(ts, k)
-        if k % sub == 0:
-            if cmd is not None:
-                state = tick_update(plan, state, cmd, period)
-            meas = meas_at(time[k])
-            cmd = command(plan, state, tgt, meas, u_prev)
-            u_prev = cmd.u
-        assert cmd is not None
-        rec.put(k, state, cmd, tgt, meas)
-        if k == n_steps:
-            break
-        nxt = state.copy()
-        nxt[..., POSE] = arc_step(state[..., POSE], cmd.v, cmd.omega, dt)
-        state = nxt
-        _check_finite(state, float(time[k + 1]), first_trial, partial)
+    def execute(self) -> Result:
+        k = self.k
+        n, m, trials = self.plan.n, self.m, self.trials
+        metrics = self.kind != "full"
+        rec = np.full((trials, len(VEHICLE_VARS), self.n_rec, n), np.nan)
+        n_e = self.n_steps // self.ens_every + 1 if metrics else 0
+        acc = np.zeros((trials, 3, n if metrics else 0))
+        lastbad = np.full(trials, -1, dtype=np.int64)
+        fsq = np.zeros(trials)
+        ens = np.zeros((trials, 3, n_e))
+        fail = np.full((trials, 2), -1, dtype=np.int64)
+        self.poses = np.full((trials, 3), np.nan)
+        chunk = trials if self.kind == "full" and self.schedule == "trials" else CHUNK_TRIALS
+        chunk = max(1, min(chunk, trials))
+        starts = list(range(0, trials, chunk))
+        segments = 1
+        if self.progress is not None:
+            segments = max(1, min(self.n_steps + 1, 100 // len(starts)))
+        bounds = np.linspace(0, self.n_steps + 1, segments + 1).round().astype(int)
+        driver = k.run_trials if self.schedule == "trials" else k.run_vehicles
+        limit = self.n_steps + 1
+        done = 0
+        for c0 in starts:
+            c1 = min(trials, c0 + chunk)
+            state, noise = self._chunk_inputs(c0, c1)
+            tc = c1 - c0
+            work = np.zeros((tc, k.NW, n))
+            lwork = np.zeros((tc, k.NL, m))
+            kwork = np.zeros((tc, 5, n, CHANNELS))
+            out = k.Outputs(
+                rec=rec[c0:c1],
+                every=self.every,
+                metrics=int(metrics),
+                acc=acc[c0:c1],
+                lastbad=lastbad[c0:c1],
+                fsq=fsq[c0:c1],
+                ens=ens[c0:c1],
+                ens_every=self.ens_every,
+                fail=fail[c0:c1],
+            )
+            for s in range(segments):
+                lo, hi = int(bounds[s]), min(int(bounds[s + 1]), limit)
+                if lo < hi:
+                    driver(lo, hi, state, work, lwork, kwork, self.md, self.tl, noise, out)
+                bad = fail[c0:c1, 0]
+                if (bad >= 0).any():
+                    limit = min(limit, int(bad[bad >= 0].min()))
+                    for j in np.flatnonzero(bad >= 0):
+                        self.poses[c0 + j] = state[j, fail[c0 + j, 1], :3]
+                done += 1
+                if self.progress is not None:
+                    self.progress(done / (len(starts) * segments))
+        summary = None
+        if metrics:
+            summary = self._summary(acc, lastbad, fsq)
+        quant = None
+        if self.kind == "metrics":
+            quant = {
+                name: np.quantile(ens[:, e], QUANTILES, axis=0)
+                for e, name in enumerate(("err_radius", "err_spacing", "err_heading"))
+            }
+        if limit <= self.n_steps:
+            self._fail(fail, limit, rec, ens, summary)
+        return self._result(rec, summary, quant, self.n_steps + 1)
+
+    # --------------------------------------------------------------- outputs
+    def _summary(self, acc: np.ndarray, lastbad: np.ndarray, fsq: np.ndarray) -> dict[str, Any]:
+        out: dict[str, np.ndarray] = {}
+        for e, name in enumerate(("radius", "spacing", "heading")):
+            out[f"final_max_abs_err_{name}"] = (acc[:, e] / self.n_tail).max(axis=1)
+        t = self.time
+        settle = np.full(lastbad.shape, np.nan)
+        settle[lastbad < 0] = t[0]
+        ok = (lastbad >= 0) & (lastbad < t.size - 1)
+        settle[ok] = t[lastbad[ok] + 1]
+        out["settling_time_radius"] = settle
+        if self.plan.filter_on:
+            out["filter_rmse"] = np.sqrt(fsq / (self.n_half * self.m))
+        else:
+            out["filter_rmse"] = np.full(lastbad.shape, np.nan)
+        return out
+
+    def _result(
+        self,
+        rec: np.ndarray,
+        summary: dict[str, np.ndarray] | None,
+        quant: dict[str, np.ndarray] | None,
+        upto: int,
+        *,
+        message: str = "",
+    ) -> Result:
+        """The result of steps ``< upto``."""
+        if self.kind == "metrics":
+            idx = np.arange(0, upto, self.ens_every)
+        else:
+            idx = np.arange(0, upto, self.every)
+        data: dict[str, np.ndarray] = {}
+        if self.kind != "metrics":
+            for v, name in enumerate(VEHICLE_VARS):
+                data[name] = rec[:, v, : idx.size]
+        steps = self.steps
+        rv, _ = virtual_target(
+            TargetState(steps.r[idx], steps.v[idx], steps.theta[idx], steps.omega[idx]),
+            self.plan.vehicle.alpha,
+            self.plan.vehicle.beta,
+        )
+        target_cols = (steps.r[idx, 0], steps.r[idx, 1], steps.theta[idx], rv[:, 0], rv[:, 1])
+        for name, col in zip(TARGET_VARS, target_cols, strict=True):
+            data[name] = np.ascontiguousarray(col)
+        if quant is not None:
+            quant = {name: q[:, : idx.size] for name, q in quant.items()}
+        record: str | int = self.kind if self.kind != "every" else self.every
+        return Result(
+            self.sc,
+            self.root,
+            self.first_trial,
+            self.time[idx],
+            data,
+            complete=upto == self.n_steps + 1,
+            message=message,
+            record=record,
+            summary=summary,
+            quantiles=quant,
+            trial_count=self.trials,
+        )
+
+    def _fail(
+        self,
+        fail: np.ndarray,
+        limit: int,
+        rec: np.ndarray,
+        ens: np.ndarray,
+        summary: dict[str, np.ndarray] | None,
+    ) -> None:
+        trial = int(np.flatnonzero(fail[:, 0] == limit)[0])
+        vehicle = int(fail[trial, 1])
+        t = float(self.time[limit])
+        pose = self.poses[trial]
+        what = "became non-finite" if not np.isfinite(pose).all() else "diverged"
+        msg = (
+            f"numerical failure at t = {t:.4g} s: vehicle {vehicle + 1} (trial "
+            f"{self.first_trial + trial}) {what}, pose {np.array2string(pose, precision=4)}; "
+            "the result up to the last good step is kept"
+        )
+        quant = None
+        if self.kind == "metrics":
+            n_e = -(-limit // self.ens_every)
+            quant = {
+                name: np.quantile(ens[:, e, :n_e], QUANTILES, axis=0)
+                for e, name in enumerate(("err_radius", "err_spacing", "err_heading"))
+            }
+        nan_summary = None
+        if summary is not None:
+            nan_summary = {name: np.full(self.trials, np.nan) for name in summary}
+        partial = self._result(rec, nan_summary, quant, limit, message=msg)
+        raise NumericalError(
+            msg, time=t, vehicle=vehicle + 1, trial=self.first_trial + trial, result=partial
+        )

@@ -1,0 +1,823 @@
+r"""Compiled (Numba) step kernels of the closed loop; private, imported on first run.
+
+This module is the only implementation of the run's mathematics: the
+controller (14)-(15) with its algebraic loop :math:`MU = q`, the unicycle (4)
+through (10), the consensus filter (35), the speed-adaptive positions
+(25)-(26) with their low-pass states, the exact arcs of the sampled mode and
+the on-the-fly C1-C3 metrics. :mod:`encircle.simulate` prepares arrays and
+calls the two drivers:
+
+* :func:`run_trials` parallel across trials (small teams, Monte Carlo);
+* :func:`run_vehicles` parallel across vehicles within each phase (large teams).
+
+Both drivers call the same per-vehicle phase functions, so the two schedules
+compute the same numbers (no reduction over vehicles depends on the thread
+count). A step of one trial is four sweeps over the vehicles, each needing
+only the previous sweep's values of the in-neighbours:
+
+0. heading cosines and virtual points (6);
+1. enclosing positions :math:`R_i, \dot R_i` (16) or (25)-(26), :math:`\hat r_i`,
+   and on leaders the filter derivative (35) and the virtual target (12);
+2. the right-hand side :math:`q_i` of :math:`MU = q`;
+3. the solve (dense :math:`M^{-1}` or sparse triangular factors) in exact
+   mode, or :math:`u^k = D^{-1}[q^k + \mathcal{A}_f u^{k-1}]` in sampled mode;
+4. :math:`[v, \omega] = B^{-1}u` (10), saturation, speed statistic of (25).
+
+Arrays are indexed ``[trial, row, vehicle]``; row names are the constants below.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numba as nb
+import numpy as np
+from numba import prange
+
+# Rows of the per-trial vehicle work array W (NW, N).
+C, S, VVX, VVY, RX, RY, RDX, RDY, RHX, RHY, DANG = range(11)
+QX, QY, UX, UY, UNX, UNY, V, OM, DSPD, TMP0, TMP1, TMP2, SPC = range(11, 24)
+NW = 24
+# Rows of the per-trial leader work array L (NL, m).
+DFX, DFY, ROX, ROY, VOX, VOY, MX, MY = range(8)
+NL = 8
+# Channels of the state (N, 7).
+PX, PY, TH, XCX, XCY, ABAR, SBAR = range(7)
+# Columns of the target table: position, velocity, heading, turn rate.
+TRX, TRY, TVX, TVY, TTH, TOM = range(6)
+# Columns of the truth table on the step grid: position, virtual target, heading.
+GRX, GRY, GVX, GVY, GTH = range(5)
+NREC = 15
+TWO_PI = 2.0 * math.pi
+DIVERGENCE_LIMIT = 1e8
+
+
+class Model(NamedTuple):
+    """Constants of a run (one compiled type for every scenario)."""
+
+    alpha: float
+    beta: float
+    vmax: float  # inf when unbounded
+    omax: float
+    kc: float
+    radius: float
+    kr: float
+    tau: float
+    settle: float  # |err_radius| threshold of the settling time, m
+    adaptive: int
+    heading_sum: int
+    speed_sum: int
+    rate_filtered: int
+    filter_on: int
+    vel_filter: int
+    noisy: int
+    dense: int  # exact solve with the dense inverse (else sparse factors)
+    gains: np.ndarray  # (N,)
+    b: np.ndarray  # (N,) leader mask as floats
+    deg: np.ndarray  # (N,) in-degree including the target edge
+    vdeg: np.ndarray  # (N,) in-degree among vehicles
+    aptr: np.ndarray  # CSR of A_f (int64)
+    aidx: np.ndarray
+    angles: np.ndarray  # (N,)
+    asg: np.ndarray  # (N,) assigned spacing a_{i+1} - a_i
+    rfx: np.ndarray  # (N,) fixed positions (16)
+    rfy: np.ndarray
+    lead: np.ndarray  # (m,) vehicle index of each leader
+    lpos: np.ndarray  # (N,) leader position or -1
+    fptr: np.ndarray  # CSR of F = I + D + L on the leaders
+    fidx: np.ndarray
+    fdat: np.ndarray
+    gptr: np.ndarray  # CSR of G = I + A on the leaders
+    gidx: np.ndarray
+    gdat: np.ndarray
+    minv: np.ndarray  # (N, N) dense inverse of M, or (0, 0)
+    lptr: np.ndarray  # CSR of the unit-lower factor L of P_r M P_c
+    lidx: np.ndarray
+    ldat: np.ndarray
+    uptr: np.ndarray  # CSR of the upper factor U
+    uidx: np.ndarray
+    udat: np.ndarray
+    perm_r: np.ndarray
+    perm_c: np.ndarray
+
+
+class Timeline(NamedTuple):
+    """Time-dependent inputs sampled on the run's grids."""
+
+    exact: int  # 1: RK4, 0: sampled controller with arcs
+    dt: float
+    period: float  # sampled controller period (sampled mode)
+    sub: int  # steps per tick (sampled mode)
+    lp_gain: float  # exact zero-order-hold gain of the low-pass states per tick
+    n_steps: int
+    tgt: np.ndarray  # (n_g, 6): half-step grid (exact) or step grid (sampled)
+    sample_r: np.ndarray  # (S, 2) target at the sensor instants
+    midx: np.ndarray  # (n_steps + 1,) sensor sample held at each step
+    truth: np.ndarray  # (n_steps + 1, 5) true target and virtual target per step
+    tail: np.ndarray  # (n_steps + 1,) int8: step in the final metric window
+    half: np.ndarray  # (n_steps + 1,) int8: step in the filter-RMSE window
+
+
+class Outputs(NamedTuple):
+    """What the drivers write."""
+
+    rec: np.ndarray  # (T, 15, n_rec, N) records, or (T, 15, 0, N)
+    every: int  # record every `every`-th step
+    metrics: int  # accumulate the summary metrics
+    acc: np.ndarray  # (T, 3, N) sums of |err| over the final window
+    lastbad: np.ndarray  # (T,) last step with |err_radius| > settle, -1 if none
+    fsq: np.ndarray  # (T,) sum of squared filter errors over the second half
+    ens: np.ndarray  # (T, 3, n_e) worst-vehicle |err| at every ens_every-th step
+    ens_every: int
+    fail: np.ndarray  # (T, 2) int64: first bad step (or -1) and vehicle
+
+
+def _jit(**kw):  # type: ignore[no-untyped-def]
+    return nb.njit(cache=True, nogil=True, error_model="numpy", **kw)
+
+
+@_jit()
+def wrap(a: float) -> float:
+    return (a + math.pi) % TWO_PI - math.pi
+
+
+# ------------------------------------------------------------------ phases
+@_jit()
+def phase0(i, st, w, md):  # type: ignore[no-untyped-def]
+    """Heading cosines and virtual point (6) of vehicle i."""
+    th = st[i, TH]
+    c = math.cos(th)
+    s = math.sin(th)
+    w[C, i] = c
+    w[S, i] = s
+    w[VVX, i] = st[i, PX] + md.alpha * c - md.beta * s
+    w[VVY, i] = st[i, PY] + md.alpha * s + md.beta * c
+
+
+@_jit()
+def phase1(i, st, w, md, tth):  # type: ignore[no-untyped-def]
+    """Enclosing position R_i, its rate and r_hat_i = r_vv,i - R_i."""
+    if md.adaptive:
+        bi = md.b[i]
+        if md.heading_sum:
+            acc = 0.0
+            for e in range(md.aptr[i], md.aptr[i + 1]):
+                acc += st[md.aidx[e], TH]
+            psi = acc + bi * tth
+        else:
+            ss = 0.0
+            cc = 0.0
+            for e in range(md.aptr[i], md.aptr[i + 1]):
+                j = md.aidx[e]
+                ss += w[S, j]
+                cc += w[C, j]
+            psi = math.atan2(ss + bi * math.sin(tth), cc + bi * math.cos(tth))
+        raw = psi + md.angles[i] * math.exp(-md.kr * st[i, SBAR])
+        dang = wrap(raw - st[i, ABAR]) / md.tau
+        ca = math.cos(st[i, ABAR])
+        sa = math.sin(st[i, ABAR])
+        w[DANG, i] = dang
+        w[RX, i] = md.radius * ca
+        w[RY, i] = md.radius * sa
+        if md.rate_filtered:
+            g = md.radius * dang
+            w[RDX, i] = g * -sa
+            w[RDY, i] = g * ca
+        else:
+            w[RDX, i] = 0.0
+            w[RDY, i] = 0.0
+    else:
+        w[RX, i] = md.rfx[i]
+        w[RY, i] = md.rfy[i]
+    w[RHX, i] = w[VVX, i] - w[RX, i]
+    w[RHY, i] = w[VVY, i] - w[RY, i]
+
+
+@_jit()
+def leader_phase(p, st, lw, md, trow, srow, noise, tr, si):  # type: ignore[no-untyped-def]
+    """Leader p: held measurement (32), filter derivative (35), virtual target (12)."""
+    # Measurements of every leader are set by `measure` before this phase.
+    i = md.lead[p]
+    if md.filter_on:
+        gx = 0.0
+        gy = 0.0
+        for e in range(md.gptr[p], md.gptr[p + 1]):
+            q = md.gidx[e]
+            gx += md.gdat[e] * lw[MX, q]
+            gy += md.gdat[e] * lw[MY, q]
+        fx = 0.0
+        fy = 0.0
+        for e in range(md.fptr[p], md.fptr[p + 1]):
+            j = md.lead[md.fidx[e]]
+            fx += md.fdat[e] * st[j, XCX]
+            fy += md.fdat[e] * st[j, XCY]
+        dfx = md.kc * (gx - fx)
+        dfy = md.kc * (gy - fy)
+        lw[DFX, p] = dfx
+        lw[DFY, p] = dfy
+        ex = st[i, XCX]
+        ey = st[i, XCY]
+        if md.vel_filter:
+            evx = dfx
+            evy = dfy
+        else:
+            evx = trow[TVX]
+            evy = trow[TVY]
+    elif md.noisy:
+        ex = lw[MX, p]
+        ey = lw[MY, p]
+        evx = trow[TVX]
+        evy = trow[TVY]
+    else:
+        # An ideal sensor (Section IV): leaders see the true target continuously.
+        ex = trow[TRX]
+        ey = trow[TRY]
+        evx = trow[TVX]
+        evy = trow[TVY]
+    c = math.cos(trow[TTH])
+    s = math.sin(trow[TTH])
+    ox = md.alpha * c - md.beta * s
+    oy = md.alpha * s + md.beta * c
+    lw[ROX, p] = ex + ox
+    lw[ROY, p] = ey + oy
+    lw[VOX, p] = evx + trow[TOM] * -oy
+    lw[VOY, p] = evy + trow[TOM] * ox
+
+
+@_jit()
+def measure(p, lw, md, srow, noise, tr, si):  # type: ignore[no-untyped-def]
+    """Leader p's held measurement r_obj(t_s) + w_p (32)."""
+    if md.noisy:
+        lw[MX, p] = srow[0] + noise[tr, si, p, 0]
+        lw[MY, p] = srow[1] + noise[tr, si, p, 1]
+    else:
+        lw[MX, p] = srow[0]
+        lw[MY, p] = srow[1]
+
+
+@_jit()
+def phase2(i, w, lw, md):  # type: ignore[no-untyped-def]
+    """q_i of M U = q (NOTES section 3)."""
+    nx = 0.0
+    ny = 0.0
+    for e in range(md.aptr[i], md.aptr[i + 1]):
+        j = md.aidx[e]
+        nx += w[RHX, j]
+        ny += w[RHY, j]
+    k = md.gains[i]
+    p = md.lpos[i]
+    lx = 0.0
+    ly = 0.0
+    if p >= 0:
+        bi = md.b[i]
+        lx = bi * (lw[VOX, p] - k * (w[RHX, i] - lw[ROX, p]))
+        ly = bi * (lw[VOY, p] - k * (w[RHY, i] - lw[ROY, p]))
+    qx = lx - k * (md.vdeg[i] * w[RHX, i] - nx)
+    qy = ly - k * (md.vdeg[i] * w[RHY, i] - ny)
+    if md.adaptive:
+        rx = 0.0
+        ry = 0.0
+        for e in range(md.aptr[i], md.aptr[i + 1]):
+            j = md.aidx[e]
+            rx += w[RDX, j]
+            ry += w[RDY, j]
+        qx = qx + md.deg[i] * w[RDX, i] - rx
+        qy = qy + md.deg[i] * w[RDY, i] - ry
+    w[QX, i] = qx
+    w[QY, i] = qy
+
+
+@_jit()
+def sampled_row(i, w, md):  # type: ignore[no-untyped-def]
+    """u_i^k = (q_i + sum_j a_ij u_j^{k-1}) / deg_i into the UN rows."""
+    ax = 0.0
+    ay = 0.0
+    for e in range(md.aptr[i], md.aptr[i + 1]):
+        j = md.aidx[e]
+        ax += w[UX, j]
+        ay += w[UY, j]
+    w[UNX, i] = (w[QX, i] + ax) / md.deg[i]
+    w[UNY, i] = (w[QY, i] + ay) / md.deg[i]
+
+
+@_jit()
+def dense_row(i, w, md):  # type: ignore[no-untyped-def]
+    """Row i of U = M^{-1} q."""
+    n = md.minv.shape[0]
+    ax = 0.0
+    ay = 0.0
+    for j in range(n):
+        ax += md.minv[i, j] * w[QX, j]
+        ay += md.minv[i, j] * w[QY, j]
+    w[UX, i] = ax
+    w[UY, i] = ay
+
+
+@_jit()
+def sparse_solve(w, md):  # type: ignore[no-untyped-def]
+    """U = M^{-1} q from P_r M P_c = L U_f: forward then backward substitution."""
+    n = md.perm_r.size
+    # y = P_r q: y[perm_r[i]] = q[i]
+    for i in range(n):
+        w[TMP0, md.perm_r[i]] = w[QX, i]
+        w[TMP1, md.perm_r[i]] = w[QY, i]
+    for i in range(n):  # unit lower: L y = P_r q
+        ax = w[TMP0, i]
+        ay = w[TMP1, i]
+        for e in range(md.lptr[i], md.lptr[i + 1]):
+            j = md.lidx[e]
+            if j < i:
+                ax -= md.ldat[e] * w[TMP0, j]
+                ay -= md.ldat[e] * w[TMP1, j]
+        w[TMP0, i] = ax
+        w[TMP1, i] = ay
+    for i in range(n - 1, -1, -1):  # upper: U z = y
+        ax = w[TMP0, i]
+        ay = w[TMP1, i]
+        diag = 1.0
+        for e in range(md.uptr[i], md.uptr[i + 1]):
+            j = md.uidx[e]
+            if j > i:
+                ax -= md.udat[e] * w[TMP0, j]
+                ay -= md.udat[e] * w[TMP1, j]
+            elif j == i:
+                diag = md.udat[e]
+        w[TMP0, i] = ax / diag
+        w[TMP1, i] = ay / diag
+    for i in range(n):  # x = P_c z: x[i] = z[perm_c[i]]
+        w[UX, i] = w[TMP0, md.perm_c[i]]
+        w[UY, i] = w[TMP1, md.perm_c[i]]
+
+
+@_jit()
+def phase4(i, w, lw, md):  # type: ignore[no-untyped-def]
+    """[v, omega] = B^{-1} u (10), saturation, and the speed statistic of (25)."""
+    c = w[C, i]
+    s = w[S, i]
+    ux = w[UX, i]
+    uy = w[UY, i]
+    om = (c * uy - s * ux) / md.alpha
+    v = c * ux + s * uy + md.beta * om
+    scale = 1.0
+    if abs(v) > md.vmax:
+        scale = min(scale, md.vmax / abs(v))
+    if abs(om) > md.omax:
+        scale = min(scale, md.omax / abs(om))
+    w[V, i] = v * scale
+    w[OM, i] = om * scale
+
+
+@_jit()
+def speed_row(i, st, w, lw, md):  # type: ignore[no-untyped-def]
+    """d s_bar_i / dt = (s_i - s_bar_i) / tau with s_i of (25)."""
+    acc = 0.0
+    for e in range(md.aptr[i], md.aptr[i + 1]):
+        j = md.aidx[e]
+        acc += math.sqrt(w[UX, j] * w[UX, j] + w[UY, j] * w[UY, j])
+    p = md.lpos[i]
+    if p >= 0:
+        acc += md.b[i] * math.sqrt(lw[VOX, p] * lw[VOX, p] + lw[VOY, p] * lw[VOY, p])
+    if not md.speed_sum:
+        acc = acc / md.deg[i]
+    w[DSPD, i] = (acc - st[i, SBAR]) / md.tau
+
+
+@_jit()
+def deriv_row(i, st, w, lw, md, out):  # type: ignore[no-untyped-def]
+    """Time derivative of vehicle i's state (exact mode)."""
+    out[i, PX] = w[V, i] * w[C, i]
+    out[i, PY] = w[V, i] * w[S, i]
+    out[i, TH] = w[OM, i]
+    p = md.lpos[i]
+    if md.filter_on and p >= 0:
+        out[i, XCX] = lw[DFX, p]
+        out[i, XCY] = lw[DFY, p]
+    else:
+        out[i, XCX] = 0.0
+        out[i, XCY] = 0.0
+    if md.adaptive:
+        out[i, ABAR] = w[DANG, i]
+        out[i, SBAR] = w[DSPD, i]
+    else:
+        out[i, ABAR] = 0.0
+        out[i, SBAR] = 0.0
+
+
+@_jit()
+def arc_row(i, st, w, dt):  # type: ignore[no-untyped-def]
+    """Exact arc of (4) over dt with v, omega held; refreshes the virtual point."""
+    th = st[i, TH]
+    om = w[OM, i]
+    half = 0.5 * om * dt
+    mid = th + half
+    y = half / math.pi
+    if y == 0.0:
+        y = 1e-20
+    sinc = math.sin(math.pi * y) / (math.pi * y)
+    dist = w[V, i] * dt * sinc
+    st[i, PX] = st[i, PX] + dist * math.cos(mid)
+    st[i, PY] = st[i, PY] + dist * math.sin(mid)
+    st[i, TH] = th + om * dt
+
+
+@_jit()
+def tick_row(i, st, w, lw, md, tl):  # type: ignore[no-untyped-def]
+    """Discrete update at a tick: Euler filter (35), exact ZOH low-pass states."""
+    p = md.lpos[i]
+    if md.filter_on and p >= 0:
+        st[i, XCX] += tl.period * lw[DFX, p]
+        st[i, XCY] += tl.period * lw[DFY, p]
+    if md.adaptive:
+        st[i, ABAR] += tl.lp_gain * w[DANG, i]
+        st[i, SBAR] += tl.lp_gain * w[DSPD, i]
+
+
+@_jit()
+def bad_row(i, st):  # type: ignore[no-untyped-def]
+    x = st[i, PX]
+    y = st[i, PY]
+    t = st[i, TH]
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(t)):
+        return True
+    return abs(x) > DIVERGENCE_LIMIT or abs(y) > DIVERGENCE_LIMIT
+
+
+@_jit()
+def record_row(i, tr, j, st, w, lw, md, rec):  # type: ignore[no-untyped-def]
+    """Record vehicle i at record index j (VEHICLE_VARS order)."""
+    rec[tr, 0, j, i] = st[i, PX]
+    rec[tr, 1, j, i] = st[i, PY]
+    rec[tr, 2, j, i] = st[i, TH]
+    rec[tr, 3, j, i] = w[V, i]
+    rec[tr, 4, j, i] = w[OM, i]
+    rec[tr, 5, j, i] = w[UX, i]
+    rec[tr, 6, j, i] = w[UY, i]
+    rec[tr, 7, j, i] = w[VVX, i]
+    rec[tr, 8, j, i] = w[VVY, i]
+    rec[tr, 9, j, i] = w[RX, i]
+    rec[tr, 10, j, i] = w[RY, i]
+    p = md.lpos[i]
+    if p >= 0:
+        rec[tr, 11, j, i] = lw[MX, p]
+        rec[tr, 12, j, i] = lw[MY, p]
+        if md.filter_on:
+            rec[tr, 13, j, i] = st[i, XCX]
+            rec[tr, 14, j, i] = st[i, XCY]
+
+
+@_jit()
+def error_row(i, st, w, md, grow):  # type: ignore[no-untyped-def]
+    """C1 and C3 errors of vehicle i into TMP0, TMP2; its bearing phi_i into TMP1."""
+    dx = w[VVX, i] - grow[GVX]
+    dy = w[VVY, i] - grow[GVY]
+    w[TMP0, i] = math.hypot(dx, dy) - md.radius
+    w[TMP1, i] = math.atan2(dy, dx)
+    w[TMP2, i] = wrap(st[i, TH] - grow[GTH])
+
+
+@_jit()
+def accumulate_row(i, tr, k, w, md, tl, out):  # type: ignore[no-untyped-def]
+    """C2 error of vehicle i into SPC and the final-window sums of |C1|, |C2|, |C3|."""
+    n = w.shape[1]
+    nxt = i + 1 if i + 1 < n else 0
+    sp = wrap(w[TMP1, nxt] - w[TMP1, i] - md.asg[i])
+    w[SPC, i] = sp
+    if tl.tail[k]:
+        out.acc[tr, 0, i] += abs(w[TMP0, i])
+        out.acc[tr, 1, i] += abs(sp)
+        out.acc[tr, 2, i] += abs(w[TMP2, i])
+
+
+@_jit()
+def finish_metrics(tr, k, st, w, lw, md, tl, out):  # type: ignore[no-untyped-def]
+    """Cross-vehicle parts of the metrics at step k (sequential, thread-count free)."""
+    n = w.shape[1]
+    for i in range(n):
+        if abs(w[TMP0, i]) > md.settle:
+            out.lastbad[tr] = k
+            break
+    if md.filter_on and tl.half[k]:
+        acc = 0.0
+        for p in range(md.lead.size):
+            j = md.lead[p]
+            dx = st[j, XCX] - tl.truth[k, GRX]
+            dy = st[j, XCY] - tl.truth[k, GRY]
+            acc += dx * dx + dy * dy
+        out.fsq[tr] += acc
+    if k % out.ens_every == 0:
+        e0 = 0.0
+        e1 = 0.0
+        e2 = 0.0
+        for i in range(n):
+            e0 = max(e0, abs(w[TMP0, i]))
+            e1 = max(e1, abs(w[SPC, i]))
+            e2 = max(e2, abs(w[TMP2, i]))
+        j = k // out.ens_every
+        out.ens[tr, 0, j] = e0
+        out.ens[tr, 1, j] = e1
+        out.ens[tr, 2, j] = e2
+
+
+# ------------------------------------------------------------ trial schedule
+@_jit()
+def command_trial(tr, st, w, lw, md, trow, srow, noise, si, sampled):  # type: ignore[no-untyped-def]
+    """Phases 0-4 for every vehicle of one trial (sequential over vehicles)."""
+    n = st.shape[0]
+    m = md.lead.size
+    for i in range(n):
+        phase0(i, st, w, md)
+    for p in range(m):
+        measure(p, lw, md, srow, noise, tr, si)
+    for p in range(m):
+        leader_phase(p, st, lw, md, trow, srow, noise, tr, si)
+    for i in range(n):
+        phase1(i, st, w, md, trow[TTH])
+    for i in range(n):
+        phase2(i, w, lw, md)
+    if sampled:
+        for i in range(n):
+            sampled_row(i, w, md)
+        for i in range(n):
+            w[UX, i] = w[UNX, i]
+            w[UY, i] = w[UNY, i]
+    elif md.dense:
+        for i in range(n):
+            dense_row(i, w, md)
+    else:
+        sparse_solve(w, md)
+    for i in range(n):
+        phase4(i, w, lw, md)
+    if md.adaptive:
+        for i in range(n):
+            speed_row(i, st, w, lw, md)
+
+
+@_jit()
+def observe_trial(tr, k, st, w, lw, md, tl, out):  # type: ignore[no-untyped-def]
+    """Record and accumulate metrics of one trial at step k (state and command current)."""
+    n = st.shape[0]
+    if out.rec.shape[2] > 0 and k % out.every == 0:
+        j = k // out.every
+        for i in range(n):
+            record_row(i, tr, j, st, w, lw, md, out.rec)
+    if out.metrics:
+        grow = tl.truth[k]
+        for i in range(n):
+            error_row(i, st, w, md, grow)
+        for i in range(n):
+            accumulate_row(i, tr, k, w, md, tl, out)
+        finish_metrics(tr, k, st, w, lw, md, tl, out)
+
+
+@_jit()
+def steps_trial(tr, k0, k1, st, w, lw, ks, md, tl, noise, out):  # type: ignore[no-untyped-def]
+    """Steps k0 <= k < k1 of one trial; stops at the first bad state."""
+    n = st.shape[0]
+    dt = tl.dt
+    for k in range(k0, k1):
+        if out.fail[tr, 0] >= 0:
+            return
+        si = tl.midx[k]
+        srow = tl.sample_r[si]
+        if tl.exact:
+            s0 = st
+            command_trial(tr, s0, w, lw, md, tl.tgt[2 * k], srow, noise, si, False)
+            observe_trial(tr, k, s0, w, lw, md, tl, out)
+            if k == tl.n_steps:
+                return
+            k1a = ks[0]
+            k2a = ks[1]
+            k3a = ks[2]
+            k4a = ks[3]
+            tmp = ks[4]
+            for i in range(n):
+                deriv_row(i, st, w, lw, md, k1a)
+            for i in range(n):
+                for c in range(7):
+                    tmp[i, c] = st[i, c] + 0.5 * dt * k1a[i, c]
+            command_trial(tr, tmp, w, lw, md, tl.tgt[2 * k + 1], srow, noise, si, False)
+            for i in range(n):
+                deriv_row(i, tmp, w, lw, md, k2a)
+            for i in range(n):
+                for c in range(7):
+                    tmp[i, c] = st[i, c] + 0.5 * dt * k2a[i, c]
+            command_trial(tr, tmp, w, lw, md, tl.tgt[2 * k + 1], srow, noise, si, False)
+            for i in range(n):
+                deriv_row(i, tmp, w, lw, md, k3a)
+            for i in range(n):
+                for c in range(7):
+                    tmp[i, c] = st[i, c] + dt * k3a[i, c]
+            command_trial(tr, tmp, w, lw, md, tl.tgt[2 * k + 2], srow, noise, si, False)
+            for i in range(n):
+                deriv_row(i, tmp, w, lw, md, k4a)
+            for i in range(n):
+                for c in range(7):
+                    st[i, c] = st[i, c] + (dt / 6.0) * (
+                        k1a[i, c] + 2.0 * k2a[i, c] + 2.0 * k3a[i, c] + k4a[i, c]
+                    )
+        else:
+            if k % tl.sub == 0:
+                if k > 0:
+                    for i in range(n):
+                        tick_row(i, st, w, lw, md, tl)
+                command_trial(tr, st, w, lw, md, tl.tgt[k], srow, noise, si, True)
+            else:
+                for i in range(n):
+                    phase0(i, st, w, md)
+            observe_trial(tr, k, st, w, lw, md, tl, out)
+            if k == tl.n_steps:
+                return
+            for i in range(n):
+                arc_row(i, st, w, dt)
+        for i in range(n):
+            if bad_row(i, st):
+                out.fail[tr, 0] = k + 1
+                out.fail[tr, 1] = i
+                return
+
+
+@_jit(parallel=True)
+def run_trials(k0, k1, state, work, lwork, kwork, md, tl, noise, out):  # type: ignore[no-untyped-def]
+    """Steps k0 <= k < k1 of every trial, in parallel across trials.
+
+    ``state`` (T, N, 7), ``work`` (T, NW, N), ``lwork`` (T, NL, m) and
+    ``kwork`` (T, 5, N, 7) persist between calls, so a run may be split in
+    segments (progress reports) with identical numbers.
+    """
+    for tr in prange(state.shape[0]):
+        steps_trial(tr, k0, k1, state[tr], work[tr], lwork[tr], kwork[tr], md, tl, noise, out)
+
+
+# ---------------------------------------------------------- vehicle schedule
+@_jit(parallel=True)
+def _command_vehicles(tr, st, w, lw, md, trow, srow, noise, si, sampled):  # type: ignore[no-untyped-def]
+    n = st.shape[0]
+    m = md.lead.size
+    for i in prange(n):
+        phase0(i, st, w, md)
+    for p in range(m):
+        measure(p, lw, md, srow, noise, tr, si)
+    for p in prange(m):
+        leader_phase(p, st, lw, md, trow, srow, noise, tr, si)
+    for i in prange(n):
+        phase1(i, st, w, md, trow[TTH])
+    for i in prange(n):
+        phase2(i, w, lw, md)
+    if sampled:
+        for i in prange(n):
+            sampled_row(i, w, md)
+        for i in prange(n):
+            w[UX, i] = w[UNX, i]
+            w[UY, i] = w[UNY, i]
+    elif md.dense:
+        for i in prange(n):
+            dense_row(i, w, md)
+    else:
+        sparse_solve(w, md)
+    for i in prange(n):
+        phase4(i, w, lw, md)
+    if md.adaptive:
+        for i in prange(n):
+            speed_row(i, st, w, lw, md)
+
+
+@_jit(parallel=True)
+def _observe_vehicles(tr, k, st, w, lw, md, tl, out):  # type: ignore[no-untyped-def]
+    n = st.shape[0]
+    if out.rec.shape[2] > 0 and k % out.every == 0:
+        j = k // out.every
+        for i in prange(n):
+            record_row(i, tr, j, st, w, lw, md, out.rec)
+    if out.metrics:
+        grow = tl.truth[k]
+        for i in prange(n):
+            error_row(i, st, w, md, grow)
+        for i in prange(n):
+            accumulate_row(i, tr, k, w, md, tl, out)
+        finish_metrics(tr, k, st, w, lw, md, tl, out)
+
+
+@_jit(parallel=True)
+def _stage_vehicles(st, w, lw, md, kout, base, tmp, h):  # type: ignore[no-untyped-def]
+    """kout = f(st); tmp = base + h * kout (the next RK4 stage state)."""
+    n = st.shape[0]
+    for i in prange(n):
+        deriv_row(i, st, w, lw, md, kout)
+        for c in range(7):
+            tmp[i, c] = base[i, c] + h * kout[i, c]
+
+
+@_jit(parallel=True)
+def _combine_vehicles(st, ks, dt, flags):  # type: ignore[no-untyped-def]
+    n = st.shape[0]
+    for i in prange(n):
+        for c in range(7):
+            st[i, c] = st[i, c] + (dt / 6.0) * (
+                ks[0, i, c] + 2.0 * ks[1, i, c] + 2.0 * ks[2, i, c] + ks[3, i, c]
+            )
+        flags[i] = bad_row(i, st)
+
+
+@_jit(parallel=True)
+def _arc_vehicles(st, w, md, dt, flags, tick):  # type: ignore[no-untyped-def]
+    n = st.shape[0]
+    for i in prange(n):
+        arc_row(i, st, w, dt)
+        flags[i] = bad_row(i, st)
+
+
+@_jit(parallel=True)
+def _tick_vehicles(st, w, lw, md, tl, tick):  # type: ignore[no-untyped-def]
+    n = st.shape[0]
+    if tick:
+        for i in prange(n):
+            tick_row(i, st, w, lw, md, tl)
+    else:
+        for i in prange(n):
+            phase0(i, st, w, md)
+
+
+@_jit()
+def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out):  # type: ignore[no-untyped-def]
+    """Steps k0 <= k < k1, trial after trial, each phase parallel across vehicles."""
+    n = state.shape[1]
+    flags = np.zeros(n, dtype=np.bool_)
+    dt = tl.dt
+    for tr in range(state.shape[0]):
+        st = state[tr]
+        w = work[tr]
+        lw = lwork[tr]
+        ks = kwork[tr]
+        for k in range(k0, k1):
+            if out.fail[tr, 0] >= 0:
+                break
+            si = tl.midx[k]
+            srow = tl.sample_r[si]
+            if tl.exact:
+                _command_vehicles(tr, st, w, lw, md, tl.tgt[2 * k], srow, noise, si, False)
+                _observe_vehicles(tr, k, st, w, lw, md, tl, out)
+                if k == tl.n_steps:
+                    break
+                _stage_vehicles(st, w, lw, md, ks[0], st, ks[4], 0.5 * dt)
+                _command_vehicles(tr, ks[4], w, lw, md, tl.tgt[2 * k + 1], srow, noise, si, False)
+                _stage_vehicles(ks[4], w, lw, md, ks[1], st, ks[4], 0.5 * dt)
+                _command_vehicles(tr, ks[4], w, lw, md, tl.tgt[2 * k + 1], srow, noise, si, False)
+                _stage_vehicles(ks[4], w, lw, md, ks[2], st, ks[4], dt)
+                _command_vehicles(tr, ks[4], w, lw, md, tl.tgt[2 * k + 2], srow, noise, si, False)
+                _stage_vehicles(ks[4], w, lw, md, ks[3], st, ks[4], 0.0)
+                _combine_vehicles(st, ks, dt, flags)
+            else:
+                tick = k % tl.sub == 0
+                if tick:
+                    if k > 0:
+                        _tick_vehicles(st, w, lw, md, tl, True)
+                    _command_vehicles(tr, st, w, lw, md, tl.tgt[k], srow, noise, si, True)
+                else:
+                    _tick_vehicles(st, w, lw, md, tl, False)
+                _observe_vehicles(tr, k, st, w, lw, md, tl, out)
+                if k == tl.n_steps:
+                    break
+                _arc_vehicles(st, w, md, dt, flags, tick)
+            for i in range(n):
+                if flags[i]:
+                    out.fail[tr, 0] = k + 1
+                    out.fail[tr, 1] = i
+                    break
+
+
+@_jit()
+def topological_order(n, ptr, idx):  # type: ignore[no-untyped-def]
+    """Kahn's order of the vehicles (each after all its in-neighbours); shorter if cyclic."""
+    indeg = np.zeros(n, dtype=np.int64)
+    # Row i of the CSR lists i's in-neighbours; build the out-lists.
+    outdeg = np.zeros(n + 1, dtype=np.int64)
+    for i in range(n):
+        indeg[i] = ptr[i + 1] - ptr[i]
+        for e in range(ptr[i], ptr[i + 1]):
+            outdeg[idx[e] + 1] += 1
+    optr = np.cumsum(outdeg)
+    fill = optr[:-1].copy()
+    oidx = np.empty(idx.size, dtype=np.int64)
+    for i in range(n):
+        for e in range(ptr[i], ptr[i + 1]):
+            j = idx[e]
+            oidx[fill[j]] = i
+            fill[j] += 1
+    order = np.empty(n, dtype=np.int64)
+    head = 0
+    tail = 0
+    for i in range(n):
+        if indeg[i] == 0:
+            order[tail] = i
+            tail += 1
+    while head < tail:
+        j = order[head]
+        head += 1
+        for e in range(optr[j], optr[j + 1]):
+            i = oidx[e]
+            indeg[i] -= 1
+            if indeg[i] == 0:
+                order[tail] = i
+                tail += 1
+    return order[:tail]
