@@ -144,174 +144,181 @@ def wrap(a: float) -> float:
 
 # ------------------------------------------------------------------ phases
 @_jit()
-def phase0(i, st, w, md):  # type: ignore[no-untyped-def]
+def phase0(lo, hi, st, w, md):  # type: ignore[no-untyped-def]
     """Heading cosines and virtual point (6) of vehicle i."""
-    th = st[i, TH]
-    c = math.cos(th)
-    s = math.sin(th)
-    w[C, i] = c
-    w[S, i] = s
-    w[VVX, i] = st[i, PX] + md.alpha * c - md.beta * s
-    w[VVY, i] = st[i, PY] + md.alpha * s + md.beta * c
+    for i in range(lo, hi):
+        th = st[i, TH]
+        c = math.cos(th)
+        s = math.sin(th)
+        w[C, i] = c
+        w[S, i] = s
+        w[VVX, i] = st[i, PX] + md.alpha * c - md.beta * s
+        w[VVY, i] = st[i, PY] + md.alpha * s + md.beta * c
 
 
 @_jit()
-def phase1(i, st, w, md, tth):  # type: ignore[no-untyped-def]
+def phase1(lo, hi, st, w, md, tth):  # type: ignore[no-untyped-def]
     """Enclosing position R_i, its rate and r_hat_i = r_vv,i - R_i."""
-    if md.adaptive:
-        bi = md.b[i]
-        if md.heading_sum:
-            acc = 0.0
-            for e in range(md.aptr[i], md.aptr[i + 1]):
-                acc += st[md.aidx[e], TH]
-            psi = acc + bi * tth
+    for i in range(lo, hi):
+        if md.adaptive:
+            bi = md.b[i]
+            if md.heading_sum:
+                acc = 0.0
+                for e in range(md.aptr[i], md.aptr[i + 1]):
+                    acc += st[md.aidx[e], TH]
+                psi = acc + bi * tth
+            else:
+                ss = 0.0
+                cc = 0.0
+                for e in range(md.aptr[i], md.aptr[i + 1]):
+                    j = md.aidx[e]
+                    ss += w[S, j]
+                    cc += w[C, j]
+                psi = math.atan2(ss + bi * math.sin(tth), cc + bi * math.cos(tth))
+            raw = psi + md.angles[i] * math.exp(-md.kr * st[i, SBAR])
+            dang = wrap(raw - st[i, ABAR]) / md.tau
+            ca = math.cos(st[i, ABAR])
+            sa = math.sin(st[i, ABAR])
+            w[DANG, i] = dang
+            w[RX, i] = md.radius * ca
+            w[RY, i] = md.radius * sa
+            if md.rate_filtered:
+                g = md.radius * dang
+                w[RDX, i] = g * -sa
+                w[RDY, i] = g * ca
+            else:
+                w[RDX, i] = 0.0
+                w[RDY, i] = 0.0
         else:
-            ss = 0.0
-            cc = 0.0
-            for e in range(md.aptr[i], md.aptr[i + 1]):
-                j = md.aidx[e]
-                ss += w[S, j]
-                cc += w[C, j]
-            psi = math.atan2(ss + bi * math.sin(tth), cc + bi * math.cos(tth))
-        raw = psi + md.angles[i] * math.exp(-md.kr * st[i, SBAR])
-        dang = wrap(raw - st[i, ABAR]) / md.tau
-        ca = math.cos(st[i, ABAR])
-        sa = math.sin(st[i, ABAR])
-        w[DANG, i] = dang
-        w[RX, i] = md.radius * ca
-        w[RY, i] = md.radius * sa
-        if md.rate_filtered:
-            g = md.radius * dang
-            w[RDX, i] = g * -sa
-            w[RDY, i] = g * ca
-        else:
-            w[RDX, i] = 0.0
-            w[RDY, i] = 0.0
-    else:
-        w[RX, i] = md.rfx[i]
-        w[RY, i] = md.rfy[i]
-    w[RHX, i] = w[VVX, i] - w[RX, i]
-    w[RHY, i] = w[VVY, i] - w[RY, i]
+            w[RX, i] = md.rfx[i]
+            w[RY, i] = md.rfy[i]
+        w[RHX, i] = w[VVX, i] - w[RX, i]
+        w[RHY, i] = w[VVY, i] - w[RY, i]
 
 
 @_jit()
-def leader_phase(p, st, lw, md, trow, srow, noise, tr, si):  # type: ignore[no-untyped-def]
+def leader_phase(lo, hi, st, lw, md, trow, srow, noise, tr, si):  # type: ignore[no-untyped-def]
     """Leader p: held measurement (32), filter derivative (35), virtual target (12)."""
     # Measurements of every leader are set by `measure` before this phase.
-    i = md.lead[p]
-    if md.filter_on:
-        gx = 0.0
-        gy = 0.0
-        for e in range(md.gptr[p], md.gptr[p + 1]):
-            q = md.gidx[e]
-            gx += md.gdat[e] * lw[MX, q]
-            gy += md.gdat[e] * lw[MY, q]
-        fx = 0.0
-        fy = 0.0
-        for e in range(md.fptr[p], md.fptr[p + 1]):
-            j = md.lead[md.fidx[e]]
-            fx += md.fdat[e] * st[j, XCX]
-            fy += md.fdat[e] * st[j, XCY]
-        dfx = md.kc * (gx - fx)
-        dfy = md.kc * (gy - fy)
-        lw[DFX, p] = dfx
-        lw[DFY, p] = dfy
-        ex = st[i, XCX]
-        ey = st[i, XCY]
-        if md.vel_filter:
-            evx = dfx
-            evy = dfy
-        else:
+    for p in range(lo, hi):
+        i = md.lead[p]
+        if md.filter_on:
+            gx = 0.0
+            gy = 0.0
+            for e in range(md.gptr[p], md.gptr[p + 1]):
+                q = md.gidx[e]
+                gx += md.gdat[e] * lw[MX, q]
+                gy += md.gdat[e] * lw[MY, q]
+            fx = 0.0
+            fy = 0.0
+            for e in range(md.fptr[p], md.fptr[p + 1]):
+                j = md.lead[md.fidx[e]]
+                fx += md.fdat[e] * st[j, XCX]
+                fy += md.fdat[e] * st[j, XCY]
+            dfx = md.kc * (gx - fx)
+            dfy = md.kc * (gy - fy)
+            lw[DFX, p] = dfx
+            lw[DFY, p] = dfy
+            ex = st[i, XCX]
+            ey = st[i, XCY]
+            if md.vel_filter:
+                evx = dfx
+                evy = dfy
+            else:
+                evx = trow[TVX]
+                evy = trow[TVY]
+        elif md.noisy:
+            ex = lw[MX, p]
+            ey = lw[MY, p]
             evx = trow[TVX]
             evy = trow[TVY]
-    elif md.noisy:
-        ex = lw[MX, p]
-        ey = lw[MY, p]
-        evx = trow[TVX]
-        evy = trow[TVY]
-    else:
-        # An ideal sensor (Section IV): leaders see the true target continuously.
-        ex = trow[TRX]
-        ey = trow[TRY]
-        evx = trow[TVX]
-        evy = trow[TVY]
-    c = math.cos(trow[TTH])
-    s = math.sin(trow[TTH])
-    ox = md.alpha * c - md.beta * s
-    oy = md.alpha * s + md.beta * c
-    lw[ROX, p] = ex + ox
-    lw[ROY, p] = ey + oy
-    lw[VOX, p] = evx + trow[TOM] * -oy
-    lw[VOY, p] = evy + trow[TOM] * ox
+        else:
+            # An ideal sensor (Section IV): leaders see the true target continuously.
+            ex = trow[TRX]
+            ey = trow[TRY]
+            evx = trow[TVX]
+            evy = trow[TVY]
+        c = math.cos(trow[TTH])
+        s = math.sin(trow[TTH])
+        ox = md.alpha * c - md.beta * s
+        oy = md.alpha * s + md.beta * c
+        lw[ROX, p] = ex + ox
+        lw[ROY, p] = ey + oy
+        lw[VOX, p] = evx + trow[TOM] * -oy
+        lw[VOY, p] = evy + trow[TOM] * ox
 
 
 @_jit()
-def measure(p, lw, md, srow, noise, tr, si):  # type: ignore[no-untyped-def]
+def measure(lo, hi, lw, md, srow, noise, tr, si):  # type: ignore[no-untyped-def]
     """Leader p's held measurement r_obj(t_s) + w_p (32)."""
-    if md.noisy:
-        lw[MX, p] = srow[0] + noise[tr, si, p, 0]
-        lw[MY, p] = srow[1] + noise[tr, si, p, 1]
-    else:
-        lw[MX, p] = srow[0]
-        lw[MY, p] = srow[1]
+    for p in range(lo, hi):
+        if md.noisy:
+            lw[MX, p] = srow[0] + noise[tr, si, p, 0]
+            lw[MY, p] = srow[1] + noise[tr, si, p, 1]
+        else:
+            lw[MX, p] = srow[0]
+            lw[MY, p] = srow[1]
 
 
 @_jit()
-def phase2(i, w, lw, md):  # type: ignore[no-untyped-def]
+def phase2(lo, hi, w, lw, md):  # type: ignore[no-untyped-def]
     """q_i of M U = q (NOTES section 3)."""
-    nx = 0.0
-    ny = 0.0
-    for e in range(md.aptr[i], md.aptr[i + 1]):
-        j = md.aidx[e]
-        nx += w[RHX, j]
-        ny += w[RHY, j]
-    k = md.gains[i]
-    p = md.lpos[i]
-    lx = 0.0
-    ly = 0.0
-    if p >= 0:
-        bi = md.b[i]
-        lx = bi * (lw[VOX, p] - k * (w[RHX, i] - lw[ROX, p]))
-        ly = bi * (lw[VOY, p] - k * (w[RHY, i] - lw[ROY, p]))
-    qx = lx - k * (md.vdeg[i] * w[RHX, i] - nx)
-    qy = ly - k * (md.vdeg[i] * w[RHY, i] - ny)
-    if md.adaptive:
-        rx = 0.0
-        ry = 0.0
+    for i in range(lo, hi):
+        nx = 0.0
+        ny = 0.0
         for e in range(md.aptr[i], md.aptr[i + 1]):
             j = md.aidx[e]
-            rx += w[RDX, j]
-            ry += w[RDY, j]
-        qx = qx + md.deg[i] * w[RDX, i] - rx
-        qy = qy + md.deg[i] * w[RDY, i] - ry
-    w[QX, i] = qx
-    w[QY, i] = qy
+            nx += w[RHX, j]
+            ny += w[RHY, j]
+        k = md.gains[i]
+        p = md.lpos[i]
+        lx = 0.0
+        ly = 0.0
+        if p >= 0:
+            bi = md.b[i]
+            lx = bi * (lw[VOX, p] - k * (w[RHX, i] - lw[ROX, p]))
+            ly = bi * (lw[VOY, p] - k * (w[RHY, i] - lw[ROY, p]))
+        qx = lx - k * (md.vdeg[i] * w[RHX, i] - nx)
+        qy = ly - k * (md.vdeg[i] * w[RHY, i] - ny)
+        if md.adaptive:
+            rx = 0.0
+            ry = 0.0
+            for e in range(md.aptr[i], md.aptr[i + 1]):
+                j = md.aidx[e]
+                rx += w[RDX, j]
+                ry += w[RDY, j]
+            qx = qx + md.deg[i] * w[RDX, i] - rx
+            qy = qy + md.deg[i] * w[RDY, i] - ry
+        w[QX, i] = qx
+        w[QY, i] = qy
 
 
 @_jit()
-def sampled_row(i, w, md):  # type: ignore[no-untyped-def]
+def sampled_row(lo, hi, w, md):  # type: ignore[no-untyped-def]
     """u_i^k = (q_i + sum_j a_ij u_j^{k-1}) / deg_i into the UN rows."""
-    ax = 0.0
-    ay = 0.0
-    for e in range(md.aptr[i], md.aptr[i + 1]):
-        j = md.aidx[e]
-        ax += w[UX, j]
-        ay += w[UY, j]
-    w[UNX, i] = (w[QX, i] + ax) / md.deg[i]
-    w[UNY, i] = (w[QY, i] + ay) / md.deg[i]
+    for i in range(lo, hi):
+        ax = 0.0
+        ay = 0.0
+        for e in range(md.aptr[i], md.aptr[i + 1]):
+            j = md.aidx[e]
+            ax += w[UX, j]
+            ay += w[UY, j]
+        w[UNX, i] = (w[QX, i] + ax) / md.deg[i]
+        w[UNY, i] = (w[QY, i] + ay) / md.deg[i]
 
 
 @_jit()
-def dense_row(i, w, md):  # type: ignore[no-untyped-def]
+def dense_row(lo, hi, w, md):  # type: ignore[no-untyped-def]
     """Row i of U = M^{-1} q."""
-    n = md.minv.shape[0]
-    ax = 0.0
-    ay = 0.0
-    for j in range(n):
-        ax += md.minv[i, j] * w[QX, j]
-        ay += md.minv[i, j] * w[QY, j]
-    w[UX, i] = ax
-    w[UY, i] = ay
+    for i in range(lo, hi):
+        n = md.minv.shape[0]
+        ax = 0.0
+        ay = 0.0
+        for j in range(n):
+            ax += md.minv[i, j] * w[QX, j]
+            ay += md.minv[i, j] * w[QY, j]
+        w[UX, i] = ax
+        w[UY, i] = ay
 
 
 @_jit()
@@ -351,142 +358,154 @@ def sparse_solve(w, md):  # type: ignore[no-untyped-def]
 
 
 @_jit()
-def phase4(i, w, lw, md):  # type: ignore[no-untyped-def]
+def phase4(lo, hi, w, lw, md):  # type: ignore[no-untyped-def]
     """[v, omega] = B^{-1} u (10), saturation, and the speed statistic of (25)."""
-    c = w[C, i]
-    s = w[S, i]
-    ux = w[UX, i]
-    uy = w[UY, i]
-    om = (c * uy - s * ux) / md.alpha
-    v = c * ux + s * uy + md.beta * om
-    scale = 1.0
-    if abs(v) > md.vmax:
-        scale = min(scale, md.vmax / abs(v))
-    if abs(om) > md.omax:
-        scale = min(scale, md.omax / abs(om))
-    w[V, i] = v * scale
-    w[OM, i] = om * scale
+    for i in range(lo, hi):
+        c = w[C, i]
+        s = w[S, i]
+        ux = w[UX, i]
+        uy = w[UY, i]
+        om = (c * uy - s * ux) / md.alpha
+        v = c * ux + s * uy + md.beta * om
+        scale = 1.0
+        if abs(v) > md.vmax:
+            scale = min(scale, md.vmax / abs(v))
+        if abs(om) > md.omax:
+            scale = min(scale, md.omax / abs(om))
+        w[V, i] = v * scale
+        w[OM, i] = om * scale
 
 
 @_jit()
-def speed_row(i, st, w, lw, md):  # type: ignore[no-untyped-def]
+def speed_row(lo, hi, st, w, lw, md):  # type: ignore[no-untyped-def]
     """d s_bar_i / dt = (s_i - s_bar_i) / tau with s_i of (25)."""
-    acc = 0.0
-    for e in range(md.aptr[i], md.aptr[i + 1]):
-        j = md.aidx[e]
-        acc += math.sqrt(w[UX, j] * w[UX, j] + w[UY, j] * w[UY, j])
-    p = md.lpos[i]
-    if p >= 0:
-        acc += md.b[i] * math.sqrt(lw[VOX, p] * lw[VOX, p] + lw[VOY, p] * lw[VOY, p])
-    if not md.speed_sum:
-        acc = acc / md.deg[i]
-    w[DSPD, i] = (acc - st[i, SBAR]) / md.tau
+    for i in range(lo, hi):
+        acc = 0.0
+        for e in range(md.aptr[i], md.aptr[i + 1]):
+            j = md.aidx[e]
+            acc += math.sqrt(w[UX, j] * w[UX, j] + w[UY, j] * w[UY, j])
+        p = md.lpos[i]
+        if p >= 0:
+            acc += md.b[i] * math.sqrt(lw[VOX, p] * lw[VOX, p] + lw[VOY, p] * lw[VOY, p])
+        if not md.speed_sum:
+            acc = acc / md.deg[i]
+        w[DSPD, i] = (acc - st[i, SBAR]) / md.tau
 
 
 @_jit()
-def deriv_row(i, st, w, lw, md, out):  # type: ignore[no-untyped-def]
+def deriv_row(lo, hi, st, w, lw, md, out):  # type: ignore[no-untyped-def]
     """Time derivative of vehicle i's state (exact mode)."""
-    out[i, PX] = w[V, i] * w[C, i]
-    out[i, PY] = w[V, i] * w[S, i]
-    out[i, TH] = w[OM, i]
-    p = md.lpos[i]
-    if md.filter_on and p >= 0:
-        out[i, XCX] = lw[DFX, p]
-        out[i, XCY] = lw[DFY, p]
-    else:
-        out[i, XCX] = 0.0
-        out[i, XCY] = 0.0
-    if md.adaptive:
-        out[i, ABAR] = w[DANG, i]
-        out[i, SBAR] = w[DSPD, i]
-    else:
-        out[i, ABAR] = 0.0
-        out[i, SBAR] = 0.0
+    for i in range(lo, hi):
+        out[i, PX] = w[V, i] * w[C, i]
+        out[i, PY] = w[V, i] * w[S, i]
+        out[i, TH] = w[OM, i]
+        p = md.lpos[i]
+        if md.filter_on and p >= 0:
+            out[i, XCX] = lw[DFX, p]
+            out[i, XCY] = lw[DFY, p]
+        else:
+            out[i, XCX] = 0.0
+            out[i, XCY] = 0.0
+        if md.adaptive:
+            out[i, ABAR] = w[DANG, i]
+            out[i, SBAR] = w[DSPD, i]
+        else:
+            out[i, ABAR] = 0.0
+            out[i, SBAR] = 0.0
 
 
 @_jit()
-def arc_row(i, st, w, dt):  # type: ignore[no-untyped-def]
+def arc_row(lo, hi, st, w, dt):  # type: ignore[no-untyped-def]
     """Exact arc of (4) over dt with v, omega held; refreshes the virtual point."""
-    th = st[i, TH]
-    om = w[OM, i]
-    half = 0.5 * om * dt
-    mid = th + half
-    y = half / math.pi
-    if y == 0.0:
-        y = 1e-20
-    sinc = math.sin(math.pi * y) / (math.pi * y)
-    dist = w[V, i] * dt * sinc
-    st[i, PX] = st[i, PX] + dist * math.cos(mid)
-    st[i, PY] = st[i, PY] + dist * math.sin(mid)
-    st[i, TH] = th + om * dt
+    for i in range(lo, hi):
+        th = st[i, TH]
+        om = w[OM, i]
+        half = 0.5 * om * dt
+        mid = th + half
+        y = half / math.pi
+        if y == 0.0:
+            y = 1e-20
+        sinc = math.sin(math.pi * y) / (math.pi * y)
+        dist = w[V, i] * dt * sinc
+        st[i, PX] = st[i, PX] + dist * math.cos(mid)
+        st[i, PY] = st[i, PY] + dist * math.sin(mid)
+        st[i, TH] = th + om * dt
 
 
 @_jit()
-def tick_row(i, st, w, lw, md, tl):  # type: ignore[no-untyped-def]
+def tick_row(lo, hi, st, w, lw, md, tl):  # type: ignore[no-untyped-def]
     """Discrete update at a tick: Euler filter (35), exact ZOH low-pass states."""
-    p = md.lpos[i]
-    if md.filter_on and p >= 0:
-        st[i, XCX] += tl.period * lw[DFX, p]
-        st[i, XCY] += tl.period * lw[DFY, p]
-    if md.adaptive:
-        st[i, ABAR] += tl.lp_gain * w[DANG, i]
-        st[i, SBAR] += tl.lp_gain * w[DSPD, i]
+    for i in range(lo, hi):
+        p = md.lpos[i]
+        if md.filter_on and p >= 0:
+            st[i, XCX] += tl.period * lw[DFX, p]
+            st[i, XCY] += tl.period * lw[DFY, p]
+        if md.adaptive:
+            st[i, ABAR] += tl.lp_gain * w[DANG, i]
+            st[i, SBAR] += tl.lp_gain * w[DSPD, i]
 
 
 @_jit()
-def bad_row(i, st):  # type: ignore[no-untyped-def]
-    x = st[i, PX]
-    y = st[i, PY]
-    t = st[i, TH]
-    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(t)):
-        return True
-    return abs(x) > DIVERGENCE_LIMIT or abs(y) > DIVERGENCE_LIMIT
+def bad_row(lo, hi, st):  # type: ignore[no-untyped-def]
+    """First vehicle in [lo, hi) whose pose is non-finite or diverged, or -1."""
+    for i in range(lo, hi):
+        x = st[i, PX]
+        y = st[i, PY]
+        t = st[i, TH]
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(t)):
+            return i
+        if abs(x) > DIVERGENCE_LIMIT or abs(y) > DIVERGENCE_LIMIT:
+            return i
+    return -1
 
 
 @_jit()
-def record_row(i, tr, j, st, w, lw, md, rec):  # type: ignore[no-untyped-def]
+def record_row(lo, hi, tr, j, st, w, lw, md, rec):  # type: ignore[no-untyped-def]
     """Record vehicle i at record index j (VEHICLE_VARS order)."""
-    rec[tr, 0, j, i] = st[i, PX]
-    rec[tr, 1, j, i] = st[i, PY]
-    rec[tr, 2, j, i] = st[i, TH]
-    rec[tr, 3, j, i] = w[V, i]
-    rec[tr, 4, j, i] = w[OM, i]
-    rec[tr, 5, j, i] = w[UX, i]
-    rec[tr, 6, j, i] = w[UY, i]
-    rec[tr, 7, j, i] = w[VVX, i]
-    rec[tr, 8, j, i] = w[VVY, i]
-    rec[tr, 9, j, i] = w[RX, i]
-    rec[tr, 10, j, i] = w[RY, i]
-    p = md.lpos[i]
-    if p >= 0:
-        rec[tr, 11, j, i] = lw[MX, p]
-        rec[tr, 12, j, i] = lw[MY, p]
-        if md.filter_on:
-            rec[tr, 13, j, i] = st[i, XCX]
-            rec[tr, 14, j, i] = st[i, XCY]
+    for i in range(lo, hi):
+        rec[tr, 0, j, i] = st[i, PX]
+        rec[tr, 1, j, i] = st[i, PY]
+        rec[tr, 2, j, i] = st[i, TH]
+        rec[tr, 3, j, i] = w[V, i]
+        rec[tr, 4, j, i] = w[OM, i]
+        rec[tr, 5, j, i] = w[UX, i]
+        rec[tr, 6, j, i] = w[UY, i]
+        rec[tr, 7, j, i] = w[VVX, i]
+        rec[tr, 8, j, i] = w[VVY, i]
+        rec[tr, 9, j, i] = w[RX, i]
+        rec[tr, 10, j, i] = w[RY, i]
+        p = md.lpos[i]
+        if p >= 0:
+            rec[tr, 11, j, i] = lw[MX, p]
+            rec[tr, 12, j, i] = lw[MY, p]
+            if md.filter_on:
+                rec[tr, 13, j, i] = st[i, XCX]
+                rec[tr, 14, j, i] = st[i, XCY]
 
 
 @_jit()
-def error_row(i, st, w, md, grow):  # type: ignore[no-untyped-def]
+def error_row(lo, hi, st, w, md, grow):  # type: ignore[no-untyped-def]
     """C1 and C3 errors of vehicle i into TMP0, TMP2; its bearing phi_i into TMP1."""
-    dx = w[VVX, i] - grow[GVX]
-    dy = w[VVY, i] - grow[GVY]
-    w[TMP0, i] = math.hypot(dx, dy) - md.radius
-    w[TMP1, i] = math.atan2(dy, dx)
-    w[TMP2, i] = wrap(st[i, TH] - grow[GTH])
+    for i in range(lo, hi):
+        dx = w[VVX, i] - grow[GVX]
+        dy = w[VVY, i] - grow[GVY]
+        w[TMP0, i] = math.hypot(dx, dy) - md.radius
+        w[TMP1, i] = math.atan2(dy, dx)
+        w[TMP2, i] = wrap(st[i, TH] - grow[GTH])
 
 
 @_jit()
-def accumulate_row(i, tr, k, w, md, tl, out):  # type: ignore[no-untyped-def]
+def accumulate_row(lo, hi, tr, k, w, md, tl, out):  # type: ignore[no-untyped-def]
     """C2 error of vehicle i into SPC and the final-window sums of |C1|, |C2|, |C3|."""
-    n = w.shape[1]
-    nxt = i + 1 if i + 1 < n else 0
-    sp = wrap(w[TMP1, nxt] - w[TMP1, i] - md.asg[i])
-    w[SPC, i] = sp
-    if tl.tail[k]:
-        out.acc[tr, 0, i] += abs(w[TMP0, i])
-        out.acc[tr, 1, i] += abs(sp)
-        out.acc[tr, 2, i] += abs(w[TMP2, i])
+    for i in range(lo, hi):
+        n = w.shape[1]
+        nxt = i + 1 if i + 1 < n else 0
+        sp = wrap(w[TMP1, nxt] - w[TMP1, i] - md.asg[i])
+        w[SPC, i] = sp
+        if tl.tail[k]:
+            out.acc[tr, 0, i] += abs(w[TMP0, i])
+            out.acc[tr, 1, i] += abs(sp)
+            out.acc[tr, 2, i] += abs(w[TMP2, i])
 
 
 @_jit()
@@ -521,53 +540,57 @@ def finish_metrics(tr, k, st, w, lw, md, tl, out):  # type: ignore[no-untyped-de
 
 # ------------------------------------------------------------ trial schedule
 @_jit()
-def command_trial(tr, st, w, lw, md, trow, srow, noise, si, sampled):  # type: ignore[no-untyped-def]
-    """Phases 0-4 for every vehicle of one trial (sequential over vehicles)."""
+def command_all(tr, lo, hi, st, w, lw, md, trow, srow, noise, si, sampled):  # type: ignore[no-untyped-def]
+    """Phases 0-4 of one trial with every vehicle (lo, hi = 0, N), sequentially."""
     n = st.shape[0]
     m = md.lead.size
-    for i in range(n):
-        phase0(i, st, w, md)
-    for p in range(m):
-        measure(p, lw, md, srow, noise, tr, si)
-    for p in range(m):
-        leader_phase(p, st, lw, md, trow, srow, noise, tr, si)
-    for i in range(n):
-        phase1(i, st, w, md, trow[TTH])
-    for i in range(n):
-        phase2(i, w, lw, md)
+    phase0(0, n, st, w, md)
+    measure(0, m, lw, md, srow, noise, tr, si)
+    leader_phase(0, m, st, lw, md, trow, srow, noise, tr, si)
+    phase1(0, n, st, w, md, trow[TTH])
+    phase2(0, n, w, lw, md)
     if sampled:
-        for i in range(n):
-            sampled_row(i, w, md)
+        sampled_row(0, n, w, md)
         for i in range(n):
             w[UX, i] = w[UNX, i]
             w[UY, i] = w[UNY, i]
     elif md.dense:
-        for i in range(n):
-            dense_row(i, w, md)
+        dense_row(0, n, w, md)
     else:
         sparse_solve(w, md)
-    for i in range(n):
-        phase4(i, w, lw, md)
+    phase4(0, n, w, lw, md)
     if md.adaptive:
-        for i in range(n):
-            speed_row(i, st, w, lw, md)
+        speed_row(0, n, st, w, lw, md)
 
 
 @_jit()
-def observe_trial(tr, k, st, w, lw, md, tl, out):  # type: ignore[no-untyped-def]
+def observe_all(tr, k, st, w, lw, md, tl, out):  # type: ignore[no-untyped-def]
     """Record and accumulate metrics of one trial at step k (state and command current)."""
     n = st.shape[0]
     if out.rec.shape[2] > 0 and k % out.every == 0:
-        j = k // out.every
-        for i in range(n):
-            record_row(i, tr, j, st, w, lw, md, out.rec)
+        record_row(0, n, tr, k // out.every, st, w, lw, md, out.rec)
     if out.metrics:
-        grow = tl.truth[k]
-        for i in range(n):
-            error_row(i, st, w, md, grow)
-        for i in range(n):
-            accumulate_row(i, tr, k, w, md, tl, out)
+        error_row(0, n, st, w, md, tl.truth[k])
+        accumulate_row(0, n, tr, k, w, md, tl, out)
         finish_metrics(tr, k, st, w, lw, md, tl, out)
+
+
+@_jit()
+def rk_stage(lo, hi, w, lw, md, kout, base, tmp, h):  # type: ignore[no-untyped-def]
+    """kout = f(stage state) from the command in w; tmp = base + h * kout."""
+    deriv_row(lo, hi, base, w, lw, md, kout)
+    for i in range(lo, hi):
+        for c in range(7):
+            tmp[i, c] = base[i, c] + h * kout[i, c]
+
+
+@_jit()
+def rk_combine(lo, hi, st, ks, dt):  # type: ignore[no-untyped-def]
+    for i in range(lo, hi):
+        for c in range(7):
+            st[i, c] = st[i, c] + (dt / 6.0) * (
+                ks[0, i, c] + 2.0 * ks[1, i, c] + 2.0 * ks[2, i, c] + ks[3, i, c]
+            )
 
 
 @_jit()
@@ -575,66 +598,43 @@ def steps_trial(tr, k0, k1, st, w, lw, ks, md, tl, noise, out):  # type: ignore[
     """Steps k0 <= k < k1 of one trial; stops at the first bad state."""
     n = st.shape[0]
     dt = tl.dt
+    # A runtime flag, not a literal, so that one compiled command serves both modes.
+    sampled = tl.exact == 0
+    tmp = ks[4]
     for k in range(k0, k1):
         if out.fail[tr, 0] >= 0:
             return
         si = tl.midx[k]
         srow = tl.sample_r[si]
         if tl.exact:
-            s0 = st
-            command_trial(tr, s0, w, lw, md, tl.tgt[2 * k], srow, noise, si, False)
-            observe_trial(tr, k, s0, w, lw, md, tl, out)
+            command_all(tr, 0, n, st, w, lw, md, tl.tgt[2 * k], srow, noise, si, sampled)
+            observe_all(tr, k, st, w, lw, md, tl, out)
             if k == tl.n_steps:
                 return
-            k1a = ks[0]
-            k2a = ks[1]
-            k3a = ks[2]
-            k4a = ks[3]
-            tmp = ks[4]
-            for i in range(n):
-                deriv_row(i, st, w, lw, md, k1a)
-            for i in range(n):
-                for c in range(7):
-                    tmp[i, c] = st[i, c] + 0.5 * dt * k1a[i, c]
-            command_trial(tr, tmp, w, lw, md, tl.tgt[2 * k + 1], srow, noise, si, False)
-            for i in range(n):
-                deriv_row(i, tmp, w, lw, md, k2a)
-            for i in range(n):
-                for c in range(7):
-                    tmp[i, c] = st[i, c] + 0.5 * dt * k2a[i, c]
-            command_trial(tr, tmp, w, lw, md, tl.tgt[2 * k + 1], srow, noise, si, False)
-            for i in range(n):
-                deriv_row(i, tmp, w, lw, md, k3a)
-            for i in range(n):
-                for c in range(7):
-                    tmp[i, c] = st[i, c] + dt * k3a[i, c]
-            command_trial(tr, tmp, w, lw, md, tl.tgt[2 * k + 2], srow, noise, si, False)
-            for i in range(n):
-                deriv_row(i, tmp, w, lw, md, k4a)
-            for i in range(n):
-                for c in range(7):
-                    st[i, c] = st[i, c] + (dt / 6.0) * (
-                        k1a[i, c] + 2.0 * k2a[i, c] + 2.0 * k3a[i, c] + k4a[i, c]
-                    )
+            rk_stage(0, n, w, lw, md, ks[0], st, tmp, 0.5 * dt)
+            command_all(tr, 0, n, tmp, w, lw, md, tl.tgt[2 * k + 1], srow, noise, si, sampled)
+            rk_stage(0, n, w, lw, md, ks[1], st, tmp, 0.5 * dt)
+            command_all(tr, 0, n, tmp, w, lw, md, tl.tgt[2 * k + 1], srow, noise, si, sampled)
+            rk_stage(0, n, w, lw, md, ks[2], st, tmp, dt)
+            command_all(tr, 0, n, tmp, w, lw, md, tl.tgt[2 * k + 2], srow, noise, si, sampled)
+            deriv_row(0, n, tmp, w, lw, md, ks[3])
+            rk_combine(0, n, st, ks, dt)
         else:
             if k % tl.sub == 0:
                 if k > 0:
-                    for i in range(n):
-                        tick_row(i, st, w, lw, md, tl)
-                command_trial(tr, st, w, lw, md, tl.tgt[k], srow, noise, si, True)
+                    tick_row(0, n, st, w, lw, md, tl)
+                command_all(tr, 0, n, st, w, lw, md, tl.tgt[k], srow, noise, si, sampled)
             else:
-                for i in range(n):
-                    phase0(i, st, w, md)
-            observe_trial(tr, k, st, w, lw, md, tl, out)
+                phase0(0, n, st, w, md)
+            observe_all(tr, k, st, w, lw, md, tl, out)
             if k == tl.n_steps:
                 return
-            for i in range(n):
-                arc_row(i, st, w, dt)
-        for i in range(n):
-            if bad_row(i, st):
-                out.fail[tr, 0] = k + 1
-                out.fail[tr, 1] = i
-                return
+            arc_row(0, n, st, w, dt)
+        bad = bad_row(0, n, st)
+        if bad >= 0:
+            out.fail[tr, 0] = k + 1
+            out.fail[tr, 1] = bad
+            return
 
 
 @_jit(parallel=True)
@@ -645,105 +645,102 @@ def run_trials(k0, k1, state, work, lwork, kwork, md, tl, noise, out):  # type: 
     ``kwork`` (T, 5, N, 7) persist between calls, so a run may be split in
     segments (progress reports) with identical numbers.
     """
-    for tr in prange(state.shape[0]):
+    for t in prange(state.shape[0]):
+        tr = np.int64(t)
         steps_trial(tr, k0, k1, state[tr], work[tr], lwork[tr], kwork[tr], md, tl, noise, out)
 
 
 # ---------------------------------------------------------- vehicle schedule
+#: Vehicles per parallel block of the vehicle schedule.
+BLOCK = 2048
+
+
 @_jit(parallel=True)
-def _command_vehicles(tr, st, w, lw, md, trow, srow, noise, si, sampled):  # type: ignore[no-untyped-def]
+def _par(kind, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags):  # type: ignore[no-untyped-def]
+    """One sweep over the vehicles (parallel across blocks); ``kind`` selects it."""
     n = st.shape[0]
+    nb_ = (n + BLOCK - 1) // BLOCK
+    for c_ in prange(nb_):
+        c = np.int64(c_)
+        lo = c * BLOCK
+        hi = min(n, lo + BLOCK)
+        if kind == 0:
+            phase0(lo, hi, st, w, md)
+        elif kind == 1:
+            phase1(lo, hi, st, w, md, trow[TTH])
+        elif kind == 2:
+            phase2(lo, hi, w, lw, md)
+        elif kind == 3:
+            sampled_row(lo, hi, w, md)
+        elif kind == 4:
+            for i in range(lo, hi):
+                w[UX, i] = w[UNX, i]
+                w[UY, i] = w[UNY, i]
+        elif kind == 5:
+            dense_row(lo, hi, w, md)
+        elif kind == 6:
+            phase4(lo, hi, w, lw, md)
+        elif kind == 7:
+            speed_row(lo, hi, st, w, lw, md)
+        elif kind == 8:
+            rk_stage(lo, hi, w, lw, md, ks[np.int64(h[1])], ks[5], ks[4], h[0])
+        elif kind == 9:
+            rk_combine(lo, hi, st, ks, h[0])
+            flags[c] = bad_row(lo, hi, st)
+        elif kind == 10:
+            arc_row(lo, hi, st, w, h[0])
+            flags[c] = bad_row(lo, hi, st)
+        elif kind == 11:
+            tick_row(lo, hi, st, w, lw, md, tl)
+        elif kind == 12:
+            record_row(lo, hi, tr, k // out.every, st, w, lw, md, out.rec)
+        elif kind == 13:
+            error_row(lo, hi, st, w, md, tl.truth[k])
+        elif kind == 14:
+            accumulate_row(lo, hi, tr, k, w, md, tl, out)
+
+
+@_jit()
+def _command_vehicles(tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags):  # type: ignore[no-untyped-def]
     m = md.lead.size
-    for i in prange(n):
-        phase0(i, st, w, md)
-    for p in range(m):
-        measure(p, lw, md, srow, noise, tr, si)
-    for p in prange(m):
-        leader_phase(p, st, lw, md, trow, srow, noise, tr, si)
-    for i in prange(n):
-        phase1(i, st, w, md, trow[TTH])
-    for i in prange(n):
-        phase2(i, w, lw, md)
-    if sampled:
-        for i in prange(n):
-            sampled_row(i, w, md)
-        for i in prange(n):
-            w[UX, i] = w[UNX, i]
-            w[UY, i] = w[UNY, i]
+    _par(0, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
+    measure(0, m, lw, md, srow, noise, tr, si)
+    leader_phase(0, m, st, lw, md, trow, srow, noise, tr, si)
+    _par(1, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
+    _par(2, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
+    if tl.exact == 0:
+        _par(3, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
+        _par(4, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
     elif md.dense:
-        for i in prange(n):
-            dense_row(i, w, md)
+        _par(5, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
     else:
         sparse_solve(w, md)
-    for i in prange(n):
-        phase4(i, w, lw, md)
+    _par(6, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
     if md.adaptive:
-        for i in prange(n):
-            speed_row(i, st, w, lw, md)
+        _par(7, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
 
 
-@_jit(parallel=True)
-def _observe_vehicles(tr, k, st, w, lw, md, tl, out):  # type: ignore[no-untyped-def]
-    n = st.shape[0]
+@_jit()
+def _observe_vehicles(tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags):  # type: ignore[no-untyped-def]
     if out.rec.shape[2] > 0 and k % out.every == 0:
-        j = k // out.every
-        for i in prange(n):
-            record_row(i, tr, j, st, w, lw, md, out.rec)
+        _par(12, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
     if out.metrics:
-        grow = tl.truth[k]
-        for i in prange(n):
-            error_row(i, st, w, md, grow)
-        for i in prange(n):
-            accumulate_row(i, tr, k, w, md, tl, out)
+        _par(13, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
+        _par(14, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
         finish_metrics(tr, k, st, w, lw, md, tl, out)
-
-
-@_jit(parallel=True)
-def _stage_vehicles(st, w, lw, md, kout, base, tmp, h):  # type: ignore[no-untyped-def]
-    """kout = f(st); tmp = base + h * kout (the next RK4 stage state)."""
-    n = st.shape[0]
-    for i in prange(n):
-        deriv_row(i, st, w, lw, md, kout)
-        for c in range(7):
-            tmp[i, c] = base[i, c] + h * kout[i, c]
-
-
-@_jit(parallel=True)
-def _combine_vehicles(st, ks, dt, flags):  # type: ignore[no-untyped-def]
-    n = st.shape[0]
-    for i in prange(n):
-        for c in range(7):
-            st[i, c] = st[i, c] + (dt / 6.0) * (
-                ks[0, i, c] + 2.0 * ks[1, i, c] + 2.0 * ks[2, i, c] + ks[3, i, c]
-            )
-        flags[i] = bad_row(i, st)
-
-
-@_jit(parallel=True)
-def _arc_vehicles(st, w, md, dt, flags, tick):  # type: ignore[no-untyped-def]
-    n = st.shape[0]
-    for i in prange(n):
-        arc_row(i, st, w, dt)
-        flags[i] = bad_row(i, st)
-
-
-@_jit(parallel=True)
-def _tick_vehicles(st, w, lw, md, tl, tick):  # type: ignore[no-untyped-def]
-    n = st.shape[0]
-    if tick:
-        for i in prange(n):
-            tick_row(i, st, w, lw, md, tl)
-    else:
-        for i in prange(n):
-            phase0(i, st, w, md)
 
 
 @_jit()
 def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out):  # type: ignore[no-untyped-def]
-    """Steps k0 <= k < k1, trial after trial, each phase parallel across vehicles."""
+    """Steps k0 <= k < k1, trial after trial, each sweep parallel across vehicle blocks.
+
+    ``kwork`` is (T, 6, N, 7) here: four stage slopes, the stage state and the
+    step's start state.
+    """
     n = state.shape[1]
-    flags = np.zeros(n, dtype=np.bool_)
+    flags = np.full((n + BLOCK - 1) // BLOCK, -1, dtype=np.int64)
     dt = tl.dt
+    h = np.zeros(2)
     for tr in range(state.shape[0]):
         st = state[tr]
         w = work[tr]
@@ -754,35 +751,44 @@ def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out):  # type
                 break
             si = tl.midx[k]
             srow = tl.sample_r[si]
+            flags[:] = -1
             if tl.exact:
-                _command_vehicles(tr, st, w, lw, md, tl.tgt[2 * k], srow, noise, si, False)
-                _observe_vehicles(tr, k, st, w, lw, md, tl, out)
+                a = (tr, k)
+                trow = tl.tgt[2 * k]
+                _command_vehicles(*a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
+                _observe_vehicles(*a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
                 if k == tl.n_steps:
                     break
-                _stage_vehicles(st, w, lw, md, ks[0], st, ks[4], 0.5 * dt)
-                _command_vehicles(tr, ks[4], w, lw, md, tl.tgt[2 * k + 1], srow, noise, si, False)
-                _stage_vehicles(ks[4], w, lw, md, ks[1], st, ks[4], 0.5 * dt)
-                _command_vehicles(tr, ks[4], w, lw, md, tl.tgt[2 * k + 1], srow, noise, si, False)
-                _stage_vehicles(ks[4], w, lw, md, ks[2], st, ks[4], dt)
-                _command_vehicles(tr, ks[4], w, lw, md, tl.tgt[2 * k + 2], srow, noise, si, False)
-                _stage_vehicles(ks[4], w, lw, md, ks[3], st, ks[4], 0.0)
-                _combine_vehicles(st, ks, dt, flags)
+                ks[5, :, :] = st
+                for stage in range(4):
+                    h[0] = 0.5 * dt if stage < 2 else dt
+                    h[1] = stage
+                    _par(8, *a, ks[4], w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
+                    if stage < 3:
+                        trow = tl.tgt[2 * k + 1] if stage < 2 else tl.tgt[2 * k + 2]
+                        _command_vehicles(
+                            *a, ks[4], w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags
+                        )
+                h[0] = dt
+                _par(9, *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
             else:
-                tick = k % tl.sub == 0
-                if tick:
+                trow = tl.tgt[k]
+                a = (tr, k)
+                if k % tl.sub == 0:
                     if k > 0:
-                        _tick_vehicles(st, w, lw, md, tl, True)
-                    _command_vehicles(tr, st, w, lw, md, tl.tgt[k], srow, noise, si, True)
+                        _par(11, *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
+                    _command_vehicles(*a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
                 else:
-                    _tick_vehicles(st, w, lw, md, tl, False)
-                _observe_vehicles(tr, k, st, w, lw, md, tl, out)
+                    _par(0, *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
+                _observe_vehicles(*a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
                 if k == tl.n_steps:
                     break
-                _arc_vehicles(st, w, md, dt, flags, tick)
-            for i in range(n):
-                if flags[i]:
+                h[0] = dt
+                _par(10, *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
+            for c in range(flags.size):
+                if flags[c] >= 0:
                     out.fail[tr, 0] = k + 1
-                    out.fail[tr, 1] = i
+                    out.fail[tr, 1] = flags[c]
                     break
 
 

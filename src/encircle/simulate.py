@@ -594,7 +594,7 @@ class _Run:
             tc = c1 - c0
             work = np.zeros((tc, k.NW, n))
             lwork = np.zeros((tc, k.NL, m))
-            kwork = np.zeros((tc, 5, n, CHANNELS))
+            kwork = np.zeros((tc, 6, n, CHANNELS))
             out = k.Outputs(
                 rec=rec[c0:c1],
                 every=self.every,
