@@ -777,7 +777,9 @@ def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out):  # type
                 if k % tl.sub == 0:
                     if k > 0:
                         _par(11, *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
-                    _command_vehicles(*a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
+                    _command_vehicles(
+                        *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags
+                    )
                 else:
                     _par(0, *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
                 _observe_vehicles(*a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)

@@ -198,7 +198,7 @@ class Result:
         """Ensemble percentiles over trials of the worst vehicle's |C1|, |C2|, |C3|.
 
         ``out["err_radius"][q, k]`` is the :data:`QUANTILES` ``[q]`` quantile
-        over trials of :math:`\max_i |e^{rad}_i(t_k)|` at ``time[k]``
+        over trials of :math:`\\max_i |e^{rad}_i(t_k)|` at ``time[k]``
         (linear interpolation); likewise ``err_spacing`` and ``err_heading``.
         Each array has shape (len(QUANTILES), n_t).
         """

@@ -215,8 +215,6 @@ def _initial_state(plan: Plan, rngs: list[np.random.Generator], tgt0: TargetStat
     return state
 
 
-
-
 def _check_sampled_filter(plan: Plan, period: float) -> tuple[float, float]:
     """Spectral radius of the Euler filter I - T k_c F and its largest stable period."""
     filt = plan.filt
@@ -239,9 +237,7 @@ def _topological_order(graph: Any) -> np.ndarray | None:
     from ._kernels import topological_order
 
     adj = sp.csr_array(graph.vehicle_adjacency)
-    order = topological_order(
-        graph.n, adj.indptr.astype(np.int64), adj.indices.astype(np.int64)
-    )
+    order = topological_order(graph.n, adj.indptr.astype(np.int64), adj.indices.astype(np.int64))
     return order if order.size == graph.n else None
 
 

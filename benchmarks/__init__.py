@@ -1,0 +1,1 @@
+"""Benchmarks of encircle (``make bench``); not part of the package."""

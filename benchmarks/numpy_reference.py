@@ -1,0 +1,550 @@
+"""The NumPy reference simulator: the baseline of ``make bench`` and of the kernel tests.
+
+A straightforward per-step NumPy implementation of the same closed loop as
+:func:`encircle.simulate` (RK4 in exact mode, ticks and exact arcs in sampled
+mode), vectorised over trials and vehicles with scipy.sparse operators. It is
+the simulator encircle had before its step was compiled, kept here, outside
+the package, so that the compiled kernels can be checked against it and
+timed against it. Use :func:`simulate_reference` like ``encircle.simulate``
+with ``record="full"``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from encircle.control import (
+    LawOperators,
+    enclosing_rhs,
+    exact_input,
+    max_stable_sample_period,
+    sampled_input,
+    sampled_spectral_radius,
+)
+from encircle.errors import NumericalError, ScenarioError, UnstableSettingError
+from encircle.filters import FilterOperators, filter_rhs
+from encircle.formation import (
+    FormationParams,
+    adaptive_angle,
+    circle_positions,
+    heading_statistic,
+    positions_from_angle,
+    speed_statistic,
+    wrap_angle,
+)
+from encircle.noise import draw_noise
+from encircle.results import TARGET_VARS, VEHICLE_VARS, Result
+from encircle.scenario import Region, Scenario, load_scenario
+from encircle.targets import Target, TargetState, virtual_target
+from encircle.vehicles import (
+    VehicleParams,
+    arc_step,
+    inverse_input,
+    saturate,
+    unicycle_rhs,
+    virtual_point,
+)
+
+__all__ = ["simulate_reference"]
+
+#: Positions beyond this many metres count as a diverged run.
+DIVERGENCE_LIMIT = 1e8
+
+POSE = slice(0, 3)
+FILT = slice(3, 5)
+ANGLE = 5
+SPEED = 6
+CHANNELS = 7
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """Everything a run needs, derived once from a scenario.
+
+    Attributes
+    ----------
+    scenario : Scenario
+    vehicle : VehicleParams
+    law : LawOperators
+    filt : FilterOperators
+        Built for the leaders even when the filter is off (used by the analysis).
+    formation : FormationParams
+    target : Target
+    r_fixed : numpy.ndarray, shape (N, 2)
+        Positions (16) when the formation is the fixed circle.
+    """
+
+    scenario: Scenario
+    vehicle: VehicleParams
+    law: LawOperators
+    filt: FilterOperators
+    formation: FormationParams
+    target: Target
+    r_fixed: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return self.scenario.vehicles.count
+
+    @property
+    def leaders(self) -> np.ndarray:
+        """0-based indices of the leaders, shape (m,)."""
+        return self.filt.index
+
+    @property
+    def filter_on(self) -> bool:
+        return self.scenario.filter.enabled
+
+    @property
+    def noisy(self) -> bool:
+        return bool(np.any(self.scenario.covariance != 0))
+
+
+def make_plan(scenario: Scenario, target: Target | None = None) -> Plan:
+    """Derive the operators of a run from a validated scenario.
+
+    ``target`` overrides ``scenario.target`` (e.g. a
+    :class:`~encircle.CallableTarget`).
+    """
+    v = scenario.vehicles
+    vehicle = VehicleParams(v.offset[0], v.offset[1], v.v_max, v.omega_max)
+    graph = scenario.network
+    f = scenario.formation
+    formation = FormationParams(
+        f.kind, f.radius, scenario.angles, f.k_r, f.heading_rule, f.speed_rule, f.tau, f.rate
+    )
+    filt = FilterOperators(graph, scenario.filter.gain)
+    if scenario.filter.enabled:
+        filt.warn_if_asymmetric()
+    return Plan(
+        scenario=scenario,
+        vehicle=vehicle,
+        law=LawOperators(graph, v.gains),
+        filt=filt,
+        formation=formation,
+        target=target if target is not None else scenario.build_target(),
+        r_fixed=circle_positions(f.radius, scenario.angles),
+    )
+
+
+def trial_rng(seed: int, trial: int) -> np.random.Generator:
+    """The generator of trial ``trial``: independent of how trials are grouped."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(trial,)))
+
+
+# --------------------------------------------------------------------- kernels
+@dataclass(frozen=True)
+class Command:
+    """What the controller computes from a state at one instant."""
+
+    u: np.ndarray  # (T, N, 2) virtual-vehicle input
+    v: np.ndarray  # (T, N)
+    omega: np.ndarray  # (T, N)
+    r: np.ndarray  # (T, N, 2) or (N, 2): enclosing positions R_i
+    d_filter: np.ndarray | None  # (T, m, 2) filter derivative (35)
+    d_angle: np.ndarray | None  # (T, N) raw low-pass drive wrap(Theta - Theta_bar)/tau
+    d_speed: np.ndarray | None  # (T, N) (s - s_bar)/tau
+
+
+def command(
+    plan: Plan,
+    state: np.ndarray,
+    tgt: tuple[np.ndarray, np.ndarray, float, float],
+    meas: np.ndarray,
+    u_prev: np.ndarray | None,
+) -> Command:
+    """Evaluate the controller, filter and formation drives at one instant.
+
+    Parameters
+    ----------
+    plan : Plan
+    state : numpy.ndarray, shape (T, N, 7)
+    tgt : (r, v, theta, omega)
+        True target kinematics (2,), (2,), rad, rad/s.
+    meas : numpy.ndarray, shape (T, m, 2)
+        Leaders' held measurements.
+    u_prev : numpy.ndarray, shape (T, N, 2), or None
+        Previous tick's inputs (sampled mode); ``None`` solves exactly.
+    """
+    sc = plan.scenario
+    alpha, beta = plan.vehicle.alpha, plan.vehicle.beta
+    t_count, n = state.shape[0], plan.n
+    lead = plan.leaders
+    tr, tv, tth, tom = tgt
+    theta = state[..., 2]
+
+    # Each leader's estimate of the target position and velocity (followers: zero rows).
+    est = np.zeros((t_count, n, 2))
+    est_v = np.zeros((t_count, n, 2))
+    d_filter = None
+    if plan.filter_on:
+        xc = state[:, lead, FILT]
+        d_filter = filter_rhs(plan.filt, xc, meas)
+        est[:, lead] = xc
+        est_v[:, lead] = d_filter if sc.filter.target_velocity == "filter" else tv
+    elif plan.noisy:
+        est[:, lead] = meas
+        est_v[:, lead] = tv
+    else:
+        # An ideal sensor (Section IV): leaders see the true target continuously.
+        est[:, lead] = tr
+        est_v[:, lead] = tv
+    c, s = math.cos(tth), math.sin(tth)
+    off = np.array([alpha * c - beta * s, alpha * s + beta * c])
+    r_vobj = est + off
+    v_vobj = est_v + tom * np.array([-off[1], off[0]])
+    b = plan.law.leader
+
+    fm = plan.formation
+    d_angle = d_speed = None
+    if fm.adaptive:
+        psi = heading_statistic(theta, tth, plan.law.adjacency, b, fm.heading_rule)
+        raw = adaptive_angle(psi, fm.angles, fm.k_r, state[..., SPEED])
+        d_angle = wrap_angle(raw - state[..., ANGLE]) / fm.tau
+        r_pos, r_dot = positions_from_angle(
+            fm.radius, state[..., ANGLE], d_angle if fm.rate == "filtered" else None
+        )
+    else:
+        r_pos, r_dot = plan.r_fixed, None
+
+    rhat = virtual_point(state[..., POSE], alpha, beta) - r_pos
+    q = enclosing_rhs(plan.law, rhat, r_vobj, v_vobj, r_dot)
+    u = exact_input(plan.law, q) if u_prev is None else sampled_input(plan.law, q, u_prev)
+    v, omega = inverse_input(u, theta, alpha, beta)
+    v, omega = saturate(v, omega, plan.vehicle.v_max, plan.vehicle.omega_max)
+
+    if fm.adaptive:
+        speeds = speed_statistic(
+            np.linalg.norm(u, axis=-1),
+            np.linalg.norm(v_vobj, axis=-1),
+            plan.law.adjacency,
+            b,
+            plan.law.degree,
+            fm.speed_rule,
+        )
+        d_speed = (speeds - state[..., SPEED]) / fm.tau
+    return Command(u, v, omega, r_pos, d_filter, d_angle, d_speed)
+
+
+def derivative(plan: Plan, state: np.ndarray, cmd: Command) -> np.ndarray:
+    """Time derivative of the full state (T, N, 7) under a command (exact mode)."""
+    d = np.zeros_like(state)
+    d[..., POSE] = unicycle_rhs(state[..., 2], cmd.v, cmd.omega)
+    if cmd.d_filter is not None:
+        d[:, plan.leaders, FILT] = cmd.d_filter
+    if cmd.d_angle is not None and cmd.d_speed is not None:
+        d[..., ANGLE] = cmd.d_angle
+        d[..., SPEED] = cmd.d_speed
+    return d
+
+
+def tick_update(plan: Plan, state: np.ndarray, cmd: Command, period: float) -> np.ndarray:
+    """Discrete update of the filter (Euler) and formation (exact ZOH) states at a tick."""
+    new = state.copy()
+    if cmd.d_filter is not None:
+        new[:, plan.leaders, FILT] += period * cmd.d_filter
+    if cmd.d_angle is not None and cmd.d_speed is not None:
+        tau = plan.formation.tau
+        gain = -math.expm1(-period / tau) * tau
+        new[..., ANGLE] += gain * cmd.d_angle
+        new[..., SPEED] += gain * cmd.d_speed
+    return new
+
+
+# ------------------------------------------------------------------- the runs
+def check_sampled_stability(plan: Plan) -> None:
+    """Refuse a sampled setting whose controller or filter is unstable.
+
+    Raises
+    ------
+    UnstableSettingError
+        With the spectral radius and the largest stable sample period.
+    """
+    sc = plan.scenario
+    period = sc.sample_period
+    rho = sampled_spectral_radius(sc.network, plan.law.gains, period)
+    if rho >= 1.0:
+        best = max_stable_sample_period(sc.network, plan.law.gains)
+        limit = f"{best:.4g} s" if best is not None else "unbounded"
+        raise UnstableSettingError(
+            "sample_period",
+            f"got {period} s, which makes the sampled enclosing loop unstable "
+            f"(spectral radius {rho:.4f} >= 1); expected a period below the largest stable "
+            f"one, {limit}, for these gains and this graph (set allow_unstable = true to "
+            "run anyway)",
+            rho,
+            best,
+        )
+    if sc.filter.enabled:
+        frho = plan.filt.euler_spectral_radius(period)
+        if frho >= 1.0:
+            best = plan.filt.euler_max_period()
+            raise UnstableSettingError(
+                "sample_period",
+                f"got {period} s, which makes the sampled consensus filter unstable "
+                f"(spectral radius {frho:.4f} >= 1 with filter.gain = {sc.filter.gain}); "
+                f"expected a period below {best:.4g} s (set allow_unstable = true to run anyway)",
+                frho,
+                best,
+            )
+
+
+def _initial_state(plan: Plan, rngs: list[np.random.Generator], tgt0: TargetState) -> np.ndarray:
+    sc = plan.scenario
+    n = plan.n
+    state = np.zeros((len(rngs), n, CHANNELS))
+    spec = sc.vehicles
+    if spec.initial_poses is not None:
+        state[..., POSE] = np.asarray(spec.initial_poses, dtype=float)
+    else:
+        region = spec.initial_region or Region()
+        lo = np.array([region.x[0], region.y[0], region.theta[0]])
+        hi = np.array([region.x[1], region.y[1], region.theta[1]])
+        for k, rng in enumerate(rngs):
+            state[k, :, POSE] = lo + (hi - lo) * rng.random((n, 3))
+    fm = plan.formation
+    if fm.adaptive:
+        th0 = float(tgt0.theta[0])
+        psi = heading_statistic(
+            state[..., 2], th0, plan.law.adjacency, plan.law.leader, fm.heading_rule
+        )
+        state[..., ANGLE] = adaptive_angle(psi, fm.angles, fm.k_r, np.zeros((len(rngs), n)))
+    return state
+
+
+class _Recorder:
+    """Fills the recorded arrays, one time index at a time."""
+
+    def __init__(self, plan: Plan, trials: int, n_t: int) -> None:
+        n = plan.n
+        self.plan = plan
+        self.data: dict[str, np.ndarray] = {
+            name: np.full((trials, n_t, n), np.nan) for name in VEHICLE_VARS
+        }
+        for name in TARGET_VARS:
+            self.data[name] = np.full(n_t, np.nan)
+        self.filled = 0
+
+    def put(
+        self,
+        k: int,
+        state: np.ndarray,
+        cmd: Command,
+        tgt: tuple[np.ndarray, np.ndarray, float, float],
+        meas: np.ndarray,
+    ) -> None:
+        d = self.data
+        plan = self.plan
+        lead = plan.leaders
+        d["x"][:, k] = state[..., 0]
+        d["y"][:, k] = state[..., 1]
+        d["theta"][:, k] = state[..., 2]
+        d["v"][:, k] = cmd.v
+        d["omega"][:, k] = cmd.omega
+        d["u_x"][:, k] = cmd.u[..., 0]
+        d["u_y"][:, k] = cmd.u[..., 1]
+        vv = virtual_point(state[..., POSE], plan.vehicle.alpha, plan.vehicle.beta)
+        d["x_vv"][:, k] = vv[..., 0]
+        d["y_vv"][:, k] = vv[..., 1]
+        d["R_x"][:, k] = cmd.r[..., 0]
+        d["R_y"][:, k] = cmd.r[..., 1]
+        d["meas_x"][:, k, lead] = meas[..., 0]
+        d["meas_y"][:, k, lead] = meas[..., 1]
+        if plan.filter_on:
+            d["filter_x"][:, k, lead] = state[:, lead, 3]
+            d["filter_y"][:, k, lead] = state[:, lead, 4]
+        r, v, th, om = tgt
+        st = TargetState(r[None], v[None], np.array([th]), np.array([om]))
+        rv, _ = virtual_target(st, plan.vehicle.alpha, plan.vehicle.beta)
+        d["target_x"][k], d["target_y"][k] = r
+        d["target_theta"][k] = th
+        d["x_vobj"][k], d["y_vobj"][k] = rv[0]
+        self.filled = k + 1
+
+    def truncated(self) -> dict[str, np.ndarray]:
+        k = self.filled
+        return {name: (arr[:, :k] if arr.ndim == 3 else arr[:k]) for name, arr in self.data.items()}
+
+
+def _check_finite(
+    state: np.ndarray, t: float, first_trial: int, make_partial: Callable[[str], Result]
+) -> None:
+    pos = state[..., :3]
+    bad = ~np.isfinite(pos).all(axis=-1) | (np.abs(pos[..., :2]) > DIVERGENCE_LIMIT).any(axis=-1)
+    if bad.any():
+        trial, vehicle = (int(i) for i in np.argwhere(bad)[0])
+        value = pos[trial, vehicle]
+        what = "became non-finite" if not np.isfinite(value).all() else "diverged"
+        msg = (
+            f"numerical failure at t = {t:.4g} s: vehicle {vehicle + 1} (trial "
+            f"{first_trial + trial}) {what}, pose {np.array2string(value, precision=4)}; "
+            "the result up to the last good step is kept"
+        )
+        raise NumericalError(
+            msg, time=t, vehicle=vehicle + 1, trial=first_trial + trial, result=make_partial(msg)
+        )
+
+
+def simulate_reference(
+    scenario: Scenario | dict[str, Any],
+    *,
+    trials: int = 1,
+    seed: int | None = None,
+    first_trial: int = 0,
+    target: Target | None = None,
+) -> Result:
+    """Simulate the closed loop of (4), (10), (12), (14)-(15) and (34).
+
+    Parameters
+    ----------
+    scenario : Scenario or mapping
+        The run's parameters (validated by :func:`~encircle.load_scenario`).
+    trials : int
+        Independent trials run side by side (leading axis of every array).
+        Trials differ in their random initial poses (when drawn from
+        ``vehicles.initial_region``) and measurement noise.
+    seed : int, optional
+        Root seed; defaults to ``scenario.seed``. Trial ``i`` uses
+        ``SeedSequence(seed, spawn_key=(i,))``, so a trial's numbers do not
+        depend on how many trials run with it.
+    first_trial : int
+        Index of the first trial (to rerun trial ``i`` alone, pass ``i``).
+    target : Target, optional
+        A motion model overriding ``scenario.target``.
+
+    Returns
+    -------
+    Result
+
+    Raises
+    ------
+    ScenarioError
+        Bad parameters, or an unstable sampled setting
+        (:class:`~encircle.UnstableSettingError`).
+    NumericalError
+        The state became non-finite or diverged; ``.result`` keeps the run
+        up to the last good step.
+    """
+    sc = load_scenario(scenario)
+    if not isinstance(trials, int) or trials < 1:
+        raise ScenarioError("trials", f"got {trials!r}, expected a whole number >= 1")
+    if first_trial < 0:
+        raise ScenarioError("first_trial", f"got {first_trial!r}, expected >= 0")
+    root = sc.seed if seed is None else int(seed)
+    if root < 0:
+        raise ScenarioError("seed", f"got {root}, expected a non-negative integer")
+    plan = make_plan(sc, target)
+    if sc.mode == "sampled" and not sc.allow_unstable:
+        check_sampled_stability(plan)
+
+    dt = sc.dt
+    n_steps = max(1, math.ceil(sc.duration / dt - 1e-9))
+    rngs = [trial_rng(root, first_trial + k) for k in range(trials)]
+    m = plan.leaders.size
+    period = sc.sensor.period
+    n_samples = math.floor(n_steps * dt / period + 1e-9) + 1
+    sample_t = period * np.arange(n_samples)
+    sample_r = plan.target.evaluate(sample_t).r  # (S, 2)
+
+    # Initial poses are drawn before the noise, so they do not depend on the noise setting.
+    state = _initial_state(plan, rngs, plan.target.evaluate(np.array([0.0])))
+    if plan.noisy:
+        noise = np.stack([draw_noise(rng, n_samples, m, sc.covariance) for rng in rngs])
+        meas_all = sample_r[None, :, None, :] + noise  # (T, S, m, 2)
+    else:
+        meas_all = np.broadcast_to(sample_r[None, :, None, :], (trials, n_samples, m, 2))
+    if plan.filter_on:
+        # The filter starts at the first measurement (issue: "initial state").
+        state[:, plan.leaders, FILT] = meas_all[:, 0]
+
+    def meas_at(t: float) -> np.ndarray:
+        return meas_all[:, math.floor(t / period + 1e-9)]
+
+    time = dt * np.arange(n_steps + 1)
+    rec = _Recorder(plan, trials, n_steps + 1)
+
+    def partial(msg: str) -> Result:
+        k = rec.filled
+        return Result(sc, root, first_trial, time[:k], rec.truncated(), complete=False, message=msg)
+
+    if sc.mode == "exact":
+        _run_exact(plan, state, time, meas_at, rec, first_trial, partial)
+    else:
+        _run_sampled(plan, state, time, meas_at, rec, first_trial, partial)
+    return Result(sc, root, first_trial, time, rec.data)
+
+
+def _target_tuple(ts: TargetState, k: int) -> tuple[np.ndarray, np.ndarray, float, float]:
+    return ts.r[k], ts.v[k], float(ts.theta[k]), float(ts.omega[k])
+
+
+def _run_exact(
+    plan: Plan,
+    state: np.ndarray,
+    time: np.ndarray,
+    meas_at: Callable[[float], np.ndarray],
+    rec: _Recorder,
+    first_trial: int,
+    partial: Callable[[str], Result],
+) -> None:
+    """Classical RK4 with fixed step; the target is sampled on the half-step grid."""
+    dt = float(time[1] - time[0])
+    n_steps = time.size - 1
+    half = plan.target.evaluate(0.5 * dt * np.arange(2 * n_steps + 1))
+    for k in range(n_steps + 1):
+        meas = meas_at(time[k])
+        tgt = _target_tuple(half, 2 * k)
+        c1 = command(plan, state, tgt, meas, None)
+        rec.put(k, state, c1, tgt, meas)
+        if k == n_steps:
+            break
+        mid = _target_tuple(half, 2 * k + 1)
+        end = _target_tuple(half, 2 * k + 2)
+        k1 = derivative(plan, state, c1)
+        k2 = derivative(plan, s2 := state + 0.5 * dt * k1, command(plan, s2, mid, meas, None))
+        k3 = derivative(plan, s3 := state + 0.5 * dt * k2, command(plan, s3, mid, meas, None))
+        k4 = derivative(plan, s4 := state + dt * k3, command(plan, s4, end, meas, None))
+        state = state + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        _check_finite(state, float(time[k + 1]), first_trial, partial)
+
+
+def _run_sampled(
+    plan: Plan,
+    state: np.ndarray,
+    time: np.ndarray,
+    meas_at: Callable[[float], np.ndarray],
+    rec: _Recorder,
+    first_trial: int,
+    partial: Callable[[str], Result],
+) -> None:
+    """Digital controller: commands at ticks, exact arcs between records."""
+    sc = plan.scenario
+    dt = float(time[1] - time[0])
+    sub = round(sc.sample_period / dt)
+    period = sub * dt
+    n_steps = time.size - 1
+    ts = plan.target.evaluate(time)
+    u_prev = np.zeros((state.shape[0], plan.n, 2))
+    cmd: Command | None = None
+    meas = meas_at(0.0)
+    for k in range(n_steps + 1):
+        tgt = _target_tuple(ts, k)
+        if k % sub == 0:
+            if cmd is not None:
+                state = tick_update(plan, state, cmd, period)
+            meas = meas_at(time[k])
+            cmd = command(plan, state, tgt, meas, u_prev)
+            u_prev = cmd.u
+        assert cmd is not None
+        rec.put(k, state, cmd, tgt, meas)
+        if k == n_steps:
+            break
+        nxt = state.copy()
+        nxt[..., POSE] = arc_step(state[..., POSE], cmd.v, cmd.omega, dt)
+        state = nxt
+        _check_finite(state, float(time[k + 1]), first_trial, partial)

@@ -1,0 +1,397 @@
+"""``make bench``: time encircle against its baselines and write docs/performance.md.
+
+Every workload runs in its own child process (``run.py --case NAME`` prints one
+JSON line) so that its peak memory (max RSS) is its own. Baselines run the same
+model, dt and scenario: the NumPy reference simulator of
+``benchmarks/numpy_reference.py`` and, for P1, ``scipy.integrate.solve_ivp``
+with a hand-written right-hand side. Where a baseline would take hours or
+tens of GiB it runs a shorter or smaller version and the table says
+"extrapolated".
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "src"))
+
+
+def _best(fn: Any, repeat: int = 5) -> float:
+    best = math.inf
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def _peak_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+# ---------------------------------------------------------------- workloads
+def big_graph(n: int, degree: int = 4, seed: int = 0) -> list[list[Any]]:
+    """A random digraph rooted at the target: vehicle i hears ``degree`` earlier nodes.
+
+    Nodes are ranked by a random permutation; each vehicle receives from
+    ``degree`` distinct nodes ranked before it (the target ranks first), so
+    every vehicle is reachable from the target and the mean in-degree is
+    ``degree`` (less for the first few).
+    """
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(n) + 1
+    edges: list[list[Any]] = []
+    for rank in range(n):
+        i = int(order[rank])
+        pool = rank + 1  # the target and the vehicles ranked before
+        picks = rng.choice(pool, size=min(degree, pool), replace=False)
+        for p in picks:
+            edges.append(["target" if p == 0 else int(order[p - 1]), i])
+    return edges
+
+
+def p3_scenario(mode: str, n: int) -> Any:
+    import encircle
+
+    dt = 0.1 if mode == "sampled" else 0.01
+    return encircle.load_scenario(
+        {
+            "duration": 1000 * dt,
+            "dt": dt,
+            "mode": mode,
+            "sample_period": dt,
+            "allow_unstable": True,
+            "vehicles": {
+                "count": n,
+                "gain": 0.5,
+                "initial_region": {"x": [-50, 50], "y": [-50, 50]},
+            },
+            "graph": {"edges": big_graph(n), "undirected": False},
+            "formation": {"radius": 20.0},
+            "sensor": {"covariance": 0.0, "period": dt},
+        }
+    )
+
+
+def case_p1() -> dict[str, Any]:
+    import encircle
+    from benchmarks.numpy_reference import simulate_reference
+    from benchmarks.solve_ivp_baseline import solve_ivp_case
+
+    sc = encircle.load_scenario("paper-sim-case1")
+    t0 = time.perf_counter()
+    encircle.simulate(sc)
+    first = time.perf_counter() - t0
+    ours = _best(lambda: encircle.simulate(sc), 7)
+    ref = _best(lambda: simulate_reference(sc), 2)
+    ivp = _best(lambda: solve_ivp_case(sc), 1)
+    steps = round(sc.duration / sc.dt)
+    return {
+        "ours": ours,
+        "first_call": first,
+        "numpy": ref,
+        "solve_ivp": ivp,
+        "agent_steps": steps * sc.vehicles.count,
+        "peak_mib": _peak_mib(),
+    }
+
+
+def case_p2(trials: int) -> dict[str, Any]:
+    import encircle
+
+    sc = encircle.load_scenario("paper-sim-case1")
+    encircle.simulate(sc.replace(duration=0.1), trials=4, record="metrics")
+    t0 = time.perf_counter()
+    r = encircle.simulate(sc, trials=trials, record="metrics")
+    ours = time.perf_counter() - t0
+    assert r.trials == trials
+    steps = round(sc.duration / sc.dt)
+    return {"ours": ours, "agent_steps": steps * 6 * trials, "peak_mib": _peak_mib()}
+
+
+def case_p2_numpy(trials: int) -> dict[str, Any]:
+    from benchmarks.numpy_reference import simulate_reference
+
+    import encircle
+
+    sc = encircle.load_scenario("paper-sim-case1")
+    t0 = time.perf_counter()
+    simulate_reference(sc, trials=trials)
+    return {"numpy": time.perf_counter() - t0, "peak_mib": _peak_mib()}
+
+
+def case_p3(mode: str, n: int, steps: int | None) -> dict[str, Any]:
+    import encircle
+
+    t0 = time.perf_counter()
+    sc = p3_scenario(mode, n)
+    if steps is not None:
+        sc = sc.replace(duration=steps * sc.dt)
+    setup = time.perf_counter() - t0
+    warm = sc.replace(duration=2 * sc.dt)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        encircle.simulate(warm, record="metrics")
+        t0 = time.perf_counter()
+        encircle.simulate(sc, record="metrics")
+    ours = time.perf_counter() - t0
+    k = round(sc.duration / sc.dt)
+    return {
+        "ours": ours,
+        "setup": setup,
+        "agent_steps": k * n,
+        "edges": sc.network.num_edges,
+        "peak_mib": _peak_mib(),
+    }
+
+
+def case_p3_numpy(mode: str, n: int, steps: int) -> dict[str, Any]:
+    from benchmarks.numpy_reference import simulate_reference
+
+    sc = p3_scenario(mode, n)
+    sc = sc.replace(duration=steps * sc.dt)
+    t0 = time.perf_counter()
+    simulate_reference(sc)
+    return {"numpy": time.perf_counter() - t0, "peak_mib": _peak_mib()}
+
+
+def case_ceiling() -> dict[str, Any]:
+    """Measured memory bandwidth (copy) and sin+cos throughput, one and all cores."""
+    import numba
+
+    a = np.ones(2**26)  # 512 MiB
+    b = np.empty_like(a)
+    copy = _best(lambda: np.copyto(b, a), 3)
+    bandwidth = 2 * a.nbytes / copy  # read + write
+
+    @numba.njit(parallel=True, cache=False)
+    def sincos(x: np.ndarray) -> float:
+        s = 0.0
+        for i in numba.prange(x.size):
+            s += math.sin(x[i]) + math.cos(x[i])
+        return s
+
+    x = np.random.default_rng(0).uniform(-10, 10, 2**24)
+    sincos(x[:10])
+    t = _best(lambda: sincos(x), 3)
+    return {"bandwidth": bandwidth, "sincos_per_s": x.size / t, "threads": numba.get_num_threads()}
+
+
+def case_startup() -> dict[str, Any]:
+    exe = sys.executable
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+    out = subprocess.run(
+        [exe, "-X", "importtime", "-c", "import encircle"],
+        capture_output=True,
+        text=True,
+        env=env,
+        check=True,
+    )
+    line = [ln for ln in out.stderr.splitlines() if ln.rstrip().endswith("| encircle")][-1]
+    import_s = int(line.split("|")[1]) / 1e6
+    cmd = [exe, "-c", "import encircle; encircle.simulate('paper-sim-case1')"]
+    with tempfile.TemporaryDirectory() as cache:
+        env["NUMBA_CACHE_DIR"] = cache
+        t0 = time.perf_counter()
+        subprocess.run(cmd, env=env, check=True)
+        cold = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        subprocess.run(cmd, env=env, check=True)
+        warm = time.perf_counter() - t0
+    return {"import": import_s, "cold": cold, "warm": warm}
+
+
+CASES = {
+    "P1": case_p1,
+    "P2": lambda: case_p2(10_000),
+    "P2-numpy": lambda: case_p2_numpy(100),
+    "P3-sampled": lambda: case_p3("sampled", 100_000, None),
+    "P3-exact": lambda: case_p3("exact", 100_000, None),
+    "P3-sampled-numpy": lambda: case_p3_numpy("sampled", 100_000, 10),
+    "P3-exact-numpy": lambda: case_p3_numpy("exact", 100_000, 5),
+    "ceiling": case_ceiling,
+    "startup": case_startup,
+}
+
+
+def child(name: str) -> dict[str, Any]:
+    out = subprocess.run(
+        [sys.executable, __file__, "--case", name],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT / "src")},
+        check=False,
+    )
+    if out.returncode != 0:
+        print(out.stderr, file=sys.stderr)
+        raise SystemExit(f"benchmark {name} failed")
+    return dict(json.loads(out.stdout.strip().splitlines()[-1]))
+
+
+def machine() -> str:
+    import numba
+    import scipy
+
+    cpu = platform.processor() or "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    mem = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+    return (
+        f"{cpu}, {os.cpu_count()} logical cores, {mem:.0f} GiB RAM; {platform.system()} "
+        f"{platform.release()}; Python {platform.python_version()}, NumPy {np.__version__}, "
+        f"SciPy {scipy.__version__}, Numba {numba.__version__}"
+    )
+
+
+def main() -> None:
+    results = {name: child(name) for name in CASES}
+    ceil = results["ceiling"]
+    # Lower bound of transcendental work per agent-step: exact RK4 needs one sin/cos
+    # pair of the heading per stage (4) plus the metrics' atan2 (counted as one pair);
+    # the sampled mode one pair per tick for the command, one for the arc and one for
+    # the metrics. Memory: the state (7 doubles) read and written per stage, plus the
+    # neighbours' reads (4 edges x 2 doubles) for the two sweeps that need them.
+    trans = {"exact": 5, "sampled": 3}
+    bytes_per = {"exact": 4 * (2 * 7 * 8 + 2 * 4 * 2 * 8), "sampled": 2 * 7 * 8 + 2 * 4 * 2 * 8}
+
+    def ceiling(mode: str, cached: bool) -> float:
+        tr = ceil["sincos_per_s"] / trans[mode]
+        return tr if cached else min(tr, ceil["bandwidth"] / bytes_per[mode])
+
+    p1, p2 = results["P1"], results["P2"]
+    p2n = results["P2-numpy"]["numpy"] * 100  # 100 trials -> 10,000
+    rows = [
+        (
+            "P1 paper-sim-case1, 1 trial, filter + noise, full record",
+            p1["ours"],
+            p1["numpy"],
+            "",
+            p1["agent_steps"],
+            ceiling("exact", True),
+            p1["peak_mib"],
+        ),
+        (
+            "P1 same, scipy solve_ivp (RK45) baseline",
+            p1["ours"],
+            p1["solve_ivp"],
+            "",
+            p1["agent_steps"],
+            ceiling("exact", True),
+            None,
+        ),
+        (
+            "P2 paper-sim-case1, 10,000 trials, record='metrics'",
+            p2["ours"],
+            p2n,
+            "x100 extrapolated from 100 trials",
+            p2["agent_steps"],
+            ceiling("exact", True),
+            p2["peak_mib"],
+        ),
+    ]
+    for mode, k in (("sampled", 10), ("exact", 5)):
+        r = results[f"P3-{mode}"]
+        base = results[f"P3-{mode}-numpy"]["numpy"] * 1000 / k
+        rows.append(
+            (
+                f"P3 N=100,000, E={r['edges']:,}, {mode}, 1,000 "
+                f"{'ticks' if mode == 'sampled' else 'RK4 steps'}, record='metrics'",
+                r["ours"],
+                base,
+                f"extrapolated from {k} steps",
+                r["agent_steps"],
+                ceiling(mode, False),
+                r["peak_mib"],
+            )
+        )
+    lines = [
+        "| workload | encircle (s) | baseline (s) | ratio | agent-steps/s | ceiling | "
+        "% of ceiling | peak MiB |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for name, ours, base, note, steps, cap, peak in rows:
+        rate = steps / ours
+        base_s = f"{base:.3g}" + (f" ({note})" if note else "")
+        peak_s = f"{peak:.0f}" if peak is not None else ""
+        lines.append(
+            f"| {name} | {ours:.4g} | {base_s} | {base / ours:.0f}x | {rate:.3g} | {cap:.3g} | "
+            f"{100 * rate / cap:.1f}% | {peak_s} |"
+        )
+    s = results["startup"]
+    table = "\n".join(lines)
+    text = f"""# Performance
+
+Measured by `make bench` (`benchmarks/run.py`) on: {machine()}.
+Numba threads: {ceil["threads"]}.
+
+{table}
+
+Start-up: `import encircle` {s["import"]:.3f} s (`python -X importtime -c "import encircle"`).
+`python -c "import encircle; encircle.simulate('paper-sim-case1')"` takes {s["cold"]:.1f} s in a
+cold process (empty Numba cache: the kernels compile) and {s["warm"]:.2f} s warm (cached
+kernels). The `encircle run` command is not merged on this branch, so the library call is timed.
+
+P1 first call in a warm-cache process (includes loading the cached kernels):
+{p1["first_call"]:.3f} s.
+
+## Ceiling
+
+Measured here: memory bandwidth {ceil["bandwidth"] / 1e9:.1f} GB/s (NumPy copy of 512 MiB,
+read + write), sin+cos throughput {ceil["sincos_per_s"] / 1e6:.0f} M pairs/s on all threads.
+The ceiling column divides these by a lower bound of the work per agent-step: exact mode 5
+sin/cos pairs (the heading at four RK4 stages, the metrics' bearing) and
+{bytes_per["exact"]} bytes of state and neighbour traffic; sampled mode 3 pairs and
+{bytes_per["sampled"]} bytes. Small teams (P1, P2) live in cache, so only the transcendental
+bound applies; P3 takes the smaller of the two bounds.
+
+## Notes
+
+- Baselines run the same scenario, model and dt in the same way (one process each).
+  The NumPy baseline is the per-step vectorised RK4 of `benchmarks/numpy_reference.py`;
+  where its full run would take too long (P2, P3) it runs fewer trials or steps and the
+  time is scaled linearly, as the table says.
+- The P3 graph is a random digraph rooted at the target in which each vehicle hears
+  four nodes ranked before it in a random order (`big_graph` in `benchmarks/run.py`). It
+  is acyclic, so exact mode factors M without fill (topological order). A random
+  digraph with cycles has a giant strongly connected component whose sparse LU fills
+  in badly: measured with SciPy's SuperLU at N = 10,000 and mean in-degree 4, the
+  factors hold about 12 million nonzeros and factoring takes about 25 s; at
+  N = 100,000 it does not fit. Exact mode on such graphs needs an iterative solver
+  (not implemented).
+- Above 20,000 vehicles the sampled-mode stability check (an Arnoldi iteration on the
+  2N x 2N tick map) is skipped with a warning.
+"""
+    (ROOT / "docs").mkdir(exist_ok=True)
+    (ROOT / "docs" / "performance.md").write_text(text, encoding="utf-8")
+    print(text)
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--case", choices=sorted(CASES))
+    args = parser.parse_args()
+    if args.case:
+        print(json.dumps(CASES[args.case]()))
+    else:
+        main()

@@ -1,0 +1,58 @@
+"""What a user would otherwise write: ``scipy.integrate.solve_ivp`` on a hand-written RHS.
+
+One trial of an exact-mode scenario: the right-hand side evaluates the
+controller, filter and formation with the NumPy functions of
+:mod:`benchmarks.numpy_reference` at each call; the held measurements make
+the RHS piecewise constant in time, so the run is integrated one sensor
+period at a time (RK45, ``rtol=1e-8``), reporting on the same dt grid.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from benchmarks.numpy_reference import (
+    _initial_state,
+    command,
+    derivative,
+    make_plan,
+    trial_rng,
+)
+from encircle.noise import draw_noise
+
+
+def solve_ivp_case(sc: Any, seed: int = 0) -> np.ndarray:
+    """Integrate trial ``seed``'s run; returns the states on the dt grid, (n_t, N, 7)."""
+    plan = make_plan(sc)
+    rng = trial_rng(seed, 0)
+    n, m = plan.n, plan.leaders.size
+    period = sc.sensor.period
+    n_samples = math.floor(sc.duration / period + 1e-9) + 1
+    sample_r = plan.target.evaluate(period * np.arange(n_samples)).r
+    state = _initial_state(plan, [rng], plan.target.evaluate(np.array([0.0])))
+    noise = draw_noise(rng, n_samples, m, sc.covariance) if plan.noisy else 0.0
+    meas_all = sample_r[:, None, :] + noise
+    if plan.filter_on:
+        state[:, plan.leaders, 3:5] = meas_all[0]
+    shape = state.shape
+
+    def rhs(t: float, y: np.ndarray, meas: np.ndarray) -> np.ndarray:
+        ts = plan.target.evaluate(np.array([t]))
+        tgt = (ts.r[0], ts.v[0], float(ts.theta[0]), float(ts.omega[0]))
+        s = y.reshape(shape)
+        return derivative(plan, s, command(plan, s, tgt, meas[None], None)).ravel()
+
+    out = [state[0]]
+    y = state.ravel()
+    steps = round(period / sc.dt)
+    for k in range(n_samples - 1):
+        t0, t1 = k * period, (k + 1) * period
+        grid = t0 + sc.dt * np.arange(1, steps + 1)
+        sol = solve_ivp(rhs, (t0, t1), y, t_eval=grid, args=(meas_all[k],), rtol=1e-8, atol=1e-10)
+        y = sol.y[:, -1]
+        out.extend(sol.y.T.reshape(-1, *shape[1:]))
+    return np.asarray(out)

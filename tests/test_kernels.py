@@ -1,0 +1,291 @@
+"""The compiled step kernels (encircle._kernels) through simulate().
+
+Groups: agreement with the NumPy reference simulator kept in benchmarks/;
+mathematical properties of the compiled path; independence of threads,
+schedules and trial grouping; recording modes; failure detection.
+Durations are short and the scenarios share compiled signatures, so the
+suite pays Numba's compile time once per schedule.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numba
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import encircle
+from encircle.metrics import summary_metrics
+from encircle.results import QUANTILES, VEHICLE_VARS
+from encircle.targets import CallableTarget
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.numpy_reference import simulate_reference
+
+
+def _same(a: np.ndarray, b: np.ndarray, atol: float) -> None:
+    assert a.shape == b.shape
+    np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
+    np.testing.assert_allclose(np.nan_to_num(a), np.nan_to_num(b), rtol=0, atol=atol)
+
+
+def _ring(n: int, leaders: list[int]) -> list[list[Any]]:
+    edges: list[list[Any]] = [["target", i] for i in leaders]
+    return edges + [[i, i % n + 1] for i in range(1, n + 1)]
+
+
+@st.composite
+def scenarios(draw: st.DrawFn) -> dict[str, Any]:
+    n = draw(st.integers(3, 7))
+    leaders = sorted(draw(st.sets(st.integers(1, n), min_size=1, max_size=n)))
+    mode = draw(st.sampled_from(["exact", "sampled"]))
+    gains = [draw(st.floats(0.3, 1.5)) for _ in range(n)]
+    sc: dict[str, Any] = {
+        "duration": 1.2,
+        "dt": 0.02,
+        "mode": mode,
+        "sample_period": 0.04,
+        "allow_unstable": True,
+        "seed": draw(st.integers(0, 1000)),
+        "vehicles": {"count": n, "gain": gains, "offset": [draw(st.floats(0.1, 0.4)), 0.05]},
+        "graph": {"edges": _ring(n, leaders), "undirected": True},
+        "filter": {
+            "enabled": draw(st.booleans()),
+            "gain": 2.0,
+            "target_velocity": draw(st.sampled_from(["measured", "filter"])),
+        },
+        "sensor": {"covariance": draw(st.sampled_from([0.0, 0.01])), "period": 0.04},
+        "formation": {
+            "kind": draw(st.sampled_from(["circle", "speed-adaptive"])),
+            "heading_rule": draw(st.sampled_from(["mean", "sum"])),
+            "speed_rule": draw(st.sampled_from(["mean", "sum"])),
+            "rate": draw(st.sampled_from(["filtered", "zero"])),
+        },
+        "target": draw(
+            st.sampled_from(
+                [
+                    {"motion": "line", "speed": 0.1, "heading": 0.3},
+                    {"motion": "circle", "radius": 3.0, "speed": 0.2},
+                    {"motion": "ramp", "acceleration": 0.05},
+                ]
+            )
+        ),
+    }
+    if draw(st.booleans()):
+        sc["vehicles"]["v_max"] = 0.5
+        sc["vehicles"]["omega_max"] = 1.5
+    return sc
+
+
+# ------------------------------------------------------------ reference values
+@settings(max_examples=12, deadline=None)
+@given(scenarios())
+def test_agrees_with_numpy_reference(sc: dict[str, Any]) -> None:
+    ours = encircle.simulate(sc, trials=2)
+    ref = simulate_reference(sc, trials=2)
+    np.testing.assert_array_equal(ours.time, ref.time)
+    for name in ours.data:
+        _same(ours.data[name], ref.data[name], 1e-9)
+
+
+@pytest.mark.parametrize(
+    "edges",
+    [
+        # cyclic: the sparse LU path of SuperLU
+        lambda n: _ring(n, [1, 2]),
+        # acyclic: the topological (fill-free) path
+        lambda n: [["target", 1], *[[i, i + 1] for i in range(1, n)], [1, 3]],
+    ],
+    ids=["cyclic", "acyclic"],
+)
+def test_sparse_exact_solve_agrees_with_reference(edges: Any) -> None:
+    n = 320  # above DENSE_SOLVE_LIMIT: the sparse factors are used
+    sc = {
+        "duration": 0.1,
+        "dt": 0.02,
+        "vehicles": {"count": n, "gain": 1.2},
+        "graph": {"edges": edges(n), "undirected": False},
+        "sensor": {"covariance": 0.0},
+    }
+    ours = encircle.simulate(sc)
+    ref = simulate_reference(sc)
+    for name in ("x", "y", "theta", "u_x", "u_y"):
+        _same(ours.data[name], ref.data[name], 1e-9)
+
+
+# -------------------------------------------------------------- properties
+def _ideal(**extra: Any) -> dict[str, Any]:
+    base: dict[str, Any] = {
+        "duration": 4.0,
+        "dt": 0.01,
+        "vehicles": {"count": 5, "gain": 1.5},
+        "sensor": {"covariance": 0.0},
+        "target": {"motion": "line", "speed": 0.1, "heading": 0.5},
+    }
+    base.update(extra)
+    return base
+
+
+def test_error_decays_exactly_at_rate_k() -> None:
+    """Equal gains, ideal sensor, fixed R: e = r_vv - R - r_vobj obeys e' = -k e."""
+    r = encircle.simulate(_ideal(dt=0.0025))
+    ex = r["x_vv"][0] - r["R_x"][0] - r["x_vobj"][:, None]
+    ey = r["y_vv"][0] - r["R_y"][0] - r["y_vobj"][:, None]
+    decay = np.exp(-1.5 * r.time)[:, None]
+    np.testing.assert_allclose(ex, ex[0] * decay, rtol=0, atol=1e-6 * np.abs(ex[0]).max())
+    np.testing.assert_allclose(ey, ey[0] * decay, rtol=0, atol=1e-6 * np.abs(ey[0]).max())
+
+
+def test_closed_form_input() -> None:
+    """u_i = r_vobj' + R_i' - k (r_vv,i - R_i - r_vobj) when every vehicle shares the target."""
+    r = encircle.simulate(_ideal(duration=1.0))
+    v = 0.1 * np.array([math.cos(0.5), math.sin(0.5)])
+    ux = v[0] - 1.5 * (r["x_vv"][0] - r["R_x"][0] - r["x_vobj"][:, None])
+    uy = v[1] - 1.5 * (r["y_vv"][0] - r["R_y"][0] - r["y_vobj"][:, None])
+    np.testing.assert_allclose(r["u_x"][0], ux, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(r["u_y"][0], uy, rtol=0, atol=1e-12)
+
+
+def test_sampled_mode_stability() -> None:
+    """Ring of 6, leaders {1, 2}, k = 1.5: unstable from T_s ~ 0.066 s (NOTES section 3)."""
+    base = {"mode": "sampled", "dt": 0.01, "duration": 20.0, "sensor": {"covariance": 0.0}}
+    with pytest.raises(encircle.UnstableSettingError) as info:
+        encircle.simulate({**base, "sample_period": 0.08})
+    assert info.value.max_stable_period == pytest.approx(0.066, abs=0.002)
+    r = encircle.simulate({**base, "sample_period": 0.05}, record="metrics")
+    assert r.metrics["final_max_abs_err_radius"] < 1e-3
+    bad = encircle.simulate({**base, "sample_period": 0.08, "allow_unstable": True}, record=10)
+    assert np.abs(bad["err_radius"][0, -1]).max() > 0.1
+
+
+# ------------------------------------------- threads, schedules and grouping
+def test_threads_and_schedules_do_not_change_numbers() -> None:
+    sc = "paper-sim-case2"
+    kw: dict[str, Any] = {"trials": 3, "seed": 5}
+    sc_short = encircle.load_scenario(sc).replace(duration=2.0)
+    before = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = encircle.simulate(sc_short, **kw)
+        numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
+        two = encircle.simulate(sc_short, **kw)
+    finally:
+        numba.set_num_threads(before)
+    veh = encircle.simulate(sc_short, schedule="vehicles", **kw)
+    for name in VEHICLE_VARS:
+        np.testing.assert_array_equal(one.data[name], two.data[name])
+        np.testing.assert_array_equal(one.data[name], veh.data[name])
+
+
+def test_sampled_vehicle_schedule_matches_trial_schedule() -> None:
+    sc = encircle.load_scenario("paper-experiment").replace(duration=4.0)
+    a = encircle.simulate(sc, trials=2, record="metrics")
+    b = encircle.simulate(sc, trials=2, record="metrics", schedule="vehicles")
+    for name, values in a.trial_metrics.items():
+        np.testing.assert_array_equal(values, b.trial_metrics[name])
+
+
+def test_trial_of_a_large_run_equals_the_trial_alone() -> None:
+    sc = encircle.load_scenario("paper-sim-case1").replace(duration=0.2, dt=0.02)
+    many = encircle.simulate(sc, trials=1000, seed=3)
+    for i in (0, 737, 999):
+        alone = encircle.simulate(sc, trials=1, seed=3, first_trial=i)
+        for name in VEHICLE_VARS:
+            np.testing.assert_array_equal(many.data[name][i], alone.data[name][0])
+
+
+# ---------------------------------------------------------- recording modes
+CASE = encircle.load_scenario("paper-sim-case1").replace(duration=3.0, dt=0.02)
+
+
+def test_every_kth_step() -> None:
+    full = encircle.simulate(CASE, trials=2)
+    every = encircle.simulate(CASE, trials=2, record=7)
+    np.testing.assert_array_equal(every.time, full.time[::7])
+    for name in every.data:
+        src = full.data[name][:, ::7] if full.data[name].ndim == 3 else full.data[name][::7]
+        np.testing.assert_array_equal(every.data[name], src)
+    for name, values in full.trial_metrics.items():
+        np.testing.assert_allclose(every.trial_metrics[name], values, rtol=1e-12, atol=1e-15)
+
+
+def test_metrics_equal_those_of_a_full_run() -> None:
+    full = encircle.simulate(CASE, trials=5, seed=11)
+    only = encircle.simulate(CASE, trials=5, seed=11, record="metrics")
+    assert not any(name in only.data for name in VEHICLE_VARS)
+    assert only.trials == 5
+    e = full.errors
+    expect = summary_metrics(
+        full.time, e["err_radius"], e["err_spacing"], e["err_heading"], CASE.formation.radius
+    )
+    for name, values in expect.items():
+        np.testing.assert_allclose(only.trial_metrics[name], values, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(
+        only.trial_metrics["filter_rmse"], full.trial_metrics["filter_rmse"], rtol=1e-12
+    )
+    assert only.metrics == pytest.approx(full.metrics, rel=1e-12)
+    idx = np.searchsorted(full.time, only.time)
+    np.testing.assert_allclose(full.time[idx], only.time)
+    for name, q in only.error_quantiles.items():
+        assert q.shape == (len(QUANTILES), only.time.size)
+        np.testing.assert_allclose(q, full.error_quantiles[name][:, idx], rtol=1e-12, atol=1e-15)
+    ds = only.to_xarray()
+    assert ds["final_max_abs_err_radius"].dims == ("trial",)
+    assert ds["quantile_err_radius"].dims == ("quantile", "time")
+    with pytest.raises(KeyError, match="record='full'"):
+        only["x"]
+
+
+def test_metrics_memory_follows_what_is_kept() -> None:
+    r = encircle.simulate(CASE, trials=3, record="metrics")
+    kept = sum(a.nbytes for a in r.data.values())
+    kept += sum(a.nbytes for a in (r.quantiles or {}).values())
+    assert kept < 20_000  # no (trials, steps, N) array survives
+
+
+def test_bad_record_option() -> None:
+    with pytest.raises(encircle.ScenarioError, match="record"):
+        encircle.simulate(CASE, record="everything")  # type: ignore[arg-type]
+    with pytest.raises(encircle.ScenarioError, match="record"):
+        encircle.simulate(CASE, record=0)
+
+
+def test_progress_is_reported_and_changes_nothing() -> None:
+    seen: list[float] = []
+    a = encircle.simulate(CASE, trials=2, progress=seen.append)
+    b = encircle.simulate(CASE, trials=2)
+    assert 1 < len(seen) <= 101
+    assert seen == sorted(seen) and seen[-1] == pytest.approx(1.0)
+    for name in VEHICLE_VARS:
+        np.testing.assert_array_equal(a.data[name], b.data[name])
+
+
+# ------------------------------------------------------------------ failures
+
+
+@pytest.mark.parametrize("record", ["full", "metrics"])
+def test_numerical_failure_keeps_the_partial_result(record: Any) -> None:
+    sc = encircle.load_scenario("paper-sim-case1").replace(
+        **{"duration": 2.0, "dt": 0.02, "filter.enabled": False, "sensor.covariance": 0.0}
+    )
+
+    def fn(t: float) -> tuple[Any, ...]:
+        x = 0.06 * t if t < 1.0 else float("nan")
+        return ((x, 0.0), (0.06, 0.0), 0.0, 0.0)
+
+    with pytest.raises(encircle.NumericalError) as info:
+        encircle.simulate(sc, trials=2, first_trial=4, target=CallableTarget(fn), record=record)
+    err = info.value
+    assert err.time == pytest.approx(1.0)
+    assert (err.vehicle, err.trial) == (1, 4)
+    assert not err.result.complete
+    assert err.result.time[-1] < 1.0
+    if record == "full":
+        assert err.result.time.size == 50
+        assert np.isfinite(err.result["x"]).all()
