@@ -126,9 +126,8 @@ def case_p2(trials: int) -> dict[str, Any]:
 
 
 def case_p2_numpy(trials: int) -> dict[str, Any]:
-    from benchmarks.numpy_reference import simulate_reference
-
     import encircle
+    from benchmarks.numpy_reference import simulate_reference
 
     sc = encircle.load_scenario("paper-sim-case1")
     t0 = time.perf_counter()

@@ -29,7 +29,7 @@ def solve_ivp_case(sc: Any, seed: int = 0) -> np.ndarray:
     """Integrate trial ``seed``'s run; returns the states on the dt grid, (n_t, N, 7)."""
     plan = make_plan(sc)
     rng = trial_rng(seed, 0)
-    n, m = plan.n, plan.leaders.size
+    m = plan.leaders.size
     period = sc.sensor.period
     n_samples = math.floor(sc.duration / period + 1e-9) + 1
     sample_r = plan.target.evaluate(period * np.arange(n_samples)).r
@@ -51,7 +51,7 @@ def solve_ivp_case(sc: Any, seed: int = 0) -> np.ndarray:
     steps = round(period / sc.dt)
     for k in range(n_samples - 1):
         t0, t1 = k * period, (k + 1) * period
-        grid = t0 + sc.dt * np.arange(1, steps + 1)
+        grid = np.minimum(t0 + sc.dt * np.arange(1, steps + 1), t1)
         sol = solve_ivp(rhs, (t0, t1), y, t_eval=grid, args=(meas_all[k],), rtol=1e-8, atol=1e-10)
         y = sol.y[:, -1]
         out.extend(sol.y.T.reshape(-1, *shape[1:]))
