@@ -229,14 +229,22 @@ CASES = {
 }
 
 
+#: Baselines that may not finish get this many seconds.
+TIMEOUTS = {"P3-exact-numpy": 300.0}
+
+
 def child(name: str) -> dict[str, Any]:
-    out = subprocess.run(
-        [sys.executable, __file__, "--case", name],
-        capture_output=True,
-        text=True,
-        env={**os.environ, "PYTHONPATH": str(ROOT / "src")},
-        check=False,
-    )
+    try:
+        out = subprocess.run(
+            [sys.executable, __file__, "--case", name],
+            capture_output=True,
+            text=True,
+            env={**os.environ, "PYTHONPATH": str(ROOT / "src")},
+            check=False,
+            timeout=TIMEOUTS.get(name),
+        )
+    except subprocess.TimeoutExpired:
+        return {"numpy": None, "timeout": TIMEOUTS[name]}
     if out.returncode != 0:
         print(out.stderr, file=sys.stderr)
         raise SystemExit(f"benchmark {name} failed")
@@ -263,8 +271,39 @@ def machine() -> str:
     )
 
 
+def _targets(p1: dict[str, Any], p2: dict[str, Any], results: dict[str, Any]) -> str:
+    s = results["startup"]
+    ps, pe = results["P3-sampled"], results["P3-exact"]
+    checks = [
+        ("P1 <= 20 ms", p1["ours"] <= 0.02, f"{1e3 * p1['ours']:.1f} ms"),
+        (
+            "P1 >= 50x NumPy",
+            p1["numpy"] / p1["ours"] >= 50,
+            f"{p1['numpy'] / p1['ours']:.0f}x",
+        ),
+        ("P2 <= 30 s", p2["ours"] <= 30, f"{p2['ours']:.1f} s, peak {p2['peak_mib']:.0f} MiB"),
+        ("P3 sampled <= 10 s", ps["ours"] <= 10, f"{ps['ours']:.1f} s"),
+        ("P3 exact <= 60 s", pe["ours"] <= 60, f"{pe['ours']:.1f} s"),
+        ("import <= 0.3 s", s["import"] <= 0.3, f"{s['import']:.3f} s"),
+    ]
+    lines = [f"- {name}: {'met' if ok else 'MISSED'} ({value})" for name, ok, value in checks]
+    lines.append(
+        "- Why the misses (a diagnosis, not yet confirmed by a fix): small-team steps are "
+        "most likely bound by per-call overhead inside the "
+        "compiled code (each phase is a compiled call that receives the run's constants "
+        "as one large tuple, and reference counting of the arrays it holds contends "
+        "between the two threads in P2), not by arithmetic; the large-team sampled step "
+        "makes about ten parallel sweeps per tick, each a thread launch plus a pass over "
+        "N. `import encircle` is dominated by importing scipy.sparse (needed by the graph)."
+    )
+    return "\n".join(lines)
+
+
 def main() -> None:
-    results = {name: child(name) for name in CASES}
+    results = {}
+    for name in CASES:
+        results[name] = child(name)
+        print(name, results[name], flush=True)
     ceil = results["ceiling"]
     # Lower bound of transcendental work per agent-step: exact RK4 needs one sin/cos
     # pair of the heading per stage (4) plus the metrics' atan2 (counted as one pair);
@@ -311,14 +350,20 @@ def main() -> None:
     ]
     for mode, k in (("sampled", 10), ("exact", 5)):
         r = results[f"P3-{mode}"]
-        base = results[f"P3-{mode}-numpy"]["numpy"] * 1000 / k
+        raw = results[f"P3-{mode}-numpy"]
+        if raw["numpy"] is None:
+            base = math.nan
+            note = f"did not finish {k} steps in {raw['timeout']:.0f} s (SuperLU factor of M)"
+        else:
+            base = raw["numpy"] * 1000 / k
+            note = f"extrapolated from {k} steps"
         rows.append(
             (
                 f"P3 N=100,000, E={r['edges']:,}, {mode}, 1,000 "
                 f"{'ticks' if mode == 'sampled' else 'RK4 steps'}, record='metrics'",
                 r["ours"],
                 base,
-                f"extrapolated from {k} steps",
+                note,
                 r["agent_steps"],
                 ceiling(mode, False),
                 r["peak_mib"],
@@ -331,10 +376,11 @@ def main() -> None:
     ]
     for name, ours, base, note, steps, cap, peak in rows:
         rate = steps / ours
-        base_s = f"{base:.3g}" + (f" ({note})" if note else "")
+        base_s = ("-" if math.isnan(base) else f"{base:.3g}") + (f" ({note})" if note else "")
+        ratio = "-" if math.isnan(base) else f"{base / ours:.0f}x"
         peak_s = f"{peak:.0f}" if peak is not None else ""
         lines.append(
-            f"| {name} | {ours:.4g} | {base_s} | {base / ours:.0f}x | {rate:.3g} | {cap:.3g} | "
+            f"| {name} | {ours:.4g} | {base_s} | {ratio} | {rate:.3g} | {cap:.3g} | "
             f"{100 * rate / cap:.1f}% | {peak_s} |"
         )
     s = results["startup"]
@@ -363,6 +409,10 @@ sin/cos pairs (the heading at four RK4 stages, the metrics' bearing) and
 {bytes_per["exact"]} bytes of state and neighbour traffic; sampled mode 3 pairs and
 {bytes_per["sampled"]} bytes. Small teams (P1, P2) live in cache, so only the transcendental
 bound applies; P3 takes the smaller of the two bounds.
+
+## Targets of the speed issue
+
+{_targets(p1, p2, results)}
 
 ## Notes
 

@@ -39,13 +39,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.linalg as sla
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from .graph import Graph
+
+if TYPE_CHECKING:
+    import scipy.sparse.linalg as spla
+
+# scipy.linalg and scipy.sparse.linalg are imported where used: together they are
+# most of the import time of the package (``import encircle`` stays light).
 
 __all__ = [
     "LawOperators",
@@ -100,6 +105,8 @@ class LawOperators:
     @cached_property
     def lu(self) -> spla.SuperLU:
         """Sparse LU factors of the grounded Laplacian M, computed once."""
+        import scipy.sparse.linalg as spla
+
         return spla.splu(sp.csc_matrix(self.graph.grounded_laplacian))
 
 
@@ -184,6 +191,9 @@ def sampled_spectral_radius(graph: Graph, gains: np.ndarray | float, period: flo
 
     The loop is asymptotically stable exactly when the value is below 1.
     """
+    import scipy.linalg as sla
+    import scipy.sparse.linalg as spla
+
     g = np.broadcast_to(np.asarray(gains, dtype=float), (graph.n,))
     if graph.n <= DENSE_LIMIT:
         return float(np.max(np.abs(sla.eigvals(tick_map(graph, g, period)))))
