@@ -423,3 +423,48 @@ def test_library_warnings_are_one_line(small: Path, tmp_path: Path) -> None:
     lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
     assert lines == [ln for ln in lines if ln.startswith("warning: graph.edges")]
     assert len(lines) == 1
+
+
+# ------------------------------------------------------------------ recording modes
+def test_record_metrics_keeps_metrics_only_and_reads_back(small: Path, tmp_path: Path) -> None:
+    out = tmp_path / "m"
+    res = invoke("run", small, "--out", out, "--trials", "3", "--record", "metrics", "-q")
+    assert res.exit_code == 0, res.output
+    assert not (out / "figures").exists()
+    loaded = encircle.load_result(out)
+    assert loaded.record == "metrics" and loaded.trials == 3
+    full = encircle.simulate(encircle.load_scenario(small), trials=3)
+    for name, values in full.trial_metrics.items():
+        np.testing.assert_allclose(loaded.trial_metrics[name], values, rtol=1e-12)
+    with pytest.raises(KeyError, match="kept only metrics"):
+        loaded["x"]
+    # Figures of a metrics-only result: exit 2 with one line, not a traceback.
+    again = invoke("plot", out)
+    assert again.exit_code == 2 and "kept only metrics" in again.output
+
+
+def test_record_every_k_steps(small: Path, tmp_path: Path) -> None:
+    out = tmp_path / "k"
+    res = invoke("run", small, "--out", out, "--record", "4", "--no-plots", "-q")
+    assert res.exit_code == 0, res.output
+    loaded = encircle.load_result(out)
+    full = encircle.simulate(encircle.load_scenario(small))
+    np.testing.assert_array_equal(loaded.time, full.time[::4])
+    np.testing.assert_array_equal(loaded["x"], full["x"][:, ::4])
+    # The metrics were computed on every step, not on the kept ones.
+    for name, value in full.metrics.items():
+        assert loaded.metrics[name] == pytest.approx(value, rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("args", "text"),
+    [
+        (("--record", "sometimes"), "--record: got 'sometimes'"),
+        (("--record", "0"), "--record: got '0'"),
+        (("--record", "metrics", "--csv"), "--record: got 'metrics' with --csv"),
+    ],
+)
+def test_bad_record_exits_2(small: Path, tmp_path: Path, args: tuple[str, ...], text: str) -> None:
+    res = invoke("run", small, "--out", tmp_path / "bad", *args)
+    assert res.exit_code == 2
+    assert text in res.output

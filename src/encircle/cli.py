@@ -19,7 +19,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from types import TracebackType
-from typing import TYPE_CHECKING, Annotated, Any, TypeVar
+from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
 
 import typer
 from rich.console import Console
@@ -266,6 +266,16 @@ def _figures(result: Result, directory: Path, *, plots: bool, animate: bool, qui
         _note(f"animation: {', '.join(str(f) for f in files)}", quiet)
 
 
+def _parse_record(value: str) -> Literal["full", "metrics"] | int:
+    """``--record``: "full", "metrics" or a whole number K >= 1."""
+    text = value.strip().lower()
+    if text == "full" or text == "metrics":
+        return "full" if text == "full" else "metrics"
+    if text.isdigit() and int(text) >= 1:
+        return int(text)
+    raise fail(f"--record: got {value!r}, expected full, metrics or a whole number K >= 1")
+
+
 @app.command()
 def run(
     scenario: ScenarioArg = None,
@@ -292,6 +302,14 @@ def run(
     quiet: Annotated[
         bool, typer.Option("--quiet", "-q", help="No progress bar, table or notes.")
     ] = False,
+    record: Annotated[
+        str,
+        typer.Option(
+            "--record",
+            help="What to keep: full, metrics (per-trial metrics and ensemble "
+            "percentiles only), or K (every K-th step).",
+        ),
+    ] = "full",
 ) -> None:
     """Simulate a scenario, save the result and figures, print the C1-C3 metrics.
 
@@ -305,6 +323,12 @@ def run(
     sc = guarded(lambda: _load(scenario or DEFAULT_SCENARIO, overrides))
     if trials < 1:
         raise fail(f"--trials: got {trials}, expected a whole number >= 1")
+    keep = _parse_record(record)
+    if keep == "metrics" and (csv or mat):
+        raise fail(
+            f"--record: got 'metrics' with {'--csv' if csv else '--mat'}, expected "
+            "--record full or K to write signals"
+        )
     directory = out if out is not None else Path("runs") / _safe_name(sc.name)
     _ensure_writable(directory)
 
@@ -321,10 +345,15 @@ def run(
         )
 
     with _warnings_as_lines(), _ProgressBar(sc.name, quiet) as bar:
-        result = guarded(lambda: simulate(sc, trials=trials, progress=bar), save_partial)
+        result = guarded(
+            lambda: simulate(sc, trials=trials, progress=bar, record=keep), save_partial
+        )
     _save(result, directory, csv, mat)
-    with _warnings_as_lines():
-        _figures(result, directory, plots=not no_plots, animate=animate, quiet=quiet)
+    if keep == "metrics":
+        _note("figures: none (--record metrics keeps no signals to draw)", quiet or no_plots)
+    else:
+        with _warnings_as_lines():
+            _figures(result, directory, plots=not no_plots, animate=animate, quiet=quiet)
     if not quiet:
         console.print(_metrics_table(result))
         console.print(f"result written to {directory}", highlight=False, soft_wrap=True)
@@ -439,16 +468,13 @@ def plot(
     result_dir: Annotated[Path, typer.Argument(help="Directory written by `encircle run`.")],
 ) -> None:
     """Draw the figures of a saved result into RESULT_DIR/figures."""
+    from .plotting import plot_result
     from .results import load_result
 
     result = guarded(lambda: load_result(result_dir))
-    try:
-        from . import plotting  # type: ignore[attr-defined, unused-ignore]
-    except ImportError:
-        raise fail("plot: encircle.plotting is not available in this installation", 1) from None
     _ensure_writable(result_dir / "figures")
     with _warnings_as_lines():
-        files = plotting.plot_result(result, result_dir / "figures")
+        files = guarded(lambda: plot_result(result, result_dir / "figures"))
     for f in files:
         console.print(str(f), highlight=False, soft_wrap=True)
 

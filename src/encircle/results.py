@@ -303,6 +303,12 @@ class Result:
         """
         from . import __version__
 
+        if (csv or mat) and "x" not in self.data:
+            raise ScenarioError(
+                "csv" if csv else "mat",
+                f"a record={self.record!r} result keeps no signals to write as "
+                f"{'CSV' if csv else 'MATLAB'}; expected a run with record='full' or K",
+            )
         out = Path(directory)
         out.mkdir(parents=True, exist_ok=True)
         toml_text = self.scenario.to_toml()
@@ -314,7 +320,12 @@ class Result:
             trials=self.trials,
             message=self.message,
             conventions="time in s, vehicles numbered 1..N as in the paper",
+            record=str(self.record),
         )
+        if self.summary is not None and "x" in self.data:
+            # record=K: the per-trial metrics were computed on every step, keep them.
+            for name, values in self.summary.items():
+                ds[f"every_step_{name}"] = (("metric_trial",), np.asarray(values))
         encoding = {str(v): {"compression": "gzip", "compression_opts": 4} for v in ds.data_vars}
         written = [out / NETCDF_FILE, out / METRICS_FILE, out / SCENARIO_FILE]
         ds.to_netcdf(written[0], engine="h5netcdf", encoding=encoding)
@@ -475,11 +486,42 @@ def load_result(directory: str | Path) -> Result:
         raise ScenarioError("result", f"{file}: stored scenario is not TOML: {exc}") from None
     multi = "trial" in ds.dims
     data: dict[str, np.ndarray] = {}
+    if "x" not in ds.data_vars:
+        # A record="metrics" result: per-trial metrics and ensemble percentiles only.
+        for name in TARGET_VARS:
+            data[name] = np.asarray(ds[name].values)
+        summary = {
+            str(v): np.asarray(ds[v].values) for v in ds.data_vars if ds[v].dims == ("trial",)
+        }
+        quantiles = {
+            str(v)[len("quantile_") :]: np.asarray(ds[v].transpose("quantile", "time").values)
+            for v in ds.data_vars
+            if str(v).startswith("quantile_")
+        }
+        return Result(
+            scenario=scenario,
+            seed=int(attrs["seed"]),
+            first_trial=int(attrs["first_trial"]),
+            time=np.asarray(ds["time"].values),
+            data=data,
+            complete=bool(int(attrs["complete"])),
+            message=str(attrs.get("message", "")),
+            record="metrics",
+            summary=summary,
+            quantiles=quantiles,
+            trial_count=int(ds.sizes["trial"]),
+        )
     for name in VEHICLE_VARS:
         arr = np.asarray(ds[name].transpose(*(("trial",) if multi else ()), "time", "vehicle"))
         data[name] = arr if multi else arr[None]
     for name in TARGET_VARS:
         data[name] = np.asarray(ds[name].values)
+    every = {
+        str(v)[len("every_step_") :]: np.asarray(ds[v].values)
+        for v in ds.data_vars
+        if str(v).startswith("every_step_")
+    }
+    record = str(attrs.get("record", "full"))
     return Result(
         scenario=scenario,
         seed=int(attrs["seed"]),
@@ -488,4 +530,6 @@ def load_result(directory: str | Path) -> Result:
         data=data,
         complete=bool(int(attrs["complete"])),
         message=str(attrs.get("message", "")),
+        record=int(record) if record.isdigit() else record,
+        summary=every or None,
     )
