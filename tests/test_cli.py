@@ -453,7 +453,10 @@ def test_record_every_k_steps(small: Path, tmp_path: Path) -> None:
     np.testing.assert_array_equal(loaded["x"], full["x"][:, ::4])
     # The metrics were computed on every step, not on the kept ones.
     for name, value in full.metrics.items():
-        assert loaded.metrics[name] == pytest.approx(value, rel=1e-12)
+        if value is None:
+            assert loaded.metrics[name] is None
+        else:
+            assert loaded.metrics[name] == pytest.approx(value, rel=1e-12)
 
 
 @pytest.mark.parametrize(
