@@ -8,15 +8,6 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from .analysis import (
-    Analysis,
-    FilterFrequencyResponse,
-    FilterRun,
-    analyze,
-    filter_frequency_response,
-    filter_transfer_function,
-    simulate_filter,
-)
 from .control import max_stable_sample_period, sampled_spectral_radius
 from .errors import (
     EncircleError,
@@ -30,7 +21,6 @@ from .graph import TARGET, Graph
 from .results import Result, load_result
 from .scenario import Scenario, apply_overrides, load_scenario
 from .simulate import simulate
-from .sweep import load_sweep, sweep
 from .targets import (
     CallableTarget,
     CircleTarget,
@@ -42,14 +32,37 @@ from .targets import (
 )
 
 if TYPE_CHECKING:
+    from .analysis import (
+        Analysis,
+        FilterFrequencyResponse,
+        FilterRun,
+        analyze,
+        filter_frequency_response,
+        filter_transfer_function,
+        simulate_filter,
+    )
     from .plotting import animate, plot_result
     from .report import reproduce
+    from .sweep import load_sweep, sweep
 
 __version__ = "0.1.0"
 
-# Figures and the report import matplotlib: loaded on first use so that
-# ``import encircle`` (and every computation) stays free of plotting.
-_LAZY = {"animate": "plotting", "plot_result": "plotting", "reproduce": "report"}
+# Loaded on first use so that ``import encircle`` stays light: figures and the
+# report import matplotlib, the analysis scipy.linalg and python-control.
+_LAZY = {
+    "Analysis": "analysis",
+    "FilterFrequencyResponse": "analysis",
+    "FilterRun": "analysis",
+    "analyze": "analysis",
+    "filter_frequency_response": "analysis",
+    "filter_transfer_function": "analysis",
+    "simulate_filter": "analysis",
+    "animate": "plotting",
+    "plot_result": "plotting",
+    "reproduce": "report",
+    "load_sweep": "sweep",
+    "sweep": "sweep",
+}
 
 
 def __getattr__(name: str) -> Any:

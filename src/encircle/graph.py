@@ -18,7 +18,6 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import breadth_first_order
 
 from .errors import GraphError
 
@@ -286,6 +285,9 @@ class Graph:
     # -------------------------------------------------------------- reachability
     def unreachable(self) -> list[int]:
         """Vehicles (1-based) with no directed path from the target (Assumption 2)."""
+        # csgraph pulls in scipy.linalg: imported here to keep ``import encircle`` light.
+        from scipy.sparse.csgraph import breadth_first_order
+
         m = self.n + 1
         # Row i of `forward` lists the nodes that i sends to: the transpose of A.
         forward = sp.csr_array(
