@@ -195,18 +195,18 @@ def case_ceiling() -> dict[str, Any]:
 def case_startup() -> dict[str, Any]:
     exe = sys.executable
     env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
-    out = subprocess.run(
-        [exe, "-X", "importtime", "-c", "import encircle"],
-        capture_output=True,
-        text=True,
-        env=env,
-        check=True,
-    )
-    line = [ln for ln in out.stderr.splitlines() if ln.rstrip().endswith("| encircle")][-1]
-    import_s = int(line.split("|")[1]) / 1e6
-    cmd = [exe, "-c", "import encircle; encircle.simulate('paper-sim-case1')"]
-    with tempfile.TemporaryDirectory() as cache:
+    # Import time varies from process to process: report the median of several.
+    probe = "import time; t = time.perf_counter(); import encircle; print(time.perf_counter() - t)"
+    samples = sorted(
+        float(subprocess.run([exe, "-c", probe], capture_output=True, text=True, env=env,
+                             check=True).stdout)
+        for _ in range(9)
+    )  # fmt: skip
+    import_s = samples[len(samples) // 2]
+    with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as outdir:
         env["NUMBA_CACHE_DIR"] = cache
+        cmd = [exe, "-m", "encircle.cli", "run", "paper-sim-case1", "--out", outdir, "-q",
+               "--no-plots"]  # fmt: skip
         t0 = time.perf_counter()
         subprocess.run(cmd, env=env, check=True)
         cold = time.perf_counter() - t0
@@ -392,10 +392,10 @@ Numba threads: {ceil["threads"]}.
 
 {table}
 
-Start-up: `import encircle` {s["import"]:.3f} s (`python -X importtime -c "import encircle"`).
-`python -c "import encircle; encircle.simulate('paper-sim-case1')"` takes {s["cold"]:.1f} s in a
-cold process (empty Numba cache: the kernels compile) and {s["warm"]:.2f} s warm (cached
-kernels). The `encircle run` command is not merged on this branch, so the library call is timed.
+Start-up: `import encircle` {s["import"]:.3f} s (median of 9 fresh processes).
+`encircle run paper-sim-case1 --no-plots -q` takes {s["cold"]:.1f} s in a cold process (empty
+Numba cache: the kernels compile) and {s["warm"]:.2f} s warm (cached kernels, plus xarray, the
+netCDF file and the analysis written to metrics.json).
 
 P1 first call in a warm-cache process (includes loading the cached kernels):
 {p1["first_call"]:.3f} s.
