@@ -19,19 +19,14 @@ from typing import Any
 import numpy as np
 
 from encircle.control import (
-    LawOperators,
     enclosing_rhs,
     exact_input,
-    max_stable_sample_period,
     sampled_input,
-    sampled_spectral_radius,
 )
-from encircle.errors import NumericalError, ScenarioError, UnstableSettingError
-from encircle.filters import FilterOperators, filter_rhs
+from encircle.errors import NumericalError, ScenarioError
+from encircle.filters import filter_rhs
 from encircle.formation import (
-    FormationParams,
     adaptive_angle,
-    circle_positions,
     heading_statistic,
     positions_from_angle,
     speed_statistic,
@@ -39,10 +34,19 @@ from encircle.formation import (
 )
 from encircle.noise import draw_noise
 from encircle.results import TARGET_VARS, VEHICLE_VARS, Result
-from encircle.scenario import Region, Scenario, load_scenario
+from encircle.scenario import Scenario, load_scenario
+
+# The plan, seeding, initial state and stability check are the package's own: the
+# baseline differs from encircle.simulate only in how the step is computed.
+from encircle.simulate import (
+    Plan,
+    _initial_state,
+    check_sampled_stability,
+    make_plan,
+    trial_rng,
+)
 from encircle.targets import Target, TargetState, virtual_target
 from encircle.vehicles import (
-    VehicleParams,
     arc_step,
     inverse_input,
     saturate,
@@ -62,82 +66,6 @@ SPEED = 6
 CHANNELS = 7
 
 
-@dataclass(frozen=True, eq=False)
-class Plan:
-    """Everything a run needs, derived once from a scenario.
-
-    Attributes
-    ----------
-    scenario : Scenario
-    vehicle : VehicleParams
-    law : LawOperators
-    filt : FilterOperators
-        Built for the leaders even when the filter is off (used by the analysis).
-    formation : FormationParams
-    target : Target
-    r_fixed : numpy.ndarray, shape (N, 2)
-        Positions (16) when the formation is the fixed circle.
-    """
-
-    scenario: Scenario
-    vehicle: VehicleParams
-    law: LawOperators
-    filt: FilterOperators
-    formation: FormationParams
-    target: Target
-    r_fixed: np.ndarray
-
-    @property
-    def n(self) -> int:
-        return self.scenario.vehicles.count
-
-    @property
-    def leaders(self) -> np.ndarray:
-        """0-based indices of the leaders, shape (m,)."""
-        return self.filt.index
-
-    @property
-    def filter_on(self) -> bool:
-        return self.scenario.filter.enabled
-
-    @property
-    def noisy(self) -> bool:
-        return bool(np.any(self.scenario.covariance != 0))
-
-
-def make_plan(scenario: Scenario, target: Target | None = None) -> Plan:
-    """Derive the operators of a run from a validated scenario.
-
-    ``target`` overrides ``scenario.target`` (e.g. a
-    :class:`~encircle.CallableTarget`).
-    """
-    v = scenario.vehicles
-    vehicle = VehicleParams(v.offset[0], v.offset[1], v.v_max, v.omega_max)
-    graph = scenario.network
-    f = scenario.formation
-    formation = FormationParams(
-        f.kind, f.radius, scenario.angles, f.k_r, f.heading_rule, f.speed_rule, f.tau, f.rate
-    )
-    filt = FilterOperators(graph, scenario.filter.gain)
-    if scenario.filter.enabled:
-        filt.warn_if_asymmetric()
-    return Plan(
-        scenario=scenario,
-        vehicle=vehicle,
-        law=LawOperators(graph, v.gains),
-        filt=filt,
-        formation=formation,
-        target=target if target is not None else scenario.build_target(),
-        r_fixed=circle_positions(f.radius, scenario.angles),
-    )
-
-
-def trial_rng(seed: int, trial: int) -> np.random.Generator:
-    """The generator of trial ``trial``: independent of how trials are grouped."""
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(trial,)))
-
-
-# --------------------------------------------------------------------- kernels
 @dataclass(frozen=True)
 class Command:
     """What the controller computes from a state at one instant."""
@@ -260,69 +188,6 @@ def tick_update(plan: Plan, state: np.ndarray, cmd: Command, period: float) -> n
 
 
 # ------------------------------------------------------------------- the runs
-def check_sampled_stability(plan: Plan) -> None:
-    """Refuse a sampled setting whose controller or filter is unstable.
-
-    Raises
-    ------
-    UnstableSettingError
-        With the spectral radius and the largest stable sample period.
-    """
-    sc = plan.scenario
-    period = sc.sample_period
-    rho = sampled_spectral_radius(sc.network, plan.law.gains, period)
-    if rho >= 1.0:
-        best = max_stable_sample_period(sc.network, plan.law.gains)
-        limit = f"{best:.4g} s" if best is not None else "unbounded"
-        raise UnstableSettingError(
-            "sample_period",
-            f"got {period} s, which makes the sampled enclosing loop unstable "
-            f"(spectral radius {rho:.4f} >= 1); expected a period below the largest stable "
-            f"one, {limit}, for these gains and this graph (set allow_unstable = true to "
-            "run anyway)",
-            rho,
-            best,
-        )
-    if sc.filter.enabled:
-        frho = plan.filt.euler_spectral_radius(period)
-        if frho >= 1.0:
-            best = plan.filt.euler_max_period()
-            raise UnstableSettingError(
-                "sample_period",
-                f"got {period} s, which makes the sampled consensus filter unstable "
-                f"(spectral radius {frho:.4f} >= 1 with filter.gain = {sc.filter.gain}); "
-                f"expected a period below {best:.4g} s (set allow_unstable = true to run anyway)",
-                frho,
-                best,
-            )
-
-
-def _initial_state(plan: Plan, rngs: list[np.random.Generator], tgt0: TargetState) -> np.ndarray:
-    sc = plan.scenario
-    n = plan.n
-    state = np.zeros((len(rngs), n, CHANNELS))
-    spec = sc.vehicles
-    if spec.initial_poses is not None:
-        state[..., POSE] = np.asarray(spec.initial_poses, dtype=float)
-    else:
-        region = spec.initial_region or Region()
-        lo = np.array([region.x[0], region.y[0], region.theta[0]])
-        hi = np.array([region.x[1], region.y[1], region.theta[1]])
-        for k, rng in enumerate(rngs):
-            state[k, :, POSE] = lo + (hi - lo) * rng.random((n, 3))
-    fm = plan.formation
-    if fm.adaptive:
-        if fm.heading_rule == "reference":
-            psi = state[..., 2]
-        else:
-            th0 = float(tgt0.theta[0])
-            psi = heading_statistic(
-                state[..., 2], th0, plan.law.adjacency, plan.law.leader, fm.heading_rule
-            )
-        state[..., ANGLE] = adaptive_angle(psi, fm.angles, fm.k_r, np.zeros((len(rngs), n)))
-    return state
-
-
 class _Recorder:
     """Fills the recorded arrays, one time index at a time."""
 
