@@ -485,43 +485,34 @@ def load_result(directory: str | Path) -> Result:
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError("result", f"{file}: stored scenario is not TOML: {exc}") from None
     multi = "trial" in ds.dims
-    data: dict[str, np.ndarray] = {}
+    data = {name: np.asarray(ds[name].values) for name in TARGET_VARS}
+    extra: dict[str, Any] = {}
     if "x" not in ds.data_vars:
         # A record="metrics" result: per-trial metrics and ensemble percentiles only.
-        for name in TARGET_VARS:
-            data[name] = np.asarray(ds[name].values)
-        summary = {
+        extra["record"] = "metrics"
+        extra["trial_count"] = int(ds.sizes["trial"])
+        extra["summary"] = {
             str(v): np.asarray(ds[v].values) for v in ds.data_vars if ds[v].dims == ("trial",)
         }
-        quantiles = {
+        extra["quantiles"] = {
             str(v)[len("quantile_") :]: np.asarray(ds[v].transpose("quantile", "time").values)
             for v in ds.data_vars
             if str(v).startswith("quantile_")
         }
-        return Result(
-            scenario=scenario,
-            seed=int(attrs["seed"]),
-            first_trial=int(attrs["first_trial"]),
-            time=np.asarray(ds["time"].values),
-            data=data,
-            complete=bool(int(attrs["complete"])),
-            message=str(attrs.get("message", "")),
-            record="metrics",
-            summary=summary,
-            quantiles=quantiles,
-            trial_count=int(ds.sizes["trial"]),
-        )
-    for name in VEHICLE_VARS:
-        arr = np.asarray(ds[name].transpose(*(("trial",) if multi else ()), "time", "vehicle"))
-        data[name] = arr if multi else arr[None]
-    for name in TARGET_VARS:
-        data[name] = np.asarray(ds[name].values)
-    every = {
-        str(v)[len("every_step_") :]: np.asarray(ds[v].values)
-        for v in ds.data_vars
-        if str(v).startswith("every_step_")
-    }
-    record = str(attrs.get("record", "full"))
+    else:
+        for name in VEHICLE_VARS:
+            dims = (*(("trial",) if multi else ()), "time", "vehicle")
+            arr = np.asarray(ds[name].transpose(*dims))
+            data[name] = arr if multi else arr[None]
+        # record=K: the per-trial metrics computed on every step, when they were stored.
+        every = {
+            str(v)[len("every_step_") :]: np.asarray(ds[v].values)
+            for v in ds.data_vars
+            if str(v).startswith("every_step_")
+        }
+        record = str(attrs.get("record", "full"))
+        extra["record"] = int(record) if record.isdigit() else record
+        extra["summary"] = every or None
     return Result(
         scenario=scenario,
         seed=int(attrs["seed"]),
@@ -530,6 +521,5 @@ def load_result(directory: str | Path) -> Result:
         data=data,
         complete=bool(int(attrs["complete"])),
         message=str(attrs.get("message", "")),
-        record=int(record) if record.isdigit() else record,
-        summary=every or None,
+        **extra,
     )
