@@ -555,7 +555,7 @@ def finish_metrics(tr, k, st, w, lw, md, tl, out):  # type: ignore[no-untyped-de
 
 
 # ------------------------------------------------------------ trial schedule
-@_jit()
+@_jit(inline="always")
 def command_all(tr, lo, hi, st, w, lw, md, trow, srow, noise, si, sampled):  # type: ignore[no-untyped-def]
     """Phases 0-4 of one trial with every vehicle (lo, hi = 0, N), sequentially."""
     n = st.shape[0]
