@@ -21,6 +21,10 @@ from .graph import TARGET, Graph
 from .results import Result, load_result
 from .scenario import Scenario, apply_overrides, load_scenario
 from .simulate import simulate
+
+# The function ``sweep`` shares its name with its module, so it is bound eagerly
+# (the module itself imports neither dask nor xarray until a sweep runs).
+from .sweep import load_sweep, sweep
 from .targets import (
     CallableTarget,
     CircleTarget,
@@ -43,7 +47,6 @@ if TYPE_CHECKING:
     )
     from .plotting import animate, plot_result
     from .report import reproduce
-    from .sweep import load_sweep, sweep
 
 __version__ = "0.1.0"
 
@@ -60,8 +63,6 @@ _LAZY = {
     "animate": "plotting",
     "plot_result": "plotting",
     "reproduce": "report",
-    "load_sweep": "sweep",
-    "sweep": "sweep",
 }
 
 
