@@ -288,13 +288,17 @@ def _targets(p1: dict[str, Any], p2: dict[str, Any], results: dict[str, Any]) ->
     ]
     lines = [f"- {name}: {'met' if ok else 'MISSED'} ({value})" for name, ok, value in checks]
     lines.append(
-        "- Why the misses (a diagnosis, not yet confirmed by a fix): small-team steps are "
-        "most likely bound by per-call overhead inside the "
-        "compiled code (each phase is a compiled call that receives the run's constants "
-        "as one large tuple, and reference counting of the arrays it holds contends "
-        "between the two threads in P2), not by arithmetic; the large-team sampled step "
-        "makes about ten parallel sweeps per tick, each a thread launch plus a pass over "
-        "N. `import encircle` is dominated by importing scipy.sparse (needed by the graph)."
+        "- Why the misses (measured, not yet fixed): a small-team step costs about 2 us "
+        "for 6 vehicles, of which about 0.7 us is the transcendental arithmetic; the rest"
+        " is overhead inside the compiled code that could not be attributed (no hardware "
+        "counters or symbols on this machine). It is not thread contention: 2 threads "
+        "give 5.9 ms per trial against 11-12 ms on one. Inlining the one phase driver "
+        "LLVM had left as a call (it passed the whole constants tuple by value four times"
+        " per step) gave 14 % on P2; passing plain arrays to the already-inlined stage "
+        "functions changed nothing. The likely route to 2x is one stage loop per trial "
+        "with the constants unpacked once. The large-team sampled step makes about ten "
+        "parallel sweeps per tick, each a thread launch plus a pass over N. `import "
+        "encircle` is bounded below by NumPy, scipy.sparse and pydantic (0.24 s here)."
     )
     return "\n".join(lines)
 
