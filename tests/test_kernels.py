@@ -87,6 +87,15 @@ def scenarios(draw: st.DrawFn) -> dict[str, Any]:
 @settings(max_examples=12, deadline=None)
 @given(scenarios())
 def test_agrees_with_numpy_reference(sc: dict[str, Any]) -> None:
+    fm = sc["formation"]
+    if fm["kind"] == "speed-adaptive" and (fm["heading_rule"], fm["speed_rule"]) != (
+        "reference",
+        "reference",
+    ):
+        # The body readings of (25)-(26) make the team spin (docs/paper-notes.md):
+        # a chaotic loop that grows round-off about tenfold every 0.08 s (measured), so two
+        # correct implementations part after about half a second. Compare before that.
+        sc = {**sc, "duration": 0.4}
     ours = encircle.simulate(sc, trials=2)
     ref = simulate_reference(sc, trials=2)
     np.testing.assert_array_equal(ours.time, ref.time)
