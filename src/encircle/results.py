@@ -269,18 +269,7 @@ class Result:
             variables[name] = (vdims, arr[0] if single else arr)
         for name in TARGET_VARS:
             variables[name] = (("time",), self.data[name])
-        ds = xr.Dataset(variables, coords=coords)
-        for var in ds.data_vars:
-            unit, meaning = UNITS[str(var)]
-            ds[var].attrs.update(units=unit, long_name=meaning)
-        ds["time"].attrs.update(units="s", long_name="simulation time")
-        ds.attrs.update(
-            seed=self.seed,
-            first_trial=self.first_trial,
-            complete=int(self.complete),
-            scenario_name=self.scenario.name,
-        )
-        return ds
+        return self._labelled(xr.Dataset(variables, coords=coords))
 
     # ------------------------------------------------------------------ files
     def save(self, directory: str | Path, *, csv: bool = False, mat: bool = False) -> list[Path]:
@@ -392,7 +381,12 @@ class Result:
             variables[f"quantile_{name}"] = (("quantile", "time"), q)
         for name in TARGET_VARS:
             variables[name] = (("time",), self.data[name])
-        ds = xr.Dataset(variables, coords=coords)
+        ds = self._labelled(xr.Dataset(variables, coords=coords))
+        ds.attrs["record"] = str(self.record)
+        return ds
+
+    def _labelled(self, ds: xr.Dataset) -> xr.Dataset:
+        """Units and meanings on every variable, the run's identity as global attributes."""
         for var in ds.data_vars:
             unit, meaning = {**UNITS, **SUMMARY_UNITS}[str(var)]
             ds[var].attrs.update(units=unit, long_name=meaning)
@@ -402,7 +396,6 @@ class Result:
             first_trial=self.first_trial,
             complete=int(self.complete),
             scenario_name=self.scenario.name,
-            record=str(self.record),
         )
         return ds
 
