@@ -44,8 +44,10 @@ DFX, DFY, ROX, ROY, VOX, VOY, MX, MY = range(8)
 NL = 8
 # Channels of the state (N, 7).
 PX, PY, TH, XCX, XCY, ABAR, SBAR = range(7)
-# Columns of the target table: position, velocity, heading, turn rate.
-TRX, TRY, TVX, TVY, TTH, TOM = range(6)
+# Columns of the target table: position, velocity, heading, turn rate, the cosine
+# and sine of the heading and the offset R(theta_obj) r_d of the virtual target (12)
+# (precomputed: the same for every leader, vehicle and trial).
+TRX, TRY, TVX, TVY, TTH, TOM, TCS, TSN, TOX, TOY = range(10)
 # Columns of the truth table on the step grid: position, virtual target, heading.
 GRX, GRY, GVX, GVY, GTH = range(5)
 NREC = 15
@@ -136,12 +138,17 @@ class Outputs(NamedTuple):
 
 
 def _jit(**kw):  # type: ignore[no-untyped-def]
+    kw.setdefault("_nrt", False)
     return nb.njit(cache=True, nogil=True, error_model="numpy", **kw)
 
 
 @_jit()
 def wrap(a: float) -> float:
-    return (a + math.pi) % TWO_PI - math.pi
+    t = a + math.pi
+    # Most angles are already in range; fmod is slow and returns t there anyway.
+    if t >= 0.0 and t < TWO_PI:
+        return t - math.pi
+    return t % TWO_PI - math.pi
 
 
 # ------------------------------------------------------------------ phases
@@ -158,8 +165,8 @@ def phase0(lo, hi, st, w, md):  # type: ignore[no-untyped-def]
         w[VVY, i] = st[i, PY] + md.alpha * s + md.beta * c
 
 
-@_jit()
-def phase1(lo, hi, st, w, md, tth):  # type: ignore[no-untyped-def]
+@_jit(inline="always")
+def phase1(lo, hi, st, w, md, tth, tcs, tsn):  # type: ignore[no-untyped-def]
     """Enclosing position R_i, its rate and r_hat_i = r_vv,i - R_i."""
     for i in range(lo, hi):
         if md.adaptive:
@@ -179,7 +186,7 @@ def phase1(lo, hi, st, w, md, tth):  # type: ignore[no-untyped-def]
                     ref = st[j, ABAR] - md.angles[j] * math.exp(-md.kr * st[j, SBAR])
                     ss += math.sin(ref)
                     cc += math.cos(ref)
-                psi = math.atan2(ss + bi * math.sin(tth), cc + bi * math.cos(tth))
+                psi = math.atan2(ss + bi * tsn, cc + bi * tcs)
             else:
                 ss = 0.0
                 cc = 0.0
@@ -187,7 +194,7 @@ def phase1(lo, hi, st, w, md, tth):  # type: ignore[no-untyped-def]
                     j = md.aidx[e]
                     ss += w[S, j]
                     cc += w[C, j]
-                psi = math.atan2(ss + bi * math.sin(tth), cc + bi * math.cos(tth))
+                psi = math.atan2(ss + bi * tsn, cc + bi * tcs)
             raw = psi + md.angles[i] * math.exp(-md.kr * st[i, SBAR])
             dang = wrap(raw - st[i, ABAR]) / md.tau
             ca = math.cos(st[i, ABAR])
@@ -209,7 +216,7 @@ def phase1(lo, hi, st, w, md, tth):  # type: ignore[no-untyped-def]
         w[RHY, i] = w[VVY, i] - w[RY, i]
 
 
-@_jit()
+@_jit(inline="always")
 def leader_phase(lo, hi, st, lw, md, trow, srow, noise, tr, si):  # type: ignore[no-untyped-def]
     """Leader p: held measurement (32), filter derivative (35), virtual target (12)."""
     # Measurements of every leader are set by `measure` before this phase.
@@ -251,10 +258,8 @@ def leader_phase(lo, hi, st, lw, md, trow, srow, noise, tr, si):  # type: ignore
             ey = trow[TRY]
             evx = trow[TVX]
             evy = trow[TVY]
-        c = math.cos(trow[TTH])
-        s = math.sin(trow[TTH])
-        ox = md.alpha * c - md.beta * s
-        oy = md.alpha * s + md.beta * c
+        ox = trow[TOX]
+        oy = trow[TOY]
         lw[ROX, p] = ex + ox
         lw[ROY, p] = ey + oy
         lw[VOX, p] = evx + trow[TOM] * -oy
@@ -379,17 +384,24 @@ def phase4(lo, hi, w, lw, md):  # type: ignore[no-untyped-def]
         ux = w[UX, i]
         uy = w[UY, i]
         om = (c * uy - s * ux) / md.alpha
-        v = c * ux + s * uy + md.beta * om
-        scale = 1.0
-        if abs(v) > md.vmax:
-            scale = min(scale, md.vmax / abs(v))
-        if abs(om) > md.omax:
-            scale = min(scale, md.omax / abs(om))
-        w[V, i] = v * scale
-        w[OM, i] = om * scale
+        w[V, i] = c * ux + s * uy + md.beta * om
+        w[OM, i] = om
+    # A separate pass: inside the loop above the compiler computes both quotients
+    # of the saturation on every vehicle, saturated or not.
+    if md.vmax < math.inf or md.omax < math.inf:
+        for i in range(lo, hi):
+            v = w[V, i]
+            om = w[OM, i]
+            scale = 1.0
+            if abs(v) > md.vmax:
+                scale = min(scale, md.vmax / abs(v))
+            if abs(om) > md.omax:
+                scale = min(scale, md.omax / abs(om))
+            w[V, i] = v * scale
+            w[OM, i] = om * scale
 
 
-@_jit()
+@_jit(inline="always")
 def speed_row(lo, hi, st, w, lw, md):  # type: ignore[no-untyped-def]
     """d s_bar_i / dt = (s_i - s_bar_i) / tau with s_i of (25)."""
     for i in range(lo, hi):
@@ -500,14 +512,16 @@ def record_row(lo, hi, tr, j, st, w, lw, md, rec):  # type: ignore[no-untyped-de
 
 
 @_jit()
-def error_row(lo, hi, st, w, md, grow):  # type: ignore[no-untyped-def]
-    """C1 and C3 errors of vehicle i into TMP0, TMP2; its bearing phi_i into TMP1."""
+def error_row(lo, hi, st, w, md, grow, full):  # type: ignore[no-untyped-def]
+    """C1 error of vehicle i into TMP0; if ``full``, its bearing phi_i and C3 error
+    into TMP1, TMP2 (needed only in the final window and at ensemble steps)."""
     for i in range(lo, hi):
         dx = w[VVX, i] - grow[GVX]
         dy = w[VVY, i] - grow[GVY]
         w[TMP0, i] = math.hypot(dx, dy) - md.radius
-        w[TMP1, i] = math.atan2(dy, dx)
-        w[TMP2, i] = wrap(st[i, TH] - grow[GTH])
+        if full:
+            w[TMP1, i] = math.atan2(dy, dx)
+            w[TMP2, i] = wrap(st[i, TH] - grow[GTH])
 
 
 @_jit()
@@ -524,7 +538,7 @@ def accumulate_row(lo, hi, tr, k, w, md, tl, out):  # type: ignore[no-untyped-de
             out.acc[tr, 2, i] += abs(w[TMP2, i])
 
 
-@_jit()
+@_jit(inline="always")
 def finish_metrics(tr, k, st, w, lw, md, tl, out):  # type: ignore[no-untyped-def]
     """Cross-vehicle parts of the metrics at step k (sequential, thread-count free)."""
     n = w.shape[1]
@@ -563,7 +577,7 @@ def command_all(tr, lo, hi, st, w, lw, md, trow, srow, noise, si, sampled):  # t
     phase0(0, n, st, w, md)
     measure(0, m, lw, md, srow, noise, tr, si)
     leader_phase(0, m, st, lw, md, trow, srow, noise, tr, si)
-    phase1(0, n, st, w, md, trow[TTH])
+    phase1(0, n, st, w, md, trow[TTH], trow[TCS], trow[TSN])
     phase2(0, n, w, lw, md)
     if sampled:
         sampled_row(0, n, w, md)
@@ -579,15 +593,17 @@ def command_all(tr, lo, hi, st, w, lw, md, trow, srow, noise, si, sampled):  # t
         speed_row(0, n, st, w, lw, md)
 
 
-@_jit()
+@_jit(inline="always")
 def observe_all(tr, k, st, w, lw, md, tl, out):  # type: ignore[no-untyped-def]
     """Record and accumulate metrics of one trial at step k (state and command current)."""
     n = st.shape[0]
     if out.rec.shape[2] > 0 and k % out.every == 0:
         record_row(0, n, tr, k // out.every, st, w, lw, md, out.rec)
     if out.metrics:
-        error_row(0, n, st, w, md, tl.truth[k])
-        accumulate_row(0, n, tr, k, w, md, tl, out)
+        full = tl.tail[k] != 0 or k % out.ens_every == 0
+        error_row(0, n, st, w, md, tl.truth[k], full)
+        if full:
+            accumulate_row(0, n, tr, k, w, md, tl, out)
         finish_metrics(tr, k, st, w, lw, md, tl, out)
 
 
@@ -600,7 +616,7 @@ def rk_stage(lo, hi, w, lw, md, kout, base, tmp, h):  # type: ignore[no-untyped-
             tmp[i, c] = base[i, c] + h * kout[i, c]
 
 
-@_jit()
+@_jit(inline="always")
 def rk_combine(lo, hi, st, ks, dt):  # type: ignore[no-untyped-def]
     for i in range(lo, hi):
         for c in range(7):
@@ -653,7 +669,7 @@ def steps_trial(tr, k0, k1, st, w, lw, ks, md, tl, noise, out):  # type: ignore[
             return
 
 
-@_jit(parallel=True)
+@_jit(parallel=True, _nrt=True)
 def run_trials(k0, k1, state, work, lwork, kwork, md, tl, noise, out):  # type: ignore[no-untyped-def]
     """Steps k0 <= k < k1 of every trial, in parallel across trials.
 
@@ -671,7 +687,7 @@ def run_trials(k0, k1, state, work, lwork, kwork, md, tl, noise, out):  # type: 
 BLOCK = 2048
 
 
-@_jit(parallel=True)
+@_jit(parallel=True, _nrt=True)
 def _par(kind, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags):  # type: ignore[no-untyped-def]
     """One sweep over the vehicles (parallel across blocks); ``kind`` selects it."""
     n = st.shape[0]
@@ -683,7 +699,7 @@ def _par(kind, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flag
         if kind == 0:
             phase0(lo, hi, st, w, md)
         elif kind == 1:
-            phase1(lo, hi, st, w, md, trow[TTH])
+            phase1(lo, hi, st, w, md, trow[TTH], trow[TCS], trow[TSN])
         elif kind == 2:
             phase2(lo, hi, w, lw, md)
         elif kind == 3:
@@ -711,7 +727,7 @@ def _par(kind, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flag
         elif kind == 12:
             record_row(lo, hi, tr, k // out.every, st, w, lw, md, out.rec)
         elif kind == 13:
-            error_row(lo, hi, st, w, md, tl.truth[k])
+            error_row(lo, hi, st, w, md, tl.truth[k], h[2] != 0.0)
         elif kind == 14:
             accumulate_row(lo, hi, tr, k, w, md, tl, out)
 
@@ -741,12 +757,15 @@ def _observe_vehicles(tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, ou
     if out.rec.shape[2] > 0 and k % out.every == 0:
         _par(12, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
     if out.metrics:
+        full = tl.tail[k] != 0 or k % out.ens_every == 0
+        h[2] = 1.0 if full else 0.0
         _par(13, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
-        _par(14, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
+        if full:
+            _par(14, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
         finish_metrics(tr, k, st, w, lw, md, tl, out)
 
 
-@_jit()
+@_jit(_nrt=True)
 def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out):  # type: ignore[no-untyped-def]
     """Steps k0 <= k < k1, trial after trial, each sweep parallel across vehicle blocks.
 
@@ -756,7 +775,7 @@ def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out):  # type
     n = state.shape[1]
     flags = np.full((n + BLOCK - 1) // BLOCK, -1, dtype=np.int64)
     dt = tl.dt
-    h = np.zeros(2)
+    h = np.zeros(3)  # stage step, stage index, full-metrics flag
     for tr in range(state.shape[0]):
         st = state[tr]
         w = work[tr]
@@ -810,7 +829,7 @@ def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out):  # type
                     break
 
 
-@_jit()
+@_jit(_nrt=True)
 def topological_order(n, ptr, idx):  # type: ignore[no-untyped-def]
     """Kahn's order of the vehicles (each after all its in-neighbours); shorter if cyclic."""
     indeg = np.zeros(n, dtype=np.int64)

@@ -364,10 +364,12 @@ def _model(plan: Plan, exact: bool) -> Any:
 _METRIC_DEFAULTS: dict[str, float] = dict(summary_metrics.__kwdefaults__ or {})
 
 
-def _target_table(ts: TargetState) -> np.ndarray:
-    return np.ascontiguousarray(
-        np.column_stack([ts.r[:, 0], ts.r[:, 1], ts.v[:, 0], ts.v[:, 1], ts.theta, ts.omega])
-    )
+def _target_table(ts: TargetState, alpha: float, beta: float) -> np.ndarray:
+    """Rows of the kernels' target table (columns ``TRX`` ... ``TOY`` of ``_kernels``)."""
+    c, s = np.cos(ts.theta), np.sin(ts.theta)
+    ox, oy = alpha * c - beta * s, alpha * s + beta * c
+    columns = [ts.r[:, 0], ts.r[:, 1], ts.v[:, 0], ts.v[:, 1], ts.theta, ts.omega, c, s, ox, oy]
+    return np.ascontiguousarray(np.column_stack(columns))
 
 
 # ----------------------------------------------------------------- the run
@@ -511,12 +513,12 @@ class _Run:
         self.sample_r = sample_r
         if self.exact:
             half = plan.target.evaluate(0.5 * dt * np.arange(2 * n_steps + 1))
-            tgt = _target_table(half)
+            tgt = _target_table(half, plan.vehicle.alpha, plan.vehicle.beta)
             steps = TargetState(half.r[::2], half.v[::2], half.theta[::2], half.omega[::2])
             sub, tick = 1, dt
         else:
             steps = plan.target.evaluate(self.time)
-            tgt = _target_table(steps)
+            tgt = _target_table(steps, plan.vehicle.alpha, plan.vehicle.beta)
             sub = round(sc.sample_period / dt)
             tick = sub * dt
         self.steps = steps
