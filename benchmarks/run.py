@@ -32,6 +32,12 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "src"))
 
 
+#: Repetitions of the long workloads (P2, P3 sampled); the table shows the best and
+#: the notes every run: on this shared virtual machine the same run varies by up to
+#: a third from minute to minute.
+REPEAT = 3
+
+
 def _best(fn: Any, repeat: int = 5) -> float:
     best = math.inf
     for _ in range(repeat):
@@ -117,12 +123,19 @@ def case_p2(trials: int) -> dict[str, Any]:
 
     sc = encircle.load_scenario("paper-sim-case1")
     encircle.simulate(sc.replace(duration=0.1), trials=4, record="metrics")
-    t0 = time.perf_counter()
-    r = encircle.simulate(sc, trials=trials, record="metrics")
-    ours = time.perf_counter() - t0
+    runs = []
+    for _ in range(REPEAT):
+        t0 = time.perf_counter()
+        r = encircle.simulate(sc, trials=trials, record="metrics")
+        runs.append(time.perf_counter() - t0)
     assert r.trials == trials
     steps = round(sc.duration / sc.dt)
-    return {"ours": ours, "agent_steps": steps * 6 * trials, "peak_mib": _peak_mib()}
+    return {
+        "ours": min(runs),
+        "runs": runs,
+        "agent_steps": steps * 6 * trials,
+        "peak_mib": _peak_mib(),
+    }
 
 
 def case_p2_numpy(trials: int) -> dict[str, Any]:
@@ -147,12 +160,15 @@ def case_p3(mode: str, n: int, steps: int | None) -> dict[str, Any]:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         encircle.simulate(warm, record="metrics")
-        t0 = time.perf_counter()
-        encircle.simulate(sc, record="metrics")
-    ours = time.perf_counter() - t0
+        runs = []
+        for _ in range(REPEAT if mode == "sampled" else 1):
+            t0 = time.perf_counter()
+            encircle.simulate(sc, record="metrics")
+            runs.append(time.perf_counter() - t0)
     k = round(sc.duration / sc.dt)
     return {
-        "ours": ours,
+        "ours": min(runs),
+        "runs": runs,
         "setup": setup,
         "agent_steps": k * n,
         "edges": sc.network.num_edges,
@@ -287,18 +303,21 @@ def _targets(p1: dict[str, Any], p2: dict[str, Any], results: dict[str, Any]) ->
         ("import <= 0.3 s", s["import"] <= 0.3, f"{s['import']:.3f} s"),
     ]
     lines = [f"- {name}: {'met' if ok else 'MISSED'} ({value})" for name, ok, value in checks]
+    runs = ", ".join(f"{t:.1f}" for t in p2.get("runs", [p2["ours"]]))
+    runs3 = ", ".join(f"{t:.1f}" for t in ps.get("runs", [ps["ours"]]))
+    lines.append(f"- Every run (s): P2 {runs}; P3 sampled {runs3}; the table keeps the best.")
     lines.append(
-        "- Why the misses (measured, not yet fixed): a small-team step costs about 2 us "
-        "for 6 vehicles, of which about 0.7 us is the transcendental arithmetic; the rest"
-        " is overhead inside the compiled code that could not be attributed (no hardware "
-        "counters or symbols on this machine). It is not thread contention: 2 threads "
-        "give 5.9 ms per trial against 11-12 ms on one. Inlining the one phase driver "
-        "LLVM had left as a call (it passed the whole constants tuple by value four times"
-        " per step) gave 14 % on P2; passing plain arrays to the already-inlined stage "
-        "functions changed nothing. The likely route to 2x is one stage loop per trial "
-        "with the constants unpacked once. The large-team sampled step makes about ten "
-        "parallel sweeps per tick, each a thread launch plus a pass over N. `import "
-        "encircle` is bounded below by NumPy, scipy.sparse and pydantic (0.24 s here)."
+        "- What the speed came from (found with a sampling profiler, `perf record -e "
+        "cpu-clock`, the compiled code's hot addresses disassembled in the live process): "
+        "the kernels run without Numba's reference counting (each array view and each "
+        "inlined call passing the constants tuple had cost atomic increments and "
+        "decrements, about a tenth of the step), the phases LLVM had left as calls are "
+        "inlined, the saturation's two quotients (computed on every vehicle because the "
+        "compiler speculated them) moved to a pass that runs only when a limit is set, "
+        "the target's heading cosine/sine and the virtual-target offset are computed once"
+        " per time point, the metrics' bearings only where they are used, the sampled "
+        "arc takes one sine-cosine pair, and a sampled tick of the vehicle schedule "
+        "fuses its independent sweeps (four instead of nine)."
     )
     return "\n".join(lines)
 
@@ -310,11 +329,12 @@ def main() -> None:
         print(name, results[name], flush=True)
     ceil = results["ceiling"]
     # Lower bound of transcendental work per agent-step: exact RK4 needs one sin/cos
-    # pair of the heading per stage (4) plus the metrics' atan2 (counted as one pair);
-    # the sampled mode one pair per tick for the command, one for the arc and one for
-    # the metrics. Memory: the state (7 doubles) read and written per stage, plus the
-    # neighbours' reads (4 edges x 2 doubles) for the two sweeps that need them.
-    trans = {"exact": 5, "sampled": 3}
+    # pair of the heading per stage (4); the sampled mode one pair for the command's
+    # heading and one for the arc's half-angle (the metrics' bearings are needed only
+    # on a fraction of the steps). Memory: the state (7 doubles) read and written per
+    # stage, plus the neighbours' reads (4 edges x 2 doubles) for the two sweeps that
+    # need them.
+    trans = {"exact": 4, "sampled": 2}
     bytes_per = {"exact": 4 * (2 * 7 * 8 + 2 * 4 * 2 * 8), "sampled": 2 * 7 * 8 + 2 * 4 * 2 * 8}
 
     def ceiling(mode: str, cached: bool) -> float:
@@ -408,9 +428,9 @@ P1 first call in a warm-cache process (includes loading the cached kernels):
 
 Measured here: memory bandwidth {ceil["bandwidth"] / 1e9:.1f} GB/s (NumPy copy of 512 MiB,
 read + write), sin+cos throughput {ceil["sincos_per_s"] / 1e6:.0f} M pairs/s on all threads.
-The ceiling column divides these by a lower bound of the work per agent-step: exact mode 5
-sin/cos pairs (the heading at four RK4 stages, the metrics' bearing) and
-{bytes_per["exact"]} bytes of state and neighbour traffic; sampled mode 3 pairs and
+The ceiling column divides these by a lower bound of the work per agent-step: exact mode 4
+sin/cos pairs (the heading at four RK4 stages) and {bytes_per["exact"]} bytes of state and
+neighbour traffic; sampled mode 2 pairs (the command's heading, the arc's half-angle) and
 {bytes_per["sampled"]} bytes. Small teams (P1, P2) live in cache, so only the transcendental
 bound applies; P3 takes the smaller of the two bounds.
 

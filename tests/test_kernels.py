@@ -200,6 +200,31 @@ def test_sampled_vehicle_schedule_matches_trial_schedule() -> None:
         np.testing.assert_array_equal(values, b.trial_metrics[name])
 
 
+def test_fused_sampled_ticks_match_the_trial_schedule() -> None:
+    # The vehicle schedule fuses the independent sweeps of a sampled tick; with the
+    # speed-adaptive formation (its extra sweeps), steps between ticks (sample period
+    # 4 dt) and active saturation, every recorded value must still be the same.
+    sc = encircle.apply_overrides(
+        "paper-sim-case2",
+        [
+            'mode="sampled"',
+            "dt=0.01",
+            "sample_period=0.04",
+            "duration=3.0",
+            "allow_unstable=true",
+            "vehicles.v_max=0.3",
+            "vehicles.omega_max=1.0",
+        ],
+    )
+    a = encircle.simulate(sc, trials=2, seed=4)
+    b = encircle.simulate(sc, trials=2, seed=4, schedule="vehicles")
+    assert np.nanmax(np.abs(a.data["v"])) == pytest.approx(0.3)  # saturation is active
+    for name in VEHICLE_VARS:
+        np.testing.assert_array_equal(a.data[name], b.data[name])
+    for name, values in a.trial_metrics.items():
+        np.testing.assert_array_equal(values, b.trial_metrics[name])
+
+
 def test_trial_of_a_large_run_equals_the_trial_alone() -> None:
     sc = encircle.load_scenario("paper-sim-case1").replace(duration=0.2, dt=0.02)
     many = encircle.simulate(sc, trials=1000, seed=3)

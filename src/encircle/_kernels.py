@@ -444,20 +444,24 @@ def deriv_row(lo, hi, st, w, lw, md, out):  # type: ignore[no-untyped-def]
 
 @_jit()
 def arc_row(lo, hi, st, w, dt):  # type: ignore[no-untyped-def]
-    """Exact arc of (4) over dt with v, omega held; refreshes the virtual point."""
+    """Exact arc of (4) over dt with v, omega held.
+
+    The chord has length v dt sin(h)/h along the mid-arc heading theta + h,
+    h = omega dt / 2; its direction comes from cos/sin theta (phase 0, current)
+    by the angle-sum formulas, so one sine-cosine pair per vehicle is enough.
+    """
     for i in range(lo, hi):
-        th = st[i, TH]
         om = w[OM, i]
         half = 0.5 * om * dt
-        mid = th + half
-        y = half / math.pi
-        if y == 0.0:
-            y = 1e-20
-        sinc = math.sin(math.pi * y) / (math.pi * y)
+        ch = math.cos(half)
+        sh = math.sin(half)
+        sinc = sh / half if half != 0.0 else 1.0
         dist = w[V, i] * dt * sinc
-        st[i, PX] = st[i, PX] + dist * math.cos(mid)
-        st[i, PY] = st[i, PY] + dist * math.sin(mid)
-        st[i, TH] = th + om * dt
+        c = w[C, i]
+        s = w[S, i]
+        st[i, PX] = st[i, PX] + dist * (c * ch - s * sh)
+        st[i, PY] = st[i, PY] + dist * (s * ch + c * sh)
+        st[i, TH] = st[i, TH] + om * dt
 
 
 @_jit()
@@ -518,7 +522,7 @@ def error_row(lo, hi, st, w, md, grow, full):  # type: ignore[no-untyped-def]
     for i in range(lo, hi):
         dx = w[VVX, i] - grow[GVX]
         dy = w[VVY, i] - grow[GVY]
-        w[TMP0, i] = math.hypot(dx, dy) - md.radius
+        w[TMP0, i] = math.sqrt(dx * dx + dy * dy) - md.radius
         if full:
             w[TMP1, i] = math.atan2(dy, dx)
             w[TMP2, i] = wrap(st[i, TH] - grow[GTH])
@@ -730,6 +734,24 @@ def _par(kind, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flag
             error_row(lo, hi, st, w, md, tl.truth[k], h[2] != 0.0)
         elif kind == 14:
             accumulate_row(lo, hi, tr, k, w, md, tl, out)
+        # Fused sweeps of a sampled tick: each pair below only reads the vehicle's
+        # own values of the sweep before, so fusing them changes no number.
+        elif kind == 15:
+            if h[3] != 0.0:
+                tick_row(lo, hi, st, w, lw, md, tl)
+            phase0(lo, hi, st, w, md)
+            if not md.adaptive:
+                phase1(lo, hi, st, w, md, trow[TTH], trow[TCS], trow[TSN])
+        elif kind == 16:
+            phase2(lo, hi, w, lw, md)
+            sampled_row(lo, hi, w, md)
+        elif kind == 17:
+            for i in range(lo, hi):
+                w[UX, i] = w[UNX, i]
+                w[UY, i] = w[UNY, i]
+            phase4(lo, hi, w, lw, md)
+            if out.metrics:
+                error_row(lo, hi, st, w, md, tl.truth[k], h[2] != 0.0)
 
 
 @_jit()
@@ -775,7 +797,7 @@ def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out):  # type
     n = state.shape[1]
     flags = np.full((n + BLOCK - 1) // BLOCK, -1, dtype=np.int64)
     dt = tl.dt
-    h = np.zeros(3)  # stage step, stage index, full-metrics flag
+    h = np.zeros(4)  # stage step, stage index, full-metrics flag, tick-update flag
     for tr in range(state.shape[0]):
         st = state[tr]
         w = work[tr]
@@ -807,17 +829,34 @@ def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out):  # type
                 h[0] = dt
                 _par(9, *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
             else:
+                # A sampled step in four sweeps over the vehicles (the order of
+                # _command_vehicles, with independent sweeps fused).
                 trow = tl.tgt[k]
                 a = (tr, k)
+                full = tl.tail[k] != 0 or k % out.ens_every == 0
+                h[2] = 1.0 if full else 0.0
                 if k % tl.sub == 0:
-                    if k > 0:
-                        _par(11, *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
-                    _command_vehicles(
-                        *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags
-                    )
+                    h[3] = 1.0 if k > 0 else 0.0
+                    _par(15, *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
+                    m = md.lead.size
+                    measure(0, m, lw, md, srow, noise, tr, si)
+                    leader_phase(0, m, st, lw, md, trow, srow, noise, tr, si)
+                    if md.adaptive:
+                        _par(1, *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
+                    _par(16, *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
+                    _par(17, *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
+                    if md.adaptive:
+                        _par(7, *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
                 else:
                     _par(0, *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
-                _observe_vehicles(*a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
+                    if out.metrics:
+                        _par(13, *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
+                if out.rec.shape[2] > 0 and k % out.every == 0:
+                    _par(12, *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
+                if out.metrics:
+                    if full:
+                        _par(14, *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
+                    finish_metrics(tr, k, st, w, lw, md, tl, out)
                 if k == tl.n_steps:
                     break
                 h[0] = dt

@@ -45,12 +45,15 @@ from functools import cached_property
 from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
 
+from ._lazy import LazyModule
 from .graph import Graph
 
 if TYPE_CHECKING:
+    import scipy.sparse as sp
     import scipy.sparse.linalg as spla
+else:
+    sp = LazyModule("scipy.sparse")
 
 # scipy.linalg and scipy.sparse.linalg are imported where used: together they are
 # most of the import time of the package (``import encircle`` stays light).

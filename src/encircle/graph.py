@@ -17,12 +17,15 @@ from functools import cached_property
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import scipy.sparse as sp
 
+from ._lazy import LazyModule
 from .errors import GraphError
 
 if TYPE_CHECKING:
     import networkx as nx
+    import scipy.sparse as sp
+else:
+    sp = LazyModule("scipy.sparse")
 
 __all__ = ["TARGET", "Graph"]
 

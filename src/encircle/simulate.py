@@ -35,11 +35,11 @@ import math
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
-import scipy.sparse as sp
 
+from ._lazy import LazyModule
 from .control import LawOperators, max_stable_sample_period, sampled_spectral_radius
 from .errors import EncircleWarning, NumericalError, ScenarioError, UnstableSettingError
 from .filters import FilterOperators
@@ -50,6 +50,11 @@ from .results import QUANTILES, TARGET_VARS, VEHICLE_VARS, Result
 from .scenario import Scenario, load_scenario
 from .targets import Target, TargetState, virtual_target
 from .vehicles import VehicleParams
+
+if TYPE_CHECKING:
+    import scipy.sparse as sp
+else:
+    sp = LazyModule("scipy.sparse")
 
 __all__ = ["Plan", "check_sampled_stability", "make_plan", "simulate", "trial_rng"]
 
