@@ -232,7 +232,21 @@ def case_startup() -> dict[str, Any]:
     return {"import": import_s, "cold": cold, "warm": warm}
 
 
+def case_compile() -> dict[str, Any]:
+    """Fill Numba's cache (both schedules, both modes) so no timed child compiles."""
+    import encircle
+
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for mode, schedule in (("exact", "trials"), ("sampled", "vehicles")):
+            sc = p3_scenario(mode, 100).replace(duration=0.2)
+            encircle.simulate(sc, record="metrics", schedule=schedule)
+    return {"compile": time.perf_counter() - t0}
+
+
 CASES = {
+    "compile": case_compile,
     "P1": case_p1,
     "P2": lambda: case_p2(10_000),
     "P2-numpy": lambda: case_p2_numpy(100),
@@ -422,7 +436,9 @@ Numba cache: the kernels compile) and {s["warm"]:.2f} s warm (cached kernels, pl
 netCDF file and the analysis written to metrics.json).
 
 P1 first call in a warm-cache process (includes loading the cached kernels):
-{p1["first_call"]:.3f} s.
+{p1["first_call"]:.3f} s. Filling the cache (both drivers, the first step of `make bench`)
+took {results["compile"]["compile"]:.1f} s, so no timed workload and no peak-memory figure
+includes compilation.
 
 ## Ceiling
 
