@@ -138,6 +138,10 @@ class Outputs(NamedTuple):
 
 
 def _jit(**kw):  # type: ignore[no-untyped-def]
+    # The step kernels never allocate, so they run without Numba's reference counts
+    # (``_nrt=False``, as in Numba's own unicode and mergesort code): measured, the
+    # atomic increments and decrements of every view and inlined call were a tenth of
+    # a small-team step. The drivers, which allocate, pass ``_nrt=True``.
     kw.setdefault("_nrt", False)
     return nb.njit(cache=True, nogil=True, error_model="numpy", **kw)
 
