@@ -317,8 +317,8 @@ def _targets(p1: dict[str, Any], p2: dict[str, Any], results: dict[str, Any]) ->
         ("import <= 0.3 s", s["import"] <= 0.3, f"{s['import']:.3f} s"),
     ]
     lines = [f"- {name}: {'met' if ok else 'MISSED'} ({value})" for name, ok, value in checks]
-    runs = ", ".join(f"{t:.1f}" for t in p2.get("runs", [p2["ours"]]))
-    runs3 = ", ".join(f"{t:.1f}" for t in ps.get("runs", [ps["ours"]]))
+    runs = ", ".join(f"{t:.1f}" for t in p2["runs"])
+    runs3 = ", ".join(f"{t:.1f}" for t in ps["runs"])
     lines.append(f"- Every run (s): P2 {runs}; P3 sampled {runs3}; the table keeps the best.")
     lines.append(
         "- What the speed came from (found with a sampling profiler, `perf record -e "

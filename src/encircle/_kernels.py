@@ -601,6 +601,12 @@ def command_all(tr, lo, hi, st, w, lw, md, trow, srow, noise, si, sampled):  # t
         speed_row(0, n, st, w, lw, md)
 
 
+@_jit()
+def full_metrics_step(k, tl, out):  # type: ignore[no-untyped-def]
+    """Whether step k needs bearings and heading errors (final window, ensemble point)."""
+    return tl.tail[k] != 0 or k % out.ens_every == 0
+
+
 @_jit(inline="always")
 def observe_all(tr, k, st, w, lw, md, tl, out):  # type: ignore[no-untyped-def]
     """Record and accumulate metrics of one trial at step k (state and command current)."""
@@ -608,7 +614,7 @@ def observe_all(tr, k, st, w, lw, md, tl, out):  # type: ignore[no-untyped-def]
     if out.rec.shape[2] > 0 and k % out.every == 0:
         record_row(0, n, tr, k // out.every, st, w, lw, md, out.rec)
     if out.metrics:
-        full = tl.tail[k] != 0 or k % out.ens_every == 0
+        full = full_metrics_step(k, tl, out)
         error_row(0, n, st, w, md, tl.truth[k], full)
         if full:
             accumulate_row(0, n, tr, k, w, md, tl, out)
@@ -710,12 +716,6 @@ def _par(kind, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flag
             phase1(lo, hi, st, w, md, trow[TTH], trow[TCS], trow[TSN])
         elif kind == 2:
             phase2(lo, hi, w, lw, md)
-        elif kind == 3:
-            sampled_row(lo, hi, w, md)
-        elif kind == 4:
-            for i in range(lo, hi):
-                w[UX, i] = w[UNX, i]
-                w[UY, i] = w[UNY, i]
         elif kind == 5:
             dense_row(lo, hi, w, md)
         elif kind == 6:
@@ -730,8 +730,6 @@ def _par(kind, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flag
         elif kind == 10:
             arc_row(lo, hi, st, w, h[0])
             flags[c] = bad_row(lo, hi, st)
-        elif kind == 11:
-            tick_row(lo, hi, st, w, lw, md, tl)
         elif kind == 12:
             record_row(lo, hi, tr, k // out.every, st, w, lw, md, out.rec)
         elif kind == 13:
@@ -760,16 +758,14 @@ def _par(kind, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flag
 
 @_jit()
 def _command_vehicles(tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags):  # type: ignore[no-untyped-def]
+    """Phases 0-4 of an exact-mode stage (a sampled tick fuses them in run_vehicles)."""
     m = md.lead.size
     _par(0, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
     measure(0, m, lw, md, srow, noise, tr, si)
     leader_phase(0, m, st, lw, md, trow, srow, noise, tr, si)
     _par(1, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
     _par(2, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
-    if tl.exact == 0:
-        _par(3, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
-        _par(4, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
-    elif md.dense:
+    if md.dense:
         _par(5, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
     else:
         sparse_solve(w, md)
@@ -779,13 +775,15 @@ def _command_vehicles(tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, ou
 
 
 @_jit()
-def _observe_vehicles(tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags):  # type: ignore[no-untyped-def]
+def _observe_vehicles(tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags, done):  # type: ignore[no-untyped-def]
+    """Record and metrics at step k; ``done``: sweep 17 already wrote the C1-C3 errors."""
     if out.rec.shape[2] > 0 and k % out.every == 0:
         _par(12, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
     if out.metrics:
-        full = tl.tail[k] != 0 or k % out.ens_every == 0
+        full = full_metrics_step(k, tl, out)
         h[2] = 1.0 if full else 0.0
-        _par(13, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
+        if not done:
+            _par(13, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
         if full:
             _par(14, tr, k, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
         finish_metrics(tr, k, st, w, lw, md, tl, out)
@@ -817,7 +815,9 @@ def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out):  # type
                 a = (tr, k)
                 trow = tl.tgt[2 * k]
                 _command_vehicles(*a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
-                _observe_vehicles(*a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
+                _observe_vehicles(
+                    *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags, False
+                )
                 if k == tl.n_steps:
                     break
                 ks[5, :, :] = st
@@ -837,9 +837,9 @@ def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out):  # type
                 # _command_vehicles, with independent sweeps fused).
                 trow = tl.tgt[k]
                 a = (tr, k)
-                full = tl.tail[k] != 0 or k % out.ens_every == 0
-                h[2] = 1.0 if full else 0.0
-                if k % tl.sub == 0:
+                h[2] = 1.0 if full_metrics_step(k, tl, out) else 0.0
+                tick = k % tl.sub == 0
+                if tick:
                     h[3] = 1.0 if k > 0 else 0.0
                     _par(15, *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
                     m = md.lead.size
@@ -853,14 +853,9 @@ def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out):  # type
                         _par(7, *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
                 else:
                     _par(0, *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
-                    if out.metrics:
-                        _par(13, *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
-                if out.rec.shape[2] > 0 and k % out.every == 0:
-                    _par(12, *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
-                if out.metrics:
-                    if full:
-                        _par(14, *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags)
-                    finish_metrics(tr, k, st, w, lw, md, tl, out)
+                _observe_vehicles(
+                    *a, st, w, lw, md, tl, trow, srow, noise, si, ks, h, out, flags, tick
+                )
                 if k == tl.n_steps:
                     break
                 h[0] = dt
