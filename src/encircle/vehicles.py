@@ -175,17 +175,21 @@ def arc_step(pose: np.ndarray, v: np.ndarray, omega: np.ndarray, h: float) -> np
 
     The vehicle drives a circular arc (a straight segment when omega = 0):
 
-    .. math:: \\Delta r = v h\\, \\operatorname{sinc}(\\omega h / 2)
-              [\\cos(\\theta + \\omega h/2), \\sin(\\theta + \\omega h/2)],
+    .. math:: \\Delta r = v h\\, \\frac{\\sin\\eta}{\\eta}
+              [\\cos(\\theta + \\eta), \\sin(\\theta + \\eta)], \\quad \\eta = \\omega h / 2,
 
-    written with the sinc so that small ``omega`` loses no precision.
+    written with sin(eta)/eta (1 at eta = 0) so that small ``omega`` loses no
+    precision, and the mid-arc direction by the angle-sum formulas from
+    cos/sin theta: the same arithmetic as the compiled sampled step.
     """
     theta = pose[..., 2]
-    half = 0.5 * omega * h
-    mid = theta + half
-    dist = v * h * np.sinc(half / np.pi)
+    half = np.asarray(0.5 * omega * h, dtype=float)
+    ch, sh = np.cos(half), np.sin(half)
+    sinc = np.divide(sh, half, out=np.ones_like(half), where=half != 0.0)
+    dist = v * h * sinc
+    c, s = np.cos(theta), np.sin(theta)
     out = np.empty_like(pose)
-    out[..., 0] = pose[..., 0] + dist * np.cos(mid)
-    out[..., 1] = pose[..., 1] + dist * np.sin(mid)
+    out[..., 0] = pose[..., 0] + dist * (c * ch - s * sh)
+    out[..., 1] = pose[..., 1] + dist * (s * ch + c * sh)
     out[..., 2] = theta + omega * h
     return out
