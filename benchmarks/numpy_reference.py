@@ -32,19 +32,13 @@ from encircle.formation import (
     speed_statistic,
     wrap_angle,
 )
-from encircle.noise import draw_noise
-from encircle.results import TARGET_VARS, VEHICLE_VARS, Result
-from encircle.scenario import Scenario, load_scenario
+from encircle.layout import TARGET_VARS, VEHICLE_VARS
 
-# The plan, seeding, initial state and stability check are the package's own: the
+# The plan, time grid, draws and stability check are the package's own: the
 # baseline differs from encircle.simulate only in how the step is computed.
-from encircle.simulate import (
-    Plan,
-    _initial_state,
-    check_sampled_stability,
-    make_plan,
-    trial_rng,
-)
+from encircle.plan import Plan, check_sampled_stability, draw_trials, make_plan, time_grid
+from encircle.results import Result
+from encircle.scenario import Scenario, load_scenario
 from encircle.targets import Target, TargetState, virtual_target
 from encircle.vehicles import (
     arc_step,
@@ -313,30 +307,16 @@ def simulate_reference(
     if sc.mode == "sampled" and not sc.allow_unstable:
         check_sampled_stability(plan)
 
-    dt = sc.dt
-    n_steps = max(1, math.ceil(sc.duration / dt - 1e-9))
-    rngs = [trial_rng(root, first_trial + k) for k in range(trials)]
-    m = plan.leaders.size
-    period = sc.sensor.period
-    n_samples = math.floor(n_steps * dt / period + 1e-9) + 1
-    sample_t = period * np.arange(n_samples)
-    sample_r = plan.target.evaluate(sample_t).r  # (S, 2)
-
-    # Initial poses are drawn before the noise, so they do not depend on the noise setting.
-    state = _initial_state(plan, rngs, plan.target.evaluate(np.array([0.0])))
-    if plan.noisy:
-        noise = np.stack([draw_noise(rng, n_samples, m, sc.covariance) for rng in rngs])
-        meas_all = sample_r[None, :, None, :] + noise  # (T, S, m, 2)
-    else:
-        meas_all = np.broadcast_to(sample_r[None, :, None, :], (trials, n_samples, m, 2))
-    if plan.filter_on:
-        # The filter starts at the first measurement (issue: "initial state").
-        state[:, plan.leaders, FILT] = meas_all[:, 0]
+    grid = time_grid(sc)
+    n_steps, period = grid.n_steps, grid.sensor_period
+    draws = draw_trials(plan, grid, root, first_trial, trials)
+    state = draws.state
+    meas_all = draws.measurements  # (T, S, m, 2)
 
     def meas_at(t: float) -> np.ndarray:
         return meas_all[:, math.floor(t / period + 1e-9)]
 
-    time = dt * np.arange(n_steps + 1)
+    time = grid.time
     rec = _Recorder(plan, trials, n_steps + 1)
 
     def partial(msg: str) -> Result:

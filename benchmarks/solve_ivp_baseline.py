@@ -9,35 +9,23 @@ period at a time (RK45, ``rtol=1e-8``), reporting on the same dt grid.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from benchmarks.numpy_reference import (
-    _initial_state,
-    command,
-    derivative,
-    make_plan,
-    trial_rng,
-)
-from encircle.noise import draw_noise
+from benchmarks.numpy_reference import command, derivative
+from encircle.plan import draw_trials, make_plan, time_grid
 
 
 def solve_ivp_case(sc: Any, seed: int = 0) -> np.ndarray:
     """Integrate trial ``seed``'s run; returns the states on the dt grid, (n_t, N, 7)."""
     plan = make_plan(sc)
-    rng = trial_rng(seed, 0)
-    m = plan.leaders.size
-    period = sc.sensor.period
-    n_samples = math.floor(sc.duration / period + 1e-9) + 1
-    sample_r = plan.target.evaluate(period * np.arange(n_samples)).r
-    state = _initial_state(plan, [rng], plan.target.evaluate(np.array([0.0])))
-    noise = draw_noise(rng, n_samples, m, sc.covariance) if plan.noisy else 0.0
-    meas_all = sample_r[:, None, :] + noise
-    if plan.filter_on:
-        state[:, plan.leaders, 3:5] = meas_all[0]
+    grid = time_grid(sc)
+    period, n_samples = grid.sensor_period, grid.n_samples
+    draws = draw_trials(plan, grid, seed, 0, 1)
+    state = draws.state
+    meas_all = draws.measurements[0]
     shape = state.shape
 
     def rhs(t: float, y: np.ndarray, meas: np.ndarray) -> np.ndarray:

@@ -39,7 +39,7 @@ import scipy.linalg as sla
 from .control import DENSE_LIMIT, max_stable_sample_period, sampled_spectral_radius
 from .errors import EncircleWarning, ScenarioError, UnstableSettingError
 from .filters import FilterOperators, epsilon_bound, gershgorin_interval
-from .noise import draw_noise
+from .plan import draw_trials, make_plan, time_grid
 from .scenario import Scenario, load_scenario
 
 if TYPE_CHECKING:
@@ -673,8 +673,6 @@ def simulate_filter(
     -------
     FilterRun
     """
-    from .simulate import _initial_state, make_plan, trial_rng
-
     sc = load_scenario(scenario)
     if not isinstance(trials, int) or trials < 1:
         raise ScenarioError("trials", f"got {trials!r}, expected a whole number >= 1")
@@ -688,26 +686,16 @@ def simulate_filter(
     if not sc.filter.enabled:
         ops.warn_if_asymmetric()
     m = ops.index.size
-    dt = sc.dt
-    n_steps = max(1, math.ceil(sc.duration / dt - 1e-9))
-    time = dt * np.arange(n_steps + 1)
-    period = sc.sensor.period
-    n_samples = math.floor(n_steps * dt / period + 1e-9) + 1
-    sample_r = plan.target.evaluate(period * np.arange(n_samples)).r
-    rngs = [trial_rng(root, first_trial + k) for k in range(trials)]
-    _initial_state(plan, rngs, plan.target.evaluate(np.array([0.0])))
-    if plan.noisy:
-        noise = np.stack([draw_noise(rng, n_samples, m, sc.covariance) for rng in rngs])
-        meas_all = sample_r[None, :, None, :] + noise
-    else:
-        meas_all = np.broadcast_to(sample_r[None, :, None, :], (trials, n_samples, m, 2))
-    idx = np.floor(time / period + 1e-9).astype(int)
+    grid = time_grid(sc)
+    dt, n_steps, time = grid.dt, grid.n_steps, grid.time
+    meas_all = draw_trials(plan, grid, root, first_trial, trials).measurements
+    idx = grid.sample_index
 
     if sc.mode == "exact":
         phi, gam = _step_maps(ops, dt, "exact")
         every = 1
     else:
-        sub = round(sc.sample_period / dt)
+        sub = grid.sub
         rho = ops.euler_spectral_radius(sub * dt)
         if rho >= 1.0 and not sc.allow_unstable:
             best = ops.euler_max_period()

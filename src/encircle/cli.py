@@ -414,7 +414,7 @@ def scenario_summary(sc: Scenario) -> dict[str, Any]:
 
 def _check_runnable(sc: Scenario) -> None:
     """The checks ``simulate`` makes before it starts (sampled stability)."""
-    from .simulate import check_sampled_stability, make_plan
+    from .plan import check_sampled_stability, make_plan
 
     plan = make_plan(sc)
     if sc.mode == "sampled" and not sc.allow_unstable:

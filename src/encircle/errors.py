@@ -2,7 +2,17 @@
 
 Every error subclasses a built-in so that generic handlers still work:
 bad input is a :class:`ValueError`, a run that goes numerically wrong is an
-:class:`ArithmeticError`.
+:class:`ArithmeticError`, a variable a result did not record a :class:`KeyError`::
+
+    EncircleError
+    ├── InputError (ValueError)          bad input of any kind: the CLI exits 2
+    │   ├── ScenarioError                a parameter is invalid
+    │   │   ├── GraphError               the graph breaks Assumption 2 and friends
+    │   │   └── UnstableSettingError     a sampled setting whose loop is unstable
+    │   ├── ResultFileError              a saved result or sweep store cannot be read
+    │   └── SchedulerError               a cluster cannot be reached or started
+    ├── NotRecordedError (KeyError)      a result did not record that variable
+    └── NumericalError (ArithmeticError) the run diverged; the CLI exits 3
 """
 
 from __future__ import annotations
@@ -13,8 +23,12 @@ __all__ = [
     "EncircleError",
     "EncircleWarning",
     "GraphError",
+    "InputError",
+    "NotRecordedError",
     "NumericalError",
+    "ResultFileError",
     "ScenarioError",
+    "SchedulerError",
     "UnstableSettingError",
 ]
 
@@ -23,7 +37,27 @@ class EncircleError(Exception):
     """Base class of every error raised by encircle."""
 
 
-class ScenarioError(EncircleError, ValueError):
+class InputError(EncircleError, ValueError):
+    """Bad input: a value, a file or an address given by the user.
+
+    The message is one line of the form ``path: got VALUE, expected WHAT``;
+    the command-line tool prints it and exits with code 2.
+
+    Parameters
+    ----------
+    path : str
+        What the input is: a dotted key path, an option or a file.
+    message : str
+        What is wrong and what was expected.
+    """
+
+    def __init__(self, path: str, message: str) -> None:
+        self.path = path
+        self.detail = message
+        super().__init__(f"{path}: {message}" if path else message)
+
+
+class ScenarioError(InputError):
     """A parameter is invalid.
 
     The message is one line of the form ``path: got VALUE, expected WHAT``.
@@ -35,11 +69,6 @@ class ScenarioError(EncircleError, ValueError):
     message : str
         What is wrong and what was expected.
     """
-
-    def __init__(self, path: str, message: str) -> None:
-        self.path = path
-        self.detail = message
-        super().__init__(f"{path}: {message}" if path else message)
 
 
 class GraphError(ScenarioError):
@@ -67,6 +96,29 @@ class UnstableSettingError(ScenarioError):
         self.spectral_radius = spectral_radius
         self.max_stable_period = max_stable_period
         super().__init__(path, message)
+
+
+class ResultFileError(InputError):
+    """A saved result, log or sweep store cannot be read (missing, damaged or foreign).
+
+    ``path`` names the file.
+    """
+
+
+class SchedulerError(InputError):
+    """A cluster scheduler cannot be reached or started; ``path`` names the address or option."""
+
+
+class NotRecordedError(EncircleError, KeyError):
+    """A variable that the result did not record (e.g. a signal of a metrics-only run)."""
+
+    def __init__(self, message: str) -> None:
+        self.message = message
+        super().__init__(message)
+
+    def __str__(self) -> str:
+        # KeyError's own str() quotes its argument; this is a sentence.
+        return self.message
 
 
 class NumericalError(EncircleError, ArithmeticError):

@@ -13,18 +13,164 @@ while the target moves: that is the formation's purpose.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .formation import wrap_angle
 
-__all__ = ["METRIC_NAMES", "objective_errors", "summary_metrics"]
+__all__ = [
+    "ENSEMBLE_METRICS",
+    "FILTER_WINDOW",
+    "FINAL_WINDOW",
+    "METRICS",
+    "QUANTILES",
+    "RUN_METRICS",
+    "SETTLE_FRACTION",
+    "SUMMARY_METRICS",
+    "Metric",
+    "filter_window",
+    "final_window",
+    "objective_errors",
+    "summary_metrics",
+]
 
-METRIC_NAMES = (
-    "final_max_abs_err_radius",
-    "final_max_abs_err_spacing",
-    "final_max_abs_err_heading",
-    "settling_time_radius",
+#: Fraction of the run, at its end, over which the final C1-C3 errors are averaged.
+FINAL_WINDOW = 0.1
+#: The settling time is the time from which every |C1| <= SETTLE_FRACTION * xi.
+SETTLE_FRACTION = 0.05
+#: Fraction of the run, at its end, over which the filter RMSE is taken.
+FILTER_WINDOW = 0.5
+#: Probabilities of the ensemble percentiles of a metrics-only run.
+QUANTILES = (0.05, 0.5, 0.95)
+
+
+@dataclass(frozen=True)
+class Metric:
+    """One summary metric: the single description every table, file and plot reads.
+
+    Attributes
+    ----------
+    name : str
+        Key in :attr:`encircle.Result.metrics`, ``metrics.json``, sweep stores.
+    unit : str
+        SI unit (``"1"`` for a count or a flag).
+    long_name : str
+        One-line meaning, as written into netCDF attributes.
+    objective : str
+        ``"C1"``, ``"C2"``, ``"C3"``, ``"filter"`` or ``"run"``.
+    window : str
+        The part of the run it is computed over, in words.
+    label : str
+        Short label for tables (the CLI's metrics table).
+    """
+
+    name: str
+    unit: str
+    long_name: str
+    objective: str
+    window: str
+    label: str
+
+
+_FINAL = f"last {FINAL_WINDOW:.0%} of the run"
+_HALF = f"last {FILTER_WINDOW:.0%} of the run"
+
+#: Per-trial summary metrics of every run, in table order.
+SUMMARY_METRICS: tuple[Metric, ...] = (
+    Metric(
+        "final_max_abs_err_radius",
+        "m",
+        "largest over vehicles of the final-window mean |C1|",
+        "C1",
+        _FINAL,
+        "radius error |‖r_vv,i − r_vobj‖ − ξ|, final",
+    ),
+    Metric(
+        "settling_time_radius",
+        "s",
+        f"time from which every |C1| <= {SETTLE_FRACTION:.0%} of xi; NaN if never",
+        "C1",
+        "whole run",
+        f"settling time (within {SETTLE_FRACTION * 100:g} % of ξ)",
+    ),
+    Metric(
+        "final_max_abs_err_spacing",
+        "rad",
+        "largest over vehicles of the final-window mean |C2|",
+        "C2",
+        _FINAL,
+        "spacing error |Δφ − Δa|, final",
+    ),
+    Metric(
+        "final_max_abs_err_heading",
+        "rad",
+        "largest over vehicles of the final-window mean |C3|",
+        "C3",
+        _FINAL,
+        "heading error |θ_i − θ_obj|, final",
+    ),
+    Metric(
+        "filter_rmse",
+        "m",
+        "RMS filter error over leaders, second half of the run",
+        "filter",
+        _HALF,
+        "RMS error of the leaders' estimate (34)",
+    ),
 )
+
+#: Metrics of a run as a whole that sweeps store beside the summary metrics.
+RUN_METRICS: tuple[Metric, ...] = (
+    Metric(
+        "divergence_time",
+        "s",
+        "time of the numerical failure; NaN when the run finished",
+        "run",
+        "whole run",
+        "divergence time",
+    ),
+    Metric(
+        "diverged",
+        "1",
+        "the run raised NumericalError (diverged or non-finite)",
+        "run",
+        "whole run",
+        "diverged",
+    ),
+)
+
+#: Ensemble percentiles over trials of the worst vehicle's C1-C3 errors (record="metrics").
+ENSEMBLE_METRICS: tuple[Metric, ...] = tuple(
+    Metric(
+        f"quantile_err_{what}",
+        unit,
+        f"ensemble percentiles over trials of max_i |{objective}|",
+        objective,
+        "every ensemble instant",
+        f"{what} error percentiles",
+    )
+    for what, unit, objective in (
+        ("radius", "m", "C1"),
+        ("spacing", "rad", "C2"),
+        ("heading", "rad", "C3"),
+    )
+)
+
+#: Every metric by name.
+METRICS: dict[str, Metric] = {
+    m.name: m for m in (*SUMMARY_METRICS, *RUN_METRICS, *ENSEMBLE_METRICS)
+}
+
+
+def final_window(time: np.ndarray) -> np.ndarray:
+    """Mask of the instants in the final window (the last :data:`FINAL_WINDOW` of the run)."""
+    return time >= time[0] + (1.0 - FINAL_WINDOW) * (time[-1] - time[0]) - 1e-12
+
+
+def filter_window(time: np.ndarray) -> np.ndarray:
+    """Mask of the instants over which the filter RMSE is taken (the second half)."""
+    return time >= time[0] + (1.0 - FILTER_WINDOW) * (time[-1] - time[0])
 
 
 def objective_errors(
@@ -71,8 +217,8 @@ def summary_metrics(
     err_heading: np.ndarray,
     radius: float,
     *,
-    tail: float = 0.1,
-    settle_fraction: float = 0.05,
+    tail: float = FINAL_WINDOW,
+    settle_fraction: float = SETTLE_FRACTION,
 ) -> dict[str, np.ndarray]:
     """Per-trial summary metrics.
 

@@ -12,7 +12,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .errors import ScenarioError
-from .metrics import objective_errors, summary_metrics
+from .layout import TARGET_VARS, UNITS, VEHICLE_VARS
+from .metrics import QUANTILES, objective_errors, summary_metrics
 
 if TYPE_CHECKING:
     import xarray as xr
@@ -21,35 +22,6 @@ if TYPE_CHECKING:
 
 __all__ = ["METRIC_UNITS", "QUANTILES", "UNITS", "Result", "load_result"]
 
-#: Probabilities of the ensemble percentiles (:attr:`Result.error_quantiles`).
-QUANTILES = (0.05, 0.5, 0.95)
-
-#: Units and meaning of every recorded variable.
-UNITS: dict[str, tuple[str, str]] = {
-    "x": ("m", "vehicle position x, eq. (4)"),
-    "y": ("m", "vehicle position y, eq. (4)"),
-    "theta": ("rad", "vehicle heading, eq. (4)"),
-    "v": ("m/s", "linear speed command, eq. (10)"),
-    "omega": ("rad/s", "angular speed command, eq. (10)"),
-    "u_x": ("m/s", "virtual-vehicle input u_i x, eqs. (14)-(15)"),
-    "u_y": ("m/s", "virtual-vehicle input u_i y, eqs. (14)-(15)"),
-    "x_vv": ("m", "virtual-vehicle position x, eq. (6)"),
-    "y_vv": ("m", "virtual-vehicle position y, eq. (6)"),
-    "R_x": ("m", "enclosing position R_i x, eq. (16) or (25)"),
-    "R_y": ("m", "enclosing position R_i y, eq. (16) or (25)"),
-    "meas_x": ("m", "leader's noisy target measurement x, eq. (32); NaN for followers"),
-    "meas_y": ("m", "leader's noisy target measurement y, eq. (32); NaN for followers"),
-    "filter_x": ("m", "consensus-filter state x, eq. (34); NaN for followers"),
-    "filter_y": ("m", "consensus-filter state y, eq. (34); NaN for followers"),
-    "err_radius": ("m", "C1 error ||r_vv,i - r_vobj|| - xi"),
-    "err_spacing": ("rad", "C2 error wrap(phi_{i+1} - phi_i - assigned spacing)"),
-    "err_heading": ("rad", "C3 error wrap(theta_i - theta_obj)"),
-    "target_x": ("m", "target position x, eq. (11)"),
-    "target_y": ("m", "target position y, eq. (11)"),
-    "target_theta": ("rad", "target heading"),
-    "x_vobj": ("m", "virtual target x, eq. (12)"),
-    "y_vobj": ("m", "virtual target y, eq. (12)"),
-}
 
 #: Units of the summary metrics (:attr:`Result.metrics`).
 METRIC_UNITS: dict[str, str] = {
@@ -66,26 +38,6 @@ METRICS_FILE = "metrics.json"
 SCENARIO_FILE = "scenario.toml"
 CSV_FILE = "result.csv"
 MAT_FILE = "result.mat"
-
-#: Variables with dims (trial, time, vehicle); the others have dim (time,).
-VEHICLE_VARS = (
-    "x",
-    "y",
-    "theta",
-    "v",
-    "omega",
-    "u_x",
-    "u_y",
-    "x_vv",
-    "y_vv",
-    "R_x",
-    "R_y",
-    "meas_x",
-    "meas_y",
-    "filter_x",
-    "filter_y",
-)
-TARGET_VARS = ("target_x", "target_y", "target_theta", "x_vobj", "y_vobj")
 
 #: Units of the per-trial metrics and ensemble percentiles (record="metrics").
 SUMMARY_UNITS: dict[str, tuple[str, str]] = {

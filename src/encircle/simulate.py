@@ -34,32 +34,26 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
 from ._lazy import LazyModule
-from .control import LawOperators, max_stable_sample_period, sampled_spectral_radius
-from .errors import EncircleWarning, NumericalError, ScenarioError, UnstableSettingError
-from .filters import FilterOperators
-from .formation import FormationParams, adaptive_angle, circle_positions, heading_statistic
-from .metrics import summary_metrics
-from .noise import draw_noise
-from .results import QUANTILES, TARGET_VARS, VEHICLE_VARS, Result
+from .errors import EncircleWarning, NumericalError, ScenarioError
+from .layout import CHANNELS, TARGET_VARS, VEHICLE_VARS
+from .metrics import QUANTILES, SETTLE_FRACTION, filter_window, final_window
+from .plan import Plan, check_sampled_stability, draw_trials, make_plan, time_grid
+from .results import Result
 from .scenario import Scenario, load_scenario
 from .targets import Target, TargetState, virtual_target
-from .vehicles import VehicleParams
 
 if TYPE_CHECKING:
     import scipy.sparse as sp
 else:
     sp = LazyModule("scipy.sparse")
 
-__all__ = ["Plan", "check_sampled_stability", "make_plan", "simulate", "trial_rng"]
+__all__ = ["simulate"]
 
-#: Positions beyond this many metres count as a diverged run.
-DIVERGENCE_LIMIT = 1e8
 #: Exact mode applies a dense M^-1 up to this many vehicles, sparse LU factors beyond.
 DENSE_SOLVE_LIMIT = 300
 #: Teams at least this large run parallel across vehicles (else across trials).
@@ -68,176 +62,11 @@ VEHICLE_SCHEDULE_MIN = 1000
 CHUNK_TRIALS = 1024
 #: At most this many instants carry the ensemble percentiles of record="metrics".
 ENSEMBLE_POINTS = 201
-#: Largest leader count whose sampled-filter check uses dense eigenvalues.
-DENSE_FILTER_LIMIT = 1500
 #: Above this many vehicles the sampled stability check is skipped with a warning
 #: (an Arnoldi iteration on the 2N x 2N tick map takes longer than the run).
 STABILITY_CHECK_LIMIT = 20000
 
-POSE = slice(0, 3)
-FILT = slice(3, 5)
-ANGLE = 5
-SPEED = 6
-CHANNELS = 7
-
 Record = Literal["full", "metrics"] | int
-
-
-@dataclass(frozen=True, eq=False)
-class Plan:
-    """Everything a run needs, derived once from a scenario.
-
-    Attributes
-    ----------
-    scenario : Scenario
-    vehicle : VehicleParams
-    law : LawOperators
-    filt : FilterOperators
-        Built for the leaders even when the filter is off (used by the analysis).
-    formation : FormationParams
-    target : Target
-    r_fixed : numpy.ndarray, shape (N, 2)
-        Positions (16) when the formation is the fixed circle.
-    """
-
-    scenario: Scenario
-    vehicle: VehicleParams
-    law: LawOperators
-    filt: FilterOperators
-    formation: FormationParams
-    target: Target
-    r_fixed: np.ndarray
-
-    @property
-    def n(self) -> int:
-        return self.scenario.vehicles.count
-
-    @property
-    def leaders(self) -> np.ndarray:
-        """0-based indices of the leaders, shape (m,)."""
-        return self.filt.index
-
-    @property
-    def filter_on(self) -> bool:
-        return self.scenario.filter.enabled
-
-    @property
-    def noisy(self) -> bool:
-        return bool(np.any(self.scenario.covariance != 0))
-
-
-def make_plan(scenario: Scenario, target: Target | None = None) -> Plan:
-    """Derive the operators of a run from a validated scenario.
-
-    ``target`` overrides ``scenario.target`` (e.g. a
-    :class:`~encircle.CallableTarget`).
-    """
-    v = scenario.vehicles
-    vehicle = VehicleParams(v.offset[0], v.offset[1], v.v_max, v.omega_max)
-    graph = scenario.network
-    f = scenario.formation
-    formation = FormationParams(
-        f.kind, f.radius, scenario.angles, f.k_r, f.heading_rule, f.speed_rule, f.tau, f.rate
-    )
-    filt = FilterOperators(graph, scenario.filter.gain)
-    if scenario.filter.enabled:
-        filt.warn_if_asymmetric()
-    return Plan(
-        scenario=scenario,
-        vehicle=vehicle,
-        law=LawOperators(graph, v.gains),
-        filt=filt,
-        formation=formation,
-        target=target if target is not None else scenario.build_target(),
-        r_fixed=circle_positions(f.radius, scenario.angles),
-    )
-
-
-def trial_rng(seed: int, trial: int) -> np.random.Generator:
-    """The generator of trial ``trial``: independent of how trials are grouped."""
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(trial,)))
-
-
-# ------------------------------------------------------------------- the runs
-def check_sampled_stability(plan: Plan) -> None:
-    """Refuse a sampled setting whose controller or filter is unstable.
-
-    Raises
-    ------
-    UnstableSettingError
-        With the spectral radius and the largest stable sample period.
-    """
-    sc = plan.scenario
-    period = sc.sample_period
-    rho = sampled_spectral_radius(sc.network, plan.law.gains, period)
-    if rho >= 1.0:
-        best = max_stable_sample_period(sc.network, plan.law.gains)
-        limit = f"{best:.4g} s" if best is not None else "unbounded"
-        raise UnstableSettingError(
-            "sample_period",
-            f"got {period} s, which makes the sampled enclosing loop unstable "
-            f"(spectral radius {rho:.4f} >= 1); expected a period below the largest stable "
-            f"one, {limit}, for these gains and this graph (set allow_unstable = true to "
-            "run anyway)",
-            rho,
-            best,
-        )
-    if sc.filter.enabled:
-        frho, best = _check_sampled_filter(plan, period)
-        if frho >= 1.0:
-            raise UnstableSettingError(
-                "sample_period",
-                f"got {period} s, which makes the sampled consensus filter unstable "
-                f"(spectral radius {frho:.4f} >= 1 with filter.gain = {sc.filter.gain}); "
-                f"expected a period below {best:.4g} s (set allow_unstable = true to run anyway)",
-                frho,
-                best,
-            )
-
-
-def _initial_state(plan: Plan, rngs: list[np.random.Generator], tgt0: TargetState) -> np.ndarray:
-    sc = plan.scenario
-    n = plan.n
-    state = np.zeros((len(rngs), n, CHANNELS))
-    spec = sc.vehicles
-    if spec.initial_poses is not None:
-        state[..., POSE] = np.asarray(spec.initial_poses, dtype=float)
-    else:
-        from .scenario import Region
-
-        region = spec.initial_region or Region()
-        lo = np.array([region.x[0], region.y[0], region.theta[0]])
-        hi = np.array([region.x[1], region.y[1], region.theta[1]])
-        for k, rng in enumerate(rngs):
-            state[k, :, POSE] = lo + (hi - lo) * rng.random((n, 3))
-    fm = plan.formation
-    if fm.adaptive:
-        if fm.heading_rule == "reference":
-            # Each vehicle starts with its own heading as the reference of its frame.
-            psi = state[..., 2]
-        else:
-            th0 = float(tgt0.theta[0])
-            psi = heading_statistic(
-                state[..., 2], th0, plan.law.adjacency, plan.law.leader, fm.heading_rule
-            )
-        state[..., ANGLE] = adaptive_angle(psi, fm.angles, fm.k_r, np.zeros((len(rngs), n)))
-    return state
-
-
-def _check_sampled_filter(plan: Plan, period: float) -> tuple[float, float]:
-    """Spectral radius of the Euler filter I - T k_c F and its largest stable period."""
-    filt = plan.filt
-    if filt.index.size <= DENSE_FILTER_LIMIT:
-        return filt.euler_spectral_radius(period), filt.euler_max_period()
-    import scipy.sparse.linalg as spla
-
-    op = sp.csr_array(sp.eye_array(filt.index.size) - period * filt.gain * filt.F)
-    vals = spla.eigs(op, k=1, which="LM", return_eigenvectors=False, maxiter=20000, tol=1e-8)
-    lam_max = spla.eigs(
-        sp.csr_array(filt.gain * filt.F), k=1, which="LM", return_eigenvectors=False
-    )
-    # For an undirected leader graph F is symmetric: T < 2 / lambda_max.
-    return float(np.max(np.abs(vals))), float(2.0 / np.max(np.abs(lam_max)))
 
 
 # ------------------------------------------------------------- kernel inputs
@@ -325,7 +154,7 @@ def _model(plan: Plan, exact: bool) -> Any:
         radius=float(fm.radius),
         kr=float(fm.k_r),
         tau=float(fm.tau),
-        settle=float(_METRIC_DEFAULTS["settle_fraction"]) * float(fm.radius),
+        settle=SETTLE_FRACTION * float(fm.radius),
         adaptive=int(fm.adaptive),
         heading_sum=int(fm.heading_rule == "sum"),
         speed_sum=int(fm.speed_rule == "sum"),
@@ -364,9 +193,6 @@ def _model(plan: Plan, exact: bool) -> Any:
         perm_r=factors[6],
         perm_c=factors[7],
     )
-
-
-_METRIC_DEFAULTS: dict[str, float] = dict(summary_metrics.__kwdefaults__ or {})
 
 
 def _target_table(ts: TargetState, alpha: float, beta: float) -> np.ndarray:
@@ -506,36 +332,31 @@ class _Run:
         if schedule == "auto":
             schedule = "vehicles" if n >= VEHICLE_SCHEDULE_MIN else "trials"
         self.schedule = schedule
-        dt = sc.dt
+        grid = time_grid(sc)
+        self.grid = grid
+        dt = grid.dt
         self.exact = sc.mode == "exact"
-        n_steps = max(1, math.ceil(sc.duration / dt - 1e-9))
+        n_steps = grid.n_steps
         self.n_steps = n_steps
-        self.time = dt * np.arange(n_steps + 1)
-        period = sc.sensor.period
-        n_samples = math.floor(n_steps * dt / period + 1e-9) + 1
-        self.n_samples = n_samples
-        sample_r = np.ascontiguousarray(plan.target.evaluate(period * np.arange(n_samples)).r)
-        self.sample_r = sample_r
+        self.time = grid.time
+        sample_r = np.ascontiguousarray(plan.target.evaluate(grid.sample_time).r)
         if self.exact:
             half = plan.target.evaluate(0.5 * dt * np.arange(2 * n_steps + 1))
             tgt = _target_table(half, plan.vehicle.alpha, plan.vehicle.beta)
             steps = TargetState(half.r[::2], half.v[::2], half.theta[::2], half.omega[::2])
-            sub, tick = 1, dt
         else:
             steps = plan.target.evaluate(self.time)
             tgt = _target_table(steps, plan.vehicle.alpha, plan.vehicle.beta)
-            sub = round(sc.sample_period / dt)
-            tick = sub * dt
+        sub, tick = grid.sub, grid.tick
         self.steps = steps
         rv, _ = virtual_target(steps, plan.vehicle.alpha, plan.vehicle.beta)
         truth = np.column_stack([steps.r, rv, steps.theta])
         t = self.time
-        tail_frac = float(_METRIC_DEFAULTS["tail"])
-        tail = t >= t[0] + (1.0 - tail_frac) * (t[-1] - t[0]) - 1e-12
-        half_w = t >= t[0] + 0.5 * (t[-1] - t[0])
+        tail = final_window(t)
+        half_w = filter_window(t)
         self.n_tail = int(tail.sum())
         self.n_half = int(half_w.sum())
-        midx = np.floor(t / period + 1e-9).astype(np.int64)
+        midx = grid.sample_index
         tau = plan.formation.tau
         self.tl = _kernels.Timeline(
             exact=int(self.exact),
@@ -558,22 +379,10 @@ class _Run:
 
     # ----------------------------------------------------------- chunk inputs
     def _chunk_inputs(self, c0: int, c1: int) -> tuple[np.ndarray, np.ndarray]:
-        plan = self.plan
-        rngs = [trial_rng(self.root, self.first_trial + k) for k in range(c0, c1)]
-        # Initial poses are drawn before the noise, so they do not depend on the noise setting.
-        state = _initial_state(plan, rngs, plan.target.evaluate(np.array([0.0])))
-        if plan.noisy:
-            noise = np.stack(
-                [draw_noise(rng, self.n_samples, self.m, self.sc.covariance) for rng in rngs]
-            )
-            first = self.sample_r[None, 0, None, :] + noise[:, 0]
-        else:
-            noise = np.zeros((1, 1, 1, 2))
-            first = np.broadcast_to(self.sample_r[None, 0, None, :], (c1 - c0, self.m, 2))
-        if plan.filter_on:
-            # The filter starts at the first measurement (issue: "initial state").
-            state[:, plan.leaders, FILT] = first
-        return np.ascontiguousarray(state), np.ascontiguousarray(noise)
+        draws = draw_trials(self.plan, self.grid, self.root, self.first_trial + c0, c1 - c0)
+        # The kernels add the noise to the target's samples themselves.
+        noise = draws.noise if draws.noise is not None else np.zeros((1, 1, 1, 2))
+        return np.ascontiguousarray(draws.state), np.ascontiguousarray(noise)
 
     def execute(self) -> Result:
         k = self.k

@@ -630,7 +630,7 @@ def _blame(spec: SweepSpec, cell: int, exc: ScenarioError) -> tuple[Axis, str]:
 
 def _validate_cells(spec: SweepSpec) -> None:
     """Build every cell's scenario (and check sampled stability where it is enforced)."""
-    from .simulate import check_sampled_stability, make_plan
+    from .plan import check_sampled_stability, make_plan
 
     checked: set[str] = set()
     for cell in range(spec.n_cells):

@@ -24,9 +24,9 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ScenarioError
+from ..plan import check_sampled_stability, make_plan
 from ..results import Result
 from ..scenario import Scenario, load_scenario
-from ..simulate import check_sampled_stability, make_plan
 from .agent import Agent, AgentRow, check_supported
 from .clock import run_node, write_json
 from .config import DEFAULT_ENDPOINT, RuntimeConfig

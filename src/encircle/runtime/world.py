@@ -9,9 +9,9 @@ velocity, heading and turn rate, Assumption 3). It records everything on the
 ``dt`` grid in the layout of :class:`encircle.Result`.
 
 Randomness is the simulator's, for the same seed: trial 0's generator
-:func:`encircle.simulate.trial_rng` draws the initial poses first, then
-:func:`encircle.noise.draw_noise` the measurement noise, so a lock-step,
-lossless run reproduces :func:`encircle.simulate` in sampled mode.
+:func:`encircle.plan.draw_trials` draws the initial poses first, then the
+measurement noise, so a lock-step, lossless run reproduces
+:func:`encircle.simulate` in sampled mode.
 
 Clocks
 ------
@@ -37,10 +37,10 @@ from typing import Any
 
 import numpy as np
 
-from ..noise import draw_noise
-from ..results import TARGET_VARS, VEHICLE_VARS, Result
+from ..layout import POSE, TARGET_VARS, VEHICLE_VARS
+from ..plan import check_sampled_stability, draw_trials, make_plan, time_grid
+from ..results import Result
 from ..scenario import Scenario
-from ..simulate import _initial_state, check_sampled_stability, make_plan, trial_rng
 from ..targets import TargetState, virtual_target
 from ..vehicles import arc_step, virtual_point
 from .agent import check_supported
@@ -90,27 +90,20 @@ class World(NodeBase):
         self.settle = settle
         self.seed = sc.seed if config.seed is None else int(config.seed)
         n = self.n = sc.vehicles.count
-        self.dt = dt = sc.dt
-        self.n_steps = n_steps = max(1, math.ceil(sc.duration / dt - 1e-9))
-        self.sub = round(sc.sample_period / dt)
-        self.time = dt * np.arange(n_steps + 1)
+        grid = time_grid(sc)
+        self.dt = grid.dt
+        self.n_steps = n_steps = grid.n_steps
+        self.sub = grid.sub
+        self.time = grid.time
         self.ts = plan.target.evaluate(self.time)
         self.leaders = plan.leaders
         self.leader_slot = {int(v): p for p, v in enumerate(self.leaders)}
 
         # The simulator's draws, in the simulator's order (trial 0).
-        rng = trial_rng(self.seed, 0)
-        m = self.leaders.size
-        period = sc.sensor.period
-        self.sensor_period = period
-        n_samples = math.floor(n_steps * dt / period + 1e-9) + 1
-        sample_r = plan.target.evaluate(period * np.arange(n_samples)).r
-        state = _initial_state(plan, [rng], plan.target.evaluate(np.array([0.0])))
-        self.pose = state[0, :, :3].copy()
-        if plan.noisy:
-            self.meas_all = sample_r[:, None, :] + draw_noise(rng, n_samples, m, sc.covariance)
-        else:
-            self.meas_all = np.broadcast_to(sample_r[:, None, :], (n_samples, m, 2)).copy()
+        self.sensor_period = grid.sensor_period
+        draws = draw_trials(plan, grid, self.seed, 0, 1)
+        self.pose = draws.state[0, :, POSE].copy()
+        self.meas_all = np.array(draws.measurements[0])
 
         self.v = np.zeros(n)
         self.omega = np.zeros(n)
@@ -132,7 +125,7 @@ class World(NodeBase):
         self.run_start = math.inf
         self.step = 0
         self.tick = -1
-        self.tick_meas = np.full((m, 2), np.nan)
+        self.tick_meas = np.full((self.leaders.size, 2), np.nan)
         self.received: set[int] = set()
         self.deadline = math.inf
         self.obs_wall = 0.0

@@ -1,0 +1,323 @@
+r"""The setup of a run, defined once: its operators, time grid, generators and draws.
+
+Everything that runs a scenario (:func:`encircle.simulate`, the analysis'
+filter-only runs, the runtime's world, sweeps and the benchmarks' references)
+derives its numbers from here, so they agree by construction:
+
+* :func:`make_plan`: the operators of (8), (14)-(15), (16)/(25) and (34)-(35);
+* :func:`time_grid`: the steps ``t_k = k dt``, ``k = 0 .. n_steps``, and the
+  sensor instants ``t_s = s T_sens`` with the sample held at each step;
+* :func:`trial_rng`: trial ``i`` draws from ``SeedSequence(seed, spawn_key=(i,))``;
+* :func:`draw_trials`: the draw order of a trial, **initial poses first, then
+  the measurement noise**, so the poses do not depend on the noise setting;
+* :func:`check_sampled_stability`: the refusal of an unstable sampled setting.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ._lazy import LazyModule
+from .control import LawOperators, max_stable_sample_period, sampled_spectral_radius
+from .errors import UnstableSettingError
+from .filters import FilterOperators
+from .formation import FormationParams, adaptive_angle, circle_positions, heading_statistic
+from .layout import ANGLE, CHANNELS, FILT, POSE
+from .noise import draw_noise
+from .scenario import Region, Scenario
+from .targets import Target, TargetState
+from .vehicles import VehicleParams
+
+if TYPE_CHECKING:
+    import scipy.sparse as sp
+else:
+    sp = LazyModule("scipy.sparse")
+
+__all__ = [
+    "Plan",
+    "TimeGrid",
+    "TrialDraws",
+    "check_sampled_stability",
+    "draw_trials",
+    "make_plan",
+    "time_grid",
+    "trial_rng",
+]
+
+#: Largest leader count whose sampled-filter check uses dense eigenvalues.
+DENSE_FILTER_LIMIT = 1500
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """Everything a run needs, derived once from a scenario.
+
+    Attributes
+    ----------
+    scenario : Scenario
+    vehicle : VehicleParams
+    law : LawOperators
+    filt : FilterOperators
+        Built for the leaders even when the filter is off (used by the analysis).
+    formation : FormationParams
+    target : Target
+    r_fixed : numpy.ndarray, shape (N, 2)
+        Positions (16) when the formation is the fixed circle.
+    """
+
+    scenario: Scenario
+    vehicle: VehicleParams
+    law: LawOperators
+    filt: FilterOperators
+    formation: FormationParams
+    target: Target
+    r_fixed: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return self.scenario.vehicles.count
+
+    @property
+    def leaders(self) -> np.ndarray:
+        """0-based indices of the leaders, shape (m,)."""
+        return self.filt.index
+
+    @property
+    def filter_on(self) -> bool:
+        return self.scenario.filter.enabled
+
+    @property
+    def noisy(self) -> bool:
+        return bool(np.any(self.scenario.covariance != 0))
+
+
+def make_plan(scenario: Scenario, target: Target | None = None) -> Plan:
+    """Derive the operators of a run from a validated scenario.
+
+    ``target`` overrides ``scenario.target`` (e.g. a
+    :class:`~encircle.CallableTarget`).
+    """
+    v = scenario.vehicles
+    vehicle = VehicleParams(v.offset[0], v.offset[1], v.v_max, v.omega_max)
+    graph = scenario.network
+    f = scenario.formation
+    formation = FormationParams(
+        f.kind, f.radius, scenario.angles, f.k_r, f.heading_rule, f.speed_rule, f.tau, f.rate
+    )
+    filt = FilterOperators(graph, scenario.filter.gain)
+    if scenario.filter.enabled:
+        filt.warn_if_asymmetric()
+    return Plan(
+        scenario=scenario,
+        vehicle=vehicle,
+        law=LawOperators(graph, v.gains),
+        filt=filt,
+        formation=formation,
+        target=target if target is not None else scenario.build_target(),
+        r_fixed=circle_positions(f.radius, scenario.angles),
+    )
+
+
+# ----------------------------------------------------------------- time grid
+@dataclass(frozen=True, eq=False)
+class TimeGrid:
+    r"""The instants of a run.
+
+    Attributes
+    ----------
+    dt : float
+        Step, s.
+    n_steps : int
+        Steps of the run, :math:`\lceil \text{duration} / dt \rceil` (at least 1).
+    time : numpy.ndarray, shape (n_steps + 1,)
+        :math:`t_k = k\,dt`, s.
+    sensor_period : float
+        :math:`T_{sens}`, s.
+    sample_time : numpy.ndarray, shape (n_samples,)
+        Sensor instants :math:`t_s = s\,T_{sens}` up to the last step, s.
+    sample_index : numpy.ndarray of int64, shape (n_steps + 1,)
+        Index of the sensor sample held at each step (32).
+    sub : int
+        Steps per controller tick: ``sample_period / dt`` in sampled mode, 1 in
+        exact mode.
+    """
+
+    dt: float
+    n_steps: int
+    time: np.ndarray
+    sensor_period: float
+    sample_time: np.ndarray
+    sample_index: np.ndarray
+    sub: int
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.sample_time.size)
+
+    @property
+    def tick(self) -> float:
+        """Controller period ``sub * dt`` (``dt`` in exact mode), s."""
+        return self.sub * self.dt
+
+
+def n_steps_of(scenario: Scenario) -> int:
+    """Steps of a run of the scenario, without building its grid."""
+    return max(1, math.ceil(scenario.duration / scenario.dt - 1e-9))
+
+
+def time_grid(scenario: Scenario) -> TimeGrid:
+    """The steps and sensor instants of a run of ``scenario``."""
+    dt = scenario.dt
+    n_steps = n_steps_of(scenario)
+    time = dt * np.arange(n_steps + 1)
+    period = scenario.sensor.period
+    n_samples = math.floor(n_steps * dt / period + 1e-9) + 1
+    sub = 1 if scenario.mode == "exact" else round(scenario.sample_period / dt)
+    return TimeGrid(
+        dt=dt,
+        n_steps=n_steps,
+        time=time,
+        sensor_period=period,
+        sample_time=period * np.arange(n_samples),
+        sample_index=np.floor(time / period + 1e-9).astype(np.int64),
+        sub=sub,
+    )
+
+
+# ----------------------------------------------------------- random draws
+def trial_rng(seed: int, trial: int) -> np.random.Generator:
+    """The generator of trial ``trial``: independent of how trials are grouped."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(trial,)))
+
+
+@dataclass(frozen=True, eq=False)
+class TrialDraws:
+    """The random inputs of a group of trials, drawn in the one draw order.
+
+    Attributes
+    ----------
+    state : numpy.ndarray, shape (T, N, CHANNELS)
+        Initial state (:mod:`encircle.layout`): the poses, the formation's
+        low-pass angle state and, when the filter is on, the leaders' filter
+        states at their first measurement.
+    noise : numpy.ndarray or None, shape (T, n_samples, m, 2)
+        Measurement noise of (32) at the sensor instants, m; ``None`` when the
+        covariance is zero.
+    measurements : numpy.ndarray, shape (T, n_samples, m, 2)
+        Held measurements :math:`r_{obj}(t_s) + w` (a broadcast view when
+        noise-free), m.
+    """
+
+    state: np.ndarray
+    noise: np.ndarray | None
+    measurements: np.ndarray
+
+
+def draw_trials(plan: Plan, grid: TimeGrid, seed: int, first_trial: int, count: int) -> TrialDraws:
+    """Draw trials ``first_trial .. first_trial + count - 1``: poses, then noise."""
+    rngs = [trial_rng(seed, first_trial + k) for k in range(count)]
+    state = initial_state(plan, rngs)
+    m = int(plan.leaders.size)
+    sample_r = plan.target.evaluate(grid.sample_time).r
+    noise: np.ndarray | None = None
+    if plan.noisy:
+        cov = plan.scenario.covariance
+        noise = np.stack([draw_noise(rng, grid.n_samples, m, cov) for rng in rngs])
+        meas = sample_r[None, :, None, :] + noise
+    else:
+        meas = np.broadcast_to(sample_r[None, :, None, :], (count, grid.n_samples, m, 2))
+    if plan.filter_on:
+        # The filter starts at the first measurement.
+        state[:, plan.leaders, FILT] = meas[:, 0]
+    return TrialDraws(state, noise, meas)
+
+
+def initial_state(plan: Plan, rngs: list[np.random.Generator]) -> np.ndarray:
+    """Initial state of one trial per generator, shape (len(rngs), N, CHANNELS).
+
+    The poses are given (``vehicles.initial_poses``) or drawn uniformly from
+    ``vehicles.initial_region``; the filter channels are left at zero (see
+    :func:`draw_trials`).
+    """
+    sc = plan.scenario
+    n = plan.n
+    state = np.zeros((len(rngs), n, CHANNELS))
+    spec = sc.vehicles
+    if spec.initial_poses is not None:
+        state[..., POSE] = np.asarray(spec.initial_poses, dtype=float)
+    else:
+        region = spec.initial_region or Region()
+        lo = np.array([region.x[0], region.y[0], region.theta[0]])
+        hi = np.array([region.x[1], region.y[1], region.theta[1]])
+        for k, rng in enumerate(rngs):
+            state[k, :, POSE] = lo + (hi - lo) * rng.random((n, 3))
+    fm = plan.formation
+    if fm.adaptive:
+        if fm.heading_rule == "reference":
+            # Each vehicle starts with its own heading as the reference of its frame.
+            psi = state[..., 2]
+        else:
+            tgt0: TargetState = plan.target.evaluate(np.array([0.0]))
+            th0 = float(tgt0.theta[0])
+            psi = heading_statistic(
+                state[..., 2], th0, plan.law.adjacency, plan.law.leader, fm.heading_rule
+            )
+        state[..., ANGLE] = adaptive_angle(psi, fm.angles, fm.k_r, np.zeros((len(rngs), n)))
+    return state
+
+
+# --------------------------------------------------------------- stability
+def check_sampled_stability(plan: Plan) -> None:
+    """Refuse a sampled setting whose controller or filter is unstable.
+
+    Raises
+    ------
+    UnstableSettingError
+        With the spectral radius and the largest stable sample period.
+    """
+    sc = plan.scenario
+    period = sc.sample_period
+    rho = sampled_spectral_radius(sc.network, plan.law.gains, period)
+    if rho >= 1.0:
+        best = max_stable_sample_period(sc.network, plan.law.gains)
+        limit = f"{best:.4g} s" if best is not None else "unbounded"
+        raise UnstableSettingError(
+            "sample_period",
+            f"got {period} s, which makes the sampled enclosing loop unstable "
+            f"(spectral radius {rho:.4f} >= 1); expected a period below the largest stable "
+            f"one, {limit}, for these gains and this graph (set allow_unstable = true to "
+            "run anyway)",
+            rho,
+            best,
+        )
+    if sc.filter.enabled:
+        frho, best = sampled_filter_stability(plan, period)
+        if frho >= 1.0:
+            raise UnstableSettingError(
+                "sample_period",
+                f"got {period} s, which makes the sampled consensus filter unstable "
+                f"(spectral radius {frho:.4f} >= 1 with filter.gain = {sc.filter.gain}); "
+                f"expected a period below {best:.4g} s (set allow_unstable = true to run anyway)",
+                frho,
+                best,
+            )
+
+
+def sampled_filter_stability(plan: Plan, period: float) -> tuple[float, float]:
+    """Spectral radius of the Euler filter I - T k_c F and its largest stable period."""
+    filt = plan.filt
+    if filt.index.size <= DENSE_FILTER_LIMIT:
+        return filt.euler_spectral_radius(period), filt.euler_max_period()
+    import scipy.sparse.linalg as spla
+
+    op = sp.csr_array(sp.eye_array(filt.index.size) - period * filt.gain * filt.F)
+    vals = spla.eigs(op, k=1, which="LM", return_eigenvectors=False, maxiter=20000, tol=1e-8)
+    lam_max = spla.eigs(
+        sp.csr_array(filt.gain * filt.F), k=1, which="LM", return_eigenvectors=False
+    )
+    # For an undirected leader graph F is symmetric: T < 2 / lambda_max.
+    return float(np.max(np.abs(vals))), float(2.0 / np.max(np.abs(lam_max)))
