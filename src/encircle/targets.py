@@ -83,6 +83,16 @@ class Target(ABC):
         return float(np.max(np.linalg.norm(self.evaluate(t).v, axis=1)))
 
 
+def _along_line(
+    start: tuple[float, float], heading: float, distance: np.ndarray, speed: np.ndarray
+) -> TargetState:
+    """Motion along the ray from ``start`` at ``heading``: distances and speeds, shape (n,)."""
+    d = _unit(heading)
+    r = np.asarray(start, dtype=float) + distance[:, None] * d
+    v = speed[:, None] * d
+    return TargetState(r, v, np.full(distance.shape, float(heading)), np.zeros(distance.shape))
+
+
 @dataclass(frozen=True)
 class LineTarget(Target):
     """Straight line at constant speed: :math:`r = r_0 + s t [\\cos h, \\sin h]`."""
@@ -93,10 +103,7 @@ class LineTarget(Target):
 
     def evaluate(self, t: np.ndarray) -> TargetState:
         t = np.asarray(t, dtype=float)
-        d = _unit(self.heading)
-        r = np.asarray(self.start, dtype=float) + (self.speed * t)[:, None] * d
-        v = np.broadcast_to(self.speed * d, r.shape).copy()
-        return TargetState(r, v, np.full(t.shape, float(self.heading)), np.zeros(t.shape))
+        return _along_line(self.start, self.heading, self.speed * t, np.full(t.shape, self.speed))
 
     def max_speed(self, duration: float) -> float:
         return abs(float(self.speed))
@@ -115,10 +122,8 @@ class RampTarget(Target):
 
     def evaluate(self, t: np.ndarray) -> TargetState:
         t = np.asarray(t, dtype=float)
-        d = _unit(self.heading)
-        r = np.asarray(self.start, dtype=float) + (0.5 * self.acceleration * t**2)[:, None] * d
-        v = (self.acceleration * t)[:, None] * d
-        return TargetState(r, v, np.full(t.shape, float(self.heading)), np.zeros(t.shape))
+        a = self.acceleration
+        return _along_line(self.start, self.heading, 0.5 * a * t**2, a * t)
 
     def max_speed(self, duration: float) -> float:
         return abs(float(self.acceleration)) * duration
