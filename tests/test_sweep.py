@@ -356,7 +356,7 @@ def test_cli_dry_run_then_run(tmp_path: Path, tiny_reference: xr.Dataset) -> Non
 
 
 def test_summary_figures(tmp_path: Path, tiny_reference: xr.Dataset) -> None:
-    from encircle.sweep_plots import summary_figures
+    from encircle.sweep.plots import summary_figures
 
     paths = summary_figures(tiny_reference, tmp_path / "figures", metrics=["filter_rmse"])
     assert sorted(p.name for p in paths) == ["filter_rmse-heatmap.png", "filter_rmse.png"]

@@ -13,12 +13,10 @@ import json
 import re
 import sys
 import tempfile
-import time
 import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from types import TracebackType
 from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
 
 import typer
@@ -26,10 +24,9 @@ from rich.console import Console
 
 from . import __version__
 from .errors import EncircleError, NumericalError, ScenarioError
+from .progress import ProgressBar
 
 if TYPE_CHECKING:
-    from rich.progress import Progress, TaskID
-
     from .results import Result
     from .scenario import Scenario
 
@@ -161,54 +158,15 @@ def _safe_name(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "-", name).strip("-.") or "run"
 
 
-class _ProgressBar:
-    """A rich progress bar that appears only for runs expected to last over ~1 s.
+class _ProgressBar(ProgressBar):
+    """The run command's bar: ``simulate``'s fraction done, on stderr unless ``quiet``.
 
-    Called with the fraction done (see ``simulate(progress=...)``); shows
-    nothing when ``quiet``, before 0.25 s, or when the projected total is
-    under a second.
+    It appears only for runs expected to last over a second (see
+    :class:`~encircle.progress.ProgressBar`).
     """
 
     def __init__(self, label: str, quiet: bool) -> None:
-        self.label = label
-        self.quiet = quiet
-        self.start = time.monotonic()
-        self.bar: Progress | None = None
-        self.task: TaskID | None = None
-
-    def __call__(self, fraction: float) -> None:
-        if self.quiet:
-            return
-        if self.bar is None:
-            elapsed = time.monotonic() - self.start
-            if fraction >= 1.0 or elapsed < 0.25 or (fraction > 0 and elapsed / fraction < 1.0):
-                return
-            from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-
-            self.bar = Progress(
-                TextColumn("{task.description}"),
-                BarColumn(),
-                TextColumn("{task.percentage:>3.0f}%"),
-                TimeRemainingColumn(),
-                console=err_console,
-                transient=True,
-            )
-            self.bar.start()
-            self.task = self.bar.add_task(self.label, total=1.0)
-        assert self.task is not None
-        self.bar.update(self.task, completed=fraction)
-
-    def __enter__(self) -> _ProgressBar:
-        return self
-
-    def __exit__(
-        self,
-        kind: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        if self.bar is not None:
-            self.bar.stop()
+        super().__init__(label, show=not quiet, console=err_console)
 
 
 def _show(value: float | None, key: str) -> str:
@@ -594,7 +552,7 @@ def sweep_command(
         soft_wrap=True,
     )
     if figures:
-        from .sweep_plots import summary_figures
+        from .sweep.plots import summary_figures
 
         paths = summary_figures(ds, folder / "figures")
         console.print(f"{len(paths)} figures in {folder / 'figures'}", highlight=False)

@@ -43,7 +43,7 @@ from .control import max_stable_sample_period, sampled_spectral_radius
 from .errors import NumericalError, ScenarioError
 from .filters import FilterOperators, epsilon_bound, gershgorin_interval
 from .results import Result
-from .scenario import Scenario, _is_multiple, load_scenario
+from .scenario import Scenario, is_multiple, load_scenario
 from .simulate import simulate
 
 __all__ = [
@@ -350,7 +350,7 @@ def _prepare(name: str, dt: float | None, duration: float | None) -> Scenario:
         if sc.mode == "sampled":
             periods.append(("sample_period", sc.sample_period))
         for key, period in periods:
-            if not dt > 0 or not _is_multiple(period, dt):
+            if not dt > 0 or not is_multiple(period, dt):
                 raise ScenarioError(
                     "dt", f"got {dt} s, expected a divisor of {key} = {period} s of {name}"
                 )

@@ -1,0 +1,65 @@
+"""Where scenarios come from: a mapping, a TOML file, or a built-in preset by name."""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from ..errors import ScenarioError
+from .messages import did_you_mean
+from .schema import Scenario
+from .toml import read_toml
+
+__all__ = ["load_preset", "load_scenario", "preset_names"]
+
+
+def preset_names() -> list[str]:
+    """Names of the built-in scenario presets."""
+    folder = resources.files("encircle") / "presets"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def load_preset(name: str) -> Scenario:
+    """A built-in preset by name (see :func:`preset_names`)."""
+    names = preset_names()
+    if name not in names:
+        hint = did_you_mean(name, names, cutoff=0.5)
+        raise ScenarioError(
+            "scenario", f"got {name!r}, expected a file or a preset ({', '.join(names)}){hint}"
+        )
+    res = resources.files("encircle") / "presets" / f"{name}.toml"
+    return Scenario(**tomllib.loads(res.read_text(encoding="utf-8")))
+
+
+def load_scenario(source: Scenario | Mapping[str, Any] | str | Path) -> Scenario:
+    """Build a validated :class:`Scenario`.
+
+    Parameters
+    ----------
+    source : Scenario, mapping, path or preset name
+        A mapping with the scenario-file schema, a path to a TOML file, or
+        the name of a built-in preset (``paper-sim-case1``, ``paper-sim-case2``,
+        ``paper-experiment``). A Scenario is returned as is.
+
+    Raises
+    ------
+    ScenarioError
+        One line naming the key path, the value and what was expected.
+    """
+    if isinstance(source, Scenario):
+        return source
+    if isinstance(source, Mapping):
+        return Scenario(**dict(source))
+    if isinstance(source, str | Path):
+        path = Path(source)
+        if path.suffix == ".toml" or path.exists():
+            if not path.exists():
+                raise ScenarioError("scenario", f"got {str(source)!r}, no such file")
+            return Scenario(**read_toml(path))
+        return load_preset(str(source))
+    raise ScenarioError(
+        "scenario", f"got {type(source).__name__}, expected a Scenario, mapping, path or preset"
+    )

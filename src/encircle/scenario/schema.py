@@ -1,0 +1,366 @@
+"""The scenario schema: every parameter of a run, validated and frozen.
+
+A :class:`Scenario` is built from a mapping with the same shape as a TOML
+scenario file (see ``docs/scenario-reference.md``). Validation is strict:
+unknown keys are refused with a "did you mean", wrong types and values are
+refused with the key path, the value and what was expected, always as one
+:class:`~encircle.ScenarioError` line (see :mod:`encircle.scenario.messages`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+from ..errors import ScenarioError
+from ..graph import TARGET, Graph
+from ..noise import covariance_matrix
+from ..targets import CircleTarget, LineTarget, RampTarget, Target, WaypointsTarget
+from .messages import scenario_error
+from .paths import set_path
+from .toml import dumps_toml
+
+__all__ = [
+    "CircleSpec",
+    "FilterSpec",
+    "FormationSpec",
+    "GraphSpec",
+    "LineSpec",
+    "RampSpec",
+    "Region",
+    "Scenario",
+    "SensorSpec",
+    "TargetSpec",
+    "VehiclesSpec",
+    "WaypointsSpec",
+    "default_edges",
+    "is_multiple",
+]
+
+TWO_PI = 2.0 * math.pi
+
+
+class _Spec(BaseModel):
+    model_config = ConfigDict(
+        extra="forbid", frozen=True, strict=True, allow_inf_nan=False, validate_default=True
+    )
+
+
+Pair = Annotated[list[float], Field(min_length=2, max_length=2)]
+
+
+def is_multiple(a: float, b: float) -> bool:
+    """Whether ``a`` is an integer multiple of ``b`` up to round-off."""
+    ratio = a / b
+    return abs(ratio - round(ratio)) <= 1e-9 * max(1.0, ratio) and round(ratio) >= 1
+
+
+class Region(_Spec):
+    """Box from which initial poses are drawn uniformly, per trial."""
+
+    x: Pair = [-4.0, 0.0]
+    y: Pair = [-3.0, 3.0]
+    theta: Pair = [0.0, TWO_PI]
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Region:
+        for name in ("x", "y", "theta"):
+            lo, hi = getattr(self, name)
+            if lo > hi:
+                raise ScenarioError(
+                    f"vehicles.initial_region.{name}",
+                    f"got [{lo}, {hi}], expected [low, high] with low <= high",
+                )
+        return self
+
+
+class VehiclesSpec(_Spec):
+    """The team: size, virtual-vehicle offset (6), gains of (14)-(15), initial poses."""
+
+    count: int = Field(6, ge=2)
+    offset: Pair = [0.2, 0.0]
+    gain: float | list[float] = 1.5
+    initial_poses: list[Annotated[list[float], Field(min_length=3, max_length=3)]] | None = None
+    initial_region: Region | None = None
+    v_max: float | None = Field(None, gt=0)
+    omega_max: float | None = Field(None, gt=0)
+
+    @field_validator("offset")
+    @classmethod
+    def _alpha(cls, value: list[float]) -> list[float]:
+        if value[0] == 0.0:
+            raise ScenarioError(
+                "vehicles.offset[0]",
+                "got 0.0, expected alpha != 0 (B in eq. (8) is singular when alpha = 0)",
+            )
+        return value
+
+    @model_validator(mode="after")
+    def _lengths(self) -> VehiclesSpec:
+        n = self.count
+        if isinstance(self.gain, list):
+            if len(self.gain) != n:
+                raise ScenarioError(
+                    "vehicles.gain",
+                    f"got a list of {len(self.gain)} gains, expected one number or "
+                    f"{n} (vehicles.count)",
+                )
+            for i, k in enumerate(self.gain):
+                if not k > 0:
+                    raise ScenarioError(f"vehicles.gain[{i}]", f"got {k}, expected k_i > 0")
+        elif not self.gain > 0:
+            raise ScenarioError("vehicles.gain", f"got {self.gain}, expected k_i > 0")
+        if self.initial_poses is not None:
+            if len(self.initial_poses) != n:
+                raise ScenarioError(
+                    "vehicles.initial_poses",
+                    f"got {len(self.initial_poses)} poses, expected {n} (vehicles.count) "
+                    "rows [x, y, theta]",
+                )
+            if self.initial_region is not None:
+                raise ScenarioError(
+                    "vehicles.initial_region",
+                    "got both initial_poses and initial_region, expected only one",
+                )
+        return self
+
+    @property
+    def gains(self) -> np.ndarray:
+        """Per-vehicle gains :math:`k_i`, shape (N,)."""
+        return np.broadcast_to(np.asarray(self.gain, dtype=float), (self.count,)).copy()
+
+
+class FormationSpec(_Spec):
+    """Enclosing positions: (16) or the speed-adaptive (25)-(26)."""
+
+    kind: Literal["circle", "speed-adaptive"] = "circle"
+    radius: float = Field(2.0, gt=0)
+    angles: list[float] | None = None
+    k_r: float = Field(10.0, ge=0)
+    heading_rule: Literal["mean", "sum", "reference"] = "mean"
+    speed_rule: Literal["mean", "sum", "reference"] = "mean"
+    tau: float = Field(0.5, gt=0)
+    rate: Literal["filtered", "zero"] = "filtered"
+
+
+class LineSpec(_Spec):
+    """Straight line at constant speed."""
+
+    motion: Literal["line"] = "line"
+    start: Pair = [0.0, 0.0]
+    heading: float = 0.0
+    speed: float = Field(0.06, ge=0)
+
+
+class RampSpec(_Spec):
+    """Straight line from rest, speed = acceleration * t (Case 2)."""
+
+    motion: Literal["ramp"]
+    start: Pair = [0.0, 0.0]
+    heading: float = 0.0
+    acceleration: float = Field(0.0012, ge=0)
+
+
+class CircleSpec(_Spec):
+    """Counter-clockwise circle."""
+
+    motion: Literal["circle"]
+    center: Pair = [0.0, 0.0]
+    radius: float = Field(5.0, gt=0)
+    speed: float = Field(0.06, ge=0)
+    phase: float = 0.0
+
+
+class WaypointsSpec(_Spec):
+    """Piecewise-linear path at constant speed."""
+
+    motion: Literal["waypoints"]
+    points: list[Pair] = Field(min_length=2)
+    speed: float = Field(0.06, ge=0)
+    loop: bool = False
+
+
+TargetSpec = Annotated[
+    LineSpec | RampSpec | CircleSpec | WaypointsSpec, Field(discriminator="motion")
+]
+
+
+class GraphSpec(_Spec):
+    """Edges ``[from, to]``: ``to`` receives ``from``'s information."""
+
+    edges: list[list[int | str]] | None = None
+    undirected: bool = False
+
+
+class FilterSpec(_Spec):
+    """The consensus filter (34) on the leaders."""
+
+    enabled: bool = False
+    gain: float = Field(5.0, gt=0)
+    target_velocity: Literal["measured", "filter"] = "measured"
+
+
+class SensorSpec(_Spec):
+    """Leaders' target measurements (32): covariance W and sensor period."""
+
+    # Any nested list reaches the validator so that a wrong shape gets its own message.
+    covariance: float | list[list[float]] = 0.0
+    period: float = Field(0.2, gt=0)
+
+    @field_validator("covariance")
+    @classmethod
+    def _psd(cls, value: float | list[list[float]]) -> float | list[list[float]]:
+        covariance_matrix(value, "sensor.covariance")
+        return value
+
+
+def default_edges(n: int) -> list[list[int | str]]:
+    """The default graph: leaders {1, 2} and an undirected ring 1-2-...-N-1."""
+    edges: list[list[int | str]] = [[TARGET, 1], [TARGET, 2]]
+    edges += [[i, i % n + 1] for i in range(1, n + 1)] if n > 2 else [[1, 2]]
+    return edges
+
+
+class Scenario(_Spec):
+    """A complete, validated, frozen description of a run.
+
+    Build it with :func:`load_scenario` (or ``Scenario(**mapping)``). The
+    fields mirror the scenario file; see the scenario reference for units and
+    the paper equation behind each key.
+    """
+
+    name: str = "custom"
+    description: str = ""
+    duration: float = Field(50.0, gt=0)
+    dt: float = Field(0.01, gt=0)
+    mode: Literal["exact", "sampled"] = "exact"
+    sample_period: float = Field(0.2, gt=0)
+    allow_unstable: bool = False
+    seed: int = Field(0, ge=0)
+    vehicles: VehiclesSpec = VehiclesSpec()
+    formation: FormationSpec = FormationSpec()
+    target: TargetSpec = LineSpec()
+    graph: GraphSpec = GraphSpec()
+    filter: FilterSpec = FilterSpec()
+    sensor: SensorSpec = SensorSpec()
+
+    _graph: Graph = PrivateAttr()
+
+    def __init__(self, **data: Any) -> None:
+        try:
+            super().__init__(**data)
+        except ValidationError as exc:
+            raise scenario_error(exc, type(self), data) from None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _default_motion(cls, data: Any) -> Any:
+        # A [target] table without `motion` is a straight line, the default model.
+        if isinstance(data, dict) and isinstance(data.get("target"), dict):
+            if "motion" not in data["target"]:
+                data = {**data, "target": {"motion": "line", **data["target"]}}
+        return data
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Scenario:
+        n = self.vehicles.count
+        if self.dt > self.duration:
+            raise ScenarioError(
+                "dt", f"got {self.dt} s, expected at most duration = {self.duration} s"
+            )
+        if self.mode == "sampled":
+            if self.sample_period > self.duration:
+                raise ScenarioError(
+                    "sample_period",
+                    f"got {self.sample_period} s, expected at most duration = {self.duration} s",
+                )
+            if not is_multiple(self.sample_period, self.dt):
+                raise ScenarioError(
+                    "sample_period",
+                    f"got {self.sample_period} s, expected a whole multiple of dt = {self.dt} s",
+                )
+        sensing = self.filter.enabled or np.any(self.covariance != 0)
+        if sensing and not is_multiple(self.sensor.period, self.dt):
+            raise ScenarioError(
+                "sensor.period",
+                f"got {self.sensor.period} s, expected a whole multiple of dt = {self.dt} s",
+            )
+        if self.formation.angles is not None and len(self.formation.angles) != n:
+            raise ScenarioError(
+                "formation.angles",
+                f"got {len(self.formation.angles)} angles, expected {n} (vehicles.count)",
+            )
+        edges = self.graph.edges if self.graph.edges is not None else default_edges(n)
+        undirected = self.graph.undirected if self.graph.edges is not None else True
+        self._graph = Graph.from_edges(n, edges, undirected=undirected)
+        return self
+
+    # ------------------------------------------------------------- built objects
+    @property
+    def network(self) -> Graph:
+        """The validated information-exchange :class:`~encircle.Graph`."""
+        return self._graph
+
+    @property
+    def angles(self) -> np.ndarray:
+        """Assigned angles :math:`a_i`, rad, shape (N,)."""
+        if self.formation.angles is not None:
+            return np.asarray(self.formation.angles, dtype=float)
+        return TWO_PI * np.arange(self.vehicles.count) / self.vehicles.count
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Measurement covariance W, m^2, shape (2, 2)."""
+        return covariance_matrix(self.sensor.covariance, "sensor.covariance")
+
+    def build_target(self) -> Target:
+        """The target motion model described by ``[target]``."""
+        t = self.target
+        if isinstance(t, LineSpec):
+            return LineTarget((t.start[0], t.start[1]), t.heading, t.speed)
+        if isinstance(t, RampSpec):
+            return RampTarget((t.start[0], t.start[1]), t.heading, t.acceleration)
+        if isinstance(t, CircleSpec):
+            return CircleTarget((t.center[0], t.center[1]), t.radius, t.speed, t.phase)
+        return WaypointsTarget(tuple((p[0], p[1]) for p in t.points), t.speed, t.loop)
+
+    def __eq__(self, other: object) -> bool:
+        # The cached Graph compares by identity; scenarios are equal when their fields are.
+        return isinstance(other, Scenario) and self.to_dict() == other.to_dict()
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain mapping of every field (defaults included) that rebuilds this scenario."""
+        return self.model_dump(mode="python", exclude_none=True)
+
+    def to_toml(self) -> str:
+        """The resolved scenario (every key, defaults included) as TOML text.
+
+        ``load_scenario`` of the text (through a file or ``tomllib.loads``)
+        rebuilds an equal scenario; floats are written with ``repr`` so they
+        round-trip exactly.
+        """
+        return dumps_toml(self.to_dict())
+
+    def replace(self, **updates: Any) -> Scenario:
+        """A copy with key-path updates, validated as a whole.
+
+        Keys are key paths as in ``--set`` (:func:`~encircle.scenario.paths.set_path`):
+        ``s.replace(**{"filter.gain": 2.0, "vehicles.offset[0]": 0.3})``.
+        """
+        data = self.to_dict()
+        for key, value in updates.items():
+            set_path(data, key, value)
+        return Scenario(**data)

@@ -1,0 +1,86 @@
+"""TOML text in and out: scenario files read with line and column, written to round-trip.
+
+:func:`dumps_toml` writes what ``tomllib`` reads back to equal data: floats
+with ``repr`` (so they round-trip exactly), arrays on one line, one
+``[table]`` per nested mapping. The standard library reads TOML but does not
+write it, and this layout keeps a written scenario file short and readable.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from ..errors import ScenarioError
+
+__all__ = ["dumps_toml", "read_toml"]
+
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+
+
+def read_toml(path: str | Path, *, label: str | None = None) -> dict[str, Any]:
+    """Parse a TOML file; a syntax error becomes a ScenarioError with line and column."""
+    where = label or str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError("", f"cannot read scenario file {where}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise ScenarioError("", f"cannot read scenario file {where}: not UTF-8 text") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError("", f"{where}: invalid TOML: {exc}") from None
+
+
+def _key(key: str) -> str:
+    return key if _BARE_KEY.fullmatch(key) else json.dumps(key, ensure_ascii=False)
+
+
+def _value(value: Any) -> str:
+    # JSON string escapes are a subset of TOML basic-string escapes.
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)
+    if isinstance(value, Mapping):
+        inner = ", ".join(f"{_key(str(k))} = {_value(v)}" for k, v in value.items())
+        return "{ " + inner + " }" if inner else "{}"
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {type(value).__name__} as TOML")
+
+
+def dumps_toml(data: Mapping[str, Any]) -> str:
+    """A mapping as TOML: scalars and arrays first, then one ``[table]`` per mapping.
+
+    Nested mappings become dotted tables (``[vehicles.initial_region]``);
+    mappings inside arrays become inline tables.
+    """
+    lines: list[str] = []
+
+    def table(node: Mapping[str, Any], prefix: str) -> None:
+        for key, value in node.items():
+            if not isinstance(value, Mapping):
+                lines.append(f"{_key(str(key))} = {_value(value)}")
+        for key, value in node.items():
+            if isinstance(value, Mapping):
+                name = f"{prefix}.{_key(str(key))}" if prefix else _key(str(key))
+                lines.extend(["", f"[{name}]"])
+                table(value, name)
+
+    table(data, "")
+    return "\n".join(lines).lstrip("\n") + "\n"
