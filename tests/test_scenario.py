@@ -9,7 +9,7 @@ import pytest
 
 import encircle
 from encircle import GraphError, ScenarioError
-from encircle.scenario import preset_names
+from encircle.scenario import is_multiple, preset_names
 
 
 def test_defaults_build() -> None:
@@ -32,6 +32,26 @@ def test_replace_round_trip() -> None:
     other = sc.replace(**{"filter.gain": 2.0, "vehicles.count": 4, "graph.edges": None})
     assert other.filter.gain == 2.0 and other.vehicles.count == 4
     assert encircle.load_scenario(sc.to_dict()) == sc
+
+
+def test_replace_sets_list_items_by_key_path() -> None:
+    sc = encircle.load_scenario("paper-sim-case1")
+    other = sc.replace(**{"vehicles.offset[0]": 0.3, "vehicles.initial_region.x": [-1.0, 0.0]})
+    assert other.vehicles.offset == [0.3, sc.vehicles.offset[1]]
+    assert other.vehicles.initial_region is not None
+    assert other.vehicles.initial_region.x == [-1.0, 0.0]
+    assert sc.vehicles.offset == [0.2, 0.0]  # the source is untouched
+    with pytest.raises(ScenarioError, match=r"^vehicles.offset\[2\]: index 2 out of range"):
+        sc.replace(**{"vehicles.offset[2]": 0.3})
+    with pytest.raises(ScenarioError, match=r"^vehicles.offset\[0\]: got 0.0, expected alpha"):
+        sc.replace(**{"vehicles.offset[0]": 0.0})
+    with pytest.raises(ScenarioError, match=r"^key: got key 'vehicles..count'"):
+        sc.replace(**{"vehicles..count": 3})
+
+
+def test_is_multiple() -> None:
+    assert is_multiple(0.2, 0.01) and is_multiple(0.3, 0.1) and is_multiple(1.0, 1.0)
+    assert not is_multiple(0.015, 0.01) and not is_multiple(0.005, 0.01)
 
 
 NAN = float("nan")

@@ -27,10 +27,15 @@ from encircle.scenario import (
     WaypointsSpec,
     apply_overrides,
     dumps_toml,
+    format_path,
     parse_override,
+    parse_path,
     preset_names,
     read_toml,
+    set_path,
+    spec_at,
 )
+from encircle.scenario.paths import field_at, key_paths
 
 REFERENCE = Path(__file__).resolve().parent.parent / "docs" / "scenario-reference.md"
 
@@ -171,6 +176,43 @@ def test_bad_overrides(override: str, message: str) -> None:
         apply_overrides("paper-sim-case1", [override])
     assert message in str(info.value)
     assert "\n" not in str(info.value)
+
+
+# ------------------------------------------------------------------ key paths
+def test_key_paths_parse_and_format() -> None:
+    assert parse_path("vehicles.offset[0]") == ("vehicles", "offset", 0)
+    assert parse_path("graph.edges[1][0]") == ("graph", "edges", 1, 0)
+    assert format_path(("graph", "edges", 1, 0)) == "graph.edges[1][0]"
+    with pytest.raises(encircle.ScenarioError, match=r"^axes.x: got key 'a\[x\]'"):
+        parse_path("a[x]", "axes.x")
+
+
+def test_schema_walk_follows_the_target_motion() -> None:
+    assert spec_at(Scenario, ("vehicles", "initial_region"), {}) is Region
+    assert spec_at(Scenario, ("target",), {}) is LineSpec  # the default motion
+    assert spec_at(Scenario, ("target",), {"target": {"motion": "circle"}}) is CircleSpec
+    assert spec_at(Scenario, ("vehicles", "offset"), {}) is None  # a value, not a table
+    assert spec_at(Scenario, ("nothing",), {}) is None
+    info = field_at(Scenario, ("target", "acceleration"), {"target": {"motion": "ramp"}})
+    assert info is not None and info.annotation is float
+    assert field_at(Scenario, ("target", "acceleration"), {}) is None
+    paths = key_paths(Scenario, {"target": {"motion": "waypoints"}})
+    assert {"vehicles.initial_region.theta", "target.points", "sensor.period"} <= set(paths)
+    assert "target.start" not in paths
+
+
+def test_set_path_on_plain_data() -> None:
+    data: dict[str, Any] = {"vehicles": {"offset": [0.2, 0.0]}, "graph": {"edges": [[1, 2]]}}
+    set_path(data, "vehicles.offset[1]", 0.1)
+    set_path(data, ("graph", "edges", 0, 1), 3)
+    set_path(data, "sensor.period", 0.5)  # a missing table is created
+    assert data == {
+        "vehicles": {"offset": [0.2, 0.1]},
+        "graph": {"edges": [[1, 3]]},
+        "sensor": {"period": 0.5},
+    }
+    with pytest.raises(encircle.ScenarioError, match=r"^sensor.period: got 0.5, expected a table"):
+        set_path(data, "sensor.period.x", 1)
 
 
 # ------------------------------------------------------------------ reading files

@@ -18,7 +18,7 @@ import xarray as xr
 from typer.testing import CliRunner
 
 import encircle
-from encircle import ScenarioError, load_sweep
+from encircle import ResultFileError, ScenarioError, SchedulerError, load_sweep
 from encircle.cli import app
 from encircle.sweep import cell_seed, load_sweep_spec, study_names
 
@@ -163,6 +163,31 @@ def test_ranges_labels_and_nested_keys() -> None:
     assert spec.cell_scenario(0).network.leaders == (1,)
 
 
+def test_axis_over_a_list_item(tmp_path: Path) -> None:
+    spec = {
+        "base": "paper-sim-case1",
+        "set": {"duration": 0.5, "dt": 0.05},
+        "axes": {"vehicles.offset[0]": [0.2, 0.3]},
+    }
+    loaded = load_sweep_spec(spec)
+    assert loaded.cell_scenario(1).vehicles.offset == [0.3, 0.0]
+    ds = encircle.sweep(spec, tmp_path / "out", workers=0)
+    assert ds["filter_rmse"].dims == ("vehicles.offset[0]", "trial")
+    direct = encircle.simulate(loaded.cell_scenario(1), seed=loaded.cell_seed(1))
+    got = ds["final_max_abs_err_radius"].values[1]
+    np.testing.assert_allclose(got, direct.trial_metrics["final_max_abs_err_radius"], rtol=1e-12)
+    with pytest.raises(ScenarioError, match=r"^axes.vehicles.offset\[2\]: .*index 2 out of range"):
+        load_sweep_spec({**spec, "axes": {"vehicles.offset[2]": [0.1]}})
+
+
+def test_metric_attributes_come_from_the_registry(tiny_reference: xr.Dataset) -> None:
+    from encircle.metrics import METRICS
+
+    for name in ("final_max_abs_err_radius", "settling_time_radius", "diverged"):
+        assert tiny_reference[name].attrs["units"] == METRICS[name].unit
+        assert tiny_reference[name].attrs["long_name"] == METRICS[name].long_name
+
+
 def test_diverged_runs_are_recorded_not_fatal(tmp_path: Path) -> None:
     # RK4 with k = 100 at dt = 0.05 s is numerically unstable: NumericalError in every trial.
     spec = {
@@ -261,6 +286,40 @@ def test_changed_sweep_refused(tmp_path: Path) -> None:
         ScenarioError, match=r"different sweep \(changed: trials, axes.filter.gain\)"
     ):
         encircle.sweep(changed, out, workers=0)
+
+
+def test_damaged_store_files_are_result_file_errors(tmp_path: Path) -> None:
+    with pytest.raises(ResultFileError, match=r"no sweep manifest\.json"):
+        load_sweep(tmp_path)
+    out = tmp_path / "out"
+    small = {**TINY, "axes": {"filter.gain": [1.0]}, "zip": {}}
+
+    def stop_after_one(done: int, total: int) -> None:
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        encircle.sweep(small, out, workers=0, progress=stop_after_one)
+    (task_file,) = (out / "cells").glob("*.npz")
+    task_file.write_bytes(b"not an npz file")
+    with pytest.raises(ResultFileError, match=r"cannot read this stored task"):
+        load_sweep(out)
+    with pytest.raises(ResultFileError):
+        encircle.sweep(small, out, workers=0)
+    (out / "manifest.json").write_text("{ damaged", encoding="utf-8")
+    with pytest.raises(ResultFileError, match="cannot read the sweep manifest"):
+        load_sweep(out)
+
+
+def test_unreachable_scheduler_is_a_scheduler_error(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from encircle.sweep import execute
+
+    monkeypatch.setattr(execute, "CONNECT_TIMEOUT", "1s")
+    with pytest.raises(
+        SchedulerError, match=r"^scheduler: got 'tcp://127.0.0.1:1', cannot connect"
+    ):
+        encircle.sweep(TINY, tmp_path / "out", scheduler="tcp://127.0.0.1:1")
 
 
 # ---------------------------------------------------------------------------- Dask
