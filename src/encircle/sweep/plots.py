@@ -1,16 +1,19 @@
-r"""Summary figures of a sweep (plotting: :mod:`encircle.sweep` never imports this module).
+r"""Summary figures of a sweep: percentile bands and heatmaps of its metrics.
 
 For a metric :math:`m` with per-trial values :math:`m_{c,t}` in cell
 :math:`c`, the figures show the percentiles :math:`P_5, P_{50}, P_{95}` over
 trials :math:`t` against one axis (bands), and the median over trials on a
-two-axis grid (heatmaps). Matplotlib is imported inside the functions, and
-figures are built with :class:`matplotlib.figure.Figure` (no pyplot state).
+two-axis grid (heatmaps). Matplotlib is imported inside the functions (the
+package :mod:`encircle.sweep` does not import this module), and figures are
+built with :class:`matplotlib.figure.Figure` (no pyplot state).
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -27,8 +30,18 @@ SKIP = ("done", "cell_seed", "divergence_time")
 MAX_PANELS = 12
 
 
-def _axis_info(ds: xr.Dataset, dim: str) -> tuple[np.ndarray, list[str], str, bool]:
-    """Coordinate of a sweep dimension: values, tick labels, axis label, log spacing."""
+@dataclass(frozen=True)
+class _AxisInfo:
+    """How a sweep dimension is drawn: values, tick labels, axis label, log spacing."""
+
+    values: np.ndarray
+    labels: list[str]
+    name: str
+    log: bool
+
+
+def _axis_info(ds: xr.Dataset, dim: str) -> _AxisInfo:
+    """How the sweep dimension ``dim`` is drawn."""
     if dim == "zip":
         keys = [str(k) for k, c in ds.coords.items() if c.dims == ("zip",) and k != "zip"]
         coord = ds[keys[0]] if keys else ds["zip"]
@@ -40,9 +53,7 @@ def _axis_info(ds: xr.Dataset, dim: str) -> tuple[np.ndarray, list[str], str, bo
         coord = ds[dim]
         name = dim
         labels = [_fmt(v) for v in coord.values]
-    values = np.asarray(coord.values)
-    log = coord.attrs.get("scale") == "log"
-    return values, labels, name, log
+    return _AxisInfo(np.asarray(coord.values), labels, name, coord.attrs.get("scale") == "log")
 
 
 def _fmt(v: Any) -> str:
@@ -66,12 +77,10 @@ def _stat(arr: xr.DataArray, metric: str, q: float | None = None) -> xr.DataArra
         return arr.astype(float).mean("trial")
     data = np.asarray(arr.values, dtype=float)
     axis = arr.dims.index("trial")
-    with np.errstate(all="ignore"):
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            out = np.nanpercentile(data, 50.0 if q is None else q, axis=axis)
+    # A cell whose trials all diverged has only NaN: its percentile is NaN, silently.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        out = np.nanpercentile(data, 50.0 if q is None else q, axis=axis)
     dims = [d for d in arr.dims if d != "trial"]
     return arr.isel(trial=0, drop=True).copy(data=out).transpose(*dims)
 
@@ -106,31 +115,31 @@ def band_plot(
     arr = ds[metric]
     rest = {d: (where or {}).get(str(d), 0) for d in arr.dims if d not in (x, hue, "trial")}
     arr = arr.isel(rest)
-    xv, xl, xname, xlog = _axis_info(ds, x)
-    pos = xv.astype(float) if _numeric(xv) else np.arange(xv.size, dtype=float)
+    xa = _axis_info(ds, x)
+    pos = xa.values.astype(float) if _numeric(xa.values) else np.arange(xa.values.size, dtype=float)
     lo_q, mid_q, hi_q = percentiles
     groups = [None] if hue is None else list(range(ds.sizes[hue]))
-    hue_labels = _axis_info(ds, hue)[1] if hue is not None else []
+    hue_info = _axis_info(ds, hue) if hue is not None else None
     for g in groups:
         sel = arr if g is None else arr.isel({hue: g})
         sel = sel.transpose(x, "trial")
         mid = _stat(sel, metric, mid_q).values
-        label = None if g is None else hue_labels[g]
+        label = None if g is None or hue_info is None else hue_info.labels[g]
         (line,) = ax.plot(pos, mid, marker="o", ms=3, label=label)
         if metric != "diverged":
             lo = _stat(sel, metric, lo_q).values
             hi = _stat(sel, metric, hi_q).values
             ax.fill_between(pos, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
-    if not _numeric(xv):
-        ax.set_xticks(pos, xl, rotation=20, ha="right")
-    elif xlog:
+    if not _numeric(xa.values):
+        ax.set_xticks(pos, xa.labels, rotation=20, ha="right")
+    elif xa.log:
         ax.set_xscale("log")
     if metric != "diverged" and _positive(arr):
         ax.set_yscale("log")
-    ax.set_xlabel(xname)
+    ax.set_xlabel(xa.name)
     ax.set_ylabel(_units(ds, metric))
-    if hue is not None:
-        ax.legend(title=_axis_info(ds, hue)[2], fontsize="small", title_fontsize="small")
+    if hue_info is not None:
+        ax.legend(title=hue_info.name, fontsize="small", title_fontsize="small")
     ax.grid(True, alpha=0.3)
     return ax
 
@@ -148,8 +157,7 @@ def _index_of(coord: np.ndarray, values: np.ndarray, log: bool) -> np.ndarray:
     v = np.asarray(values, dtype=float)
     if log:
         c, v = np.log(c), np.log(v)
-    out = np.interp(v, c, np.arange(c.size, dtype=float), left=np.nan, right=np.nan)
-    return out
+    return np.interp(v, c, np.arange(c.size, dtype=float), left=np.nan, right=np.nan)
 
 
 def heatmap(
@@ -179,8 +187,7 @@ def heatmap(
     arr = ds[metric]
     rest = {d: (where or {}).get(str(d), 0) for d in arr.dims if d not in (x, y, "trial")}
     grid = _stat(arr.isel(rest), metric).transpose(y, x).values.astype(float)
-    xv, xl, xname, xlog = _axis_info(ds, x)
-    yv, yl, yname, ylog = _axis_info(ds, y)
+    xa, ya = _axis_info(ds, x), _axis_info(ds, y)
     finite = grid[np.isfinite(grid)]
     norm = None
     if metric != "diverged" and finite.size and (finite > 0).all():
@@ -217,18 +224,18 @@ def heatmap(
                         fontsize=6,
                         color="w",
                     )
-    ax.set_xticks(np.arange(len(xl)), xl, rotation=45, ha="right", fontsize="small")
-    ax.set_yticks(np.arange(len(yl)), yl, fontsize="small")
-    ax.set_xlabel(xname)
-    ax.set_ylabel(yname)
-    if curve is not None and _numeric(xv) and _numeric(yv):
-        cx = _index_of(xv, np.asarray(curve[0]), xlog)
-        cy = _index_of(yv, np.asarray(curve[1]), ylog)
+    ax.set_xticks(np.arange(len(xa.labels)), xa.labels, rotation=45, ha="right", fontsize="small")
+    ax.set_yticks(np.arange(len(ya.labels)), ya.labels, fontsize="small")
+    ax.set_xlabel(xa.name)
+    ax.set_ylabel(ya.name)
+    if curve is not None and _numeric(xa.values) and _numeric(ya.values):
+        cx = _index_of(xa.values, np.asarray(curve[0]), xa.log)
+        cy = _index_of(ya.values, np.asarray(curve[1]), ya.log)
         ax.plot(cx, cy, color="r", lw=2, label=curve_label or None)
         if curve_label:
             ax.legend(loc="upper right", fontsize="small")
-        ax.set_xlim(-0.5, len(xl) - 0.5)
-        ax.set_ylim(-0.5, len(yl) - 0.5)
+        ax.set_xlim(-0.5, len(xa.labels) - 0.5)
+        ax.set_ylim(-0.5, len(ya.labels) - 0.5)
     return ax
 
 
@@ -308,7 +315,7 @@ def _panels(ds: xr.Dataset, dims: list[str]) -> list[tuple[dict[str, int], str]]
         idx = np.unravel_index(flat, shape)
         where = {d: int(i) for d, i in zip(dims, idx, strict=True)}
         title = ", ".join(
-            f"{_axis_info(ds, d)[2]} = {_axis_info(ds, d)[1][i]}" for d, i in where.items()
+            f"{_axis_info(ds, d).name} = {_axis_info(ds, d).labels[i]}" for d, i in where.items()
         )
         out.append((where, title))
     return out
