@@ -433,6 +433,14 @@ def test_sweep_module_does_not_import_heavy_dependencies() -> None:
     assert out.stdout.strip() == "[]", out.stderr
 
 
+def test_sweep_is_the_function_whatever_is_imported() -> None:
+    import encircle.sweep.plots
+    from encircle.sweep import execute, sweep
+
+    assert encircle.sweep is sweep is execute.sweep
+    assert callable(encircle.sweep)
+
+
 def test_studies_ship_and_validate() -> None:
     assert {"filter-noise", "sampled-stability"} <= set(study_names())
     noise = load_sweep_spec("filter-noise")

@@ -13,13 +13,18 @@ from .messages import did_you_mean
 from .schema import Scenario
 from .toml import read_toml
 
-__all__ = ["load_preset", "load_scenario", "preset_names"]
+__all__ = ["load_preset", "load_scenario", "packaged_names", "preset_names"]
+
+
+def packaged_names(folder: str) -> list[str]:
+    """Names (without ``.toml``) of the TOML files shipped in the package folder ``folder``."""
+    files = (resources.files("encircle") / folder).iterdir()
+    return sorted(p.name.removesuffix(".toml") for p in files if p.name.endswith(".toml"))
 
 
 def preset_names() -> list[str]:
     """Names of the built-in scenario presets."""
-    folder = resources.files("encircle") / "presets"
-    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+    return packaged_names("presets")
 
 
 def load_preset(name: str) -> Scenario:

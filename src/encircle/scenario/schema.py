@@ -61,7 +61,7 @@ Pair = Annotated[list[float], Field(min_length=2, max_length=2)]
 
 
 def is_multiple(a: float, b: float) -> bool:
-    """Whether ``a`` is an integer multiple of ``b`` up to round-off."""
+    """Whether ``a = m b`` for a whole number ``m >= 1``, up to a relative round-off of 1e-9."""
     ratio = a / b
     return abs(ratio - round(ratio)) <= 1e-9 * max(1.0, ratio) and round(ratio) >= 1
 

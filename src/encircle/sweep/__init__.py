@@ -10,8 +10,9 @@
 
 Dask, xarray and matplotlib are imported inside the functions that need them,
 so importing this package is light. The function :func:`sweep` has the
-package's name: ``encircle.sweep`` is the function, ``encircle.sweep.sweep``
-too, and ``from encircle.sweep import ...`` reads this package.
+package's name: after ``import encircle`` the attribute ``encircle.sweep`` is
+the function, so reach the modules by import (``from encircle.sweep import
+execute``, ``from encircle.sweep.plots import heatmap``), not by attribute.
 """
 
 from __future__ import annotations

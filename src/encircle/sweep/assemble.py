@@ -111,7 +111,7 @@ def assemble(spec: SweepSpec, store: Store) -> xr.Dataset:
         seed=spec.seed,
         trials=spec.trials,
         trials_per_task=spec.trials_per_task,
-        axes=json.dumps([{"dim": a.dim, "keys": list(a.keys)} for a in spec.axes]),
+        axes=json.dumps(to_json_data([{"dim": a.dim, "keys": a.keys} for a in spec.axes])),
         fixed=json.dumps(to_json_data(dict(spec.overrides))),
         complete=int(done.all()),
         encircle_version=__version__,

@@ -19,6 +19,7 @@ from typing import Any, Literal
 import numpy as np
 
 from ..errors import ScenarioError
+from ..jsondata import to_json_data
 
 __all__ = ["RANGE_KEYS", "Axis", "AxisValues", "axis_values", "scalar_kind"]
 
@@ -130,7 +131,7 @@ def axis_values(spec: Any, path: str) -> AxisValues:
         raise ScenarioError(path, "got an empty axis, expected at least one value")
     values = [v.tolist() if isinstance(v, np.ndarray | np.generic) else v for v in values]
     if labels is None and not scalar_kind(values):
-        labels = tuple(json.dumps(v, separators=(",", ":")) for v in values)
+        labels = tuple(json.dumps(to_json_data(v), separators=(",", ":")) for v in values)
     return AxisValues(tuple(values), labels, scale)
 
 

@@ -44,6 +44,7 @@ from ..errors import ScenarioError
 from ..jsondata import to_json_data
 from ..plan import check_sampled_stability, make_plan
 from ..scenario import Scenario, load_scenario, read_toml
+from ..scenario.load import packaged_names
 from ..scenario.messages import closest, did_you_mean, table_name
 from ..scenario.paths import format_path, key_paths, parse_path, spec_at
 from .axes import RANGE_KEYS, Axis, axis_values
@@ -218,8 +219,7 @@ class SweepSpec:
 # ------------------------------------------------------------------ parsing
 def study_names() -> list[str]:
     """Names of the built-in studies (sweep files shipped with the package)."""
-    folder = resources.files("encircle") / "studies"
-    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+    return packaged_names("studies")
 
 
 def study_path(name: str) -> Path:
