@@ -75,8 +75,8 @@ def format_path(path: Sequence[Any]) -> str:
 def set_path(data: dict[str, Any], path: str | KeyPath, value: Any) -> None:
     """Set the value at ``path`` in plain scenario data, in place.
 
-    Missing (or ``None``) tables on the way are created; list items are
-    addressed by index and must exist, since a list is set as a whole.
+    Missing (or ``None``) tables on the way are created. A list item is
+    addressed by its index and must exist: a list grows only by setting it whole.
 
     Raises
     ------

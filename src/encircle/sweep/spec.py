@@ -191,7 +191,11 @@ class SweepSpec:
     def from_fingerprint(
         cls, fingerprint: Mapping[str, Any], *, name: str, source: str, base_label: str
     ) -> SweepSpec:
-        """The sweep a :meth:`fingerprint` describes (as stored in a sweep's manifest)."""
+        """The sweep a :meth:`fingerprint` describes (as stored in a sweep's manifest).
+
+        The fingerprint holds what the numbers depend on, not how a range
+        was spaced, so every axis of the rebuilt sweep has the scale "linear".
+        """
         axes = tuple(
             Axis(
                 a["dim"],
