@@ -18,7 +18,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 import encircle
-from encircle.sweep_plots import band_plot, heatmap
+from encircle.sweep.plots import band_plot, heatmap
 
 
 def filter_noise(folder: Path, out: Path) -> None:
