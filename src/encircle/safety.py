@@ -388,7 +388,7 @@ def sampled_distances(distance: float, deviation: float, kappa: float) -> tuple[
 
 # ------------------------------------------------------------------ the 2-D QP
 def solve_qp2(u_nom: np.ndarray, a: np.ndarray, b: np.ndarray, m: int) -> tuple[float, float, int]:
-    r"""Exact minimiser of :math:`\|u - u_{nom}\|^2` s.t. :math:`a_k^T u \ge b_k`, :math:`k < m`, in 2-D.
+    r"""Exact minimiser of :math:`\|u - u_{nom}\|^2` s.t. :math:`a_k^T u \ge b_k`, k < m, in 2-D.
 
     If :math:`u_{nom}` is feasible it is the answer (:data:`UNCHANGED`). Otherwise
     the minimiser of the strictly convex objective over the (closed, convex)
@@ -512,7 +512,8 @@ def solve_qp2(u_nom: np.ndarray, a: np.ndarray, b: np.ndarray, m: int) -> tuple[
 
 #: :func:`solve_qp2` compiled by numba (no reference counting, cached on disk): the same
 #: arithmetic, the same results to the last bit.
-solve_qp2_compiled = numba.njit(cache=True, nogil=True, _nrt=False)(solve_qp2)
+# ``_nrt`` is a real but undocumented njit option (numba's stubs do not list it).
+solve_qp2_compiled = numba.njit(cache=True, nogil=True, _nrt=False)(solve_qp2)  # type: ignore[call-overload]
 
 
 # ------------------------------------------------------------------ cell list
@@ -638,7 +639,7 @@ def neighbour_pairs(points: np.ndarray, radius: float) -> tuple[np.ndarray, np.n
         raise ValueError("points: got non-finite values, expected finite positions")
     if len(pts) and float(np.ptp(pts, axis=0).max()) > 1e15 * radius:
         raise ValueError("points: spread over more than 1e15 radii, expected a bounded team")
-    return _hash_grid_pairs(pts, float(radius))  # type: ignore[no-any-return]
+    return _hash_grid_pairs(pts, float(radius))
 
 
 # ------------------------------------------------------------------ the team filter

@@ -1,0 +1,496 @@
+"""The safety filter: half-planes, the exact 2-D QP, the sampled bound, the cell list."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import osqp
+import pytest
+import scipy.sparse as sp
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+from scipy.optimize import linprog, nnls
+
+from encircle import safety
+from encircle.errors import ScenarioError
+from encircle.vehicles import arc_step, inverse_input, saturate, virtual_point
+
+seeds = st.integers(0, 2**32 - 1)
+
+
+def random_problem(rng: np.random.Generator, feasible: bool) -> tuple[np.ndarray, ...]:
+    """A handful of half-planes with unit-scale normals; feasible ones contain a known point."""
+    m = int(rng.integers(1, 9))
+    a = rng.normal(size=(m, 2))
+    if feasible:
+        inside = rng.normal(size=2)
+        b = a @ inside - rng.exponential(0.5, size=m)
+    else:
+        b = rng.normal(size=m)
+    u_nom = 2.0 * rng.normal(size=2)
+    return u_nom, a, b, m
+
+
+def osqp_solve(u_nom: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, str]:
+    prob = osqp.OSQP()
+    prob.setup(
+        P=sp.csc_matrix(2.0 * np.eye(2)),
+        q=-2.0 * u_nom,
+        A=sp.csc_matrix(a),
+        l=b,
+        u=np.full(len(b), np.inf),
+        verbose=False,
+        eps_abs=1e-10,
+        eps_rel=1e-10,
+        polishing=True,
+        max_iter=200_000,
+    )
+    res = prob.solve(raise_error=False)
+    return np.asarray(res.x), str(res.info.status)
+
+
+def kkt_residual(u_nom: np.ndarray, a: np.ndarray, b: np.ndarray, u: np.ndarray) -> float:
+    """Optimality certificate: u - u_nom = sum of lambda_k a_k, lambda >= 0, over the active set."""
+    scale = 1.0 + np.abs(b) + np.abs(a @ u)
+    active = (a @ u - b) <= 1e-9 * scale
+    if not active.any():
+        return float(np.linalg.norm(u - u_nom))
+    _, residual = nnls(a[active].T, u - u_nom)
+    return float(residual) / (1.0 + float(np.linalg.norm(u_nom)))
+
+
+def violation(a: np.ndarray, b: np.ndarray, u: np.ndarray) -> float:
+    """Largest violation of a u >= b relative to the size of the terms."""
+    scale = 1.0 + np.abs(b) + np.abs(a @ u) + np.abs(a).sum(axis=1) * np.abs(u).max()
+    return float(np.max((b - a @ u) / scale, initial=-np.inf))
+
+
+# ------------------------------------------------------------------ half-planes
+@given(seeds)
+def test_pair_halves_add_up_to_the_pair_condition(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    pi, pj, ui, uj = rng.normal(size=(4, 2))
+    d, gamma = rng.uniform(0.1, 2.0), rng.uniform(0.1, 5.0)
+    ai0, ai1, bi = safety.pair_halfplane(*pi, *pj, d, gamma)
+    aj0, aj1, bj = safety.pair_halfplane(*pj, *pi, d, gamma)
+    h = float(np.sum((pi - pj) ** 2) - d * d)
+    hdot = 2.0 * float((pi - pj) @ (ui - uj))
+    # (share of i) + (share of j) is exactly hdot + gamma h >= 0.
+    total = (ai0 * ui[0] + ai1 * ui[1] - bi) + (aj0 * uj[0] + aj1 * uj[1] - bj)
+    assert total == pytest.approx(hdot + gamma * h, rel=1e-12, abs=1e-12)
+    assert bi == bj
+
+
+def test_target_and_obstacle_halfplanes_are_the_barrier_conditions() -> None:
+    p, r, rdot, u = np.array([1.0, 2.0]), np.array([0.5, -1.0]), np.array([0.3, 0.1]), np.ones(2)
+    ax, ay, b = safety.target_halfplane(*p, *r, *rdot, 1.5, 2.0)
+    h = float(np.sum((p - r) ** 2) - 1.5**2)
+    assert ax * u[0] + ay * u[1] - b == pytest.approx(2 * (p - r) @ (u - rdot) + 2.0 * h)
+    ax, ay, b = safety.obstacle_halfplane(*p, *r, 0.7, 0.3, 2.0)
+    assert (ax, ay) == (1.0, 6.0)
+    assert b == pytest.approx(-2.0 * (np.sum((p - r) ** 2) - 1.0))
+
+
+@given(seeds)
+def test_speed_halfplanes_bound_v_and_omega(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    theta, alpha, beta = (
+        rng.uniform(-4, 4),
+        rng.choice([-1, 1]) * rng.uniform(0.05, 1),
+        rng.normal(),
+    )
+    v_max, omega_max = rng.uniform(0.1, 2), rng.uniform(0.1, 3)
+    a, b = np.zeros((4, 2)), np.zeros(4)
+    assert safety.speed_halfplanes(theta, alpha, beta, v_max, omega_max, a, b, 0) == 4
+    ux, uy, status = safety.solve_qp2(10 * rng.normal(size=2), a, b, 4)
+    assert status != safety.INFEASIBLE  # u = 0 satisfies all four
+    v, omega = inverse_input(np.array([ux, uy]), np.float64(theta), alpha, beta)
+    assert abs(v) <= v_max * (1 + 1e-9) and abs(omega) <= omega_max * (1 + 1e-9)
+    assert safety.speed_halfplanes(theta, alpha, beta, math.inf, math.inf, a, b, 0) == 0
+
+
+@given(seeds, st.floats(0.0, 1.0))
+def test_constraints_with_nonpositive_b_survive_saturation(seed: int, scale: float) -> None:
+    rng = np.random.default_rng(seed)
+    u_nom, a, b, m = random_problem(rng, feasible=True)
+    ux, uy, _ = safety.solve_qp2(u_nom, a, b, m)
+    u = np.array([ux, uy])
+    kept = b <= 0
+    assert violation(a[kept], b[kept], scale * u) <= 1e-9
+
+
+# ------------------------------------------------------------------ the QP
+@given(seeds)
+def test_qp2_is_the_exact_minimiser(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    u_nom, a, b, m = random_problem(rng, feasible=True)
+    ux, uy, status = safety.solve_qp2(u_nom, a, b, m)
+    u = np.array([ux, uy])
+    assert status in (safety.UNCHANGED, safety.CONSTRAINED)
+    assert violation(a, b, u) <= 1e-9
+    assert kkt_residual(u_nom, a, b, u) <= 1e-9
+    ref, ref_status = osqp_solve(u_nom, a, b)
+    # OSQP at 1e-10 now and then stops at its iteration limit on a sharp vertex; the
+    # KKT certificate above does not depend on it.
+    if ref_status == "solved":
+        assert np.allclose(u, ref, atol=1e-6 * (1 + np.abs(u_nom).max()))
+        assert np.sum((u - u_nom) ** 2) <= np.sum((ref - u_nom) ** 2) + 1e-8
+
+
+@given(seeds)
+def test_qp2_returns_the_nominal_input_when_no_constraint_is_active(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    u_nom, a, _, m = random_problem(rng, feasible=True)
+    b = a @ u_nom - rng.exponential(1.0, size=m)
+    ux, uy, status = safety.solve_qp2(u_nom, a, b, m)
+    assert (ux, uy, status) == (u_nom[0], u_nom[1], safety.UNCHANGED)
+
+
+@given(seeds)
+def test_infeasible_problems_fall_back_to_the_relaxed_set(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    u_nom, a, b, m = random_problem(rng, feasible=False)
+    ux, uy, status = safety.solve_qp2(u_nom, a, b, m)
+    u = np.array([ux, uy])
+    # An LP feasibility test, independent of the enumeration.
+    lp = linprog(np.zeros(2), A_ub=-a, b_ub=-b, bounds=[(None, None)] * 2, method="highs")
+    if status == safety.INFEASIBLE:
+        assert lp.status == 2
+        b = np.minimum(b, 0.0)
+    else:
+        assert lp.status == 0
+    assert violation(a, b, u) <= 1e-9
+    assert kkt_residual(u_nom, a, b, u) <= 1e-9
+    ref, ref_status = osqp_solve(u_nom, a, b)
+    # The relaxed set can be a thin cone at 0, where OSQP may stop at its iteration limit.
+    if ref_status == "solved":
+        assert np.allclose(u, ref, atol=1e-6 * (1 + np.abs(u_nom).max()))
+
+
+def test_infeasible_example_keeps_the_constraints_that_standing_still_keeps() -> None:
+    # Squeezed: pushed right by one half-plane, left by another, and a speed-like
+    # limit on the y component that u = 0 satisfies.
+    a = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, -1.0]])
+    b = np.array([1.0, 1.0, -0.5])
+    ux, uy, status = safety.solve_qp2(np.array([0.3, 2.0]), a, b, 3)
+    assert status == safety.INFEASIBLE
+    assert (ux, uy) == (0.0, 0.5)
+
+
+@given(seeds, st.booleans())
+def test_compiled_and_plain_qp2_agree_exactly(seed: int, feasible: bool) -> None:
+    rng = np.random.default_rng(seed)
+    u_nom, a, b, m = random_problem(rng, feasible)
+    plain = safety.solve_qp2(u_nom, a, b, m)
+    compiled = safety.solve_qp2_compiled(u_nom, a, b, m)
+    assert tuple(map(float, plain[:2])) == compiled[:2]
+    assert plain[2] == compiled[2]
+
+
+def test_qp2_degenerate_rows() -> None:
+    a = np.zeros((3, 2))
+    b = np.array([-1.0, 0.0, 0.0])
+    assert safety.solve_qp2(np.array([1.0, 2.0]), a, b, 3) == (1.0, 2.0, safety.UNCHANGED)
+    b[1] = 1.0  # 0 >= 1 has no solution
+    assert safety.solve_qp2_compiled(np.array([1.0, 2.0]), a, b, 3)[2] == safety.INFEASIBLE
+    # Two copies of one line, and no constraints at all.
+    a = np.array([[1.0, 0.0], [1.0, 0.0]])
+    b = np.array([1.0, 1.0])
+    assert safety.solve_qp2(np.array([0.0, 2.0]), a, b, 2) == (1.0, 2.0, safety.CONSTRAINED)
+    assert safety.solve_qp2(np.array([0.0, 2.0]), a, b, 0) == (0.0, 2.0, safety.UNCHANGED)
+
+
+# ------------------------------------------------------------------ sampled form
+@given(seeds)
+def test_arc_deviation_bound_holds_on_random_arcs(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    alpha = rng.choice([-1.0, 1.0]) * rng.uniform(0.02, 1.0)
+    beta = rng.uniform(-1.0, 1.0)
+    v, omega = rng.uniform(-2, 2), rng.choice([0.0, 1.0]) * rng.uniform(-6, 6)
+    period = rng.uniform(0.01, 2.0)
+    pose = np.array([rng.normal(), rng.normal(), rng.uniform(-4, 4)])
+    p0 = virtual_point(pose, alpha, beta)
+    # u = B(theta) [v, omega], the virtual point's initial velocity.
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    u = np.array([c * v - (alpha * s + beta * c) * omega, s * v + (alpha * c - beta * s) * omega])
+    t = np.linspace(0.0, period, 41)
+    poses = arc_step(np.broadcast_to(pose, (41, 3)), np.full(41, v), np.full(41, omega), t)  # type: ignore[arg-type]
+    dev = np.linalg.norm(virtual_point(poses, alpha, beta) - p0 - t[:, None] * u, axis=1)
+    bound = safety.arc_deviation_bound(v, omega, math.hypot(alpha, beta), period)
+    assert np.all(dev <= bound * (1 + 1e-9) + 1e-12)
+    # Second order and tight for small turns: |delta(T)| ~ |u| |omega| T^2 / 2, and
+    # |u| <= |v| + |omega| |r_d| is the only slack of the bound.
+    if abs(omega) * period < 0.1:
+        assert dev[-1] >= 0.95 * np.linalg.norm(u) * abs(omega) * period**2 / 2
+
+
+@given(seeds, st.floats(0.05, 1.0))
+def test_sampled_pair_form_keeps_the_distance_against_worst_deviations(
+    seed: int, kappa: float
+) -> None:
+    rng = np.random.default_rng(seed)
+    d, e, period = rng.uniform(0.2, 2.0), rng.uniform(0.0, 0.3), rng.uniform(0.05, 1.0)
+    d1, d2 = safety.sampled_distances(d, e, kappa)
+    delta = rng.normal(size=2)
+    delta *= rng.uniform(d1, 2 * d2) / np.linalg.norm(delta)
+    # The relative input on the boundary of the summed condition, plus any component
+    # along the boundary line.
+    h2 = float(delta @ delta - d2 * d2)
+    n = delta / np.linalg.norm(delta)
+    du = -kappa * h2 / (2 * period * np.linalg.norm(delta)) * n
+    du += rng.normal() * 3 * np.array([-n[1], n[0]])
+    t = np.linspace(0.0, period, 101)
+    model = delta + t[:, None] * du
+    # Adversarial deviation: everything towards the other point.
+    true = np.linalg.norm(model, axis=1) - e
+    assert np.all(true >= d - 1e-9)
+    assert true[-1] >= d1 - 1e-9
+
+
+@settings(max_examples=8, deadline=None)
+@given(seeds, st.integers(3, 6))
+def test_sampled_unicycles_keep_the_distance_at_every_dt_point(seed: int, n: int) -> None:
+    rng = np.random.default_rng(seed)
+    alpha, beta = 0.2, 0.05
+    v_max, omega_max, period, sub = 0.6, 1.5, 0.2, 8
+    d = 0.5
+    eps = safety.team_deviation_bound(v_max, omega_max, math.hypot(alpha, beta), period)
+    d1, d2 = safety.sampled_distances(d, 2 * eps, 1.0)
+    sensing = d2 + 2 * period * (v_max + omega_max * math.hypot(alpha, beta)) + 0.1
+    pts = []
+    while len(pts) < n:
+        p = rng.uniform(-2.0, 2.0, size=2)
+        if all(np.linalg.norm(p - q) >= d1 for q in pts):
+            pts.append(p)
+    theta = rng.uniform(-math.pi, math.pi, n)
+    c, s = np.cos(theta), np.sin(theta)
+    poses = np.column_stack(
+        [
+            np.array(pts)[:, 0] - alpha * c + beta * s,
+            np.array(pts)[:, 1] - alpha * s - beta * c,
+            theta,
+        ]
+    )
+    worst = math.inf
+    infeasible = 0
+    for _ in range(40):
+        p = virtual_point(poses, alpha, beta)
+        # Nominal: everybody to the centroid, plus a random push.
+        u_nom = -1.5 * (p - p.mean(axis=0)) + 0.3 * rng.normal(size=(n, 2))
+        u, status = safety.filter_inputs(
+            p,
+            u_nom,
+            distance=d,
+            sensing_radius=sensing,
+            headings=poses[:, 2],
+            offset=(alpha, beta),
+            v_max=v_max,
+            omega_max=omega_max,
+            period=period,
+            deviation=eps,
+        )
+        infeasible += int(np.sum(status == safety.INFEASIBLE))
+        v, omega = saturate(*inverse_input(u, poses[:, 2], alpha, beta), v_max, omega_max)
+        for _ in range(sub):
+            poses = arc_step(poses, v, omega, period / sub)
+            q = virtual_point(poses, alpha, beta)
+            gaps = np.linalg.norm(q[:, None] - q[None], axis=2) + np.diag(np.full(n, np.inf))
+            worst = min(worst, float(gaps.min()))
+    assume(infeasible == 0)
+    assert worst >= d - 1e-9
+
+
+# ------------------------------------------------------------------ closed loop, continuous
+@settings(max_examples=10, deadline=None)
+@given(seeds, st.integers(2, 8))
+def test_single_integrators_through_the_filter_never_get_closer_than_d(seed: int, n: int) -> None:
+    rng = np.random.default_rng(seed)
+    d, gamma, dt = 0.4, 4.0, 2e-3
+    pts: list[np.ndarray] = []
+    while len(pts) < n:
+        p = rng.uniform(-1.5, 1.5, size=2)
+        if all(np.linalg.norm(p - q) >= d for q in pts):
+            pts.append(p)
+    p = np.array(pts)
+    goal = rng.normal(scale=0.3, size=2)
+    worst = math.inf
+    for _ in range(300):
+        # Random nominal inputs that pull the whole team onto one point.
+        u_nom = -2.0 * (p - goal) + 0.5 * rng.normal(size=(n, 2))
+        u, status = safety.filter_inputs(p, u_nom, distance=d, sensing_radius=2 * d, gamma=gamma)
+        assert np.all(status != safety.INFEASIBLE)
+        p = p + dt * u
+        gaps = np.linalg.norm(p[:, None] - p[None], axis=2) + np.diag(np.full(n, np.inf))
+        worst = min(worst, float(gaps.min()))
+    # Euler steps keep h >= (1 - gamma dt) h >= 0: the bound d - O(dt) is in fact d.
+    assert worst >= d * (1 - 1e-9)
+
+
+@given(seeds, st.integers(1, 12))
+def test_team_filter_satisfies_every_constraint_of_every_vehicle(seed: int, n: int) -> None:
+    rng = np.random.default_rng(seed)
+    p = rng.uniform(-2, 2, size=(n, 2))
+    u_nom = rng.normal(scale=2.0, size=(n, 2))
+    theta = rng.uniform(-math.pi, math.pi, n)
+    target, tvel = rng.uniform(-2, 2, size=2), rng.normal(scale=0.3, size=2)
+    obstacles = np.column_stack([rng.uniform(-3, 3, size=(2, 2)), rng.uniform(0.1, 0.5, 2)])
+    d, d0, mu, gamma, sensing, alpha, beta = 0.4, 0.5, 0.2, 2.0, 1.0, 0.2, 0.0
+    v_max, omega_max = 1.0, 3.0
+    u, status = safety.filter_inputs(
+        p,
+        u_nom,
+        distance=d,
+        sensing_radius=sensing,
+        gamma=gamma,
+        target=target,
+        target_velocity=tvel,
+        target_distance=d0,
+        obstacles=obstacles,
+        margin=mu,
+        headings=theta,
+        offset=(alpha, beta),
+        v_max=v_max,
+        omega_max=omega_max,
+    )
+    for i in range(n):
+        # The constraints of vehicle i, written out from the barrier functions.
+        rows, rhs = [], []
+        for j in range(n):
+            dp = p[i] - p[j]
+            if j != i and dp @ dp <= sensing**2:
+                rows.append(2 * dp)
+                rhs.append(-0.5 * gamma * (dp @ dp - d * d))
+        dp = p[i] - target
+        rows.append(2 * dp)
+        rhs.append(2 * dp @ tvel - gamma * (dp @ dp - d0 * d0))
+        for cx, cy, r in obstacles:
+            dp = p[i] - (cx, cy)
+            rows.append(2 * dp)
+            rhs.append(-gamma * (dp @ dp - (r + mu) ** 2))
+        a, b = np.array(rows), np.array(rhs)
+        if status[i] == safety.INFEASIBLE:
+            b = np.minimum(b, 0.0)
+        assert violation(a, b, u[i]) <= 1e-9
+        v, omega = inverse_input(u[i], theta[i], alpha, beta)
+        assert abs(v) <= v_max * (1 + 1e-9) and abs(omega) <= omega_max * (1 + 1e-9)
+        if status[i] == safety.UNCHANGED:
+            assert np.array_equal(u[i], u_nom[i])
+        elif status[i] == safety.CONSTRAINED:
+            v0, omega0 = inverse_input(u_nom[i], theta[i], alpha, beta)
+            assert violation(a, b, u_nom[i]) > 0 or abs(v0) > v_max or abs(omega0) > omega_max
+
+
+def test_filter_leaves_far_apart_vehicles_alone() -> None:
+    p = np.array([[0.0, 0.0], [5.0, 0.0], [0.0, 5.0]])
+    u_nom = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0]])
+    u, status = safety.filter_inputs(
+        p,
+        u_nom,
+        distance=0.5,
+        sensing_radius=1.0,
+        target=np.array([2.5, 2.5]),
+        target_velocity=np.zeros(2),
+        target_distance=0.5,
+        obstacles=np.array([[10.0, 10.0, 1.0]]),
+    )
+    assert np.array_equal(u, u_nom)
+    assert np.all(status == safety.UNCHANGED)
+
+
+def test_filter_target_and_obstacle_constraints_hold() -> None:
+    p = np.array([[1.0, 0.0], [-1.0, 0.0]])
+    u_nom = np.array([[-3.0, 0.0], [3.0, 0.0]])
+    target, tvel = np.zeros(2), np.array([0.2, 0.0])
+    obstacles = np.array([[0.0, 3.0, 0.5]])
+    u, status = safety.filter_inputs(
+        p,
+        u_nom,
+        distance=0.5,
+        sensing_radius=3.0,
+        target=target,
+        target_velocity=tvel,
+        target_distance=0.6,
+        obstacles=obstacles,
+    )
+    assert np.all(status == safety.CONSTRAINED)
+    for i in range(2):
+        ax, ay, b = safety.target_halfplane(*p[i], *target, *tvel, 0.6, 1.0)
+        assert ax * u[i, 0] + ay * u[i, 1] >= b - 1e-9
+
+
+# ------------------------------------------------------------------ cell list
+points_sets = st.tuples(seeds, st.integers(0, 120), st.floats(0.05, 3.0), st.booleans())
+
+
+@given(points_sets)
+def test_neighbour_pairs_equal_brute_force(args: tuple[int, int, float, bool]) -> None:
+    seed, n, radius, clustered = args
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(-5, 5, size=(n, 2))
+    if clustered and n:
+        # Repeated points and points on a lattice of the radius: the boundary cases.
+        pts[: n // 2] = np.round(pts[: n // 2] / radius) * radius
+        pts[n // 3 :: 5] = pts[0]
+    i, j = safety.neighbour_pairs(pts, radius)
+    bi, bj = np.triu_indices(n, k=1)
+    dx = pts[bi, 0] - pts[bj, 0]
+    dy = pts[bi, 1] - pts[bj, 1]
+    keep = dx * dx + dy * dy <= radius * radius
+    assert np.array_equal(i, bi[keep]) and np.array_equal(j, bj[keep])
+    assert i.dtype == np.int64
+
+
+def test_neighbour_pairs_refuses_bad_input() -> None:
+    with pytest.raises(ValueError, match="radius"):
+        safety.neighbour_pairs(np.zeros((3, 2)), 0.0)
+    with pytest.raises(ValueError, match="non-finite"):
+        safety.neighbour_pairs(np.array([[0.0, np.nan]]), 1.0)
+    with pytest.raises(ValueError, match="shape"):
+        safety.neighbour_pairs(np.zeros((3, 3)), 1.0)
+
+
+# ------------------------------------------------------------------ feasibility, deadlock
+def test_default_and_checked_distance() -> None:
+    assert safety.default_distance(0.1, (0.3, 0.4)) == pytest.approx(1.2)
+    assert safety.check_distance(None, 0.1, (0.3, 0.4)) == pytest.approx(1.2)
+    assert safety.check_distance(1.5, 0.1, (0.3, 0.4)) == 1.5
+    with pytest.raises(ScenarioError) as info:
+        safety.check_distance(1.0, 0.1, (0.3, 0.4))
+    message = str(info.value)
+    assert message.startswith("safety.distance: got 1.0, expected at least")
+    assert "1.2" in message and "overlap" in message
+    with pytest.raises(ScenarioError, match="robot_radius"):
+        safety.check_distance(1.0, -0.1, (0.3, 0.4))
+
+
+def test_formation_feasibility() -> None:
+    ok = safety.formation_feasibility(2.0, 6, 1.0, 1.0, (0.2, 0.0))
+    assert ok["feasible"] and ok["reasons"] == []
+    assert ok["neighbour_spacing"] == pytest.approx(2.0)
+    assert ok["target_clearance"] == pytest.approx(1.8)
+    crowded = safety.formation_feasibility(2.0, 13, 1.0, 1.9, (0.2, 0.0))
+    assert not crowded["feasible"]
+    reasons = crowded["reasons"]
+    assert isinstance(reasons, list) and len(reasons) == 2
+    assert "sin(pi/13)" in reasons[0] and "virtual target" in reasons[1]
+    blocked = safety.formation_feasibility(
+        2.0, 6, 1.0, 1.0, (0.2, 0.0), np.array([[2.0, 0.0, 0.1], [9.0, 9.0, 1.0]])
+    )
+    assert blocked["obstacles"] == [(0, 0, pytest.approx(-0.6))]
+    with pytest.raises(ScenarioError, match=r"^formation.radius: got 2.0, expected"):
+        safety.check_formation(2.0, 13, 1.0, 1.0, (0.2, 0.0))
+    safety.check_formation(2.0, 1, 1.0, 1.0, (0.2, 0.0))
+
+
+def test_detect_deadlock() -> None:
+    speed = np.array([[0.01, 0.5, 0.0], [0.02, 0.0, 0.0]])
+    error = np.array([[1.0, 1.0, 0.01], [1.0, 1.0, 0.01]])
+    assert safety.detect_deadlock(speed, error, speed_tol=0.05, error_tol=0.1).tolist() == [
+        True,
+        False,
+        False,
+    ]
+    assert not safety.detect_deadlock(
+        np.zeros((0, 3)), np.zeros((0, 3)), speed_tol=0.05, error_tol=0.1
+    ).any()
