@@ -478,6 +478,16 @@ def test_formation_feasibility() -> None:
         2.0, 6, 1.0, 1.0, (0.2, 0.0), np.array([[2.0, 0.0, 0.1], [9.0, 9.0, 1.0]])
     )
     assert blocked["obstacles"] == [(0, 0, pytest.approx(-0.6))]
+    # Neighbours 2 m apart, d = 1: shares hold for a common velocity up to gamma 3 / 8.
+    fast = safety.formation_feasibility(2.0, 6, 1.0, 1.0, (0.2, 0.0), speed=0.5, gamma=1.0)
+    assert fast["share_speed"] == pytest.approx(0.375)
+    assert not fast["feasible"] and "0.375" in str(fast["reasons"])
+    p = np.array([[0.0, 0.0], [2.0, 0.0]])
+    for speed, changed in ((0.37, False), (0.38, True)):
+        # Both moving towards +x: the rear vehicle's half is the binding one.
+        u_nom = np.array([[speed, 0.0], [speed, 0.0]])
+        u, _ = safety.filter_inputs(p, u_nom, distance=1.0, sensing_radius=3.0, gamma=1.0)
+        assert (not np.array_equal(u, u_nom)) == changed
     with pytest.raises(ScenarioError, match=r"^formation.radius: got 2.0, expected"):
         safety.check_formation(2.0, 13, 1.0, 1.0, (0.2, 0.0))
     safety.check_formation(2.0, 1, 1.0, 1.0, (0.2, 0.0))

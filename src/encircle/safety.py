@@ -860,6 +860,8 @@ def formation_feasibility(
     *,
     centers: np.ndarray | None = None,
     margin: float | None = None,
+    speed: float = 0.0,
+    gamma: float = math.inf,
 ) -> dict[str, object]:
     r"""Whether the enclosing circle itself satisfies the safety constraints.
 
@@ -871,6 +873,13 @@ def formation_feasibility(
     :math:`d_0`. An obstacle (centre :math:`c`, radius :math:`\rho_o`) crosses the
     circle if some circle point is within :math:`\rho_o + \mu` of :math:`c`:
     :math:`|\,\|c - r_{vobj}\| - \xi\,| < \rho_o + \mu`.
+
+    The pair share is not invariant to a common translation: two neighbours
+    :math:`s` apart both moving at velocity :math:`c` satisfy vehicle i's half
+    :math:`2 \Delta^T c \ge -\tfrac{\gamma}{2}(s^2 - d^2)` in every direction only if
+    :math:`|c| \le \gamma (s^2 - d^2) / (4 s)`; above that speed the filter acts on a
+    formation at rest relative to the target. (The target half-plane is invariant:
+    a vehicle moving with the target satisfies it with slack :math:`\gamma h_{i0}`.)
 
     Parameters
     ----------
@@ -890,12 +899,19 @@ def formation_feasibility(
     margin : float, optional
         :math:`\mu`, m; default ``distance / 2`` (:math:`\rho + |r_d|` for the default
         distance).
+    speed : float
+        Largest speed of the virtual target, m/s, checked against the share limit.
+    gamma : float
+        Barrier gain (:math:`\kappa / T_s` in the sampled form), 1/s; ``inf`` skips
+        the share check.
 
     Returns
     -------
     dict
         ``feasible`` (bool), ``neighbour_spacing`` (:math:`2\xi\sin(\pi/N)`, m;
-        ``inf`` for one vehicle), ``target_clearance`` (:math:`\xi - |r_d|`, m),
+        ``inf`` for one vehicle), ``share_speed`` (:math:`\gamma (s^2 - d^2)/(4 s)`,
+        m/s; ``inf`` for one vehicle or ``gamma = inf``), ``target_clearance``
+        (:math:`\xi - |r_d|`, m),
         ``obstacles`` (list of ``(obstacle, center, gap)`` for the crossings, gap in m,
         negative), ``reasons`` (list of one-line strings, empty if feasible).
     """
@@ -908,6 +924,14 @@ def formation_feasibility(
             f"neighbours on the circle are 2 xi sin(pi/N) = 2 ({radius:g}) sin(pi/{n}) = "
             f"{spacing:g} m apart, expected more than the distance {distance:g} m"
         )
+    share = math.inf
+    if math.isfinite(spacing) and math.isfinite(gamma) and spacing > distance:
+        share = gamma * (spacing * spacing - distance * distance) / (4.0 * spacing)
+        if speed > share:
+            reasons.append(
+                f"moving at {speed:g} m/s, neighbours {spacing:g} m apart violate their "
+                f"shares of the pair condition above gamma (s^2 - d^2) / (4 s) = {share:g} m/s"
+            )
     if clearance <= target_distance:
         reasons.append(
             f"the circle (about the virtual target) comes xi - |offset| = {radius:g} - "
@@ -932,6 +956,7 @@ def formation_feasibility(
     return {
         "feasible": not reasons,
         "neighbour_spacing": spacing,
+        "share_speed": share,
         "target_clearance": clearance,
         "obstacles": crossings,
         "reasons": reasons,
@@ -948,6 +973,8 @@ def check_formation(
     *,
     centers: np.ndarray | None = None,
     margin: float | None = None,
+    speed: float = 0.0,
+    gamma: float = math.inf,
     path: str = "formation.radius",
 ) -> None:
     """Raise :class:`~encircle.errors.ScenarioError` if :func:`formation_feasibility` fails.
@@ -955,7 +982,16 @@ def check_formation(
     The message names ``path`` and the radius and gives every reason, ``; ``-joined.
     """
     report = formation_feasibility(
-        radius, n, distance, target_distance, offset, obstacles, centers=centers, margin=margin
+        radius,
+        n,
+        distance,
+        target_distance,
+        offset,
+        obstacles,
+        centers=centers,
+        margin=margin,
+        speed=speed,
+        gamma=gamma,
     )
     if not report["feasible"]:
         reasons = report["reasons"]
