@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 import osqp
 import pytest
@@ -186,6 +187,26 @@ def test_compiled_and_plain_qp2_agree_exactly(seed: int, feasible: bool) -> None
     compiled = safety.solve_qp2_compiled(u_nom, a, b, m)
     assert tuple(map(float, plain[:2])) == compiled[:2]
     assert plain[2] == compiled[2]
+
+
+def test_kernel_building_blocks_compile_unchanged_without_reference_counting() -> None:
+    a, b = np.zeros((4, 2)), np.zeros(4)
+    cases = [
+        (safety.pair_halfplane, (0.1, 0.2, 1.0, -0.5, 0.4, 2.0)),
+        (safety.target_halfplane, (0.1, 0.2, 1.0, -0.5, 0.3, 0.1, 0.4, 2.0)),
+        (safety.obstacle_halfplane, (0.1, 0.2, 1.0, -0.5, 0.3, 0.2, 2.0)),
+        (safety.arc_deviation_bound, (0.5, -1.2, 0.2, 0.2)),
+        (safety.team_deviation_bound, (0.5, 1.2, 0.2, 0.2)),
+        (safety.sampled_distances, (0.4, 0.05, 0.7)),
+    ]
+    for func, args in cases:
+        compiled = numba.njit(_nrt=False)(func)
+        assert compiled(*args) == func(*args)
+    compiled = numba.njit(_nrt=False)(safety.speed_halfplanes)
+    assert compiled(0.3, 0.2, 0.05, 0.5, 1.0, a, b, 0) == 4
+    a2, b2 = np.zeros((4, 2)), np.zeros(4)
+    safety.speed_halfplanes(0.3, 0.2, 0.05, 0.5, 1.0, a2, b2, 0)
+    assert np.array_equal(a, a2) and np.array_equal(b, b2)
 
 
 def test_qp2_degenerate_rows() -> None:

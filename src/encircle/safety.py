@@ -28,9 +28,12 @@ the two vehicles takes half (:func:`pair_halfplane`), so that no vehicle needs
 another's input (Wang, Ames and Egerstedt, *Safety barrier certificates for
 collisions-free multirobot systems*, IEEE T-RO 2017).
 
-Every function whose name does not say otherwise is written with scalar
-arithmetic and loops over arrays the caller allocates, so that it compiles under
-``numba.njit`` unchanged (also with ``_nrt=False``, as the step kernels do). The
+The kernel building blocks (the ``*_halfplane(s)`` functions, :func:`arc_deviation_bound`,
+:func:`team_deviation_bound`, :func:`sampled_distances` and :func:`solve_qp2`) are
+written with scalar arithmetic and loops over arrays the caller allocates, so that
+they compile under ``numba.njit`` unchanged (also with ``_nrt=False``, as the step
+kernels do); :func:`filter_inputs` is the team filter built from them in Python, the
+reference for a compiled one. The
 module imports nothing of encircle but :mod:`encircle.errors`. ``docs/safety.md``
 has the derivations and what the guarantee covers.
 
@@ -335,7 +338,8 @@ def team_deviation_bound(
     """
     if not (math.isfinite(v_max) and math.isfinite(omega_max)):
         return math.inf
-    return arc_deviation_bound(v_max, omega_max, offset_norm, period)
+    # The formula of arc_deviation_bound, repeated so that this compiles on its own.
+    return (v_max + omega_max * offset_norm) * period * min(0.5 * omega_max * period, 2.0)
 
 
 def sampled_distances(distance: float, deviation: float, kappa: float) -> tuple[float, float]:
@@ -716,6 +720,8 @@ def filter_inputs(
     status : numpy.ndarray of int64, shape (N,)
         :data:`UNCHANGED`, :data:`CONSTRAINED` or :data:`INFEASIBLE` per vehicle.
     """
+    if headings is None and (math.isfinite(v_max) or math.isfinite(omega_max)):
+        raise ValueError("headings: got None, expected the headings to apply the speed limits")
     pts = np.asarray(points, dtype=float)
     nom = np.asarray(u_nom, dtype=float)
     n = len(pts)
