@@ -33,9 +33,9 @@ The kernel building blocks (the ``*_halfplane(s)`` functions, :func:`arc_deviati
 written with scalar arithmetic and loops over arrays the caller allocates, so that
 they compile under ``numba.njit`` unchanged (also with ``_nrt=False``, as the step
 kernels do); :func:`filter_inputs` is the team filter built from them in Python, the
-reference for a compiled one. The
-module imports nothing of encircle but :mod:`encircle.errors`. ``docs/safety.md``
-has the derivations and what the guarantee covers.
+reference for a compiled one. The module imports nothing of encircle but
+:mod:`encircle.errors`. ``docs/safety.md`` has the derivations and what the
+guarantee covers.
 
 Units: positions and distances in m, inputs and velocities in m/s, angles in rad,
 rates in rad/s, periods in s, barrier gains :math:`\gamma` in 1/s.
@@ -233,7 +233,7 @@ def speed_halfplanes(
     so the box of admissible :math:`[v, \omega]` is a parallelogram in the plane of
     :math:`u`: :math:`\pm r_v^T u \ge -v_{max}`, :math:`\pm r_\omega^T u \ge -\omega_{max}`.
     With these in the QP the kernels' saturation after :math:`B^{-1}` has nothing
-    left to cut (except after the infeasible fallback, which keeps them too).
+    left to cut, also after the infeasible fallback (which keeps every :math:`b_k \le 0`).
     All four have :math:`b < 0`: :math:`u = 0` satisfies them strictly.
 
     Parameters
