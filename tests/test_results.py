@@ -1,19 +1,14 @@
-"""Results on disk: ``Result.save`` and ``load_result`` round trips, file contents."""
+"""The Result container: signals, metrics from the registry, the xarray view."""
 
 from __future__ import annotations
 
-import json
-import math
-import tomllib
-from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
-import xarray as xr
 
 import encircle
-from encircle.results import UNITS, VEHICLE_VARS, _jsonable
+from encircle.layout import ERROR_VARS, TARGET_VARS, UNITS, VEHICLE_VARS
+from encircle.metrics import METRICS, SUMMARY_METRICS
 
 SMALL: dict[str, Any] = {
     "name": "small",
@@ -21,142 +16,50 @@ SMALL: dict[str, Any] = {
     "dt": 0.05,
     "vehicles": {"count": 4},
     "filter": {"enabled": True},
-    "sensor": {"covariance": [[0.01, 0.002], [0.002, 0.02]], "period": 0.1},
+    "sensor": {"covariance": 0.01, "period": 0.1},
 }
 
 
 @pytest.fixture(scope="module")
-def multi() -> encircle.Result:
-    return encircle.simulate(SMALL, trials=3, seed=11, first_trial=4)
+def metrics_only() -> encircle.Result:
+    return encircle.simulate(SMALL, trials=3, record="metrics")
 
 
-def assert_same(a: encircle.Result, b: encircle.Result) -> None:
-    assert a.scenario.to_dict() == b.scenario.to_dict()
-    assert (a.seed, a.first_trial, a.complete, a.message) == (
-        b.seed,
-        b.first_trial,
-        b.complete,
-        b.message,
-    )
-    np.testing.assert_array_equal(a.time, b.time)
-    assert a.data.keys() == b.data.keys()
-    for name in a.data:
-        assert a.data[name].shape == b.data[name].shape, name
-        np.testing.assert_array_equal(a.data[name], b.data[name], err_msg=name)
+def test_metrics_only_result_refuses_signals_in_a_sentence(metrics_only: encircle.Result) -> None:
+    assert not metrics_only.has_signals
+    for name in ("x", "filter_y", "err_radius"):
+        with pytest.raises(
+            encircle.NotRecordedError, match=f"^{name}: this result kept only metrics"
+        ):
+            metrics_only[name]
+    with pytest.raises(encircle.NotRecordedError) as info:
+        _ = metrics_only.errors
+    # A NotRecordedError is a KeyError whose text is a sentence, not a quoted key.
+    assert isinstance(info.value, KeyError)
+    assert not str(info.value).startswith(("'", '"'))
+    # The target variables were kept.
+    assert metrics_only["target_x"].shape == metrics_only.time.shape
 
 
-@pytest.mark.parametrize("trials", [1, 3])
-def test_save_load_round_trip(tmp_path: Path, trials: int) -> None:
-    result = encircle.simulate(SMALL, trials=trials, seed=2)
-    written = result.save(tmp_path / "r")
-    assert [p.name for p in written] == ["result.nc", "metrics.json", "scenario.toml"]
-    loaded = encircle.load_result(tmp_path / "r")
-    assert_same(loaded, result)
-    # Derived quantities work on the loaded object and agree.
-    assert loaded.metrics == result.metrics
-    for name in ("err_radius", "err_spacing", "err_heading"):
-        np.testing.assert_array_equal(loaded[name], result[name])
-    # Followers' filter variables are NaN and stay NaN.
-    follower = np.asarray(result.scenario.network.followers) - 1
-    assert np.isnan(loaded["filter_x"][:, :, follower]).all()
+def test_unknown_variable_is_named() -> None:
+    result = encircle.simulate({**SMALL, "duration": 0.2})
+    with pytest.raises(encircle.NotRecordedError, match="'speed' is not a variable of a result"):
+        result["speed"]
 
 
-def test_netcdf_contents(tmp_path: Path, multi: encircle.Result) -> None:
-    multi.save(tmp_path)
-    with xr.open_dataset(tmp_path / "result.nc", engine="h5netcdf") as ds:
-        for var in ds.data_vars:
-            assert ds[var].attrs["units"] == UNITS[str(var)][0]
-        assert set(VEHICLE_VARS) <= set(ds.data_vars)
-        assert ds["x"].dims == ("trial", "time", "vehicle")
-        assert ds["trial"].values.tolist() == [4, 5, 6]
-        assert ds.attrs["encircle_version"] == encircle.__version__
-        assert int(ds.attrs["seed"]) == 11 and int(ds.attrs["first_trial"]) == 4
-        assert int(ds.attrs["complete"]) == 1
-        stored = encircle.load_scenario(tomllib.loads(ds.attrs["scenario"]))
-    assert stored.to_dict() == multi.scenario.to_dict()
-    assert (tmp_path / "scenario.toml").read_text() == multi.scenario.to_toml()
+def test_metrics_have_the_registry_names() -> None:
+    result = encircle.simulate({**SMALL, "duration": 0.5})
+    assert set(result.metrics) == {m.name for m in SUMMARY_METRICS}
 
 
-def test_metrics_json(tmp_path: Path, multi: encircle.Result) -> None:
-    multi.save(tmp_path)
-    doc = json.loads((tmp_path / "metrics.json").read_text())
-    assert doc["metrics"] == multi.metrics
-    assert doc["trials"] == 3 and doc["seed"] == 11 and doc["first_trial"] == 4
-    for name, values in multi.trial_metrics.items():
-        stored = [math.nan if v is None else v for v in doc["trial_metrics"][name]]
-        np.testing.assert_array_equal(stored, values)
-    assert doc["units"]["settling_time_radius"] == "s"
-    assert "analysis" in doc
-
-
-def test_metrics_json_with_undefined_metrics(tmp_path: Path) -> None:
-    # Filter off: filter_rmse is undefined (NaN per trial) and must be JSON null.
-    result = encircle.simulate({**SMALL, "filter": {"enabled": False}}, trials=2)
-    result.save(tmp_path)
-    text = (tmp_path / "metrics.json").read_text()
-    assert "NaN" not in text
-    doc = json.loads(text)
-    assert doc["metrics"]["filter_rmse"] is None
-    assert doc["trial_metrics"]["filter_rmse"] == [None, None]
-
-
-def test_csv_is_tidy_and_exact(tmp_path: Path, multi: encircle.Result) -> None:
-    import pandas as pd
-
-    multi.save(tmp_path, csv=True)
-    frame = pd.read_csv(tmp_path / "result.csv")
-    n_t, n = multi.time.size, 4
-    assert list(frame.columns[:3]) == ["trial", "time", "vehicle"]
-    assert len(frame) == 3 * n_t * n
-    assert sorted(frame["trial"].unique()) == [4, 5, 6]
-    frame = frame.sort_values(["trial", "time", "vehicle"])
-    for name in ("x", "theta", "filter_y", "err_radius"):
-        np.testing.assert_array_equal(
-            frame[name].to_numpy().reshape(3, n_t, n), multi[name], err_msg=name
-        )
-    # Target columns repeat the target's value on every vehicle row.
-    np.testing.assert_array_equal(
-        frame["target_x"].to_numpy().reshape(3, n_t, n),
-        np.broadcast_to(multi["target_x"][None, :, None], (3, n_t, n)),
-    )
-
-
-def test_mat_file(tmp_path: Path, multi: encircle.Result) -> None:
-    from scipy.io import loadmat
-
-    multi.save(tmp_path, mat=True)
-    mat = loadmat(tmp_path / "result.mat")
-    np.testing.assert_array_equal(mat["x"], multi["x"])
-    np.testing.assert_array_equal(mat["time"].ravel(), multi.time)
-    np.testing.assert_array_equal(mat["target_y"].ravel(), multi["target_y"])
-    assert str(mat["scenario"][0]) == multi.scenario.to_toml()
-    assert int(mat["seed"].ravel()[0]) == 11
-
-
-def test_partial_result_round_trip(tmp_path: Path) -> None:
-    diverging = {"duration": 10.0, "dt": 0.1, "vehicles": {"gain": 40.0}}
-    with pytest.raises(encircle.NumericalError) as info:
-        encircle.simulate(diverging)
-    partial = info.value.result
-    partial.save(tmp_path)
-    loaded = encircle.load_result(tmp_path)
-    assert not loaded.complete and loaded.message == partial.message
-    assert_same(loaded, partial)
-    assert loaded.time[-1] < info.value.time
-
-
-def test_load_result_errors(tmp_path: Path) -> None:
-    with pytest.raises(encircle.ScenarioError, match=r"result\.nc"):
-        encircle.load_result(tmp_path / "missing")
-    xr.Dataset({"a": ("t", np.zeros(3))}).to_netcdf(tmp_path / "result.nc", engine="h5netcdf")
-    with pytest.raises(encircle.ScenarioError, match="no stored scenario"):
-        encircle.load_result(tmp_path)
-    (tmp_path / "result.nc").write_text("not netcdf")
-    with pytest.raises(encircle.ScenarioError, match="cannot read"):
-        encircle.load_result(tmp_path)
-
-
-def test_jsonable() -> None:
-    value = {"a": np.array([1.0, np.nan]), "b": np.float64(np.inf), "c": 1 + 2j, 3: (np.int64(4),)}
-    assert _jsonable(value) == {"a": [1.0, None], "b": None, "c": [1.0, 2.0], "3": [4]}
-    json.dumps(_jsonable(value), allow_nan=False)
+def test_xarray_units_come_from_layout_and_registry(metrics_only: encircle.Result) -> None:
+    full = encircle.simulate({**SMALL, "duration": 0.5}, trials=2).to_xarray()
+    for name in (*VEHICLE_VARS, *ERROR_VARS, *TARGET_VARS):
+        assert (full[name].attrs["units"], full[name].attrs["long_name"]) == UNITS[name]
+    summary = metrics_only.to_xarray()
+    for var in summary.data_vars:
+        name = str(var)
+        expected = UNITS[name] if name in UNITS else (METRICS[name].unit, METRICS[name].long_name)
+        assert (summary[var].attrs["units"], summary[var].attrs["long_name"]) == expected
+    assert {f"quantile_{e}" for e in ERROR_VARS} <= set(map(str, summary.data_vars))
+    assert summary["trial"].values.tolist() == metrics_only.trial_numbers.tolist()

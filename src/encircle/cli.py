@@ -1,14 +1,18 @@
 """The ``encircle`` command: a thin layer over the library (typer + rich).
 
-Exit codes: 0 success, 2 bad input (one line, no traceback), 3 numerical
-failure (the partial result is saved where the command writes results).
+Exit codes: 0 success, 2 bad input (one line, no traceback: every
+:class:`~encircle.InputError`, a result that did not record what was asked,
+a file that cannot be read or written), 3 numerical failure (the partial
+result is saved where the command writes results).
 
-Sections of this module are owned by topic; each command is a small function
-that parses options, calls the library and reports.
+Each command is a small function that parses options, calls the library and
+reports.
 """
 
 from __future__ import annotations
 
+import functools
+import inspect
 import json
 import re
 import sys
@@ -17,6 +21,7 @@ import time
 import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass, fields
 from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
@@ -24,13 +29,15 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
 import typer
 from rich.console import Console
 
-from . import __version__
-from .errors import EncircleError, NumericalError, ScenarioError
+from ._version import __version__
+from .errors import EncircleError, InputError, NumericalError
 
 if TYPE_CHECKING:
     from rich.progress import Progress, TaskID
 
+    from .analysis import Analysis
     from .results import Result
+    from .runtime.config import RuntimeConfig
     from .scenario import Scenario
 
 app = typer.Typer(
@@ -59,8 +66,11 @@ def fail(message: str, code: int = EXIT_BAD_INPUT) -> typer.Exit:
 def guarded(fn: Callable[[], T], on_numerical: Callable[[NumericalError], None] | None = None) -> T:
     """Run ``fn``, mapping library errors to the CLI's exit codes.
 
-    ``ScenarioError`` (and ``OSError`` on outputs) exit 2; ``NumericalError``
-    calls ``on_numerical`` (to save the partial result) and exits 3.
+    ``NumericalError`` calls ``on_numerical`` (to save the partial result) and
+    exits 3. Every other :class:`~encircle.EncircleError` (an ``InputError``,
+    or a ``NotRecordedError`` for a result that kept only metrics) and every
+    ``OSError`` naming a file (one that cannot be read or written) exit 2
+    with one line.
     """
     try:
         return fn()
@@ -68,8 +78,12 @@ def guarded(fn: Callable[[], T], on_numerical: Callable[[NumericalError], None] 
         if on_numerical is not None:
             on_numerical(exc)
         raise fail(str(exc), EXIT_NUMERICAL) from None
-    except (ScenarioError, EncircleError) as exc:
+    except EncircleError as exc:
         raise fail(str(exc)) from None
+    except OSError as exc:
+        if exc.filename is None:
+            raise
+        raise fail(f"{exc.filename}: {exc.strerror or exc}") from None
 
 
 def _version(value: bool) -> None:
@@ -89,18 +103,9 @@ def main(
 
 
 # ---------------------------------------------------------------- run, check, presets, plot,
-# ---------------------------------------------------------------- reproduce (CLI issue)
+# ---------------------------------------------------------------- reproduce
 
 DEFAULT_SCENARIO = "paper-sim-case1"
-
-#: Rows of the metrics table: objective, what, key of Result.metrics, unit.
-METRIC_ROWS = (
-    ("C1", "radius error |‖r_vv,i − r_vobj‖ − ξ|, final", "final_max_abs_err_radius", "m"),
-    ("C1", "settling time (within 5 % of ξ)", "settling_time_radius", "s"),
-    ("C2", "spacing error |Δφ − Δa|, final", "final_max_abs_err_spacing", "rad"),
-    ("C3", "heading error |θ_i − θ_obj|, final", "final_max_abs_err_heading", "rad"),
-    ("filter", "RMS error of the leaders' estimate (34)", "filter_rmse", "m"),
-)
 
 ScenarioArg = Annotated[
     str | None,
@@ -218,7 +223,10 @@ def _show(value: float | None, key: str) -> str:
 
 
 def _metrics_table(result: Result) -> Any:
+    """The summary metrics in the order, with the labels and units, of the registry."""
     from rich.table import Table
+
+    from .metrics import SUMMARY_METRICS
 
     sc = result.scenario
     worst = ", worst over trials" if result.trials > 1 else ""
@@ -232,14 +240,16 @@ def _metrics_table(result: Result) -> Any:
     table.add_column("value", justify="right")
     table.add_column("unit")
     metrics = result.metrics
-    for objective, what, key, unit in METRIC_ROWS:
-        table.add_row(objective, what, _show(metrics.get(key), key), unit)
+    for m in SUMMARY_METRICS:
+        table.add_row(m.objective, m.label, _show(metrics.get(m.name), m.name), m.unit)
     return table
 
 
 def _save(result: Result, directory: Path, csv: bool, mat: bool) -> list[Path]:
+    from .io import save_result
+
     try:
-        return result.save(directory, csv=csv, mat=mat)
+        return save_result(result, directory, csv=csv, mat=mat)
     except OSError as exc:
         reason = exc.strerror or str(exc)
         raise fail(f"--out: cannot write the result to '{directory}' ({reason})") from None
@@ -253,16 +263,13 @@ def _note(message: str, quiet: bool) -> None:
 def _figures(result: Result, directory: Path, *, plots: bool, animate: bool, quiet: bool) -> None:
     if not (plots or animate):
         return
-    try:
-        from . import plotting  # type: ignore[attr-defined, unused-ignore]
-    except ImportError:
-        _note("note: figures skipped, encircle.plotting is not available", quiet)
-        return
+    from . import plotting
+
     if plots:
-        files = plotting.plot_result(result, directory / "figures")
+        files = guarded(lambda: plotting.plot_result(result, directory / "figures"))
         _note(f"figures: {len(files)} PNG file(s) in {directory / 'figures'}", quiet)
     if animate:
-        files = plotting.animate(result, directory)
+        files = guarded(lambda: plotting.animate(result, directory))
         _note(f"animation: {', '.join(str(f) for f in files)}", quiet)
 
 
@@ -333,9 +340,11 @@ def run(
     _ensure_writable(directory)
 
     def save_partial(exc: NumericalError) -> None:
+        from .io import save_result
+
         partial = exc.result
         try:
-            partial.save(directory, csv=csv, mat=mat)
+            save_result(partial, directory, csv=csv, mat=mat)
         except Exception as save_exc:  # the numerical error is the one to report
             err_console.print(f"could not save the partial result: {save_exc}", highlight=False)
             return
@@ -377,10 +386,11 @@ def presets() -> None:
     console.print(table)
 
 
-def scenario_summary(sc: Scenario) -> dict[str, Any]:
-    """Plain facts about a validated scenario (what ``check`` prints without the analysis)."""
-    from .control import max_stable_sample_period, sampled_spectral_radius
+def scenario_summary(sc: Scenario, analysis: Analysis) -> dict[str, Any]:
+    """Plain facts about a validated scenario (what ``check`` prints before the analysis).
 
+    The stability margin of a sampled scenario is read from ``analysis``.
+    """
     g = sc.network
     summary: dict[str, Any] = {
         "name": sc.name,
@@ -405,15 +415,13 @@ def scenario_summary(sc: Scenario) -> dict[str, Any]:
     }
     if sc.mode == "sampled":
         summary["sample_period_s"] = sc.sample_period
-        summary["sampled_spectral_radius"] = sampled_spectral_radius(
-            g, sc.vehicles.gains, sc.sample_period
-        )
-        summary["max_stable_sample_period_s"] = max_stable_sample_period(g, sc.vehicles.gains)
+        summary["sampled_spectral_radius"] = analysis.sampled_spectral_radius
+        summary["max_stable_sample_period_s"] = analysis.max_stable_sample_period
     return summary
 
 
 def _check_runnable(sc: Scenario) -> None:
-    """The checks ``simulate`` makes before it starts (sampled stability)."""
+    """The check ``simulate`` makes before it starts (the plan's sampled-stability gate)."""
     from .plan import check_sampled_stability, make_plan
 
     plan = make_plan(sc)
@@ -429,15 +437,15 @@ def check(
 ) -> None:
     """Validate a scenario and print its analysis (graph, stability, filter bounds)."""
     from .analysis import analyze
-    from .results import _jsonable
+    from .jsondata import to_json_data
 
     try:
         with _warnings_as_lines():
             sc = _load(scenario, list(set_ or []))
             _check_runnable(sc)
-            summary = scenario_summary(sc)
             analysis = analyze(sc)
-    except ScenarioError as exc:
+            summary = scenario_summary(sc, analysis)
+    except InputError as exc:
         if as_json:
             doc = {"valid": False, "path": exc.path, "error": str(exc)}
             typer.echo(json.dumps(doc, indent=2))
@@ -445,8 +453,8 @@ def check(
     if as_json:
         doc = {
             "valid": True,
-            "summary": _jsonable(summary),
-            "analysis": _jsonable(analysis.to_dict()),
+            "summary": to_json_data(summary),
+            "analysis": to_json_data(analysis.to_dict()),
             "scenario": sc.to_dict(),
         }
         typer.echo(json.dumps(doc, indent=2, allow_nan=False))
@@ -468,8 +476,8 @@ def plot(
     result_dir: Annotated[Path, typer.Argument(help="Directory written by `encircle run`.")],
 ) -> None:
     """Draw the figures of a saved result into RESULT_DIR/figures."""
+    from .io import load_result
     from .plotting import plot_result
-    from .results import load_result
 
     result = guarded(lambda: load_result(result_dir))
     _ensure_writable(result_dir / "figures")
@@ -493,10 +501,8 @@ def reproduce(
     """Run the paper's three presets and write the reproduction report (Markdown + HTML)."""
     if dt is not None and not dt > 0:
         raise fail(f"--dt: got {dt}, expected a step > 0 s")
-    try:
-        from . import report  # type: ignore[attr-defined, unused-ignore]
-    except ImportError:
-        raise fail("reproduce: encircle.report is not available in this installation", 1) from None
+    from . import report
+
     _ensure_writable(out)
 
     def progress(line: str) -> None:
@@ -509,7 +515,7 @@ def reproduce(
     )
 
 
-# ---------------------------------------------------------------- sweep (sweeps issue)
+# ---------------------------------------------------------------- sweep
 EXIT_INTERRUPTED = 130
 
 
@@ -642,109 +648,130 @@ def _sweep_dry_run(
 # ---------------------------------------------------------------- (decentralized runtime)
 
 
-# The runtime's options, shared by `agent`, `world` and `launch` (see docs/runtime.md).
-_RtTeam = Annotated[str, typer.Option("--team", help="Key prefix: encircle/<team>/...")]
-_RtClock = Annotated[str, typer.Option("--clock", help="lockstep (virtual time) or realtime.")]
-_RtListen = Annotated[
-    list[str] | None, typer.Option("--listen", help="Zenoh endpoint(s) to listen on.")
-]
-_RtConnect = Annotated[
-    list[str] | None, typer.Option("--connect", help="Zenoh endpoint(s) to connect to.")
-]
-_RtDeadline = Annotated[
-    float, typer.Option("--deadline", help="Lock-step: wall s the world waits for a tick.")
-]
-_RtWait = Annotated[
-    float | None, typer.Option("--wait", help="Wall s an agent waits for its neighbours.")
-]
-_RtStale = Annotated[
-    int, typer.Option("--stale-ticks", help="Ticks after which a silent neighbour is dropped.")
-]
-_RtStartup = Annotated[float, typer.Option("--startup-timeout", help="s to wait for agents.")]
-_RtIdle = Annotated[float, typer.Option("--idle-timeout", help="s of world silence to exit.")]
-_RtSeed = Annotated[int | None, typer.Option("--seed", help="Root seed (default: scenario's).")]
-_RtLoss = Annotated[float, typer.Option("--loss", help="Probability a data message is lost.")]
-_RtDup = Annotated[float, typer.Option("--duplicate", help="Probability it is sent twice.")]
-_RtDelay = Annotated[float, typer.Option("--delay", help="Probability it is delayed.")]
-_RtDelayTime = Annotated[float, typer.Option("--delay-time", help="Delay, wall s.")]
-_RtFaultSeed = Annotated[int | None, typer.Option("--fault-seed", help="Seed of the faults.")]
+# The runtime's options (see docs/runtime.md), declared once: each field of
+# `_RuntimeOptions` is an option of `agent`, `world` and `launch`, with this
+# annotation and the field's default (see `_with_runtime_options`).
+@dataclass(frozen=True)
+class _RuntimeOptions:
+    team: Annotated[str, typer.Option("--team", help="Key prefix: encircle/<team>/...")] = "default"
+    clock: Annotated[str, typer.Option("--clock", help="lockstep (virtual time) or realtime.")] = (
+        "lockstep"
+    )
+    listen: Annotated[
+        list[str] | None, typer.Option("--listen", help="Zenoh endpoint(s) to listen on.")
+    ] = None
+    connect: Annotated[
+        list[str] | None, typer.Option("--connect", help="Zenoh endpoint(s) to connect to.")
+    ] = None
+    deadline: Annotated[
+        float, typer.Option("--deadline", help="Lock-step: wall s the world waits for a tick.")
+    ] = 1.0
+    wait: Annotated[
+        float | None, typer.Option("--wait", help="Wall s an agent waits for its neighbours.")
+    ] = None
+    stale_ticks: Annotated[
+        int, typer.Option("--stale-ticks", help="Ticks after which a silent neighbour is dropped.")
+    ] = 3
+    startup_timeout: Annotated[
+        float, typer.Option("--startup-timeout", help="s to wait for agents.")
+    ] = 30.0
+    idle_timeout: Annotated[
+        float, typer.Option("--idle-timeout", help="s of world silence to exit.")
+    ] = 10.0
+    seed: Annotated[int | None, typer.Option("--seed", help="Root seed (default: scenario's).")] = (
+        None
+    )
+    loss: Annotated[float, typer.Option("--loss", help="Probability a data message is lost.")] = 0.0
+    duplicate: Annotated[
+        float, typer.Option("--duplicate", help="Probability it is sent twice.")
+    ] = 0.0
+    delay: Annotated[float, typer.Option("--delay", help="Probability it is delayed.")] = 0.0
+    delay_time: Annotated[float, typer.Option("--delay-time", help="Delay, wall s.")] = 0.05
+    fault_seed: Annotated[int | None, typer.Option("--fault-seed", help="Seed of the faults.")] = (
+        None
+    )
+
+    def config(self, default_listen: str) -> RuntimeConfig:
+        """The :class:`~encircle.runtime.config.RuntimeConfig` these options describe."""
+        from .runtime.config import DEFAULT_ENDPOINT, Faults, RuntimeConfig
+
+        faults = Faults(
+            loss=self.loss,
+            duplicate=self.duplicate,
+            delay=self.delay,
+            delay_time=self.delay_time,
+            seed=self.fault_seed,
+        )
+        return RuntimeConfig(
+            team=self.team,
+            clock=self.clock,  # type: ignore[arg-type]  # RuntimeConfig checks the value
+            listen=tuple(self.listen or [default_listen]),
+            connect=tuple(self.connect or [DEFAULT_ENDPOINT]),
+            deadline=self.deadline,
+            wait=self.wait,
+            stale_ticks=self.stale_ticks,
+            startup_timeout=self.startup_timeout,
+            idle_timeout=self.idle_timeout,
+            seed=self.seed,
+            faults=faults,
+        )
+
+
 _RtSummary = Annotated[str | None, typer.Option("--summary", help="Write counters as JSON here.")]
 
 
-def _runtime_config(
-    default_listen: str, listen: list[str] | None, connect: list[str] | None, **kw: Any
-) -> Any:
-    from .runtime.config import DEFAULT_ENDPOINT, Faults, RuntimeConfig
+def _with_runtime_options(command: Callable[..., None]) -> Callable[..., None]:
+    """Give ``command`` the options of :class:`_RuntimeOptions`.
 
-    faults = Faults(
-        loss=kw.pop("loss"),
-        duplicate=kw.pop("duplicate"),
-        delay=kw.pop("delay"),
-        delay_time=kw.pop("delay_time"),
-        seed=kw.pop("fault_seed"),
-    )
-    return RuntimeConfig(
-        listen=tuple(listen or [default_listen]),
-        connect=tuple(connect or [DEFAULT_ENDPOINT]),
-        faults=faults,
-        **kw,
-    )
+    ``command`` declares its own parameters and ``runtime: _RuntimeOptions``;
+    the command typer sees has, in place of ``runtime``, one option per field,
+    and ``command`` is called with them gathered into ``runtime``.
+    """
+    hints = inspect.get_annotations(_RuntimeOptions, eval_str=True)
+    shared = [
+        inspect.Parameter(
+            f.name,
+            inspect.Parameter.POSITIONAL_OR_KEYWORD,
+            default=f.default,
+            annotation=hints[f.name],
+        )
+        for f in fields(_RuntimeOptions)
+    ]
+    params: list[inspect.Parameter] = []
+    for p in inspect.signature(command, eval_str=True).parameters.values():
+        params += shared if p.name == "runtime" else [p]
+
+    @functools.wraps(command)
+    def with_options(**kwargs: Any) -> None:
+        runtime = _RuntimeOptions(**{p.name: kwargs.pop(p.name) for p in shared})
+        command(runtime=runtime, **kwargs)
+
+    with_options.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]
+    with_options.__annotations__ = {p.name: p.annotation for p in params}
+    return with_options
 
 
 @app.command("agent")
+@_with_runtime_options
 def agent_cmd(
     scenario: Annotated[str, typer.Argument(help="Scenario file or preset name.")],
     vehicle: Annotated[int, typer.Option("--vehicle", help="This agent's vehicle, 1..N.")],
-    team: _RtTeam = "default",
-    clock: _RtClock = "lockstep",
-    listen: _RtListen = None,
-    connect: _RtConnect = None,
-    deadline: _RtDeadline = 1.0,
-    wait: _RtWait = None,
-    stale_ticks: _RtStale = 3,
-    startup_timeout: _RtStartup = 30.0,
-    idle_timeout: _RtIdle = 10.0,
-    seed: _RtSeed = None,
-    loss: _RtLoss = 0.0,
-    duplicate: _RtDup = 0.0,
-    delay: _RtDelay = 0.0,
-    delay_time: _RtDelayTime = 0.05,
-    fault_seed: _RtFaultSeed = None,
+    runtime: _RuntimeOptions,
     summary: _RtSummary = None,
 ) -> None:
     """Run one vehicle's sampled controller (and, on a leader, its filter) over Zenoh."""
     from .runtime.launch import AGENT_LISTEN, read_scenario, run_agent
 
-    def go() -> None:
-        cfg = _runtime_config(
-            AGENT_LISTEN, listen, connect, team=team, clock=clock, deadline=deadline, wait=wait,
-            stale_ticks=stale_ticks, startup_timeout=startup_timeout, idle_timeout=idle_timeout,
-            seed=seed, loss=loss, duplicate=duplicate, delay=delay, delay_time=delay_time,
-            fault_seed=fault_seed,
-        )  # fmt: skip
-        run_agent(read_scenario(scenario), vehicle, cfg, summary)
-
-    guarded(go)
+    guarded(
+        lambda: run_agent(read_scenario(scenario), vehicle, runtime.config(AGENT_LISTEN), summary)
+    )
 
 
 @app.command("world")
+@_with_runtime_options
 def world_cmd(
     scenario: Annotated[str, typer.Argument(help="Scenario file or preset name.")],
-    team: _RtTeam = "default",
-    clock: _RtClock = "lockstep",
-    listen: _RtListen = None,
-    connect: _RtConnect = None,
-    deadline: _RtDeadline = 1.0,
-    wait: _RtWait = None,
-    stale_ticks: _RtStale = 3,
-    startup_timeout: _RtStartup = 30.0,
-    idle_timeout: _RtIdle = 10.0,
-    seed: _RtSeed = None,
-    loss: _RtLoss = 0.0,
-    duplicate: _RtDup = 0.0,
-    delay: _RtDelay = 0.0,
-    delay_time: _RtDelayTime = 0.05,
-    fault_seed: _RtFaultSeed = None,
+    runtime: _RuntimeOptions,
     log: Annotated[str | None, typer.Option("--log", help="Write the record (.npz) here.")] = None,
     summary: _RtSummary = None,
 ) -> None:
@@ -752,39 +779,19 @@ def world_cmd(
     from .runtime.config import DEFAULT_ENDPOINT
     from .runtime.launch import read_scenario, run_world
 
-    def go() -> None:
-        cfg = _runtime_config(
-            DEFAULT_ENDPOINT, listen, connect, team=team, clock=clock, deadline=deadline,
-            wait=wait, stale_ticks=stale_ticks, startup_timeout=startup_timeout,
-            idle_timeout=idle_timeout, seed=seed, loss=loss, duplicate=duplicate, delay=delay,
-            delay_time=delay_time, fault_seed=fault_seed,
-        )  # fmt: skip
-        world = run_world(read_scenario(scenario), cfg, log, summary)
-        if not world.done:
-            raise fail("the world did not finish (see its log)", 1)
-
-    guarded(go)
+    world = guarded(
+        lambda: run_world(read_scenario(scenario), runtime.config(DEFAULT_ENDPOINT), log, summary)
+    )
+    if not world.done:
+        raise fail("the world did not finish (see its log)", 1)
 
 
 @app.command("launch")
+@_with_runtime_options
 def launch_cmd(
     scenario: Annotated[str, typer.Argument(help="Scenario file or preset name.")],
     out: Annotated[str, typer.Option("--out", help="Output directory.")],
-    team: _RtTeam = "default",
-    clock: _RtClock = "lockstep",
-    listen: _RtListen = None,
-    connect: _RtConnect = None,
-    deadline: _RtDeadline = 1.0,
-    wait: _RtWait = None,
-    stale_ticks: _RtStale = 3,
-    startup_timeout: _RtStartup = 30.0,
-    idle_timeout: _RtIdle = 10.0,
-    seed: _RtSeed = None,
-    loss: _RtLoss = 0.0,
-    duplicate: _RtDup = 0.0,
-    delay: _RtDelay = 0.0,
-    delay_time: _RtDelayTime = 0.05,
-    fault_seed: _RtFaultSeed = None,
+    runtime: _RuntimeOptions,
     kill: Annotated[
         list[str] | None,
         typer.Option("--kill", help="VEHICLE@T[:T2]: kill at run time T s, restart at T2 s."),
@@ -796,12 +803,7 @@ def launch_cmd(
     from .runtime.launch import Kill, launch, read_scenario
 
     def go() -> None:
-        cfg = _runtime_config(
-            DEFAULT_ENDPOINT, listen, connect, team=team, clock=clock, deadline=deadline,
-            wait=wait, stale_ticks=stale_ticks, startup_timeout=startup_timeout,
-            idle_timeout=idle_timeout, seed=seed, loss=loss, duplicate=duplicate, delay=delay,
-            delay_time=delay_time, fault_seed=fault_seed,
-        )  # fmt: skip
+        cfg = runtime.config(DEFAULT_ENDPOINT)
         kills = [Kill.parse(k) for k in kill or []]
         report = launch(read_scenario(scenario), out, cfg, kills=kills)
         w = report.world
@@ -813,9 +815,7 @@ def launch_cmd(
             f"wrote {out}",
             highlight=False,
         )
-        for name, value in report.result.metrics.items():
-            shown = "never" if value is None else f"{value:.4g}"
-            console.print(f"  {name:28s} {shown}", highlight=False)
+        console.print(_metrics_table(report.result))
         if not no_plots:
             from .plotting import plot_result
 

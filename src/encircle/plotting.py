@@ -46,8 +46,6 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Polygon
 
-from .errors import ScenarioError
-
 if TYPE_CHECKING:
     from .results import Result
 
@@ -378,16 +376,6 @@ def error_figure(
     return fig
 
 
-def _require_signals(result: Result) -> None:
-    """Figures need recorded signals; a ``record="metrics"`` result has none."""
-    if "x" not in result.data:
-        raise ScenarioError(
-            "result",
-            f"it kept only metrics (record={result.record!r}); expected a run recorded "
-            "with record='full' or K to draw figures",
-        )
-
-
 def plot_result(
     result: Result, directory: Path | str, *, trial: int = 0, dpi: float = 150
 ) -> list[Path]:
@@ -409,7 +397,7 @@ def plot_result(
         The files written, in the order of :data:`FIGURE_FILES`; ``filter.png``
         is left out when the filter is off.
     """
-    _require_signals(result)
+    result.require_signals("figures")
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     makers = {
@@ -497,7 +485,7 @@ def animate(
     list of pathlib.Path
         The files written.
     """
-    _require_signals(result)
+    result.require_signals("figures")
     k = _check(result, trial)
     if fps < 1:
         raise ValueError(f"fps: got {fps}, expected a whole number >= 1")

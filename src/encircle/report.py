@@ -15,14 +15,16 @@ against these tolerances (the paper states limits, not tolerances):
   the raw measurements over the same leaders and window (the filter reduces
   the influence of the noise, Section V).
 
-``final_max_abs_*`` is the worst vehicle's mean absolute error over the last
-10 % of the run. With the speed-adaptive formation (25)-(26) the vehicles
-gather toward the moving direction by design, so C2 against the nominal angles
-is not expected to hold; the verdict says so.
+``final_max_abs_*`` is the worst vehicle's mean absolute error over the final
+window (the last :data:`~encircle.metrics.FINAL_WINDOW` of the run). With the
+speed-adaptive formation (25)-(26) the vehicles gather toward the moving
+direction by design, so C2 against the nominal angles is not expected to hold;
+the verdict says so.
 
-The analysis part reports the Gershgorin interval (37), the bound (38) next to
-the filter error of a noise-free rerun, and the sampled controller's spectral
-radius and largest stable period (NOTES section 3).
+The analysis part formats the scenario's :class:`~encircle.Analysis`: the
+Gershgorin interval (37), the bound (38) next to the filter error of a
+noise-free rerun, and the sampled controller's spectral radius and largest
+stable period (NOTES section 3).
 """
 
 from __future__ import annotations
@@ -39,9 +41,11 @@ from typing import Any
 
 import numpy as np
 
-from .control import max_stable_sample_period, sampled_spectral_radius
+from ._version import __version__
+from .analysis import Analysis, analyze
 from .errors import NumericalError, ScenarioError
-from .filters import FilterOperators, epsilon_bound, gershgorin_interval
+from .io import save_result
+from .metrics import FINAL_WINDOW, SETTLE_FRACTION, filter_window, final_window
 from .results import Result
 from .scenario import Scenario, _is_multiple, load_scenario
 from .simulate import simulate
@@ -108,14 +112,22 @@ class _Run:
     analysis_text: str | None = None
 
 
+#: "10 %", "5 %": the metric windows of :mod:`encircle.metrics` as the report writes them.
+_FINAL_PERCENT = f"{FINAL_WINDOW * 100:g} %"
+_SETTLE_PERCENT = f"{SETTLE_FRACTION * 100:g} %"
+
+
 # -------------------------------------------------------------------- verdicts
 def _raw_measurement_rmse(result: Result) -> float | None:
-    """RMS over leaders and the second half of the run of measurement minus truth, m."""
+    """RMS over leaders and the filter window of measurement minus truth, m.
+
+    The window is that of the ``filter_rmse`` metric (:func:`encircle.metrics.filter_window`).
+    """
     leaders = np.asarray(result.scenario.network.leaders) - 1
     t = result.time
     if t.size == 0:
         return None
-    half = t >= t[0] + 0.5 * (t[-1] - t[0])
+    half = filter_window(t)
     dx = result.data["meas_x"][:, half][:, :, leaders] - result.data["target_x"][half, None]
     dy = result.data["meas_y"][:, half][:, :, leaders] - result.data["target_y"][half, None]
     return float(np.sqrt(np.mean(dx**2 + dy**2, axis=(1, 2))).max())
@@ -157,7 +169,11 @@ def objective_verdicts(result: Result, name: str | None = None) -> list[Verdict]
     tol = RADIUS_TOL * xi
     met = _judge(rad, tol)
     measured = "—" if rad is None else f"{rad:.4g} m ({100 * rad / xi:.2f} % of ξ)"
-    measured += "; never within 5 % of ξ" if settle is None else f"; settled at {settle:.3g} s"
+    measured += (
+        f"; never within {_SETTLE_PERCENT} of ξ"
+        if settle is None
+        else f"; settled at {settle:.3g} s"
+    )
     rows.append(
         Verdict(
             label,
@@ -235,8 +251,8 @@ def objective_verdicts(result: Result, name: str | None = None) -> list[Verdict]
 
 # -------------------------------------------------------------------- analysis
 def _noise_free_filter_error(scenario: Scenario) -> float | None:
-    """Largest stacked filter error :math:`\\|x^c - 1 \\otimes r_{obj}\\|` over the last 10 %
-    of a noise-free rerun, m (the quantity (38) bounds)."""
+    """Largest stacked filter error :math:`\\|x^c - 1 \\otimes r_{obj}\\|` over the final
+    window of a noise-free rerun, m (the quantity (38) bounds)."""
     if not scenario.filter.enabled:
         return None
     try:
@@ -247,38 +263,38 @@ def _noise_free_filter_error(scenario: Scenario) -> float | None:
     ex = res.data["filter_x"][0][:, leaders] - res.data["target_x"][:, None]
     ey = res.data["filter_y"][0][:, leaders] - res.data["target_y"][:, None]
     stacked = np.sqrt(np.sum(ex**2 + ey**2, axis=1))
-    t = res.time
-    tail = t >= t[0] + 0.9 * (t[-1] - t[0]) - 1e-12
-    return float(stacked[tail].max())
+    return float(stacked[final_window(res.time)].max())
 
 
-def analysis_rows(scenario: Scenario, *, noise_free: bool = True) -> list[tuple[str, str]]:
+def analysis_rows(
+    scenario: Scenario, analysis: Analysis | None = None, *, noise_free: bool = True
+) -> list[tuple[str, str]]:
     r"""The analysis of a scenario as (quantity, value) rows.
 
-    Filter: eigenvalues of :math:`F = I + D + L` on the leader graph, the
-    Gershgorin interval (37), :math:`\epsilon` (38) with :math:`\nu` the target's
-    largest speed over the run, and (``noise_free``) the measured filter error of
-    a noise-free rerun. Controller: spectral radius of the sampled loop's
-    tick-to-tick map at ``sample_period`` and the largest stable period
-    (NOTES section 3); for an exact-mode scenario these describe a digital
-    controller at that period, for reference.
+    Formats :class:`~encircle.Analysis` (computed with :func:`~encircle.analyze`
+    when not given). Filter: eigenvalues of :math:`F = I + D + L` on the leader
+    graph, the Gershgorin interval (37), :math:`\epsilon` (38) with :math:`\nu`
+    the target's largest speed over the run, and (``noise_free``) the measured
+    filter error of a noise-free rerun. Controller: spectral radius of the
+    sampled loop's tick-to-tick map at ``sample_period`` and the largest stable
+    period (NOTES section 3); for an exact-mode scenario these describe a
+    digital controller at that period, for reference.
     """
-    g = scenario.network
-    rows: list[tuple[str, str]] = [("leaders", ", ".join(str(i) for i in g.leaders))]
-    ops = FilterOperators(g, scenario.filter.gain)
-    lam = ops.eigenvalues
-    lo, hi = gershgorin_interval(ops)
+    a = analysis if analysis is not None else analyze(scenario)
+    rows: list[tuple[str, str]] = [("leaders", ", ".join(str(i) for i in a.leaders))]
+    lam = a.filter_eigenvalues
+    lo, hi = a.gershgorin_interval
     inside = bool(np.all((lam.real >= lo - 1e-9) & (lam.real <= hi + 1e-9)))
     rows.append(("eigenvalues of I + D + L", ", ".join(f"{v.real:.4g}" for v in lam)))
     rows.append(
         ("Gershgorin interval (37)", f"[{lo:.4g}, {hi:.4g}] ({'contains' if inside else 'MISSES'})")
     )
-    nu = scenario.build_target().max_speed(scenario.duration)
-    eps = epsilon_bound(ops, nu)
+    eps = a.epsilon_bound
     rows.append(
         (
             "ε bound (38)",
-            f"{eps:.4g} m (ν = {nu:.4g} m/s, k_c = {scenario.filter.gain:g}, m = {len(g.leaders)})",
+            f"{eps:.4g} m (ν = {a.target_max_speed:.4g} m/s, k_c = {a.filter_gain:g}, "
+            f"m = {len(a.leaders)})",
         )
     )
     if noise_free:
@@ -289,20 +305,19 @@ def analysis_rows(scenario: Scenario, *, noise_free: bool = True) -> list[tuple[
             note = (
                 "; includes the lag of holding each measurement for "
                 f"sensor.period = {scenario.sensor.period:g} s"
-                + (" and the Euler filter at sample_period" if scenario.mode == "sampled" else "")
+                + (" and the Euler filter at sample_period" if a.mode == "sampled" else "")
                 + ", which (38) does not model"
             )
             rows.append(
                 (
-                    "noise-free filter error, last 10 %",
+                    f"noise-free filter error, last {_FINAL_PERCENT}",
                     f"{err:.4g} m ({err / eps:.2f} ε){note}",
                 )
             )
-    period = scenario.sample_period
-    gains = scenario.vehicles.gains
-    rho = sampled_spectral_radius(g, gains, period)
-    t_max = max_stable_sample_period(g, gains)
-    which = "" if scenario.mode == "sampled" else " (this preset runs the exact controller)"
+    period = a.sample_period
+    rho = a.sampled_spectral_radius
+    t_max = a.max_stable_sample_period
+    which = "" if a.mode == "sampled" else " (this preset runs the exact controller)"
     rows.append(
         (
             f"sampled controller ρ at T_s = {period:g} s{which}",
@@ -315,30 +330,18 @@ def analysis_rows(scenario: Scenario, *, noise_free: bool = True) -> list[tuple[
         rows.append(
             ("largest stable T_s", f"{t_max:.4g} s (margin {t_max / period:.3g} × {period:g} s)")
         )
-    if scenario.mode == "sampled" and scenario.filter.enabled:
+    if a.mode == "sampled" and a.filter_enabled:
         rows.append(
             (
                 f"sampled filter ρ(I − T_s k_c F) at {period:g} s",
-                f"{ops.euler_spectral_radius(period):.4g} "
-                f"(stable below {ops.euler_max_period():.4g} s)",
+                f"{a.filter_euler_spectral_radius:.4g} "
+                f"(stable below {a.filter_euler_max_period:.4g} s)",
             )
         )
     return rows
 
 
-def _analysis_text(scenario: Scenario) -> str:
-    """The readable form of :func:`encircle.analyze` for the scenario."""
-    from .analysis import analyze
-
-    return analyze(scenario).to_text()
-
-
-# ----------------------------------------------------------------- saving runs
-def _save_run(result: Result, directory: Path) -> None:
-    directory.mkdir(parents=True, exist_ok=True)
-    result.save(directory)
-
-
+# ----------------------------------------------------------------- the runs
 def _prepare(name: str, dt: float | None, duration: float | None) -> Scenario:
     sc = load_scenario(name)
     updates: dict[str, Any] = {}
@@ -414,14 +417,16 @@ def reproduce(
             result = exc.result
         directory = root / Path(name).stem
         run = _Run(name, sc, result, directory)
+        # One analysis per preset: metrics.json and the analysis section share it.
+        theory = analyze(sc)
         say(f"{name}: saving and drawing figures")
-        _save_run(result, directory)
+        save_result(result, directory, analysis=theory)
         run.figures = plot_result(result, directory / "figures")
         run.verdicts = objective_verdicts(result, name)
         if analysis:
             say(f"{name}: analysis")
-            run.analysis = analysis_rows(sc)
-            run.analysis_text = _analysis_text(sc)
+            run.analysis = analysis_rows(sc, theory)
+            run.analysis_text = theory.to_text()
         runs.append(run)
     say("writing the report")
     md = root / "report.md"
@@ -450,12 +455,6 @@ def reproduce(
     return md
 
 
-def _version() -> str:
-    from . import __version__
-
-    return str(__version__)
-
-
 def _settings(run: _Run) -> str:
     sc = run.scenario
     mode = sc.mode if sc.mode == "exact" else f"sampled at {sc.sample_period:g} s"
@@ -468,9 +467,9 @@ def _settings(run: _Run) -> str:
 
 _INTRO = (
     "Each preset is simulated once; metrics are the worst vehicle's mean absolute error "
-    "over the last 10 % of the run. Verdicts are computed from the measured values against "
-    "the stated tolerances: C1 < {r:.0%} of ξ, C2 < {s:.0%} of 2π/N, C3 < {h:g} rad, filter "
-    "RMSE (leaders, second half) below the raw measurements' RMSE."
+    f"over the last {_FINAL_PERCENT} of the run. Verdicts are computed from the measured "
+    "values against the stated tolerances: C1 < {r:.0%} of ξ, C2 < {s:.0%} of 2π/N, "
+    "C3 < {h:g} rad, filter RMSE (leaders, second half) below the raw measurements' RMSE."
 )
 
 
@@ -482,7 +481,7 @@ def _markdown(runs: list[_Run], root: Path) -> str:
     lines = [
         "# encircle: reproduction of the paper",
         "",
-        f"encircle {_version()}, Python {platform.python_version()}.",
+        f"encircle {__version__}, Python {platform.python_version()}.",
         "",
         _INTRO.format(r=RADIUS_TOL, s=SPACING_TOL, h=HEADING_TOL),
         "",
@@ -536,7 +535,7 @@ def _html(runs: list[_Run]) -> str:
         "<title>encircle: reproduction of the paper</title>",
         f"<style>{_CSS}</style></head><body>",
         "<h1>encircle: reproduction of the paper</h1>",
-        f"<p>encircle {e(_version())}, Python {e(platform.python_version())}.</p>",
+        f"<p>encircle {e(__version__)}, Python {e(platform.python_version())}.</p>",
         f"<p>{e(_INTRO.format(r=RADIUS_TOL, s=SPACING_TOL, h=HEADING_TOL))}</p>",
         "<h2>Control objectives</h2>",
         "<table><tr><th>preset</th><th>objective</th><th>paper's claim</th>"

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ScenarioError
+from ..io import save_result
 from ..plan import check_sampled_stability, make_plan
 from ..results import Result
 from ..scenario import Scenario, load_scenario
@@ -251,7 +252,7 @@ def launch(
     ----------
     scenario : path, preset name, Scenario or mapping
     out : path
-        Output directory: the ``encircle run`` outputs (``Result.save``) plus
+        Output directory: the ``encircle run`` outputs (:func:`encircle.save_result`) plus
         ``runtime.json`` (every node's counters) and ``logs/`` (one log per process).
     config : RuntimeConfig, optional
         With the default endpoint, a free loopback port is chosen.
@@ -379,8 +380,3 @@ def _read_json(path: Path) -> dict[str, Any]:
         return data
     except (OSError, ValueError):
         return {"missing": str(path.name)}
-
-
-def save_result(result: Result, out: Path) -> None:
-    """Write ``result.nc``, ``metrics.json`` and ``scenario.toml``, as ``encircle run`` does."""
-    result.save(out)

@@ -1,0 +1,295 @@
+"""A run folder: a :class:`~encircle.Result` written to files and read back.
+
+The folder that ``encircle run`` writes and :func:`load_result` reads:
+
+``result.nc`` (:data:`NETCDF_FILE`)
+    netCDF4 through xarray and h5netcdf: every variable of
+    :meth:`Result.to_xarray <encircle.Result.to_xarray>` with its units and, as
+    global attributes, the resolved scenario as TOML, the encircle version, the
+    seed, the first trial and whether the run completed. It alone is enough
+    to rebuild the result.
+``metrics.json`` (:data:`METRICS_FILE`)
+    :func:`metrics_document`: the summary and per-trial metrics with their
+    units (:data:`encircle.metrics.SUMMARY_METRICS`) and the scenario's
+    :class:`~encircle.Analysis`.
+``scenario.toml`` (:data:`SCENARIO_FILE`)
+    The resolved scenario.
+``result.csv`` (:data:`CSV_FILE`, optional)
+    One row per (trial, time, vehicle), a column per variable (target
+    variables repeated on each vehicle's row).
+``result.mat`` (:data:`MAT_FILE`, optional)
+    MATLAB, arrays of shape (trials, n_t, N).
+
+Saving and loading give back the same arrays, bit for bit.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .._version import __version__
+from ..analysis import Analysis, analyze
+from ..errors import InputError, ResultFileError, ScenarioError
+from ..jsondata import to_json_data
+from ..layout import ERROR_VARS, TARGET_VARS, VEHICLE_VARS
+from ..metrics import SUMMARY_METRICS
+from ..results import Result
+from ..scenario import load_scenario
+
+if TYPE_CHECKING:
+    import xarray as xr
+
+__all__ = [
+    "CSV_FILE",
+    "MAT_FILE",
+    "METRICS_FILE",
+    "NETCDF_FILE",
+    "SCENARIO_FILE",
+    "load_result",
+    "metrics_document",
+    "save_result",
+]
+
+#: File names of a run folder.
+NETCDF_FILE = "result.nc"
+METRICS_FILE = "metrics.json"
+SCENARIO_FILE = "scenario.toml"
+CSV_FILE = "result.csv"
+MAT_FILE = "result.mat"
+
+#: Prefix of the per-trial metrics that a ``record=K`` run computed on every step.
+_EVERY_STEP = "every_step_"
+#: Prefix of the ensemble percentiles of a metrics-only run.
+_QUANTILE = "quantile_"
+
+
+# ------------------------------------------------------------------- writing
+def save_result(
+    result: Result,
+    directory: str | Path,
+    *,
+    csv: bool = False,
+    mat: bool = False,
+    analysis: Analysis | None = None,
+) -> list[Path]:
+    """Write ``result`` to the run folder ``directory`` (created if needed).
+
+    Parameters
+    ----------
+    result : Result
+    directory : str or pathlib.Path
+    csv : bool
+        Also write ``result.csv``.
+    mat : bool
+        Also write ``result.mat``.
+    analysis : Analysis, optional
+        The scenario's analysis for ``metrics.json``; computed with
+        :func:`~encircle.analyze` when not given.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written: ``result.nc``, ``metrics.json``, ``scenario.toml``,
+        then the optional ones.
+
+    Raises
+    ------
+    InputError
+        ``csv`` or ``mat`` for a metrics-only result (no signals to write).
+    OSError
+        A file cannot be written.
+    """
+    if (csv or mat) and not result.has_signals:
+        raise InputError(
+            "csv" if csv else "mat",
+            f"a record={result.record!r} result keeps no signals to write as "
+            f"{'CSV' if csv else 'MATLAB'}; expected a run with record='full' or K",
+        )
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    toml_text = result.scenario.to_toml()
+    ds = _dataset(result, toml_text)
+    encoding = {str(v): {"compression": "gzip", "compression_opts": 4} for v in ds.data_vars}
+    written = [out / NETCDF_FILE, out / METRICS_FILE, out / SCENARIO_FILE]
+    ds.to_netcdf(written[0], engine="h5netcdf", encoding=encoding)
+    document = metrics_document(result, analysis or analyze(result.scenario))
+    written[1].write_text(json.dumps(document, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    written[2].write_text(toml_text, encoding="utf-8")
+    if csv:
+        written.append(_write_csv(ds, result.first_trial, out / CSV_FILE))
+    if mat:
+        written.append(_write_mat(result, toml_text, out / MAT_FILE))
+    return written
+
+
+def metrics_document(result: Result, analysis: Analysis) -> dict[str, Any]:
+    """What ``metrics.json`` holds: identity, metrics, per-trial metrics, units, analysis.
+
+    Plain JSON data (:func:`encircle.jsondata.to_json_data`): an undefined
+    metric is ``null``.
+    """
+    return {
+        "scenario": result.scenario.name,
+        "seed": result.seed,
+        "first_trial": result.first_trial,
+        "trials": result.trials,
+        "complete": result.complete,
+        "message": result.message,
+        "units": {m.name: m.unit for m in SUMMARY_METRICS},
+        "metrics": result.metrics,
+        "trial_metrics": to_json_data(result.trial_metrics),
+        "analysis": to_json_data(analysis.to_dict()),
+    }
+
+
+def _dataset(result: Result, toml_text: str) -> xr.Dataset:
+    """:meth:`Result.to_xarray` with what :func:`load_result` needs to rebuild the result."""
+    ds = result.to_xarray()
+    ds.attrs.update(
+        scenario=toml_text,
+        encircle_version=__version__,
+        seed=_attr_int(result.seed),
+        trials=result.trials,
+        message=result.message,
+        conventions="time in s, vehicles numbered 1..N as in the paper",
+        record=str(result.record),
+    )
+    if result.summary is not None and result.has_signals:
+        # record=K: the per-trial metrics were computed on every step, keep them.
+        for name, values in result.summary.items():
+            ds[f"{_EVERY_STEP}{name}"] = (("metric_trial",), np.asarray(values))
+    return ds
+
+
+def _write_csv(ds: xr.Dataset, first_trial: int, path: Path) -> Path:
+    frame = ds.to_dataframe().reset_index()
+    if "trial" not in frame.columns:
+        frame.insert(0, "trial", first_trial)
+    lead = ["trial", "time", "vehicle"]
+    frame = frame[lead + [c for c in frame.columns if c not in lead]]
+    frame.to_csv(path, index=False)
+    return path
+
+
+def _write_mat(result: Result, toml_text: str, path: Path) -> Path:
+    from scipy.io import savemat
+
+    arrays: dict[str, Any] = {name: result[name] for name in (*VEHICLE_VARS, *ERROR_VARS)}
+    arrays.update({name: result.data[name] for name in TARGET_VARS})
+    arrays.update(
+        time=result.time,
+        vehicle=np.arange(1, result.scenario.vehicles.count + 1),
+        trial=result.trial_numbers,
+        # MATLAB integers stop at 64 bits; a larger seed goes as a double.
+        seed=float(result.seed) if result.seed >= 2**63 else np.int64(result.seed),
+        first_trial=np.int64(result.first_trial),
+        complete=np.int64(result.complete),
+        scenario=toml_text,
+        encircle_version=__version__,
+    )
+    savemat(path, arrays, do_compression=True, oned_as="column")
+    return path
+
+
+def _attr_int(value: int) -> int | str:
+    # netCDF attributes hold at most 64-bit integers; larger seeds go as text.
+    return value if -(2**63) <= value < 2**63 else str(value)
+
+
+# ------------------------------------------------------------------- reading
+def load_result(directory: str | Path) -> Result:
+    """Read a result written by :func:`save_result` (or ``encircle run``).
+
+    The scenario is rebuilt from the TOML stored in ``result.nc``; the arrays
+    are those that were saved, so metrics and figures work on the loaded
+    object as on the original.
+
+    Parameters
+    ----------
+    directory : str or pathlib.Path
+        The run folder, or its ``result.nc``.
+
+    Raises
+    ------
+    ResultFileError
+        No ``result.nc`` there, or one that is damaged, foreign (not written
+        by encircle) or whose stored scenario is not valid; the message names
+        the file.
+    """
+    import xarray as xr
+
+    path = Path(directory)
+    file = path / NETCDF_FILE if path.is_dir() or path.suffix != ".nc" else path
+    where = str(file)
+    if not file.is_file():
+        raise ResultFileError(
+            where, f"no such file; expected a run folder with {NETCDF_FILE} written by encircle"
+        )
+    try:
+        with xr.open_dataset(file, engine="h5netcdf") as opened:
+            ds = opened.load()
+    except (OSError, ValueError) as exc:
+        raise ResultFileError(where, f"cannot read it as netCDF ({exc})") from None
+    if "scenario" not in ds.attrs:
+        raise ResultFileError(where, "no stored scenario; expected a result written by encircle")
+    try:
+        scenario = load_scenario(tomllib.loads(str(ds.attrs["scenario"])))
+    except tomllib.TOMLDecodeError as exc:
+        raise ResultFileError(where, f"the stored scenario is not TOML ({exc})") from None
+    except ScenarioError as exc:
+        raise ResultFileError(where, f"the stored scenario is not valid ({exc})") from None
+    try:
+        return _result_of(ds, scenario)
+    except (KeyError, ValueError) as exc:
+        raise ResultFileError(
+            where, f"missing or malformed {exc}; expected a result written by encircle"
+        ) from None
+
+
+def _result_of(ds: xr.Dataset, scenario: Any) -> Result:
+    """The :class:`Result` that ``ds`` (as :func:`_dataset` wrote it) describes."""
+    attrs = ds.attrs
+    data = {name: np.asarray(ds[name].values) for name in TARGET_VARS}
+    extra: dict[str, Any] = {}
+    if "x" not in ds.data_vars:
+        # A record="metrics" result: per-trial metrics and ensemble percentiles only.
+        extra["record"] = "metrics"
+        extra["trial_count"] = int(ds.sizes["trial"])
+        extra["summary"] = {
+            str(v): np.asarray(ds[v].values) for v in ds.data_vars if ds[v].dims == ("trial",)
+        }
+        extra["quantiles"] = {
+            str(v)[len(_QUANTILE) :]: np.asarray(ds[v].transpose("quantile", "time").values)
+            for v in ds.data_vars
+            if str(v).startswith(_QUANTILE)
+        }
+    else:
+        multi = "trial" in ds.dims
+        dims = (*(("trial",) if multi else ()), "time", "vehicle")
+        for name in VEHICLE_VARS:
+            arr = np.asarray(ds[name].transpose(*dims))
+            data[name] = arr if multi else arr[None]
+        # record=K: the per-trial metrics computed on every step, when they were stored.
+        every = {
+            str(v)[len(_EVERY_STEP) :]: np.asarray(ds[v].values)
+            for v in ds.data_vars
+            if str(v).startswith(_EVERY_STEP)
+        }
+        record = str(attrs.get("record", "full"))
+        extra["record"] = int(record) if record.isdigit() else record
+        extra["summary"] = every or None
+    return Result(
+        scenario=scenario,
+        seed=int(attrs["seed"]),
+        first_trial=int(attrs["first_trial"]),
+        time=np.asarray(ds["time"].values),
+        data=data,
+        complete=bool(int(attrs["complete"])),
+        message=str(attrs.get("message", "")),
+        **extra,
+    )

@@ -1,0 +1,225 @@
+"""Run folders on disk: ``save_result`` and ``load_result`` round trips, file contents."""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import xarray as xr
+
+import encircle
+from encircle.io import load_result, save_result
+from encircle.layout import UNITS, VEHICLE_VARS
+
+SMALL: dict[str, Any] = {
+    "name": "small",
+    "duration": 1.5,
+    "dt": 0.05,
+    "vehicles": {"count": 4},
+    "filter": {"enabled": True},
+    "sensor": {"covariance": [[0.01, 0.002], [0.002, 0.02]], "period": 0.1},
+}
+
+
+@pytest.fixture(scope="module")
+def multi() -> encircle.Result:
+    return encircle.simulate(SMALL, trials=3, seed=11, first_trial=4)
+
+
+def assert_same(a: encircle.Result, b: encircle.Result) -> None:
+    assert a.scenario.to_dict() == b.scenario.to_dict()
+    assert (a.seed, a.first_trial, a.complete, a.message) == (
+        b.seed,
+        b.first_trial,
+        b.complete,
+        b.message,
+    )
+    np.testing.assert_array_equal(a.time, b.time)
+    assert a.data.keys() == b.data.keys()
+    for name in a.data:
+        assert a.data[name].shape == b.data[name].shape, name
+        np.testing.assert_array_equal(a.data[name], b.data[name], err_msg=name)
+
+
+@pytest.mark.parametrize("trials", [1, 3])
+def test_save_load_round_trip(tmp_path: Path, trials: int) -> None:
+    result = encircle.simulate(SMALL, trials=trials, seed=2)
+    written = save_result(result, tmp_path / "r")
+    assert [p.name for p in written] == ["result.nc", "metrics.json", "scenario.toml"]
+    loaded = load_result(tmp_path / "r")
+    assert_same(loaded, result)
+    # Derived quantities work on the loaded object and agree.
+    assert loaded.metrics == result.metrics
+    for name in ("err_radius", "err_spacing", "err_heading"):
+        np.testing.assert_array_equal(loaded[name], result[name])
+    # Followers' filter variables are NaN and stay NaN.
+    follower = np.asarray(result.scenario.network.followers) - 1
+    assert np.isnan(loaded["filter_x"][:, :, follower]).all()
+
+
+def test_netcdf_contents(tmp_path: Path, multi: encircle.Result) -> None:
+    save_result(multi, tmp_path)
+    with xr.open_dataset(tmp_path / "result.nc", engine="h5netcdf") as ds:
+        for var in ds.data_vars:
+            assert ds[var].attrs["units"] == UNITS[str(var)][0]
+        assert set(VEHICLE_VARS) <= set(ds.data_vars)
+        assert ds["x"].dims == ("trial", "time", "vehicle")
+        assert ds["trial"].values.tolist() == [4, 5, 6]
+        assert ds.attrs["encircle_version"] == encircle.__version__
+        assert int(ds.attrs["seed"]) == 11 and int(ds.attrs["first_trial"]) == 4
+        assert int(ds.attrs["complete"]) == 1
+        stored = encircle.load_scenario(tomllib.loads(ds.attrs["scenario"]))
+    assert stored.to_dict() == multi.scenario.to_dict()
+    assert (tmp_path / "scenario.toml").read_text() == multi.scenario.to_toml()
+
+
+def test_metrics_json(tmp_path: Path, multi: encircle.Result) -> None:
+    save_result(multi, tmp_path)
+    doc = json.loads((tmp_path / "metrics.json").read_text())
+    assert doc["metrics"] == multi.metrics
+    assert doc["trials"] == 3 and doc["seed"] == 11 and doc["first_trial"] == 4
+    for name, values in multi.trial_metrics.items():
+        stored = [math.nan if v is None else v for v in doc["trial_metrics"][name]]
+        np.testing.assert_array_equal(stored, values)
+    assert doc["units"]["settling_time_radius"] == "s"
+    assert "analysis" in doc
+
+
+def test_metrics_json_with_undefined_metrics(tmp_path: Path) -> None:
+    # Filter off: filter_rmse is undefined (NaN per trial) and must be JSON null.
+    result = encircle.simulate({**SMALL, "filter": {"enabled": False}}, trials=2)
+    save_result(result, tmp_path)
+    text = (tmp_path / "metrics.json").read_text()
+    assert "NaN" not in text
+    doc = json.loads(text)
+    assert doc["metrics"]["filter_rmse"] is None
+    assert doc["trial_metrics"]["filter_rmse"] == [None, None]
+
+
+def test_csv_is_tidy_and_exact(tmp_path: Path, multi: encircle.Result) -> None:
+    import pandas as pd
+
+    save_result(multi, tmp_path, csv=True)
+    frame = pd.read_csv(tmp_path / "result.csv")
+    n_t, n = multi.time.size, 4
+    assert list(frame.columns[:3]) == ["trial", "time", "vehicle"]
+    assert len(frame) == 3 * n_t * n
+    assert sorted(frame["trial"].unique()) == [4, 5, 6]
+    frame = frame.sort_values(["trial", "time", "vehicle"])
+    for name in ("x", "theta", "filter_y", "err_radius"):
+        np.testing.assert_array_equal(
+            frame[name].to_numpy().reshape(3, n_t, n), multi[name], err_msg=name
+        )
+    # Target columns repeat the target's value on every vehicle row.
+    np.testing.assert_array_equal(
+        frame["target_x"].to_numpy().reshape(3, n_t, n),
+        np.broadcast_to(multi["target_x"][None, :, None], (3, n_t, n)),
+    )
+
+
+def test_mat_file(tmp_path: Path, multi: encircle.Result) -> None:
+    from scipy.io import loadmat
+
+    save_result(multi, tmp_path, mat=True)
+    mat = loadmat(tmp_path / "result.mat")
+    np.testing.assert_array_equal(mat["x"], multi["x"])
+    np.testing.assert_array_equal(mat["time"].ravel(), multi.time)
+    np.testing.assert_array_equal(mat["target_y"].ravel(), multi["target_y"])
+    assert str(mat["scenario"][0]) == multi.scenario.to_toml()
+    assert int(mat["seed"].ravel()[0]) == 11
+
+
+def test_partial_result_round_trip(tmp_path: Path) -> None:
+    diverging = {"duration": 10.0, "dt": 0.1, "vehicles": {"gain": 40.0}}
+    with pytest.raises(encircle.NumericalError) as info:
+        encircle.simulate(diverging)
+    partial = info.value.result
+    save_result(partial, tmp_path)
+    loaded = load_result(tmp_path)
+    assert not loaded.complete and loaded.message == partial.message
+    assert_same(loaded, partial)
+    assert loaded.time[-1] < info.value.time
+
+
+def test_load_result_errors(tmp_path: Path) -> None:
+    # An unreadable, foreign or damaged file is a ResultFileError naming the file.
+    with pytest.raises(encircle.ResultFileError, match=r"result\.nc"):
+        load_result(tmp_path / "missing")
+    xr.Dataset({"a": ("t", np.zeros(3))}).to_netcdf(tmp_path / "result.nc", engine="h5netcdf")
+    with pytest.raises(encircle.ResultFileError, match="no stored scenario") as info:
+        load_result(tmp_path)
+    assert info.value.path == str(tmp_path / "result.nc")
+    (tmp_path / "result.nc").write_text("not netcdf")
+    with pytest.raises(encircle.ResultFileError, match="cannot read"):
+        load_result(tmp_path)
+
+
+def test_foreign_or_invalid_files_name_the_file(tmp_path: Path, multi: encircle.Result) -> None:
+    file = tmp_path / "result.nc"
+    # A stored scenario but none of a result's variables.
+    ds = xr.Dataset({"a": ("t", np.zeros(3))})
+    ds.attrs["scenario"] = multi.scenario.to_toml()
+    ds.to_netcdf(file, engine="h5netcdf")
+    with pytest.raises(
+        encircle.ResultFileError, match="expected a result written by encircle"
+    ) as info:
+        load_result(file)
+    assert info.value.path == str(file)
+    # A stored scenario that is not valid.
+    ds.attrs["scenario"] = "duration = -1.0\n"
+    ds.to_netcdf(file, engine="h5netcdf")
+    with pytest.raises(encircle.ResultFileError, match=r"stored scenario is not valid.*duration"):
+        load_result(tmp_path)
+    # A damaged file: the first half of a real one.
+    save_result(multi, tmp_path / "ok")
+    data = (tmp_path / "ok" / "result.nc").read_bytes()
+    file.write_bytes(data[: len(data) // 2])
+    with pytest.raises(encircle.ResultFileError, match="cannot read") as info:
+        load_result(tmp_path)
+    assert str(file) in str(info.value)
+    # Every ResultFileError is bad input (the CLI exits 2).
+    assert issubclass(encircle.ResultFileError, encircle.InputError)
+
+
+@pytest.mark.parametrize("record", ["metrics", 3])
+def test_round_trip_of_each_record_mode_is_bit_identical(tmp_path: Path, record: str | int) -> None:
+    result = encircle.simulate(SMALL, trials=2, seed=5, record=record)
+    save_result(result, tmp_path)
+    loaded = load_result(tmp_path)
+    assert loaded.record == result.record
+    assert loaded.trials == result.trials
+    np.testing.assert_array_equal(loaded.time, result.time)
+    for name in result.data:
+        np.testing.assert_array_equal(loaded.data[name], result.data[name], err_msg=name)
+    for name, values in result.trial_metrics.items():
+        np.testing.assert_array_equal(loaded.trial_metrics[name], values, err_msg=name)
+    for name, values in result.error_quantiles.items():
+        np.testing.assert_array_equal(loaded.error_quantiles[name], values, err_msg=name)
+
+
+def test_metrics_json_units_and_analysis_come_from_their_sources(
+    tmp_path: Path, multi: encircle.Result, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from encircle import io
+    from encircle.io import run_folder
+    from encircle.metrics import SUMMARY_METRICS
+
+    analysis = encircle.analyze(multi.scenario)
+    # A given analysis is written as is, without computing another one.
+    monkeypatch.setattr(run_folder, "analyze", lambda _sc: pytest.fail("analysed twice"))
+    save_result(multi, tmp_path, analysis=analysis)
+    doc = json.loads((tmp_path / io.METRICS_FILE).read_text())
+    assert doc["units"] == {m.name: m.unit for m in SUMMARY_METRICS}
+    assert doc["analysis"] == json.loads(json.dumps(analysis.to_dict(), allow_nan=False))
+
+
+def test_metrics_only_result_cannot_be_written_as_signals(tmp_path: Path) -> None:
+    result = encircle.simulate(SMALL, trials=2, record="metrics")
+    for option in ("csv", "mat"):
+        with pytest.raises(encircle.InputError, match=f"^{option}: .*keeps no signals"):
+            save_result(result, tmp_path, **{option: True})
