@@ -7,6 +7,7 @@ exit codes and the absence of tracebacks.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -198,6 +199,90 @@ def test_check_sampled_reports_stability_margin() -> None:
     assert text.exit_code == 0 and "sampled_spectral_radius" in text.stdout
 
 
+def test_check_computes_the_analysis_once(monkeypatch: pytest.MonkeyPatch) -> None:
+    # The stability margin (a 240-point scan) is computed by the Analysis alone.
+    import encircle.analysis
+    import encircle.control
+    import encircle.plan
+    from encircle import cli
+
+    calls: list[float] = []
+    scan = encircle.control.max_stable_sample_period
+
+    def counted(*args: Any, **kwargs: Any) -> float | None:
+        calls.append(1.0)
+        return scan(*args, **kwargs)
+
+    for module in (encircle.analysis, encircle.control, encircle.plan, cli):
+        monkeypatch.setattr(module, "max_stable_sample_period", counted, raising=False)
+    res = invoke("check", "paper-experiment", "--json")
+    assert res.exit_code == 0, res.output
+    assert len(calls) == 1
+    doc = json.loads(res.stdout)
+    assert (
+        doc["summary"]["max_stable_sample_period_s"] == doc["analysis"]["max_stable_sample_period"]
+    )
+    assert doc["summary"]["sampled_spectral_radius"] == doc["analysis"]["sampled_spectral_radius"]
+
+
+def test_metrics_table_reads_the_registry(small: Path, tmp_path: Path) -> None:
+    from encircle.metrics import SUMMARY_METRICS
+
+    res = invoke("run", small, "-o", tmp_path / "t", "--no-plots")
+    assert res.exit_code == 0, res.output
+    for m in SUMMARY_METRICS:
+        assert m.label in res.stdout, m.name
+
+
+def test_runtime_commands_share_the_runtime_options() -> None:
+    import typer.main
+
+    from encircle import cli
+
+    group = typer.main.get_command(cli.app)
+    names = {
+        cmd: {p.name for p in group.commands[cmd].params}  # type: ignore[attr-defined]
+        for cmd in ("agent", "world", "launch")
+    }
+    shared = {f.name for f in dataclasses.fields(cli._RuntimeOptions)}
+    assert len(shared) == 15
+    for cmd, params in names.items():
+        assert shared <= params, cmd
+    assert names["agent"] - shared == {"scenario", "vehicle", "summary"}
+    assert names["world"] - shared == {"scenario", "log", "summary"}
+    assert names["launch"] - shared == {"scenario", "out", "kill", "no_plots"}
+    # The options a launcher passes to its children give back the same configuration.
+    cfg = cli._RuntimeOptions(team="t", loss=0.2, wait=0.1, seed=4).config("tcp/127.0.0.1:0")
+    ctx = group.commands["agent"].make_context(  # type: ignore[attr-defined]
+        "agent", ["x", "--vehicle", "1", *cfg.to_args()]
+    )
+    parsed = cli._RuntimeOptions(**{k: ctx.params[k] for k in shared})
+    assert parsed.config("unused") == cfg
+
+
+def test_damaged_result_exits_2_naming_the_file(tmp_path: Path) -> None:
+    (tmp_path / "result.nc").write_text("not netcdf")
+    res = invoke("plot", tmp_path)
+    _expect_one_line(res, str(tmp_path / "result.nc"))
+    assert "cannot read" in res.stderr
+
+
+def test_unwritable_file_exits_2_in_one_line(tmp_path: Path) -> None:
+    import typer
+
+    from encircle.cli import guarded
+
+    def write() -> None:
+        (tmp_path / "no-such-dir" / "f").write_text("x")
+
+    with pytest.raises(typer.Exit) as info:
+        guarded(write)
+    assert info.value.exit_code == 2
+    # An OSError that names no file is not bad input: it propagates.
+    with pytest.raises(TimeoutError):
+        guarded(lambda: (_ for _ in ()).throw(TimeoutError("the world did not finish")))
+
+
 def test_check_json_on_bad_input(tmp_path: Path) -> None:
     bad = write(tmp_path / "bad.toml", {**SMALL, "formation": {"radius": -1.0}})
     res = invoke("check", bad, "--json")
@@ -384,7 +469,7 @@ def test_subprocess_run_and_exit_codes(small: Path, tmp_path: Path) -> None:
     assert not encircle.load_result(tmp_path / "nf").complete
 
 
-# ------------------------------------------------------------------ figures (after merge)
+# ------------------------------------------------------------------ figures
 def test_run_writes_figures(small: Path, tmp_path: Path) -> None:
     res = invoke("run", small, "-o", tmp_path / "f", "-q")
     assert res.exit_code == 0, res.output

@@ -219,6 +219,16 @@ def test_frame_indices_are_bounded_and_span_the_run() -> None:
     assert plotting._frame_indices(3, 200).tolist() == [0, 1, 2]
 
 
-def test_plotting_is_lazy_in_the_package() -> None:
+def test_package_exports_the_plotting_functions() -> None:
+    # That ``import encircle`` does not load this module is tests/test_package.py's.
     assert encircle.plot_result is plotting.plot_result
     assert encircle.animate is plotting.animate
+
+
+def test_metrics_only_result_has_no_figures(tmp_path: Path) -> None:
+    result = encircle.simulate(small_scenario(duration=1.0), trials=2, record="metrics")
+    with pytest.raises(encircle.NotRecordedError, match=r"^figures: this result kept only metrics"):
+        plotting.plot_result(result, tmp_path)
+    with pytest.raises(encircle.NotRecordedError, match=r"^figures: "):
+        plotting.animate(result, tmp_path)
+    assert not list(tmp_path.iterdir())

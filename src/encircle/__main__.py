@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import sys
 
-from . import load_scenario, simulate
+from .metrics import SUMMARY_METRICS
+from .scenario import load_scenario
+from .simulate import simulate
 
 
 def main() -> int:
@@ -23,9 +25,10 @@ def main() -> int:
     result = simulate(scenario)
     leaders = list(result.scenario.network.leaders)
     print(f"{scenario.name}: {scenario.vehicles.count} vehicles, leaders {leaders}")
-    for key, value in result.metrics.items():
-        shown = "never" if value is None else f"{value:.4g}"
-        print(f"  {key:28s} {shown}")
+    for metric in SUMMARY_METRICS:
+        value = result.metrics[metric.name]
+        shown = "never" if value is None else f"{value:.4g} {metric.unit}"
+        print(f"  {metric.name:28s} {shown}")
     return 0
 
 

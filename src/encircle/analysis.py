@@ -14,6 +14,11 @@ predicts without simulating:
 * the steady-state RMS of the filter error caused by the measurement noise
   (held samples (32), exact linear-Gaussian propagation).
 
+:class:`Analysis` is where these numbers are computed for every report:
+``encircle check``, the reproduction report's analysis rows and the
+``analysis`` section of ``metrics.json`` format the object :func:`analyze`
+returns.
+
 The filter's transfer function (36)
 
 .. math:: H(s) = k_c\,[sI_{2m} + k_c F\otimes I_2]^{-1}(G\otimes I_2), \quad G = I + \mathcal{A}_m,
@@ -39,8 +44,9 @@ import scipy.linalg as sla
 from .control import DENSE_LIMIT, max_stable_sample_period, sampled_spectral_radius
 from .errors import EncircleWarning, ScenarioError, UnstableSettingError
 from .filters import FilterOperators, epsilon_bound, gershgorin_interval
+from .jsondata import to_json_data
 from .plan import draw_trials, make_plan, time_grid
-from .scenario import Scenario, load_scenario
+from .scenario import Scenario, _is_multiple, load_scenario
 
 if TYPE_CHECKING:
     from collections.abc import Mapping
@@ -293,13 +299,8 @@ class Analysis:
         }
 
     def to_json(self, indent: int | None = 2) -> str:
-        """The report as strict JSON (no NaN or infinity)."""
-        data = self.to_dict()
-        for key in ("filter_noise_rms", "epsilon_bound", "filter_euler_max_period"):
-            value = data[key]
-            if isinstance(value, float) and not math.isfinite(value):
-                data[key] = None
-        return json.dumps(data, indent=indent, allow_nan=False)
+        """The report as strict JSON (NaN and infinities as ``null``)."""
+        return json.dumps(to_json_data(self.to_dict()), indent=indent, allow_nan=False)
 
     def to_text(self) -> str:
         """A readable multi-line report; every number names its equation."""
@@ -428,8 +429,8 @@ def analyze(scenario: Scenario | Mapping[str, Any] | str | Path) -> Analysis:
             effective = sensor
         else:
             # The controller reads the newest sample at each tick: a fresh one every tick.
-            effective = period if _multiple(period, sensor) else math.nan
-        if math.isfinite(effective) and _multiple(effective, step):
+            effective = period if _is_multiple(period, sensor) else math.nan
+        if math.isfinite(effective) and _is_multiple(effective, step):
             rms = filter_noise_rms(ops, cov, effective, step, "euler")
             noise_rms = float(np.sqrt(np.mean(rms**2)))
         else:
@@ -461,11 +462,6 @@ def analyze(scenario: Scenario | Mapping[str, Any] | str | Path) -> Analysis:
         filter_noise_rms=noise_rms,
         warnings=tuple(notes),
     )
-
-
-def _multiple(a: float, b: float) -> bool:
-    ratio = a / b
-    return round(ratio) >= 1 and abs(ratio - round(ratio)) <= 1e-9 * max(1.0, ratio)
 
 
 # -------------------------------------------------------- transfer function
