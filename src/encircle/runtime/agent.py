@@ -6,8 +6,9 @@ heading), agent i
 
 1. advances its filter by one Euler step of the previous tick's derivative,
    :math:`x_i^{c,k} = x_i^{c,k-1} + T_s \dot x_i^{c,k-1}` (the first
-   observation initialises :math:`x_i^c = \tilde r_i`), exactly the
-   simulator's ``tick_update``;
+   observation initialises :math:`x_i^c = \tilde r_i`), the update that
+   :func:`encircle.simulate` makes in sampled mode in its compiled kernels
+   (the agent computes it with its own NumPy arithmetic, one row at a time);
 2. publishes its state :math:`(r_{vv,i}^k, R_i, u_i^{k-1}, x_i^{c,k}, \tilde r_i^k)`
    to its out-neighbours;
 3. waits for the states of tick k of its in-neighbours (at most
@@ -36,7 +37,7 @@ import numpy as np
 from ..control import vehicle_sampled_input
 from ..errors import ScenarioError
 from ..filters import leader_filter_rhs
-from ..formation import circle_positions
+from ..plan import Plan, make_plan
 from ..scenario import Scenario
 from ..vehicles import inverse_input, saturate, virtual_point
 from .clock import NodeBase
@@ -94,17 +95,22 @@ class AgentRow:
 
     @classmethod
     def from_scenario(cls, sc: Scenario, vehicle: int) -> AgentRow:
-        n = sc.vehicles.count
+        """Vehicle ``vehicle``'s row of the scenario's run setup."""
+        return cls.from_plan(make_plan(sc), vehicle)
+
+    @classmethod
+    def from_plan(cls, plan: Plan, vehicle: int) -> AgentRow:
+        """Vehicle ``vehicle``'s row of a run setup (:func:`encircle.plan.make_plan`)."""
+        n = plan.n
         if not 1 <= vehicle <= n:
             raise ScenarioError("vehicle", f"got {vehicle}, expected a vehicle number 1..{n}")
-        g = sc.network
+        law = plan.law
         i = vehicle - 1
-        row = g.vehicle_adjacency[[i], :].toarray().ravel()
+        row = law.adjacency[[i], :].toarray().ravel()
         nbrs = tuple(int(j) + 1 for j in np.flatnonzero(row))
-        mask = g.leader_mask
+        mask = law.graph.leader_mask
         lead_nbrs = tuple(j for j in nbrs if mask[j - 1])
-        pos = circle_positions(sc.formation.radius, sc.angles)[i]
-        return cls(vehicle, nbrs, lead_nbrs, bool(mask[i]), float(sc.vehicles.gains[i]), pos)
+        return cls(vehicle, nbrs, lead_nbrs, bool(mask[i]), float(law.gains[i]), plan.r_fixed[i])
 
 
 @dataclass
@@ -144,15 +150,16 @@ class Agent(NodeBase):
     ) -> None:
         check_supported(scenario)
         super().__init__(config.team, vehicle, net, boot, log)
-        self.row = AgentRow.from_scenario(scenario, vehicle)
-        v = scenario.vehicles
-        self.alpha, self.beta = v.offset[0], v.offset[1]
-        self.v_max, self.omega_max = v.v_max, v.omega_max
+        plan = make_plan(scenario)
+        self.row = AgentRow.from_plan(plan, vehicle)
+        p = plan.vehicle
+        self.alpha, self.beta = p.alpha, p.beta
+        self.v_max, self.omega_max = p.v_max, p.omega_max
         self.period = scenario.sample_period
-        self.filter_on = scenario.filter.enabled
-        self.filter_gain = scenario.filter.gain
+        self.filter_on = plan.filter_on
+        self.filter_gain = plan.filt.gain
         self.filter_velocity = scenario.filter.target_velocity == "filter"
-        self.noisy = bool(np.any(scenario.covariance != 0))
+        self.noisy = plan.noisy
         self.config = config
         self.wait = config.neighbour_wait(scenario.sample_period)
         self.stale = config.stale_ticks

@@ -18,7 +18,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -41,10 +41,11 @@ __all__ = ["Kill", "LaunchReport", "launch", "read_scenario", "run_agent", "run_
 AGENT_LISTEN = "tcp/127.0.0.1:0"
 
 
-def read_scenario(source: str | Path) -> Scenario:
-    """Load a scenario file, preset name, or the ``.json`` a launcher hands its children."""
-    path = Path(source)
-    if path.suffix == ".json":
+def read_scenario(source: str | Path | Scenario | Mapping[str, Any]) -> Scenario:
+    """Load a scenario (as :func:`encircle.load_scenario`) or the ``.json`` a launcher
+    hands its children."""
+    if isinstance(source, str | Path) and Path(source).suffix == ".json":
+        path = Path(source)
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, ValueError) as exc:
@@ -263,7 +264,7 @@ def launch(
     -------
     LaunchReport
     """
-    sc = scenario if isinstance(scenario, Scenario) else read_scenario_any(scenario)
+    sc = read_scenario(scenario)
     check_supported(sc)
     if not sc.allow_unstable:
         check_sampled_stability(make_plan(sc))
@@ -366,12 +367,6 @@ def launch(
     )
     save_result(result, out)
     return LaunchReport(result, world_summary, agents, codes, out)
-
-
-def read_scenario_any(source: str | Path | dict[str, Any]) -> Scenario:
-    if isinstance(source, dict):
-        return load_scenario(source)
-    return read_scenario(source)
 
 
 def _read_json(path: Path) -> dict[str, Any]:
