@@ -152,3 +152,45 @@ def test_dt_must_divide_the_periods(tmp_path: Path) -> None:
     with pytest.raises(encircle.ScenarioError, match=r"^dt: got 0\.03 s.*sensor\.period"):
         report.reproduce(tmp_path, dt=0.03)
     assert not (tmp_path / "report.md").exists()
+
+
+# ------------------------------------------------------------------ analysis rows
+def test_analysis_rows_format_the_given_analysis(monkeypatch: pytest.MonkeyPatch) -> None:
+    sc = encircle.load_scenario("paper-experiment")
+    a = encircle.analyze(sc)
+    monkeypatch.setattr(report, "analyze", lambda _sc: pytest.fail("analysed again"))
+    rows = dict(report.analysis_rows(sc, a, noise_free=False))
+    assert rows["leaders"] == ", ".join(map(str, a.leaders))
+    assert rows["ε bound (38)"].startswith(f"{a.epsilon_bound:.4g} m (ν = {a.target_max_speed:.4g}")
+    lo, hi = a.gershgorin_interval
+    assert rows["Gershgorin interval (37)"] == f"[{lo:.4g}, {hi:.4g}] (contains)"
+    assert (
+        rows["sampled controller ρ at T_s = 0.2 s"] == f"{a.sampled_spectral_radius:.4g} (stable)"
+    )
+    assert a.max_stable_sample_period is not None
+    assert rows["largest stable T_s"].startswith(f"{a.max_stable_sample_period:.4g} s")
+    assert rows["sampled filter ρ(I − T_s k_c F) at 0.2 s"].startswith(
+        f"{a.filter_euler_spectral_radius:.4g} (stable below {a.filter_euler_max_period:.4g} s)"
+    )
+
+
+def test_reproduce_analyses_each_preset_once(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import encircle.analysis
+    import encircle.control
+
+    calls: list[str] = []
+    scan = encircle.control.max_stable_sample_period
+
+    def counted(*args: Any, **kwargs: Any) -> float | None:
+        calls.append("scan")
+        return scan(*args, **kwargs)
+
+    for module in (encircle.analysis, encircle.control):
+        monkeypatch.setattr(module, "max_stable_sample_period", counted)
+    report.reproduce(tmp_path, duration=2.0, presets=("paper-experiment",))
+    # One Analysis feeds metrics.json, the analysis rows and the analysis text.
+    assert calls == ["scan"]
+    doc = json.loads((tmp_path / "paper-experiment" / "metrics.json").read_text())
+    assert doc["analysis"]["max_stable_sample_period"] is not None
