@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -33,8 +34,8 @@ HEAVY = (
 )
 
 
-def _fresh(code: str) -> dict[str, object]:
-    """Run ``code`` (which prints a JSON document) in a fresh interpreter."""
+def _fresh(code: str) -> Any:
+    """Run ``code`` (which prints a JSON document) in a fresh interpreter; its document."""
     done = subprocess.run(
         [sys.executable, "-c", code],
         capture_output=True,
@@ -43,8 +44,7 @@ def _fresh(code: str) -> dict[str, object]:
         env={"PYTHONPATH": str(SRC), "PATH": ""},
         timeout=120,
     )
-    data: dict[str, object] = json.loads(done.stdout)
-    return data
+    return json.loads(done.stdout)
 
 
 def _loaded(prefixes: tuple[str, ...]) -> str:
@@ -88,15 +88,7 @@ def test_functions_named_like_their_modules_stay_functions() -> None:
         "print(json.dumps([callable(encircle.simulate), callable(encircle.sweep), "
         "encircle.simulate.__module__, encircle.sweep.__name__]))\n"
     )
-    done = subprocess.run(
-        [sys.executable, "-c", code],
-        capture_output=True,
-        text=True,
-        check=True,
-        env={"PYTHONPATH": str(SRC), "PATH": ""},
-        timeout=120,
-    )
-    assert json.loads(done.stdout) == [True, True, "encircle.simulate", "sweep"]
+    assert _fresh(code) == [True, True, "encircle.simulate", "sweep"]
     from encircle.simulate import simulate
     from encircle.sweep import sweep
 
