@@ -215,9 +215,20 @@ def test_check_computes_the_analysis_once(monkeypatch: pytest.MonkeyPatch) -> No
 
     for module in (encircle.analysis, encircle.control, encircle.plan, cli):
         monkeypatch.setattr(module, "max_stable_sample_period", counted, raising=False)
+    radii: list[float] = []
+    radius = encircle.control.sampled_spectral_radius
+
+    def counted_radius(*args: Any, **kwargs: Any) -> float:
+        radii.append(1.0)
+        return radius(*args, **kwargs)
+
+    for module in (encircle.analysis, encircle.plan):
+        monkeypatch.setattr(module, "sampled_spectral_radius", counted_radius)
     res = invoke("check", "paper-experiment", "--json")
     assert res.exit_code == 0, res.output
     assert len(calls) == 1
+    # The spectral radius at T_s: once, in the Analysis (the scan calls control's own name).
+    assert len(radii) == 1
     doc = json.loads(res.stdout)
     assert (
         doc["summary"]["max_stable_sample_period_s"] == doc["analysis"]["max_stable_sample_period"]
@@ -281,6 +292,17 @@ def test_unwritable_file_exits_2_in_one_line(tmp_path: Path) -> None:
     # An OSError that names no file is not bad input: it propagates.
     with pytest.raises(TimeoutError):
         guarded(lambda: (_ for _ in ()).throw(TimeoutError("the world did not finish")))
+
+
+def test_check_refuses_an_unstable_sampled_setting_as_run_does(tmp_path: Path) -> None:
+    res = invoke("check", "paper-experiment", "--set", "sample_period=2.0")
+    _expect_one_line(res, "sample_period: got 2.0 s")
+    assert "unstable" in res.stderr
+    allowed = invoke(
+        "check", "paper-experiment", "--set", "sample_period=2.0", "--set", "allow_unstable=true"
+    )
+    assert allowed.exit_code == 0, allowed.output
+    assert "UNSTABLE" in allowed.stdout
 
 
 def test_check_json_on_bad_input(tmp_path: Path) -> None:

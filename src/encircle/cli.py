@@ -420,12 +420,20 @@ def scenario_summary(sc: Scenario, analysis: Analysis) -> dict[str, Any]:
     return summary
 
 
-def _check_runnable(sc: Scenario) -> None:
-    """The check ``simulate`` makes before it starts (the plan's sampled-stability gate)."""
+def _check_runnable(sc: Scenario, analysis: Analysis) -> None:
+    """Refuse, as ``simulate`` would, a sampled setting that ``analysis`` finds unstable.
+
+    The run setup is built as a run builds it (with its warnings); the plan's
+    stability gate, which raises the error ``simulate`` raises, is consulted
+    only when the analysis' spectral radii say it will refuse.
+    """
     from .plan import check_sampled_stability, make_plan
 
     plan = make_plan(sc)
-    if sc.mode == "sampled" and not sc.allow_unstable:
+    unstable = analysis.sampled_spectral_radius >= 1.0 or (
+        sc.filter.enabled and analysis.filter_euler_spectral_radius >= 1.0
+    )
+    if sc.mode == "sampled" and not sc.allow_unstable and unstable:
         check_sampled_stability(plan)
 
 
@@ -442,8 +450,8 @@ def check(
     try:
         with _warnings_as_lines():
             sc = _load(scenario, list(set_ or []))
-            _check_runnable(sc)
             analysis = analyze(sc)
+            _check_runnable(sc, analysis)
             summary = scenario_summary(sc, analysis)
     except InputError as exc:
         if as_json:
