@@ -45,7 +45,7 @@ from ._version import __version__
 from .analysis import Analysis, analyze
 from .errors import NumericalError, ScenarioError
 from .io import save_result
-from .metrics import FINAL_WINDOW, SETTLE_FRACTION, filter_window, final_window
+from .metrics import FINAL_WINDOW, SETTLE_FRACTION, final_window
 from .results import Result
 from .scenario import Scenario, _is_multiple, load_scenario
 from .simulate import simulate
@@ -119,18 +119,10 @@ _SETTLE_PERCENT = f"{SETTLE_FRACTION * 100:g} %"
 
 # -------------------------------------------------------------------- verdicts
 def _raw_measurement_rmse(result: Result) -> float | None:
-    """RMS over leaders and the filter window of measurement minus truth, m.
-
-    The window is that of the ``filter_rmse`` metric (:func:`encircle.metrics.filter_window`).
-    """
-    leaders = np.asarray(result.scenario.network.leaders) - 1
-    t = result.time
-    if t.size == 0:
+    """Worst trial's RMS over leaders and the filter window of measurement minus truth, m."""
+    if result.time.size == 0:
         return None
-    half = filter_window(t)
-    dx = result.data["meas_x"][:, half][:, :, leaders] - result.data["target_x"][half, None]
-    dy = result.data["meas_y"][:, half][:, :, leaders] - result.data["target_y"][half, None]
-    return float(np.sqrt(np.mean(dx**2 + dy**2, axis=(1, 2))).max())
+    return float(result.leader_rms_error("meas_x", "meas_y").max())
 
 
 def _judge(value: float | None, threshold: float) -> bool | None:

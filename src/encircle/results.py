@@ -144,17 +144,34 @@ class Result:
             e["err_heading"],
             self.scenario.formation.radius,
         )
-        out["filter_rmse"] = self._filter_rmse()
+        if self.scenario.filter.enabled:
+            out["filter_rmse"] = self.leader_rms_error("filter_x", "filter_y")
+        else:
+            out["filter_rmse"] = np.full(self.trials, np.nan)
         return out
 
-    def _filter_rmse(self) -> np.ndarray:
-        """RMS over leaders and the filter window of filter minus truth, m."""
-        if not self.scenario.filter.enabled:
-            return np.full(self.trials, np.nan)
+    def leader_rms_error(self, x: str, y: str) -> np.ndarray:
+        r"""RMS over the leaders and the filter window of a leader estimate minus the target, m.
+
+        :math:`\sqrt{\operatorname{mean}_{i \in \text{leaders},\, t_k \in W}
+        \|(x_i(t_k), y_i(t_k)) - r_{obj}(t_k)\|^2}` per trial, with W the window
+        of :func:`encircle.metrics.filter_window`. With ``"filter_x", "filter_y"``
+        this is the ``filter_rmse`` metric; with ``"meas_x", "meas_y"`` the error
+        of the raw measurements (32).
+
+        Parameters
+        ----------
+        x, y : str
+            Names of two vehicle variables, m.
+
+        Returns
+        -------
+        numpy.ndarray, shape (trials,)
+        """
         leaders = np.asarray(self.scenario.network.leaders) - 1
         half = filter_window(self.time)
-        dx = self.data["filter_x"][:, half][:, :, leaders] - self.data["target_x"][half, None]
-        dy = self.data["filter_y"][:, half][:, :, leaders] - self.data["target_y"][half, None]
+        dx = self[x][:, half][:, :, leaders] - self.data["target_x"][half, None]
+        dy = self[y][:, half][:, :, leaders] - self.data["target_y"][half, None]
         return np.sqrt(np.mean(dx**2 + dy**2, axis=(1, 2)))
 
     @cached_property
