@@ -45,6 +45,7 @@ from .control import DENSE_LIMIT, max_stable_sample_period, sampled_spectral_rad
 from .errors import EncircleWarning, ScenarioError, UnstableSettingError
 from .filters import FilterOperators, epsilon_bound, gershgorin_interval
 from .jsondata import to_json_data
+from .metrics import FILTER_WINDOW
 from .plan import draw_trials, make_plan, time_grid
 from .scenario import Scenario, _is_multiple, load_scenario
 
@@ -627,10 +628,11 @@ class FilterRun:
         """:math:`x^c_i - r_{obj}`, shape (trials, n_t, m, 2), m."""
         return self.estimate - self.truth[None, :, None, :]
 
-    def rms(self, start: float = 0.5) -> np.ndarray:
+    def rms(self, start: float = 1.0 - FILTER_WINDOW) -> np.ndarray:
         """RMS of the error over leaders and the run from fraction ``start`` on, shape (trials,).
 
-        With ``start = 0.5`` this is the definition of the ``filter_rmse`` metric.
+        The default, the start of :data:`encircle.metrics.FILTER_WINDOW`, makes
+        this the definition of the ``filter_rmse`` metric.
         """
         t0 = self.time[0] + start * (self.time[-1] - self.time[0])
         keep = self.time >= t0
