@@ -100,7 +100,7 @@ def assemble(spec: SweepSpec, store: Store) -> xr.Dataset:
                     to_json_data(list(axis.values[k])), separators=(",", ":")
                 )
             ds[key].attrs.update(attrs)
-    from .. import __version__
+    from ..version import __version__
 
     ds.attrs.update(
         sweep_name=spec.name,

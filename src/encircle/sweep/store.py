@@ -95,7 +95,7 @@ class Store:
             self.cells.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise ScenarioError("out", f"cannot create {self.dir}: {exc.strerror}") from None
-        from .. import __version__
+        from ..version import __version__
 
         manifest = {
             "format": FORMAT,
