@@ -449,49 +449,31 @@ def solve_qp2(u_nom: np.ndarray, a: np.ndarray, b: np.ndarray, m: int) -> tuple[
         best = math.inf
         bx = 0.0
         by = 0.0
-        # Projections onto single lines.
+        # Candidates: the projection of u_nom onto line k (l == k, only when u_nom
+        # violates it) and the vertex of lines k and l (l > k).
         for k in range(m):
             akx = a[k, 0]
             aky = a[k, 1]
             bk = b[k] if sweep == 0 else min(b[k], 0.0)
             nk2 = akx * akx + aky * aky
-            if nk2 == 0.0:
-                continue
-            t = (bk - (akx * x0 + aky * y0)) / nk2
-            if t <= 0.0:
-                continue
-            cx = x0 + t * akx
-            cy = y0 + t * aky
-            dist = (cx - x0) * (cx - x0) + (cy - y0) * (cy - y0)
-            if dist >= best:
-                continue
-            ok = True
-            for n in range(m):
-                bn = b[n] if sweep == 0 else min(b[n], 0.0)
-                px = a[n, 0] * cx
-                py = a[n, 1] * cy
-                if px + py < bn - _TOL * (1.0 + abs(bn) + abs(px) + abs(py)):
-                    ok = False
-                    break
-            if ok:
-                best = dist
-                bx = cx
-                by = cy
-        # Vertices: intersections of two lines.
-        for k in range(m):
-            akx = a[k, 0]
-            aky = a[k, 1]
-            bk = b[k] if sweep == 0 else min(b[k], 0.0)
-            nk2 = akx * akx + aky * aky
-            for l in range(k + 1, m):
-                alx = a[l, 0]
-                aly = a[l, 1]
-                bl = b[l] if sweep == 0 else min(b[l], 0.0)
-                det = akx * aly - aky * alx
-                if det * det <= _PARALLEL * _PARALLEL * nk2 * (alx * alx + aly * aly):
-                    continue
-                cx = (bk * aly - aky * bl) / det
-                cy = (akx * bl - bk * alx) / det
+            for l in range(k, m):
+                if l == k:
+                    if nk2 == 0.0:
+                        continue
+                    t = (bk - (akx * x0 + aky * y0)) / nk2
+                    if t <= 0.0:
+                        continue
+                    cx = x0 + t * akx
+                    cy = y0 + t * aky
+                else:
+                    alx = a[l, 0]
+                    aly = a[l, 1]
+                    bl = b[l] if sweep == 0 else min(b[l], 0.0)
+                    det = akx * aly - aky * alx
+                    if det * det <= _PARALLEL * _PARALLEL * nk2 * (alx * alx + aly * aly):
+                        continue
+                    cx = (bk * aly - aky * bl) / det
+                    cy = (akx * bl - bk * alx) / det
                 dist = (cx - x0) * (cx - x0) + (cy - y0) * (cy - y0)
                 if dist >= best:
                     continue
