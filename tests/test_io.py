@@ -13,17 +13,11 @@ import pytest
 import xarray as xr
 
 import encircle
+from cases import small
 from encircle.io import load_result, save_result
 from encircle.layout import UNITS, VEHICLE_VARS
 
-SMALL: dict[str, Any] = {
-    "name": "small",
-    "duration": 1.5,
-    "dt": 0.05,
-    "vehicles": {"count": 4},
-    "filter": {"enabled": True},
-    "sensor": {"covariance": [[0.01, 0.002], [0.002, 0.02]], "period": 0.1},
-}
+SMALL: dict[str, Any] = small(sensor={"covariance": [[0.01, 0.002], [0.002, 0.02]], "period": 0.1})
 
 
 @pytest.fixture(scope="module")

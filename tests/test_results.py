@@ -7,17 +7,11 @@ from typing import Any
 import pytest
 
 import encircle
+from cases import small
 from encircle.layout import ERROR_VARS, TARGET_VARS, UNITS, VEHICLE_VARS
 from encircle.metrics import METRICS, SUMMARY_METRICS
 
-SMALL: dict[str, Any] = {
-    "name": "small",
-    "duration": 1.5,
-    "dt": 0.05,
-    "vehicles": {"count": 4},
-    "filter": {"enabled": True},
-    "sensor": {"covariance": 0.01, "period": 0.1},
-}
+SMALL: dict[str, Any] = small()
 
 
 @pytest.fixture(scope="module")

@@ -121,13 +121,19 @@ def test_constraints_with_nonpositive_b_survive_saturation(seed: int, scale: flo
     assert violation(a[kept], b[kept], scale * u) <= 1e-9
 
 
+def solve_random_problem(
+    seed: int, *, feasible: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    """A random problem (:func:`random_problem`) and what :func:`solve_qp2` makes of it."""
+    u_nom, a, b, m = random_problem(np.random.default_rng(seed), feasible=feasible)
+    ux, uy, status = safety.solve_qp2(u_nom, a, b, m)
+    return u_nom, a, b, np.array([ux, uy]), status
+
+
 # ------------------------------------------------------------------ the QP
 @given(seeds)
 def test_qp2_is_the_exact_minimiser(seed: int) -> None:
-    rng = np.random.default_rng(seed)
-    u_nom, a, b, m = random_problem(rng, feasible=True)
-    ux, uy, status = safety.solve_qp2(u_nom, a, b, m)
-    u = np.array([ux, uy])
+    u_nom, a, b, u, status = solve_random_problem(seed, feasible=True)
     assert status in (safety.UNCHANGED, safety.CONSTRAINED)
     assert violation(a, b, u) <= 1e-9
     assert kkt_residual(u_nom, a, b, u) <= 1e-9
@@ -150,10 +156,7 @@ def test_qp2_returns_the_nominal_input_when_no_constraint_is_active(seed: int) -
 
 @given(seeds)
 def test_infeasible_problems_fall_back_to_the_relaxed_set(seed: int) -> None:
-    rng = np.random.default_rng(seed)
-    u_nom, a, b, m = random_problem(rng, feasible=False)
-    ux, uy, status = safety.solve_qp2(u_nom, a, b, m)
-    u = np.array([ux, uy])
+    u_nom, a, b, u, status = solve_random_problem(seed, feasible=False)
     # An LP feasibility test, independent of the enumeration.
     lp = linprog(np.zeros(2), A_ub=-a, b_ub=-b, bounds=[(None, None)] * 2, method="highs")
     if status == safety.INFEASIBLE:

@@ -14,17 +14,7 @@ from pydantic import BaseModel
 
 import encircle
 from encircle.scenario import (
-    CircleSpec,
-    FilterSpec,
-    FormationSpec,
-    GraphSpec,
-    LineSpec,
-    RampSpec,
-    Region,
     Scenario,
-    SensorSpec,
-    VehiclesSpec,
-    WaypointsSpec,
     apply_overrides,
     dumps_toml,
     format_path,
@@ -32,6 +22,7 @@ from encircle.scenario import (
     parse_path,
     preset_names,
     read_toml,
+    schema,
     set_path,
     spec_at,
 )
@@ -150,9 +141,9 @@ def test_apply_overrides_on_paths_and_mappings(tmp_path: Path) -> None:
 
 def test_changing_motion_starts_target_afresh() -> None:
     sc = apply_overrides("paper-sim-case1", ["target.acceleration=0.01", "target.motion=ramp"])
-    assert isinstance(sc.target, RampSpec) and sc.target.acceleration == 0.01
+    assert isinstance(sc.target, schema.RampSpec) and sc.target.acceleration == 0.01
     same = apply_overrides("paper-sim-case1", ["target.motion=line", "target.speed=0.1"])
-    assert isinstance(same.target, LineSpec) and same.target.speed == 0.1
+    assert isinstance(same.target, schema.LineSpec) and same.target.speed == 0.1
 
 
 @pytest.mark.parametrize(
@@ -188,9 +179,9 @@ def test_key_paths_parse_and_format() -> None:
 
 
 def test_schema_walk_follows_the_target_motion() -> None:
-    assert spec_at(Scenario, ("vehicles", "initial_region"), {}) is Region
-    assert spec_at(Scenario, ("target",), {}) is LineSpec  # the default motion
-    assert spec_at(Scenario, ("target",), {"target": {"motion": "circle"}}) is CircleSpec
+    assert spec_at(Scenario, ("vehicles", "initial_region"), {}) is schema.Region
+    assert spec_at(Scenario, ("target",), {}) is schema.LineSpec  # the default motion
+    assert spec_at(Scenario, ("target",), {"target": {"motion": "circle"}}) is schema.CircleSpec
     assert spec_at(Scenario, ("vehicles", "offset"), {}) is None  # a value, not a table
     assert spec_at(Scenario, ("nothing",), {}) is None
     info = field_at(Scenario, ("target", "acceleration"), {"target": {"motion": "ramp"}})
@@ -241,16 +232,16 @@ def test_unknown_preset_suggests_close_name() -> None:
 # ------------------------------------------------------------------ the reference doc
 SECTIONS: list[tuple[str, type[BaseModel]]] = [
     ("", Scenario),
-    ("vehicles", VehiclesSpec),
-    ("vehicles.initial_region", Region),
-    ("formation", FormationSpec),
-    ("target:line", LineSpec),
-    ("target:ramp", RampSpec),
-    ("target:circle", CircleSpec),
-    ("target:waypoints", WaypointsSpec),
-    ("graph", GraphSpec),
-    ("filter", FilterSpec),
-    ("sensor", SensorSpec),
+    ("vehicles", schema.VehiclesSpec),
+    ("vehicles.initial_region", schema.Region),
+    ("formation", schema.FormationSpec),
+    ("target:line", schema.LineSpec),
+    ("target:ramp", schema.RampSpec),
+    ("target:circle", schema.CircleSpec),
+    ("target:waypoints", schema.WaypointsSpec),
+    ("graph", schema.GraphSpec),
+    ("filter", schema.FilterSpec),
+    ("sensor", schema.SensorSpec),
 ]
 
 

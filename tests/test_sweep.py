@@ -34,8 +34,7 @@ TINY: dict[str, Any] = {
 }
 
 # 12 tasks of ~0.1 s: long enough to kill something while they run.
-SLOW: dict[str, Any] = {
-    "base": "paper-sim-case1",
+SLOW: dict[str, Any] = {key: value for key, value in TINY.items() if key != "zip"} | {
     "trials": 2,
     "seed": 3,
     "trials_per_task": 1,

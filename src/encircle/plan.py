@@ -48,9 +48,6 @@ __all__ = [
     "trial_rng",
 ]
 
-#: Largest leader count whose sampled-filter check uses dense eigenvalues.
-DENSE_FILTER_LIMIT = 1500
-
 
 @dataclass(frozen=True, eq=False)
 class Plan:
@@ -305,6 +302,10 @@ def check_sampled_stability(plan: Plan) -> None:
                 frho,
                 best,
             )
+
+
+#: Largest leader count whose sampled-filter check uses dense eigenvalues.
+DENSE_FILTER_LIMIT = 1500
 
 
 def sampled_filter_stability(plan: Plan, period: float) -> tuple[float, float]:

@@ -44,6 +44,7 @@ rates in rad/s, periods in s, barrier gains :math:`\gamma` in 1/s.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numba
 import numpy as np
@@ -261,24 +262,19 @@ def speed_halfplanes(
     s = math.sin(theta)
     wx = -s / alpha
     wy = c / alpha
-    if v_max > 0.0 and v_max < math.inf:
-        vx = c + beta * wx
-        vy = s + beta * wy
-        a[k, 0] = vx
-        a[k, 1] = vy
-        b[k] = -v_max
-        a[k + 1, 0] = -vx
-        a[k + 1, 1] = -vy
-        b[k + 1] = -v_max
-        k += 2
-    if omega_max > 0.0 and omega_max < math.inf:
-        a[k, 0] = wx
-        a[k, 1] = wy
-        b[k] = -omega_max
-        a[k + 1, 0] = -wx
-        a[k + 1, 1] = -wy
-        b[k + 1] = -omega_max
-        k += 2
+    # Row 0 of B^-1 gives v = n_v . u, row 1 omega = n_w . u; each finite limit is a slab.
+    for j in range(2):
+        limit = v_max if j == 0 else omega_max
+        nx = c + beta * wx if j == 0 else wx
+        ny = s + beta * wy if j == 0 else wy
+        if limit > 0.0 and limit < math.inf:
+            a[k, 0] = nx
+            a[k, 1] = ny
+            b[k] = -limit
+            a[k + 1, 0] = -nx
+            a[k + 1, 1] = -ny
+            b[k + 1] = -limit
+            k += 2
     return k
 
 
@@ -951,36 +947,13 @@ def formation_feasibility(
     }
 
 
-def check_formation(
-    radius: float,
-    n: int,
-    distance: float,
-    target_distance: float,
-    offset: tuple[float, float] | np.ndarray,
-    obstacles: np.ndarray | None = None,
-    *,
-    centers: np.ndarray | None = None,
-    margin: float | None = None,
-    speed: float = 0.0,
-    gamma: float = math.inf,
-    path: str = "formation.radius",
-) -> None:
+def check_formation(radius: float, *args: Any, path: str = "formation.radius", **kw: Any) -> None:
     """Raise :class:`~encircle.errors.ScenarioError` if :func:`formation_feasibility` fails.
 
-    The message names ``path`` and the radius and gives every reason, ``; ``-joined.
+    The arguments are those of :func:`formation_feasibility`, plus ``path``, the key
+    the message names (with the radius and every reason, ``; ``-joined).
     """
-    report = formation_feasibility(
-        radius,
-        n,
-        distance,
-        target_distance,
-        offset,
-        obstacles,
-        centers=centers,
-        margin=margin,
-        speed=speed,
-        gamma=gamma,
-    )
+    report = formation_feasibility(radius, *args, **kw)
     if not report["feasible"]:
         reasons = report["reasons"]
         assert isinstance(reasons, list)

@@ -44,16 +44,6 @@ from ..version import __version__
 if TYPE_CHECKING:
     import xarray as xr
 
-__all__ = [
-    "CSV_FILE",
-    "MAT_FILE",
-    "METRICS_FILE",
-    "NETCDF_FILE",
-    "SCENARIO_FILE",
-    "load_result",
-    "metrics_document",
-    "save_result",
-]
 
 #: File names of a run folder.
 NETCDF_FILE = "result.nc"

@@ -13,13 +13,29 @@ from .messages import did_you_mean
 from .schema import Scenario
 from .toml import read_toml
 
-__all__ = ["load_preset", "load_scenario", "packaged_names", "preset_names"]
+__all__ = ["load_preset", "load_scenario", "packaged_file", "packaged_names", "preset_names"]
 
 
 def packaged_names(folder: str) -> list[str]:
     """Names (without ``.toml``) of the TOML files shipped in the package folder ``folder``."""
     files = (resources.files("encircle") / folder).iterdir()
     return sorted(p.name.removesuffix(".toml") for p in files if p.name.endswith(".toml"))
+
+
+def packaged_file(folder: str, name: str, key: str, expected: str) -> Path:
+    """Path of the TOML file ``name`` shipped in the package folder ``folder``.
+
+    Raises
+    ------
+    ScenarioError
+        Naming ``key`` when there is no such file; ``expected`` describes what is
+        accepted and is followed by the shipped names and a "did you mean".
+    """
+    names = packaged_names(folder)
+    if name not in names:
+        hint = did_you_mean(name, names, cutoff=0.5)
+        raise ScenarioError(key, f"got {name!r}, expected {expected} ({', '.join(names)}){hint}")
+    return Path(str(resources.files("encircle") / folder / f"{name}.toml"))
 
 
 def preset_names() -> list[str]:
@@ -29,14 +45,8 @@ def preset_names() -> list[str]:
 
 def load_preset(name: str) -> Scenario:
     """A built-in preset by name (see :func:`preset_names`)."""
-    names = preset_names()
-    if name not in names:
-        hint = did_you_mean(name, names, cutoff=0.5)
-        raise ScenarioError(
-            "scenario", f"got {name!r}, expected a file or a preset ({', '.join(names)}){hint}"
-        )
-    res = resources.files("encircle") / "presets" / f"{name}.toml"
-    return Scenario(**tomllib.loads(res.read_text(encoding="utf-8")))
+    path = packaged_file("presets", name, "scenario", "a file or a preset")
+    return Scenario(**tomllib.loads(path.read_text(encoding="utf-8")))
 
 
 def load_scenario(source: Scenario | Mapping[str, Any] | str | Path) -> Scenario:

@@ -31,23 +31,6 @@ from .messages import scenario_error
 from .paths import set_path
 from .toml import dumps_toml
 
-__all__ = [
-    "CircleSpec",
-    "FilterSpec",
-    "FormationSpec",
-    "GraphSpec",
-    "LineSpec",
-    "RampSpec",
-    "Region",
-    "Scenario",
-    "SensorSpec",
-    "TargetSpec",
-    "VehiclesSpec",
-    "WaypointsSpec",
-    "default_edges",
-    "is_multiple",
-]
-
 TWO_PI = 2.0 * math.pi
 
 

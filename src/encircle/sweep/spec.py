@@ -34,7 +34,6 @@ import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -44,7 +43,7 @@ from ..errors import ScenarioError
 from ..jsondata import to_json_data
 from ..plan import check_sampled_stability, make_plan
 from ..scenario import Scenario, load_scenario, read_toml
-from ..scenario.load import packaged_names
+from ..scenario.load import packaged_file, packaged_names
 from ..scenario.messages import closest, did_you_mean, table_name
 from ..scenario.paths import format_path, key_paths, parse_path, spec_at
 from .axes import RANGE_KEYS, Axis, axis_values
@@ -228,11 +227,7 @@ def study_names() -> list[str]:
 
 def study_path(name: str) -> Path:
     """Path of the built-in study ``name`` (see :func:`study_names`)."""
-    names = study_names()
-    if name not in names:
-        hint = did_you_mean(name, names, cutoff=0.5)
-        raise ScenarioError("study", f"got {name!r}, expected one of {', '.join(names)}{hint}")
-    return Path(str(resources.files("encircle") / "studies" / f"{name}.toml"))
+    return packaged_file("studies", name, "study", "a built-in study")
 
 
 def load_sweep_spec(source: SweepSpec | Mapping[str, Any] | str | Path) -> SweepSpec:

@@ -1,0 +1,18 @@
+"""Small scenarios shared by several test modules (a module of data, not tests)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def small(**tables: Any) -> dict[str, Any]:
+    """A 4-vehicle, 1.5 s scenario with the filter on; ``tables`` replace its keys."""
+    base: dict[str, Any] = {
+        "name": "small",
+        "duration": 1.5,
+        "dt": 0.05,
+        "vehicles": {"count": 4},
+        "filter": {"enabled": True},
+        "sensor": {"covariance": 0.01, "period": 0.1},
+    }
+    return {**base, **tables}
