@@ -310,3 +310,15 @@ def test_reference_defaults_match_a_default_scenario() -> None:
     assert rows[""]["duration"][2] == f"`{sc.duration!r}`"
     assert rows["sensor"]["period"][2] == f"`{sc.sensor.period!r}`"
     assert rows["filter"]["gain"][2] == f"`{sc.filter.gain!r}`"
+
+
+def test_case2_hold_preset_differs_from_case2_only_in_the_target_speed() -> None:
+    base = encircle.load_scenario("paper-sim-case2").to_dict()
+    hold = encircle.load_scenario("paper-sim-case2-hold").to_dict()
+    assert hold["target"].pop("max_speed") == 0.06
+    assert hold.pop("duration") == 80.0 and base.pop("duration") == 50.0
+    # The cap is reached at t = 0.06 / 0.0012 = 50 s, the end of the documented run.
+    assert 0.06 / hold["target"]["acceleration"] == pytest.approx(50.0)
+    for doc in (hold, base):
+        del doc["name"], doc["description"]
+    assert hold == base

@@ -113,20 +113,43 @@ class LineTarget(Target):
 class RampTarget(Target):
     """Straight line from rest with speed :math:`a t` (the paper's Case 2, a = 0.0012 m/s^2).
 
-    The heading is the line's direction at every time, including t = 0.
+    With ``speed_cap`` :math:`c` the speed is :math:`a t` until it reaches
+    :math:`c` at :math:`t_c = c / |a|` and :math:`c` from then on (ramp, then
+    hold); the position and the velocity are continuous at :math:`t_c`, only
+    the acceleration jumps. The heading is the line's direction at every
+    time, including t = 0, so the virtual target (12) is continuous too.
+    ``None`` (the default) is a ramp without end.
     """
 
     start: tuple[float, float] = (0.0, 0.0)
     heading: float = 0.0
     acceleration: float = 0.0012
+    speed_cap: float | None = None
+
+    def __post_init__(self) -> None:
+        cap = self.speed_cap
+        if cap is not None and not (np.isfinite(cap) and cap >= 0):
+            raise ScenarioError(
+                "target.max_speed", f"got {cap!r}, expected a speed >= 0 m/s or no cap"
+            )
 
     def evaluate(self, t: np.ndarray) -> TargetState:
         t = np.asarray(t, dtype=float)
         a = self.acceleration
-        return _along_line(self.start, self.heading, 0.5 * a * t**2, a * t)
+        if self.speed_cap is None:
+            return _along_line(self.start, self.heading, 0.5 * a * t**2, a * t)
+        cap = float(self.speed_cap)
+        # Up to t_c the ramp; after it the distance grows at the cap (|a| = 0: never reached).
+        t_c = cap / abs(a) if a != 0 else np.inf
+        t_ramp = np.minimum(t, t_c)
+        sign = np.sign(a)
+        distance = sign * (0.5 * abs(a) * t_ramp**2 + cap * (t - t_ramp))
+        speed = sign * np.minimum(abs(a) * t, cap)
+        return _along_line(self.start, self.heading, distance, speed)
 
     def max_speed(self, duration: float) -> float:
-        return abs(float(self.acceleration)) * duration
+        ramp = abs(float(self.acceleration)) * duration
+        return ramp if self.speed_cap is None else min(ramp, float(self.speed_cap))
 
 
 @dataclass(frozen=True)

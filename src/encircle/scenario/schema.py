@@ -164,12 +164,13 @@ class LineSpec(_Spec):
 
 
 class RampSpec(_Spec):
-    """Straight line from rest, speed = acceleration * t (Case 2)."""
+    """Straight line from rest, speed = acceleration * t (Case 2), held at ``max_speed`` if set."""
 
     motion: Literal["ramp"]
     start: Pair = [0.0, 0.0]
     heading: float = 0.0
     acceleration: float = Field(0.0012, ge=0)
+    max_speed: float | None = Field(None, ge=0)
 
 
 class CircleSpec(_Spec):
@@ -330,7 +331,7 @@ class Scenario(_Spec):
         if isinstance(t, LineSpec):
             return LineTarget((t.start[0], t.start[1]), t.heading, t.speed)
         if isinstance(t, RampSpec):
-            return RampTarget((t.start[0], t.start[1]), t.heading, t.acceleration)
+            return RampTarget((t.start[0], t.start[1]), t.heading, t.acceleration, t.max_speed)
         if isinstance(t, CircleSpec):
             return CircleTarget((t.center[0], t.center[1]), t.radius, t.speed, t.phase)
         return WaypointsTarget(tuple((p[0], p[1]) for p in t.points), t.speed, t.loop)
