@@ -232,3 +232,37 @@ def test_metrics_only_result_has_no_figures(tmp_path: Path) -> None:
     with pytest.raises(encircle.NotRecordedError, match=r"^figures: "):
         plotting.animate(result, tmp_path)
     assert not list(tmp_path.iterdir())
+
+
+# ------------------------------------------------------------------- the graphs (Fig. 4)
+def _edge_patches(fig: Figure) -> list[list[str]]:
+    """Per panel, the arrow style of every edge drawn."""
+    from matplotlib.patches import FancyArrowPatch
+
+    return [
+        sorted(
+            type(p.get_arrowstyle()).__name__ for p in ax.patches if isinstance(p, FancyArrowPatch)
+        )
+        for ax in fig.axes
+    ]
+
+
+def test_graph_figure_draws_one_line_per_edge(tmp_path: Path) -> None:
+    ring = encircle.load_scenario("paper-sim-case1").network
+    path = encircle.load_scenario("paper-experiment").network
+    directed = encircle.Graph.from_edges(3, [["target", 1], [1, 2], [2, 3]])
+    fig = plotting.graph_figure([("a", ring), ("b", path), ("c", directed)])
+    # Target edges and one-way edges are arrows ("-|>"), opposite pairs one plain line ("-").
+    arrow, line = "CurveFilledB", "Curve"
+    assert _edge_patches(fig) == [
+        [line] * 6 + [arrow] * 2,
+        [line] * 2 + [arrow] * 3,
+        [arrow] * 3,
+    ]
+    assert [ax.get_title() for ax in fig.axes] == ["a", "b", "c"]
+    # One labelled disc per vehicle and the target's "T".
+    labels = [sorted(t.get_text() for t in ax.texts) for ax in fig.axes]
+    assert labels[0] == ["1", "2", "3", "4", "5", "6", "T"]
+    _png_ok(plotting.save_figure(fig, tmp_path / "graphs.png"))
+    with pytest.raises(ValueError, match=r"^graphs: got none"):
+        plotting.graph_figure([])

@@ -462,11 +462,17 @@ def reproduce(
         float | None,
         typer.Option("--dt", help="Override every preset's time step, s (coarser is faster)."),
     ] = None,
+    duration: Annotated[
+        float | None,
+        typer.Option("--duration", help="Override every preset's duration, s (for short runs)."),
+    ] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress lines.")] = False,
 ) -> None:
-    """Run the paper's three presets and write the reproduction report (Markdown + HTML)."""
+    """Run the paper's presets; write its Figs. 4 and 6-11 and the report (Markdown + HTML)."""
     if dt is not None and not dt > 0:
         raise fail(f"--dt: got {dt}, expected a step > 0 s")
+    if duration is not None and not duration > 0:
+        raise fail(f"--duration: got {duration}, expected a duration > 0 s")
     from . import report
 
     _ensure_writable(out)
@@ -475,7 +481,7 @@ def reproduce(
         _note(line, quiet)
 
     with _warnings_as_lines():
-        path = guarded(lambda: report.reproduce(out, dt=dt, progress=progress))
+        path = guarded(lambda: report.reproduce(out, dt=dt, duration=duration, progress=progress))
     console.print(
         f"report written to {path} and {Path(path).with_suffix('.html')}", highlight=False
     )

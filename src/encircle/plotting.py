@@ -1,4 +1,4 @@
-r"""Figures and animations of a run, in the style of the paper's Figs. 6-11.
+r"""Figures and animations of a run, in the style of the paper's Figs. 4 and 6-11.
 
 Every figure is built on a bare :class:`matplotlib.figure.Figure` with the Agg
 canvas, never through :mod:`matplotlib.pyplot`: nothing here touches a GUI or
@@ -25,6 +25,10 @@ Figures (trial 0 of a multi-trial result, unless ``trial`` says otherwise):
     The C1-C3 error signals of :mod:`encircle.metrics`; with several trials a band
     shows their range over all trials and vehicles.
 
+:func:`graph_figure` draws information-exchange graphs (Fig. 4) from the
+scenarios rather than from a run; :func:`save_figure` writes any of these
+figures under the same style.
+
 A partial result (``complete=False``) is drawn up to its last sample, with the
 stop time in every title.
 """
@@ -44,9 +48,12 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.patches import Circle, Polygon
+from matplotlib.patches import Circle, FancyArrowPatch, Polygon
+
+from .graph import TARGET
 
 if TYPE_CHECKING:
+    from .graph import Graph
     from .results import Result
 
 __all__ = [
@@ -55,9 +62,11 @@ __all__ = [
     "animate",
     "error_figure",
     "filter_figure",
+    "graph_figure",
     "measurement_figure",
     "plot_result",
     "relative_figure",
+    "save_figure",
     "trajectory_figure",
 ]
 
@@ -411,12 +420,113 @@ def plot_result(
     for key, make in makers.items():
         if key == "filter" and not result.scenario.filter.enabled:
             continue
-        fig = make(result, trial=trial)
-        path = out / FIGURE_FILES[key]
-        with _style():
-            fig.savefig(path, dpi=dpi)
-        written.append(path)
+        written.append(save_figure(make(result, trial=trial), out / FIGURE_FILES[key], dpi=dpi))
     return written
+
+
+def save_figure(fig: Figure, path: Path | str, *, dpi: float = 150) -> Path:
+    """Write a figure of this module as a PNG file under :data:`STYLE`.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        A figure returned by one of the ``*_figure`` functions.
+    path : pathlib.Path
+        The file; its folder must exist.
+    dpi : float
+        Resolution of the file.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    out = Path(path)
+    with _style():
+        fig.savefig(out, dpi=dpi)
+    return out
+
+
+def graph_figure(
+    graphs: Sequence[tuple[str, Graph]],
+    *,
+    figsize: tuple[float, float] | None = None,
+    dpi: float | None = None,
+) -> Figure:
+    """Information-exchange graphs side by side, one panel each (the paper's Fig. 4).
+
+    The vehicles sit on a circle in numbering order (networkx's circular
+    layout) in the colours of the other figures, the target in the middle.
+    A pair of opposite edges is one plain line (an undirected edge); a single
+    edge ``j -> i`` (i receives j's information) is an arrow; the target's
+    edges, which make their heads leaders, are arrows out of the target.
+
+    Parameters
+    ----------
+    graphs : sequence of (str, Graph)
+        Panel title and graph.
+    figsize : (float, float), optional
+        Inches; 3.2 by 3.2 per panel by default.
+    dpi : float, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    import networkx as nx
+
+    if not graphs:
+        raise ValueError("graphs: got none, expected at least one (title, Graph) pair")
+    size = figsize if figsize is not None else (3.2 * len(graphs), 3.6)
+    with _style():
+        fig = _new_figure(size, dpi)
+        axes = fig.subplots(1, len(graphs), squeeze=False)[0]
+        for ax, (title, graph) in zip(axes, graphs, strict=True):
+            g = graph.to_networkx()
+            vehicles = list(range(1, graph.n + 1))
+            # Vehicle 1 at the top, the others counter-clockwise, as in the paper's drawing.
+            pos = {
+                node: np.array([-xy[1], xy[0]]) for node, xy in nx.circular_layout(vehicles).items()
+            }
+            pos[TARGET] = np.zeros(2)
+            for a, b in g.edges:
+                undirected = g.has_edge(b, a)
+                if undirected and str(a) > str(b):
+                    continue
+                ax.add_patch(
+                    FancyArrowPatch(
+                        tuple(pos[a]),
+                        tuple(pos[b]),
+                        arrowstyle="-" if undirected else "-|>",
+                        mutation_scale=11,
+                        shrinkA=11,
+                        shrinkB=11,
+                        color="0.35" if undirected else "black",
+                        linewidth=1.2,
+                        zorder=1,
+                    )
+                )
+            colors = _colors(graph.n)
+            for i in vehicles:
+                x, y = pos[i]
+                ax.plot(x, y, "o", markersize=19, color=colors[i - 1], zorder=2)
+                ax.text(x, y, str(i), ha="center", va="center", color="white", zorder=3)
+            ax.plot(0.0, 0.0, "s", markersize=21, color="black", zorder=2)
+            ax.text(0.0, 0.0, "T", ha="center", va="center", color="white", zorder=3)
+            ax.set_xlim(-1.35, 1.35)
+            ax.set_ylim(-1.35, 1.35)
+            ax.set_aspect("equal")
+            ax.set_axis_off()
+            ax.set_title(title)
+        handles = [
+            Line2D([], [], color="black", marker="s", linestyle="none", markersize=8),
+            Line2D([], [], color="black", marker=r"$\rightarrow$", linestyle="none", markersize=10),
+            Line2D([], [], color="0.35", linewidth=1.2),
+        ]
+        labels = ["target T", "j → i: i receives j", "undirected edge"]
+        fig.legend(handles, labels, loc="lower center", ncols=3, frameon=False)
+        # Not tight_layout: it ignores the equal aspect and crops the titles.
+        fig.subplots_adjust(left=0.02, right=0.98, top=0.9, bottom=0.1, wspace=0.05)
+    return fig
 
 
 # ------------------------------------------------------------------- animation

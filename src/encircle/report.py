@@ -1,9 +1,18 @@
-r"""Reproduction of the paper: run the three presets, judge C1-C3, write a report.
+r"""Reproduction of the paper: run its presets, judge C1-C3, draw its figures, write a report.
 
-:func:`reproduce` runs ``paper-sim-case1`` (Fig. 6), ``paper-sim-case2``
-(Fig. 7) and ``paper-experiment`` (Figs. 8-11), saves each run with its
-figures, and writes ``report.md``, a self-contained ``report.html`` (figures
-embedded) and the machine-readable ``report.json``.
+:func:`reproduce` runs ``paper-sim-case1`` (Fig. 6), ``paper-sim-case2`` (Fig. 7),
+``paper-sim-case2-hold`` (Fig. 7 with the ramp-then-hold reading of Table I)
+and ``paper-experiment`` (Figs. 8-11), saves each run with its figures,
+draws each of the paper's Figs. 4 and 6-11 as its own file from the setting
+the paper used (:data:`PAPER_FIGURES`), and writes ``report.md``, a
+self-contained ``report.html`` (figures embedded) and the machine-readable
+``report.json``.
+
+Each paper figure has a caption (:class:`PaperFigure`): what the paper's
+figure shows, what this one shows, and the measured numbers that go with it.
+Every number names its run and where it comes from: a metric of that run
+(``metrics.json``), a field of its :class:`~encircle.Analysis`, or one of
+the functions of :data:`COMPUTED` applied to its result.
 
 Verdicts are computed from the measured metrics of :mod:`encircle.metrics`
 against these tolerances (the paper states limits, not tolerances):
@@ -37,32 +46,46 @@ import platform
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .analysis import Analysis, analyze
 from .errors import NumericalError, ScenarioError
+from .filters import FilterOperators
 from .io import save_result
-from .metrics import FINAL_WINDOW, SETTLE_FRACTION, final_window
+from .metrics import FINAL_WINDOW, SETTLE_FRACTION, filter_window, final_window
 from .results import Result
 from .scenario import Scenario, is_multiple, load_scenario
 from .simulate import simulate
 from .version import __version__
 
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
 __all__ = [
+    "COMPUTED",
     "HEADING_TOL",
+    "PAPER_FIGURES",
     "PRESETS",
     "RADIUS_TOL",
     "SPACING_TOL",
+    "FigureNumber",
+    "PaperFigure",
     "Verdict",
+    "along_track_offset",
     "analysis_rows",
+    "compressed_angles",
+    "final_bearings",
+    "leader_estimate_spread",
     "objective_verdicts",
+    "predicted_lag",
+    "raw_measurement_rmse",
     "reproduce",
 ]
 
 #: The presets :func:`reproduce` runs, in report order.
-PRESETS = ("paper-sim-case1", "paper-sim-case2", "paper-experiment")
+PRESETS = ("paper-sim-case1", "paper-sim-case2", "paper-sim-case2-hold", "paper-experiment")
 #: C1 tolerance as a fraction of the enclosing radius xi.
 RADIUS_TOL = 0.05
 #: C2 tolerance as a fraction of the nominal spacing 2 pi / N.
@@ -81,6 +104,7 @@ _CAPTIONS = {
 _FIGURE_OF = {
     "paper-sim-case1": "Fig. 6",
     "paper-sim-case2": "Fig. 7",
+    "paper-sim-case2-hold": "Fig. 7, ramp then hold",
     "paper-experiment": "Figs. 8-11",
 }
 
@@ -106,6 +130,7 @@ class _Run:
     scenario: Scenario
     result: Result
     directory: Path
+    theory: Analysis
     figures: list[Path] = field(default_factory=list)
     verdicts: list[Verdict] = field(default_factory=list)
     analysis: list[tuple[str, str]] = field(default_factory=list)
@@ -118,8 +143,12 @@ _SETTLE_PERCENT = f"{SETTLE_FRACTION * 100:g} %"
 
 
 # -------------------------------------------------------------------- verdicts
-def _raw_measurement_rmse(result: Result) -> float | None:
-    """Worst trial's RMS over leaders and the filter window of measurement minus truth, m."""
+def raw_measurement_rmse(result: Result) -> float | None:
+    """Worst trial's RMS over leaders and the filter window of measurement minus truth, m.
+
+    The error of the raw measurements (32) that ``filter_rmse`` is judged
+    against; ``None`` for a result with no samples.
+    """
     if result.time.size == 0:
         return None
     return float(result.leader_rms_error("meas_x", "meas_y").max())
@@ -220,7 +249,7 @@ def objective_verdicts(result: Result, name: str | None = None) -> list[Verdict]
     )
 
     rmse = m.get("filter_rmse")
-    raw = _raw_measurement_rmse(result)
+    raw = raw_measurement_rmse(result)
     if not sc.filter.enabled or rmse is None or raw is None:
         rows.append(Verdict(label, "filter error", "bounded (Theorem 2)", "filter off", "—", "n/a"))
     else:
@@ -333,6 +362,422 @@ def analysis_rows(
     return rows
 
 
+# ---------------------------------------------------- numbers measured on a run
+def final_bearings(result: Result, trial: int = 0) -> np.ndarray:
+    r"""Each vehicle's bearing about the virtual target at the end of the run, degrees.
+
+    :math:`\phi_i - \theta_{obj}` at the last sample, with
+    :math:`\phi_i = \angle(r_{vv,i} - r_{vobj})` (C2's angle), unwrapped along
+    the vehicle numbering so that neighbouring vehicles' bearings differ by
+    less than 180 degrees. Compare with :func:`compressed_angles`.
+
+    Returns
+    -------
+    numpy.ndarray, shape (N,)
+    """
+    d = result.data
+    dx = d["x_vv"][trial][-1] - d["x_vobj"][-1]
+    dy = d["y_vv"][trial][-1] - d["y_vobj"][-1]
+    rel = np.arctan2(dy, dx) - d["target_theta"][-1]
+    wrapped = np.angle(np.exp(1j * rel))
+    return np.degrees(np.unwrap(wrapped))
+
+
+def compressed_angles(result: Result) -> np.ndarray:
+    r""":math:`a_i e^{-k_r v}` with :math:`v` the target's speed at the end of the run, degrees.
+
+    The bearings the speed-adaptive positions (25) assign at steady state
+    (:math:`\psi_i = \theta_{obj}`, every speed statistic equal to the
+    target's speed).
+
+    Returns
+    -------
+    numpy.ndarray, shape (N,)
+    """
+    sc = result.scenario
+    speed = float(np.linalg.norm(sc.build_target().evaluate(result.time[-1:]).v[0]))
+    return np.degrees(sc.angles * math.exp(-sc.formation.k_r * speed))
+
+
+def along_track_offset(result: Result, trial: int = 0) -> np.ndarray:
+    r"""Final-window mean of :math:`(\hat r_i - r_{vobj}) \cdot e_{obj}` per vehicle, m.
+
+    :math:`\hat r_i = r_{vv,i} - R_i` tends to the virtual target when C1-C2
+    hold; this is how far it trails (negative) or leads it along the
+    target's direction of motion :math:`e_{obj} = [\cos\theta_{obj},
+    \sin\theta_{obj}]`. In the paper's Fig. 9, with the target moving along
+    +x, it is the gap between the x-curves and the line
+    :math:`\alpha = r_{d,x}`.
+
+    Returns
+    -------
+    numpy.ndarray, shape (N,)
+    """
+    d = result.data
+    rx = d["x_vv"][trial] - d["R_x"][trial] - d["x_vobj"][:, None]
+    ry = d["y_vv"][trial] - d["R_y"][trial] - d["y_vobj"][:, None]
+    th = d["target_theta"][:, None]
+    along = rx * np.cos(th) + ry * np.sin(th)
+    return np.asarray(along[final_window(result.time)].mean(axis=0))
+
+
+def predicted_lag(result: Result) -> np.ndarray:
+    r"""Steady-state along-track offset of each vehicle for a target at constant speed, m.
+
+    A noise-free filter (35) driven by :math:`r_{obj} = r_0 + v t` settles
+    behind the target by :math:`(k_c F)^{-1} \mathbf 1\, v` along the motion
+    (:math:`F = I + \mathcal D_m + \mathcal L_m`); its stacked norm is at most
+    :math:`\nu\sqrt m / (k_c \lambda_{min}(F))`, the :math:`\epsilon` of (38).
+    The laws (14)-(15) with the true velocity then hold the vehicles at
+    :math:`M^{-1} B \delta`, with :math:`\delta` the leaders' lags, :math:`M`
+    the grounded Laplacian and :math:`B` placing the leaders among the
+    vehicles. Zero without the filter; :math:`v` is the target's speed at the
+    end of the run.
+
+    Returns
+    -------
+    numpy.ndarray, shape (N,)
+        Negative: behind the virtual target.
+    """
+    sc = result.scenario
+    n = sc.vehicles.count
+    if not sc.filter.enabled:
+        return np.zeros(n)
+    speed = float(np.linalg.norm(sc.build_target().evaluate(result.time[-1:]).v[0]))
+    ops = FilterOperators(sc.network, sc.filter.gain)
+    lag = np.linalg.solve(sc.filter.gain * ops.F.toarray(), np.full(ops.index.size, speed))
+    delta = np.zeros(n)
+    delta[ops.index] = -lag
+    return np.asarray(np.linalg.solve(sc.network.grounded_laplacian.toarray(), delta))
+
+
+def leader_estimate_spread(result: Result, trial: int = 0) -> float:
+    """Largest distance between two leaders' filter states over the filter window, m.
+
+    The filter window is the second half of the run
+    (:func:`encircle.metrics.filter_window`); 0 with one leader, NaN with
+    the filter off.
+    """
+    if not result.scenario.filter.enabled:
+        return math.nan
+    leaders = np.asarray(result.scenario.network.leaders) - 1
+    half = filter_window(result.time)
+    x = result.data["filter_x"][trial][half][:, leaders]
+    y = result.data["filter_y"][trial][half][:, leaders]
+    gaps = np.hypot(x[:, :, None] - x[:, None, :], y[:, :, None] - y[:, None, :])
+    return float(gaps.max())
+
+
+#: The functions behind the captions' "computed" numbers, by name; each takes a Result.
+COMPUTED: dict[str, Callable[[Result], Any]] = {
+    "final_bearings": final_bearings,
+    "compressed_angles": compressed_angles,
+    "along_track_offset": along_track_offset,
+    "predicted_lag": predicted_lag,
+    "leader_estimate_spread": leader_estimate_spread,
+    "raw_measurement_rmse": raw_measurement_rmse,
+}
+
+
+# ------------------------------------------------------------ the paper's figures
+#: File of each of the paper's figures that :func:`reproduce` draws, in the paper's order.
+PAPER_FIGURES = {
+    "Fig. 4": "fig04-graphs.png",
+    "Fig. 6": "fig06-case1-trajectories.png",
+    "Fig. 7": "fig07-case2-trajectories.png",
+    "Fig. 8": "fig08-experiment-trajectories.png",
+    "Fig. 9": "fig09-experiment-relative.png",
+    "Fig. 10": "fig10-experiment-measurements.png",
+    "Fig. 11": "fig11-experiment-filter.png",
+}
+
+
+@dataclass(frozen=True)
+class FigureNumber:
+    """One measured number of a paper figure's caption.
+
+    Attributes
+    ----------
+    label : str
+        What the number is.
+    run : str
+        The preset of the run it was measured on.
+    source : {"metrics", "analysis", "computed"}
+        A metric of the run (``metrics.json`` ``metrics``), a field of its
+        analysis (``metrics.json`` ``analysis``), or a function of
+        :data:`COMPUTED` applied to its result.
+    key : str
+        The metric, the analysis field or the function.
+    value : float or None
+    unit : str
+    index : int or None
+        The element (0-based vehicle) of a per-vehicle value.
+    """
+
+    label: str
+    run: str
+    source: str
+    key: str
+    value: float | None
+    unit: str
+    index: int | None = None
+
+    def text(self) -> str:
+        """The value with its unit as the report writes it."""
+        if self.value is None or not math.isfinite(self.value):
+            return "—"
+        if self.unit in ("", "1"):
+            return f"{self.value:.4g}"
+        # Degrees sit on the number; other units follow a space.
+        return f"{self.value:.4g}{'' if self.unit == '°' else ' '}{self.unit}"
+
+    def where(self) -> str:
+        """Where the number comes from, for the report."""
+        what = {"metrics": "metric", "analysis": "analysis", "computed": "report"}[self.source]
+        element = "" if self.index is None else f"[{self.index}]"
+        return f"`{self.run}`, {what} `{self.key}{element}`"
+
+
+@dataclass(frozen=True)
+class PaperFigure:
+    """One of the paper's figures as :func:`reproduce` draws it.
+
+    Attributes
+    ----------
+    figure : str
+        "Fig. 4", "Fig. 6", ...
+    file : str
+        File name in the output directory (:data:`PAPER_FIGURES`).
+    runs : tuple of str
+        The presets it is drawn from.
+    paper : str
+        What the paper's figure shows.
+    shows : str
+        What this one shows.
+    numbers : tuple of FigureNumber
+    """
+
+    figure: str
+    file: str
+    runs: tuple[str, ...]
+    paper: str
+    shows: str
+    numbers: tuple[FigureNumber, ...]
+
+
+def _metric(run: _Run, key: str, label: str, unit: str) -> FigureNumber:
+    return FigureNumber(label, run.name, "metrics", key, run.result.metrics.get(key), unit)
+
+
+def _analysis(run: _Run, key: str, label: str, unit: str) -> FigureNumber:
+    value = run.theory.to_dict()[key]
+    return FigureNumber(label, run.name, "analysis", key, float(value), unit)
+
+
+def _computed(run: _Run, key: str, label: str, unit: str) -> list[FigureNumber]:
+    """One number, or one per vehicle for a per-vehicle function."""
+    value = COMPUTED[key](run.result)
+    if value is None or np.ndim(value) == 0:
+        return [FigureNumber(label, run.name, "computed", key, _float(value), unit)]
+    return [
+        FigureNumber(f"{label}, vehicle {i + 1}", run.name, "computed", key, float(v), unit, i)
+        for i, v in enumerate(np.asarray(value))
+    ]
+
+
+def _float(value: Any) -> float | None:
+    return None if value is None else float(value)
+
+
+def _objectives(run: _Run, prefix: str = "") -> list[FigureNumber]:
+    """C1 (with its settling time), C2 and C3 of a run, from its metrics."""
+    return [
+        _metric(run, "final_max_abs_err_radius", f"{prefix}C1 radius error", "m"),
+        _metric(run, "settling_time_radius", f"{prefix}C1 settling time", "s"),
+        _metric(run, "final_max_abs_err_spacing", f"{prefix}C2 spacing error", "rad"),
+        _metric(run, "final_max_abs_err_heading", f"{prefix}C3 heading error", "rad"),
+    ]
+
+
+def _run_words(run: _Run) -> str:
+    sc = run.scenario
+    return f"`{run.name}` ({sc.duration:g} s, seed {run.result.seed})"
+
+
+def _fig04(runs: dict[str, _Run]) -> tuple[Figure, str, list[FigureNumber]]:
+    from .plotting import graph_figure
+
+    sim, exp = runs["paper-sim-case1"], runs["paper-experiment"]
+    fig = graph_figure(
+        [
+            ("(a) simulation, Table I", sim.scenario.network),
+            ("(b) experiment, Table II", exp.scenario.network),
+        ]
+    )
+    shows = (
+        "The graphs the presets use, drawn from their `[graph]` tables: (a) of "
+        f"{_run_words(sim)}, leaders {_listed(sim.scenario.network.leaders)} on an undirected "
+        f"ring; (b) of {_run_words(exp)}, leaders {_listed(exp.scenario.network.leaders)} on "
+        "an undirected path. The paper gives the graphs as drawings only; these are the "
+        "readings of docs/paper-notes.md (The graphs). Numbers: the filter's slowest rate "
+        "k_c λ_min(I + D + L) and the bound ε (38) on each leader graph."
+    )
+    numbers = [
+        _analysis(sim, "filter_rate", "(a) slowest filter rate", "1/s"),
+        _analysis(sim, "epsilon_bound", "(a) ε (38)", "m"),
+        _analysis(exp, "filter_rate", "(b) slowest filter rate", "1/s"),
+        _analysis(exp, "epsilon_bound", "(b) ε (38)", "m"),
+    ]
+    return fig, shows, numbers
+
+
+def _listed(values: Sequence[int]) -> str:
+    return ", ".join(str(v) for v in values)
+
+
+def _trajectories(run: _Run) -> Figure:
+    from .plotting import trajectory_figure
+
+    return trajectory_figure(run.result)
+
+
+def _fig06(runs: dict[str, _Run]) -> tuple[Figure, str, list[FigureNumber]]:
+    run = runs["paper-sim-case1"]
+    shows = (
+        f"The virtual vehicles of {_run_words(run)}, fixed circle (16), target at 0.06 m/s "
+        "along +x, consensus filter on leaders 1 and 2 with W = 0.01 I; x initial, dot "
+        "final position, dotted the final circle of radius ξ about the virtual target."
+    )
+    return _trajectories(run), shows, _objectives(run)
+
+
+def _fig07(runs: dict[str, _Run]) -> tuple[Figure, str, list[FigureNumber]]:
+    run = runs["paper-sim-case2"]
+    shows = (
+        f"The virtual vehicles of {_run_words(run)}: positions (25)-(26) with the reference "
+        "rules, target speed 0.0012 t. The bearings about the virtual target at the end of "
+        "the run are set against a_i exp(−k_r v), the steady-state bearings of (25) at the "
+        'final speed v. The ramp-then-hold reading of Table I\'s "0 → 0.06" '
+        "(`paper-sim-case2-hold`: 0.06 m/s from t = 50 s on, 80 s) is drawn in "
+        "paper-sim-case2-hold/figures/trajectories.png; its numbers are the last rows. C2 "
+        "is not meant to hold: (25) gathers the vehicles toward the moving direction."
+    )
+    numbers = _objectives(run)
+    numbers += _computed(run, "final_bearings", "final bearing", "°")
+    numbers += _computed(run, "compressed_angles", "a_i exp(−k_r v)", "°")
+    hold = runs.get("paper-sim-case2-hold")
+    if hold is not None:
+        numbers += _objectives(hold, "ramp then hold: ")
+        numbers += _computed(hold, "final_bearings", "ramp then hold: final bearing", "°")
+    return _trajectories(run), shows, numbers
+
+
+def _fig08(runs: dict[str, _Run]) -> tuple[Figure, str, list[FigureNumber]]:
+    run = runs["paper-experiment"]
+    shows = (
+        f"The virtual vehicles of {_run_words(run)}: three robots, controller sampled at "
+        "0.2 s (each vehicle uses its neighbours' inputs of the previous tick), target at "
+        "0.04 m/s along +x, consensus filter k_c = 1 on all three with W = 0.0024 I."
+    )
+    return _trajectories(run), shows, _objectives(run)
+
+
+def _fig09(runs: dict[str, _Run]) -> tuple[Figure, str, list[FigureNumber]]:
+    from .plotting import relative_figure
+
+    run = runs["paper-experiment"]
+    shows = (
+        f"r̂_i − r_obj and θ_i − θ_obj of {_run_words(run)}; dashed, the limit "
+        "r_vobj − r_obj = Rot(θ_obj) r_d, 0.1 m on x. The x-curves settle a little short of "
+        "it: the consensus filter's lag behind the moving target. The along-track offset "
+        "(final-window mean, negative = behind) is set against the lag predicted for a "
+        "target at constant speed, M⁻¹B (k_c F)⁻¹ 1 v, whose filter part is bounded by ε (38)."
+    )
+    numbers = _computed(run, "along_track_offset", "along-track offset", "m")
+    numbers += _computed(run, "predicted_lag", "predicted lag", "m")
+    numbers.append(_analysis(run, "epsilon_bound", "ε (38)", "m"))
+    numbers.append(_metric(run, "final_max_abs_err_heading", "C3 heading error", "rad"))
+    return relative_figure(run.result), shows, numbers
+
+
+def _fig10(runs: dict[str, _Run]) -> tuple[Figure, str, list[FigureNumber]]:
+    from .plotting import measurement_figure
+
+    run = runs["paper-experiment"]
+    sc = run.scenario
+    expected = math.sqrt(float(np.trace(sc.covariance)))
+    shows = (
+        f"The three leaders' measurements r̃_obj = r_obj + w_i of {_run_words(run)}, a new "
+        f"draw of w_i ~ N(0, W), W = sensor.covariance = {sc.sensor.covariance}, every "
+        f"sensor period ({sc.sensor.period:g} s), held in between; dashed the true target. "
+        f"Their RMS error is √(tr W) = {expected:.3g} m in expectation."
+    )
+    numbers = _computed(run, "raw_measurement_rmse", "RMS error of the measurements", "m")
+    return measurement_figure(run.result), shows, numbers
+
+
+def _fig11(runs: dict[str, _Run]) -> tuple[Figure, str, list[FigureNumber]]:
+    from .plotting import filter_figure
+
+    run = runs["paper-experiment"]
+    shows = (
+        f"The three leaders' consensus-filter states x^c_i (34) of {_run_words(run)}, k_c = 1 "
+        "on the path 1-2-3. Not the Case 1 filter plot: in Case 1 both leaders see each other "
+        "and so receive the same measurements (J_1 = J_2 = {1, 2}); their difference decays "
+        "at 4 k_c = 20 1/s from the first sample and the two curves coincide (the spread row)."
+    )
+    numbers = [_metric(run, "filter_rmse", "RMS filter error", "m")]
+    numbers += _computed(run, "raw_measurement_rmse", "RMS error of the measurements", "m")
+    numbers += _computed(run, "leader_estimate_spread", "largest gap between leaders", "m")
+    case1 = runs.get("paper-sim-case1")
+    if case1 is not None:
+        numbers += _computed(case1, "leader_estimate_spread", "largest gap between leaders", "m")
+    return filter_figure(run.result), shows, numbers
+
+
+_PAPER_TEXT = {
+    "Fig. 4": "Information exchange topologies: (a) the simulation's six vehicles and the "
+    "target, (b) the experiment's three vehicles and the target.",
+    "Fig. 6": "Simulation results using (16): trajectories of the six vehicles and the "
+    "target (× initial, • final virtual vehicle).",
+    "Fig. 7": "Simulation using (25): trajectories of the six vehicles and the target, "
+    "v_obj = 0.0012 t, t ∈ [0, 50].",
+    "Fig. 8": "Experimental results: trajectories of the three vehicles and the target.",
+    "Fig. 9": "Experimental results: time plots of r̂_i − r_obj and θ_i − θ_obj.",
+    "Fig. 10": "Signal (x_obj, y_obj) with noise w_i: the target positions each vehicle "
+    "obtains (W = 0.0024 I).",
+    "Fig. 11": "Output (x_c) of the consensus filter of each vehicle in the experiment "
+    "(3 leaders, k_c = 1, W = 0.0024 I).",
+}
+
+_MAKERS: dict[str, tuple[tuple[str, ...], Callable[[dict[str, _Run]], Any]]] = {
+    "Fig. 4": (("paper-sim-case1", "paper-experiment"), _fig04),
+    "Fig. 6": (("paper-sim-case1",), _fig06),
+    "Fig. 7": (("paper-sim-case2",), _fig07),
+    "Fig. 8": (("paper-experiment",), _fig08),
+    "Fig. 9": (("paper-experiment",), _fig09),
+    "Fig. 10": (("paper-experiment",), _fig10),
+    "Fig. 11": (("paper-experiment",), _fig11),
+}
+
+
+def _paper_figures(runs: list[_Run], root: Path) -> list[PaperFigure]:
+    """Draw every paper figure whose runs were made; write it into ``root``."""
+    from .plotting import save_figure
+
+    by_name = {Path(r.name).stem: r for r in runs}
+    figures: list[PaperFigure] = []
+    for figure, file in PAPER_FIGURES.items():
+        needs, make = _MAKERS[figure]
+        if not all(name in by_name for name in needs):
+            continue
+        fig, shows, numbers = make(by_name)
+        save_figure(fig, root / file)
+        used = tuple(dict.fromkeys([*needs, *(n.run for n in numbers)]))
+        figures.append(PaperFigure(figure, file, used, _PAPER_TEXT[figure], shows, tuple(numbers)))
+    return figures
+
+
 # ----------------------------------------------------------------- the runs
 def _prepare(name: str, dt: float | None, duration: float | None) -> Scenario:
     sc = load_scenario(name)
@@ -363,15 +808,17 @@ def reproduce(
     presets: Sequence[str] = PRESETS,
     analysis: bool = True,
 ) -> Path:
-    """Reproduce the paper's results and write a report.
+    """Reproduce the paper's results and figures and write a report.
 
     Parameters
     ----------
     out : pathlib.Path
         Output directory (created). Each preset goes to ``out/<preset>/``
-        (``figures/*.png`` and the saved result); the report is
-        ``out/report.md``, ``out/report.html`` (self-contained) and
-        ``out/report.json``.
+        (``figures/*.png`` and the saved result); each of the paper's figures
+        whose runs are among ``presets`` goes to ``out/<file>`` with the file
+        name of :data:`PAPER_FIGURES`; the report is ``out/report.md``,
+        ``out/report.html`` (self-contained) and ``out/report.json`` (with
+        every caption and its numbers under ``"figures"``).
     dt : float, optional
         Overrides every preset's step, s (coarser for a fast check); it must
         divide ``sensor.period`` and, in sampled mode, ``sample_period``.
@@ -408,9 +855,9 @@ def reproduce(
         except NumericalError as exc:
             result = exc.result
         directory = root / Path(name).stem
-        run = _Run(name, sc, result, directory)
-        # One analysis per preset: metrics.json and the analysis section share it.
+        # One analysis per preset: metrics.json, the captions and the analysis section share it.
         theory = analyze(sc)
+        run = _Run(name, sc, result, directory, theory)
         say(f"{name}: saving and drawing figures")
         save_result(result, directory, analysis=theory)
         run.figures = plot_result(result, directory / "figures")
@@ -420,10 +867,12 @@ def reproduce(
             run.analysis = analysis_rows(sc, theory)
             run.analysis_text = theory.to_text()
         runs.append(run)
+    say("drawing the paper's figures")
+    figures = _paper_figures(runs, root)
     say("writing the report")
     md = root / "report.md"
-    md.write_text(_markdown(runs, root), encoding="utf-8")
-    (root / "report.html").write_text(_html(runs), encoding="utf-8")
+    md.write_text(_markdown(runs, figures, root), encoding="utf-8")
+    (root / "report.html").write_text(_html(runs, figures, root), encoding="utf-8")
     payload = {
         "tolerances": {
             "radius_fraction_of_xi": RADIUS_TOL,
@@ -442,6 +891,7 @@ def reproduce(
             }
             for r in runs
         ],
+        "figures": [asdict(f) for f in figures],
     }
     (root / "report.json").write_text(json.dumps(payload, indent=2) + "\n", encoding="utf-8")
     return md
@@ -469,7 +919,27 @@ def _md_cell(text: str) -> str:
     return text.replace("|", "\\|")
 
 
-def _markdown(runs: list[_Run], root: Path) -> str:
+def _figure_markdown(fig: PaperFigure) -> list[str]:
+    lines = [
+        f"### {fig.figure}: `{fig.file}`",
+        "",
+        f"![{fig.figure}]({fig.file})",
+        "",
+        f"**The paper's {fig.figure}.** {fig.paper}",
+        "",
+        f"**This figure.** {fig.shows}",
+        "",
+        "| quantity | value | measured on |",
+        "|---|---|---|",
+    ]
+    lines += [
+        f"| {_md_cell(n.label)} | {_md_cell(n.text())} | {_md_cell(n.where())} |"
+        for n in fig.numbers
+    ]
+    return [*lines, ""]
+
+
+def _markdown(runs: list[_Run], figures: list[PaperFigure], root: Path) -> str:
     lines = [
         "# encircle: reproduction of the paper",
         "",
@@ -486,6 +956,12 @@ def _markdown(runs: list[_Run], root: Path) -> str:
         for v in run.verdicts:
             cells = (v.preset, v.objective, v.claim, v.measured, v.tolerance, v.verdict)
             lines.append("| " + " | ".join(_md_cell(c) for c in cells) + " |")
+    if figures:
+        lines += ["", "## The paper's figures", ""]
+        lines += [f"- [{f.figure}]({f.file})" for f in figures]
+        lines.append("")
+        for fig in figures:
+            lines += _figure_markdown(fig)
     for run in runs:
         lines += ["", f"## {run.name} ({_FIGURE_OF.get(run.name, 'run')})", "", _settings(run), ""]
         if run.analysis:
@@ -519,7 +995,32 @@ def _verdict_class(v: Verdict) -> str:
     return "na" if v.met is None else ("met" if v.met else "notmet")
 
 
-def _html(runs: list[_Run]) -> str:
+def _embedded(path: Path, caption: str) -> str:
+    """An inline ``<figure>``: the PNG as a data URI, so the page stands alone."""
+    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    alt = html.escape(caption)
+    return (
+        f'<figure><img alt="{alt}" src="data:image/png;base64,{data}">'
+        f"<figcaption>{alt}</figcaption></figure>"
+    )
+
+
+def _figure_html(fig: PaperFigure, root: Path) -> list[str]:
+    e = html.escape
+    rows = "".join(
+        f"<tr><td>{e(n.label)}</td><td>{e(n.text())}</td><td>{e(n.where())}</td></tr>"
+        for n in fig.numbers
+    )
+    return [
+        f'<h3 id="{e(fig.file)}">{e(fig.figure)}: {e(fig.file)}</h3>',
+        _embedded(root / fig.file, fig.figure),
+        f"<p><b>The paper's {e(fig.figure)}.</b> {e(fig.paper)}</p>",
+        f"<p><b>This figure.</b> {e(fig.shows)}</p>",
+        f"<table><tr><th>quantity</th><th>value</th><th>measured on</th></tr>{rows}</table>",
+    ]
+
+
+def _html(runs: list[_Run], figures: list[PaperFigure], root: Path) -> str:
     e = html.escape
     parts = [
         "<!DOCTYPE html>",
@@ -541,6 +1042,12 @@ def _html(runs: list[_Run]) -> str:
             )
             parts.append(f'<tr>{cells}<td class="{_verdict_class(v)}">{e(v.verdict)}</td></tr>')
     parts.append("</table>")
+    if figures:
+        parts.append("<h2>The paper's figures</h2><ul>")
+        parts += [f'<li><a href="#{e(f.file)}">{e(f.figure)}</a></li>' for f in figures]
+        parts.append("</ul>")
+        for fig in figures:
+            parts += _figure_html(fig, root)
     for run in runs:
         parts.append(f"<h2>{e(run.name)} ({e(_FIGURE_OF.get(run.name, 'run'))})</h2>")
         parts.append(f"<p>{e(_settings(run))}</p>")
@@ -550,12 +1057,6 @@ def _html(runs: list[_Run]) -> str:
             parts.append("</table>")
         if run.analysis_text:
             parts.append(f"<pre>{e(run.analysis_text)}</pre>")
-        for path in run.figures:
-            data = base64.b64encode(path.read_bytes()).decode("ascii")
-            caption = e(_CAPTIONS.get(path.stem, path.stem))
-            parts.append(
-                f'<figure><img alt="{caption}" src="data:image/png;base64,{data}">'
-                f"<figcaption>{caption}</figcaption></figure>"
-            )
+        parts += [_embedded(path, _CAPTIONS.get(path.stem, path.stem)) for path in run.figures]
     parts.append("</body></html>")
     return "\n".join(parts) + "\n"
