@@ -604,135 +604,123 @@ def _run_words(run: _Run) -> str:
     return f"`{run.name}` ({sc.duration:g} s, seed {run.result.seed})"
 
 
-def _fig04(runs: dict[str, _Run]) -> tuple[Figure, str, list[FigureNumber]]:
-    from .plotting import graph_figure
+def _caption_fields(runs: dict[str, _Run]) -> dict[str, str]:
+    """The run-dependent words of the captions: each run by name, and the experiment's noise."""
+    fields = {name.replace("-", "_"): _run_words(run) for name, run in runs.items()}
+    for name, run in runs.items():
+        fields[f"{name.replace('-', '_')}_leaders"] = ", ".join(
+            str(i) for i in run.scenario.network.leaders
+        )
+    experiment = runs.get("paper-experiment")
+    if experiment is not None:
+        sc = experiment.scenario
+        fields["W"] = str(sc.sensor.covariance)
+        fields["sensor_period"] = f"{sc.sensor.period:g}"
+        fields["expected_rms"] = f"{math.sqrt(float(np.trace(sc.covariance))):.3g}"
+    return fields
 
-    sim, exp = runs["paper-sim-case1"], runs["paper-experiment"]
-    fig = graph_figure(
-        [
-            ("(a) simulation, Table I", sim.scenario.network),
-            ("(b) experiment, Table II", exp.scenario.network),
+
+#: What each reproduced figure shows, formatted with :func:`_caption_fields`.
+_SHOWS = {
+    "Fig. 4": "The graphs the presets use, drawn from their `[graph]` tables: (a) of "
+    "{paper_sim_case1}, leaders {paper_sim_case1_leaders} on an undirected ring; (b) of "
+    "{paper_experiment}, leaders {paper_experiment_leaders} on an undirected path. The paper "
+    "gives the graphs as drawings only; these are the readings of docs/paper-notes.md (The "
+    "graphs). Numbers: the filter's slowest rate k_c λ_min(I + D + L) and the bound ε (38) "
+    "on each leader graph.",
+    "Fig. 6": "The virtual vehicles of {paper_sim_case1}: fixed circle (16), target at "
+    "0.06 m/s along +x, consensus filter on leaders {paper_sim_case1_leaders} with "
+    "W = 0.01 I; x initial, dot final position, dotted the final circle of radius ξ about "
+    "the virtual target.",
+    "Fig. 7": "The virtual vehicles of {paper_sim_case2}: positions (25)-(26) with the "
+    "reference rules, target speed 0.0012 t. The bearings about the virtual target at the "
+    "end of the run are set against a_i exp(−k_r v), the steady-state bearings of (25) at "
+    'the final speed v. The ramp-then-hold reading of Table I\'s "0 → 0.06" '
+    "(`paper-sim-case2-hold`: 0.06 m/s from t = 50 s on, 80 s) is drawn in "
+    "paper-sim-case2-hold/figures/trajectories.png; its numbers are the last rows. C2 is "
+    "not meant to hold: (25) gathers the vehicles toward the moving direction.",
+    "Fig. 8": "The virtual vehicles of {paper_experiment}: three robots, controller sampled "
+    "at 0.2 s (each vehicle uses its neighbours' inputs of the previous tick), target at "
+    "0.04 m/s along +x, consensus filter k_c = 1 on all three with W = 0.0024 I.",
+    "Fig. 9": "r̂_i − r_obj and θ_i − θ_obj of {paper_experiment}; dashed, the limit "
+    "r_vobj − r_obj = Rot(θ_obj) r_d, 0.1 m on x. The x-curves settle a little short of it: "
+    "the consensus filter's lag behind the moving target. The along-track offset "
+    "(final-window mean, negative = behind) is set against the lag predicted for a target "
+    "at constant speed, M⁻¹B (k_c F)⁻¹ 1 v, whose filter part is bounded by ε (38).",
+    "Fig. 10": "The three leaders' measurements r̃_obj = r_obj + w_i of {paper_experiment}, "
+    "a new draw of w_i ~ N(0, W), W = sensor.covariance = {W}, every sensor period "
+    "({sensor_period} s), held in between; dashed the true target. Their RMS error is "
+    "√(tr W) = {expected_rms} m in expectation.",
+    "Fig. 11": "The three leaders' consensus-filter states x^c_i (34) of {paper_experiment}, "
+    "k_c = 1 on the path 1-2-3. Not the Case 1 filter plot: in Case 1 both leaders see each "
+    "other and so receive the same measurements (J_1 = J_2 = {{1, 2}}); their difference "
+    "decays at 4 k_c = 20 1/s from the first sample and the two curves coincide (the last "
+    "row).",
+}
+
+
+def _draw(figure: str, runs: dict[str, _Run]) -> Figure:
+    """The paper's figure ``figure`` drawn from its runs."""
+    from . import plotting
+
+    if figure == "Fig. 4":
+        return plotting.graph_figure(
+            [
+                ("(a) simulation, Table I", runs["paper-sim-case1"].scenario.network),
+                ("(b) experiment, Table II", runs["paper-experiment"].scenario.network),
+            ]
+        )
+    preset, draw = {
+        "Fig. 6": ("paper-sim-case1", plotting.trajectory_figure),
+        "Fig. 7": ("paper-sim-case2", plotting.trajectory_figure),
+        "Fig. 8": ("paper-experiment", plotting.trajectory_figure),
+        "Fig. 9": ("paper-experiment", plotting.relative_figure),
+        "Fig. 10": ("paper-experiment", plotting.measurement_figure),
+        "Fig. 11": ("paper-experiment", plotting.filter_figure),
+    }[figure]
+    return draw(runs[preset].result)
+
+
+def _numbers(figure: str, runs: dict[str, _Run]) -> list[FigureNumber]:
+    """The measured numbers of the caption of ``figure``."""
+    get = runs.get
+    if figure == "Fig. 4":
+        sim, exp = runs["paper-sim-case1"], runs["paper-experiment"]
+        return [
+            _analysis(sim, "filter_rate", "(a) slowest filter rate", "1/s"),
+            _analysis(sim, "epsilon_bound", "(a) ε (38)", "m"),
+            _analysis(exp, "filter_rate", "(b) slowest filter rate", "1/s"),
+            _analysis(exp, "epsilon_bound", "(b) ε (38)", "m"),
         ]
-    )
-    shows = (
-        "The graphs the presets use, drawn from their `[graph]` tables: (a) of "
-        f"{_run_words(sim)}, leaders {_listed(sim.scenario.network.leaders)} on an undirected "
-        f"ring; (b) of {_run_words(exp)}, leaders {_listed(exp.scenario.network.leaders)} on "
-        "an undirected path. The paper gives the graphs as drawings only; these are the "
-        "readings of docs/paper-notes.md (The graphs). Numbers: the filter's slowest rate "
-        "k_c λ_min(I + D + L) and the bound ε (38) on each leader graph."
-    )
-    numbers = [
-        _analysis(sim, "filter_rate", "(a) slowest filter rate", "1/s"),
-        _analysis(sim, "epsilon_bound", "(a) ε (38)", "m"),
-        _analysis(exp, "filter_rate", "(b) slowest filter rate", "1/s"),
-        _analysis(exp, "epsilon_bound", "(b) ε (38)", "m"),
-    ]
-    return fig, shows, numbers
-
-
-def _listed(values: Sequence[int]) -> str:
-    return ", ".join(str(v) for v in values)
-
-
-def _trajectories(run: _Run) -> Figure:
-    from .plotting import trajectory_figure
-
-    return trajectory_figure(run.result)
-
-
-def _fig06(runs: dict[str, _Run]) -> tuple[Figure, str, list[FigureNumber]]:
-    run = runs["paper-sim-case1"]
-    shows = (
-        f"The virtual vehicles of {_run_words(run)}, fixed circle (16), target at 0.06 m/s "
-        "along +x, consensus filter on leaders 1 and 2 with W = 0.01 I; x initial, dot "
-        "final position, dotted the final circle of radius ξ about the virtual target."
-    )
-    return _trajectories(run), shows, _objectives(run)
-
-
-def _fig07(runs: dict[str, _Run]) -> tuple[Figure, str, list[FigureNumber]]:
-    run = runs["paper-sim-case2"]
-    shows = (
-        f"The virtual vehicles of {_run_words(run)}: positions (25)-(26) with the reference "
-        "rules, target speed 0.0012 t. The bearings about the virtual target at the end of "
-        "the run are set against a_i exp(−k_r v), the steady-state bearings of (25) at the "
-        'final speed v. The ramp-then-hold reading of Table I\'s "0 → 0.06" '
-        "(`paper-sim-case2-hold`: 0.06 m/s from t = 50 s on, 80 s) is drawn in "
-        "paper-sim-case2-hold/figures/trajectories.png; its numbers are the last rows. C2 "
-        "is not meant to hold: (25) gathers the vehicles toward the moving direction."
-    )
-    numbers = _objectives(run)
-    numbers += _computed(run, "final_bearings", "final bearing", "°")
-    numbers += _computed(run, "compressed_angles", "a_i exp(−k_r v)", "°")
-    hold = runs.get("paper-sim-case2-hold")
-    if hold is not None:
-        numbers += _objectives(hold, "ramp then hold: ")
-        numbers += _computed(hold, "final_bearings", "ramp then hold: final bearing", "°")
-    return _trajectories(run), shows, numbers
-
-
-def _fig08(runs: dict[str, _Run]) -> tuple[Figure, str, list[FigureNumber]]:
-    run = runs["paper-experiment"]
-    shows = (
-        f"The virtual vehicles of {_run_words(run)}: three robots, controller sampled at "
-        "0.2 s (each vehicle uses its neighbours' inputs of the previous tick), target at "
-        "0.04 m/s along +x, consensus filter k_c = 1 on all three with W = 0.0024 I."
-    )
-    return _trajectories(run), shows, _objectives(run)
-
-
-def _fig09(runs: dict[str, _Run]) -> tuple[Figure, str, list[FigureNumber]]:
-    from .plotting import relative_figure
-
-    run = runs["paper-experiment"]
-    shows = (
-        f"r̂_i − r_obj and θ_i − θ_obj of {_run_words(run)}; dashed, the limit "
-        "r_vobj − r_obj = Rot(θ_obj) r_d, 0.1 m on x. The x-curves settle a little short of "
-        "it: the consensus filter's lag behind the moving target. The along-track offset "
-        "(final-window mean, negative = behind) is set against the lag predicted for a "
-        "target at constant speed, M⁻¹B (k_c F)⁻¹ 1 v, whose filter part is bounded by ε (38)."
-    )
-    numbers = _computed(run, "along_track_offset", "along-track offset", "m")
-    numbers += _computed(run, "predicted_lag", "predicted lag", "m")
-    numbers.append(_analysis(run, "epsilon_bound", "ε (38)", "m"))
-    numbers.append(_metric(run, "final_max_abs_err_heading", "C3 heading error", "rad"))
-    return relative_figure(run.result), shows, numbers
-
-
-def _fig10(runs: dict[str, _Run]) -> tuple[Figure, str, list[FigureNumber]]:
-    from .plotting import measurement_figure
-
-    run = runs["paper-experiment"]
-    sc = run.scenario
-    expected = math.sqrt(float(np.trace(sc.covariance)))
-    shows = (
-        f"The three leaders' measurements r̃_obj = r_obj + w_i of {_run_words(run)}, a new "
-        f"draw of w_i ~ N(0, W), W = sensor.covariance = {sc.sensor.covariance}, every "
-        f"sensor period ({sc.sensor.period:g} s), held in between; dashed the true target. "
-        f"Their RMS error is √(tr W) = {expected:.3g} m in expectation."
-    )
-    numbers = _computed(run, "raw_measurement_rmse", "RMS error of the measurements", "m")
-    return measurement_figure(run.result), shows, numbers
-
-
-def _fig11(runs: dict[str, _Run]) -> tuple[Figure, str, list[FigureNumber]]:
-    from .plotting import filter_figure
-
-    run = runs["paper-experiment"]
-    shows = (
-        f"The three leaders' consensus-filter states x^c_i (34) of {_run_words(run)}, k_c = 1 "
-        "on the path 1-2-3. Not the Case 1 filter plot: in Case 1 both leaders see each other "
-        "and so receive the same measurements (J_1 = J_2 = {1, 2}); their difference decays "
-        "at 4 k_c = 20 1/s from the first sample and the two curves coincide (the spread row)."
-    )
-    numbers = [_metric(run, "filter_rmse", "RMS filter error", "m")]
-    numbers += _computed(run, "raw_measurement_rmse", "RMS error of the measurements", "m")
-    numbers += _computed(run, "leader_estimate_spread", "largest gap between leaders", "m")
-    case1 = runs.get("paper-sim-case1")
+    if figure in ("Fig. 6", "Fig. 8"):
+        return _objectives(runs["paper-sim-case1" if figure == "Fig. 6" else "paper-experiment"])
+    if figure == "Fig. 7":
+        run, hold = runs["paper-sim-case2"], get("paper-sim-case2-hold")
+        numbers = _objectives(run)
+        numbers += _computed(run, "final_bearings", "final bearing", "°")
+        numbers += _computed(run, "compressed_angles", "a_i exp(−k_r v)", "°")
+        if hold is not None:
+            numbers += _objectives(hold, "ramp then hold: ")
+            numbers += _computed(hold, "final_bearings", "ramp then hold: final bearing", "°")
+        return numbers
+    exp = runs["paper-experiment"]
+    raw = _computed(exp, "raw_measurement_rmse", "RMS error of the measurements", "m")
+    if figure == "Fig. 9":
+        return [
+            *_computed(exp, "along_track_offset", "along-track offset", "m"),
+            *_computed(exp, "predicted_lag", "predicted lag", "m"),
+            _analysis(exp, "epsilon_bound", "ε (38)", "m"),
+            _metric(exp, "final_max_abs_err_heading", "C3 heading error", "rad"),
+        ]
+    if figure == "Fig. 10":
+        return raw
+    numbers = [_metric(exp, "filter_rmse", "RMS filter error", "m"), *raw]
+    gap = "largest gap between leaders"
+    numbers += _computed(exp, "leader_estimate_spread", gap, "m")
+    case1 = get("paper-sim-case1")
     if case1 is not None:
-        numbers += _computed(case1, "leader_estimate_spread", "largest gap between leaders", "m")
-    return filter_figure(run.result), shows, numbers
+        numbers += _computed(case1, "leader_estimate_spread", gap, "m")
+    return numbers
 
 
 _PAPER_TEXT = {
@@ -750,14 +738,15 @@ _PAPER_TEXT = {
     "(3 leaders, k_c = 1, W = 0.0024 I).",
 }
 
-_MAKERS: dict[str, tuple[tuple[str, ...], Callable[[dict[str, _Run]], Any]]] = {
-    "Fig. 4": (("paper-sim-case1", "paper-experiment"), _fig04),
-    "Fig. 6": (("paper-sim-case1",), _fig06),
-    "Fig. 7": (("paper-sim-case2",), _fig07),
-    "Fig. 8": (("paper-experiment",), _fig08),
-    "Fig. 9": (("paper-experiment",), _fig09),
-    "Fig. 10": (("paper-experiment",), _fig10),
-    "Fig. 11": (("paper-experiment",), _fig11),
+#: The presets each figure is drawn from.
+_NEEDS = {
+    "Fig. 4": ("paper-sim-case1", "paper-experiment"),
+    "Fig. 6": ("paper-sim-case1",),
+    "Fig. 7": ("paper-sim-case2",),
+    "Fig. 8": ("paper-experiment",),
+    "Fig. 9": ("paper-experiment",),
+    "Fig. 10": ("paper-experiment",),
+    "Fig. 11": ("paper-experiment",),
 }
 
 
@@ -766,14 +755,16 @@ def _paper_figures(runs: list[_Run], root: Path) -> list[PaperFigure]:
     from .plotting import save_figure
 
     by_name = {Path(r.name).stem: r for r in runs}
+    fields = _caption_fields(by_name)
     figures: list[PaperFigure] = []
     for figure, file in PAPER_FIGURES.items():
-        needs, make = _MAKERS[figure]
+        needs = _NEEDS[figure]
         if not all(name in by_name for name in needs):
             continue
-        fig, shows, numbers = make(by_name)
-        save_figure(fig, root / file)
+        save_figure(_draw(figure, by_name), root / file)
+        numbers = _numbers(figure, by_name)
         used = tuple(dict.fromkeys([*needs, *(n.run for n in numbers)]))
+        shows = _SHOWS[figure].format(**fields)
         figures.append(PaperFigure(figure, file, used, _PAPER_TEXT[figure], shows, tuple(numbers)))
     return figures
 
