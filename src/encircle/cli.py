@@ -20,7 +20,7 @@ import tempfile
 import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
 
@@ -35,6 +35,7 @@ if TYPE_CHECKING:
     from .analysis import Analysis
     from .results import Result
     from .runtime.config import RuntimeConfig
+    from .runtime.world import World
     from .scenario import Scenario
 
 app = typer.Typer(
@@ -656,6 +657,25 @@ class _RuntimeOptions:
     fault_seed: Annotated[int | None, typer.Option("--fault-seed", help="Seed of the faults.")] = (
         None
     )
+    keys: Annotated[
+        str | None,
+        typer.Option("--keys", help="Team keys (encircle keys): mutual TLS, signed messages."),
+    ] = None
+    zenoh_config: Annotated[
+        str | None, typer.Option("--zenoh-config", help="A Zenoh configuration file (JSON5).")
+    ] = None
+    insecure: Annotated[
+        bool, typer.Option("--insecure", help="Allow endpoints off loopback without keys.")
+    ] = False
+    max_missed: Annotated[
+        float, typer.Option("--max-missed", help="Fraction of ticks a vehicle may miss.")
+    ] = 0.05
+    max_speed: Annotated[
+        float, typer.Option("--max-speed", help="Hard limit on commanded speed, m/s.")
+    ] = 100.0
+    max_turn_rate: Annotated[
+        float, typer.Option("--max-turn-rate", help="Hard limit on commanded turn rate, rad/s.")
+    ] = 100.0
 
     def config(self, default_listen: str) -> RuntimeConfig:
         """The :class:`~encircle.runtime.config.RuntimeConfig` these options describe."""
@@ -680,7 +700,21 @@ class _RuntimeOptions:
             idle_timeout=self.idle_timeout,
             seed=self.seed,
             faults=faults,
+            keys=self.keys,
+            zenoh_config=self.zenoh_config,
+            insecure=self.insecure,
+            max_missed=self.max_missed,
+            max_speed=self.max_speed,
+            max_turn_rate=self.max_turn_rate,
         )
+
+
+def _warn_insecure(cfg: RuntimeConfig) -> None:
+    from .runtime.launch import insecure_warning
+
+    warning = insecure_warning(cfg)
+    if warning is not None:
+        err_console.print(f"[bold yellow]{warning}[/]", highlight=False, soft_wrap=True)
 
 
 _RtSummary = Annotated[str | None, typer.Option("--summary", help="Write counters as JSON here.")]
@@ -726,11 +760,17 @@ def agent_cmd(
     summary: _RtSummary = None,
 ) -> None:
     """Run one vehicle's sampled controller (and, on a leader, its filter) over Zenoh."""
-    from .runtime.launch import AGENT_LISTEN, read_scenario, run_agent
+    from .runtime.config import DEFAULT_ENDPOINT
+    from .runtime.launch import read_scenario, run_agent
 
-    guarded(
-        lambda: run_agent(read_scenario(scenario), vehicle, runtime.config(AGENT_LISTEN), summary)
-    )
+    def go() -> None:
+        cfg = runtime.config(DEFAULT_ENDPOINT)
+        if not runtime.listen:
+            cfg = replace(cfg, listen=(cfg.agent_listen,))
+        _warn_insecure(cfg)
+        run_agent(read_scenario(scenario), vehicle, cfg, summary)
+
+    guarded(go)
 
 
 @app.command("world")
@@ -745,9 +785,12 @@ def world_cmd(
     from .runtime.config import DEFAULT_ENDPOINT
     from .runtime.launch import read_scenario, run_world
 
-    world = guarded(
-        lambda: run_world(read_scenario(scenario), runtime.config(DEFAULT_ENDPOINT), log, summary)
-    )
+    def go() -> World:
+        cfg = runtime.config(DEFAULT_ENDPOINT)
+        _warn_insecure(cfg)
+        return run_world(read_scenario(scenario), cfg, log, summary)
+
+    world = guarded(go)
     if not world.done:
         raise fail("the world did not finish (see its log)", 1)
 
@@ -764,12 +807,20 @@ def launch_cmd(
     ] = None,
     no_plots: Annotated[bool, typer.Option("--no-plots", help="Do not draw figures.")] = False,
 ) -> None:
-    """Start the world and one agent process per vehicle, run, stop them, save the result."""
-    from .runtime.config import DEFAULT_ENDPOINT
-    from .runtime.launch import Kill, launch, read_scenario
+    """Start the world and one agent process per vehicle, run, stop them, save the result.
 
-    def go() -> None:
+    Exit status: 0 for a clean run; 2 for bad input or a process that could
+    not bind, connect, read its keys or write; 4 when the run finished but is
+    unhealthy (messages refused for security reasons, commands clipped,
+    deadlines missed beyond --max-missed, a process that died); 128 + the
+    signal after SIGINT or SIGTERM (a partial result is saved).
+    """
+    from .runtime.config import DEFAULT_ENDPOINT
+    from .runtime.launch import EXIT_UNHEALTHY, Kill, LaunchReport, launch, read_scenario
+
+    def go() -> LaunchReport:
         cfg = runtime.config(DEFAULT_ENDPOINT)
+        _warn_insecure(cfg)
         kills = [Kill.parse(k) for k in kill or []]
         report = launch(read_scenario(scenario), out, cfg, kills=kills)
         w = report.world
@@ -782,12 +833,65 @@ def launch_cmd(
             highlight=False,
         )
         console.print(_metrics_table(report.result))
-        if not no_plots:
+        if not no_plots and report.health.interrupted is None:
             from .plotting import plot_result
 
             plot_result(report.result, Path(out) / "figures")
+        return report
 
-    guarded(go)
+    report = guarded(go)
+    for problem in report.health.problems:
+        err_console.print(f"[bold red]unhealthy:[/] {problem}", highlight=False, soft_wrap=True)
+    if report.health.interrupted is not None:
+        raise typer.Exit(128 + report.health.interrupted)
+    if not report.health.ok:
+        raise typer.Exit(EXIT_UNHEALTHY)
+
+
+# ---------------------------------------------------------------- keys
+keys_app = typer.Typer(
+    help="A team's keys: a certificate authority and one certificate per process.",
+    no_args_is_help=True,
+)
+app.add_typer(keys_app, name="keys")
+
+
+@keys_app.command("init")
+def keys_init(
+    directory: Annotated[str, typer.Argument(metavar="DIR", help="Where the keys live.")],
+    team: Annotated[str, typer.Option("--team", help="Team name (in the certificates).")] = (
+        "default"
+    ),
+) -> None:
+    """Make the team's certificate authority (ca.pem; keep ca.key offline once issued)."""
+    from .runtime.keys import init_team
+
+    path = guarded(lambda: init_team(directory, team))
+    console.print(f"wrote {path} and {path.with_suffix('.key')}", highlight=False)
+
+
+@keys_app.command("issue")
+def keys_issue(
+    directory: Annotated[str, typer.Argument(metavar="DIR", help="Holds ca.pem and ca.key.")],
+    vehicle: Annotated[
+        int | None, typer.Option("--vehicle", help="Issue vehicle I's key pair.")
+    ] = None,
+    world: Annotated[bool, typer.Option("--world", help="Issue the world's key pair.")] = False,
+    host: Annotated[
+        list[str] | None,
+        typer.Option("--host", help="Host name or address it serves (repeat; default loopback)."),
+    ] = None,
+) -> None:
+    """Issue one process's key pair and certificate (identity in the certificate)."""
+    from .runtime.keys import LOCAL_HOSTS, identity, issue
+
+    if world == (vehicle is not None):
+        raise fail("--vehicle/--world: give exactly one of --vehicle I and --world")
+    if vehicle is not None and vehicle < 1:
+        raise fail(f"--vehicle: got {vehicle}, expected a vehicle number >= 1")
+    name = identity(0 if world else int(vehicle or 0))
+    path = guarded(lambda: issue(directory, name, host or LOCAL_HOSTS))
+    console.print(f"wrote {path} and {path.with_suffix('.key')} for {name}", highlight=False)
 
 
 def entry(argv: list[str] | None = None) -> Any:

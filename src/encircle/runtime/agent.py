@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -42,8 +42,11 @@ from ..scenario import Scenario
 from ..vehicles import inverse_input, saturate, virtual_point
 from .clock import NodeBase
 from .config import RuntimeConfig
-from .messages import Message, key
-from .transport import Transport
+from .messages import AHEAD_TICKS, Message, key
+from .transport import GONE, Transport
+
+if TYPE_CHECKING:
+    from .keys import Keyring
 
 __all__ = ["Agent", "AgentRow", "check_supported"]
 
@@ -137,6 +140,8 @@ class Agent(NodeBase):
         Incarnation number (e.g. ``time.time_ns()`` at start).
     log : callable, optional
         One line per event.
+    keyring : Keyring, optional
+        This vehicle's keys on a secured team.
     """
 
     def __init__(
@@ -147,9 +152,10 @@ class Agent(NodeBase):
         net: Transport,
         boot: int,
         log: Callable[[str], None] | None = None,
+        keyring: Keyring | None = None,
     ) -> None:
         check_supported(scenario)
-        super().__init__(config.team, vehicle, net, boot, log)
+        super().__init__(config.team, vehicle, net, boot, log, keyring)
         plan = make_plan(scenario)
         self.row = AgentRow.from_plan(plan, vehicle)
         p = plan.vehicle
@@ -193,6 +199,7 @@ class Agent(NodeBase):
             self.net.subscribe(key(t, "state", j))
         for j in self.row.in_neighbours:
             self.net.subscribe(key(t, "hello", j))
+        self.net.watch(key(t, "alive", 0))
         self.last_world = now
         self.event("started", in_neighbours=list(self.row.in_neighbours), leader=self.row.leader)
 
@@ -220,8 +227,18 @@ class Agent(NodeBase):
 
     def handle(self, key_expr: str, payload: bytes, now: float) -> None:
         self._now = now
+        if key_expr.startswith(GONE):
+            # The world's session is gone (it died or closed): nobody will end the run.
+            self.event("world_gone", tick=self.tick)
+            self.done = True
+            return
         msg = self.accept(key_expr, payload)
         if msg is None:
+            return
+        if self.started and msg.type in ("obs", "state") and msg.tick > self.tick + AHEAD_TICKS:
+            # Acting on it would make every real message of the next ticks look old.
+            self.rejected["ahead"] += 1
+            self.event("rejected", reason="ahead", key=key_expr, detail=f"tick {msg.tick}")
             return
         if msg.type == "obs":
             self.last_world = now
@@ -257,7 +274,9 @@ class Agent(NodeBase):
         if self.row.leader and self.filter_on:
             assert meas is not None
             if self.xc is None:
-                self.xc = meas.copy()
+                # A restarted leader takes back the filter state of its last command.
+                held = msg.vec("xc")
+                self.xc = meas.copy() if held is None else np.asarray(held)
             elif self.d_filter is not None:
                 self.xc = self.xc + self.period * self.d_filter
             self.d_filter = None

@@ -13,14 +13,18 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import time
 from collections import Counter
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .messages import REJECT_REASONS, Message, Rejected, SequenceGuard, decode, encode, key
 from .transport import Transport
+
+if TYPE_CHECKING:
+    from .keys import Keyring
 
 __all__ = ["NodeBase", "run_node"]
 
@@ -41,6 +45,9 @@ class NodeBase:
         Incarnation number (nanoseconds at start), written into every message.
     log : callable, optional
         Receives one line per event (default: stderr).
+    keyring : Keyring, optional
+        Sign every message sent and accept only messages signed by the
+        sender they claim to be (a secured team).
     """
 
     def __init__(
@@ -50,6 +57,7 @@ class NodeBase:
         net: Transport,
         boot: int,
         log: Callable[[str], None] | None = None,
+        keyring: Keyring | None = None,
     ) -> None:
         self.team = team
         self.src = src
@@ -63,6 +71,7 @@ class NodeBase:
         self._log = log if log is not None else _stderr
         self._wall: Callable[[], float] = time.time
         self._now = 0.0
+        self.keyring = keyring
 
     # ----------------------------------------------------------------- sending
     def send(self, kind: str, dest: int | str, tick: int, t: float, body: dict[str, Any]) -> None:
@@ -71,13 +80,31 @@ class NodeBase:
         seq = self._seq.get(k, 0) + 1
         self._seq[k] = seq
         msg = Message(kind, self.team, self.src, self.boot, seq, self._wall(), tick, t, body)
-        self.net.publish(k, encode(msg))
+        payload = encode(msg)
+        if self.keyring is not None:
+            payload = self.keyring.seal(k, payload)
+        self.net.publish(k, payload)
 
     # --------------------------------------------------------------- receiving
     def accept(self, key_expr: str, payload: bytes) -> Message | None:
-        """Decode, validate and sequence-check a message; count and log a rejection."""
+        """Decode, validate, authenticate and sequence-check a message; count and log a
+        rejection.
+
+        On a secured node the signature is checked against the sender the
+        message claims to be before its sequence numbers are recorded, so a
+        forgery cannot move the sender's freshness window.
+        """
         try:
-            msg = decode(payload, key_expr, self.team)
+            if self.keyring is None:
+                msg = decode(payload, key_expr, self.team)
+            else:
+                from .keys import identity, split_signed
+
+                msg = decode(split_signed(payload), key_expr, self.team)
+                try:
+                    self.keyring.open(key_expr, payload, identity(msg.src))
+                except ValueError as exc:
+                    raise Rejected(str(exc), f"{key_expr} claims {identity(msg.src)}") from None
             self.guard.check(key_expr, msg)
         except Rejected as exc:
             self.rejected[exc.reason] += 1
@@ -102,11 +129,14 @@ def _stderr(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
 
-def run_node(node: Any, net: Transport, limit: float | None = None) -> None:
+def run_node(
+    node: Any, net: Transport, limit: float | None = None, parent: int | None = None
+) -> None:
     """Drive ``node`` from ``net`` with the wall clock until it is done.
 
-    ``limit`` (s of wall-clock time) ends the loop regardless, so that no
-    process outlives its purpose.
+    ``limit`` (s of wall-clock time) ends the loop regardless, and so does
+    the disappearance of process ``parent`` (our parent pid changes when it
+    dies), so that no process outlives its purpose.
     """
     now = time.monotonic
     start = now()
@@ -115,6 +145,9 @@ def run_node(node: Any, net: Transport, limit: float | None = None) -> None:
         t = now()
         if limit is not None and t - start > limit:
             node.event("gave_up", after=round(t - start, 3))
+            break
+        if parent is not None and os.getppid() != parent:
+            node.event("parent_gone", parent=parent)
             break
         wake = node.poll(t)
         if node.done:

@@ -8,6 +8,7 @@ the options a launcher passes to its children.
 
 from __future__ import annotations
 
+import ipaddress
 import math
 from dataclasses import asdict, dataclass, field
 from typing import Literal
@@ -15,10 +16,36 @@ from typing import Literal
 from ..errors import ScenarioError
 from .messages import valid_team
 
-__all__ = ["DEFAULT_ENDPOINT", "Faults", "RuntimeConfig"]
+__all__ = ["DEFAULT_ENDPOINT", "DEFAULT_TLS_ENDPOINT", "Faults", "RuntimeConfig", "is_loopback"]
 
 #: The world listens here by default and agents connect to it (loopback only).
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+#: The same with keys (``--keys``): mutual TLS on loopback.
+DEFAULT_TLS_ENDPOINT = "tls/127.0.0.1:7447"
+#: Link protocols that ``--keys`` secures (both use Zenoh's TLS settings).
+SECURE_PROTOCOLS = ("tls", "quic")
+
+
+def is_loopback(endpoint: str) -> bool:
+    """Whether a Zenoh endpoint ``proto/host:port[#...]`` names a loopback address."""
+    addr = endpoint.partition("/")[2].split("#")[0]
+    host = addr.rpartition(":")[0] if ":" in addr else addr
+    host = host.strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _make_keys_hint(keys: str) -> str:
+    return (
+        f"make keys with `encircle keys init {keys}`, `encircle keys issue {keys} --world` "
+        f"and `encircle keys issue {keys} --vehicle I` (one per vehicle), then pass "
+        f"--keys {keys}; or pass --insecure to allow unauthenticated peers"
+    )
+
 
 Clock = Literal["lockstep", "realtime"]
 
@@ -96,6 +123,21 @@ class RuntimeConfig:
     seed : int or None
         Root seed of the world's draws (initial poses, noise); ``None``: the scenario's.
     faults : Faults
+    keys : str or None
+        Directory of the team's keys (``encircle keys``): mutual TLS on every
+        link and a signature on every message. With the default endpoints,
+        ``tls/`` on loopback.
+    zenoh_config : str or None
+        A Zenoh configuration file (JSON5) the settings above are laid over.
+    insecure : bool
+        Allow endpoints off loopback without keys (anyone who can reach
+        them can join the team and forge any message).
+    max_missed : float
+        Fraction of ticks a vehicle may miss its deadline before the run is
+        reported unhealthy.
+    max_speed, max_turn_rate : float
+        Hard limits of the world on commands, m/s and rad/s, on top of the
+        vehicles' own (a command beyond them is clipped and counted).
     """
 
     team: str = "default"
@@ -109,8 +151,22 @@ class RuntimeConfig:
     idle_timeout: float = 10.0
     seed: int | None = None
     faults: Faults = field(default_factory=Faults)
+    keys: str | None = None
+    zenoh_config: str | None = None
+    insecure: bool = False
+    max_missed: float = 0.05
+    max_speed: float = 100.0
+    max_turn_rate: float = 100.0
 
     def __post_init__(self) -> None:
+        if self.keys is not None:
+            # With keys, the default loopback endpoints become their TLS twins.
+            for name in ("listen", "connect"):
+                if getattr(self, name) == (DEFAULT_ENDPOINT,):
+                    object.__setattr__(self, name, (DEFAULT_TLS_ENDPOINT,))
+        self._check()
+
+    def _check(self) -> None:
         if not valid_team(self.team):
             raise ScenarioError(
                 "runtime.team",
@@ -137,6 +193,33 @@ class RuntimeConfig:
                         f"runtime.{name}",
                         f"got {ep!r}, expected a Zenoh endpoint like {DEFAULT_ENDPOINT!r}",
                     )
+                proto = ep.partition("/")[0]
+                if self.keys is not None and proto not in SECURE_PROTOCOLS:
+                    raise ScenarioError(
+                        f"--{name}",
+                        f"got {ep!r} with --keys, expected a tls/ or quic/ endpoint "
+                        "(keys secure those links only)",
+                    )
+                if self.keys is None and not self.insecure and not is_loopback(ep):
+                    raise ScenarioError(
+                        f"--{name}",
+                        f"refusing {ep!r} off loopback without keys: " + _make_keys_hint("DIR"),
+                    )
+        if not (math.isfinite(self.max_missed) and 0.0 <= self.max_missed <= 1.0):
+            raise ScenarioError(
+                "runtime.max_missed", f"got {self.max_missed!r}, expected a fraction in [0, 1]"
+            )
+        for name in ("max_speed", "max_turn_rate"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ScenarioError(
+                    f"runtime.{name}", f"got {value!r}, expected a finite limit > 0"
+                )
+
+    @property
+    def agent_listen(self) -> str:
+        """Where an agent listens: an ephemeral loopback port, TLS with keys."""
+        return ("tls" if self.keys is not None else "tcp") + "/127.0.0.1:0"
 
     def neighbour_wait(self, sample_period: float) -> float:
         """The agents' wait for in-neighbour states, wall-clock s."""
@@ -163,6 +246,14 @@ class RuntimeConfig:
         args += ["--delay", repr(f.delay), "--delay-time", repr(f.delay_time)]
         if f.seed is not None:
             args += ["--fault-seed", str(f.seed)]
+        if self.keys is not None:
+            args += ["--keys", self.keys]
+        if self.zenoh_config is not None:
+            args += ["--zenoh-config", self.zenoh_config]
+        if self.insecure:
+            args += ["--insecure"]
+        args += ["--max-missed", repr(self.max_missed), "--max-speed", repr(self.max_speed)]
+        args += ["--max-turn-rate", repr(self.max_turn_rate)]
         return args
 
     def as_dict(self) -> dict[str, object]:

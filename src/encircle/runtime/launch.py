@@ -3,13 +3,22 @@
 :func:`run_agent` and :func:`run_world` are what ``encircle agent`` and
 ``encircle world`` call: they open a Zenoh session, drive the node with the
 wall clock and write a JSON summary. :func:`launch` starts the world and N
-agents as separate processes (``python -m encircle.cli ...``), optionally
-kills and restarts agents on a schedule, always stops every child it started
-(terminate, then kill), and writes the same outputs as ``encircle run``.
+agents as separate processes (``python -m encircle.cli ...``) in one process
+group, optionally kills and restarts agents on a schedule, and writes the same
+outputs as ``encircle run`` plus the run's health.
+
+No child outlives the launcher: on SIGINT or SIGTERM it stops the world
+(which saves what it recorded, so a partial result is still written) and
+then the whole group; if the launcher itself is killed, each child gets
+SIGTERM from the kernel (``PR_SET_PDEATHSIG`` on Linux) or notices that its
+parent is gone (a parent-pid check in its loop) and exits. Agents also exit
+as soon as the world's liveliness token disappears.
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import json
 import math
 import os
@@ -17,8 +26,9 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -30,15 +40,34 @@ from ..results import Result
 from ..scenario import Scenario, load_scenario
 from .agent import Agent, AgentRow, check_supported
 from .clock import run_node, write_json
-from .config import DEFAULT_ENDPOINT, RuntimeConfig
-from .messages import Rejected, decode, key
-from .transport import FaultyTransport, Transport, ZenohTransport, fault_rng
+from .config import DEFAULT_ENDPOINT, DEFAULT_TLS_ENDPOINT, RuntimeConfig, is_loopback
+from .keys import WORLD, Keyring, identity, split_signed, vehicle_of
+from .messages import SECURITY_REASONS, Rejected, decode, key
+from .transport import FaultyTransport, Security, Transport, ZenohTransport, acl_rules, fault_rng
 from .world import World, load_log
 
-__all__ = ["Kill", "LaunchReport", "launch", "read_scenario", "run_agent", "run_world"]
+__all__ = [
+    "EXIT_UNHEALTHY",
+    "Health",
+    "Kill",
+    "LaunchReport",
+    "launch",
+    "read_scenario",
+    "run_agent",
+    "run_world",
+]
 
 #: Agents listen on an ephemeral loopback port unless told otherwise.
 AGENT_LISTEN = "tcp/127.0.0.1:0"
+
+#: Exit status of ``encircle launch`` when the run finished but is unhealthy
+#: (messages refused for security reasons, commands clipped, deadlines missed
+#: beyond the threshold, a process that died unexpectedly); 2 stays for bad input.
+EXIT_UNHEALTHY = 4
+
+#: The launcher's pid, in the environment of its children (they exit when it is gone).
+PARENT_ENV = "ENCIRCLE_LAUNCHER_PID"
+_PR_SET_PDEATHSIG = 1
 
 
 def read_scenario(source: str | Path | Scenario | Mapping[str, Any]) -> Scenario:
@@ -54,11 +83,62 @@ def read_scenario(source: str | Path | Scenario | Mapping[str, Any]) -> Scenario
     return load_scenario(source)
 
 
-def _transport(config: RuntimeConfig, src: int, fault_seed: int) -> Transport:
-    net: Transport = ZenohTransport(config.listen, config.connect)
+def _publishers(team: str, name: str) -> list[str]:
+    """The key expressions identity ``name`` may publish on (its liveliness token included)."""
+    if name == WORLD:
+        kinds = ("obs", "clock")
+        return [key(team, k, "*") for k in kinds] + [key(team, "alive", 0)]
+    i = vehicle_of(name)
+    return [key(team, k, i) for k in ("hello", "state", "cmd", "alive")] if i else []
+
+
+def keyring(config: RuntimeConfig, src: int) -> Keyring | None:
+    """Process ``src``'s keys on a secured team (``None`` without ``--keys``)."""
+    return None if config.keys is None else Keyring(config.keys, identity(src))
+
+
+def _transport(
+    config: RuntimeConfig, src: int, fault_seed: int, keys: Keyring | None, listen: Sequence[str]
+) -> Transport:
+    security = None
+    if keys is not None:
+        acl = acl_rules(config.team, {n: _publishers(config.team, n) for n in keys.identities})
+        security = Security(str(keys.tls.ca), str(keys.tls.key), str(keys.tls.cert), acl)
+    net: Transport = ZenohTransport(listen, config.connect, security, config.zenoh_config)
     if config.faults.active:
         net = FaultyTransport(net, config.faults, fault_rng(fault_seed, src), time.monotonic)
     return net
+
+
+def insecure_warning(config: RuntimeConfig) -> str | None:
+    """The warning to print when ``--insecure`` exposes an unauthenticated team."""
+    exposed = [ep for ep in (*config.listen, *config.connect) if not is_loopback(ep)]
+    if config.keys is not None or not exposed:
+        return None
+    return (
+        f"WARNING: --insecure: anyone who can reach {', '.join(exposed)} can join team "
+        f"{config.team!r} and forge any message (see `encircle keys`)"
+    )
+
+
+def _bind_to_parent() -> int | None:
+    """Die with the launcher: ask the kernel for SIGTERM when our parent exits.
+
+    Returns the launcher's pid (for the loop's own check), or ``None`` when
+    this process was not started by a launcher.
+    """
+    text = os.environ.get(PARENT_ENV)
+    if not text or not text.isdigit():
+        return None
+    parent = int(text)
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+    if os.getppid() != parent:
+        # The launcher died before the request was in place.
+        raise SystemExit(128 + int(signal.SIGTERM))
+    return parent
 
 
 def _terminate_on_signal() -> None:
@@ -84,11 +164,14 @@ def run_agent(
     check_supported(scenario)
     AgentRow.from_scenario(scenario, vehicle)  # validate before opening a session
     _terminate_on_signal()
-    net = _transport(config, vehicle, _fault_seed(scenario, config))
+    parent = _bind_to_parent()
+    keys = keyring(config, vehicle)
+    listen = config.listen
+    net = _transport(config, vehicle, _fault_seed(scenario, config), keys, listen)
     agent: Agent | None = None
     try:
-        agent = Agent(scenario, vehicle, config, net, time.time_ns())
-        run_node(agent, net)
+        agent = Agent(scenario, vehicle, config, net, time.time_ns(), keyring=keys)
+        run_node(agent, net, parent=parent)
         return agent.summary()
     finally:
         if agent is not None and summary is not None:
@@ -112,18 +195,26 @@ def run_world(
     """Run the world in this process; write its log (``.npz``) and summary (JSON)."""
     check_supported(scenario)
     _terminate_on_signal()
-    world = World(scenario, config, _NullTransport(), time.time_ns())
-    net = _transport(config, 0, _fault_seed(scenario, config))
+    parent = _bind_to_parent()
+    keys = keyring(config, 0)
+    world = World(scenario, config, _NullTransport(), time.time_ns(), keyring=keys)
+    net = _transport(config, 0, _fault_seed(scenario, config), keys, config.listen)
     world.net = net
     try:
-        run_node(world, net, limit=world_time_limit(scenario, config))
+        run_node(world, net, limit=world_time_limit(scenario, config), parent=parent)
         return world
     finally:
-        if log is not None:
-            world.save_log(str(log))
-        if summary is not None:
-            write_json(str(summary), world.summary())
-        net.close()
+        # Whatever ended the loop (the run's end, SIGTERM, the launcher's death),
+        # what was recorded is saved.
+        try:
+            if log is not None:
+                world.save_log(str(log))
+            if summary is not None:
+                write_json(str(summary), world.summary())
+        except OSError as exc:
+            raise ScenarioError("--log", f"cannot write the world's record: {exc}") from None
+        finally:
+            net.close()
 
 
 class _NullTransport:
@@ -140,6 +231,12 @@ class _NullTransport:
 
     def flush(self, now: float) -> float:
         return math.inf
+
+    def announce(self, key_expr: str) -> None:
+        raise RuntimeError("no transport")
+
+    def watch(self, key_expr: str) -> None:
+        raise RuntimeError("no transport")
 
     def close(self) -> None:
         return None
@@ -168,6 +265,50 @@ class Kill:
             ) from None
 
 
+@dataclass(frozen=True)
+class Health:
+    """What went wrong in a launched run, beyond the scenario's own metrics.
+
+    Attributes
+    ----------
+    problems : tuple of str
+        One line per kind of problem; empty for a healthy run.
+    security : dict of str to int
+        Messages refused for security reasons (:data:`SECURITY_REASONS`),
+        summed over every node and incarnation.
+    clipped : int
+        Commands the world clipped to its limits.
+    missed : dict of str to int
+        Missed deadlines per vehicle (those killed on purpose excluded from the check).
+    died : dict of str to int or None
+        Processes that ended with an unexpected exit status.
+    interrupted : int or None
+        The signal that stopped the launcher (SIGINT, SIGTERM), if any.
+    """
+
+    problems: tuple[str, ...] = ()
+    security: dict[str, int] = field(default_factory=dict)
+    clipped: int = 0
+    missed: dict[str, int] = field(default_factory=dict)
+    died: dict[str, int | None] = field(default_factory=dict)
+    interrupted: int | None = None
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "ok": self.ok,
+            "problems": list(self.problems),
+            "security_refusals": self.security,
+            "commands_clipped": self.clipped,
+            "missed_deadlines": self.missed,
+            "unexpected_exits": self.died,
+            "interrupted": self.interrupted,
+        }
+
+
 @dataclass
 class LaunchReport:
     """What :func:`launch` produced.
@@ -175,13 +316,15 @@ class LaunchReport:
     Attributes
     ----------
     result : Result
-        Built from the world's log.
+        Built from the world's log (partial, ``complete`` false, when the run
+        was interrupted or the world stopped early).
     world : dict
         The world's summary (missed deadlines, latencies, rejections, events).
     agents : dict of int to list of dict
         Each vehicle's summaries, one per incarnation (restarts append).
     returncodes : dict of str to int or None
     out : Path
+    health : Health
     """
 
     result: Result
@@ -189,6 +332,7 @@ class LaunchReport:
     agents: dict[int, list[dict[str, Any]]]
     returncodes: dict[str, int | None] = field(default_factory=dict)
     out: Path = Path()
+    health: Health = field(default_factory=Health)
 
 
 def free_port() -> int:
@@ -198,27 +342,116 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _child(args: list[str], log_path: Path) -> subprocess.Popen[bytes]:
-    env = dict(os.environ)
-    src = str(Path(__file__).resolve().parents[2])
-    # Children must import this very copy of encircle (e.g. a source checkout).
-    env["PYTHONPATH"] = src + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-    with open(log_path, "ab") as fh:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "encircle.cli", *args],
-            stdout=fh,
-            stderr=subprocess.STDOUT,
-            env=env,
-        )
-    return proc
+class _Stopped(Exception):
+    """SIGTERM (or SIGINT) reached the launcher."""
+
+    def __init__(self, signum: int) -> None:
+        self.signum = signum
+        super().__init__(f"signal {signum}")
+
+
+@contextlib.contextmanager
+def _stop_on_signals() -> Iterator[None]:
+    """Turn SIGINT and SIGTERM into :class:`_Stopped` while the team runs.
+
+    Signal handlers can only be set from the main thread; elsewhere (a
+    launcher run from a test's thread) the caller's handling stays.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        raise _Stopped(signum)
+
+    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+class _Team:
+    """The launcher's children: one process group, started and stopped together."""
+
+    def __init__(self, logs: Path) -> None:
+        self.logs = logs
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.pgid: int | None = None
+
+    def start(self, tag: str, args: list[str]) -> subprocess.Popen[bytes]:
+        env = dict(os.environ)
+        src = str(Path(__file__).resolve().parents[2])
+        # Children must import this very copy of encircle (e.g. a source checkout).
+        env["PYTHONPATH"] = src + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        env[PARENT_ENV] = str(os.getpid())
+        with open(self.logs / f"{tag}.log", "ab") as fh:
+            try:
+                proc = subprocess.Popen(
+                    [sys.executable, "-m", "encircle.cli", *args],
+                    stdout=fh,
+                    stderr=subprocess.STDOUT,
+                    env=env,
+                    process_group=self.pgid or 0,
+                )
+            except PermissionError:
+                # The group is gone (all its members exited): start a new one.
+                proc = subprocess.Popen(
+                    [sys.executable, "-m", "encircle.cli", *args],
+                    stdout=fh,
+                    stderr=subprocess.STDOUT,
+                    env=env,
+                    process_group=0,
+                )
+                self.pgid = proc.pid
+        if self.pgid is None:
+            self.pgid = proc.pid
+        self.procs[tag] = proc
+        return proc
+
+    def error_line(self, tag: str) -> str:
+        """The last ``error:`` line a child printed (or its exit status)."""
+        try:
+            lines = (self.logs / f"{tag}.log").read_text(errors="replace").splitlines()
+        except OSError:
+            lines = []
+        for line in reversed(lines):
+            if "error:" in line:
+                return line.split("error:", 1)[1].strip()
+        return f"exited with status {self.procs[tag].returncode}; see {self.logs / (tag + '.log')}"
+
+    def stop(self, grace: float) -> None:
+        """SIGTERM the world first (it saves its record), then everyone; SIGKILL what is left."""
+        order = sorted(self.procs.items(), key=lambda kv: kv[0] != "world")
+        for tag, proc in order:
+            if proc.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    proc.terminate()
+            if tag == "world":
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    proc.wait(timeout=grace)
+        end = time.monotonic() + grace
+        for proc in self.procs.values():
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(timeout=max(0.05, end - time.monotonic()))
+        if self.pgid is not None:
+            # Anything of the group still there (e.g. a child that ignored SIGTERM).
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(self.pgid, signal.SIGKILL)
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.kill()
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(timeout=5.0)
 
 
 def _wait_listening(endpoint: str, proc: subprocess.Popen[bytes], timeout: float) -> None:
-    """Wait until a ``tcp/HOST:PORT`` endpoint accepts connections (agents then connect
-    at once instead of through Zenoh's retry back-off)."""
+    """Wait until a ``tcp/`` or ``tls/`` ``HOST:PORT`` endpoint accepts connections (agents
+    then connect at once instead of through Zenoh's retry back-off)."""
     proto, _, addr = endpoint.partition("/")
-    host, _, port = addr.rpartition(":")
-    if proto != "tcp" or not port.isdigit():
+    host, _, port = addr.split("#")[0].rpartition(":")
+    if proto not in ("tcp", "tls") or not port.isdigit():
         return
     end = time.monotonic() + timeout
     while time.monotonic() < end and proc.poll() is None:
@@ -229,15 +462,65 @@ def _wait_listening(endpoint: str, proc: subprocess.Popen[bytes], timeout: float
             time.sleep(0.05)
 
 
-def _stop(proc: subprocess.Popen[bytes], grace: float) -> None:
-    if proc.poll() is not None:
-        return
-    proc.terminate()
+def _reachable(endpoint: str) -> str:
+    """The endpoint a process on this host connects to for a listening endpoint."""
+    proto, _, addr = endpoint.partition("/")
+    host, _, port = addr.split("#")[0].rpartition(":")
+    if not port.isdigit() or int(port) == 0:
+        raise ScenarioError(
+            "--listen",
+            f"got {endpoint!r}, expected a fixed port (the agents must know where to connect)",
+        )
+    wild = {"0.0.0.0": "127.0.0.1", "[::]": "[::1]"}
+    return f"{proto}/{wild.get(host, host)}:{port}"
+
+
+def team_endpoints(cfg: RuntimeConfig) -> RuntimeConfig:
+    """The world's ``listen`` and the agents' ``connect`` of a launched team, made to match.
+
+    Neither given: a free loopback port. Only ``--listen``: the agents connect
+    to it (a wildcard address through loopback). Only ``--connect``: the world
+    listens there. Both: every ``--connect`` must be one of the ``--listen``
+    endpoints as reached from this host.
+
+    Raises
+    ------
+    ScenarioError
+        When they cannot match.
+    """
+    defaults = ((DEFAULT_ENDPOINT,), (DEFAULT_TLS_ENDPOINT,))
+    listen_default, connect_default = cfg.listen in defaults, cfg.connect in defaults
+    if listen_default and connect_default:
+        proto = "tls" if cfg.keys is not None else "tcp"
+        ep = f"{proto}/127.0.0.1:{free_port()}"
+        return replace(cfg, listen=(ep,), connect=(ep,))
+    if connect_default:
+        return replace(cfg, connect=tuple(_reachable(ep) for ep in cfg.listen))
+    if listen_default:
+        return replace(cfg, listen=cfg.connect)
+    reachable = {_reachable(ep) for ep in cfg.listen} | set(cfg.listen)
+    for ep in cfg.connect:
+        if ep not in reachable:
+            raise ScenarioError(
+                "--connect",
+                f"got {ep!r}, expected one of the world's --listen endpoints "
+                f"({', '.join(sorted(reachable))})",
+            )
+    return cfg
+
+
+def _prepare_out(out: Path) -> Path:
+    logs = out / "logs"
     try:
-        proc.wait(timeout=grace)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(timeout=5.0)
+        logs.mkdir(parents=True, exist_ok=True)
+        probe = logs / ".write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ScenarioError(
+            "--out", f"cannot write to {str(out)!r} ({exc.strerror}), expected a directory"
+        ) from None
+    return logs
 
 
 def launch(
@@ -254,100 +537,93 @@ def launch(
     scenario : path, preset name, Scenario or mapping
     out : path
         Output directory: the ``encircle run`` outputs (:func:`encircle.save_result`) plus
-        ``runtime.json`` (every node's counters) and ``logs/`` (one log per process).
+        ``runtime.json`` (every node's counters and the run's health) and
+        ``logs/`` (one log per process).
     config : RuntimeConfig, optional
-        With the default endpoint, a free loopback port is chosen.
+        Endpoints as :func:`team_endpoints` makes them match.
     kills : sequence of Kill
         Fault schedule: agents to kill and restart at given run times.
 
     Returns
     -------
     LaunchReport
+        Also after SIGINT or SIGTERM (then ``health.interrupted`` is the
+        signal and the result is partial).
+
+    Raises
+    ------
+    ScenarioError
+        Bad input, or a child that could not bind, connect or read its keys
+        (its one-line error).
     """
     sc = read_scenario(scenario)
     check_supported(sc)
     if not sc.allow_unstable:
         check_sampled_stability(make_plan(sc))
-    cfg = config or RuntimeConfig()
+    cfg = team_endpoints(config or RuntimeConfig())
     n = sc.vehicles.count
     for k in kills:
         if not 1 <= k.vehicle <= n:
             raise ScenarioError("--kill", f"got vehicle {k.vehicle}, expected 1..{n}")
-    if cfg.listen == (DEFAULT_ENDPOINT,) and cfg.connect == (DEFAULT_ENDPOINT,):
-        ep = f"tcp/127.0.0.1:{free_port()}"
-        cfg = replace(cfg, listen=(ep,), connect=(ep,))
+    if cfg.keys is not None:
+        # Every process's keys, checked before anything starts.
+        for src in range(n + 1):
+            keyring(cfg, src)
     out = Path(out)
-    logs = out / "logs"
-    logs.mkdir(parents=True, exist_ok=True)
+    logs = _prepare_out(out)
     scen_path = logs / "scenario.json"
     scen_path.write_text(json.dumps(sc.to_dict(), indent=1), encoding="utf-8")
-    world_cfg = cfg
-    agent_cfg = replace(cfg, listen=(AGENT_LISTEN,))
+    agent_cfg = replace(cfg, listen=(cfg.agent_listen,))
 
-    procs: dict[str, subprocess.Popen[bytes]] = {}
-    codes: dict[str, int | None] = {}
+    team = _Team(logs)
     incarnations = {i: 0 for i in range(1, n + 1)}
+    killed: set[str] = set()
+    interrupted: int | None = None
+
+    def tag_of(i: int, inc: int) -> str:
+        return f"agent-{i}" + (f".{inc}" if inc else "")
 
     def start_agent(i: int) -> None:
-        tag = f"agent-{i}" + (f".{incarnations[i]}" if incarnations[i] else "")
+        tag = tag_of(i, incarnations[i])
         args = ["agent", str(scen_path), "--vehicle", str(i), *agent_cfg.to_args()]
         args += ["--summary", str(logs / f"{tag}.json")]
-        procs[tag] = _child(args, logs / f"{tag}.log")
+        team.start(tag, args)
 
-    monitor: ZenohTransport | None = None
+    monitor: Transport | None = None
     try:
-        wargs = ["world", str(scen_path), *world_cfg.to_args()]
-        wargs += ["--log", str(logs / "world.npz"), "--summary", str(logs / "world.json")]
-        procs["world"] = _child(wargs, logs / "world.log")
-        _wait_listening(cfg.connect[0], procs["world"], timeout=20.0)
-        for i in range(1, n + 1):
-            start_agent(i)
-        if kills:
-            monitor = ZenohTransport((AGENT_LISTEN,), cfg.connect)
-            monitor.subscribe(key(cfg.team, "clock", 0))
-        pending = sorted(kills, key=lambda k: k.at)
-        restarts: list[Kill] = []
-        limit = time.monotonic() + world_time_limit(sc, cfg) + 10.0
-        world = procs["world"]
-        while world.poll() is None:
-            if time.monotonic() > limit:
-                raise TimeoutError("the world did not finish in time")
-            if monitor is None:
-                time.sleep(0.05)
-                continue
-            got = monitor.receive(0.05)
-            if got is None:
-                continue
+        with _stop_on_signals():
             try:
-                msg = decode(got[1], got[0], cfg.team)
-            except Rejected:
-                continue
-            while pending and msg.t >= pending[0].at:
-                k = pending.pop(0)
-                tag = f"agent-{k.vehicle}" + (
-                    f".{incarnations[k.vehicle]}" if incarnations[k.vehicle] else ""
-                )
-                procs[tag].kill()
-                procs[tag].wait(timeout=5.0)
-                if k.restart is not None:
-                    restarts.append(k)
-                    restarts.sort(key=lambda x: x.restart or 0.0)
-            while restarts and msg.t >= (restarts[0].restart or 0.0):
-                k = restarts.pop(0)
-                incarnations[k.vehicle] += 1
-                start_agent(k.vehicle)
-        deadline = time.monotonic() + 10.0
-        for proc in procs.values():
-            try:
-                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
-    finally:
-        if monitor is not None:
-            monitor.close()
-        for proc in procs.values():
-            _stop(proc, grace=3.0)
-        codes = {tag: proc.returncode for tag, proc in procs.items()}
+                wargs = ["world", str(scen_path), *cfg.to_args()]
+                wargs += ["--log", str(logs / "world.npz"), "--summary", str(logs / "world.json")]
+                world = team.start("world", wargs)
+                _wait_listening(cfg.connect[0], world, timeout=20.0)
+                if world.poll() is not None:
+                    raise ScenarioError("world", team.error_line("world"))
+                for i in range(1, n + 1):
+                    start_agent(i)
+                if kills:
+                    monitor = _transport(
+                        replace(cfg, faults=replace(cfg.faults, loss=0, duplicate=0, delay=0)),
+                        0,
+                        0,
+                        keyring(cfg, 0),
+                        (cfg.agent_listen,),
+                    )
+                    monitor.subscribe(key(cfg.team, "clock", 0))
+                _supervise(sc, cfg, team, monitor, kills, incarnations, killed, start_agent)
+            except _Stopped as stop:
+                interrupted = stop.signum
+            except KeyboardInterrupt:
+                interrupted = int(signal.SIGINT)
+            finally:
+                if monitor is not None:
+                    monitor.close()
+                team.stop(grace=3.0)
+    except (_Stopped, KeyboardInterrupt) as stop:
+        # A second signal while stopping: the group is stopped all the same.
+        interrupted = getattr(stop, "signum", int(signal.SIGINT))
+        team.stop(grace=0.5)
+    codes = {tag: proc.returncode for tag, proc in team.procs.items()}
 
     if not (logs / "world.npz").exists():
         raise ScenarioError(
@@ -357,16 +633,133 @@ def launch(
     world_summary = _read_json(logs / "world.json")
     agents: dict[int, list[dict[str, Any]]] = {}
     for i in range(1, n + 1):
-        agents[i] = []
-        for inc in range(incarnations[i] + 1):
-            tag = f"agent-{i}" + (f".{inc}" if inc else "")
-            agents[i].append(_read_json(logs / f"{tag}.json"))
-    write_json(
-        str(out / "runtime.json"),
-        {"config": cfg.as_dict(), "returncodes": codes, "world": world_summary, "agents": agents},
-    )
-    save_result(result, out)
-    return LaunchReport(result, world_summary, agents, codes, out)
+        agents[i] = [
+            _read_json(logs / f"{tag_of(i, inc)}.json") for inc in range(incarnations[i] + 1)
+        ]
+    health = _health(world_summary, agents, codes, killed, {k.vehicle for k in kills}, cfg)
+    if interrupted is not None:
+        health = replace(
+            health,
+            interrupted=interrupted,
+            problems=(
+                f"interrupted by signal {interrupted}: the result is partial",
+                *health.problems,
+            ),
+        )
+    try:
+        write_json(
+            str(out / "runtime.json"),
+            {
+                "config": cfg.as_dict(),
+                "returncodes": codes,
+                "health": health.as_dict(),
+                "world": world_summary,
+                "agents": agents,
+            },
+        )
+        save_result(result, out)
+    except OSError as exc:
+        raise ScenarioError("--out", f"cannot write the results to {str(out)!r}: {exc}") from None
+    return LaunchReport(result, world_summary, agents, codes, out, health)
+
+
+def _supervise(
+    sc: Scenario,
+    cfg: RuntimeConfig,
+    team: _Team,
+    monitor: Transport | None,
+    kills: Sequence[Kill],
+    incarnations: dict[int, int],
+    killed: set[str],
+    start_agent: Any,
+) -> None:
+    """Watch the team until the world ends: carry out the kill schedule, catch a child
+    that fails to start (its one-line error, as ScenarioError)."""
+    pending = sorted(kills, key=lambda k: k.at)
+    restarts: list[Kill] = []
+    limit = time.monotonic() + world_time_limit(sc, cfg) + 10.0
+    world = team.procs["world"]
+    while world.poll() is None:
+        if time.monotonic() > limit:
+            break  # the world has its own limit; this is the backstop
+        for tag, proc in team.procs.items():
+            if tag != "world" and tag not in killed and proc.poll() == 2:
+                raise ScenarioError(tag, team.error_line(tag))
+        if monitor is None:
+            time.sleep(0.05)
+            continue
+        got = monitor.receive(0.05)
+        if got is None:
+            continue
+        try:
+            msg = decode(split_signed(got[1]), got[0], cfg.team)
+        except Rejected:
+            continue
+        while pending and msg.t >= pending[0].at:
+            k = pending.pop(0)
+            tag = f"agent-{k.vehicle}" + (
+                f".{incarnations[k.vehicle]}" if incarnations[k.vehicle] else ""
+            )
+            killed.add(tag)
+            team.procs[tag].kill()
+            team.procs[tag].wait(timeout=5.0)
+            if k.restart is not None:
+                restarts.append(k)
+                restarts.sort(key=lambda x: x.restart or 0.0)
+        while restarts and msg.t >= (restarts[0].restart or 0.0):
+            k = restarts.pop(0)
+            incarnations[k.vehicle] += 1
+            start_agent(k.vehicle)
+    # Agents leave within a second of the world's "done" or of its disappearance.
+    end = time.monotonic() + 5.0
+    for proc in team.procs.values():
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(timeout=max(0.05, end - time.monotonic()))
+
+
+def _health(
+    world: dict[str, Any],
+    agents: dict[int, list[dict[str, Any]]],
+    codes: dict[str, int | None],
+    killed: set[str],
+    killed_vehicles: set[int],
+    cfg: RuntimeConfig,
+) -> Health:
+    """The run's health from the nodes' summaries and exit statuses."""
+    security = dict.fromkeys(SECURITY_REASONS, 0)
+    for summary in [world, *(s for inc in agents.values() for s in inc)]:
+        for reason, count in summary.get("rejected", {}).items():
+            if reason in security:
+                security[reason] += int(count)
+    problems: list[str] = []
+    refused = sum(security.values())
+    if refused:
+        detail = ", ".join(f"{r} {c}" for r, c in security.items() if c)
+        problems.append(f"security: {refused} messages refused ({detail})")
+    clipped = sum(int(c) for c in world.get("commands_clipped", {}).values())
+    if clipped:
+        problems.append(f"commands: the world clipped {clipped} commands to its limits")
+    ticks = max(int(world.get("ticks", 0) or 0), 1)
+    missed = {str(k): int(v) for k, v in world.get("missed_deadlines", {}).items()}
+    late = {
+        v: c
+        for v, c in missed.items()
+        if int(v) not in killed_vehicles and c > cfg.max_missed * ticks
+    }
+    if late:
+        detail = ", ".join(f"vehicle {v} {c}" for v, c in late.items())
+        problems.append(
+            f"deadlines: missed beyond {cfg.max_missed:.0%} of {ticks} ticks ({detail})"
+        )
+    died = {tag: code for tag, code in codes.items() if tag not in killed and code != 0}
+    if died:
+        detail = ", ".join(f"{tag} exit {code}" for tag, code in died.items())
+        problems.append(f"processes: unexpected exit ({detail})")
+    if not world.get("complete", False):
+        problems.append(
+            f"world: the run is incomplete ({world.get('steps_recorded', 0)} steps recorded)"
+        )
+    return Health(tuple(problems), security, clipped, missed, died)
 
 
 def _read_json(path: Path) -> dict[str, Any]:

@@ -1,108 +1,172 @@
-"""The runtime's wire format: versioned JSON messages, their validation and sequence checks.
+"""The runtime's wire format: typed message schemas, their validation, signatures, freshness.
 
-Every message is one UTF-8 JSON object (schema version :data:`SCHEMA_VERSION`,
-documented in ``docs/runtime.md``) with a common header
+Every message is one UTF-8 JSON object (schema version :data:`SCHEMA_VERSION`)
+whose fields are those of one of the pydantic models of :data:`SCHEMAS`: the
+common header :class:`Header` and a body per ``type``. The models are the one
+definition of the format: :func:`decode` validates with them (types, vector
+sizes, finiteness, no unknown field) and :func:`ros2_msg` writes the ROS 2
+interface files ``docs/ros2/*.msg`` from them.
 
-``schema``
-    schema version (int);
-``type``
-    ``"hello"``, ``"obs"``, ``"state"``, ``"cmd"`` or ``"clock"``;
-``team``
-    the team name, which must also be the second segment of the key expression;
-``src``
-    the sender: vehicle number 1..N, or 0 for the world;
-``boot``
-    the sender's incarnation (wall-clock nanoseconds at its start), so a
-    restarted process is told apart from a replay of its old messages;
-``seq``
-    per-sender, per-key sequence number, strictly increasing within a boot;
-``stamp``
-    sender's wall-clock time at publication, s since the Unix epoch;
-``tick``, ``t``
-    controller tick index k and the virtual time :math:`t_k`, s.
-
-and a body per type (sizes and finiteness are checked):
-
-========  ==================================================================
-``hello``  ``ready`` (bool): the agent hears all its in-neighbours
-``obs``    ``pose`` [x, y, theta]; leaders also ``meas`` [x, y] (the held
-           noisy measurement (32)) and ``target`` {``r``, ``v``: [2],
-           ``theta``, ``omega``} (Assumption 3: measured velocity and heading)
-``state``  ``r_vv``, ``R``, ``u`` (the input of the previous tick), all [2];
-           leaders also ``xc`` and ``meas`` [2] (filter state and measurement)
-``cmd``    ``v``, ``omega`` (float), ``u``, ``R`` [2]; leaders ``xc`` [2]
-``clock``  ``done`` (bool): the world's progress; ``done`` ends the run
-========  ==================================================================
-
-Anything else is rejected with a reason from :data:`REJECT_REASONS`, counted,
-logged and never acted on.
+On a secured team (``--keys``) the JSON is followed by a newline, the signer's
+identity and a signature (:mod:`encircle.runtime.keys`); the JSON itself is
+unchanged. Anything refused gets a reason from :data:`REJECT_REASONS`; it is
+counted, logged and never acted on.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import re
+import time
+import typing
 from dataclasses import dataclass, field
-from typing import Any, TypeGuard
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 __all__ = [
+    "AHEAD_TICKS",
+    "BOOT_SKEW",
     "REJECT_REASONS",
+    "ROS2_NAMES",
+    "SCHEMAS",
     "SCHEMA_VERSION",
+    "SECURITY_REASONS",
     "Message",
     "Rejected",
     "SequenceGuard",
     "decode",
     "encode",
     "key",
+    "ros2_msg",
 ]
 
 SCHEMA_VERSION = 1
 
 #: Why a message can be refused (the keys of every node's rejection counter).
 REJECT_REASONS = (
-    "malformed",  # not JSON, not an object, missing or mistyped header or body field
+    "malformed",  # not JSON, not an object, a missing, unknown or mistyped field
     "version",  # schema version other than SCHEMA_VERSION
     "size",  # a vector of the wrong length
     "nonfinite",  # NaN or infinity in a number
     "team",  # another team's prefix or team field
     "sender",  # src does not match the key expression
+    "unsigned",  # a secured node got a message without a signature
+    "unauthorized",  # signed by an identity that may not publish this message
+    "signature",  # the signature does not verify against the claimed sender's certificate
+    "future",  # a boot (incarnation) later than the receiver's clock allows
+    "ahead",  # a tick far ahead of the receiver's
+    "bounds",  # a command outside the hard limits of the world
     "replayed",  # sequence number already seen (duplicate or replay)
-    "out_of_order",  # sequence number below the newest one seen
+    "out_of_order",  # sequence number below the newest one seen, or a tick already closed
 )
+
+#: The refusals that only a faulty or hostile sender causes; network faults
+#: (duplicates, reordering, late messages) cause the others.
+SECURITY_REASONS = tuple(r for r in REJECT_REASONS if r not in ("replayed", "out_of_order"))
+
+#: A boot may be at most this far ahead of the receiver's wall clock, ns: a
+#: restart is recognised by its later boot, and an absurd boot cannot make
+#: every later message of the real sender look like a replay.
+BOOT_SKEW = 5_000_000_000
+
+#: A tick more than this far ahead of the receiver's is refused.
+AHEAD_TICKS = 16
 
 TYPES = ("hello", "obs", "state", "cmd", "clock")
 WORLD_TYPES = ("obs", "clock")
 _TEAM = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
-#: Vector fields of each body and their lengths; ``None`` marks optional ones.
-_VECTORS: dict[str, dict[str, tuple[int, bool]]] = {
-    "hello": {},
-    "obs": {"pose": (3, True), "meas": (2, False)},
-    "state": {
-        "r_vv": (2, True),
-        "R": (2, True),
-        "u": (2, True),
-        "xc": (2, False),
-        "meas": (2, False),
-    },
-    "cmd": {"u": (2, True), "R": (2, True), "xc": (2, False)},
-    "clock": {},
+# --------------------------------------------------------------------- schemas
+Vec2 = tuple[float, float]
+Vec3 = tuple[float, float, float]
+_STRICT = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+
+
+class Header(BaseModel):
+    """The common header of every message."""
+
+    model_config = _STRICT
+
+    schema_version: Literal[1] = Field(alias="schema", description="schema version, 1")
+    team: str = Field(description="must equal the team segment of the key expression")
+    src: int = Field(ge=0, lt=2**31, description="vehicle 1..N; 0 = the world / camera")
+    boot: int = Field(ge=0, lt=2**63, description="sender incarnation, ns since epoch at start")
+    seq: int = Field(ge=0, lt=2**63, description="strictly increasing per sender and key")
+    stamp: float = Field(description="sender wall-clock time, s since epoch")
+    tick: int = Field(ge=-1, lt=2**63, description="controller tick k (-1 for hello)")
+    t: float = Field(description="virtual time t_k, s")
+
+
+class Target(BaseModel):
+    """What a leader's camera reports of the target besides its position."""
+
+    model_config = _STRICT
+
+    r: Vec2 = Field(description="target position (used only by an ideal sensor), m")
+    v: Vec2 = Field(description="measured target velocity (Assumption 3), m/s")
+    theta: float = Field(description="target heading, rad")
+    omega: float = Field(description="target turn rate, rad/s")
+
+
+class Hello(Header):
+    """Agent i -> world and out-neighbours, during startup."""
+
+    type: Literal["hello"]
+    ready: bool = Field(description="the agent hears all its in-neighbours")
+
+
+class Observation(Header):
+    """World/camera -> agent i, every tick."""
+
+    type: Literal["obs"]
+    pose: Vec3 = Field(description="[x, y, theta] of vehicle i, m, m, rad")
+    meas: Vec2 | None = Field(None, description="leaders: held noisy target measurement (32), m")
+    target: Target | None = Field(None, description="leaders: the target as measured")
+    xc: Vec2 | None = Field(None, description="leaders: the filter state last commanded, m")
+
+
+class State(Header):
+    """Agent i -> its out-neighbours, every tick."""
+
+    type: Literal["state"]
+    r_vv: Vec2 = Field(description="virtual-vehicle position (6), m")
+    R: Vec2 = Field(description="enclosing position R_i (16), m")
+    u: Vec2 = Field(description="input of the previous tick u_i^{k-1}, m/s")
+    xc: Vec2 | None = Field(None, description="leaders: consensus-filter state (34), m")
+    meas: Vec2 | None = Field(None, description="leaders: the measurement this tick, m")
+
+
+class Command(Header):
+    """Agent i -> world / robot base, every tick."""
+
+    type: Literal["cmd"]
+    v: float = Field(description="linear speed command (10), m/s")
+    omega: float = Field(description="angular speed command (10), rad/s")
+    u: Vec2 = Field(description="virtual-vehicle input u_i^k, m/s")
+    R: Vec2 = Field(description="enclosing position R_i, m")
+    xc: Vec2 | None = Field(None, description="leaders: filter state, m")
+
+
+class Clock(Header):
+    """World -> everyone, every tick; ``done`` ends the run."""
+
+    type: Literal["clock"]
+    done: bool = Field(description="the run is over")
+
+
+#: Every message model, by ``type``.
+SCHEMAS: dict[str, type[Header]] = {
+    "hello": Hello,
+    "obs": Observation,
+    "state": State,
+    "cmd": Command,
+    "clock": Clock,
 }
-_SCALARS: dict[str, tuple[str, ...]] = {
-    "hello": (),
-    "obs": (),
-    "state": (),
-    "cmd": ("v", "omega"),
-    "clock": (),
-}
-_FLAGS: dict[str, tuple[str, ...]] = {
-    "hello": ("ready",),
-    "obs": (),
-    "state": (),
-    "cmd": (),
-    "clock": ("done",),
-}
+_ANY = TypeAdapter[Any](
+    Annotated[Hello | Observation | State | Command | Clock, Field(discriminator="type")]
+)
+_HEADER_FIELDS = frozenset(Header.model_fields) | {"type"}
 
 
 def valid_team(team: str) -> bool:
@@ -116,7 +180,7 @@ def key(team: str, kind: str, src: int | str) -> str:
 
 
 class Rejected(ValueError):
-    """A message refused by :func:`decode` or a :class:`SequenceGuard`."""
+    """A message refused by :func:`decode`, a signature check or a :class:`SequenceGuard`."""
 
     def __init__(self, reason: str, detail: str) -> None:
         assert reason in REJECT_REASONS
@@ -161,25 +225,32 @@ def encode(msg: Message) -> bytes:
     return json.dumps(obj, separators=(",", ":"), allow_nan=True).encode()
 
 
-def _is_int(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_num(value: Any) -> TypeGuard[int | float]:
-    return isinstance(value, int | float) and not isinstance(value, bool)
-
-
-def _finite(name: str, value: float) -> None:
-    if not math.isfinite(value):
-        raise Rejected("nonfinite", f"field {name!r} is {value!r}")
+def _reason(exc: ValidationError) -> Rejected:
+    """The reason of the first validation error (a model error names the field)."""
+    err = exc.errors(include_url=False)[0]
+    loc = ".".join(str(p) for p in err["loc"][1:]) or "message"
+    kind = err["type"]
+    if err["loc"][1:2] == ("schema",):
+        version = err.get("input")
+        return Rejected("version", f"schema version {version!r}, expected {SCHEMA_VERSION}")
+    if kind == "finite_number":
+        return Rejected("nonfinite", f"field {loc!r} is not finite")
+    if kind in ("too_long", "too_short") or (kind == "missing" and isinstance(err["loc"][-1], int)):
+        return Rejected("size", f"field {loc!r} has the wrong number of entries")
+    if kind in ("union_tag_invalid", "union_tag_not_found"):
+        return Rejected("malformed", f"type {err.get('input')!r}, expected one of {TYPES}")
+    if kind == "json_invalid":
+        return Rejected("malformed", "not JSON")
+    return Rejected("malformed", f"field {loc!r}: {err['msg']}")
 
 
 def decode(payload: bytes, key_expr: str, team: str) -> Message:
     """Parse and validate one message received on ``key_expr``.
 
-    Checks, in order: JSON object, schema version, header types, key
-    expression ``encircle/<team>/<type>/<src>`` against our team and the
-    header, body fields (types, vector sizes, finiteness).
+    Checks, in order: the key expression is ``encircle/<team>/...``; the
+    payload is the JSON of one of :data:`SCHEMAS` (types, sizes, finiteness, a
+    known schema version); its team,
+    type and sender agree with the key expression.
 
     Raises
     ------
@@ -192,94 +263,36 @@ def decode(payload: bytes, key_expr: str, team: str) -> Message:
     if parts[1] != team:
         raise Rejected("team", f"key {key_expr!r} belongs to team {parts[1]!r}, not {team!r}")
     try:
-        obj = json.loads(payload)
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise Rejected("malformed", f"not JSON ({exc.__class__.__name__})") from None
-    if not isinstance(obj, dict):
-        raise Rejected("malformed", f"got a JSON {type(obj).__name__}, expected an object")
-    if obj.get("schema") != SCHEMA_VERSION:
-        version = obj.get("schema")
-        raise Rejected("version", f"schema version {version!r}, expected {SCHEMA_VERSION}")
-    kind = obj.get("type")
-    if kind not in TYPES:
-        raise Rejected("malformed", f"type {kind!r}, expected one of {', '.join(TYPES)}")
-    for name, check in (("src", _is_int), ("boot", _is_int), ("seq", _is_int), ("tick", _is_int)):
-        if not check(obj.get(name)):
-            raise Rejected("malformed", f"header field {name!r} is {obj.get(name)!r}")
-    for name in ("stamp", "t"):
-        if not _is_num(obj.get(name)):
-            raise Rejected("malformed", f"header field {name!r} is {obj.get(name)!r}")
-        _finite(name, float(obj[name]))
-    if obj.get("team") != team:
-        raise Rejected("team", f"team field {obj.get('team')!r}, expected {team!r}")
+        model: Any = _ANY.validate_json(payload)
+    except ValidationError as exc:
+        raise _reason(exc) from None
+    kind = model.type
+    if model.team != team:
+        raise Rejected("team", f"team field {model.team!r}, expected {team!r}")
     if parts[2] != kind:
         raise Rejected("malformed", f"a {kind!r} message on key {key_expr!r}")
     if kind in WORLD_TYPES:
         # The world (src 0) addresses these; the key's last segment is the receiver.
-        if obj["src"] != 0:
-            raise Rejected("sender", f"a {kind!r} message from src {obj['src']}, expected 0")
-    elif parts[3] != str(obj["src"]):
-        raise Rejected("sender", f"src {obj['src']} on key {key_expr!r}")
-    body: dict[str, Any] = {}
-    for name, (size, required) in _VECTORS[kind].items():
-        value = obj.get(name)
-        if value is None:
-            if required:
-                raise Rejected("malformed", f"{kind} message without field {name!r}")
-            continue
-        if not isinstance(value, list) or not all(_is_num(x) for x in value):
-            raise Rejected("malformed", f"field {name!r} is not a list of numbers")
-        if len(value) != size:
-            raise Rejected("size", f"field {name!r} has {len(value)} entries, expected {size}")
-        for x in value:
-            _finite(name, float(x))
-        body[name] = [float(x) for x in value]
-    for name in _SCALARS[kind]:
-        value = obj.get(name)
-        if not _is_num(value):
-            raise Rejected("malformed", f"field {name!r} is {value!r}, expected a number")
-        _finite(name, float(value))
-        body[name] = float(value)
-    for name in _FLAGS[kind]:
-        value = obj.get(name)
-        if not isinstance(value, bool):
-            raise Rejected("malformed", f"field {name!r} is {value!r}, expected true/false")
-        body[name] = value
-    if kind == "obs" and "target" in obj:
-        body["target"] = _target(obj["target"])
+        if model.src != 0:
+            raise Rejected("sender", f"a {kind!r} message from src {model.src}, expected 0")
+    elif parts[3] != str(model.src):
+        raise Rejected("sender", f"src {model.src} on key {key_expr!r}")
+    body = {
+        name: value
+        for name, value in model.model_dump(mode="json", exclude_none=True).items()
+        if name not in _HEADER_FIELDS and name != "schema_version"
+    }
     return Message(
         kind,
         team,
-        int(obj["src"]),
-        int(obj["boot"]),
-        int(obj["seq"]),
-        float(obj["stamp"]),
-        int(obj["tick"]),
-        float(obj["t"]),
+        model.src,
+        model.boot,
+        model.seq,
+        model.stamp,
+        model.tick,
+        model.t,
         body,
     )
-
-
-def _target(value: Any) -> dict[str, Any]:
-    if not isinstance(value, dict):
-        raise Rejected("malformed", "field 'target' is not an object")
-    out: dict[str, Any] = {}
-    for name in ("r", "v"):
-        vec = value.get(name)
-        if not isinstance(vec, list) or not all(_is_num(x) for x in vec):
-            raise Rejected("malformed", f"field 'target.{name}' is not a list of numbers")
-        if len(vec) != 2:
-            raise Rejected("size", f"field 'target.{name}' has {len(vec)} entries, expected 2")
-        for x in vec:
-            _finite(f"target.{name}", float(x))
-        out[name] = [float(x) for x in vec]
-    for name in ("theta", "omega"):
-        x = value.get(name)
-        if not _is_num(x):
-            raise Rejected("malformed", f"field 'target.{name}' is {x!r}, expected a number")
-        _finite(f"target.{name}", float(x))
-        out[name] = float(x)
-    return out
 
 
 class SequenceGuard:
@@ -288,15 +301,23 @@ class SequenceGuard:
     A message is fresh when its ``boot`` is newer than the newest boot seen
     from that sender on that key, or equal with a larger ``seq``. A smaller
     boot is a replay of an earlier incarnation; an equal ``(boot, seq)`` is a
-    replay (or a duplicate); a smaller ``seq`` is out of order.
+    replay (or a duplicate); a smaller ``seq`` is out of order. A boot more
+    than :data:`BOOT_SKEW` ahead of the receiver's wall clock is refused
+    before it is recorded, so a forged huge boot cannot make the real
+    sender's messages look old.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, wall_ns: typing.Callable[[], int] = time.time_ns) -> None:
         self._last: dict[str, tuple[int, int]] = {}
+        self._wall_ns = wall_ns
 
     def check(self, key_expr: str, msg: Message) -> bool:
         """Accept ``msg`` (record it and return True) or raise :class:`Rejected`."""
         last = self._last.get(key_expr)
+        if last is None or msg.boot > last[0]:
+            limit = self._wall_ns() + BOOT_SKEW
+            if msg.boot > limit:
+                raise Rejected("future", f"boot {msg.boot} is after {limit} on {key_expr}")
         if last is not None:
             boot, seq = last
             if msg.boot < boot:
@@ -308,3 +329,61 @@ class SequenceGuard:
                     raise Rejected("out_of_order", f"seq {msg.seq} after {seq} on {key_expr}")
         self._last[key_expr] = (msg.boot, msg.seq)
         return True
+
+
+# ----------------------------------------------------------- ROS 2 interfaces
+#: ROS 2 interface name of each model (``docs/ros2/<name>.msg``).
+ROS2_NAMES: dict[type[BaseModel], str] = {
+    Header: "Header",
+    Target: "Target",
+    Hello: "Hello",
+    Observation: "Observation",
+    State: "State",
+    Command: "Command",
+    Clock: "Clock",
+}
+_ROS2_SCALARS = {float: "float64", int: "int64", bool: "bool", str: "string"}
+
+
+def _ros2_type(annotation: Any) -> tuple[str, bool]:
+    """The ROS 2 type of a field and whether it is optional (a bounded sequence)."""
+    args = typing.get_args(annotation)
+    if type(None) in args:
+        inner = next(a for a in args if a is not type(None))
+        base, _ = _ros2_type(inner)
+        return base, True
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return f"encircle_msgs/{ROS2_NAMES[annotation]}", False
+    if typing.get_origin(annotation) is tuple:
+        return f"{_ROS2_SCALARS[args[0]]}[{len(args)}]", False
+    if typing.get_origin(annotation) is Literal:
+        return _ROS2_SCALARS[type(args[0])], False
+    return _ROS2_SCALARS[annotation], False
+
+
+def ros2_msg(model: type[BaseModel]) -> str:
+    """The ROS 2 ``.msg`` text of a schema model (``docs/ros2/<name>.msg``).
+
+    Message models start with the header; an optional field becomes a
+    sequence of at most one element (``[<=1]``) or, for a vector, a bounded
+    array (``[<=N]``) that is empty when the field is absent.
+    """
+    name = ROS2_NAMES[model]
+    doc = (model.__doc__ or "").strip().splitlines()[0]
+    lines = [f"# encircle_msgs/{name}: {doc}"]
+    own = model.model_fields
+    if model is not Header and issubclass(model, Header):
+        kind = typing.get_args(own["type"].annotation)[0]
+        lines[0] += f' (type "{kind}")'
+        lines.append("encircle_msgs/Header header")
+        own = {k: v for k, v in own.items() if k not in Header.model_fields and k != "type"}
+    if model is Header:
+        lines.append(f"uint8 SCHEMA_VERSION={SCHEMA_VERSION}")
+    for fname, info in own.items():
+        ros, optional = _ros2_type(info.annotation)
+        # ROS 2 field names are lower case; the bridge maps ``R`` to ``r``.
+        wire = (info.alias or fname).lower()
+        if optional:
+            ros = ros.replace("[", "[<=") if "[" in ros else f"{ros}[<=1]"
+        lines.append(f"{ros} {wire}  # {info.description}")
+    return "\n".join(lines) + "\n"

@@ -22,20 +22,25 @@ import json
 import math
 import queue
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
 
+from ..errors import ScenarioError
 from .config import Faults
 
 __all__ = [
     "FAULT_STREAM",
+    "GONE",
     "FaultyTransport",
     "LocalBus",
     "LocalTransport",
+    "Security",
     "Transport",
     "ZenohTransport",
+    "acl_rules",
     "key_matches",
 ]
 
@@ -59,6 +64,10 @@ class Transport(Protocol):
 
     def flush(self, now: float) -> float: ...
 
+    def announce(self, key_expr: str) -> None: ...
+
+    def watch(self, key_expr: str) -> None: ...
+
     def close(self) -> None: ...
 
 
@@ -79,6 +88,80 @@ def key_matches(pattern: str, key_expr: str) -> bool:
     return match(0, 0)
 
 
+#: Prefix of the pseudo key a transport delivers when a watched liveliness
+#: token disappears (its process died or closed its session).
+GONE = "@gone/"
+
+
+def acl_rules(team: str, publishers: Mapping[str, Iterable[str]]) -> dict[str, Any]:
+    """Zenoh access control letting each identity publish only its own key expressions.
+
+    Every peer enforces these on what it receives (in peer-to-peer there is
+    no router to do it for the team): identity ``name`` (its certificate's
+    common name) may put and declare liveliness tokens on
+    ``publishers[name]`` only; anyone of the team may subscribe; everything
+    else from the network is denied.
+    """
+    root = f"encircle/{team}/**"
+    rules: list[dict[str, Any]] = [
+        {
+            "id": "send",
+            "messages": ["put", "delete", "declare_subscriber", "liveliness_token",
+                         "declare_liveliness_subscriber", "liveliness_query"],
+            "flows": ["egress"],
+            "permission": "allow",
+            "key_exprs": [root],
+        },
+        {
+            "id": "listen",
+            "messages": ["declare_subscriber", "declare_liveliness_subscriber",
+                         "liveliness_query"],
+            "flows": ["ingress"],
+            "permission": "allow",
+            "key_exprs": [root],
+        },
+    ]  # fmt: skip
+    subjects: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
+    for n, (name, keys) in enumerate(sorted(publishers.items())):
+        rules.append(
+            {
+                "id": f"publish-{n}",
+                "messages": ["put", "liveliness_token"],
+                "flows": ["ingress"],
+                "permission": "allow",
+                "key_exprs": list(keys),
+            }
+        )
+        subjects.append({"id": f"peer-{n}", "cert_common_names": [name]})
+        policies.append({"rules": ["send", "listen", f"publish-{n}"], "subjects": [f"peer-{n}"]})
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
+
+
+@dataclass(frozen=True)
+class Security:
+    """How a :class:`ZenohTransport` protects its links.
+
+    Attributes
+    ----------
+    ca, key, cert : str
+        PEM files for mutual TLS (the team authority, this process's key and certificate).
+    acl : dict or None
+        Zenoh ``access_control`` settings (:func:`acl_rules`).
+    """
+
+    ca: str
+    key: str
+    cert: str
+    acl: dict[str, Any] | None = None
+
+
 class ZenohTransport:
     """A Zenoh peer session with explicit endpoints.
 
@@ -89,26 +172,89 @@ class ZenohTransport:
         ephemeral loopback port so that peers can connect directly.
     connect : iterable of str
         Endpoints to connect to (the world's).
+    security : Security, optional
+        Mutual TLS (every ``tls/`` or ``quic/`` link authenticates both
+        ends against the team authority) and access control.
+    base : str, optional
+        A Zenoh configuration file (JSON5) that the settings above are laid over.
+
+    Raises
+    ------
+    ScenarioError
+        When the session cannot be opened (a port in use, an unreachable
+        endpoint, a bad configuration), in one line.
     """
 
-    def __init__(self, listen: Iterable[str], connect: Iterable[str]) -> None:
+    def __init__(
+        self,
+        listen: Iterable[str],
+        connect: Iterable[str],
+        security: Security | None = None,
+        base: str | None = None,
+    ) -> None:
         import zenoh
 
-        conf = zenoh.Config()
-        conf.insert_json5("mode", json.dumps("peer"))
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
-        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-        self._session: Any = zenoh.open(conf)
+        listen, connect = list(listen), list(connect)
+        try:
+            conf = zenoh.Config.from_file(base) if base else zenoh.Config()
+        except (zenoh.ZError, OSError, ValueError) as exc:
+            raise ScenarioError("--zenoh-config", f"cannot use {base!r}: {_first(exc)}") from None
+        try:
+            if not base:
+                conf.insert_json5("mode", json.dumps("peer"))
+                conf.insert_json5("scouting/multicast/enabled", "false")
+            if listen:
+                conf.insert_json5("listen/endpoints", json.dumps(listen))
+            if connect:
+                conf.insert_json5("connect/endpoints", json.dumps(connect))
+            if security is not None:
+                tls = {
+                    "root_ca_certificate": security.ca,
+                    "listen_private_key": security.key,
+                    "listen_certificate": security.cert,
+                    "connect_private_key": security.key,
+                    "connect_certificate": security.cert,
+                    "enable_mtls": True,
+                    "verify_name_on_connect": True,
+                }
+                conf.insert_json5("transport/link/tls", json.dumps(tls))
+                if security.acl is not None:
+                    conf.insert_json5("access_control", json.dumps(security.acl))
+        except zenoh.ZError as exc:
+            raise ScenarioError("--zenoh-config", f"rejected by Zenoh: {_first(exc)}") from None
+        try:
+            self._session: Any = zenoh.open(conf)
+        except zenoh.ZError as exc:
+            where = ", ".join(listen) or "(none)"
+            raise ScenarioError(
+                "--listen", f"cannot open a Zenoh session listening on {where}: {_first(exc)}"
+            ) from None
         self._inbox: queue.SimpleQueue[Received] = queue.SimpleQueue()
         self._subs: list[Any] = []
         self._pubs: dict[str, Any] = {}
+        self._tokens: list[Any] = []
 
     def _on_sample(self, sample: Any) -> None:
         self._inbox.put((str(sample.key_expr), bytes(sample.payload.to_bytes())))
 
     def subscribe(self, key_expr: str) -> None:
         self._subs.append(self._session.declare_subscriber(key_expr, self._on_sample))
+
+    def announce(self, key_expr: str) -> None:
+        """Declare a liveliness token: peers watching it see it vanish when we die."""
+        self._tokens.append(self._session.liveliness().declare_token(key_expr))
+
+    def watch(self, key_expr: str) -> None:
+        """Deliver ``(GONE + key_expr, b"")`` when the liveliness token ``key_expr`` vanishes."""
+        import zenoh
+
+        def on_change(sample: Any) -> None:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self._inbox.put((GONE + str(sample.key_expr), b""))
+
+        self._subs.append(
+            self._session.liveliness().declare_subscriber(key_expr, on_change, history=True)
+        )
 
     def publish(self, key_expr: str, payload: bytes) -> None:
         pub = self._pubs.get(key_expr)
@@ -126,11 +272,19 @@ class ZenohTransport:
         return math.inf
 
     def close(self) -> None:
+        for tok in self._tokens:
+            tok.undeclare()
         for sub in self._subs:
             sub.undeclare()
         for pub in self._pubs.values():
             pub.undeclare()
         self._session.close()
+
+
+def _first(exc: BaseException) -> str:
+    """The first line of an error (Zenoh's carry a multi-line context)."""
+    text = str(exc).strip() or exc.__class__.__name__
+    return text.splitlines()[0]
 
 
 class LocalBus:
@@ -228,6 +382,12 @@ class LocalTransport:
     def receive(self, timeout: float) -> Received | None:
         raise NotImplementedError("a LocalBus pushes messages to its nodes")
 
+    def announce(self, key_expr: str) -> None:
+        return None  # a LocalBus test removes a node with LocalBus.detach
+
+    def watch(self, key_expr: str) -> None:
+        return None
+
     def flush(self, now: float) -> float:
         return math.inf
 
@@ -293,6 +453,12 @@ class FaultyTransport:
 
     def receive(self, timeout: float) -> Received | None:
         return self.inner.receive(timeout)
+
+    def announce(self, key_expr: str) -> None:
+        self.inner.announce(key_expr)
+
+    def watch(self, key_expr: str) -> None:
+        self.inner.watch(key_expr)
 
     def close(self) -> None:
         self.inner.close()

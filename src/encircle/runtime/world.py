@@ -24,6 +24,12 @@ Clocks
     effect at the first ``dt`` boundary after it arrives. A command of tick k
     not received by tick k+1 is a missed deadline.
 
+Commands: every command is bounded before it is applied: speeds beyond the
+vehicle's limits (or the configured hard limits, whichever is smaller) are
+clipped and counted, and a command whose recorded vectors exceed
+:data:`RECORD_BOUND` is refused. A leader's observation carries the filter
+state of its last command, so that a restarted leader rejoins with it.
+
 Dead agents: the world holds a vehicle's latest command for ``stale_ticks``
 ticks, then stops the vehicle (``v = omega = 0``, a watchdog) until a new
 command arrives; both transitions are logged.
@@ -33,7 +39,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -49,10 +55,16 @@ from .config import RuntimeConfig
 from .messages import Message, key
 from .transport import Transport
 
-__all__ = ["World", "result_from_log"]
+if TYPE_CHECKING:
+    from .keys import Keyring
+
+__all__ = ["RECORD_BOUND", "World", "result_from_log"]
 
 #: Wall-clock pause between "all agents ready" and tick 0 (lets routes settle).
 SETTLE = 0.2
+
+#: Largest magnitude of a commanded vector (``u``, ``R``, ``xc``) the world records.
+RECORD_BOUND = 1e6
 
 
 class World(NodeBase):
@@ -67,6 +79,8 @@ class World(NodeBase):
     log : callable, optional
     settle : float
         Pause after all agents are ready, s.
+    keyring : Keyring, optional
+        The world's keys on a secured team.
     """
 
     def __init__(
@@ -77,9 +91,10 @@ class World(NodeBase):
         boot: int,
         log: Callable[[str], None] | None = None,
         settle: float = SETTLE,
+        keyring: Keyring | None = None,
     ) -> None:
         check_supported(scenario)
-        super().__init__(config.team, 0, net, boot, log)
+        super().__init__(config.team, 0, net, boot, log, keyring)
         sc = scenario
         plan = make_plan(sc)
         if not sc.allow_unstable:
@@ -133,6 +148,12 @@ class World(NodeBase):
         self.latency: list[float] = []
         self.overruns = 0
         self.wall_elapsed = 0.0
+        vp = plan.vehicle
+        self.v_limit = min(config.max_speed, math.inf if vp.v_max is None else vp.v_max)
+        self.omega_limit = min(
+            config.max_turn_rate, math.inf if vp.omega_max is None else vp.omega_max
+        )
+        self.clipped = np.zeros(n, dtype=int)
 
     # -------------------------------------------------------------- node API
     def start(self, now: float) -> None:
@@ -140,6 +161,7 @@ class World(NodeBase):
         self.t_start = now
         self.net.subscribe(key(self.team, "hello", "*"))
         self.net.subscribe(key(self.team, "cmd", "*"))
+        self.net.announce(key(self.team, "alive", 0))
         self.event("started", vehicles=self.n, clock=self.config.clock, seed=self.seed)
 
     def handle(self, key_expr: str, payload: bytes, now: float) -> None:
@@ -190,9 +212,18 @@ class World(NodeBase):
     # ------------------------------------------------------------- commands
     def _on_cmd(self, msg: Message, now: float) -> None:
         i = msg.src - 1
-        if self.phase != "run" or msg.tick > self.tick:
+        if self.phase != "run":
             self.rejected["out_of_order"] += 1
             self.event("rejected", reason="out_of_order", key="cmd", detail=f"tick {msg.tick}")
+            return
+        if msg.tick > self.tick:
+            self.rejected["ahead"] += 1
+            self.event("rejected", reason="ahead", key="cmd", detail=f"tick {msg.tick}")
+            return
+        vectors = [*msg.body["u"], *msg.body["R"], *msg.body.get("xc", ())]
+        if max(abs(x) for x in vectors) > RECORD_BOUND:
+            self.rejected["bounds"] += 1
+            self.event("rejected", reason="bounds", key="cmd", detail=f"vehicle {msg.src}")
             return
         if msg.tick == self.tick and msg.src not in self.received:
             self.received.add(msg.src)
@@ -207,8 +238,14 @@ class World(NodeBase):
         i = msg.src - 1
         body = msg.body
         self.cmd_tick[i] = msg.tick
-        self.v[i] = body["v"]
-        self.omega[i] = body["omega"]
+        v = min(max(body["v"], -self.v_limit), self.v_limit)
+        omega = min(max(body["omega"], -self.omega_limit), self.omega_limit)
+        if (v, omega) != (body["v"], body["omega"]):
+            self.clipped[i] += 1
+            if self.clipped[i] == 1:
+                self.event("command_clipped", vehicle=msg.src, v=body["v"], omega=body["omega"])
+        self.v[i] = v
+        self.omega[i] = omega
         self.u[i] = body["u"]
         self.r[i] = body["R"]
         if "xc" in body:
@@ -237,6 +274,8 @@ class World(NodeBase):
             if slot is not None:
                 body["meas"] = self.tick_meas[slot].tolist()
                 body["target"] = target
+                if np.isfinite(self.xc[i]).all():
+                    body["xc"] = self.xc[i].tolist()
             self.send("obs", i + 1, k, t, body)
         self.send("clock", 0, k, t, {"done": False})
         self.deadline = now + self.config.deadline
@@ -356,6 +395,7 @@ class World(NodeBase):
             wall_elapsed=self.wall_elapsed,
             missed_deadlines={str(i + 1): int(c) for i, c in enumerate(self.missed)},
             overruns=self.overruns,
+            commands_clipped={str(i + 1): int(c) for i, c in enumerate(self.clipped)},
             latency_count=int(lat.size),
             latency_p50=float(np.percentile(lat, 50)) if lat.size else None,
             latency_p99=float(np.percentile(lat, 99)) if lat.size else None,
