@@ -235,11 +235,6 @@ class Agent(NodeBase):
         msg = self.accept(key_expr, payload)
         if msg is None:
             return
-        if self.started and msg.type in ("obs", "state") and msg.tick > self.tick + AHEAD_TICKS:
-            # Acting on it would make every real message of the next ticks look old.
-            self.rejected["ahead"] += 1
-            self.event("rejected", reason="ahead", key=key_expr, detail=f"tick {msg.tick}")
-            return
         if msg.type == "obs":
             self.last_world = now
             self._on_obs(msg, now)
@@ -252,6 +247,10 @@ class Agent(NodeBase):
             if msg.body["done"]:
                 self.event("stop", tick=msg.tick)
                 self.done = True
+
+    def ahead(self, msg: Message) -> bool:
+        # Before its first tick an agent (e.g. a restarted one) takes the world's tick as it is.
+        return self.started and msg.type in ("obs", "state") and msg.tick > self.tick + AHEAD_TICKS
 
     # ------------------------------------------------------------ the tick
     def _on_obs(self, msg: Message, now: float) -> None:

@@ -105,12 +105,20 @@ class NodeBase:
                     self.keyring.open(key_expr, payload, identity(msg.src))
                 except ValueError as exc:
                     raise Rejected(str(exc), f"{key_expr} claims {identity(msg.src)}") from None
+            if self.ahead(msg):
+                # Refused before its sequence number is recorded: acting on it, or
+                # recording it, would make the real messages of the next ticks look old.
+                raise Rejected("ahead", f"tick {msg.tick} on {key_expr}")
             self.guard.check(key_expr, msg)
         except Rejected as exc:
             self.rejected[exc.reason] += 1
             self.event("rejected", reason=exc.reason, key=key_expr, detail=str(exc))
             return None
         return msg
+
+    def ahead(self, msg: Message) -> bool:
+        """Whether ``msg`` is for a tick too far ahead of this node's (none by default)."""
+        return False
 
     def event(self, what: str, **info: Any) -> None:
         """Record an event and log it as one line."""

@@ -209,16 +209,16 @@ class World(NodeBase):
                 wake = min(wake, self._realtime(now))
         return wake
 
+    def ahead(self, msg: Message) -> bool:
+        # A command answers an observation: it cannot be for a tick not yet begun.
+        return msg.type == "cmd" and msg.tick > self.tick
+
     # ------------------------------------------------------------- commands
     def _on_cmd(self, msg: Message, now: float) -> None:
         i = msg.src - 1
         if self.phase != "run":
             self.rejected["out_of_order"] += 1
             self.event("rejected", reason="out_of_order", key="cmd", detail=f"tick {msg.tick}")
-            return
-        if msg.tick > self.tick:
-            self.rejected["ahead"] += 1
-            self.event("rejected", reason="ahead", key="cmd", detail=f"tick {msg.tick}")
             return
         vectors = [*msg.body["u"], *msg.body["R"], *msg.body.get("xc", ())]
         if max(abs(x) for x in vectors) > RECORD_BOUND:

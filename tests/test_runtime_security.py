@@ -1,0 +1,398 @@
+"""The runtime's defences, in process: schemas, keys and signatures, freshness, command bounds.
+
+A secured team runs on an in-memory bus with every node holding its keys; a
+hostile sender injects what a peer with vehicle 2's certificate (or with no
+key at all) could put on the network. Faults (delay, duplication) and a
+restarted leader are here too, since they share the freshness rules.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from encircle import simulate
+from encircle.errors import ScenarioError
+from encircle.runtime import Agent, Faults, FaultyTransport, LocalBus, Message, RuntimeConfig, World
+from encircle.runtime.keys import Keyring, identity, init_team, issue
+from encircle.runtime.messages import (
+    BOOT_SKEW,
+    ROS2_NAMES,
+    SECURITY_REASONS,
+    Rejected,
+    SequenceGuard,
+    encode,
+    key,
+    ros2_msg,
+)
+from encircle.runtime.transport import fault_rng
+from encircle.scenario import Scenario, load_preset
+from test_runtime import EXPERIMENT, FIVE, assert_same_run
+
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "ros2"
+
+
+# ------------------------------------------------------------------ schemas
+def test_msg_files_are_what_the_schemas_generate() -> None:
+    files = {p.stem: p.read_text(encoding="utf-8") for p in DOCS.glob("*.msg")}
+    assert set(files) == set(ROS2_NAMES.values())
+    for model, name in ROS2_NAMES.items():
+        assert files[name] == ros2_msg(model), name
+
+
+def test_unknown_fields_and_huge_integers_are_malformed() -> None:
+    from encircle.runtime import decode
+
+    m = Message("state", "blue", 1, 5, 1, 1.0, 3, 0.6, {"r_vv": [0, 1], "R": [1, 0], "u": [0, 0]})
+    obj = json.loads(encode(m))
+    for bad in ({**obj, "extra": 1}, {**obj, "seq": 2**64}, {**obj, "tick": True}):
+        with pytest.raises(Rejected) as info:
+            decode(json.dumps(bad).encode(), key("blue", "state", 1), "blue")
+        assert info.value.reason == "malformed"
+
+
+# ------------------------------------------------------------------ keys
+@pytest.fixture(scope="module")
+def keys(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("keys")
+    init_team(d, "blue")
+    for src in range(6):
+        issue(d, identity(src))
+    return d
+
+
+def test_keys_issue_refuses_overwriting_and_bad_identities(keys: Path) -> None:
+    with pytest.raises(ScenarioError, match="exists already"):
+        issue(keys, "world")
+    with pytest.raises(ScenarioError, match="identity"):
+        issue(keys, "camera")
+    with pytest.raises(ScenarioError, match="encircle keys init"):
+        issue(keys / "nowhere", "world")
+
+
+def test_signatures_bind_sender_key_and_content(keys: Path, tmp_path: Path) -> None:
+    v2, world = Keyring(keys, "vehicle-2"), Keyring(keys, "world")
+    payload = b'{"x":1}'
+    sealed = v2.seal("encircle/blue/state/2", payload)
+    assert world.open("encircle/blue/state/2", sealed, "vehicle-2") == payload
+    cases = {
+        "unsigned": ("encircle/blue/state/2", payload, "vehicle-2"),
+        "unauthorized": ("encircle/blue/state/3", sealed, "vehicle-3"),
+        "signature": ("encircle/blue/state/3", sealed, "vehicle-2"),  # moved to another key
+    }
+    for reason, (k, data, who) in cases.items():
+        with pytest.raises(ValueError, match=reason):
+            world.open(k, data, who)
+    forged = sealed.replace(b'"x":1', b'"x":2')
+    with pytest.raises(ValueError, match="signature"):
+        world.open("encircle/blue/state/2", forged, "vehicle-2")
+    # A certificate from another authority is not part of the team.
+    other = tmp_path / "other"
+    init_team(other, "red")
+    issue(other, "vehicle-3")
+    (keys / "intruder.pem").write_bytes((other / "vehicle-3.pem").read_bytes())
+    try:
+        assert "vehicle-3" in Keyring(keys, "world").identities
+        assert Keyring(other, "vehicle-3").identities == {"vehicle-3"}
+        rogue = Keyring(other, "vehicle-3").seal("encircle/blue/state/3", payload)
+        with pytest.raises(ValueError, match="signature"):
+            world.open("encircle/blue/state/3", rogue, "vehicle-3")
+    finally:
+        (keys / "intruder.pem").unlink()
+    with pytest.raises(ScenarioError, match="encircle keys issue"):
+        Keyring(keys, "vehicle-9")
+
+
+# ------------------------------------------------------------------ freshness
+def _state(boot: int, seq: int, tick: int = 1) -> Message:
+    body = {"r_vv": [0.0, 1.0], "R": [1.0, 0.0], "u": [0.0, 0.0]}
+    return Message("state", "blue", 1, boot, seq, 1.0, tick, 0.1, body)
+
+
+def test_a_huge_boot_does_not_lock_out_the_real_sender() -> None:
+    now = 10**18
+    guard = SequenceGuard(wall_ns=lambda: now)
+    k = key("blue", "state", 1)
+    assert guard.check(k, _state(now - 100, 1))
+    for boot in (now + BOOT_SKEW + 1, 2**63 - 1):
+        with pytest.raises(Rejected) as info:
+            guard.check(k, _state(boot, 1))
+        assert info.value.reason == "future"
+    assert guard.check(k, _state(now - 100, 2))  # the real sender goes on
+    with pytest.raises(Rejected, match="replayed"):
+        guard.check(k, _state(now - 100, 2))
+    assert guard.check(k, _state(now, 1))  # a real restart: a later boot, seq from 1
+    with pytest.raises(Rejected, match="replayed"):
+        guard.check(k, _state(now - 100, 3))  # the old incarnation is over
+
+
+# ------------------------------------------------------------------ secured runs
+class Team:
+    """A world and N agents on a LocalBus, each with its keys when ``keys`` is given."""
+
+    def __init__(
+        self, sc: Scenario, cfg: RuntimeConfig, keys: Path | None = None, fault_seed: int = 1
+    ) -> None:
+        self.sc, self.cfg, self.keys, self.bus = sc, cfg, keys, LocalBus()
+        self.fault_seed = fault_seed
+        self.lines: list[str] = []
+        self.world = World(
+            sc, cfg, self.net(0), boot=1, log=self.lines.append, settle=0.0, keyring=self.ring(0)
+        )
+        self.bus.attach(self.world)
+        self.agents = {i: self.agent(i, boot=1) for i in range(1, sc.vehicles.count + 1)}
+
+    def ring(self, src: int) -> Keyring | None:
+        return None if self.keys is None else Keyring(self.keys, identity(src))
+
+    def net(self, src: int) -> Any:
+        t = self.bus.transport()
+        if self.cfg.faults.active:
+            rng = fault_rng(self.fault_seed, src)
+            return FaultyTransport(t, self.cfg.faults, rng, lambda: self.bus.now)
+        return t
+
+    def agent(self, i: int, boot: int) -> Agent:
+        a = Agent(
+            self.sc,
+            i,
+            self.cfg,
+            self.net(i),
+            boot=boot,
+            log=self.lines.append,
+            keyring=self.ring(i),
+        )
+        self.bus.attach(a)
+        return a
+
+    def run(self, **kw: Any) -> None:
+        self.bus.run(lambda: self.world.done, **kw)
+
+    def refused(self) -> dict[str, int]:
+        total = dict.fromkeys(SECURITY_REASONS, 0)
+        for node in [self.world, *self.agents.values()]:
+            for reason in SECURITY_REASONS:
+                total[reason] += node.rejected[reason]
+        return total
+
+
+def test_secured_lockstep_equals_simulate(keys: Path) -> None:
+    team = Team(EXPERIMENT, RuntimeConfig(team="blue", keys=str(keys)), keys)
+    team.run()
+    assert team.world.done
+    assert_same_run(team.world.result(), simulate(EXPERIMENT), atol=1e-12)
+    assert sum(team.refused().values()) == 0
+    payload = team.bus.tap[-1][1]
+    assert b"\nworld " in payload  # the world signs
+
+
+def _forge(kind: str, src: int, boot: int, seq: int, tick: int, body: dict[str, Any]) -> bytes:
+    return encode(Message(kind, "blue", src, boot, seq, 1.0, tick, 0.1 * tick, body))
+
+
+def test_a_peer_with_vehicle_2s_key_cannot_speak_for_others(keys: Path) -> None:
+    """Everything vehicle 2's key can forge is refused and counted; the run is unchanged."""
+    cfg = RuntimeConfig(team="blue", keys=str(keys))
+    team = Team(EXPERIMENT, cfg, keys)
+    hostile = Keyring(keys, "vehicle-2")
+    now_ns = 2**62
+    state_body = {"r_vv": [50.0, 50.0], "R": [0.0, 0.0], "u": [9.0, 9.0]}
+    cmd_body = {"v": 1e300, "omega": -1e300, "u": [1e300, 0.0], "R": [0.0, 0.0]}
+    expected = dict.fromkeys(SECURITY_REASONS, 0)
+    done: list[bool] = []
+
+    def attack(now: float) -> None:
+        if done or team.world.tick != 20:
+            return
+        done.append(True)
+        big = 10**9
+        forged = [
+            # as vehicle 3, signed with vehicle 2's key
+            ("unauthorized", key("blue", "state", 3), _forge("state", 3, 1, big, 20, state_body)),
+            ("unauthorized", key("blue", "cmd", 3), _forge("cmd", 3, 1, big, 20, cmd_body)),
+            # as the world: an observation, and "done" on the clock
+            ("unauthorized", key("blue", "obs", 1), _forge("obs", 0, 1, big, 21, {
+                "pose": [9.0, 9.0, 0.0]})),
+            ("unauthorized", key("blue", "clock", 0), _forge("clock", 0, 1, big, 20, {
+                "done": True})),
+            # as itself, with a boot far in the future (would lock out the real vehicle 2)
+            ("future", key("blue", "state", 2), _forge("state", 2, now_ns, 1, 20, state_body)),
+            ("future", key("blue", "cmd", 2), _forge("cmd", 2, now_ns, 1, 20, cmd_body)),
+        ]  # fmt: skip
+        for reason, k, payload in forged:
+            receivers = 1 if "/cmd/" in k else None
+            n = receivers or _subscribers(team, k)
+            expected[reason] += n
+            team.bus.inject(k, hostile.seal(k, payload))
+        # Tampered copy of a real message, and one with no signature at all.
+        real = next(p for k, p in reversed(team.bus.tap) if k == key("blue", "state", 1))
+        tampered = real.replace(b'"team":"blue"', b'"team":"blue" ', 1)
+        team.bus.inject(key("blue", "state", 1), tampered)
+        expected["signature"] += _subscribers(team, key("blue", "state", 1))
+        team.bus.inject(key("blue", "state", 1), real.rpartition(b"\n")[0])
+        expected["unsigned"] += _subscribers(team, key("blue", "state", 1))
+
+    team.run(hook=attack)
+    assert done
+    got = team.refused()
+    assert got == expected, (got, expected)
+    assert sum(got.values()) >= 8
+    assert_same_run(team.world.result(), simulate(EXPERIMENT), atol=1e-9)
+    assert int(team.world.clipped.sum()) == 0
+
+
+def _subscribers(team: Team, k: str) -> int:
+    from encircle.runtime.transport import key_matches
+
+    return sum(
+        any(key_matches(p, k) for p in node.net.patterns)
+        for node in [team.world, *team.agents.values()]
+    )
+
+
+def test_replays_and_huge_boots_do_not_lock_out_the_real_sender() -> None:
+    """Without keys: a replayed message and a huge boot are refused; vehicle 1 goes on."""
+    team = Team(EXPERIMENT, RuntimeConfig(team="blue"))
+    done: list[bool] = []
+
+    def attack(now: float) -> None:
+        if done or team.world.tick != 15:
+            return
+        done.append(True)
+        k = key("blue", "state", 1)
+        real = [p for kk, p in team.bus.tap if kk == k]
+        new = json.loads(real[-1])
+        for payload in (real[-1], real[-2]):
+            team.bus.inject(k, payload)
+        huge = {**new, "boot": 2**63 - 1, "seq": 1, "r_vv": [40.0, 40.0]}
+        team.bus.inject(k, json.dumps(huge).encode())
+        ahead = {**new, "seq": new["seq"] + 10**6, "tick": new["tick"] + 10**6}
+        team.bus.inject(k, json.dumps(ahead).encode())
+        obs = next(p for kk, p in reversed(team.bus.tap) if kk == key("blue", "obs", 2))
+        far = {**json.loads(obs), "seq": 10**9, "tick": 10**6}
+        team.bus.inject(key("blue", "obs", 2), json.dumps(far).encode())
+
+    team.run(hook=attack)
+    agent2 = team.agents[2]  # in-neighbour of vehicle 1
+    assert agent2.rejected["replayed"] + agent2.rejected["out_of_order"] == 2
+    assert agent2.rejected["future"] == 1 and agent2.rejected["ahead"] == 2
+    assert_same_run(team.world.result(), simulate(EXPERIMENT), atol=1e-12)
+
+
+def test_the_world_bounds_every_command() -> None:
+    """A huge (finite) command is clipped to the vehicle's limits; huge vectors are refused."""
+    sc = EXPERIMENT
+    team = Team(sc, RuntimeConfig(team="blue"))
+    done: list[bool] = []
+
+    def attack(now: float) -> None:
+        if done or team.world.tick != 10:
+            return
+        done.append(True)
+        k = key("blue", "cmd", 1)
+        real = json.loads(next(p for kk, p in reversed(team.bus.tap) if kk == k))
+        tick = team.world.tick
+        huge = {**real, "seq": real["seq"] + 100, "tick": tick, "v": 1e300, "omega": 1e300}
+        team.bus.inject(k, json.dumps(huge).encode())
+        vec = {**real, "seq": real["seq"] + 101, "tick": tick, "u": [1e300, 0.0]}
+        team.bus.inject(k, json.dumps(vec).encode())
+
+    team.run(hook=attack)
+    w = team.world
+    res = w.result()
+    assert done and w.done
+    assert w.clipped[0] >= 1 and w.rejected["bounds"] == 1
+    for name in ("x", "y", "theta", "v", "omega", "u_x"):
+        assert np.isfinite(res.data[name]).all(), name
+    vp = w.plan.vehicle
+    limit = min(w.config.max_speed, math.inf if vp.v_max is None else vp.v_max)
+    assert np.abs(res.data["v"]).max() <= limit
+    assert np.abs(res.data["theta"]).max() < 100.0
+
+
+def test_ticks_far_ahead_of_the_world_are_refused() -> None:
+    team = Team(EXPERIMENT, RuntimeConfig(team="blue"))
+    done: list[bool] = []
+
+    def attack(now: float) -> None:
+        if done or team.world.tick != 5:
+            return
+        done.append(True)
+        k = key("blue", "cmd", 2)
+        real = json.loads(next(p for kk, p in reversed(team.bus.tap) if kk == k))
+        team.bus.inject(k, json.dumps({**real, "seq": 10**6, "tick": 10**6}).encode())
+
+    team.run(hook=attack)
+    assert team.world.rejected["ahead"] == 1
+    assert_same_run(team.world.result(), simulate(EXPERIMENT), atol=1e-12)
+
+
+# ------------------------------------------------------------------ faults
+def test_duplicated_messages_are_refused_and_change_nothing() -> None:
+    cfg = RuntimeConfig(faults=Faults(duplicate=0.3))
+    team = Team(FIVE, cfg, fault_seed=4)
+    team.run()
+    dup = sum(a.net.counts["duplicated"] for a in team.agents.values())
+    assert dup > 50
+    replayed = sum(n.rejected["replayed"] for n in [team.world, *team.agents.values()])
+    assert replayed >= dup  # each copy of a state reaches every out-neighbour
+    assert_same_run(team.world.result(), simulate(FIVE), atol=1e-12)
+
+
+def test_delays_within_the_waits_change_nothing() -> None:
+    cfg = RuntimeConfig(deadline=1.0, faults=Faults(delay=0.3, delay_time=0.05))
+    team = Team(FIVE, cfg, fault_seed=5)
+    team.run()
+    delayed = sum(a.net.counts["delayed"] for a in team.agents.values())
+    assert delayed > 50
+    assert sum(team.world.missed) == 0
+    assert_same_run(team.world.result(), simulate(FIVE), atol=1e-12)
+
+
+def test_delays_beyond_the_deadline_are_deterministic_and_counted() -> None:
+    sc = load_preset("paper-experiment").replace(duration=12.0)
+    cfg = RuntimeConfig(deadline=0.1, wait=0.05, faults=Faults(delay=0.2, delay_time=0.3))
+    runs = [Team(sc, cfg, fault_seed=6) for _ in range(2)]
+    for r in runs:
+        r.run()
+    a, b = (r.world.result() for r in runs)
+    np.testing.assert_array_equal(a.data["x"], b.data["x"])
+    w = runs[0].world
+    assert w.done and sum(w.missed) > 5
+    assert np.isfinite(a.data["x"]).all()
+    err = np.abs(a.errors["err_radius"][0])
+    assert err[-1].max() < err[0].max()
+
+
+def test_a_restarted_leader_rejoins_with_its_filter_state() -> None:
+    sc = FIVE
+    cfg = RuntimeConfig(deadline=0.2, stale_ticks=3)
+    team = Team(sc, cfg)
+    state: dict[str, Any] = {}
+
+    def schedule(now: float) -> None:
+        w = team.world
+        if "killed" not in state and w.tick >= 30:
+            team.bus.detach(team.agents[1])
+            state["killed"] = w.tick
+        elif "killed" in state and "back" not in state and w.tick >= state["killed"] + 6:
+            state["held"] = w.xc[0].copy()
+            team.agents[1] = team.agent(1, boot=2)
+            state["back"] = len(team.bus.tap)
+
+    team.run(hook=schedule)
+    assert team.world.done and "back" in state
+    k = key("default", "state", 1)
+    first = next(json.loads(p) for kk, p in team.bus.tap[state["back"] :] if kk == k)
+    assert first["boot"] == 2
+    # Its filter starts from the state of its last command, not from a raw measurement.
+    np.testing.assert_array_equal(first["xc"], state["held"])
+    assert not np.allclose(first["xc"], first["meas"])
+    events = [(e["event"], e.get("vehicle")) for e in team.world.events]
+    assert ("vehicle_resumed", 1) in events
+    assert team.agents[1].ticks_computed > 10
