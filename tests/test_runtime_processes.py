@@ -1,0 +1,408 @@
+"""The runtime as processes over Zenoh on loopback: secured teams, hostile peers, signals.
+
+Every test uses 127.0.0.1 only, bounded waits, and checks that no process of
+the team is left behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from encircle import simulate
+from encircle.io import load_result
+from encircle.runtime import RuntimeConfig, launch
+from encircle.runtime.keys import identity, init_team, issue
+from encircle.runtime.launch import EXIT_UNHEALTHY, free_port
+from encircle.scenario import Scenario, load_preset
+from test_runtime import EXPERIMENT, assert_same_run, needs_zenoh
+
+pytestmark = [pytest.mark.slow, needs_zenoh]
+SRC = str(Path(__file__).resolve().parents[1] / "src")
+
+
+@pytest.fixture(scope="module")
+def keys(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("teamkeys")
+    init_team(d, "sec")
+    for src in range(4):
+        issue(d, identity(src))
+    return d
+
+
+def _case(tmp_path: Path, sc: Scenario) -> Path:
+    path = tmp_path / f"{sc.name}.json"
+    path.write_text(json.dumps(sc.to_dict()), encoding="utf-8")
+    return path
+
+
+def _cli(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "PYTHONPATH": SRC}
+    return subprocess.run(
+        [sys.executable, "-m", "encircle.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
+
+
+def _team_processes(marker: str) -> dict[int, tuple[int, str]]:
+    """Live (non-zombie) processes whose command line names ``marker``: pid -> (pgid, state)."""
+    found: dict[int, tuple[int, str]] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            cmd = Path(f"/proc/{entry}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+            stat = Path(f"/proc/{entry}/stat").read_text()
+        except OSError:
+            continue
+        state, _, pgrp = stat.rpartition(")")[2].split()[:3]
+        if marker in cmd and state != "Z":
+            found[int(entry)] = (int(pgrp), state)
+    return found
+
+
+def _group_members(pgids: set[int]) -> list[int]:
+    """Live processes in any of the process groups ``pgids``."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{entry}/stat").read_text()
+        except OSError:
+            continue
+        state, _, pgrp = stat.rpartition(")")[2].split()[:3]
+        if int(pgrp) in pgids and state != "Z":
+            out.append(int(entry))
+    return out
+
+
+def _wait_gone(marker: str, pgids: set[int], timeout: float) -> float:
+    """Seconds until no process of the team is left (fails after ``timeout``)."""
+    start = time.monotonic()
+    while time.monotonic() - start < timeout:
+        if not _team_processes(marker) and not _group_members(pgids):
+            return time.monotonic() - start
+        time.sleep(0.05)
+    raise AssertionError(f"left behind: {_team_processes(marker)} {_group_members(pgids)}")
+
+
+# ----------------------------------------------------------------- hostile peer
+HOSTILE = textwrap.dedent(
+    """
+    import json, sys, time
+    import zenoh
+    from encircle.runtime.keys import Keyring
+    from encircle.runtime.messages import Message, encode
+
+    spec = json.loads(sys.argv[1])
+    team, ep = spec["team"], spec["endpoint"]
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps(["tls/127.0.0.1:0"]))
+    conf.insert_json5("connect/endpoints", json.dumps([ep]))
+    tls = {"root_ca_certificate": spec["ca"], "enable_mtls": True}
+    if spec.get("cert"):
+        tls.update(connect_private_key=spec["key"], connect_certificate=spec["cert"],
+                   listen_private_key=spec["key"], listen_certificate=spec["cert"])
+    conf.insert_json5("transport/link/tls", json.dumps(tls))
+    received, published = [], 0
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError as exc:
+        print(json.dumps({"opened": False, "received": 0, "published": 0, "error": str(exc)}))
+        sys.exit(0)
+    sub = session.declare_subscriber(f"encircle/{team}/**",
+                                     lambda s: received.append((str(s.key_expr),
+                                                                bytes(s.payload.to_bytes()))))
+    ring = Keyring(spec["keys"], "vehicle-2") if spec.get("sign") else None
+    end = time.monotonic() + spec["duration"]
+    far = time.time_ns() + 3600 * 10**9
+    state = {"r_vv": [50.0, 50.0], "R": [0.0, 0.0], "u": [9.0, 9.0]}
+    cmd = {"v": 1e300, "omega": 1e300, "u": [0.0, 0.0], "R": [0.0, 0.0]}
+    seq = 10**6
+    while time.monotonic() < end:
+        time.sleep(0.02)
+        if ring is None:
+            continue
+        seq += 1
+        k = lambda kind, who: f"encircle/{team}/{kind}/{who}"
+        forged = [
+            (k("state", 2), Message("state", team, 3, 1, seq, 0.0, 5, 0.5, state)),
+            (k("state", 2), Message("state", team, 2, far, seq, 0.0, 5, 0.5, state)),
+            (k("cmd", 2), Message("cmd", team, 2, far, seq, 0.0, 5, 0.5, cmd)),
+            (k("state", 3), Message("state", team, 3, 1, seq, 0.0, 5, 0.5, state)),
+            (k("cmd", 3), Message("cmd", team, 3, 1, seq, 0.0, 5, 0.5, cmd)),
+            (k("obs", 1), Message("obs", team, 0, 1, seq, 0.0, 6, 0.6,
+                                  {"pose": [9.0, 9.0, 0.0]})),
+            (k("clock", 0), Message("clock", team, 0, 1, seq, 0.0, 5, 0.5, {"done": True})),
+        ]
+        for key_expr, msg in forged:
+            session.put(key_expr, ring.seal(key_expr, encode(msg)))
+            published += 1
+        # Vehicle 3's signature on vehicle 2's key expression.
+        payload = encode(Message("state", team, 2, 1, seq, 0.0, 5, 0.5, state))
+        session.put(k("state", 2), payload + b"\\nvehicle-3 AAAA")
+        published += 1
+        # Replays of vehicle 2's real, signed states.
+        for key_expr, real in [r for r in received if r[0] == k("state", 2)][-2:]:
+            session.put(key_expr, real)
+            published += 1
+    sub.undeclare()
+    session.close()
+    print(json.dumps({"opened": True, "received": len(received), "published": published}))
+    """
+)
+
+
+def _hostile(tmp_path: Path, spec: dict[str, Any]) -> subprocess.Popen[str]:
+    script = tmp_path / "hostile.py"
+    script.write_text(HOSTILE, encoding="utf-8")
+    env = {**os.environ, "PYTHONPATH": SRC}
+    return subprocess.Popen(
+        [sys.executable, str(script), json.dumps(spec)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        env=env,
+    )
+
+
+def _launch_in_thread(*args: Any, **kw: Any) -> tuple[threading.Thread, dict[str, Any]]:
+    box: dict[str, Any] = {}
+
+    def go() -> None:
+        try:
+            box["report"] = launch(*args, **kw)
+        except BaseException as exc:  # reported by the test
+            box["error"] = exc
+
+    worker = threading.Thread(target=go)
+    worker.start()
+    return worker, box
+
+
+def test_a_peer_without_the_teams_certificate_cannot_connect(tmp_path: Path, keys: Path) -> None:
+    rogue = tmp_path / "rogue"
+    init_team(rogue, "sec")
+    issue(rogue, "vehicle-2")
+    ep = f"tls/127.0.0.1:{free_port()}"
+    sc = load_preset("paper-experiment").replace(duration=4.0)
+    cfg = RuntimeConfig(team="sec", clock="realtime", listen=(ep,), connect=(ep,), keys=str(keys))
+    worker, box = _launch_in_thread(_case(tmp_path, sc), tmp_path / "out", cfg)
+    base = {"team": "sec", "endpoint": ep, "duration": 3.0, "keys": str(keys)}
+    peers = [
+        # no client certificate at all
+        _hostile(tmp_path, {**base, "ca": str(keys / "ca.pem")}),
+        # a certificate for "vehicle-2" from another authority
+        _hostile(tmp_path, {**base, "ca": str(rogue / "ca.pem"), "cert": str(rogue /
+                 "vehicle-2.pem"), "key": str(rogue / "vehicle-2.key")}),
+    ]  # fmt: skip
+    results = [json.loads(p.communicate(timeout=60)[0]) for p in peers]
+    worker.join(timeout=90)
+    assert "report" in box, box
+    for got in results:
+        assert got["received"] == 0, got
+    assert box["report"].health.ok, box["report"].health.problems
+
+
+def test_a_peer_with_vehicle_2s_certificate_cannot_speak_for_others(
+    tmp_path: Path, keys: Path
+) -> None:
+    sc = EXPERIMENT.replace(duration=30.0)
+    ep = f"tls/127.0.0.1:{free_port()}"
+    cfg = RuntimeConfig(team="sec", listen=(ep,), connect=(ep,), keys=str(keys))
+    worker, box = _launch_in_thread(_case(tmp_path, sc), tmp_path / "out", cfg)
+    spec = {
+        "team": "sec",
+        "endpoint": ep,
+        "duration": 6.0,
+        "keys": str(keys),
+        "sign": True,
+        "ca": str(keys / "ca.pem"),
+        "cert": str(keys / "vehicle-2.pem"),
+        "key": str(keys / "vehicle-2.key"),
+    }
+    peer = _hostile(tmp_path, spec)
+    got = json.loads(peer.communicate(timeout=60)[0])
+    worker.join(timeout=90)
+    report = box["report"]
+    assert got["opened"] and got["published"] > 100, got
+    # Each forgery refused and counted where the access control let it through.
+    sec = report.health.security
+    assert sec["sender"] > 0 and sec["future"] > 0 and sec["unauthorized"] > 0, sec
+    assert any(p.startswith("security:") for p in report.health.problems)
+    assert report.world["complete"]
+    assert int(sum(report.world["commands_clipped"].values())) == 0
+    # None of it reached the run: it equals the clean lock-step run (== simulate).
+    assert_same_run(report.result, simulate(sc), atol=1e-9)
+
+
+# ----------------------------------------------------------------- the CLI
+def test_secured_launch_from_the_cli_equals_simulate(tmp_path: Path, keys: Path) -> None:
+    out = tmp_path / "out"
+    sc = EXPERIMENT
+    done = _cli("launch", str(_case(tmp_path, sc)), "--team", "sec", "--keys", str(keys),
+                "--out", str(out), "--no-plots")  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    runtime = json.loads((out / "runtime.json").read_text())
+    assert runtime["health"]["ok"] and runtime["config"]["listen"][0].startswith("tls/")
+    assert_same_run(load_result(out), simulate(sc), atol=1e-9)
+
+
+def test_failures_to_bind_connect_or_write_are_one_line(tmp_path: Path, keys: Path) -> None:
+    case = str(_case(tmp_path, EXPERIMENT))
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        cases = [
+            (("world", case, "--listen", f"tcp/127.0.0.1:{port}"), "--listen"),
+            (("launch", case, "--listen", f"tcp/127.0.0.1:{port}", "--out", str(tmp_path / "o")),
+             "world"),
+        ]  # fmt: skip
+        results = [(_cli(*args, timeout=60), field) for args, field in cases]
+    afile = tmp_path / "a-file"
+    afile.write_text("x")
+    more = [
+        (("launch", case, "--out", str(afile)), "--out"),
+        (("launch", case, "--out", str(tmp_path / "o2"), "--listen", "tcp/0.0.0.0:7447"),
+         "encircle keys init"),
+        (("world", case, "--connect", "tcp/127.0.0.2:7447", "--listen", "tcp/192.0.2.1:1"),
+         "--listen"),
+        (("launch", case, "--out", str(tmp_path / "o3"), "--listen", "tcp/127.0.0.1:0"),
+         "fixed port"),
+        (("launch", case, "--out", str(tmp_path / "o4"), "--listen", "tcp/127.0.0.1:7999",
+          "--connect", "tcp/127.0.0.1:7998"), "--connect"),
+        (("launch", case, "--out", str(tmp_path / "o5"), "--keys", str(tmp_path / "nokeys")),
+         "encircle keys"),
+        (("launch", case, "--out", str(tmp_path / "o6"), "--keys", str(keys), "--listen",
+          "tcp/127.0.0.1:7997"), "tls/"),
+        (("keys", "issue", str(tmp_path / "nokeys"), "--world"), "keys init"),
+        (("keys", "issue", str(keys), "--world", "--vehicle", "2"), "exactly one"),
+    ]  # fmt: skip
+    results += [(_cli(*args, timeout=60), field) for args, field in more]
+    for done, field in results:
+        assert done.returncode == 2, (done.args, done.stdout, done.stderr)
+        lines = [ln for ln in done.stderr.splitlines() if ln.strip()]
+        assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
+        assert field in lines[0], (field, lines[0])
+
+
+def test_keys_commands_make_a_team(tmp_path: Path) -> None:
+    d = tmp_path / "k"
+    assert _cli("keys", "init", str(d), "--team", "x").returncode == 0
+    assert _cli("keys", "issue", str(d), "--vehicle", "1", "--host", "robot1.lan").returncode == 0
+    from cryptography import x509
+
+    cert = x509.load_pem_x509_certificate((d / "vehicle-1.pem").read_bytes())
+    sans = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert sans.get_values_for_type(x509.DNSName) == ["robot1.lan"]
+    assert cert.subject.get_attributes_for_oid(x509.oid.NameOID.COMMON_NAME)[0].value == "vehicle-1"
+    assert (d / "vehicle-1.key").stat().st_mode & 0o077 == 0
+    again = _cli("keys", "issue", str(d), "--vehicle", "1")
+    assert again.returncode == 2 and "exists already" in again.stderr
+
+
+# ----------------------------------------------------------------- process lifetime
+def _start_launcher(
+    tmp_path: Path, duration: float, *extra: str
+) -> tuple[subprocess.Popen[str], Path]:
+    sc = load_preset("paper-experiment").replace(duration=duration)
+    out = tmp_path / "run"
+    env = {**os.environ, "PYTHONPATH": SRC}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "encircle.cli", "launch", str(_case(tmp_path, sc)), "--clock",
+         "realtime", "--out", str(out), "--no-plots", *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+    )  # fmt: skip
+    return proc, out
+
+
+def _children(out: Path, count: int, timeout: float) -> dict[int, tuple[int, str]]:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        found = _team_processes(str(out / "logs"))
+        if len(found) >= count:
+            return found
+        time.sleep(0.05)
+    raise AssertionError(f"the team did not start: {found}")
+
+
+@pytest.mark.parametrize(
+    "sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL], ids=lambda s: s.name
+)
+def test_a_signalled_launcher_leaves_no_process_behind(tmp_path: Path, sig: signal.Signals) -> None:
+    proc, out = _start_launcher(tmp_path, 8.0)
+    try:
+        children = _children(out, 4, timeout=30)  # the world and three agents
+        pgids = {pg for pg, _ in children.values()}
+        assert len(pgids) == 1 and os.getpgid(proc.pid) not in pgids  # one group, their own
+        time.sleep(random.Random(int(sig)).uniform(1.0, 3.0))
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=30)
+        _wait_gone(str(out / "logs"), pgids, timeout=10.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    if sig == signal.SIGKILL:
+        return
+    assert proc.returncode == 128 + int(sig), err
+    assert "Traceback" not in err and "interrupted" in err
+    partial = load_result(out)
+    assert not partial.complete and 0 < partial.time.size
+    assert np.isfinite(partial.data["x"]).all()
+    health = json.loads((out / "runtime.json").read_text())["health"]
+    assert health["interrupted"] == int(sig)
+
+
+def test_agents_leave_within_a_second_of_the_worlds_death(tmp_path: Path) -> None:
+    proc, out = _start_launcher(tmp_path, 20.0)
+    try:
+        children = _children(out, 4, timeout=30)
+        world = next(pid for pid in children if "world.npz" in
+                     Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace"))  # fmt: skip
+        time.sleep(2.5)
+        os.kill(world, signal.SIGKILL)
+        agents = {pid for pid in children if pid != world}
+        start = time.monotonic()
+        while time.monotonic() - start < 10 and any(p in _team_processes(str(out)) for p in agents):
+            time.sleep(0.02)
+        gone_after = time.monotonic() - start
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert gone_after < 1.0, gone_after
+    assert proc.returncode == 2 and "Traceback" not in err, err
+    assert "world" in err
+
+
+def test_an_unhealthy_run_exits_with_its_own_status(tmp_path: Path) -> None:
+    """Commands beyond a hard limit are clipped and counted; the launcher says so and exits 4."""
+    out = tmp_path / "out"
+    done = _cli("launch", str(_case(tmp_path, EXPERIMENT)), "--max-speed", "0.05", "--out",
+                str(out), "--no-plots")  # fmt: skip
+    assert done.returncode == EXIT_UNHEALTHY == 4, done.stderr
+    problems = [ln for ln in done.stderr.splitlines() if ln.startswith("unhealthy:")]
+    assert len(problems) == 1 and "clipped" in problems[0], done.stderr
+    health = json.loads((out / "runtime.json").read_text())["health"]
+    assert health["commands_clipped"] > 0 and not health["ok"]
+    assert np.abs(load_result(out).data["v"]).max() <= 0.05
