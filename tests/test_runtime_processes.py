@@ -391,8 +391,11 @@ def test_agents_leave_within_a_second_of_the_worlds_death(tmp_path: Path) -> Non
         if proc.poll() is None:
             proc.kill()
     assert gone_after < 1.0, gone_after
-    assert proc.returncode == 2 and "Traceback" not in err, err
-    assert "world" in err
+    # The world's last checkpoint is saved as a partial result; the run is unhealthy.
+    assert proc.returncode == EXIT_UNHEALTHY and "Traceback" not in err, err
+    assert "world exit -9" in err
+    partial = load_result(out)
+    assert not partial.complete and partial.time.size > 10
 
 
 def test_an_unhealthy_run_exits_with_its_own_status(tmp_path: Path) -> None:

@@ -138,13 +138,18 @@ def _stderr(line: str) -> None:
 
 
 def run_node(
-    node: Any, net: Transport, limit: float | None = None, parent: int | None = None
+    node: Any,
+    net: Transport,
+    limit: float | None = None,
+    parent: int | None = None,
+    tick: Callable[[float], None] | None = None,
 ) -> None:
     """Drive ``node`` from ``net`` with the wall clock until it is done.
 
     ``limit`` (s of wall-clock time) ends the loop regardless, and so does
     the disappearance of process ``parent`` (our parent pid changes when it
-    dies), so that no process outlives its purpose.
+    dies), so that no process outlives its purpose. ``tick(now)`` runs once
+    per turn of the loop (the world's checkpoints).
     """
     now = time.monotonic
     start = now()
@@ -164,6 +169,8 @@ def run_node(
         item = net.receive(timeout)
         if item is not None:
             node.handle(item[0], item[1], now())
+        if tick is not None:
+            tick(now())
 
 
 def write_json(path: str, data: dict[str, Any]) -> None:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import faulthandler
 import json
 import math
 import os
@@ -141,6 +142,18 @@ def _bind_to_parent() -> int | None:
     return parent
 
 
+#: Seconds a process may take to close its session once its run is over.
+CLOSE_GRACE = 3.0
+
+
+def _close(net: Transport) -> None:
+    """Close the session, but never hang in it: after :data:`CLOSE_GRACE` s the
+    process dumps its threads' stacks to its log and exits (status 1)."""
+    faulthandler.dump_traceback_later(CLOSE_GRACE, exit=True)
+    net.close()
+    faulthandler.cancel_dump_traceback_later()
+
+
 def _terminate_on_signal() -> None:
     def handler(signum: int, frame: Any) -> None:
         raise SystemExit(128 + signum)
@@ -176,7 +189,7 @@ def run_agent(
     finally:
         if agent is not None and summary is not None:
             write_json(str(summary), agent.summary())
-        net.close()
+        _close(net)
 
 
 def world_time_limit(scenario: Scenario, config: RuntimeConfig) -> float:
@@ -201,7 +214,10 @@ def run_world(
     net = _transport(config, 0, _fault_seed(scenario, config), keys, config.listen)
     world.net = net
     try:
-        run_node(world, net, limit=world_time_limit(scenario, config), parent=parent)
+        tick = None
+        if log is not None:
+            tick = _checkpoints(world, str(log))
+        run_node(world, net, limit=world_time_limit(scenario, config), parent=parent, tick=tick)
         return world
     finally:
         # Whatever ended the loop (the run's end, SIGTERM, the launcher's death),
@@ -214,7 +230,25 @@ def run_world(
         except OSError as exc:
             raise ScenarioError("--log", f"cannot write the world's record: {exc}") from None
         finally:
-            net.close()
+            _close(net)
+
+
+#: Wall seconds between the world's saves of its record while it runs, so that
+#: even a world killed without warning (SIGKILL) leaves most of its run.
+CHECKPOINT_PERIOD = 1.0
+
+
+def _checkpoints(world: World, path: str) -> Any:
+    """A loop hook that saves the world's record every :data:`CHECKPOINT_PERIOD` s."""
+    state = {"next": time.monotonic() + CHECKPOINT_PERIOD, "filled": 0}
+
+    def tick(now: float) -> None:
+        if now >= state["next"] and world.filled > state["filled"]:
+            world.save_log(path)
+            state["filled"] = world.filled
+            state["next"] = now + CHECKPOINT_PERIOD
+
+    return tick
 
 
 class _NullTransport:
@@ -627,7 +661,9 @@ def launch(
 
     if not (logs / "world.npz").exists():
         raise ScenarioError(
-            "world", f"the world wrote no log (exit code {codes.get('world')}); see {logs}"
+            "world",
+            f"the world ended (exit status {codes.get('world')}) before recording anything; "
+            f"see {logs}",
         )
     result = load_log(sc, str(logs / "world.npz"))
     world_summary = _read_json(logs / "world.json")

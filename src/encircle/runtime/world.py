@@ -38,6 +38,7 @@ command arrives; both transitions are logged.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
@@ -404,8 +405,15 @@ class World(NodeBase):
         return out
 
     def save_log(self, path: str) -> None:
-        """The recorded arrays and time as an ``.npz`` (read by :func:`load_log`)."""
-        np.savez(path, time=self.time, filled=self.filled, seed=self.seed, **self.data)  # type: ignore[arg-type]
+        """The recorded arrays and time as an ``.npz`` (read by :func:`load_log`).
+
+        Written to a temporary file and renamed, so that a world killed while
+        saving leaves the previous record intact.
+        """
+        tmp = f"{path}.partial"
+        with open(tmp, "wb") as fh:
+            np.savez(fh, time=self.time, filled=self.filled, seed=self.seed, **self.data)  # type: ignore[arg-type]
+        os.replace(tmp, path)
 
 
 def result_from_log(
