@@ -248,6 +248,10 @@ def test_a_peer_with_vehicle_2s_certificate_cannot_speak_for_others(
     # Each forgery refused and counted where the access control let it through.
     sec = report.health.security
     assert sec["sender"] > 0 and sec["future"] > 0 and sec["unauthorized"] > 0, sec
+    # Zenoh's access control dropped what it sent on others' keys: a forged cmd/3 would
+    # reach the world, a forged clock/0 agent 2, as "unauthorized".
+    assert report.world["rejected"]["unauthorized"] == 0
+    assert report.agents[2][0]["rejected"]["unauthorized"] == 0
     assert any(p.startswith("security:") for p in report.health.problems)
     assert report.world["complete"]
     assert int(sum(report.world["commands_clipped"].values())) == 0
@@ -296,6 +300,7 @@ def test_failures_to_bind_connect_or_write_are_one_line(tmp_path: Path, keys: Pa
         (("launch", case, "--out", str(tmp_path / "o6"), "--keys", str(keys), "--listen",
           "tcp/127.0.0.1:7997"), "tls/"),
         (("keys", "issue", str(tmp_path / "nokeys"), "--world"), "keys init"),
+        (("world", case, "--zenoh-config", str(afile)), "--zenoh-config"),
         (("keys", "issue", str(keys), "--world", "--vehicle", "2"), "exactly one"),
     ]  # fmt: skip
     results += [(_cli(*args, timeout=60), field) for args, field in more]
@@ -304,6 +309,23 @@ def test_failures_to_bind_connect_or_write_are_one_line(tmp_path: Path, keys: Pa
         lines = [ln for ln in done.stderr.splitlines() if ln.strip()]
         assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
         assert field in lines[0], (field, lines[0])
+
+
+def test_a_zenoh_configuration_file_is_the_base(tmp_path: Path) -> None:
+    from encircle.runtime.transport import ZenohTransport
+
+    conf = tmp_path / "zenoh.json5"
+    conf.write_text('{mode: "peer", scouting: {multicast: {enabled: false}}}', encoding="utf-8")
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    net = ZenohTransport([ep], [], base=str(conf))
+    try:
+        net.subscribe("encircle/z/**")
+        net.publish("encircle/z/clock/0", b"x")
+        assert net.receive(5.0) == ("encircle/z/clock/0", b"x")
+        with socket.create_connection(("127.0.0.1", int(ep.rpartition(":")[2])), timeout=2):
+            pass  # it listens where the options say
+    finally:
+        net.close()
 
 
 def test_keys_commands_make_a_team(tmp_path: Path) -> None:

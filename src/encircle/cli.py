@@ -816,7 +816,14 @@ def launch_cmd(
     signal after SIGINT or SIGTERM (a partial result is saved).
     """
     from .runtime.config import DEFAULT_ENDPOINT
-    from .runtime.launch import EXIT_UNHEALTHY, Kill, LaunchReport, launch, read_scenario
+    from .runtime.launch import (
+        EXIT_UNHEALTHY,
+        Interrupted,
+        Kill,
+        LaunchReport,
+        launch,
+        read_scenario,
+    )
 
     def go() -> LaunchReport:
         cfg = runtime.config(DEFAULT_ENDPOINT)
@@ -839,7 +846,10 @@ def launch_cmd(
             plot_result(report.result, Path(out) / "figures")
         return report
 
-    report = guarded(go)
+    try:
+        report = guarded(go)
+    except Interrupted as stop:
+        raise fail(str(stop), 128 + stop.signum) from None
     for problem in report.health.problems:
         err_console.print(f"[bold red]unhealthy:[/] {problem}", highlight=False, soft_wrap=True)
     if report.health.interrupted is not None:

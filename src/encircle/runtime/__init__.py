@@ -3,13 +3,16 @@
 * :mod:`~encircle.runtime.agent`: one vehicle's sampled controller and filter,
   knowing only its own row of the graph;
 * :mod:`~encircle.runtime.world`: the plant, the camera, the clock and the log;
-* :mod:`~encircle.runtime.messages`: the versioned wire format and its checks;
+* :mod:`~encircle.runtime.messages`: the versioned wire format (typed schemas) and its checks;
+* :mod:`~encircle.runtime.keys`: a team's certificate authority, per-process
+  certificates and message signatures;
 * :mod:`~encircle.runtime.transport`: Zenoh, an in-memory bus, fault injection;
 * :mod:`~encircle.runtime.launch`: process entry points and the launcher.
 
 Importing this package does not import ``zenoh``; opening a
 :class:`~encircle.runtime.transport.ZenohTransport` does (install the
-``runtime`` extra). See ``docs/runtime.md``.
+``runtime`` extra, which also brings ``cryptography`` for ``--keys``). See
+``docs/runtime.md``.
 """
 
 from __future__ import annotations

@@ -50,6 +50,7 @@ from .world import World, load_log
 __all__ = [
     "EXIT_UNHEALTHY",
     "Health",
+    "Interrupted",
     "Kill",
     "LaunchReport",
     "launch",
@@ -376,6 +377,14 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+class Interrupted(Exception):
+    """The launcher was stopped by a signal before the world recorded anything."""
+
+    def __init__(self, signum: int) -> None:
+        self.signum = signum
+        super().__init__(f"interrupted by signal {signum} before the run began; nothing recorded")
+
+
 class _Stopped(Exception):
     """SIGTERM (or SIGINT) reached the launcher."""
 
@@ -589,6 +598,8 @@ def launch(
     ScenarioError
         Bad input, or a child that could not bind, connect or read its keys
         (its one-line error).
+    Interrupted
+        SIGINT or SIGTERM before the world recorded anything.
     """
     sc = read_scenario(scenario)
     check_supported(sc)
@@ -660,6 +671,8 @@ def launch(
     codes = {tag: proc.returncode for tag, proc in team.procs.items()}
 
     if not (logs / "world.npz").exists():
+        if interrupted is not None:
+            raise Interrupted(interrupted)
         raise ScenarioError(
             "world",
             f"the world ended (exit status {codes.get('world')}) before recording anything; "
