@@ -108,6 +108,28 @@ def test_signatures_bind_sender_key_and_content(keys: Path, tmp_path: Path) -> N
         Keyring(keys, "vehicle-9")
 
 
+# ------------------------------------------------------------------ endpoints
+def test_a_launched_teams_endpoints_are_derived_or_refused() -> None:
+    from encircle.runtime.launch import team_endpoints
+
+    cfg = team_endpoints(RuntimeConfig(listen=("tcp/0.0.0.0:7500",), insecure=True))
+    assert cfg.connect == ("tcp/127.0.0.1:7500",)
+    cfg = team_endpoints(RuntimeConfig(connect=("tcp/127.0.0.1:7501",)))
+    assert cfg.listen == ("tcp/127.0.0.1:7501",)
+    auto = team_endpoints(RuntimeConfig(keys="k"))
+    assert auto.listen == auto.connect and auto.listen[0].startswith("tls/127.0.0.1:")
+    for bad in (
+        RuntimeConfig(listen=("tcp/127.0.0.1:0",)),
+        RuntimeConfig(listen=("tcp/127.0.0.1:7502",), connect=("tcp/127.0.0.1:7503",)),
+    ):
+        with pytest.raises(ScenarioError):
+            team_endpoints(bad)
+    with pytest.raises(ScenarioError, match="encircle keys init"):
+        RuntimeConfig(listen=("tcp/0.0.0.0:7500",))
+    with pytest.raises(ScenarioError, match="tls/ or quic/"):
+        RuntimeConfig(keys="k", connect=("tcp/127.0.0.1:7500",))
+
+
 # ------------------------------------------------------------------ freshness
 def _state(boot: int, seq: int, tick: int = 1) -> Message:
     body = {"r_vv": [0.0, 1.0], "R": [1.0, 0.0], "u": [0.0, 0.0]}

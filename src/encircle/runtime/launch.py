@@ -186,6 +186,12 @@ def run_agent(
     try:
         agent = Agent(scenario, vehicle, config, net, time.time_ns(), keyring=keys)
         run_node(agent, net, parent=parent)
+        if not agent.started and any(e["event"] == "world_silent" for e in agent.events):
+            raise ScenarioError(
+                "--connect",
+                f"heard no world on {', '.join(config.connect)} within "
+                f"{config.startup_timeout:g} s",
+            )
         return agent.summary()
     finally:
         if agent is not None and summary is not None:
