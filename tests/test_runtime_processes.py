@@ -16,6 +16,7 @@ import sys
 import textwrap
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -303,7 +304,10 @@ def test_failures_to_bind_connect_or_write_are_one_line(tmp_path: Path, keys: Pa
         (("world", case, "--zenoh-config", str(afile)), "--zenoh-config"),
         (("keys", "issue", str(keys), "--world", "--vehicle", "2"), "exactly one"),
     ]  # fmt: skip
-    results += [(_cli(*args, timeout=60), field) for args, field in more]
+    # Independent commands, mostly start-up time: run three at a time.
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        runs = list(pool.map(lambda case: _cli(*case[0], timeout=60), more))
+    results += [(done, field) for done, (_, field) in zip(runs, more, strict=True)]
     for done, field in results:
         assert done.returncode == 2, (done.args, done.stdout, done.stderr)
         lines = [ln for ln in done.stderr.splitlines() if ln.strip()]
