@@ -105,6 +105,10 @@ def init_team(directory: str | Path, team: str = "default") -> Path:
     from cryptography.hazmat.primitives import serialization as ser
     from cryptography.hazmat.primitives.asymmetric import ec as e
 
+    from .messages import valid_team
+
+    if not valid_team(team):
+        raise ScenarioError("--team", f"got {team!r}, expected 1-64 letters, digits, '-' or '_'")
     d = Path(directory)
     try:
         d.mkdir(parents=True, exist_ok=True)
