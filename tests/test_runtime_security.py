@@ -130,6 +130,16 @@ def test_a_launched_teams_endpoints_are_derived_or_refused() -> None:
         RuntimeConfig(keys="k", connect=("tcp/127.0.0.1:7500",))
 
 
+def test_insecure_is_allowed_loudly() -> None:
+    from encircle.runtime.launch import insecure_warning
+
+    exposed = RuntimeConfig(connect=("tcp/192.0.2.1:7447",), insecure=True)
+    warning = insecure_warning(exposed)
+    assert warning is not None and "192.0.2.1" in warning and "forge" in warning
+    assert insecure_warning(RuntimeConfig()) is None
+    assert insecure_warning(RuntimeConfig(keys="k", connect=("tls/192.0.2.1:7447",))) is None
+
+
 # ------------------------------------------------------------------ freshness
 def _state(boot: int, seq: int, tick: int = 1) -> Message:
     body = {"r_vv": [0.0, 1.0], "R": [1.0, 0.0], "u": [0.0, 0.0]}
