@@ -270,6 +270,10 @@ def test_secured_launch_from_the_cli_equals_simulate(tmp_path: Path, keys: Path)
     runtime = json.loads((out / "runtime.json").read_text())
     assert runtime["health"]["ok"] and runtime["config"]["listen"][0].startswith("tls/")
     assert_same_run(load_result(out), simulate(sc), atol=1e-9)
+    # Each agent wrote its summary (on leaving) within a second of the world's "done".
+    world_end = (out / "logs" / "world.json").stat().st_mtime
+    for i in (1, 2, 3):
+        assert (out / "logs" / f"agent-{i}.json").stat().st_mtime - world_end < 1.0
 
 
 def test_failures_to_bind_connect_or_write_are_one_line(tmp_path: Path, keys: Path) -> None:
