@@ -385,7 +385,13 @@ def test_a_signalled_launcher_leaves_no_process_behind(tmp_path: Path, sig: sign
         children = _children(out, 4, timeout=30)  # the world and three agents
         pgids = {pg for pg, _ in children.values()}
         assert len(pgids) == 1 and os.getpgid(proc.pid) not in pgids  # one group, their own
-        time.sleep(random.Random(int(sig)).uniform(1.0, 3.0))
+        if sig != signal.SIGKILL:
+            # SIGINT and SIGTERM once the run is under way (there is something to save);
+            # SIGKILL at any time from the start, start-up included.
+            end = time.monotonic() + 30
+            while not (out / "logs" / "world.npz").exists() and time.monotonic() < end:
+                time.sleep(0.05)
+        time.sleep(random.Random(int(sig)).uniform(0.2, 3.0))
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=30)
         _wait_gone(str(out / "logs"), pgids, timeout=10.0)
@@ -409,7 +415,10 @@ def test_agents_leave_within_a_second_of_the_worlds_death(tmp_path: Path) -> Non
         children = _children(out, 4, timeout=30)
         world = next(pid for pid in children if "world.npz" in
                      Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace"))  # fmt: skip
-        time.sleep(2.5)
+        end = time.monotonic() + 30
+        while not (out / "logs" / "world.npz").exists() and time.monotonic() < end:
+            time.sleep(0.05)  # the run is under way once the first checkpoint is there
+        time.sleep(1.5)
         os.kill(world, signal.SIGKILL)
         agents = {pid for pid in children if pid != world}
         start = time.monotonic()
