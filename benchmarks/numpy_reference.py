@@ -7,6 +7,12 @@ the simulator encircle had before its step was compiled, kept here, outside
 the package, so that the compiled kernels can be checked against it and
 timed against it. Use :func:`simulate_reference` like ``encircle.simulate``
 with ``record="full"``.
+
+It shares with the package what defines a run, not the arithmetic it checks: the
+layouts (:mod:`encircle.layout`), the run setup (:mod:`encircle.plan`: operators,
+time grid, draws), the divergence threshold, and the package's NumPy building
+blocks of the laws (:mod:`encircle.control`, :mod:`encircle.formation`, ...), never
+:mod:`encircle.kernels`' compiled step.
 """
 
 from __future__ import annotations
@@ -32,7 +38,8 @@ from encircle.formation import (
     speed_statistic,
     wrap_angle,
 )
-from encircle.layout import TARGET_VARS, VEHICLE_VARS
+from encircle.kernels.structures import DIVERGENCE_LIMIT
+from encircle.layout import ANGLE, FILT, POSE, SPEED, STATE_CHANNELS, TARGET_VARS, VEHICLE_VARS
 
 # The plan, time grid, draws and stability check are the package's own: the
 # baseline differs from encircle.simulate only in how the step is computed.
@@ -48,16 +55,11 @@ from encircle.vehicles import (
     virtual_point,
 )
 
-__all__ = ["simulate_reference"]
+__all__ = ["command", "derivative", "simulate_reference", "tick_update"]
 
-#: Positions beyond this many metres count as a diverged run.
-DIVERGENCE_LIMIT = 1e8
-
-POSE = slice(0, 3)
-FILT = slice(3, 5)
-ANGLE = 5
-SPEED = 6
-CHANNELS = 7
+# The state's layout (encircle.layout): the pose, its channels, the filter's channels.
+X, Y, THETA = (STATE_CHANNELS.index(c) for c in ("x", "y", "theta"))
+FILT_X, FILT_Y = (STATE_CHANNELS.index(c) for c in ("filter_x", "filter_y"))
 
 
 @dataclass(frozen=True)
@@ -98,7 +100,7 @@ def command(
     t_count, n = state.shape[0], plan.n
     lead = plan.leaders
     tr, tv, tth, tom = tgt
-    theta = state[..., 2]
+    theta = state[..., THETA]
 
     # Each leader's estimate of the target position and velocity (followers: zero rows).
     est = np.zeros((t_count, n, 2))
@@ -159,7 +161,7 @@ def command(
 def derivative(plan: Plan, state: np.ndarray, cmd: Command) -> np.ndarray:
     """Time derivative of the full state (T, N, 7) under a command (exact mode)."""
     d = np.zeros_like(state)
-    d[..., POSE] = unicycle_rhs(state[..., 2], cmd.v, cmd.omega)
+    d[..., POSE] = unicycle_rhs(state[..., THETA], cmd.v, cmd.omega)
     if cmd.d_filter is not None:
         d[:, plan.leaders, FILT] = cmd.d_filter
     if cmd.d_angle is not None and cmd.d_speed is not None:
@@ -206,9 +208,9 @@ class _Recorder:
         d = self.data
         plan = self.plan
         lead = plan.leaders
-        d["x"][:, k] = state[..., 0]
-        d["y"][:, k] = state[..., 1]
-        d["theta"][:, k] = state[..., 2]
+        d["x"][:, k] = state[..., X]
+        d["y"][:, k] = state[..., Y]
+        d["theta"][:, k] = state[..., THETA]
         d["v"][:, k] = cmd.v
         d["omega"][:, k] = cmd.omega
         d["u_x"][:, k] = cmd.u[..., 0]
@@ -221,8 +223,8 @@ class _Recorder:
         d["meas_x"][:, k, lead] = meas[..., 0]
         d["meas_y"][:, k, lead] = meas[..., 1]
         if plan.filter_on:
-            d["filter_x"][:, k, lead] = state[:, lead, 3]
-            d["filter_y"][:, k, lead] = state[:, lead, 4]
+            d["filter_x"][:, k, lead] = state[:, lead, FILT_X]
+            d["filter_y"][:, k, lead] = state[:, lead, FILT_Y]
         r, v, th, om = tgt
         st = TargetState(r[None], v[None], np.array([th]), np.array([om]))
         rv, _ = virtual_target(st, plan.vehicle.alpha, plan.vehicle.beta)
@@ -239,8 +241,9 @@ class _Recorder:
 def _check_finite(
     state: np.ndarray, t: float, first_trial: int, make_partial: Callable[[str], Result]
 ) -> None:
-    pos = state[..., :3]
-    bad = ~np.isfinite(pos).all(axis=-1) | (np.abs(pos[..., :2]) > DIVERGENCE_LIMIT).any(axis=-1)
+    pos = state[..., POSE]
+    planar = state[..., [X, Y]]
+    bad = ~np.isfinite(pos).all(axis=-1) | (np.abs(planar) > DIVERGENCE_LIMIT).any(axis=-1)
     if bad.any():
         trial, vehicle = (int(i) for i in np.argwhere(bad)[0])
         value = pos[trial, vehicle]

@@ -1,12 +1,15 @@
 """``make bench``: time encircle against its baselines and write docs/performance.md.
 
 Every workload runs in its own child process (``run.py --case NAME`` prints one
-JSON line) so that its peak memory (max RSS) is its own. Baselines run the same
+JSON line) so that its peak memory (max RSS) is its own; the children import this
+tree's ``src`` and ``benchmarks`` (``PYTHONPATH``). Baselines run the same
 model, dt and scenario: the NumPy reference simulator of
 ``benchmarks/numpy_reference.py`` and, for P1, ``scipy.integrate.solve_ivp``
 with a hand-written right-hand side. Where a baseline would take hours or
 tens of GiB it runs a shorter or smaller version and the table says
 "extrapolated".
+
+One workload alone: ``PYTHONPATH=src:. python -m benchmarks.run --case P1``.
 """
 
 from __future__ import annotations
@@ -28,8 +31,8 @@ from typing import Any
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "src"))
+#: What the timed children import: this tree's package and its ``benchmarks`` package.
+CHILD_PATH = os.pathsep.join([str(ROOT / "src"), str(ROOT)])
 
 
 #: Repetitions of the long workloads (P2, P3 sampled); the table shows the best and
@@ -269,7 +272,7 @@ def child(name: str) -> dict[str, Any]:
             [sys.executable, __file__, "--case", name],
             capture_output=True,
             text=True,
-            env={**os.environ, "PYTHONPATH": str(ROOT / "src")},
+            env={**os.environ, "PYTHONPATH": CHILD_PATH},
             check=False,
             timeout=TIMEOUTS.get(name),
         )
@@ -450,7 +453,7 @@ neighbour traffic; sampled mode 2 pairs (the command's heading, the arc's half-a
 {bytes_per["sampled"]} bytes. Small teams (P1, P2) live in cache, so only the transcendental
 bound applies; P3 takes the smaller of the two bounds.
 
-## Targets of the speed issue
+## Speed targets
 
 {_targets(p1, p2, results)}
 

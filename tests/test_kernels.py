@@ -1,6 +1,8 @@
-"""The compiled step kernels (encircle._kernels) through simulate().
+"""The compiled step kernels (encircle.kernels) through simulate().
 
-Groups: agreement with the NumPy reference simulator kept in benchmarks/;
+Groups: agreement with the NumPy reference simulator kept in benchmarks/ (a
+package: ``python -m pytest`` from the repository root imports it); the kernels'
+layouts and cache stamp;
 mathematical properties of the compiled path; independence of threads,
 schedules and trial grouping; recording modes; failure detection.
 Durations are short and the scenarios share compiled signatures, so the
@@ -10,13 +12,12 @@ suite pays Numba's compile time once per schedule.
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 from typing import Any
 
 import numba
 import numpy as np
 import pytest
+from benchmarks.numpy_reference import simulate_reference
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -24,9 +25,6 @@ import encircle
 from encircle.metrics import summary_metrics
 from encircle.results import QUANTILES, VEHICLE_VARS
 from encircle.targets import CallableTarget
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from benchmarks.numpy_reference import simulate_reference
 
 
 def _same(a: np.ndarray, b: np.ndarray, atol: float) -> None:
@@ -126,6 +124,55 @@ def test_sparse_exact_solve_agrees_with_reference(edges: Any) -> None:
     ref = simulate_reference(sc)
     for name in ("x", "y", "theta", "u_x", "u_y"):
         _same(ours.data[name], ref.data[name], 1e-9)
+
+
+# ------------------------------------------------------------- layouts and cache
+def test_record_rows_and_channels_follow_the_layout() -> None:
+    from encircle.kernels import structures as ks
+    from encircle.layout import STATE_CHANNELS
+
+    rows = {name: getattr(ks, name) for name in dir(ks) if name.startswith("REC_")}
+    assert sorted(rows.values()) == list(range(len(VEHICLE_VARS)))  # every variable recorded
+    assert [ks.PX, ks.PY, ks.TH, ks.XCX, ks.XCY, ks.ABAR, ks.SBAR] == list(
+        range(len(STATE_CHANNELS))
+    )
+
+
+def test_every_kernel_cache_is_stamped_with_all_kernel_sources() -> None:
+    from numba.core.registry import CPUDispatcher
+
+    from encircle.kernels import _jit, build, phases, rk4, trials, vehicles
+
+    assert _jit.SOURCE_STAMP is not None
+    seen = 0
+    for module in (build, phases, rk4, trials, vehicles):
+        for obj in vars(module).values():
+            if isinstance(obj, CPUDispatcher):
+                assert obj._cache._cache_file._source_stamp == _jit.SOURCE_STAMP, obj
+                seen += 1
+    assert seen > 30
+
+
+def test_rk4_tableau_has_order_four() -> None:
+    from encircle.kernels.rk4 import A_SUB, B_DEN, B_NUM, C_HALF, STAGES
+
+    a = np.zeros((STAGES, STAGES))
+    for s, coef in enumerate(A_SUB):
+        a[s + 1, s] = coef
+    b = np.array(B_NUM) / B_DEN
+    c = np.array(C_HALF) / 2.0
+    np.testing.assert_allclose(a.sum(axis=1), c)
+    for got, want in [
+        (b.sum(), 1.0),
+        (b @ c, 1 / 2),
+        (b @ c**2, 1 / 3),
+        (b @ (a @ c), 1 / 6),
+        (b @ c**3, 1 / 4),
+        (b @ (c * (a @ c)), 1 / 8),
+        (b @ (a @ c**2), 1 / 12),
+        (b @ (a @ (a @ c)), 1 / 24),
+    ]:
+        assert got == pytest.approx(want, rel=1e-15)
 
 
 # -------------------------------------------------------------- properties

@@ -19,43 +19,35 @@ Two modes (``scenario.mode``):
 
 State layout: one array of shape (trials, N, 7) with channels
 ``x, y, theta`` (pose), ``xc_x, xc_y`` (filter state, leaders only),
-``Theta_bar, s_bar`` (low-pass states of the speed-adaptive formation).
+``Theta_bar, s_bar`` (low-pass states of the speed-adaptive formation)
+(:mod:`encircle.layout`).
 
-The step itself is compiled (:mod:`encircle._kernels`, imported on the first
-run so that ``import encircle`` stays light). This module derives the
-operators, draws initial poses and noise per trial, chooses the schedule
-(parallel across trials, or across vehicles for large teams), processes
-trials in chunks so that memory follows what is recorded, and builds the
-:class:`~encircle.Result`.
+The step itself is compiled (:mod:`encircle.kernels`, imported on the first
+run so that ``import encircle`` stays light); :mod:`encircle.kernels.build`
+derives its inputs from the run's :class:`~encircle.plan.Plan`. This module
+validates the arguments, chooses the schedule (parallel across trials, or across vehicles
+for large teams), processes trials in chunks so that memory follows what is
+recorded, calls the kernels and builds the :class:`~encircle.Result`.
 """
 
 from __future__ import annotations
 
-import math
 import warnings
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
 import numpy as np
 
-from ._lazy import LazyModule
 from .errors import EncircleWarning, NumericalError, ScenarioError
-from .layout import CHANNELS, TARGET_VARS, VEHICLE_VARS
-from .metrics import QUANTILES, SETTLE_FRACTION, filter_window, final_window
+from .layout import ERROR_VARS, TARGET_VARS, VEHICLE_VARS
+from .metrics import QUANTILES
 from .plan import Plan, check_sampled_stability, draw_trials, make_plan, time_grid
 from .results import Result
 from .scenario import Scenario, load_scenario
 from .targets import Target, TargetState, virtual_target
 
-if TYPE_CHECKING:
-    import scipy.sparse as sp
-else:
-    sp = LazyModule("scipy.sparse")
-
 __all__ = ["simulate"]
 
-#: Exact mode applies a dense M^-1 up to this many vehicles, sparse LU factors beyond.
-DENSE_SOLVE_LIMIT = 300
 #: Teams at least this large run parallel across vehicles (else across trials).
 VEHICLE_SCHEDULE_MIN = 1000
 #: Trials processed together; bounds the memory of noise and work arrays.
@@ -67,140 +59,6 @@ ENSEMBLE_POINTS = 201
 STABILITY_CHECK_LIMIT = 20000
 
 Record = Literal["full", "metrics"] | int
-
-
-# ------------------------------------------------------------- kernel inputs
-def _topological_order(graph: Any) -> np.ndarray | None:
-    """Vehicles in an order where each receives only from earlier ones, or None (cycles)."""
-    from ._kernels import topological_order
-
-    adj = sp.csr_array(graph.vehicle_adjacency)
-    order = topological_order(graph.n, adj.indptr.astype(np.int64), adj.indices.astype(np.int64))
-    return order if order.size == graph.n else None
-
-
-def _factors(graph: Any) -> tuple[np.ndarray, ...]:
-    """CSR factors (L unit lower, U upper) and permutations with P_r M P_c = L U.
-
-    When the vehicles' graph is acyclic, M is triangular in a topological
-    order and the factors have no fill; otherwise SuperLU factors M once.
-    """
-    m = sp.csr_array(graph.grounded_laplacian)
-    n = graph.n
-    order = _topological_order(graph)
-    if order is not None:
-        inv = np.empty(n, dtype=np.int64)
-        inv[order] = np.arange(n)
-        t = sp.csr_array(m[order][:, order])
-        diag = t.diagonal()
-        lower = sp.csr_array(sp.tril(t, k=-1) @ sp.diags_array(1.0 / diag))
-        lower = sp.csr_array(lower + sp.eye_array(n))
-        upper = sp.csr_array(sp.diags_array(diag))
-        perm_r = perm_c = inv
-    else:
-        import scipy.sparse.linalg as spla
-
-        lu = spla.splu(sp.csc_matrix(m), permc_spec="MMD_AT_PLUS_A")
-        lower = sp.csr_array(lu.L)
-        upper = sp.csr_array(lu.U)
-        perm_r = lu.perm_r.astype(np.int64)
-        perm_c = lu.perm_c.astype(np.int64)
-    out: list[np.ndarray] = []
-    for f in (lower, upper):
-        f.sort_indices()
-        out += [f.indptr.astype(np.int64), f.indices.astype(np.int64), f.data.astype(float)]
-    return (*out, np.ascontiguousarray(perm_r), np.ascontiguousarray(perm_c))
-
-
-def _csr(mat: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    a = sp.csr_array(mat)
-    a.sort_indices()
-    return a.indptr.astype(np.int64), a.indices.astype(np.int64), a.data.astype(float)
-
-
-def _model(plan: Plan, exact: bool) -> Any:
-    from ._kernels import Model
-
-    sc = plan.scenario
-    graph = sc.network
-    n = plan.n
-    law = plan.law
-    fm = plan.formation
-    lead = plan.leaders.astype(np.int64)
-    lpos = np.full(n, -1, dtype=np.int64)
-    lpos[lead] = np.arange(lead.size)
-    aptr, aidx, _ = _csr(law.adjacency)
-    fptr, fidx, fdat = _csr(plan.filt.F)
-    gptr, gidx, gdat = _csr(plan.filt.G)
-    empty_i = np.zeros(1, dtype=np.int64)
-    empty_f = np.zeros(1)
-    minv = np.zeros((0, 0))
-    factors: tuple[np.ndarray, ...] = (empty_i, empty_i, empty_f) * 2 + (empty_i, empty_i)
-    dense = 1
-    if exact:
-        if n <= DENSE_SOLVE_LIMIT:
-            minv = np.ascontiguousarray(np.linalg.inv(graph.grounded_laplacian.toarray()))
-        else:
-            dense = 0
-            factors = _factors(graph)
-    angles = np.asarray(fm.angles, dtype=float)
-    v = plan.vehicle
-    return Model(
-        alpha=float(v.alpha),
-        beta=float(v.beta),
-        vmax=math.inf if v.v_max is None else float(v.v_max),
-        omax=math.inf if v.omega_max is None else float(v.omega_max),
-        kc=float(sc.filter.gain),
-        radius=float(fm.radius),
-        kr=float(fm.k_r),
-        tau=float(fm.tau),
-        settle=SETTLE_FRACTION * float(fm.radius),
-        adaptive=int(fm.adaptive),
-        heading_sum=int(fm.heading_rule == "sum"),
-        speed_sum=int(fm.speed_rule == "sum"),
-        heading_ref=int(fm.heading_rule == "reference"),
-        speed_ref=int(fm.speed_rule == "reference"),
-        rate_filtered=int(fm.rate == "filtered"),
-        filter_on=int(plan.filter_on),
-        vel_filter=int(sc.filter.target_velocity == "filter"),
-        noisy=int(plan.noisy),
-        dense=dense,
-        gains=np.ascontiguousarray(law.gains, dtype=float),
-        b=np.ascontiguousarray(law.leader, dtype=float),
-        deg=np.ascontiguousarray(law.degree, dtype=float),
-        vdeg=np.ascontiguousarray(law.vehicle_degree, dtype=float),
-        aptr=aptr,
-        aidx=aidx,
-        angles=angles,
-        asg=np.roll(angles, -1) - angles,
-        rfx=np.ascontiguousarray(plan.r_fixed[:, 0]),
-        rfy=np.ascontiguousarray(plan.r_fixed[:, 1]),
-        lead=lead,
-        lpos=lpos,
-        fptr=fptr,
-        fidx=fidx,
-        fdat=fdat,
-        gptr=gptr,
-        gidx=gidx,
-        gdat=gdat,
-        minv=minv,
-        lptr=factors[0],
-        lidx=factors[1],
-        ldat=factors[2],
-        uptr=factors[3],
-        uidx=factors[4],
-        udat=factors[5],
-        perm_r=factors[6],
-        perm_c=factors[7],
-    )
-
-
-def _target_table(ts: TargetState, alpha: float, beta: float) -> np.ndarray:
-    """Rows of the kernels' target table (columns ``TRX`` ... ``TOY`` of ``_kernels``)."""
-    c, s = np.cos(ts.theta), np.sin(ts.theta)
-    ox, oy = alpha * c - beta * s, alpha * s + beta * c
-    columns = [ts.r[:, 0], ts.r[:, 1], ts.v[:, 0], ts.v[:, 1], ts.theta, ts.omega, c, s, ox, oy]
-    return np.ascontiguousarray(np.column_stack(columns))
 
 
 # ----------------------------------------------------------------- the run
@@ -303,7 +161,7 @@ def simulate(
 
 
 class _Run:
-    """One call of :func:`simulate`: grids, chunks, kernel calls and the result."""
+    """One call of :func:`simulate`: chunks, kernel calls and the result."""
 
     def __init__(
         self,
@@ -316,9 +174,8 @@ class _Run:
         progress: Callable[[float], None] | None,
         schedule: str,
     ) -> None:
-        from . import _kernels
+        from .kernels import build
 
-        self.k = _kernels
         self.plan = plan
         sc = plan.scenario
         self.sc = sc
@@ -328,53 +185,19 @@ class _Run:
         self.kind = kind
         self.every = every
         self.progress = progress
-        n = plan.n
         if schedule == "auto":
-            schedule = "vehicles" if n >= VEHICLE_SCHEDULE_MIN else "trials"
+            schedule = "vehicles" if plan.n >= VEHICLE_SCHEDULE_MIN else "trials"
         self.schedule = schedule
-        grid = time_grid(sc)
-        self.grid = grid
-        dt = grid.dt
-        self.exact = sc.mode == "exact"
-        n_steps = grid.n_steps
-        self.n_steps = n_steps
-        self.time = grid.time
-        sample_r = np.ascontiguousarray(plan.target.evaluate(grid.sample_time).r)
-        if self.exact:
-            half = plan.target.evaluate(0.5 * dt * np.arange(2 * n_steps + 1))
-            tgt = _target_table(half, plan.vehicle.alpha, plan.vehicle.beta)
-            steps = TargetState(half.r[::2], half.v[::2], half.theta[::2], half.omega[::2])
-        else:
-            steps = plan.target.evaluate(self.time)
-            tgt = _target_table(steps, plan.vehicle.alpha, plan.vehicle.beta)
-        sub, tick = grid.sub, grid.tick
-        self.steps = steps
-        rv, _ = virtual_target(steps, plan.vehicle.alpha, plan.vehicle.beta)
-        truth = np.column_stack([steps.r, rv, steps.theta])
-        t = self.time
-        tail = final_window(t)
-        half_w = filter_window(t)
-        self.n_tail = int(tail.sum())
-        self.n_half = int(half_w.sum())
-        midx = grid.sample_index
-        tau = plan.formation.tau
-        self.tl = _kernels.Timeline(
-            exact=int(self.exact),
-            dt=float(dt),
-            period=float(tick),
-            sub=int(sub),
-            lp_gain=float(-math.expm1(-tick / tau) * tau),
-            n_steps=int(n_steps),
-            tgt=tgt,
-            sample_r=sample_r,
-            midx=midx,
-            truth=np.ascontiguousarray(truth),
-            tail=tail.astype(np.int8),
-            half=half_w.astype(np.int8),
-        )
-        self.md = _model(plan, self.exact)
-        self.ens_every = max(1, -(-n_steps // (ENSEMBLE_POINTS - 1)))
-        self.n_rec = 0 if kind == "metrics" else n_steps // every + 1
+        self.grid = time_grid(sc)
+        self.n_steps = self.grid.n_steps
+        self.time = self.grid.time
+        exact = sc.mode == "exact"
+        self.tl, self.steps = build.timeline(plan, self.grid, exact)
+        self.md = build.model(plan, exact)
+        self.n_tail = int(self.tl.tail.sum())
+        self.n_half = int(self.tl.half.sum())
+        self.ens_every = max(1, -(-self.n_steps // (ENSEMBLE_POINTS - 1)))
+        self.n_rec = 0 if kind == "metrics" else self.n_steps // every + 1
         self.m = int(plan.leaders.size)
 
     # ----------------------------------------------------------- chunk inputs
@@ -385,16 +208,23 @@ class _Run:
         return np.ascontiguousarray(draws.state), np.ascontiguousarray(noise)
 
     def execute(self) -> Result:
-        k = self.k
-        n, m, trials = self.plan.n, self.m, self.trials
+        from .kernels import build
+        from .kernels.trials import run_trials
+        from .kernels.vehicles import run_vehicles
+
+        n, trials = self.plan.n, self.trials
         metrics = self.kind != "full"
-        rec = np.full((trials, len(VEHICLE_VARS), self.n_rec, n), np.nan)
         n_e = self.n_steps // self.ens_every + 1 if metrics else 0
-        acc = np.zeros((trials, 3, n if metrics else 0))
-        lastbad = np.full(trials, -1, dtype=np.int64)
-        fsq = np.zeros(trials)
-        ens = np.zeros((trials, 3, n_e))
-        fail = np.full((trials, 2), -1, dtype=np.int64)
+        out = build.outputs(
+            self.plan,
+            trials,
+            self.n_rec,
+            n_e,
+            every=self.every,
+            metrics=metrics,
+            ens_every=self.ens_every,
+        )
+        fail = out.fail
         self.poses = np.full((trials, 3), np.nan)
         chunk = trials if self.kind == "full" and self.schedule == "trials" else CHUNK_TRIALS
         chunk = max(1, min(chunk, trials))
@@ -403,7 +233,7 @@ class _Run:
         if self.progress is not None:
             segments = max(1, min(self.n_steps + 1, 100 // len(starts)))
         bounds = np.linspace(0, self.n_steps + 1, segments + 1).round().astype(int)
-        driver = k.run_trials if self.schedule == "trials" else k.run_vehicles
+        driver = run_trials if self.schedule == "trials" else run_vehicles
         limit = self.n_steps + 1
         done = 0
         if self.progress is not None:
@@ -411,25 +241,12 @@ class _Run:
         for c0 in starts:
             c1 = min(trials, c0 + chunk)
             state, noise = self._chunk_inputs(c0, c1)
-            tc = c1 - c0
-            work = np.zeros((tc, k.NW, n))
-            lwork = np.zeros((tc, k.NL, m))
-            kwork = np.zeros((tc, 6, n, CHANNELS))
-            out = k.Outputs(
-                rec=rec[c0:c1],
-                every=self.every,
-                metrics=int(metrics),
-                acc=acc[c0:c1],
-                lastbad=lastbad[c0:c1],
-                fsq=fsq[c0:c1],
-                ens=ens[c0:c1],
-                ens_every=self.ens_every,
-                fail=fail[c0:c1],
-            )
+            work, lwork, kwork = build.work_arrays(c1 - c0, n, self.m)
+            part = build.chunk_outputs(out, c0, c1)
             for s in range(segments):
                 lo, hi = int(bounds[s]), min(int(bounds[s + 1]), limit)
                 if lo < hi:
-                    driver(lo, hi, state, work, lwork, kwork, self.md, self.tl, noise, out)
+                    driver(lo, hi, state, work, lwork, kwork, self.md, self.tl, noise, part)
                 bad = fail[c0:c1, 0]
                 if (bad >= 0).any():
                     limit = min(limit, int(bad[bad >= 0].min()))
@@ -440,22 +257,20 @@ class _Run:
                     self.progress(done / (len(starts) * segments))
         summary = None
         if metrics:
-            summary = self._summary(acc, lastbad, fsq)
+            summary = self._summary(out.acc, out.lastbad, out.fsq)
         quant = None
         if self.kind == "metrics":
-            quant = {
-                name: np.quantile(ens[:, e], QUANTILES, axis=0)
-                for e, name in enumerate(("err_radius", "err_spacing", "err_heading"))
-            }
+            quant = self._quantiles(out.ens, n_e)
         if limit <= self.n_steps:
-            self._fail(fail, limit, rec, ens, summary)
-        return self._result(rec, summary, quant, self.n_steps + 1)
+            self._fail(fail, limit, out.rec, out.ens, summary)
+        return self._result(out.rec, summary, quant, self.n_steps + 1)
 
     # --------------------------------------------------------------- outputs
     def _summary(self, acc: np.ndarray, lastbad: np.ndarray, fsq: np.ndarray) -> dict[str, Any]:
+        """The summary metrics (:data:`~encircle.metrics.SUMMARY_METRICS`) from the sums."""
         out: dict[str, np.ndarray] = {}
-        for e, name in enumerate(("radius", "spacing", "heading")):
-            out[f"final_max_abs_err_{name}"] = (acc[:, e] / self.n_tail).max(axis=1)
+        for e, var in enumerate(ERROR_VARS):  # acc rows: |C1|, |C2|, |C3|
+            out[f"final_max_abs_{var}"] = (acc[:, e] / self.n_tail).max(axis=1)
         t = self.time
         settle = np.full(lastbad.shape, np.nan)
         settle[lastbad < 0] = t[0]
@@ -467,6 +282,13 @@ class _Run:
         else:
             out["filter_rmse"] = np.full(lastbad.shape, np.nan)
         return out
+
+    def _quantiles(self, ens: np.ndarray, n_e: int) -> dict[str, np.ndarray]:
+        """Ensemble percentiles of the worst vehicle's C1-C3 errors at the first n_e instants."""
+        return {
+            var: np.quantile(ens[:, e, :n_e], QUANTILES, axis=0)
+            for e, var in enumerate(ERROR_VARS)  # ens rows: max |C1|, |C2|, |C3|
+        }
 
     def _result(
         self,
@@ -532,11 +354,7 @@ class _Run:
         )
         quant = None
         if self.kind == "metrics":
-            n_e = -(-limit // self.ens_every)
-            quant = {
-                name: np.quantile(ens[:, e, :n_e], QUANTILES, axis=0)
-                for e, name in enumerate(("err_radius", "err_spacing", "err_heading"))
-            }
+            quant = self._quantiles(ens, -(-limit // self.ens_every))
         nan_summary = None
         if summary is not None:
             nan_summary = {name: np.full(self.trials, np.nan) for name in summary}

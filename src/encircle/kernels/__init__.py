@@ -1,0 +1,70 @@
+r"""Compiled (Numba) step kernels of the closed loop; private, imported on the first run.
+
+:mod:`encircle.simulate` builds the inputs (:mod:`.build`) and calls one of two
+drivers, which compute the same numbers:
+
+* :func:`.trials.run_trials`: parallel across trials (small teams, Monte Carlo);
+* :func:`.vehicles.run_vehicles`: parallel across blocks of vehicles within each
+  phase (large teams).
+
+Modules
+-------
+:mod:`.structures`
+    The constants (:class:`~.structures.Model` and its groups), the time-dependent
+    inputs (:class:`~.structures.Timeline`), the outputs
+    (:class:`~.structures.Outputs`) and the row layouts of every array.
+:mod:`.phases`
+    The per-vehicle phases, shared by both schedules.
+:mod:`.rk4`
+    The Butcher tableau of classical RK4 and the one step driver of exact mode.
+:mod:`.trials`, :mod:`.vehicles`
+    The two schedules.
+:mod:`.build`
+    The kernels' inputs from a :class:`~encircle.plan.Plan`.
+
+The phases and the paper
+------------------------
+One command (the controller at one instant) is these phases in order; each reads
+only what the phases before it wrote (for the in-neighbours too):
+
+=============================  ==============================================================
+phase (:mod:`.phases`)          computes
+=============================  ==============================================================
+``virtual_points``              :math:`r_{vv,i} = r_i + \mathrm{Rot}(\theta_i) r_d` (6)
+``measure``                     the leaders' held measurements
+                                :math:`\tilde r_i = r_{obj}(t_s) + w_i` (32)
+``leader_estimates``            the filter derivative
+                                :math:`\dot x^c = k_c[(I + \mathcal A)\tilde r -
+                                (I + \mathcal D + \mathcal L) x^c]` (35) and the virtual
+                                target :math:`r_{vobj}, \dot r_{vobj}` of each leader's
+                                estimate (12)
+``enclosing_positions``         :math:`R_i, \dot R_i` of the circle (16) or of the
+                                speed-adaptive formation (25)-(26) through its low-pass
+                                states; :math:`\hat r_i = r_{vv,i} - R_i`
+``law_rhs``                     :math:`q_i` of :math:`MU = q`, the stacked laws (14)-(15)
+                                (NOTES section 3)
+``dense_solve``,                exact mode: :math:`U = M^{-1} q` (dense inverse, or sparse
+``sparse_solve``                triangular factors :math:`P_r M P_c = LU`)
+``sampled_solve``,              sampled mode: :math:`u^k = D^{-1}[q^k + \mathcal A_f u^{k-1}]`
+``take_sampled``
+``unicycle_inputs``             :math:`[v, \omega] = B_i^{-1} u_i` (10), :math:`B_i` of (8),
+                                then the saturation
+``speed_statistic``             the drive of the low-pass speed state :math:`\bar s_i` of
+                                (25)
+=============================  ==============================================================
+
+and the state evolves by
+
+* ``derivative``: the unicycle (4), the filter (35) and the low-pass states, combined
+  by RK4 (:mod:`.rk4`) in exact mode;
+* ``arc``: the exact arc of (4) with :math:`v, \omega` held, and ``tick_update``: the
+  filter's Euler step (35) and the exact hold of the low-pass states, in sampled mode.
+
+``record`` writes the recorded variables (:data:`encircle.layout.VEHICLE_VARS`);
+``objective_errors``, ``accumulate`` and ``team_metrics`` the C1-C3 errors and the
+summary metrics (:mod:`encircle.metrics`) on the fly.
+
+Arrays are indexed ``[trial, row, vehicle]``; the rows are named in :mod:`.structures`.
+The runtime (:mod:`encircle.runtime`) has its own per-agent arithmetic of the
+sampled law; the NumPy reference of the benchmarks checks these kernels.
+"""

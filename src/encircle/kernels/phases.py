@@ -1,0 +1,633 @@
+r"""The per-vehicle phases of a step, shared by both schedules.
+
+Each phase computes one quantity of the paper for the vehicles ``lo <= i < hi``
+(or the leaders ``lo <= p < hi``) of one trial, reading only values that earlier
+phases wrote for every vehicle. The trial schedule calls a phase once with
+``(0, N)``; the vehicle schedule calls it on blocks of vehicles in parallel, with
+a barrier between phases. Since no phase sums over vehicles in a block-dependent
+order, both compute the same numbers.
+
+Arguments common to the phases:
+
+``lo, hi`` : int
+    The vehicles (or leaders) of the call.
+``st`` : (N, NCH) float64
+    The state of one trial (channels in :mod:`.structures`); in exact mode an RK4
+    stage state.
+``w`` : (NW, N) float64
+    The vehicle work rows (:mod:`.structures`), ``w[ROW, i]``.
+``lw`` : (NL, m) float64
+    The leader work rows, ``lw[ROW, p]`` for leader p (vehicle ``law.lead[p]``).
+``law``, ``adj``, ``fm``, ``filt``, ``F``, ``G``, ``solver``, ``L``, ``U``
+    The groups of the :class:`~.structures.Model` (``fm`` its formation, ``filt``
+    its filter).
+``trow`` : (10,) float64
+    The target-table row of the instant (columns ``TRX`` ... ``TOY``).
+``tr`` : int
+    The trial's index in the chunk (into ``noise`` and the outputs).
+"""
+
+from __future__ import annotations
+
+import math
+
+from ._jit import jit
+from .structures import (
+    ABAR,
+    DANG,
+    DFX,
+    DFY,
+    DIVERGENCE_LIMIT,
+    DSPD,
+    GRX,
+    GRY,
+    GTH,
+    GVX,
+    GVY,
+    MX,
+    MY,
+    OM,
+    PX,
+    PY,
+    QX,
+    QY,
+    RDX,
+    RDY,
+    REC_FILTER_X,
+    REC_FILTER_Y,
+    REC_MEAS_X,
+    REC_MEAS_Y,
+    REC_OMEGA,
+    REC_RX,
+    REC_RY,
+    REC_THETA,
+    REC_UX,
+    REC_UY,
+    REC_V,
+    REC_X,
+    REC_XVV,
+    REC_Y,
+    REC_YVV,
+    RHX,
+    RHY,
+    ROX,
+    ROY,
+    RX,
+    RY,
+    SBAR,
+    SPC,
+    TH,
+    TMP0,
+    TMP1,
+    TMP2,
+    TOM,
+    TOX,
+    TOY,
+    TRX,
+    TRY,
+    TVX,
+    TVY,
+    UNX,
+    UNY,
+    UX,
+    UY,
+    VOX,
+    VOY,
+    VVX,
+    VVY,
+    XCX,
+    XCY,
+    C,
+    S,
+    V,
+)
+
+__all__ = [
+    "accumulate",
+    "arc",
+    "dense_solve",
+    "derivative",
+    "enclosing_positions",
+    "first_bad",
+    "full_metrics_step",
+    "law_rhs",
+    "leader_estimates",
+    "measure",
+    "objective_errors",
+    "record",
+    "sampled_solve",
+    "sparse_solve",
+    "speed_statistic",
+    "take_sampled",
+    "team_metrics",
+    "tick_update",
+    "unicycle_inputs",
+    "virtual_points",
+    "wrap",
+]
+
+TWO_PI = 2.0 * math.pi
+
+
+@jit()
+def wrap(a: float) -> float:
+    """The angle a in [-pi, pi)."""
+    t = a + math.pi
+    # Most angles are already in range; fmod is slow and returns t there anyway.
+    if t >= 0.0 and t < TWO_PI:
+        return t - math.pi
+    return t % TWO_PI - math.pi
+
+
+# --------------------------------------------------------------- the command
+@jit()
+def virtual_points(lo, hi, st, w, law):  # type: ignore[no-untyped-def]
+    """Heading cosine and sine, and the virtual point r_vv,i = r_i + Rot(theta_i) r_d (6).
+
+    Writes ``w[C], w[S], w[VVX], w[VVY]``.
+    """
+    for i in range(lo, hi):
+        th = st[i, TH]
+        c = math.cos(th)
+        s = math.sin(th)
+        w[C, i] = c
+        w[S, i] = s
+        w[VVX, i] = st[i, PX] + law.alpha * c - law.beta * s
+        w[VVY, i] = st[i, PY] + law.alpha * s + law.beta * c
+
+
+@jit(inline="always")
+def enclosing_positions(lo, hi, st, w, law, adj, fm, tth, tcs, tsn):  # type: ignore[no-untyped-def]
+    """Enclosing position R_i, its rate R_i' and r_hat_i = r_vv,i - R_i.
+
+    The fixed circle (16), or the speed-adaptive position (25)-(26) read from the
+    low-pass state Theta_bar_i: R_i = xi [cos Theta_bar_i, sin Theta_bar_i], with the
+    drive (Theta_i - Theta_bar_i) / tau of Theta_bar_i, Theta_i = psi_i + a_i
+    exp(-k_r s_bar_i) and psi_i the rotation of chi (26) from the in-neighbours'
+    headings (and, on a leader, the target's: ``tth``, ``tcs``, ``tsn`` are its
+    heading and their cosine and sine). Reads ``w[C], w[S]`` of the neighbours and
+    ``w[VVX], w[VVY]``; writes ``w[RX] ... w[RHY]`` and ``w[DANG]``.
+    """
+    for i in range(lo, hi):
+        if fm.adaptive:
+            bi = law.b[i]
+            if fm.heading_sum:
+                acc = 0.0
+                for e in range(adj.ptr[i], adj.ptr[i + 1]):
+                    acc += st[adj.idx[e], TH]
+                psi = acc + bi * tth
+            elif fm.heading_ref:
+                # Neighbour j's reference heading Theta_j - a_j exp(-k_r s_j): a heading
+                # consensus that does not feed the vehicles' own turning back into R.
+                ss = 0.0
+                cc = 0.0
+                for e in range(adj.ptr[i], adj.ptr[i + 1]):
+                    j = adj.idx[e]
+                    ref = st[j, ABAR] - fm.angles[j] * math.exp(-fm.k_r * st[j, SBAR])
+                    ss += math.sin(ref)
+                    cc += math.cos(ref)
+                psi = math.atan2(ss + bi * tsn, cc + bi * tcs)
+            else:
+                ss = 0.0
+                cc = 0.0
+                for e in range(adj.ptr[i], adj.ptr[i + 1]):
+                    j = adj.idx[e]
+                    ss += w[S, j]
+                    cc += w[C, j]
+                psi = math.atan2(ss + bi * tsn, cc + bi * tcs)
+            raw = psi + fm.angles[i] * math.exp(-fm.k_r * st[i, SBAR])
+            dang = wrap(raw - st[i, ABAR]) / fm.tau
+            ca = math.cos(st[i, ABAR])
+            sa = math.sin(st[i, ABAR])
+            w[DANG, i] = dang
+            w[RX, i] = fm.radius * ca
+            w[RY, i] = fm.radius * sa
+            if fm.rate_filtered:
+                g = fm.radius * dang
+                w[RDX, i] = g * -sa
+                w[RDY, i] = g * ca
+            else:
+                w[RDX, i] = 0.0
+                w[RDY, i] = 0.0
+        else:
+            w[RX, i] = fm.rfx[i]
+            w[RY, i] = fm.rfy[i]
+        w[RHX, i] = w[VVX, i] - w[RX, i]
+        w[RHY, i] = w[VVY, i] - w[RY, i]
+
+
+@jit()
+def measure(lo, hi, lw, filt, srow, noise, tr, si):  # type: ignore[no-untyped-def]
+    """Leader p's held measurement r_obj(t_s) + w_p (32) into ``lw[MX], lw[MY]``.
+
+    ``srow`` (2,): the target at the sensor instant t_s; ``noise`` (T, S, m, 2): the
+    measurement noise of the chunk (read only when ``filt.noisy``); ``si``: the index s.
+    """
+    for p in range(lo, hi):
+        if filt.noisy:
+            lw[MX, p] = srow[0] + noise[tr, si, p, 0]
+            lw[MY, p] = srow[1] + noise[tr, si, p, 1]
+        else:
+            lw[MX, p] = srow[0]
+            lw[MY, p] = srow[1]
+
+
+@jit(inline="always")
+def leader_estimates(lo, hi, st, lw, law, filt, F, G, trow):  # type: ignore[no-untyped-def]
+    """Leader p's filter derivative (35) and its estimate of the virtual target (12).
+
+    (35): x_p' = k_c (G r_tilde - F x)_p, from the measurements ``lw[MX], lw[MY]`` and
+    the leaders' filter states. The estimate of the target (the filter state, the
+    measurement, or the true target for an ideal sensor) and of its velocity (the
+    filter derivative or the measured velocity) give r_vobj and r_vobj' by (12).
+    Writes ``lw[DFX] ... lw[VOY]``.
+    """
+    for p in range(lo, hi):
+        i = law.lead[p]
+        if filt.on:
+            gx = 0.0
+            gy = 0.0
+            for e in range(G.ptr[p], G.ptr[p + 1]):
+                q = G.idx[e]
+                gx += G.dat[e] * lw[MX, q]
+                gy += G.dat[e] * lw[MY, q]
+            fx = 0.0
+            fy = 0.0
+            for e in range(F.ptr[p], F.ptr[p + 1]):
+                j = law.lead[F.idx[e]]
+                fx += F.dat[e] * st[j, XCX]
+                fy += F.dat[e] * st[j, XCY]
+            dfx = filt.kc * (gx - fx)
+            dfy = filt.kc * (gy - fy)
+            lw[DFX, p] = dfx
+            lw[DFY, p] = dfy
+            ex = st[i, XCX]
+            ey = st[i, XCY]
+            if filt.vel_filter:
+                evx = dfx
+                evy = dfy
+            else:
+                evx = trow[TVX]
+                evy = trow[TVY]
+        elif filt.noisy:
+            ex = lw[MX, p]
+            ey = lw[MY, p]
+            evx = trow[TVX]
+            evy = trow[TVY]
+        else:
+            # An ideal sensor (Section IV): leaders see the true target continuously.
+            ex = trow[TRX]
+            ey = trow[TRY]
+            evx = trow[TVX]
+            evy = trow[TVY]
+        ox = trow[TOX]
+        oy = trow[TOY]
+        lw[ROX, p] = ex + ox
+        lw[ROY, p] = ey + oy
+        lw[VOX, p] = evx + trow[TOM] * -oy
+        lw[VOY, p] = evy + trow[TOM] * ox
+
+
+@jit()
+def law_rhs(lo, hi, w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
+    """q_i of M U = q (14)-(15) (NOTES section 3) into ``w[QX], w[QY]``.
+
+    q_i = b_i [r_vobj' - k_i (r_hat_i - r_vobj)] - k_i sum_j a_ij (r_hat_i - r_hat_j)
+    + (M R')_i, with the leader's own estimate of the virtual target.
+    """
+    for i in range(lo, hi):
+        nx = 0.0
+        ny = 0.0
+        for e in range(adj.ptr[i], adj.ptr[i + 1]):
+            j = adj.idx[e]
+            nx += w[RHX, j]
+            ny += w[RHY, j]
+        k = law.gains[i]
+        p = law.lpos[i]
+        lx = 0.0
+        ly = 0.0
+        if p >= 0:
+            bi = law.b[i]
+            lx = bi * (lw[VOX, p] - k * (w[RHX, i] - lw[ROX, p]))
+            ly = bi * (lw[VOY, p] - k * (w[RHY, i] - lw[ROY, p]))
+        qx = lx - k * (law.vdeg[i] * w[RHX, i] - nx)
+        qy = ly - k * (law.vdeg[i] * w[RHY, i] - ny)
+        if fm.adaptive:
+            rx = 0.0
+            ry = 0.0
+            for e in range(adj.ptr[i], adj.ptr[i + 1]):
+                j = adj.idx[e]
+                rx += w[RDX, j]
+                ry += w[RDY, j]
+            qx = qx + law.deg[i] * w[RDX, i] - rx
+            qy = qy + law.deg[i] * w[RDY, i] - ry
+        w[QX, i] = qx
+        w[QY, i] = qy
+
+
+# -------------------------------------------------------------------- solves
+@jit()
+def sampled_solve(lo, hi, w, law, adj):  # type: ignore[no-untyped-def]
+    """The sampled law u_i^k = (q_i^k + sum_j a_ij u_j^(k-1)) / deg_i into ``w[UNX], w[UNY]``.
+
+    Reads the neighbours' previous inputs ``w[UX], w[UY]``, so it cannot overwrite
+    them: :func:`take_sampled` does once every vehicle has its u^k.
+    """
+    for i in range(lo, hi):
+        ax = 0.0
+        ay = 0.0
+        for e in range(adj.ptr[i], adj.ptr[i + 1]):
+            j = adj.idx[e]
+            ax += w[UX, j]
+            ay += w[UY, j]
+        w[UNX, i] = (w[QX, i] + ax) / law.deg[i]
+        w[UNY, i] = (w[QY, i] + ay) / law.deg[i]
+
+
+@jit()
+def take_sampled(lo, hi, w):  # type: ignore[no-untyped-def]
+    """u^k replaces u^(k-1): ``w[UX], w[UY]`` from ``w[UNX], w[UNY]``."""
+    for i in range(lo, hi):
+        w[UX, i] = w[UNX, i]
+        w[UY, i] = w[UNY, i]
+
+
+@jit()
+def dense_solve(lo, hi, w, minv):  # type: ignore[no-untyped-def]
+    """Rows lo..hi of U = M^-1 q into ``w[UX], w[UY]``; ``minv`` (N, N) is M^-1."""
+    for i in range(lo, hi):
+        n = minv.shape[0]
+        ax = 0.0
+        ay = 0.0
+        for j in range(n):
+            ax += minv[i, j] * w[QX, j]
+            ay += minv[i, j] * w[QY, j]
+        w[UX, i] = ax
+        w[UY, i] = ay
+
+
+@jit()
+def sparse_solve(w, solver, L, U):  # type: ignore[no-untyped-def]
+    """U = M^-1 q from P_r M P_c = L U_f: forward then backward substitution (every vehicle).
+
+    Sequential (each row needs the rows before it); uses ``w[TMP0], w[TMP1]``.
+    """
+    n = solver.perm_r.size
+    # y = P_r q: y[perm_r[i]] = q[i]
+    for i in range(n):
+        w[TMP0, solver.perm_r[i]] = w[QX, i]
+        w[TMP1, solver.perm_r[i]] = w[QY, i]
+    for i in range(n):  # unit lower: L y = P_r q
+        ax = w[TMP0, i]
+        ay = w[TMP1, i]
+        for e in range(L.ptr[i], L.ptr[i + 1]):
+            j = L.idx[e]
+            if j < i:
+                ax -= L.dat[e] * w[TMP0, j]
+                ay -= L.dat[e] * w[TMP1, j]
+        w[TMP0, i] = ax
+        w[TMP1, i] = ay
+    for i in range(n - 1, -1, -1):  # upper: U z = y
+        ax = w[TMP0, i]
+        ay = w[TMP1, i]
+        diag = 1.0
+        for e in range(U.ptr[i], U.ptr[i + 1]):
+            j = U.idx[e]
+            if j > i:
+                ax -= U.dat[e] * w[TMP0, j]
+                ay -= U.dat[e] * w[TMP1, j]
+            elif j == i:
+                diag = U.dat[e]
+        w[TMP0, i] = ax / diag
+        w[TMP1, i] = ay / diag
+    for i in range(n):  # x = P_c z: x[i] = z[perm_c[i]]
+        w[UX, i] = w[TMP0, solver.perm_c[i]]
+        w[UY, i] = w[TMP1, solver.perm_c[i]]
+
+
+# ------------------------------------------------------------ vehicle inputs
+@jit()
+def unicycle_inputs(lo, hi, w, law):  # type: ignore[no-untyped-def]
+    """[v, omega] = B^-1 u (10), then the common saturation scale, into ``w[V], w[OM]``."""
+    for i in range(lo, hi):
+        c = w[C, i]
+        s = w[S, i]
+        ux = w[UX, i]
+        uy = w[UY, i]
+        om = (c * uy - s * ux) / law.alpha
+        w[V, i] = c * ux + s * uy + law.beta * om
+        w[OM, i] = om
+    # A separate pass: inside the loop above the compiler computes both quotients
+    # of the saturation on every vehicle, saturated or not.
+    if law.vmax < math.inf or law.omax < math.inf:
+        for i in range(lo, hi):
+            v = w[V, i]
+            om = w[OM, i]
+            scale = 1.0
+            if abs(v) > law.vmax:
+                scale = min(scale, law.vmax / abs(v))
+            if abs(om) > law.omax:
+                scale = min(scale, law.omax / abs(om))
+            w[V, i] = v * scale
+            w[OM, i] = om * scale
+
+
+@jit(inline="always")
+def speed_statistic(lo, hi, st, w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
+    """Drive (s_i - s_bar_i) / tau of the low-pass speed state, s_i of (25), into ``w[DSPD]``.
+
+    s_i: the mean (or sum) of the in-neighbours' speeds ||u_j|| (or of their speed
+    states) and, on a leader, of the virtual target's estimated speed.
+    """
+    for i in range(lo, hi):
+        acc = 0.0
+        for e in range(adj.ptr[i], adj.ptr[i + 1]):
+            j = adj.idx[e]
+            if fm.speed_ref:
+                acc += st[j, SBAR]  # neighbours' speed states: a speed consensus
+            else:
+                acc += math.sqrt(w[UX, j] * w[UX, j] + w[UY, j] * w[UY, j])
+        p = law.lpos[i]
+        if p >= 0:
+            acc += law.b[i] * math.sqrt(lw[VOX, p] * lw[VOX, p] + lw[VOY, p] * lw[VOY, p])
+        if not fm.speed_sum:
+            acc = acc / law.deg[i]
+        w[DSPD, i] = (acc - st[i, SBAR]) / fm.tau
+
+
+# --------------------------------------------------------- state evolution
+@jit()
+def derivative(lo, hi, w, lw, law, fm, filter_on, kout):  # type: ignore[no-untyped-def]
+    """Time derivative of the state under the command in ``w`` (exact mode) into ``kout``.
+
+    ``kout`` (N, NCH): the unicycle (4), the filter (35) on leaders, and the low-pass
+    states of (25)-(26) when the formation is speed-adaptive (zero otherwise).
+    """
+    for i in range(lo, hi):
+        kout[i, PX] = w[V, i] * w[C, i]
+        kout[i, PY] = w[V, i] * w[S, i]
+        kout[i, TH] = w[OM, i]
+        p = law.lpos[i]
+        if filter_on and p >= 0:
+            kout[i, XCX] = lw[DFX, p]
+            kout[i, XCY] = lw[DFY, p]
+        else:
+            kout[i, XCX] = 0.0
+            kout[i, XCY] = 0.0
+        if fm.adaptive:
+            kout[i, ABAR] = w[DANG, i]
+            kout[i, SBAR] = w[DSPD, i]
+        else:
+            kout[i, ABAR] = 0.0
+            kout[i, SBAR] = 0.0
+
+
+@jit()
+def arc(lo, hi, st, w, dt):  # type: ignore[no-untyped-def]
+    """Exact arc of (4) over dt with v, omega held (sampled mode).
+
+    The chord has length v dt sin(h)/h along the mid-arc heading theta + h,
+    h = omega dt / 2; its direction comes from cos/sin theta (``w[C], w[S]``, current)
+    by the angle-sum formulas, so one sine-cosine pair per vehicle is enough.
+    """
+    for i in range(lo, hi):
+        om = w[OM, i]
+        half = 0.5 * om * dt
+        ch = math.cos(half)
+        sh = math.sin(half)
+        sinc = sh / half if half != 0.0 else 1.0
+        dist = w[V, i] * dt * sinc
+        c = w[C, i]
+        s = w[S, i]
+        st[i, PX] = st[i, PX] + dist * (c * ch - s * sh)
+        st[i, PY] = st[i, PY] + dist * (s * ch + c * sh)
+        st[i, TH] = st[i, TH] + om * dt
+
+
+@jit()
+def tick_update(lo, hi, st, w, lw, law, fm, filter_on, period, lp_gain):  # type: ignore[no-untyped-def]
+    """Discrete update at a tick (sampled mode) from the previous tick's drives.
+
+    The filter's Euler step x_p += T x_p' (35) (``period`` T, s) and the exact
+    zero-order hold of the low-pass states, state += ``lp_gain`` * drive with
+    lp_gain = tau (1 - exp(-T / tau)).
+    """
+    for i in range(lo, hi):
+        p = law.lpos[i]
+        if filter_on and p >= 0:
+            st[i, XCX] += period * lw[DFX, p]
+            st[i, XCY] += period * lw[DFY, p]
+        if fm.adaptive:
+            st[i, ABAR] += lp_gain * w[DANG, i]
+            st[i, SBAR] += lp_gain * w[DSPD, i]
+
+
+@jit()
+def first_bad(lo, hi, st):  # type: ignore[no-untyped-def]
+    """First vehicle in [lo, hi) whose pose is non-finite or diverged, or -1."""
+    for i in range(lo, hi):
+        x = st[i, PX]
+        y = st[i, PY]
+        t = st[i, TH]
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(t)):
+            return i
+        if abs(x) > DIVERGENCE_LIMIT or abs(y) > DIVERGENCE_LIMIT:
+            return i
+    return -1
+
+
+# ------------------------------------------------------- records and metrics
+@jit()
+def record(lo, hi, tr, j, st, w, lw, law, filter_on, rec):  # type: ignore[no-untyped-def]
+    """Record the vehicles at record index j: ``rec`` (T, len(VEHICLE_VARS), n_rec, N)."""
+    for i in range(lo, hi):
+        rec[tr, REC_X, j, i] = st[i, PX]
+        rec[tr, REC_Y, j, i] = st[i, PY]
+        rec[tr, REC_THETA, j, i] = st[i, TH]
+        rec[tr, REC_V, j, i] = w[V, i]
+        rec[tr, REC_OMEGA, j, i] = w[OM, i]
+        rec[tr, REC_UX, j, i] = w[UX, i]
+        rec[tr, REC_UY, j, i] = w[UY, i]
+        rec[tr, REC_XVV, j, i] = w[VVX, i]
+        rec[tr, REC_YVV, j, i] = w[VVY, i]
+        rec[tr, REC_RX, j, i] = w[RX, i]
+        rec[tr, REC_RY, j, i] = w[RY, i]
+        p = law.lpos[i]
+        if p >= 0:
+            rec[tr, REC_MEAS_X, j, i] = lw[MX, p]
+            rec[tr, REC_MEAS_Y, j, i] = lw[MY, p]
+            if filter_on:
+                rec[tr, REC_FILTER_X, j, i] = st[i, XCX]
+                rec[tr, REC_FILTER_Y, j, i] = st[i, XCY]
+
+
+@jit()
+def objective_errors(lo, hi, st, w, fm, grow, full):  # type: ignore[no-untyped-def]
+    """C1 error into ``w[TMP0]``; if ``full``, the bearing phi_i and the C3 error into
+    ``w[TMP1], w[TMP2]`` (needed only in the final window and at ensemble steps).
+
+    ``grow`` (5,): the truth-table row of the step (columns ``GRX`` ... ``GTH``).
+    """
+    for i in range(lo, hi):
+        dx = w[VVX, i] - grow[GVX]
+        dy = w[VVY, i] - grow[GVY]
+        w[TMP0, i] = math.sqrt(dx * dx + dy * dy) - fm.radius
+        if full:
+            w[TMP1, i] = math.atan2(dy, dx)
+            w[TMP2, i] = wrap(st[i, TH] - grow[GTH])
+
+
+@jit()
+def accumulate(lo, hi, tr, k, w, fm, tl, out):  # type: ignore[no-untyped-def]
+    """C2 error into ``w[SPC]`` (needs every bearing) and, in the final window, the
+    sums of |C1|, |C2|, |C3| into ``out.acc``."""
+    for i in range(lo, hi):
+        n = w.shape[1]
+        nxt = i + 1 if i + 1 < n else 0
+        sp = wrap(w[TMP1, nxt] - w[TMP1, i] - fm.spacing[i])
+        w[SPC, i] = sp
+        if tl.tail[k]:
+            out.acc[tr, 0, i] += abs(w[TMP0, i])
+            out.acc[tr, 1, i] += abs(sp)
+            out.acc[tr, 2, i] += abs(w[TMP2, i])
+
+
+@jit()
+def full_metrics_step(k, tl, out):  # type: ignore[no-untyped-def]
+    """Whether step k needs bearings and heading errors (final window, ensemble point)."""
+    return tl.tail[k] != 0 or k % out.ens_every == 0
+
+
+@jit(inline="always")
+def team_metrics(tr, k, st, w, law, filter_on, tl, out):  # type: ignore[no-untyped-def]
+    """The metrics' reductions over vehicles at step k, in vehicle order (thread-count free).
+
+    The last step with some |C1| above the settling threshold, the leaders'
+    squared filter errors in the filter-RMSE window, and every ``ens_every``-th step
+    the worst vehicle's |C1|, |C2|, |C3|.
+    """
+    n = w.shape[1]
+    for i in range(n):
+        if abs(w[TMP0, i]) > out.settle:
+            out.lastbad[tr] = k
+            break
+    if filter_on and tl.half[k]:
+        acc = 0.0
+        for p in range(law.lead.size):
+            j = law.lead[p]
+            dx = st[j, XCX] - tl.truth[k, GRX]
+            dy = st[j, XCY] - tl.truth[k, GRY]
+            acc += dx * dx + dy * dy
+        out.fsq[tr] += acc
+    if k % out.ens_every == 0:
+        e0 = 0.0
+        e1 = 0.0
+        e2 = 0.0
+        for i in range(n):
+            e0 = max(e0, abs(w[TMP0, i]))
+            e1 = max(e1, abs(w[SPC, i]))
+            e2 = max(e2, abs(w[TMP2, i]))
+        j = k // out.ens_every
+        out.ens[tr, 0, j] = e0
+        out.ens[tr, 1, j] = e1
+        out.ens[tr, 2, j] = e2

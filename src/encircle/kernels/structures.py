@@ -1,0 +1,219 @@
+r"""What the kernels receive: the run's constants, its time-dependent inputs, its outputs
+and the layout of every array they index.
+
+Shapes use N (vehicles), m (leaders), T (trials of a chunk), n_steps (steps of the
+run), S (sensor samples), n_g (rows of the target table), n_rec (recorded
+instants) and n_e (ensemble instants).
+
+Why the constants are several flat tuples
+    A tuple that enters a Numba parallel loop (the trials' ``prange`` or a sweep
+    of the vehicle schedule) is handed to the loop's body field by field, and a
+    field that is itself a tuple is refused. So :class:`Law`, :class:`Formation`,
+    :class:`Filter` and :class:`Solver` hold only scalars and arrays, and the
+    sparse matrices (:class:`Csr`) sit beside them in :class:`Model`; a parallel
+    loop receives the groups it needs one by one, never the :class:`Model`.
+
+Layouts
+    The state channels and the record rows are derived from :mod:`encircle.layout`
+    (module-level ints, which Numba compiles in as constants); the kernels' cache
+    is stamped with ``layout.py`` too (:data:`._jit.SOURCE_STAMP`).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from ..layout import ANGLE, CHANNELS, SPEED, STATE_CHANNELS, VEHICLE_VARS
+
+__all__ = [
+    "BLOCK",
+    "DIVERGENCE_LIMIT",
+    "NL",
+    "NW",
+    "Csr",
+    "Filter",
+    "Formation",
+    "Law",
+    "Model",
+    "Outputs",
+    "Solver",
+    "Timeline",
+]
+
+#: A pose beyond this many metres from the origin counts as diverged.
+DIVERGENCE_LIMIT = 1e8
+#: Vehicles per parallel block of the vehicle schedule.
+BLOCK = 2048
+
+# ----------------------------------------------------------------- state channels
+#: Channels of the state array (N, CHANNELS) of one trial (encircle.layout).
+PX = STATE_CHANNELS.index("x")
+PY = STATE_CHANNELS.index("y")
+TH = STATE_CHANNELS.index("theta")
+XCX = STATE_CHANNELS.index("filter_x")
+XCY = STATE_CHANNELS.index("filter_y")
+ABAR = ANGLE
+SBAR = SPEED
+NCH = CHANNELS
+
+# ------------------------------------------------------------------- record rows
+#: Rows of the record array (T, len(VEHICLE_VARS), n_rec, N) (encircle.layout).
+REC_X = VEHICLE_VARS.index("x")
+REC_Y = VEHICLE_VARS.index("y")
+REC_THETA = VEHICLE_VARS.index("theta")
+REC_V = VEHICLE_VARS.index("v")
+REC_OMEGA = VEHICLE_VARS.index("omega")
+REC_UX = VEHICLE_VARS.index("u_x")
+REC_UY = VEHICLE_VARS.index("u_y")
+REC_XVV = VEHICLE_VARS.index("x_vv")
+REC_YVV = VEHICLE_VARS.index("y_vv")
+REC_RX = VEHICLE_VARS.index("R_x")
+REC_RY = VEHICLE_VARS.index("R_y")
+REC_MEAS_X = VEHICLE_VARS.index("meas_x")
+REC_MEAS_Y = VEHICLE_VARS.index("meas_y")
+REC_FILTER_X = VEHICLE_VARS.index("filter_x")
+REC_FILTER_Y = VEHICLE_VARS.index("filter_y")
+
+# ------------------------------------------------------------- vehicle work rows
+# Rows of the vehicle work array w (NW, N) of one trial, written by the phases in
+# the order of a command (kernels/phases.py):
+#: cos and sin of the heading; virtual point r_vv (6)
+C, S, VVX, VVY = range(4)
+#: enclosing position R (16)/(25)-(26), its rate R', r_hat = r_vv - R; drive of Theta_bar
+RX, RY, RDX, RDY, RHX, RHY, DANG = range(4, 11)
+#: right-hand side q of M U = q; input u; the sampled input u^k before it replaces u^(k-1)
+QX, QY, UX, UY, UNX, UNY = range(11, 17)
+#: unicycle inputs v, omega (10); drive of s_bar (25)
+V, OM, DSPD = range(17, 20)
+#: scratch: the sparse solve's vectors, then the C1 error, bearing phi_i, C3 error
+TMP0, TMP1, TMP2 = range(20, 23)
+#: C2 error (of the metrics)
+SPC = 23
+NW = 24
+
+# -------------------------------------------------------------- leader work rows
+# Rows of the leader work array lw (NL, m) of one trial:
+#: filter derivative (35); virtual-target estimate r_vobj, its rate (12); measurement (32)
+DFX, DFY, ROX, ROY, VOX, VOY, MX, MY = range(8)
+NL = 8
+
+# ----------------------------------------------------------------- target tables
+#: Columns of the target table tgt (n_g, 10): position, velocity, heading, turn rate,
+#: cos and sin of the heading, and the offset Rot(theta_obj) r_d of the virtual
+#: target (12) (computed once per instant: the same for every leader and trial).
+TRX, TRY, TVX, TVY, TTH, TOM, TCS, TSN, TOX, TOY = range(10)
+NTGT = 10
+#: Columns of the truth table (n_steps + 1, 5): true target position, true virtual
+#: target (12), target heading, at every step (the metrics' reference).
+GRX, GRY, GVX, GVY, GTH = range(5)
+NTRUTH = 5
+
+
+# ---------------------------------------------------------------- the constants
+class Csr(NamedTuple):
+    """A sparse matrix by compressed rows: row i's entries are ``e in [ptr[i], ptr[i+1])``."""
+
+    ptr: np.ndarray  # (rows + 1,) int64
+    idx: np.ndarray  # (nnz,) int64: column of entry e, increasing within a row
+    dat: np.ndarray  # (nnz,) float64: value of entry e
+
+
+class Law(NamedTuple):
+    """The vehicles and the enclosing law (10), (14)-(15): per-vehicle constants."""
+
+    alpha: float  # r_d = [alpha, beta], m (alpha != 0)
+    beta: float
+    vmax: float  # |v| limit, m/s (inf when unbounded)
+    omax: float  # |omega| limit, rad/s (inf when unbounded)
+    gains: np.ndarray  # (N,) k_i, 1/s
+    b: np.ndarray  # (N,) leader mask b_i as floats
+    deg: np.ndarray  # (N,) deg_i, in-degree including the target edge
+    vdeg: np.ndarray  # (N,) in-degree among vehicles
+    lead: np.ndarray  # (m,) int64: vehicle index of leader p
+    lpos: np.ndarray  # (N,) int64: leader position p of vehicle i, or -1
+
+
+class Formation(NamedTuple):
+    """The enclosing positions: the fixed circle (16) or the speed-adaptive one (25)-(26)."""
+
+    radius: float  # xi, m
+    k_r: float  # speed sensitivity of (25), s/m
+    tau: float  # time constant of the low-pass states Theta_bar, s_bar, s
+    adaptive: int  # 1: (25)-(26), 0: (16)
+    heading_sum: int  # psi_i is the sum of the neighbours' headings (literal (26))
+    heading_ref: int  # psi_i from the neighbours' reference headings
+    speed_sum: int  # s_i is the sum of the neighbours' speeds (literal (25))
+    speed_ref: int  # s_i from the neighbours' speed states s_bar_j
+    rate_filtered: int  # R' is the low-pass state's derivative (else R' = 0)
+    angles: np.ndarray  # (N,) assigned angles a_i, rad
+    spacing: np.ndarray  # (N,) a_{i+1} - a_i (vehicle N+1 is vehicle 1), rad
+    rfx: np.ndarray  # (N,) positions (16), m
+    rfy: np.ndarray
+
+
+class Filter(NamedTuple):
+    """The leaders' consensus filter (34)-(35) and their sensor (32); its matrices are
+    :attr:`Model.F` and :attr:`Model.G`."""
+
+    kc: float  # k_c, 1/s
+    on: int  # the leaders run the filter
+    vel_filter: int  # the leaders take r_obj' from the filter derivative (else measured)
+    noisy: int  # the measurements carry noise
+
+
+class Solver(NamedTuple):
+    """The exact solve of M U = q; the sparse factors are :attr:`Model.L` and :attr:`Model.U`."""
+
+    dense: int  # 1: U = minv q; 0: P_r M P_c = L U, forward and backward substitution
+    minv: np.ndarray  # (N, N) M^-1, or (0, 0)
+    perm_r: np.ndarray  # (N,) int64 row permutation: (P_r q)[perm_r[i]] = q[i]
+    perm_c: np.ndarray  # (N,) int64 column permutation: x[i] = z[perm_c[i]]
+
+
+class Model(NamedTuple):
+    """Constants of a run (one compiled type for every scenario)."""
+
+    law: Law
+    adj: Csr  # (N, N) A_f: row i lists i's in-neighbours (a_ij = 1; dat unused)
+    formation: Formation
+    filter: Filter
+    F: Csr  # (m, m) I + D + L of the leader subgraph (35)
+    G: Csr  # (m, m) I + A of the leader subgraph (35)
+    solver: Solver
+    L: Csr  # (N, N) unit-lower factor of P_r M P_c, or empty (dense solve, sampled mode)
+    U: Csr  # (N, N) upper factor, or empty
+
+
+class Timeline(NamedTuple):
+    """Time-dependent inputs sampled on the run's grids."""
+
+    exact: int  # 1: RK4 (exact mode); 0: sampled controller with exact arcs
+    dt: float  # step, s
+    period: float  # controller tick sub * dt (sampled mode), s
+    sub: int  # steps per tick (sampled mode)
+    lp_gain: float  # per-tick gain of the exact zero-order hold of the low-pass states, s
+    n_steps: int
+    tgt: np.ndarray  # (n_g, 10) target table: half-step grid (exact, n_g = 2 n_steps + 1)
+    #                  or step grid (sampled, n_g = n_steps + 1)
+    sample_r: np.ndarray  # (S, 2) target position at the sensor instants
+    midx: np.ndarray  # (n_steps + 1,) int64: sensor sample held at each step
+    truth: np.ndarray  # (n_steps + 1, 5) truth table
+    tail: np.ndarray  # (n_steps + 1,) int8: step in the final metric window
+    half: np.ndarray  # (n_steps + 1,) int8: step in the filter-RMSE window
+
+
+class Outputs(NamedTuple):
+    """What the drivers write, and how (the arrays of one chunk of T trials)."""
+
+    rec: np.ndarray  # (T, len(VEHICLE_VARS), n_rec, N) records; n_rec = 0: none
+    every: int  # record every `every`-th step
+    metrics: int  # accumulate the summary metrics
+    settle: float  # |C1| threshold of the settling time, m
+    acc: np.ndarray  # (T, 3, N) sums of |C1|, |C2|, |C3| over the final window
+    lastbad: np.ndarray  # (T,) int64: last step with some |C1| > settle, -1 if none
+    fsq: np.ndarray  # (T,) sum of squared filter errors over the filter-RMSE window
+    ens: np.ndarray  # (T, 3, n_e) worst vehicle's |C1|, |C2|, |C3| every ens_every-th step
+    ens_every: int
+    fail: np.ndarray  # (T, 2) int64: first step with a bad state (or -1) and the vehicle

@@ -1,0 +1,175 @@
+r"""The trial schedule: trials in parallel, each trial's step sequential over its vehicles.
+
+For small teams and Monte Carlo runs. Each phase of :mod:`.phases` runs once over
+every vehicle ``(0, N)``; the exact step is :func:`.rk4.rk4_step` with the
+functions below.
+
+Arrays of a chunk of T trials, indexed ``[trial, ...]``:
+``state`` (T, N, NCH), ``work`` (T, NW, N), ``lwork`` (T, NL, m) and ``kwork``
+(T, STAGES + 1, N, NCH) (the RK4 slopes and the stage state) persist between calls,
+so a run may be split in segments of steps (progress reports) with identical
+numbers; ``noise`` (T, S, m, 2) (or (1, 1, 1, 2) when noise-free, never read).
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+from ._jit import jit
+from .phases import (
+    accumulate,
+    arc,
+    dense_solve,
+    derivative,
+    enclosing_positions,
+    first_bad,
+    full_metrics_step,
+    law_rhs,
+    leader_estimates,
+    measure,
+    objective_errors,
+    record,
+    sampled_solve,
+    sparse_solve,
+    speed_statistic,
+    take_sampled,
+    team_metrics,
+    tick_update,
+    unicycle_inputs,
+    virtual_points,
+)
+from .rk4 import combine, rk4_step, stage
+from .structures import TCS, TSN, TTH, Model
+
+__all__ = ["run_trials"]
+
+
+@jit(inline="always")
+def command(st, w, lw, md, trow, srow, noise, tr, si, sampled):  # type: ignore[no-untyped-def]
+    """The controller of one trial at one instant: every phase over every vehicle.
+
+    Virtual points (6), the leaders' measurements (32) and estimates (35)/(12), the
+    enclosing positions, q, the solve of M U = q (``sampled``: the sampled law,
+    else exact), [v, omega] (10) and the speed statistic of (25).
+    """
+    n = st.shape[0]
+    law = md.law
+    fm = md.formation
+    m = law.lead.size
+    virtual_points(0, n, st, w, law)
+    measure(0, m, lw, md.filter, srow, noise, tr, si)
+    leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
+    enclosing_positions(0, n, st, w, law, md.adj, fm, trow[TTH], trow[TCS], trow[TSN])
+    law_rhs(0, n, w, lw, law, md.adj, fm)
+    if sampled:
+        sampled_solve(0, n, w, law, md.adj)
+        take_sampled(0, n, w)
+    elif md.solver.dense:
+        dense_solve(0, n, w, md.solver.minv)
+    else:
+        sparse_solve(w, md.solver, md.L, md.U)
+    unicycle_inputs(0, n, w, law)
+    if fm.adaptive:
+        speed_statistic(0, n, st, w, lw, law, md.adj, fm)
+
+
+# The adaptors below give the phases the signatures of rk4_step; inlined, they
+# cost nothing (a call would pass the constants by value).
+@jit(inline="always")
+def exact_command(st, w, lw, md, trow, srow, noise, tr, si):  # type: ignore[no-untyped-def]
+    """The command of an RK4 stage (the exact solve)."""
+    command(st, w, lw, md, trow, srow, noise, tr, si, False)
+
+
+@jit(inline="always")
+def slope(kout, y, ynext, h, w, lw, md):  # type: ignore[no-untyped-def]
+    """RK4 slope of every vehicle and the next stage state."""
+    stage(0, y.shape[0], w, lw, md.law, md.formation, md.filter.on, kout, y, ynext, h)
+
+
+@jit(inline="always")
+def finish(y, ks, dt, w, lw, md):  # type: ignore[no-untyped-def]
+    """Last RK4 slope, the combination, and the first bad vehicle."""
+    n = y.shape[0]
+    derivative(0, n, w, lw, md.law, md.formation, md.filter.on, ks[3])
+    combine(0, n, y, ks, dt)
+    return first_bad(0, n, y)
+
+
+@jit(inline="always")
+def observe(tr, k, st, w, lw, md, tl, out):  # type: ignore[no-untyped-def]
+    """Record and accumulate the metrics of one trial at step k (state and command current)."""
+    n = st.shape[0]
+    if out.rec.shape[2] > 0 and k % out.every == 0:
+        record(0, n, tr, k // out.every, st, w, lw, md.law, md.filter.on, out.rec)
+    if out.metrics:
+        full = full_metrics_step(k, tl, out)
+        objective_errors(0, n, st, w, md.formation, tl.truth[k], full)
+        if full:
+            accumulate(0, n, tr, k, w, md.formation, tl, out)
+        team_metrics(tr, k, st, w, md.law, md.filter.on, tl, out)
+
+
+@jit()
+def steps_trial(tr, k0, k1, st, w, lw, ks, md, tl, noise, out):  # type: ignore[no-untyped-def]
+    """Steps k0 <= k < k1 of trial ``tr``; stops at the first bad state.
+
+    ``st`` (N, NCH), ``w`` (NW, N), ``lw`` (NL, m), ``ks`` (STAGES + 1, N, NCH): the
+    trial's slices of the chunk's arrays.
+    """
+    n = st.shape[0]
+    dt = tl.dt
+    for k in range(k0, k1):
+        if out.fail[tr, 0] >= 0:
+            return
+        si = tl.midx[k]
+        srow = tl.sample_r[si]
+        if tl.exact:
+            exact_command(st, w, lw, md, tl.tgt[2 * k], srow, noise, tr, si)
+            observe(tr, k, st, w, lw, md, tl, out)
+            if k == tl.n_steps:
+                return
+            bad = rk4_step(
+                exact_command, slope, finish, k, st, ks, w, lw, md, tl.tgt, dt, srow, noise, tr, si
+            )
+        else:
+            if k % tl.sub == 0:
+                if k > 0:
+                    tick_update(
+                        0, n, st, w, lw, md.law, md.formation, md.filter.on, tl.period, tl.lp_gain
+                    )
+                command(st, w, lw, md, tl.tgt[k], srow, noise, tr, si, True)
+            else:
+                virtual_points(0, n, st, w, md.law)
+            observe(tr, k, st, w, lw, md, tl, out)
+            if k == tl.n_steps:
+                return
+            arc(0, n, st, w, dt)
+            bad = first_bad(0, n, st)
+        if bad >= 0:
+            out.fail[tr, 0] = k + 1
+            out.fail[tr, 1] = bad
+            return
+
+
+@jit(parallel=True, _nrt=True)
+def _across_trials(  # type: ignore[no-untyped-def]
+    k0, k1, state, work, lwork, kwork, law, adj, fm, filt, F, G, solver, L, U, tl, noise, out
+):
+    """The parallel loop over trials; it takes the model's groups one by one (a tuple
+    of tuples cannot enter a parallel loop) and rebuilds the model in each trial."""
+    for t in nb.prange(state.shape[0]):
+        tr = np.int64(t)
+        md = Model(law, adj, fm, filt, F, G, solver, L, U)
+        steps_trial(tr, k0, k1, state[tr], work[tr], lwork[tr], kwork[tr], md, tl, noise, out)
+
+
+@jit(_nrt=True)
+def run_trials(k0, k1, state, work, lwork, kwork, md, tl, noise, out):  # type: ignore[no-untyped-def]
+    """Steps k0 <= k < k1 of every trial of the chunk, in parallel across trials."""
+    _across_trials(
+        k0, k1, state, work, lwork, kwork,
+        md.law, md.adj, md.formation, md.filter, md.F, md.G, md.solver, md.L, md.U,
+        tl, noise, out,
+    )  # fmt: skip

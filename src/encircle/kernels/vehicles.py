@@ -1,0 +1,329 @@
+r"""The vehicle schedule: trial after trial, each phase a parallel sweep over vehicle blocks.
+
+For large teams. A sweep runs one phase of :mod:`.phases` (or a few fused ones) on
+blocks of :data:`~.structures.BLOCK` vehicles in parallel; consecutive sweeps are
+separated by the parallel loop's end, so a phase may read any vehicle's values of
+the sweeps before it. The leaders' phases (measurements, filter) and the sparse
+solve run sequentially between sweeps. The exact step is :func:`.rk4.rk4_step`
+with the sweeps below.
+
+A sampled tick fuses its sweeps where each only reads the vehicle's own values of
+the sweep before (so fusing changes no number): four sweeps instead of nine (tick
+update, virtual points and fixed enclosing positions; q and the sampled law; u^k,
+[v, omega] and the C1-C3 errors; the arcs), six instead of ten with the
+speed-adaptive formation, whose enclosing positions and speed statistic read the
+neighbours' values of the sweep before.
+
+Arrays as in :mod:`.trials`; ``flags`` (n_blocks,) int64 holds each block's first
+bad vehicle (or -1).
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+from ._jit import jit
+from .phases import (
+    accumulate,
+    arc,
+    dense_solve,
+    derivative,
+    enclosing_positions,
+    first_bad,
+    full_metrics_step,
+    law_rhs,
+    leader_estimates,
+    measure,
+    objective_errors,
+    record,
+    sampled_solve,
+    sparse_solve,
+    speed_statistic,
+    take_sampled,
+    team_metrics,
+    tick_update,
+    unicycle_inputs,
+    virtual_points,
+)
+from .rk4 import combine, rk4_step, stage
+from .structures import BLOCK, TCS, TSN, TTH
+
+__all__ = ["run_vehicles"]
+
+
+@jit()
+def n_blocks(n):  # type: ignore[no-untyped-def]
+    """Blocks of BLOCK vehicles covering N vehicles."""
+    return (n + BLOCK - 1) // BLOCK
+
+
+@jit()
+def first_flag(flags):  # type: ignore[no-untyped-def]
+    """The first bad vehicle of the lowest block that has one, or -1."""
+    for c in range(flags.size):
+        if flags[c] >= 0:
+            return flags[c]
+    return -1
+
+
+# ------------------------------------------------------------------ sweeps
+# Each sweep: for every block [lo, hi) in parallel, the phases named. The prange
+# index is unsigned; it is cast so that block bounds stay integers.
+@jit(parallel=True, _nrt=True)
+def sweep_virtual_points(st, w, law):  # type: ignore[no-untyped-def]
+    n = st.shape[0]
+    for c_ in nb.prange(n_blocks(n)):
+        lo = np.int64(c_) * BLOCK
+        virtual_points(lo, min(n, lo + BLOCK), st, w, law)
+
+
+@jit(parallel=True, _nrt=True)
+def sweep_enclosing_positions(st, w, law, adj, fm, trow):  # type: ignore[no-untyped-def]
+    n = st.shape[0]
+    for c_ in nb.prange(n_blocks(n)):
+        lo = np.int64(c_) * BLOCK
+        enclosing_positions(
+            lo, min(n, lo + BLOCK), st, w, law, adj, fm, trow[TTH], trow[TCS], trow[TSN]
+        )
+
+
+@jit(parallel=True, _nrt=True)
+def sweep_law_rhs(w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
+    n = w.shape[1]
+    for c_ in nb.prange(n_blocks(n)):
+        lo = np.int64(c_) * BLOCK
+        law_rhs(lo, min(n, lo + BLOCK), w, lw, law, adj, fm)
+
+
+@jit(parallel=True, _nrt=True)
+def sweep_dense_solve(w, minv):  # type: ignore[no-untyped-def]
+    n = w.shape[1]
+    for c_ in nb.prange(n_blocks(n)):
+        lo = np.int64(c_) * BLOCK
+        dense_solve(lo, min(n, lo + BLOCK), w, minv)
+
+
+@jit(parallel=True, _nrt=True)
+def sweep_unicycle_inputs(w, law):  # type: ignore[no-untyped-def]
+    n = w.shape[1]
+    for c_ in nb.prange(n_blocks(n)):
+        lo = np.int64(c_) * BLOCK
+        unicycle_inputs(lo, min(n, lo + BLOCK), w, law)
+
+
+@jit(parallel=True, _nrt=True)
+def sweep_speed_statistic(st, w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
+    n = st.shape[0]
+    for c_ in nb.prange(n_blocks(n)):
+        lo = np.int64(c_) * BLOCK
+        speed_statistic(lo, min(n, lo + BLOCK), st, w, lw, law, adj, fm)
+
+
+@jit(parallel=True, _nrt=True)
+def sweep_stage(kout, y, ynext, h, w, lw, law, fm, filter_on):  # type: ignore[no-untyped-def]
+    n = y.shape[0]
+    for c_ in nb.prange(n_blocks(n)):
+        lo = np.int64(c_) * BLOCK
+        stage(lo, min(n, lo + BLOCK), w, lw, law, fm, filter_on, kout, y, ynext, h)
+
+
+@jit(parallel=True, _nrt=True)
+def sweep_finish(y, ks, dt, w, lw, law, fm, filter_on, flags):  # type: ignore[no-untyped-def]
+    """Last RK4 slope, the combination and the bad-state check, fused."""
+    n = y.shape[0]
+    for c_ in nb.prange(n_blocks(n)):
+        c = np.int64(c_)
+        lo = c * BLOCK
+        hi = min(n, lo + BLOCK)
+        derivative(lo, hi, w, lw, law, fm, filter_on, ks[3])
+        combine(lo, hi, y, ks, dt)
+        flags[c] = first_bad(lo, hi, y)
+
+
+@jit(parallel=True, _nrt=True)
+def sweep_arc(st, w, dt, flags):  # type: ignore[no-untyped-def]
+    """Exact arcs and the bad-state check, fused."""
+    n = st.shape[0]
+    for c_ in nb.prange(n_blocks(n)):
+        c = np.int64(c_)
+        lo = c * BLOCK
+        hi = min(n, lo + BLOCK)
+        arc(lo, hi, st, w, dt)
+        flags[c] = first_bad(lo, hi, st)
+
+
+@jit(parallel=True, _nrt=True)
+def sweep_record(tr, j, st, w, lw, law, filter_on, rec):  # type: ignore[no-untyped-def]
+    n = st.shape[0]
+    for c_ in nb.prange(n_blocks(n)):
+        lo = np.int64(c_) * BLOCK
+        record(lo, min(n, lo + BLOCK), tr, j, st, w, lw, law, filter_on, rec)
+
+
+@jit(parallel=True, _nrt=True)
+def sweep_objective_errors(st, w, fm, grow, full):  # type: ignore[no-untyped-def]
+    n = st.shape[0]
+    for c_ in nb.prange(n_blocks(n)):
+        lo = np.int64(c_) * BLOCK
+        objective_errors(lo, min(n, lo + BLOCK), st, w, fm, grow, full)
+
+
+@jit(parallel=True, _nrt=True)
+def sweep_accumulate(tr, k, w, fm, tl, out):  # type: ignore[no-untyped-def]
+    n = w.shape[1]
+    for c_ in nb.prange(n_blocks(n)):
+        lo = np.int64(c_) * BLOCK
+        accumulate(lo, min(n, lo + BLOCK), tr, k, w, fm, tl, out)
+
+
+# Fused sweeps of a sampled tick.
+@jit(parallel=True, _nrt=True)
+def sweep_tick_start(st, w, lw, law, adj, fm, filter_on, period, lp_gain, trow, update):  # type: ignore[no-untyped-def]
+    """The tick update (``update``: not at the first tick), the virtual points and,
+    for the fixed circle (own values only), the enclosing positions."""
+    n = st.shape[0]
+    for c_ in nb.prange(n_blocks(n)):
+        lo = np.int64(c_) * BLOCK
+        hi = min(n, lo + BLOCK)
+        if update:
+            tick_update(lo, hi, st, w, lw, law, fm, filter_on, period, lp_gain)
+        virtual_points(lo, hi, st, w, law)
+        if not fm.adaptive:
+            enclosing_positions(lo, hi, st, w, law, adj, fm, trow[TTH], trow[TCS], trow[TSN])
+
+
+@jit(parallel=True, _nrt=True)
+def sweep_sampled_solve(w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
+    """q and the sampled law u^k (into the UN rows)."""
+    n = w.shape[1]
+    for c_ in nb.prange(n_blocks(n)):
+        lo = np.int64(c_) * BLOCK
+        hi = min(n, lo + BLOCK)
+        law_rhs(lo, hi, w, lw, law, adj, fm)
+        sampled_solve(lo, hi, w, law, adj)
+
+
+@jit(parallel=True, _nrt=True)
+def sweep_sampled_inputs(st, w, law, fm, grow, errors, full):  # type: ignore[no-untyped-def]
+    """u^k replaces u^(k-1), [v, omega] (10) and, with ``errors``, the C1-C3 errors."""
+    n = st.shape[0]
+    for c_ in nb.prange(n_blocks(n)):
+        lo = np.int64(c_) * BLOCK
+        hi = min(n, lo + BLOCK)
+        take_sampled(lo, hi, w)
+        unicycle_inputs(lo, hi, w, law)
+        if errors:
+            objective_errors(lo, hi, st, w, fm, grow, full)
+
+
+# ------------------------------------------------------------ the steps
+@jit()
+def command(st, w, lw, md, trow, srow, noise, tr, si):  # type: ignore[no-untyped-def]
+    """The controller at one instant of an exact-mode stage, sweep after sweep."""
+    law = md.law
+    fm = md.formation
+    m = law.lead.size
+    sweep_virtual_points(st, w, law)
+    measure(0, m, lw, md.filter, srow, noise, tr, si)
+    leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
+    sweep_enclosing_positions(st, w, law, md.adj, fm, trow)
+    sweep_law_rhs(w, lw, law, md.adj, fm)
+    if md.solver.dense:
+        sweep_dense_solve(w, md.solver.minv)
+    else:
+        sparse_solve(w, md.solver, md.L, md.U)
+    sweep_unicycle_inputs(w, law)
+    if fm.adaptive:
+        sweep_speed_statistic(st, w, lw, law, md.adj, fm)
+
+
+@jit()
+def slope(kout, y, ynext, h, w, lw, md):  # type: ignore[no-untyped-def]
+    """RK4 slope and next stage state, one sweep."""
+    sweep_stage(kout, y, ynext, h, w, lw, md.law, md.formation, md.filter.on)
+
+
+@jit(_nrt=True)
+def finish(y, ks, dt, w, lw, md):  # type: ignore[no-untyped-def]
+    """Last RK4 slope, the combination and the first bad vehicle, one sweep."""
+    flags = np.full(n_blocks(y.shape[0]), -1, dtype=np.int64)
+    sweep_finish(y, ks, dt, w, lw, md.law, md.formation, md.filter.on, flags)
+    return first_flag(flags)
+
+
+@jit()
+def observe(tr, k, st, w, lw, md, tl, out, errors_done):  # type: ignore[no-untyped-def]
+    """Record and metrics at step k; ``errors_done``: a fused sweep wrote the C1-C3 errors."""
+    if out.rec.shape[2] > 0 and k % out.every == 0:
+        sweep_record(tr, k // out.every, st, w, lw, md.law, md.filter.on, out.rec)
+    if out.metrics:
+        full = full_metrics_step(k, tl, out)
+        if not errors_done:
+            sweep_objective_errors(st, w, md.formation, tl.truth[k], full)
+        if full:
+            sweep_accumulate(tr, k, w, md.formation, tl, out)
+        team_metrics(tr, k, st, w, md.law, md.filter.on, tl, out)
+
+
+@jit(_nrt=True)
+def sampled_step(tr, k, st, w, lw, md, tl, noise, out):  # type: ignore[no-untyped-def]
+    """Step k of the sampled controller; returns the first bad vehicle, or -1."""
+    law = md.law
+    fm = md.formation
+    si = tl.midx[k]
+    trow = tl.tgt[k]
+    tick = k % tl.sub == 0
+    if tick:
+        m = law.lead.size
+        sweep_tick_start(
+            st, w, lw, law, md.adj, fm, md.filter.on, tl.period, tl.lp_gain, trow, k > 0
+        )
+        measure(0, m, lw, md.filter, tl.sample_r[si], noise, tr, si)
+        leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
+        if fm.adaptive:
+            sweep_enclosing_positions(st, w, law, md.adj, fm, trow)
+        sweep_sampled_solve(w, lw, law, md.adj, fm)
+        full = full_metrics_step(k, tl, out)
+        sweep_sampled_inputs(st, w, law, fm, tl.truth[k], out.metrics != 0, full)
+        if fm.adaptive:
+            sweep_speed_statistic(st, w, lw, law, md.adj, fm)
+    else:
+        sweep_virtual_points(st, w, law)
+    observe(tr, k, st, w, lw, md, tl, out, tick)
+    if k == tl.n_steps:
+        return -1
+    flags = np.full(n_blocks(st.shape[0]), -1, dtype=np.int64)
+    sweep_arc(st, w, tl.dt, flags)
+    return first_flag(flags)
+
+
+@jit(_nrt=True)
+def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out):  # type: ignore[no-untyped-def]
+    """Steps k0 <= k < k1, trial after trial, each sweep parallel across vehicle blocks."""
+    for tr in range(state.shape[0]):
+        st = state[tr]
+        w = work[tr]
+        lw = lwork[tr]
+        ks = kwork[tr]
+        for k in range(k0, k1):
+            if out.fail[tr, 0] >= 0:
+                break
+            if tl.exact:
+                si = tl.midx[k]
+                srow = tl.sample_r[si]
+                command(st, w, lw, md, tl.tgt[2 * k], srow, noise, tr, si)
+                observe(tr, k, st, w, lw, md, tl, out, False)
+                if k == tl.n_steps:
+                    break
+                bad = rk4_step(
+                    command, slope, finish, k, st, ks, w, lw, md, tl.tgt, tl.dt, srow, noise, tr, si
+                )
+            else:
+                bad = sampled_step(tr, k, st, w, lw, md, tl, noise, out)
+                if k == tl.n_steps:
+                    break
+            if bad >= 0:
+                out.fail[tr, 0] = k + 1
+                out.fail[tr, 1] = bad
+                break
