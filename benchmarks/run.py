@@ -262,6 +262,43 @@ CASES = {
 }
 
 
+#: The section of docs/performance.md on how the compiled step is organised.
+KERNEL_STRUCTURE = """## Kernel structure
+
+The step is compiled by Numba in `encircle.kernels` (its package docstring maps
+each phase to the paper's equations):
+
+- `phases.py`: the per-vehicle phases (virtual points (6), enclosing positions
+  (16)/(25)-(26), leader estimates (32)/(35)/(12), the right-hand side q of MU = q,
+  the solves, the unicycle inputs (10) and saturation, the speed statistic, the
+  derivative, the arc, the tick update, the record and the metrics), each for the
+  vehicles `lo <= i < hi`. Both schedules call the same phases, so they compute the
+  same numbers.
+- `rk4.py`: the Butcher tableau of classical RK4 as data and the one step driver,
+  `rk4_step(command, slope, finish, ...)`, inlined into each schedule with that
+  schedule's three functions.
+- `trials.py`: parallel across trials; a trial's step calls each phase once over
+  all its vehicles (small teams stay in cache). `vehicles.py`: one trial after
+  another, each phase a parallel sweep over blocks of 2048 vehicles, one small
+  parallel function per sweep; a sampled tick fuses the sweeps that read only the
+  vehicle's own values of the sweep before (four sweeps instead of nine).
+- `structures.py`: the constants (one `Model` of flat groups: law, formation,
+  filter, solver, and the sparse matrices in compressed rows beside them; a Numba
+  parallel loop takes a tuple's fields one by one and refuses a field that is a
+  tuple, so parallel loops receive the groups, never the `Model`), the
+  time-dependent inputs, the outputs, and the row layouts, derived from
+  `encircle.layout`. `build.py`: all of these from a run's `Plan`.
+
+What keeps it fast: the step kernels run without Numba's reference counting
+(`_nrt=False`); `inline="always"` only on the phases LLVM had left as calls (the
+enclosing positions, the leader estimates, the speed statistic, the metrics'
+reductions, the RK4 combination), on the trial schedule's command and observation,
+and on the functions that take functions as arguments or only adapt signatures.
+Every kernel's Numba cache is stamped with all the kernels' sources and
+`encircle/layout.py`, so editing any of them recompiles every kernel.
+"""
+
+
 #: Baselines that may not finish get this many seconds.
 TIMEOUTS = {"P3-exact-numpy": 300.0}
 
@@ -473,7 +510,8 @@ bound applies; P3 takes the smaller of the two bounds.
   (not implemented).
 - Above 20,000 vehicles the sampled-mode stability check (an Arnoldi iteration on the
   2N x 2N tick map) is skipped with a warning.
-"""
+
+{KERNEL_STRUCTURE}"""
     (ROOT / "docs").mkdir(exist_ok=True)
     target = ROOT / "docs" / "performance.md"
     # The runtime's latency section is written by benchmarks/runtime_latency.py: keep it.

@@ -25,9 +25,10 @@ State layout: one array of shape (trials, N, 7) with channels
 The step itself is compiled (:mod:`encircle.kernels`, imported on the first
 run so that ``import encircle`` stays light); :mod:`encircle.kernels.build`
 derives its inputs from the run's :class:`~encircle.plan.Plan`. This module
-validates the arguments, chooses the schedule (parallel across trials, or across vehicles
-for large teams), processes trials in chunks so that memory follows what is
-recorded, calls the kernels and builds the :class:`~encircle.Result`.
+validates the arguments, chooses the schedule (parallel across trials, or
+across vehicles for large teams), processes trials in chunks so that memory
+follows what is recorded, calls the kernels and builds the
+:class:`~encircle.Result`.
 """
 
 from __future__ import annotations

@@ -14,8 +14,9 @@ update, virtual points and fixed enclosing positions; q and the sampled law; u^k
 speed-adaptive formation, whose enclosing positions and speed statistic read the
 neighbours' values of the sweep before.
 
-Arrays as in :mod:`.trials`; ``flags`` (n_blocks,) int64 holds each block's first
-bad vehicle (or -1).
+Arrays as in :mod:`.trials`; a sweep's arguments are those of the phases it runs
+(:mod:`.phases`), and ``flags`` (n_blocks,) int64 receives each block's first bad
+vehicle (or -1).
 """
 
 from __future__ import annotations
