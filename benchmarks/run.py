@@ -290,10 +290,14 @@ each phase to the paper's equations):
   `encircle.layout`. `build.py`: all of these from a run's `Plan`.
 
 What keeps it fast: the step kernels run without Numba's reference counting
-(`_nrt=False`); `inline="always"` only on the phases LLVM had left as calls (the
-enclosing positions, the leader estimates, the speed statistic, the metrics'
-reductions, the RK4 combination), on the trial schedule's command and observation,
-and on the functions that take functions as arguments or only adapt signatures.
+(`_nrt=False`); the phases are `forceinline=True` (LLVM's `alwaysinline`, so the
+compiled step makes no call to them: with the phases' short argument lists LLVM's
+own cost model left most as calls, 22 % slower on P1 and 40 % on P2);
+`inline="always"` (Numba's IR inlining) only on the phases LLVM had left as calls
+before (the enclosing positions, the leader estimates, the speed statistic, the
+metrics' reductions, the RK4 combination), on the trial schedule's command and
+observation, and on the functions that take functions as arguments or only adapt
+signatures.
 Every kernel's Numba cache is stamped with all the kernels' sources and
 `encircle/layout.py`, so editing any of them recompiles every kernel.
 """

@@ -38,11 +38,17 @@ def jit(**kw: Any) -> Any:
     a small-team step. The drivers and the vehicle schedule's sweeps, which allocate
     or run a parallel loop, pass ``_nrt=True``.
 
-    ``inline="always"`` (Numba's IR inlining, before LLVM) is set only where it was
-    measured to matter (docs/performance.md): the phases LLVM left as calls, the
-    trial schedule's command and observation, and the functions that take
-    functions as arguments or exist to adapt signatures (inlining binds the
-    functions at compile time and costs no call).
+    Two kinds of inlining. The phases (:mod:`.phases`, :func:`.rk4.stage`) are
+    ``forceinline=True``, LLVM's ``alwaysinline``: the compiled step makes no call
+    to them. LLVM inlined them by itself while they took the whole model, but with
+    the phases' short argument lists its cost model keeps most of them as calls,
+    which measured 22 % longer on P1 and 40 % on P2 (1,000 trials).
+    ``inline="always"`` (Numba's IR inlining, before LLVM) is set where it was
+    measured to matter (docs/performance.md): on the phases LLVM had left as calls
+    even then (enclosing positions, leader estimates, speed statistic, the metrics'
+    reductions, the RK4 combination) and the trial schedule's command and
+    observation; and on the functions that take functions as arguments or only
+    adapt signatures (inlining binds the functions at compile time and costs no call).
     """
     kw.setdefault("_nrt", False)
     decorate = nb.njit(cache=True, nogil=True, error_model="numpy", **kw)

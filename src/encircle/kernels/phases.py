@@ -129,7 +129,7 @@ __all__ = [
 TWO_PI = 2.0 * math.pi
 
 
-@jit()
+@jit(forceinline=True)
 def wrap(a: float) -> float:
     """The angle a in [-pi, pi)."""
     t = a + math.pi
@@ -140,7 +140,7 @@ def wrap(a: float) -> float:
 
 
 # --------------------------------------------------------------- the command
-@jit()
+@jit(forceinline=True)
 def virtual_points(lo, hi, st, w, law):  # type: ignore[no-untyped-def]
     """Heading cosine and sine, and the virtual point r_vv,i = r_i + Rot(theta_i) r_d (6).
 
@@ -216,7 +216,7 @@ def enclosing_positions(lo, hi, st, w, law, adj, fm, tth, tcs, tsn):  # type: ig
         w[RHY, i] = w[VVY, i] - w[RY, i]
 
 
-@jit()
+@jit(forceinline=True)
 def measure(lo, hi, lw, filt, srow, noise, tr, si):  # type: ignore[no-untyped-def]
     """Leader p's held measurement r_obj(t_s) + w_p (32) into ``lw[MX], lw[MY]``.
 
@@ -288,7 +288,7 @@ def leader_estimates(lo, hi, st, lw, law, filt, F, G, trow):  # type: ignore[no-
         lw[VOY, p] = evy + trow[TOM] * ox
 
 
-@jit()
+@jit(forceinline=True)
 def law_rhs(lo, hi, w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
     """q_i of M U = q (14)-(15) (NOTES section 3) into ``w[QX], w[QY]``.
 
@@ -326,7 +326,7 @@ def law_rhs(lo, hi, w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
 
 
 # -------------------------------------------------------------------- solves
-@jit()
+@jit(forceinline=True)
 def sampled_solve(lo, hi, w, law, adj):  # type: ignore[no-untyped-def]
     """The sampled law u_i^k = (q_i^k + sum_j a_ij u_j^(k-1)) / deg_i into ``w[UNX], w[UNY]``.
 
@@ -344,7 +344,7 @@ def sampled_solve(lo, hi, w, law, adj):  # type: ignore[no-untyped-def]
         w[UNY, i] = (w[QY, i] + ay) / law.deg[i]
 
 
-@jit()
+@jit(forceinline=True)
 def take_sampled(lo, hi, w):  # type: ignore[no-untyped-def]
     """u^k replaces u^(k-1): ``w[UX], w[UY]`` from ``w[UNX], w[UNY]``."""
     for i in range(lo, hi):
@@ -352,7 +352,7 @@ def take_sampled(lo, hi, w):  # type: ignore[no-untyped-def]
         w[UY, i] = w[UNY, i]
 
 
-@jit()
+@jit(forceinline=True)
 def dense_solve(lo, hi, w, minv):  # type: ignore[no-untyped-def]
     """Rows lo..hi of U = M^-1 q into ``w[UX], w[UY]``; ``minv`` (N, N) is M^-1."""
     for i in range(lo, hi):
@@ -366,7 +366,7 @@ def dense_solve(lo, hi, w, minv):  # type: ignore[no-untyped-def]
         w[UY, i] = ay
 
 
-@jit()
+@jit(forceinline=True)
 def sparse_solve(w, solver, L, U):  # type: ignore[no-untyped-def]
     """U = M^-1 q from P_r M P_c = L U_f: forward then backward substitution (every vehicle).
 
@@ -406,7 +406,7 @@ def sparse_solve(w, solver, L, U):  # type: ignore[no-untyped-def]
 
 
 # ------------------------------------------------------------ vehicle inputs
-@jit()
+@jit(forceinline=True)
 def unicycle_inputs(lo, hi, w, law):  # type: ignore[no-untyped-def]
     """[v, omega] = B^-1 u (10), then the common saturation scale, into ``w[V], w[OM]``."""
     for i in range(lo, hi):
@@ -456,7 +456,7 @@ def speed_statistic(lo, hi, st, w, lw, law, adj, fm):  # type: ignore[no-untyped
 
 
 # --------------------------------------------------------- state evolution
-@jit()
+@jit(forceinline=True)
 def derivative(lo, hi, w, lw, law, fm, filter_on, kout):  # type: ignore[no-untyped-def]
     """Time derivative of the state under the command in ``w`` (exact mode) into ``kout``.
 
@@ -482,7 +482,7 @@ def derivative(lo, hi, w, lw, law, fm, filter_on, kout):  # type: ignore[no-unty
             kout[i, SBAR] = 0.0
 
 
-@jit()
+@jit(forceinline=True)
 def arc(lo, hi, st, w, dt):  # type: ignore[no-untyped-def]
     """Exact arc of (4) over dt with v, omega held (sampled mode).
 
@@ -504,7 +504,7 @@ def arc(lo, hi, st, w, dt):  # type: ignore[no-untyped-def]
         st[i, TH] = st[i, TH] + om * dt
 
 
-@jit()
+@jit(forceinline=True)
 def tick_update(lo, hi, st, w, lw, law, fm, filter_on, period, lp_gain):  # type: ignore[no-untyped-def]
     """Discrete update at a tick (sampled mode) from the previous tick's drives.
 
@@ -522,7 +522,7 @@ def tick_update(lo, hi, st, w, lw, law, fm, filter_on, period, lp_gain):  # type
             st[i, SBAR] += lp_gain * w[DSPD, i]
 
 
-@jit()
+@jit(forceinline=True)
 def first_bad(lo, hi, st):  # type: ignore[no-untyped-def]
     """First vehicle in [lo, hi) whose pose is non-finite or diverged, or -1."""
     for i in range(lo, hi):
@@ -537,7 +537,7 @@ def first_bad(lo, hi, st):  # type: ignore[no-untyped-def]
 
 
 # ------------------------------------------------------- records and metrics
-@jit()
+@jit(forceinline=True)
 def record(lo, hi, tr, j, st, w, lw, law, filter_on, rec):  # type: ignore[no-untyped-def]
     """Record the vehicles at record index j: ``rec`` (T, len(VEHICLE_VARS), n_rec, N)."""
     for i in range(lo, hi):
@@ -561,7 +561,7 @@ def record(lo, hi, tr, j, st, w, lw, law, filter_on, rec):  # type: ignore[no-un
                 rec[tr, REC_FILTER_Y, j, i] = st[i, XCY]
 
 
-@jit()
+@jit(forceinline=True)
 def objective_errors(lo, hi, st, w, fm, grow, full):  # type: ignore[no-untyped-def]
     """C1 error into ``w[TMP0]``; if ``full``, the bearing phi_i and the C3 error into
     ``w[TMP1], w[TMP2]`` (needed only in the final window and at ensemble steps).
@@ -577,7 +577,7 @@ def objective_errors(lo, hi, st, w, fm, grow, full):  # type: ignore[no-untyped-
             w[TMP2, i] = wrap(st[i, TH] - grow[GTH])
 
 
-@jit()
+@jit(forceinline=True)
 def accumulate(lo, hi, tr, k, w, fm, tl, out):  # type: ignore[no-untyped-def]
     """C2 error into ``w[SPC]`` (needs every bearing) and, in the final window, the
     sums of |C1|, |C2|, |C3| into ``out.acc``."""
@@ -592,7 +592,7 @@ def accumulate(lo, hi, tr, k, w, fm, tl, out):  # type: ignore[no-untyped-def]
             out.acc[tr, 2, i] += abs(w[TMP2, i])
 
 
-@jit()
+@jit(forceinline=True)
 def full_metrics_step(k, tl, out):  # type: ignore[no-untyped-def]
     """Whether step k needs bearings and heading errors (final window, ensemble point)."""
     return tl.tail[k] != 0 or k % out.ens_every == 0

@@ -47,7 +47,7 @@ B_NUM = (1.0, 2.0, 2.0, 1.0)
 B_DEN = 6.0
 
 
-@jit()
+@jit(forceinline=True)
 def stage(lo, hi, w, lw, law, fm, filter_on, kout, y, ynext, h):  # type: ignore[no-untyped-def]
     """``kout`` = f(stage) from the command in ``w``; ``ynext`` = ``y`` + ``h`` ``kout``.
 
