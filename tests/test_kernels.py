@@ -124,6 +124,9 @@ def test_sparse_exact_solve_agrees_with_reference(edges: Any) -> None:
     ref = simulate_reference(sc)
     for name in ("x", "y", "theta", "u_x", "u_y"):
         _same(ours.data[name], ref.data[name], 1e-9)
+    veh = encircle.simulate(sc, schedule="vehicles")  # the same factors, solved between sweeps
+    for name in VEHICLE_VARS:
+        np.testing.assert_array_equal(veh.data[name], ours.data[name])
 
 
 # ------------------------------------------------------------- layouts and cache
@@ -272,6 +275,27 @@ def test_fused_sampled_ticks_match_the_trial_schedule() -> None:
         np.testing.assert_array_equal(values, b.trial_metrics[name])
 
 
+@pytest.mark.parametrize("mode", ["exact", "sampled"])
+def test_schedules_agree_over_several_vehicle_blocks(mode: str) -> None:
+    from encircle.kernels.structures import BLOCK
+
+    n = 2 * BLOCK + 100  # three blocks, the last one short
+    sc = {
+        "duration": 0.06,
+        "dt": 0.02,
+        "mode": mode,
+        "sample_period": 0.04,
+        "allow_unstable": True,
+        "vehicles": {"count": n, "gain": 0.8},
+        "graph": {"edges": _ring(n, [1, BLOCK + 7]), "undirected": True},
+        "formation": {"kind": "speed-adaptive"},
+    }
+    a = encircle.simulate(sc, trials=2, schedule="trials")
+    b = encircle.simulate(sc, trials=2, schedule="vehicles")
+    for name in VEHICLE_VARS:
+        np.testing.assert_array_equal(a.data[name], b.data[name])
+
+
 def test_trial_of_a_large_run_equals_the_trial_alone() -> None:
     sc = encircle.load_scenario("paper-sim-case1").replace(duration=0.2, dt=0.02)
     many = encircle.simulate(sc, trials=1000, seed=3)
@@ -350,8 +374,9 @@ def test_progress_is_reported_and_changes_nothing() -> None:
 # ------------------------------------------------------------------ failures
 
 
+@pytest.mark.parametrize("schedule", ["trials", "vehicles"])
 @pytest.mark.parametrize("record", ["full", "metrics"])
-def test_numerical_failure_keeps_the_partial_result(record: Any) -> None:
+def test_numerical_failure_keeps_the_partial_result(record: Any, schedule: Any) -> None:
     sc = encircle.load_scenario("paper-sim-case1").replace(
         **{"duration": 2.0, "dt": 0.02, "filter.enabled": False, "sensor.covariance": 0.0}
     )
@@ -361,7 +386,14 @@ def test_numerical_failure_keeps_the_partial_result(record: Any) -> None:
         return ((x, 0.0), (0.06, 0.0), 0.0, 0.0)
 
     with pytest.raises(encircle.NumericalError) as info:
-        encircle.simulate(sc, trials=2, first_trial=4, target=CallableTarget(fn), record=record)
+        encircle.simulate(
+            sc,
+            trials=2,
+            first_trial=4,
+            target=CallableTarget(fn),
+            record=record,
+            schedule=schedule,
+        )
     err = info.value
     assert err.time == pytest.approx(1.0)
     assert (err.vehicle, err.trial) == (1, 4)
