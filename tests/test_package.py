@@ -27,7 +27,6 @@ HEAVY = (
     "encircle.report",
     "encircle.analysis",
     "encircle.io",
-    "encircle._kernels",
     "encircle.kernels",
     "encircle.runtime",
     "encircle.cli",
