@@ -266,37 +266,10 @@ def simulate_reference(
     first_trial: int = 0,
     target: Target | None = None,
 ) -> Result:
-    """Simulate the closed loop of (4), (10), (12), (14)-(15) and (34).
+    """:func:`encircle.simulate` (full record, trial schedule), step by step in NumPy.
 
-    Parameters
-    ----------
-    scenario : Scenario or mapping
-        The run's parameters (validated by :func:`~encircle.load_scenario`).
-    trials : int
-        Independent trials run side by side (leading axis of every array).
-        Trials differ in their random initial poses (when drawn from
-        ``vehicles.initial_region``) and measurement noise.
-    seed : int, optional
-        Root seed; defaults to ``scenario.seed``. Trial ``i`` uses
-        ``SeedSequence(seed, spawn_key=(i,))``, so a trial's numbers do not
-        depend on how many trials run with it.
-    first_trial : int
-        Index of the first trial (to rerun trial ``i`` alone, pass ``i``).
-    target : Target, optional
-        A motion model overriding ``scenario.target``.
-
-    Returns
-    -------
-    Result
-
-    Raises
-    ------
-    ScenarioError
-        Bad parameters, or an unstable sampled setting
-        (:class:`~encircle.UnstableSettingError`).
-    NumericalError
-        The state became non-finite or diverged; ``.result`` keeps the run
-        up to the last good step.
+    The arguments, the result and the errors are those of :func:`encircle.simulate`
+    with ``record="full"``; only the arithmetic of a step differs.
     """
     sc = load_scenario(scenario)
     if not isinstance(trials, int) or trials < 1:
@@ -326,27 +299,43 @@ def simulate_reference(
         k = rec.filled
         return Result(sc, root, first_trial, time[:k], rec.truncated(), complete=False, message=msg)
 
-    if sc.mode == "exact":
-        _run_exact(plan, state, time, meas_at, rec, first_trial, partial)
-    else:
-        _run_sampled(plan, state, time, meas_at, rec, first_trial, partial)
+    loop = _Loop(plan, time, meas_at, rec, first_trial, partial)
+    (_run_exact if sc.mode == "exact" else _run_sampled)(loop, state)
     return Result(sc, root, first_trial, time, rec.data)
+
+
+@dataclass(frozen=True)
+class _Loop:
+    """What both drivers read besides the state (T, N, CHANNELS).
+
+    Attributes
+    ----------
+    plan : Plan
+    time : numpy.ndarray, shape (n_t,)
+        The run's steps, s.
+    meas_at : callable
+        The held measurements at time t, shape (T, m, 2), m.
+    rec : _Recorder
+    first_trial : int
+    partial : callable
+        The result up to the last recorded step, with a message.
+    """
+
+    plan: Plan
+    time: np.ndarray
+    meas_at: Callable[[float], np.ndarray]
+    rec: _Recorder
+    first_trial: int
+    partial: Callable[[str], Result]
 
 
 def _target_tuple(ts: TargetState, k: int) -> tuple[np.ndarray, np.ndarray, float, float]:
     return ts.r[k], ts.v[k], float(ts.theta[k]), float(ts.omega[k])
 
 
-def _run_exact(
-    plan: Plan,
-    state: np.ndarray,
-    time: np.ndarray,
-    meas_at: Callable[[float], np.ndarray],
-    rec: _Recorder,
-    first_trial: int,
-    partial: Callable[[str], Result],
-) -> None:
+def _run_exact(loop: _Loop, state: np.ndarray) -> None:
     """Classical RK4 with fixed step; the target is sampled on the half-step grid."""
+    plan, time, meas_at, rec = loop.plan, loop.time, loop.meas_at, loop.rec
     dt = float(time[1] - time[0])
     n_steps = time.size - 1
     half = plan.target.evaluate(0.5 * dt * np.arange(2 * n_steps + 1))
@@ -364,19 +353,12 @@ def _run_exact(
         k3 = derivative(plan, s3 := state + 0.5 * dt * k2, command(plan, s3, mid, meas, None))
         k4 = derivative(plan, s4 := state + dt * k3, command(plan, s4, end, meas, None))
         state = state + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        _check_finite(state, float(time[k + 1]), first_trial, partial)
+        _check_finite(state, float(time[k + 1]), loop.first_trial, loop.partial)
 
 
-def _run_sampled(
-    plan: Plan,
-    state: np.ndarray,
-    time: np.ndarray,
-    meas_at: Callable[[float], np.ndarray],
-    rec: _Recorder,
-    first_trial: int,
-    partial: Callable[[str], Result],
-) -> None:
+def _run_sampled(loop: _Loop, state: np.ndarray) -> None:
     """Digital controller: commands at ticks, exact arcs between records."""
+    plan, time, meas_at, rec = loop.plan, loop.time, loop.meas_at, loop.rec
     sc = plan.scenario
     dt = float(time[1] - time[0])
     sub = round(sc.sample_period / dt)
@@ -401,4 +383,4 @@ def _run_sampled(
         nxt = state.copy()
         nxt[..., POSE] = arc_step(state[..., POSE], cmd.v, cmd.omega, dt)
         state = nxt
-        _check_finite(state, float(time[k + 1]), first_trial, partial)
+        _check_finite(state, float(time[k + 1]), loop.first_trial, loop.partial)

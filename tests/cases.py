@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 
@@ -16,3 +17,13 @@ def small(**tables: Any) -> dict[str, Any]:
         "sensor": {"covariance": 0.01, "period": 0.1},
     }
     return {**base, **tables}
+
+
+def team_keys(directory: Path, team: str, processes: int) -> Path:
+    """A team authority in ``directory`` with keys for the world and vehicles 1 .. processes-1."""
+    from encircle.runtime.keys import identity, init_team, issue
+
+    init_team(directory, team)
+    for src in range(processes):
+        issue(directory, identity(src))
+    return directory

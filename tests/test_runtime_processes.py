@@ -23,10 +23,11 @@ from typing import Any
 import numpy as np
 import pytest
 
+from cases import team_keys
 from encircle import simulate
 from encircle.io import load_result
 from encircle.runtime import RuntimeConfig, launch
-from encircle.runtime.keys import identity, init_team, issue
+from encircle.runtime.keys import init_team, issue
 from encircle.runtime.launch import EXIT_UNHEALTHY, free_port
 from encircle.scenario import Scenario, load_preset
 from test_runtime import EXPERIMENT, assert_same_run, needs_zenoh
@@ -37,11 +38,7 @@ SRC = str(Path(__file__).resolve().parents[1] / "src")
 
 @pytest.fixture(scope="module")
 def keys(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    d = tmp_path_factory.mktemp("teamkeys")
-    init_team(d, "sec")
-    for src in range(4):
-        issue(d, identity(src))
-    return d
+    return team_keys(tmp_path_factory.mktemp("teamkeys"), "sec", 4)
 
 
 def _case(tmp_path: Path, sc: Scenario) -> Path:

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from cases import team_keys
 from encircle import simulate
 from encircle.errors import ScenarioError
 from encircle.runtime import Agent, Faults, FaultyTransport, LocalBus, Message, RuntimeConfig, World
@@ -59,11 +60,7 @@ def test_unknown_fields_and_huge_integers_are_malformed() -> None:
 # ------------------------------------------------------------------ keys
 @pytest.fixture(scope="module")
 def keys(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    d = tmp_path_factory.mktemp("keys")
-    init_team(d, "blue")
-    for src in range(6):
-        issue(d, identity(src))
-    return d
+    return team_keys(tmp_path_factory.mktemp("keys"), "blue", 6)
 
 
 def test_keys_issue_refuses_overwriting_and_bad_identities(keys: Path) -> None:
