@@ -242,7 +242,7 @@ class _Run:
         for c0 in starts:
             c1 = min(trials, c0 + chunk)
             state, noise = self._chunk_inputs(c0, c1)
-            work, lwork, kwork = build.work_arrays(c1 - c0, n, self.m)
+            work, lwork, kwork = build.work_arrays(c1 - c0, n, self.m, self.tl.exact == 1)
             part = build.chunk_outputs(out, c0, c1)
             for s in range(segments):
                 lo, hi = int(bounds[s]), min(int(bounds[s + 1]), limit)

@@ -285,12 +285,17 @@ def timeline(plan: Plan, grid: TimeGrid, exact: bool) -> tuple[Timeline, TargetS
 
 
 # ------------------------------------------------------------------ arrays
-def work_arrays(trials: int, n: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Zeroed ``work`` (T, NW, N), ``lwork`` (T, NL, m), ``kwork`` (T, STAGES + 1, N, NCH)."""
+def work_arrays(
+    trials: int, n: int, m: int, exact: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Zeroed ``work`` (T, NW, N), ``lwork`` (T, NL, m), ``kwork`` (T, STAGES + 1, N, NCH).
+
+    Only RK4 uses ``kwork``: in sampled mode it has no vehicles (T, STAGES + 1, 0, NCH).
+    """
     return (
         np.zeros((trials, NW, n)),
         np.zeros((trials, NL, m)),
-        np.zeros((trials, STAGES + 1, n, CHANNELS)),
+        np.zeros((trials, STAGES + 1, n if exact else 0, CHANNELS)),
     )
 
 
