@@ -26,6 +26,8 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
 
 import typer
 from rich.console import Console
+from rich.text import Text
+from typer.core import TyperGroup
 
 from .errors import EncircleError, InputError, NumericalError
 from .progress import ProgressBar
@@ -37,15 +39,63 @@ if TYPE_CHECKING:
     from .runtime.config import RuntimeConfig
     from .scenario import Scenario
 
+#: Longest error line the command prints, characters.
+MAX_ERROR_CHARS = 500
+#: A list of more numbers than this in an error is shown as its first three and its last.
+_LIST_SHOWN = 8
+_NUMBER_LIST = re.compile(r"-?\d+(?:, -?\d+){%d,}" % _LIST_SHOWN)
+
+
+def _summarise_list(match: re.Match[str]) -> str:
+    items = match.group(0).split(", ")
+    return f"{', '.join(items[:3])}, ... {items[-1]} ({len(items):,} in all)"
+
+
+def one_line(message: str, limit: int = MAX_ERROR_CHARS) -> str:
+    """``message`` as one line of at most ``limit`` characters.
+
+    Line breaks become spaces, a long list of numbers (vehicles, edges) is
+    shown as its first three and its last with the count, and what is still
+    too long is cut with an ellipsis, so an error never floods the terminal.
+    """
+    text = " ".join(message.split())
+    text = _NUMBER_LIST.sub(_summarise_list, text)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+class _OneLineErrors(TyperGroup):
+    """The command group, with click's usage errors as one ``error:`` line (exit 2).
+
+    Typer draws a usage error (``--trials abc``) in a multi-line box; every
+    error of the command is one line on stderr instead.
+    """
+
+    def main(self, *args: Any, standalone_mode: bool = True, **kwargs: Any) -> Any:
+        try:
+            code = super().main(*args, standalone_mode=False, **kwargs)
+        except typer.TyperException as exc:
+            # Typer's usage errors (click's): a message and an exit code of 2.
+            _print_error(str(getattr(exc, "format_message", exc.__str__)()))
+            code = int(getattr(exc, "exit_code", EXIT_BAD_INPUT))
+        except typer.Abort:
+            code = 1
+        if not standalone_mode:
+            return code
+        sys.exit(code if isinstance(code, int) else 0)
+
+
 app = typer.Typer(
+    cls=_OneLineErrors,
     name="encircle",
     help="Cooperative target-enclosing with consensus filters: simulate, analyse, reproduce.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-console = Console()
-err_console = Console(stderr=True)
+# No markup: every string printed (a scenario name, a folder, a value) is the
+# user's text and is shown as written; styles are given as rich Text.
+console = Console(markup=False)
+err_console = Console(stderr=True, markup=False)
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
@@ -54,9 +104,21 @@ EXIT_NUMERICAL = 3
 T = TypeVar("T")
 
 
+def _print_error(message: str) -> None:
+    err_console.print(
+        Text.assemble(("error:", "bold red"), " ", one_line(message)),
+        highlight=False,
+        soft_wrap=True,
+    )
+
+
 def fail(message: str, code: int = EXIT_BAD_INPUT) -> typer.Exit:
-    """Print one error line to stderr and return the exit to raise."""
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    """Print one error line to stderr and return the exit to raise.
+
+    ``message`` is plain text (never read as markup: a value or a folder with
+    brackets is printed as written), made one line by :func:`one_line`.
+    """
+    _print_error(message)
     return typer.Exit(code)
 
 
@@ -138,7 +200,9 @@ def _warnings_as_lines() -> Iterator[None]:
                 if text not in seen:
                     seen.add(text)
                     err_console.print(
-                        f"[yellow]warning:[/] {text}", highlight=False, soft_wrap=True
+                        Text.assemble(("warning:", "yellow"), " ", one_line(text)),
+                        highlight=False,
+                        soft_wrap=True,
                     )
 
 
@@ -188,11 +252,10 @@ def _metrics_table(result: Result) -> Any:
 
     sc = result.scenario
     worst = ", worst over trials" if result.trials > 1 else ""
-    status = "" if result.complete else " [red](partial)[/]"
-    table = Table(
-        title=f"{sc.name}: {sc.vehicles.count} vehicles, {result.trials} trial(s){worst}{status}",
-        title_justify="left",
-    )
+    title = Text(f"{sc.name}: {sc.vehicles.count} vehicles, {result.trials} trial(s){worst}")
+    if not result.complete:
+        title.append(" (partial)", style="red")
+    table = Table(title=title, title_justify="left")
     table.add_column("objective")
     table.add_column("metric")
     table.add_column("value", justify="right")
@@ -245,7 +308,7 @@ def _parse_record(value: str) -> Literal["full", "metrics"] | int:
 def run(
     scenario: ScenarioArg = None,
     out: Annotated[
-        Path | None,
+        str | None,
         typer.Option(
             "--out",
             "-o",
@@ -253,6 +316,10 @@ def run(
             show_default=False,
         ),
     ] = None,
+    overwrite: Annotated[
+        bool,
+        typer.Option("--overwrite", help="Replace the run already in the output directory."),
+    ] = False,
     set_: SetOpt = None,
     trials: Annotated[int, typer.Option("--trials", "-n", help="Independent trials.")] = 1,
     seed: Annotated[
@@ -279,8 +346,11 @@ def run(
     """Simulate a scenario, save the result and figures, print the C1-C3 metrics.
 
     Writes DIR/result.nc, DIR/metrics.json, DIR/scenario.toml and DIR/figures/.
+    A DIR that holds another run is refused unless --overwrite, which clears
+    that run's files first.
     """
-    from .simulate import simulate
+    from .io import check_run_folder
+    from .plan import check_run_size
 
     overrides = list(set_ or [])
     if seed is not None:
@@ -294,8 +364,57 @@ def run(
             f"--record: got 'metrics' with {'--csv' if csv else '--mat'}, expected "
             "--record full or K to write signals"
         )
-    directory = out if out is not None else Path("runs") / _safe_name(sc.name)
+    guarded(lambda: check_run_size(sc, trials, keep))
+    directory = Path(out) if out is not None else Path("runs") / _safe_name(sc.name)
+    guarded(lambda: check_run_folder(out if out is not None else directory, overwrite=overwrite))
+    with _new_folder(directory):
+        _run_into(
+            sc,
+            directory,
+            trials,
+            keep,
+            csv=csv,
+            mat=mat,
+            quiet=quiet,
+            no_plots=no_plots,
+            animate=animate,
+        )
+
+
+@contextmanager
+def _new_folder(directory: Path) -> Iterator[None]:
+    """Create ``directory`` (proved writable); remove what was created if the body fails empty.
+
+    A failed run leaves no empty folder behind; a folder that already
+    existed, or that holds a partial result, stays.
+    """
+    created = [p for p in (directory, *directory.parents) if not p.exists()]
     _ensure_writable(directory)
+    try:
+        yield
+    except BaseException:
+        for folder in created:  # deepest first
+            try:
+                folder.rmdir()
+            except OSError:
+                break
+        raise
+
+
+def _run_into(
+    sc: Scenario,
+    directory: Path,
+    trials: int,
+    keep: Literal["full", "metrics"] | int,
+    *,
+    csv: bool,
+    mat: bool,
+    quiet: bool,
+    no_plots: bool,
+    animate: bool,
+) -> None:
+    """The run command once its inputs are checked: simulate, save, draw, report."""
+    from .simulate import simulate
 
     def save_partial(exc: NumericalError) -> None:
         from .io import save_result
@@ -400,14 +519,29 @@ def check(
     scenario: Annotated[str, typer.Argument(help="Scenario TOML file or preset name.")],
     set_: SetOpt = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of text.")] = False,
+    trials: Annotated[
+        int, typer.Option("--trials", "-n", help="Trials of the run to size (as `run`).")
+    ] = 1,
+    record: Annotated[
+        str, typer.Option("--record", help="What the run would keep (as `run`).")
+    ] = "full",
 ) -> None:
-    """Validate a scenario and print its analysis (graph, stability, filter bounds)."""
+    """Validate a scenario and print its analysis (graph, stability, filter bounds).
+
+    Refuses (exit 2) what `encircle run` with the same --trials and --record
+    would refuse, its size included.
+    """
     from .analysis import analyze
     from .jsondata import to_json_data
+    from .plan import check_run_size
 
+    if trials < 1:
+        raise fail(f"--trials: got {trials}, expected a whole number >= 1")
+    keep = _parse_record(record)
     try:
         with _warnings_as_lines():
             sc = _load(scenario, list(set_ or []))
+            size = check_run_size(sc, trials, keep)
             analysis = analyze(sc)
             _check_runnable(sc, analysis)
             summary = scenario_summary(sc, analysis)
@@ -421,6 +555,7 @@ def check(
             "valid": True,
             "summary": to_json_data(summary),
             "analysis": to_json_data(analysis.to_dict()),
+            "run_size": to_json_data(size.to_dict()),
             "scenario": sc.to_dict(),
         }
         typer.echo(json.dumps(doc, indent=2, allow_nan=False))

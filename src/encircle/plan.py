@@ -10,23 +10,27 @@ derives its numbers from here, so they agree by construction:
 * :func:`trial_rng`: trial ``i`` draws from ``SeedSequence(seed, spawn_key=(i,))``;
 * :func:`draw_trials`: the draw order of a trial, **initial poses first, then
   the measurement noise**, so the poses do not depend on the noise setting;
-* :func:`check_sampled_stability`: the refusal of an unstable sampled setting.
+* :func:`check_sampled_stability`: the refusal of an unstable sampled setting;
+* :func:`estimate_run` and :func:`check_run_size`: the memory and time of a
+  run from its sizes, and the refusal, before anything is allocated, of one
+  that does not fit under :func:`memory_limit`.
 """
 
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ._lazy import LazyModule
 from .control import LawOperators, max_stable_sample_period, sampled_spectral_radius
-from .errors import UnstableSettingError
+from .errors import InputError, UnstableSettingError
 from .filters import FilterOperators
 from .formation import FormationParams, adaptive_angle, circle_positions, heading_statistic
-from .layout import ANGLE, CHANNELS, FILT, POSE
+from .layout import ANGLE, CHANNELS, FILT, POSE, VEHICLE_VARS
 from .noise import draw_noise
 from .scenario import Region, Scenario
 from .targets import Target, TargetState
@@ -38,12 +42,17 @@ else:
     sp = LazyModule("scipy.sparse")
 
 __all__ = [
+    "MEMORY_LIMIT_ENV",
     "Plan",
+    "RunSize",
     "TimeGrid",
     "TrialDraws",
+    "check_run_size",
     "check_sampled_stability",
     "draw_trials",
+    "estimate_run",
     "make_plan",
+    "memory_limit",
     "time_grid",
     "trial_rng",
 ]
@@ -322,3 +331,169 @@ def sampled_filter_stability(plan: Plan, period: float) -> tuple[float, float]:
     )
     # For an undirected leader graph F is symmetric: T < 2 / lambda_max.
     return float(np.max(np.abs(vals))), float(2.0 / np.max(np.abs(lam_max)))
+
+
+# ------------------------------------------------------------------ run size
+#: Environment variable that overrides :func:`memory_limit`: bytes, with an
+#: optional K, M, G or T suffix (powers of 1024), e.g. ``ENCIRCLE_MEMORY_LIMIT=64G``.
+MEMORY_LIMIT_ENV = "ENCIRCLE_MEMORY_LIMIT"
+#: Share of the machine's physical memory a run may use by default.
+MEMORY_SHARE = 0.5
+#: Limit used when the machine's memory cannot be read, bytes.
+FALLBACK_MEMORY = 4 * 2**30
+#: Bytes held per time step whatever is recorded: the grid, the target's
+#: evaluation on it (twice as fine in exact mode), its kernel table and masks.
+STEP_BYTES = 8 * 48
+#: Bytes of a trial's metrics-only outputs per vehicle and per ensemble instant.
+METRIC_BYTES = 8 * 3
+#: Trials whose inputs and work arrays are allocated together (the runs' chunk).
+CHUNK_TRIALS = 1024
+#: Kernel time per agent-step (one vehicle, one step, one trial), s: the order
+#: measured on one core; the estimate is a guide, not a limit.
+SECONDS_PER_AGENT_STEP = 2e-7
+#: Instants that carry a metrics-only run's ensemble percentiles.
+ENSEMBLE_POINTS = 201
+_SUFFIX = {"": 1, "K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
+
+
+def memory_limit() -> int:
+    """Bytes a run (or an analysis) may allocate before it is refused.
+
+    :data:`MEMORY_LIMIT_ENV` when set, else :data:`MEMORY_SHARE` of the
+    machine's physical memory.
+
+    Raises
+    ------
+    InputError
+        The environment variable is not a size.
+    """
+    text = os.environ.get(MEMORY_LIMIT_ENV, "").strip().upper().removesuffix("B")
+    if text:
+        number, unit = (text[:-1], text[-1]) if text[-1] in _SUFFIX else (text, "")
+        try:
+            value = float(number) * _SUFFIX[unit]
+        except ValueError:
+            value = math.nan
+        if not (math.isfinite(value) and value > 0):
+            raise InputError(
+                MEMORY_LIMIT_ENV,
+                f"got {os.environ[MEMORY_LIMIT_ENV]!r}, expected a size in bytes "
+                "(a number, optionally with K, M, G or T)",
+            )
+        return int(min(value, 2.0**62))
+    try:
+        total = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, OSError, ValueError):
+        total = 2 * FALLBACK_MEMORY
+    return int(MEMORY_SHARE * total) if total > 0 else FALLBACK_MEMORY
+
+
+@dataclass(frozen=True)
+class RunSize:
+    """What a run will allocate and how long its kernels will take, from its sizes.
+
+    Attributes
+    ----------
+    bytes_steps : float
+        Time grid and target evaluation, bytes.
+    bytes_samples : float
+        Sensor samples and the measurement noise of one chunk of trials, bytes.
+    bytes_record : float
+        Recorded signals (or the per-trial metrics of a metrics-only run), bytes.
+    bytes_work : float
+        Kernel work arrays of one chunk of trials, bytes.
+    seconds : float
+        Kernel time on one core, s (an order of magnitude).
+    """
+
+    bytes_steps: float
+    bytes_samples: float
+    bytes_record: float
+    bytes_work: float
+    seconds: float
+
+    @property
+    def bytes(self) -> float:
+        """Total, bytes."""
+        return self.bytes_steps + self.bytes_samples + self.bytes_record + self.bytes_work
+
+    def advice(self, limit: float) -> str:
+        """What to change: the largest part, or that of the grid when it alone exceeds ``limit``."""
+        parts = {
+            "steps": self.bytes_steps,
+            "samples": self.bytes_samples,
+            "work": self.bytes_work,
+        }
+        if sum(parts.values()) <= limit:
+            parts["record"] = self.bytes_record
+        return {
+            "record": 'record = "metrics" (--record metrics), a record every K-th step, '
+            "or fewer trials",
+            "steps": "a larger dt or a shorter duration",
+            "samples": "a longer sensor.period or fewer trials",
+            "work": "fewer vehicles",
+        }[max(parts, key=lambda k: parts[k])]
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain numbers (bytes, s) for JSON."""
+        return {"bytes": self.bytes, "seconds": self.seconds, "limit_bytes": memory_limit()}
+
+
+def estimate_run(scenario: Scenario, trials: int = 1, record: str | int = "full") -> RunSize:
+    """The memory and time of ``simulate(scenario, trials=trials, record=record)``.
+
+    Computed from the sizes alone (no array is built), in floats so that
+    absurd sizes give a number rather than an overflow.
+    """
+    sc = scenario
+    n = float(sc.vehicles.count)
+    steps = float(sc.duration) / float(sc.dt) + 1.0
+    samples = float(sc.duration) / float(sc.sensor.period) + 1.0
+    leaders = float(len(sc.network.leaders))
+    chunk = float(min(trials, CHUNK_TRIALS))
+    per_sample = 2.0 + (2.0 * 2.0 * leaders * chunk if np.any(sc.covariance != 0) else 0.0)
+    if record == "metrics":
+        ensemble = float(min(steps, ENSEMBLE_POINTS))
+        kept = trials * (METRIC_BYTES * n + METRIC_BYTES * ensemble)
+    else:
+        every = 1 if record == "full" else int(record)
+        # The recorded signals, and their copy into the result.
+        kept = 2.0 * trials * len(VEHICLE_VARS) * (steps / every + 1.0) * n * 8.0
+    work = chunk * 8.0 * n * (24 + 6 * CHANNELS) + 8.0 * n * min(n, 300.0)
+    return RunSize(
+        bytes_steps=STEP_BYTES * steps,
+        bytes_samples=8.0 * samples * per_sample,
+        bytes_record=kept,
+        bytes_work=work,
+        seconds=SECONDS_PER_AGENT_STEP * trials * n * steps,
+    )
+
+
+def _gib(size: float) -> str:
+    return f"{size / 2**30:.3g} GiB"
+
+
+def check_run_size(scenario: Scenario, trials: int = 1, record: str | int = "full") -> RunSize:
+    """Refuse, before any allocation, a run that needs more than :func:`memory_limit`.
+
+    Returns
+    -------
+    RunSize
+        The estimate, when it fits.
+
+    Raises
+    ------
+    InputError
+        One line with the size, the limit and what to change.
+    """
+    size = estimate_run(scenario, trials, record)
+    limit = memory_limit()
+    if size.bytes > limit:
+        raise InputError(
+            "scenario",
+            f"a run of {trials:,} trial(s) x {scenario.vehicles.count:,} vehicles x "
+            f"{scenario.duration / scenario.dt:.3g} steps (record {record}) needs ~"
+            f"{_gib(size.bytes)}, above the limit of {_gib(limit)} (set {MEMORY_LIMIT_ENV} "
+            f"to change it); expected {size.advice(limit)}",
+        )
+    return size

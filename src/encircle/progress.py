@@ -126,7 +126,8 @@ class ProgressBar:
             else [TextColumn("{task.percentage:>3.0f}%")]
         )
         self.bar = Progress(
-            TextColumn("{task.description}"),
+            # The label is the user's text (a scenario name): shown as written, not as markup.
+            TextColumn("{task.description}", markup=False),
             BarColumn(),
             *amount,
             TimeElapsedColumn(),

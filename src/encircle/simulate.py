@@ -42,7 +42,7 @@ from ._lazy import LazyModule
 from .errors import EncircleWarning, NumericalError, ScenarioError
 from .layout import CHANNELS, TARGET_VARS, VEHICLE_VARS
 from .metrics import QUANTILES, SETTLE_FRACTION, filter_window, final_window
-from .plan import Plan, check_sampled_stability, draw_trials, make_plan, time_grid
+from .plan import Plan, check_run_size, check_sampled_stability, draw_trials, make_plan, time_grid
 from .results import Result
 from .scenario import Scenario, load_scenario
 from .targets import Target, TargetState, virtual_target
@@ -283,6 +283,7 @@ def simulate(
     if root < 0:
         raise ScenarioError("seed", f"got {root}, expected a non-negative integer")
     kind, every = _parse_record(record)
+    check_run_size(sc, trials, record)
     if schedule not in ("auto", "trials", "vehicles"):
         raise ScenarioError(
             "schedule", f"got {schedule!r}, expected 'auto', 'trials' or 'vehicles'"

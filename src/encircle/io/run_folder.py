@@ -20,12 +20,20 @@ The folder that ``encircle run`` writes and :func:`load_result` reads:
 ``result.mat`` (:data:`MAT_FILE`, optional)
     MATLAB, arrays of shape (trials, n_t, N).
 
-Saving and loading give back the same arrays, bit for bit.
+Saving and loading give back the same arrays, bit for bit. The files are
+written into a temporary folder inside ``directory`` and moved into place
+at the end, so a failure never leaves a half-written run; the netCDF
+variables carry fletcher32 checksums, so a damaged ``result.nc`` is refused
+when read. :func:`check_run_folder` refuses a folder that holds another run
+(unless it is to be overwritten), and saving clears the old run's files
+first, so two runs' files are never mixed.
 """
 
 from __future__ import annotations
 
 import json
+import shutil
+import tempfile
 import tomllib
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -51,6 +59,21 @@ METRICS_FILE = "metrics.json"
 SCENARIO_FILE = "scenario.toml"
 CSV_FILE = "result.csv"
 MAT_FILE = "result.mat"
+
+#: Every file and folder a run writes (figures and animations included): what
+#: marks a folder as holding a run, and what is cleared before another is saved.
+RUN_FILES = (
+    NETCDF_FILE,
+    METRICS_FILE,
+    SCENARIO_FILE,
+    CSV_FILE,
+    MAT_FILE,
+    "figures",
+    "animation.gif",
+    "animation.mp4",
+)
+#: Prefix of the temporary folder a run is written to before it is moved into place.
+_PARTIAL_PREFIX = ".encircle-partial-"
 
 #: Prefix of the per-trial metrics that a ``record=K`` run computed on every step.
 _EVERY_STEP = "every_step_"
@@ -102,19 +125,80 @@ def save_result(
         )
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
+    document = metrics_document(result, analysis or analyze(result.scenario))
+    staging = Path(tempfile.mkdtemp(prefix=_PARTIAL_PREFIX, dir=out))
+    try:
+        names = _write_files(result, staging, document, csv=csv, mat=mat)
+        clear_run(out)
+        for name in names:
+            (staging / name).replace(out / name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return [out / name for name in names]
+
+
+def _write_files(
+    result: Result, folder: Path, document: dict[str, Any], *, csv: bool, mat: bool
+) -> list[str]:
+    """Write the run's files into ``folder``; their names, in :func:`save_result`'s order."""
     toml_text = result.scenario.to_toml()
     ds = _dataset(result, toml_text)
-    encoding = {str(v): {"compression": "gzip", "compression_opts": 4} for v in ds.data_vars}
-    written = [out / NETCDF_FILE, out / METRICS_FILE, out / SCENARIO_FILE]
-    ds.to_netcdf(written[0], engine="h5netcdf", encoding=encoding)
-    document = metrics_document(result, analysis or analyze(result.scenario))
-    written[1].write_text(json.dumps(document, indent=2, allow_nan=False) + "\n", encoding="utf-8")
-    written[2].write_text(toml_text, encoding="utf-8")
+    # fletcher32: a checksum per chunk, verified by HDF5 on every read.
+    encoding = {
+        str(v): {"compression": "gzip", "compression_opts": 4, "fletcher32": True}
+        for v in ds.data_vars
+    }
+    names = [NETCDF_FILE, METRICS_FILE, SCENARIO_FILE]
+    ds.to_netcdf(folder / NETCDF_FILE, engine="h5netcdf", encoding=encoding)
+    text = json.dumps(document, indent=2, allow_nan=False) + "\n"
+    (folder / METRICS_FILE).write_text(text, encoding="utf-8")
+    (folder / SCENARIO_FILE).write_text(toml_text, encoding="utf-8")
     if csv:
-        written.append(_write_csv(ds, result.first_trial, out / CSV_FILE))
+        names.append(_write_csv(ds, result.first_trial, folder / CSV_FILE).name)
     if mat:
-        written.append(_write_mat(result, toml_text, out / MAT_FILE))
-    return written
+        names.append(_write_mat(result, toml_text, folder / MAT_FILE).name)
+    return names
+
+
+def holds_run(directory: str | Path) -> bool:
+    """Whether ``directory`` holds a run's files (any of :data:`RUN_FILES`)."""
+    folder = Path(directory)
+    return folder.is_dir() and any((folder / name).exists() for name in RUN_FILES)
+
+
+def clear_run(directory: str | Path) -> None:
+    """Remove the files of a run (:data:`RUN_FILES`) from ``directory``; others stay."""
+    folder = Path(directory)
+    for name in RUN_FILES:
+        path = folder / name
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        elif path.exists() or path.is_symlink():
+            path.unlink()
+
+
+def check_run_folder(directory: str | Path, *, overwrite: bool, option: str = "--out") -> None:
+    """Refuse a folder that cannot take a new run.
+
+    Raises
+    ------
+    InputError
+        ``directory`` is empty text, a file, or a folder holding another run
+        while ``overwrite`` is false.
+    """
+    text = str(directory)
+    if not text.strip():
+        raise InputError(option, "got '', expected a folder name")
+    folder = Path(directory)
+    if folder.exists() and not folder.is_dir():
+        raise InputError(option, f"got '{text}', which is a file; expected a folder")
+    if not overwrite and holds_run(folder):
+        found = next(name for name in RUN_FILES if (folder / name).exists())
+        raise InputError(
+            option,
+            f"got '{text}', which holds another run ({found}); expected a new or empty "
+            "folder, or --overwrite to replace that run",
+        )
 
 
 def metrics_document(result: Result, analysis: Analysis) -> dict[str, Any]:
@@ -223,19 +307,22 @@ def load_result(directory: str | Path) -> Result:
     try:
         with xr.open_dataset(file, engine="h5netcdf") as opened:
             ds = opened.load()
-    except (OSError, ValueError) as exc:
-        raise ResultFileError(where, f"cannot read it as netCDF ({exc})") from None
+    except Exception as exc:  # noqa: BLE001  # HDF5 and its decoders raise many types on damage
+        reason = " ".join(str(exc).split())[:200] or type(exc).__name__
+        raise ResultFileError(
+            where, f"cannot read it as netCDF, damaged or foreign ({reason})"
+        ) from None
     if "scenario" not in ds.attrs:
         raise ResultFileError(where, "no stored scenario; expected a result written by encircle")
     try:
         scenario = load_scenario(tomllib.loads(str(ds.attrs["scenario"])))
-    except tomllib.TOMLDecodeError as exc:
+    except (tomllib.TOMLDecodeError, RecursionError) as exc:
         raise ResultFileError(where, f"the stored scenario is not TOML ({exc})") from None
     except ScenarioError as exc:
         raise ResultFileError(where, f"the stored scenario is not valid ({exc})") from None
     try:
         return _result_of(ds, scenario)
-    except (KeyError, ValueError) as exc:
+    except (KeyError, ValueError, TypeError, IndexError) as exc:
         raise ResultFileError(
             where, f"missing or malformed {exc}; expected a result written by encircle"
         ) from None

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
@@ -46,7 +45,7 @@ def preset_names() -> list[str]:
 def load_preset(name: str) -> Scenario:
     """A built-in preset by name (see :func:`preset_names`)."""
     path = packaged_file("presets", name, "scenario", "a file or a preset")
-    return Scenario(**tomllib.loads(path.read_text(encoding="utf-8")))
+    return Scenario(**read_toml(path, label=name))
 
 
 def load_scenario(source: Scenario | Mapping[str, Any] | str | Path) -> Scenario:

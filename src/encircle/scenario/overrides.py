@@ -18,6 +18,7 @@ from ..errors import ScenarioError
 from .load import load_scenario
 from .paths import KeyPath, field_at, parse_path, set_path
 from .schema import Scenario
+from .toml import check_nesting, nesting_error
 
 __all__ = ["apply_overrides", "parse_override"]
 
@@ -40,6 +41,9 @@ def parse_override(item: str, data: Mapping[str, Any] | None = None) -> tuple[st
         value: Any = tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
         value = text
+    except RecursionError:
+        raise nesting_error(f"--set {key}") from None
+    check_nesting(value, f"--set {key}")
     if data is not None and not isinstance(value, str):
         info = field_at(Scenario, parse_path(key, "--set"), data)
         if info is not None and info.annotation is str:
@@ -71,6 +75,7 @@ def apply_overrides(
     """
     data: dict[str, Any]
     if isinstance(source, Mapping):
+        check_nesting(source, "scenario")
         try:
             data = Scenario(**copy.deepcopy(dict(source))).to_dict()
         except ScenarioError:

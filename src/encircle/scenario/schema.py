@@ -29,7 +29,7 @@ from ..noise import covariance_matrix
 from ..targets import CircleTarget, LineTarget, RampTarget, Target, WaypointsTarget
 from .messages import scenario_error
 from .paths import set_path
-from .toml import dumps_toml
+from .toml import check_nesting, dumps_toml
 
 TWO_PI = 2.0 * math.pi
 
@@ -42,11 +42,23 @@ class _Spec(BaseModel):
 
 Pair = Annotated[list[float], Field(min_length=2, max_length=2)]
 
+#: Largest team: beyond it no run, analysis or graph fits in a machine's memory.
+MAX_VEHICLES = 1_000_000
+#: Largest gain k_i or k_c, 1/s: a larger one makes every step map overflow to inf.
+MAX_GAIN = 1e6
+
 
 def is_multiple(a: float, b: float) -> bool:
     """Whether ``a = m b`` for a whole number ``m >= 1``, up to a relative round-off of 1e-9."""
     ratio = a / b
     return abs(ratio - round(ratio)) <= 1e-9 * max(1.0, ratio) and round(ratio) >= 1
+
+
+def _check_gain(path: str, k: float) -> None:
+    if not k > 0:
+        raise ScenarioError(path, f"got {k}, expected k_i > 0")
+    if k > MAX_GAIN:
+        raise ScenarioError(path, f"got {k}, expected k_i <= {MAX_GAIN:g}")
 
 
 class Region(_Spec):
@@ -71,7 +83,7 @@ class Region(_Spec):
 class VehiclesSpec(_Spec):
     """The team: size, virtual-vehicle offset (6), gains of (14)-(15), initial poses."""
 
-    count: int = Field(6, ge=2)
+    count: int = Field(6, ge=2, le=MAX_VEHICLES)
     offset: Pair = [0.2, 0.0]
     gain: float | list[float] = 1.5
     initial_poses: list[Annotated[list[float], Field(min_length=3, max_length=3)]] | None = None
@@ -100,10 +112,9 @@ class VehiclesSpec(_Spec):
                     f"{n} (vehicles.count)",
                 )
             for i, k in enumerate(self.gain):
-                if not k > 0:
-                    raise ScenarioError(f"vehicles.gain[{i}]", f"got {k}, expected k_i > 0")
-        elif not self.gain > 0:
-            raise ScenarioError("vehicles.gain", f"got {self.gain}, expected k_i > 0")
+                _check_gain(f"vehicles.gain[{i}]", k)
+        else:
+            _check_gain("vehicles.gain", self.gain)
         if self.initial_poses is not None:
             if len(self.initial_poses) != n:
                 raise ScenarioError(
@@ -191,7 +202,7 @@ class FilterSpec(_Spec):
     """The consensus filter (34) on the leaders."""
 
     enabled: bool = False
-    gain: float = Field(5.0, gt=0)
+    gain: float = Field(5.0, gt=0, le=MAX_GAIN)
     target_velocity: Literal["measured", "filter"] = "measured"
 
 
@@ -242,6 +253,7 @@ class Scenario(_Spec):
     _graph: Graph = PrivateAttr()
 
     def __init__(self, **data: Any) -> None:
+        check_nesting(data, "scenario")
         try:
             super().__init__(**data)
         except ValidationError as exc:
@@ -274,6 +286,11 @@ class Scenario(_Spec):
                     "sample_period",
                     f"got {self.sample_period} s, expected a whole multiple of dt = {self.dt} s",
                 )
+        if self.sensor.period > self.duration:
+            raise ScenarioError(
+                "sensor.period",
+                f"got {self.sensor.period} s, expected at most duration = {self.duration} s",
+            )
         sensing = self.filter.enabled or np.any(self.covariance != 0)
         if sensing and not is_multiple(self.sensor.period, self.dt):
             raise ScenarioError(

@@ -18,24 +18,85 @@ from typing import Any
 
 from ..errors import ScenarioError
 
-__all__ = ["dumps_toml", "read_toml"]
+__all__ = [
+    "MAX_FILE_BYTES",
+    "MAX_NESTING",
+    "check_nesting",
+    "dumps_toml",
+    "loads_toml",
+    "nesting_error",
+    "read_toml",
+]
 
 _BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
 
+#: Largest scenario or sweep file read, bytes (a million initial poses fit in it).
+MAX_FILE_BYTES = 64 * 2**20
+#: Deepest nesting of tables and arrays in a scenario (the schema needs three).
+MAX_NESTING = 16
 
-def read_toml(path: str | Path, *, label: str | None = None) -> dict[str, Any]:
-    """Parse a TOML file; a syntax error becomes a ScenarioError with line and column."""
-    where = label or str(path)
+
+def nesting_error(where: str) -> ScenarioError:
+    """The refusal of a value nested deeper than :data:`MAX_NESTING`."""
+    return ScenarioError(
+        where, f"got tables or arrays nested deeper than {MAX_NESTING}, expected at most 3"
+    )
+
+
+def check_nesting(data: Any, where: str) -> None:
+    """Refuse ``data`` nested deeper than :data:`MAX_NESTING` (walked without recursion).
+
+    A value nested hundreds deep would exhaust the interpreter's stack in the
+    validation (or the copy) that follows; it is refused first, as one line.
+    """
+    todo: list[tuple[Any, int]] = [(data, 0)]
+    while todo:
+        node, depth = todo.pop()
+        if isinstance(node, Mapping):
+            children: Any = node.values()
+        elif isinstance(node, list | tuple):
+            children = node
+        else:
+            continue
+        if depth >= MAX_NESTING:
+            raise nesting_error(where)
+        todo.extend((child, depth + 1) for child in children)
+
+
+def loads_toml(text: str, where: str) -> dict[str, Any]:
+    """Parse TOML text; a syntax error or a too deep nesting becomes one ScenarioError line."""
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ScenarioError("", f"cannot read scenario file {where}: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise ScenarioError("", f"cannot read scenario file {where}: not UTF-8 text") from None
-    try:
-        return tomllib.loads(text)
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError("", f"{where}: invalid TOML: {exc}") from None
+    except RecursionError:
+        raise nesting_error(where) from None
+    check_nesting(data, where)
+    return data
+
+
+def read_toml(path: str | Path, *, label: str | None = None) -> dict[str, Any]:
+    """Parse a TOML file; a syntax error becomes a ScenarioError with line and column.
+
+    At most :data:`MAX_FILE_BYTES` are read, so a huge file or a device
+    (``/dev/zero``) is refused rather than read into memory.
+    """
+    where = label or str(path)
+    try:
+        with Path(path).open("rb") as stream:
+            raw = stream.read(MAX_FILE_BYTES + 1)
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise ScenarioError("", f"cannot read scenario file {where}: {reason}") from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise ScenarioError(
+            "", f"cannot read scenario file {where}: larger than {MAX_FILE_BYTES} bytes"
+        )
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ScenarioError("", f"cannot read scenario file {where}: not UTF-8 text") from None
+    return loads_toml(text, where)
 
 
 def _key(key: str) -> str:
