@@ -35,13 +35,14 @@ from __future__ import annotations
 import json
 import math
 import warnings
+from collections import deque
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import scipy.linalg as sla
 
-from .control import DENSE_LIMIT, max_stable_sample_period, sampled_spectral_radius
+from .control import max_stable_sample_period, sampled_spectral_radius
 from .errors import EncircleWarning, ScenarioError, UnstableSettingError
 from .filters import FilterOperators, epsilon_bound, gershgorin_interval
 from .jsondata import to_json_data
@@ -50,11 +51,12 @@ from .plan import draw_trials, make_plan, time_grid
 from .scenario import Scenario, is_multiple, load_scenario
 
 if TYPE_CHECKING:
-    from collections.abc import Mapping
+    from collections.abc import Iterator, Mapping
     from pathlib import Path
 
     import control as ct
 
+    from .graph import Graph
     from .targets import Target
 
 __all__ = [
@@ -97,6 +99,31 @@ def _eig_text(vals: np.ndarray | None, limit: int = 12) -> str:
     return "[" + ", ".join(parts) + more + "]"
 
 
+#: Teams above this many vehicles get the extreme eigenvalues of M and
+#: L_(N+1) (:attr:`Analysis.eigenvalue_ranges`) instead of their full lists.
+EIGENVALUE_LIST_LIMIT = 500
+
+
+def _grounded_range(graph: Graph) -> list[float]:
+    """Smallest and largest real part of the eigenvalues of M (sparse, two extreme ones).
+
+    Lanczos when M is symmetric (an undirected vehicle graph): the largest
+    directly, the smallest by shift-invert about 0 (M is nonsingular on a
+    reachable graph); Arnoldi on the real parts otherwise.
+    """
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    m = sp.csc_array(graph.grounded_laplacian)
+    if (m != m.T).nnz == 0:
+        top = spla.eigsh(m, k=1, which="LA", return_eigenvectors=False, tol=1e-10)
+        low = spla.eigsh(m, k=1, sigma=0.0, which="LM", return_eigenvectors=False, tol=1e-10)
+        return [float(low[0]), float(top[0])]
+    top = spla.eigs(m, k=1, which="LR", return_eigenvectors=False, tol=1e-10)
+    low = spla.eigs(m, k=1, sigma=0.0, which="LM", return_eigenvectors=False, tol=1e-10)
+    return [float(low[0].real), float(top[0].real)]
+
+
 def _operators(source: Source | Mapping[str, Any] | Path) -> FilterOperators:
     if isinstance(source, FilterOperators):
         return source
@@ -122,6 +149,20 @@ def _step_maps(
         phi = np.eye(f.shape[0]) - step * ops.gain * f
         gam = step * ops.gain * g
     return phi, gam
+
+
+def _powers(
+    phi: np.ndarray, gam: np.ndarray, count: int
+) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    r"""The pairs :math:`(\Phi^j, \Gamma_j)` for ``j = 0 .. count - 1``.
+
+    :math:`\Gamma_0 = 0` and :math:`\Gamma_{j+1} = \Phi\Gamma_j + \Gamma`.
+    """
+    phi_j, gam_j = np.eye(phi.shape[0]), np.zeros_like(phi)
+    for _ in range(count):
+        yield phi_j, gam_j
+        gam_j = phi @ gam_j + gam
+        phi_j = phi @ phi_j
 
 
 def filter_noise_rms(
@@ -169,18 +210,15 @@ def filter_noise_rms(
         )
     phi, gam = _step_maps(ops, step, method)
     m = phi.shape[0]
-    phis = [np.eye(m)]
-    gams = [np.zeros((m, m))]
-    for _ in range(p):
-        gams.append(phi @ gams[-1] + gam)
-        phis.append(phi @ phis[-1])
-    big_phi, big_gam = phis[p], gams[p]
+    # The last of the powers, without keeping the others.
+    big_phi, big_gam = deque(_powers(phi, gam, p + 1), maxlen=1)[0]
     if np.max(np.abs(np.linalg.eigvals(big_phi))) >= 1.0:
         return np.full(m, np.inf)
     base = sla.solve_discrete_lyapunov(big_phi, big_gam @ big_gam.T)
     mean = np.zeros((m, m))
-    for j in range(p):
-        mean += phis[j] @ base @ phis[j].T + gams[j] @ gams[j].T
+    # The powers again rather than kept: memory stays (m, m) for any period ratio p.
+    for phi_j, gam_j in _powers(phi, gam, p):
+        mean += phi_j @ base @ phi_j.T + gam_j @ gam_j.T
     mean /= p
     return np.sqrt(np.clip(np.diag(mean), 0.0, None) * float(np.trace(covariance)))
 
@@ -205,9 +243,10 @@ class Analysis:
         Every vehicle has a directed path from the target (Assumption 2).
     laplacian_eigenvalues : numpy.ndarray, shape (N+1,)
         Of :math:`\\mathcal{L}_{N+1}` (3), sorted by real part; ``None`` beyond
-        the dense limit.
+        :data:`EIGENVALUE_LIST_LIMIT` vehicles.
     grounded_laplacian_eigenvalues : numpy.ndarray, shape (N,)
-        Of M; all have positive real part exactly when ``reachable``.
+        Of M; all have positive real part exactly when ``reachable``; ``None``
+        beyond :data:`EIGENVALUE_LIST_LIMIT` vehicles.
     filter_enabled : bool
     filter_gain : float
         :math:`k_c`, 1/s.
@@ -243,6 +282,12 @@ class Analysis:
         be computed (a sampled setting with incommensurate periods).
     warnings : tuple of str
         Settings that run but that the analysis does not cover.
+    eigenvalue_ranges : dict or None
+        For teams beyond :data:`EIGENVALUE_LIST_LIMIT` vehicles, in place of
+        the lists: ``[smallest, largest]`` real part of the eigenvalues of M
+        (``"grounded_laplacian"``) and of :math:`\\mathcal{L}_{N+1}`
+        (``"laplacian"``: the target's row of (3) is zero, so its eigenvalues
+        are those of M and 0). ``None`` when the lists are given.
     """
 
     scenario: str
@@ -269,6 +314,7 @@ class Analysis:
     covariance: np.ndarray
     filter_noise_rms: float | None
     warnings: tuple[str, ...] = field(default=())
+    eigenvalue_ranges: dict[str, list[float]] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-ready mapping of every field."""
@@ -297,6 +343,11 @@ class Analysis:
             "covariance": self.covariance.tolist(),
             "filter_noise_rms": self.filter_noise_rms,
             "warnings": list(self.warnings),
+            **(
+                {}
+                if self.eigenvalue_ranges is None
+                else {"eigenvalue_ranges": self.eigenvalue_ranges}
+            ),
         }
 
     def to_json(self, indent: int | None = 2) -> str:
@@ -319,9 +370,7 @@ class Analysis:
             "graph",
             f"  leaders: {list(self.leaders)}   followers: {list(self.followers)}",
             f"  reachable from the target (Assumption 2): {'yes' if self.reachable else 'NO'}",
-            f"  laplacian_eigenvalues L_(N+1) (3): {_eig_text(self.laplacian_eigenvalues)}",
-            "  grounded_laplacian_eigenvalues M = L_f + diag(b): "
-            f"{_eig_text(self.grounded_laplacian_eigenvalues)}",
+            *self._spectra_lines(),
             "enclosing law (14)-(15)",
             f"  convergence_rate (exact mode, e' = -K e): {self.convergence_rate:.4g} 1/s",
             f"  sampled_spectral_radius at T_s = {self.sample_period:g} s: "
@@ -346,6 +395,20 @@ class Analysis:
             lines.append("warnings: none")
         return "\n".join(lines)
 
+    def _spectra_lines(self) -> list[str]:
+        ranges = self.eigenvalue_ranges
+        if ranges is not None:
+            return [
+                f"  {name}_eigenvalues: real parts in [{lo:.4g}, {hi:.4g}] (extremes only: "
+                f"more than {EIGENVALUE_LIST_LIMIT} vehicles)"
+                for name, (lo, hi) in ranges.items()
+            ]
+        return [
+            f"  laplacian_eigenvalues L_(N+1) (3): {_eig_text(self.laplacian_eigenvalues)}",
+            "  grounded_laplacian_eigenvalues M = L_f + diag(b): "
+            f"{_eig_text(self.grounded_laplacian_eigenvalues)}",
+        ]
+
     def __str__(self) -> str:
         return self.to_text()
 
@@ -366,7 +429,8 @@ def analyze(scenario: Scenario | Mapping[str, Any] | str | Path) -> Analysis:
     The sampled-loop and Euler-filter numbers are computed in both modes at
     the scenario's ``sample_period`` and labelled as such in the text form.
     Eigenvalue lists of :math:`\\mathcal{L}_{N+1}` and M are dense and are
-    left out (``None``) beyond ``encircle.control.DENSE_LIMIT`` vehicles.
+    left out (``None``) beyond :data:`EIGENVALUE_LIST_LIMIT` vehicles, which
+    get their extremes (``eigenvalue_ranges``) from two sparse solves.
     """
     sc = load_scenario(scenario)
     graph = sc.network
@@ -374,11 +438,13 @@ def analyze(scenario: Scenario | Mapping[str, Any] | str | Path) -> Analysis:
     ops = FilterOperators(graph, sc.filter.gain)
     notes: list[str] = []
 
-    dense = graph.n <= DENSE_LIMIT
+    dense = graph.n <= EIGENVALUE_LIST_LIMIT
     lap = _sorted_eigenvalues(graph.laplacian().toarray()) if dense else None
     grounded = _sorted_eigenvalues(graph.grounded_laplacian.toarray()) if dense else None
+    ranges: dict[str, list[float]] | None = None
     if not dense:
-        notes.append(f"eigenvalue lists omitted: {graph.n} vehicles exceed {DENSE_LIMIT}")
+        low, high = _grounded_range(graph)
+        ranges = {"laplacian": [0.0, high], "grounded_laplacian": [low, high]}
 
     bad = ops.asymmetric_edges()
     if bad:
@@ -462,6 +528,7 @@ def analyze(scenario: Scenario | Mapping[str, Any] | str | Path) -> Analysis:
         covariance=cov,
         filter_noise_rms=noise_rms,
         warnings=tuple(notes),
+        eigenvalue_ranges=ranges,
     )
 
 

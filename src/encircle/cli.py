@@ -43,7 +43,7 @@ if TYPE_CHECKING:
 MAX_ERROR_CHARS = 500
 #: A list of more numbers than this in an error is shown as its first three and its last.
 _LIST_SHOWN = 8
-_NUMBER_LIST = re.compile(r"-?\d+(?:, -?\d+){%d,}" % _LIST_SHOWN)
+_NUMBER_LIST = re.compile(rf"-?\d+(?:, -?\d+){{{_LIST_SHOWN},}}")
 
 
 def _summarise_list(match: re.Match[str]) -> str:

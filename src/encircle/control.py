@@ -36,6 +36,24 @@ linear tick-to-tick map
           \begin{bmatrix} e^{k} \\ w^{k-1} \end{bmatrix},
 
 :math:`w = u - 1\otimes\dot r_{vobj}`; its spectral radius decides stability.
+
+With equal gains k and an undirected vehicle graph the map needs no
+eigenvalue problem of its own. An eigenvector :math:`(e, w)` with eigenvalue
+:math:`\lambda` has :math:`w = (\lambda - 1) e / (T_s \lambda)`, and with
+:math:`P = D^{-1} M` (so :math:`D^{-1}\mathcal{A}_f = I - P`) each eigenvalue
+:math:`\mu` of P gives the two roots of
+
+.. math:: \lambda^2 + (\mu(1 + T_s k) - 2)\lambda + 1 - \mu = 0.
+
+P is similar to the symmetric :math:`D^{-1/2} M D^{-1/2}`, so
+:math:`0 < \mu_{min} \le \mu \le \mu_{max} < 2`. The Jury conditions give
+stability exactly when :math:`T_s < (4 - 2\mu_{max}) / (k \mu_{max})`, and
+the largest root modulus, :math:`\sqrt{1 - \mu}` while the roots are
+complex and increasing in :math:`\mu` once they are real, is quasi-convex
+in :math:`\mu`: the spectral radius is the larger of its values at
+:math:`\mu_{min}` and :math:`\mu_{max}`. Two extreme eigenvalues of a sparse
+symmetric matrix replace the 2N x 2N problems (:func:`tick_extremes`); teams
+of at least :data:`CLOSED_FORM_MIN` vehicles use it.
 """
 
 from __future__ import annotations
@@ -66,12 +84,16 @@ __all__ = [
     "max_stable_sample_period",
     "sampled_input",
     "sampled_spectral_radius",
+    "tick_extremes",
     "tick_map",
     "vehicle_sampled_input",
 ]
 
 #: Dense eigenvalue problems up to this many vehicles; sparse Arnoldi beyond.
 DENSE_LIMIT = 1500
+#: Teams at least this large with equal gains and an undirected vehicle graph get
+#: the sampled loop's spectral radius and largest stable period in closed form.
+CLOSED_FORM_MIN = 200
 
 
 @dataclass(frozen=True, eq=False)
@@ -251,15 +273,54 @@ def _sparse_tick_map(graph: Graph, gains: np.ndarray, period: float) -> sp.csr_a
     return sp.csr_array(sp.block_array([[eye - period * kdm, period * da], [-kdm, da]]))
 
 
+def tick_extremes(graph: Graph) -> tuple[float, float]:
+    """Smallest and largest eigenvalue of :math:`P = D^{-1} M` for an undirected vehicle graph.
+
+    From the symmetric :math:`D^{-1/2} M D^{-1/2}` (same eigenvalues):
+    dense up to :data:`DENSE_LIMIT` vehicles, else shift-invert Lanczos
+    about 0 and about 2 (the eigenvalues lie strictly between; on a large
+    ring they crowd near both ends, where plain Lanczos converges slowly).
+    """
+    import scipy.sparse.linalg as spla
+
+    half = sp.diags_array(1.0 / np.sqrt(graph.in_degree))
+    sym = sp.csc_array(half @ graph.grounded_laplacian @ half)
+    if graph.n <= DENSE_LIMIT:
+        vals = np.linalg.eigvalsh(sym.toarray())
+        return float(vals[0]), float(vals[-1])
+    top = spla.eigsh(sym, k=1, sigma=2.0, which="LM", return_eigenvectors=False, tol=1e-12)
+    low = spla.eigsh(sym, k=1, sigma=0.0, which="LM", return_eigenvectors=False, tol=1e-12)
+    return float(low[0]), float(top[0])
+
+
+def _closed_form(graph: Graph, gains: np.ndarray) -> bool:
+    # Equal gains and a symmetric vehicle adjacency: see the module docstring.
+    if graph.n < CLOSED_FORM_MIN or np.ptp(gains) != 0.0:
+        return False
+    adjacency = graph.vehicle_adjacency
+    return bool((adjacency != adjacency.T).nnz == 0)
+
+
+def _root_modulus(mu: float, kt: float) -> float:
+    """Largest modulus of the roots of lambda^2 + (mu (1 + kt) - 2) lambda + 1 - mu."""
+    return float(np.max(np.abs(np.roots([1.0, mu * (1.0 + kt) - 2.0, 1.0 - mu]))))
+
+
 def sampled_spectral_radius(graph: Graph, gains: np.ndarray | float, period: float) -> float:
     """Spectral radius of the sampled loop's tick-to-tick map at ``period`` (s).
 
     The loop is asymptotically stable exactly when the value is below 1.
+    Teams of at least :data:`CLOSED_FORM_MIN` vehicles with equal gains and
+    an undirected vehicle graph use the closed form of the module docstring.
     """
     import scipy.linalg as sla
     import scipy.sparse.linalg as spla
 
     g = np.broadcast_to(np.asarray(gains, dtype=float), (graph.n,))
+    if _closed_form(graph, g):
+        low, high = tick_extremes(graph)
+        kt = float(g[0]) * period
+        return max(_root_modulus(low, kt), _root_modulus(high, kt))
     if graph.n <= DENSE_LIMIT:
         return float(np.max(np.abs(sla.eigvals(tick_map(graph, g, period)))))
     op = _sparse_tick_map(graph, g, period)
@@ -274,12 +335,19 @@ def max_stable_sample_period(
     upper: float = 100.0,
     rtol: float = 1e-6,
 ) -> float | None:
-    """Largest :math:`T_s` below which the sampled loop is stable, s.
+    r"""Largest :math:`T_s` below which the sampled loop is stable, s.
 
     Scans a geometric grid from 1e-5 s to ``upper`` for the first period whose
     spectral radius reaches 1, then bisects. Returns ``None`` when every
-    period up to ``upper`` is stable.
+    period up to ``upper`` is stable. Teams of at least
+    :data:`CLOSED_FORM_MIN` vehicles with equal gains and an undirected
+    vehicle graph get :math:`(4 - 2\mu_{max}) / (k \mu_{max})` instead.
     """
+    g = np.broadcast_to(np.asarray(gains, dtype=float), (graph.n,))
+    if _closed_form(graph, g):
+        high = tick_extremes(graph)[1]
+        best = (4.0 - 2.0 * high) / (float(g[0]) * high)
+        return best if best < upper else None
     grid = np.geomspace(1e-5, upper, 240)
     prev = 0.0
     for period in grid:

@@ -307,7 +307,7 @@ def load_result(directory: str | Path) -> Result:
     try:
         with xr.open_dataset(file, engine="h5netcdf") as opened:
             ds = opened.load()
-    except Exception as exc:  # noqa: BLE001  # HDF5 and its decoders raise many types on damage
+    except Exception as exc:  # HDF5 and its decoders raise many types on damage
         reason = " ".join(str(exc).split())[:200] or type(exc).__name__
         raise ResultFileError(
             where, f"cannot read it as netCDF, damaged or foreign ({reason})"
