@@ -302,8 +302,10 @@ def test_damaged_store_files_are_result_file_errors(tmp_path: Path) -> None:
     task_file.write_bytes(b"not an npz file")
     with pytest.raises(ResultFileError, match=r"cannot read this stored task"):
         load_sweep(out)
-    with pytest.raises(ResultFileError):
-        encircle.sweep(small, out, workers=0)
+    # Run again, the damaged task is recomputed (not refused) and reads back.
+    assert bool(encircle.sweep(small, out, workers=0)["done"].values.all())
+    assert bool(load_sweep(out)["done"].values.all())
+    (out / "sweep.nc").unlink()  # so that the manifest is read
     (out / "manifest.json").write_text("{ damaged", encoding="utf-8")
     with pytest.raises(ResultFileError, match="cannot read the sweep manifest"):
         load_sweep(out)

@@ -141,8 +141,9 @@ def load_sweep(out: str | Path) -> xr.Dataset:
     if final.exists():
         try:
             return xr.load_dataset(final, engine="h5netcdf")
-        except (OSError, ValueError) as exc:
-            raise ResultFileError(str(final), f"cannot read the sweep result: {exc}") from None
+        except Exception as exc:  # HDF5 and its decoders raise many types on damage
+            reason = " ".join(str(exc).split())[:200] or type(exc).__name__
+            raise ResultFileError(str(final), f"cannot read the sweep result: {reason}") from None
     manifest = read_manifest(folder)
     where = str(folder / MANIFEST)
     try:

@@ -143,6 +143,7 @@ def sweep(
         raise InputError("workers", f"got {workers!r}, expected a whole number >= 0")
     store = Store(out, spec)
     store.open()
+    store.drop_damaged()
     tasks = spec.tasks()
     done = store.done()
     todo = [t for t in tasks if t not in done]

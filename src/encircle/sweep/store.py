@@ -5,7 +5,10 @@ Layout of ``DIR``:
 * ``manifest.json``: the format, the digest and the fingerprint of the
   resolved sweep (:meth:`~encircle.sweep.spec.SweepSpec.fingerprint`), so a
   run of a different sweep into ``DIR`` is refused and a run of the same
-  sweep resumes;
+  sweep resumes, and the SHA-256 of every task file written (``"cells"``):
+  a task file that is damaged, edited, or not in the manifest does not
+  count as done and is recomputed on the next run (this does not stop
+  someone who rewrites the manifest too);
 * ``cells/cCCCCCCC-tAAAAAA-BBBBBB.npz``: the per-trial metrics of trials
   ``A .. B - 1`` of cell ``C``, one file per task;
 * ``sweep.nc``: every task assembled (:mod:`~encircle.sweep.assemble`).
@@ -17,6 +20,7 @@ folder, then a rename), so a killed run leaves whole files or none.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
@@ -31,6 +35,7 @@ import numpy as np
 
 from ..errors import ResultFileError, ScenarioError
 from ..jsondata import to_json_data
+from ..metrics import SUMMARY_METRICS
 from .spec import ZIP_DIM, SweepSpec, Task, digest
 
 if TYPE_CHECKING:
@@ -46,6 +51,8 @@ RESULT = "sweep.nc"
 CELLS = "cells"
 
 _TASK_FILE = re.compile(r"^c(\d+)-t(\d+)-(\d+)\.npz$")
+#: Arrays every task file holds: each summary metric, ``diverged``, ``divergence_time``.
+TASK_KEYS = (*sorted(m.name for m in SUMMARY_METRICS), "diverged", "divergence_time")
 
 
 class Store:
@@ -55,6 +62,21 @@ class Store:
         self.dir = Path(out)
         self.spec = spec
         self.cells = self.dir / CELLS
+        self._manifest: dict[str, Any] | None = None
+
+    def _digests(self) -> dict[str, str]:
+        """The SHA-256 of each task file, by file name, as the manifest records them."""
+        if self._manifest is None:
+            self._manifest = read_manifest(self.dir) if self.manifest_path.exists() else {}
+        cells = self._manifest.setdefault("cells", {})
+        if not isinstance(cells, dict):
+            raise ResultFileError(str(self.manifest_path), "its 'cells' is not a mapping")
+        return cells
+
+    def _intact(self, path: Path) -> bool:
+        """Whether ``path`` is the task file the manifest recorded (same SHA-256)."""
+        recorded = self._digests().get(path.name)
+        return recorded is not None and _sha256(path.read_bytes()) == recorded
 
     @property
     def manifest_path(self) -> Path:
@@ -77,6 +99,7 @@ class Store:
         spec = self.spec
         if self.manifest_path.exists():
             old = read_manifest(self.dir)
+            self._manifest = old
             if old.get("digest") != spec.digest:
                 changed = _changes(old.get("fingerprint", {}), spec.fingerprint())
                 raise ScenarioError(
@@ -107,15 +130,20 @@ class Store:
             "tasks": len(spec.tasks()),
             "encircle_version": __version__,
             "fingerprint": spec.fingerprint(),
+            "cells": {},
         }
-        text = json.dumps(to_json_data(manifest), indent=1, allow_nan=False)
+        self._manifest = manifest
+        self._write_manifest()
+
+    def _write_manifest(self) -> None:
+        text = json.dumps(to_json_data(self._manifest), indent=1, allow_nan=False)
         atomic_write(self.manifest_path, text.encode())
 
     def task_path(self, task: Task) -> Path:
         return self.cells / f"c{task.cell:07d}-t{task.first:06d}-{task.stop:06d}.npz"
 
     def done(self) -> set[Task]:
-        """The tasks stored so far."""
+        """The tasks stored so far (see :meth:`drop_damaged` for their check)."""
         if not self.cells.exists():
             return set()
         out = set()
@@ -125,11 +153,31 @@ class Store:
                 out.add(Task(int(m[1]), int(m[2]), int(m[3])))
         return out
 
+    def drop_damaged(self) -> list[Path]:
+        """Delete the task files that are not as written (their SHA-256 differs from the
+        manifest's, or the manifest has none), so that a resumed sweep recomputes them.
+
+        Returns
+        -------
+        list of pathlib.Path
+            The files deleted.
+        """
+        dropped = [self.task_path(t) for t in self.done() if not self._intact(self.task_path(t))]
+        for path in dropped:
+            path.unlink()
+        return dropped
+
     def write(self, task: Task, arrays: Mapping[str, np.ndarray]) -> None:
-        """Store the per-trial metrics of a finished task."""
+        """Store the per-trial metrics of a finished task, and its SHA-256 in the manifest."""
         buf = io.BytesIO()
         np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})  # type: ignore[arg-type]
-        atomic_write(self.task_path(task), buf.getvalue())
+        payload = buf.getvalue()
+        path = self.task_path(task)
+        # The digest first: a process killed in between leaves a recorded digest
+        # and no file (the task is still to do), never a file that seems damaged.
+        self._digests()[path.name] = _sha256(payload)
+        self._write_manifest()
+        atomic_write(path, payload)
 
     def read(self, task: Task) -> dict[str, np.ndarray]:
         """The per-trial metrics of a stored task.
@@ -140,6 +188,12 @@ class Store:
             The file is damaged or not a task file.
         """
         path = self.task_path(task)
+        if path.is_file() and not self._intact(path):
+            raise ResultFileError(
+                str(path),
+                "cannot read this stored task (its SHA-256 is not the one in the manifest: "
+                "damaged or edited); run the sweep again to recompute it",
+            )
         try:
             with np.load(path, allow_pickle=False) as data:
                 arrays = {name: data[name] for name in data.files}
@@ -147,6 +201,11 @@ class Store:
             raise ResultFileError(
                 str(path), f"cannot read this stored task ({exc}); delete it to recompute it"
             ) from None
+        missing = sorted(set(TASK_KEYS) - set(arrays))
+        if missing:
+            raise ResultFileError(
+                str(path), f"missing {', '.join(missing)}; run the sweep again to recompute it"
+            )
         for name, values in arrays.items():
             if values.shape != (task.trials,):
                 raise ResultFileError(
@@ -161,11 +220,17 @@ class Store:
         fd, tmp = tempfile.mkstemp(dir=self.dir, prefix=f".{RESULT}.", suffix=".tmp")
         os.close(fd)
         try:
-            ds.to_netcdf(tmp, engine="h5netcdf")
+            # fletcher32: a checksum per chunk, verified by HDF5 when the file is read.
+            encoding = {str(v): {"fletcher32": True} for v in ds.data_vars}
+            ds.to_netcdf(tmp, engine="h5netcdf", encoding=encoding)
             os.replace(tmp, self.result_path)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
+
+
+def _sha256(payload: bytes) -> str:
+    return hashlib.sha256(payload).hexdigest()
 
 
 def atomic_write(path: Path, payload: bytes) -> None:
