@@ -404,6 +404,8 @@ class RunSize:
         Kernel work arrays of one chunk of trials, bytes.
     seconds : float
         Kernel time on one core, s (an order of magnitude).
+    metrics_only : bool
+        The run keeps metrics only (``record = "metrics"``).
     """
 
     bytes_steps: float
@@ -411,6 +413,7 @@ class RunSize:
     bytes_record: float
     bytes_work: float
     seconds: float
+    metrics_only: bool = False
 
     @property
     def bytes(self) -> float:
@@ -427,8 +430,9 @@ class RunSize:
         if sum(parts.values()) <= limit:
             parts["record"] = self.bytes_record
         return {
-            "record": 'record = "metrics" (--record metrics), a record every K-th step, '
-            "or fewer trials",
+            "record": "fewer trials"
+            if self.metrics_only
+            else 'record = "metrics" (--record metrics), a record every K-th step, or fewer trials',
             "steps": "a larger dt or a shorter duration",
             "samples": "a longer sensor.period or fewer trials",
             "work": "fewer vehicles",
@@ -466,6 +470,7 @@ def estimate_run(scenario: Scenario, trials: int = 1, record: str | int = "full"
         bytes_record=kept,
         bytes_work=work,
         seconds=SECONDS_PER_AGENT_STEP * trials * n * steps,
+        metrics_only=record == "metrics",
     )
 
 

@@ -24,6 +24,8 @@ from ..jsondata import to_json_data
 __all__ = ["RANGE_KEYS", "Axis", "AxisValues", "axis_values", "scalar_kind"]
 
 #: Keys of an axis table.
+#: Most values one axis may take (a range with a tiny step is refused, not built).
+MAX_AXIS_VALUES = 100_000
 RANGE_KEYS = ("labels", "num", "scale", "start", "step", "stop", "values")
 
 
@@ -182,6 +184,12 @@ def _range(spec: Mapping[str, Any], path: str) -> tuple[list[Any], Literal["line
         if step == 0:
             raise ScenarioError(f"{path}.step", "got 0, expected a non-zero step")
         count = math.floor((stop - start) / step + 1e-9) + 1
+        if count > MAX_AXIS_VALUES:
+            raise ScenarioError(
+                f"{path}.step",
+                f"got {step}, which gives {count:.3g} values from {start} to {stop}; expected "
+                f"at most {MAX_AXIS_VALUES:,} values (a larger step)",
+            )
         ints = all(isinstance(spec[k], int) for k in ("start", "step"))
         values = [
             start + k * step if ints else _clean_number(start + k * step) for k in range(count)
@@ -190,6 +198,8 @@ def _range(spec: Mapping[str, Any], path: str) -> tuple[list[Any], Literal["line
     num = spec.get("num")
     if isinstance(num, bool) or not isinstance(num, int) or num < 0:
         raise ScenarioError(f"{path}.num", f"got {num!r}, expected a whole number of values")
+    if num > MAX_AXIS_VALUES:
+        raise ScenarioError(f"{path}.num", f"got {num}, expected at most {MAX_AXIS_VALUES:,}")
     scale = spec.get("scale", "linear")
     if scale == "log":
         if start <= 0 or stop <= 0:

@@ -39,9 +39,9 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ScenarioError
+from ..errors import InputError, ScenarioError
 from ..jsondata import to_json_data
-from ..plan import check_sampled_stability, make_plan
+from ..plan import check_run_size, check_sampled_stability, make_plan
 from ..scenario import Scenario, load_scenario, read_toml
 from ..scenario.load import packaged_file, packaged_names
 from ..scenario.messages import closest, did_you_mean, table_name
@@ -317,8 +317,30 @@ def _parse(data: dict[str, Any], folder: Path, source: str) -> SweepSpec:
         description=str(data.get("description", "")),
         source=source,
     )
+    _check_size(spec)
     _validate_cells(spec)
     return spec
+
+
+#: Most cells and tasks a sweep may have: beyond, even listing them does not fit.
+MAX_CELLS = 1_000_000
+MAX_TASKS = 10_000_000
+
+
+def _check_size(spec: SweepSpec) -> None:
+    """Refuse, from the sizes alone, a sweep whose cells or tasks could not even be listed."""
+    cells = spec.n_cells
+    tasks = cells * -(-spec.trials // spec.trials_per_task)
+    if cells > MAX_CELLS:
+        raise InputError(
+            "axes", f"got {cells:,} cells, expected at most {MAX_CELLS:,} (fewer axis values)"
+        )
+    if tasks > MAX_TASKS:
+        raise InputError(
+            "trials",
+            f"got {spec.trials:,} trials x {cells:,} cells in {tasks:,} tasks, expected at most "
+            f"{MAX_TASKS:,} tasks (fewer trials, or a larger trials_per_task)",
+        )
 
 
 def _zip_axis(base: Scenario, zipped: Mapping[str, Any]) -> Axis:
@@ -447,6 +469,8 @@ def _validate_cells(spec: SweepSpec) -> None:
     for cell in range(spec.n_cells):
         try:
             sc = spec.cell_scenario(cell)
+            # A task runs trials_per_task trials, keeping metrics only.
+            check_run_size(sc, spec.trials_per_task, "metrics")
             if sc.mode == "sampled" and not sc.allow_unstable:
                 # Stability depends on graph, gains, period and filter gain only.
                 key = digest(
