@@ -578,3 +578,140 @@ def test_bad_record_exits_2(small: Path, tmp_path: Path, args: tuple[str, ...], 
     res = invoke("run", small, "--out", tmp_path / "bad", *args)
     assert res.exit_code == 2
     assert text in res.output
+
+
+# ------------------------------------------- hostile input: one line, exit 2, nothing left
+def _nothing_left(folder: Path, before: set[str]) -> None:
+    assert {p.name for p in folder.iterdir()} == before
+
+
+def _refused(res: Any, field: str) -> None:
+    """Exit 2, one ``error:`` line on stderr of at most 500 characters, no traceback."""
+    _expect_one_line(res, field)
+    assert len(res.stderr.strip()) <= 500
+
+
+NESTED = "[" * 600 + "]" * 600
+
+#: (id, check arguments after the scenario, text in the error line): each refused by `check`.
+HOSTILE_CHECKS = [
+    ("huge-duration", ["--set", "duration=1e9"], "a larger dt or a shorter duration"),
+    ("tiny-dt", ["--set", "dt=1e-9"], "a larger dt"),
+    ("dt-1e-300", ["--set", "dt=1e-300"], "a larger dt"),
+    ("sensor-period", ["--set", "sensor.period=1e7"], "sensor.period: got 10000000.0 s"),
+    ("trials-1e9", ["--trials", "1000000000"], "fewer trials"),
+    ("trials-10000-full", ["--trials", "10000"], 'record = "metrics"'),
+    ("nested-set", ["--set", f"vehicles.offset={NESTED}"], "nested deeper than 16"),
+    ("count-beyond-64-bits", ["--set", f"vehicles.count={2**70}"], "vehicles.count"),
+    ("gain-1e308", ["--set", "filter.gain=1e308"], "filter.gain"),
+    ("long-string", ["--set", "mode=" + "x" * 1_000_000], "mode"),
+    ("trials-abc", ["--trials", "abc"], "--trials"),
+]
+
+
+@pytest.mark.parametrize(
+    ("args", "field"), [(a, f) for _, a, f in HOSTILE_CHECKS], ids=[i for i, _, _ in HOSTILE_CHECKS]
+)
+def test_hostile_check_is_one_line(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, args: list[str], field: str
+) -> None:
+    monkeypatch.setenv("ENCIRCLE_MEMORY_LIMIT", "8G")  # the same refusals on any machine
+    monkeypatch.chdir(tmp_path)
+    _refused(invoke("check", "paper-sim-case1", *args), field)
+    _nothing_left(tmp_path, set())
+
+
+def test_the_same_sizes_refused_by_run_leave_no_folder(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("ENCIRCLE_MEMORY_LIMIT", "8G")
+    out = tmp_path / "new" / "run"
+    _refused(invoke("run", "--out", out, "--trials", "10000"), 'record = "metrics"')
+    _refused(invoke("run", "--out", out, "--set", "duration=1e9"), "a larger dt")
+    _nothing_left(tmp_path, set())
+    # A metrics-only Monte Carlo of the same size is allowed (it is chunked).
+    res = invoke("check", "paper-sim-case1", "--trials", "10000", "--record", "metrics")
+    assert res.exit_code == 0, res.output
+
+
+def test_a_limit_from_the_environment_is_checked(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("ENCIRCLE_MEMORY_LIMIT", "lots")
+    _refused(invoke("check", "paper-sim-case1"), "ENCIRCLE_MEMORY_LIMIT: got 'lots'")
+    monkeypatch.setenv("ENCIRCLE_MEMORY_LIMIT", "1K")
+    _refused(invoke("check", "paper-sim-case1"), "above the limit of")
+
+
+def test_bracketed_text_is_printed_as_written(tmp_path: Path) -> None:
+    res = invoke("check", "paper-sim-case1", "--set", "name=[/x]")
+    assert res.exit_code == 0, res.output
+    assert "[/x]: valid" in res.stdout
+    _refused(invoke("check", "paper-sim-case1", "--set", "mode=[nan, 0.0]"), "got [nan, 0.0]")
+    out = tmp_path / "[red]" / "[/x]"
+    res = invoke("run", "--out", out, "--set", "duration=1", "--no-plots")
+    assert res.exit_code == 0, res.output
+    assert (out / "result.nc").is_file()
+    assert f"result written to {out}" in " ".join(res.stdout.split())
+
+
+def test_a_long_list_is_summarised() -> None:
+    res = invoke("check", "paper-sim-case1", "--set", "vehicles.count=20000")
+    _refused(res, "graph.edges")
+    assert "vehicle(s) 7, 8, 9, ... 20000 (19,994 in all)" in res.stderr
+
+
+@pytest.mark.parametrize("kind", ["nested", "device"])
+def test_unreadable_scenario_files(tmp_path: Path, kind: str) -> None:
+    if kind == "nested":
+        path = tmp_path / "nested.toml"
+        path.write_text(f"x = {NESTED}\n", encoding="utf-8")
+    else:
+        path = Path("/dev/zero")
+        if not path.exists():
+            pytest.skip("no /dev/zero here")
+    _refused(invoke("check", path), str(path))
+
+
+def test_bit_flipped_result_is_one_line(tmp_path: Path) -> None:
+    out = tmp_path / "r"
+    assert invoke("run", "--out", out, "--set", "duration=1", "--no-plots", "-q").exit_code == 0
+    raw = bytearray((out / "result.nc").read_bytes())
+    for offset in range(len(raw) // 2, len(raw), max(1, len(raw) // 64)):
+        raw[offset] ^= 0xFF
+    (out / "result.nc").write_bytes(bytes(raw))
+    _refused(invoke("plot", out), str(out / "result.nc"))
+    assert not (out / "figures").exists()
+
+
+def test_run_folders_are_never_mixed(tmp_path: Path) -> None:
+    out = tmp_path / "r"
+    quick = ["--set", "duration=1", "--no-plots", "-q"]
+    assert invoke("run", "--out", out, *quick, "--csv").exit_code == 0
+    before = (out / "result.nc").read_bytes()
+    _refused(invoke("run", "--out", out, *quick), "--overwrite")
+    assert (out / "result.nc").read_bytes() == before
+    (out / "notes.txt").write_text("mine", encoding="utf-8")
+    assert invoke("run", "--out", out, *quick, "--overwrite", "--seed", "5").exit_code == 0
+    # The old run's CSV is gone, the new run is whole, the user's own file stays.
+    assert {p.name for p in out.iterdir()} == {
+        "result.nc",
+        "metrics.json",
+        "scenario.toml",
+        "notes.txt",
+    }
+    assert encircle.load_result(out).seed == 5
+
+
+def test_empty_out_and_a_failed_run_leave_nothing(tmp_path: Path, monkeypatch: Any) -> None:
+    monkeypatch.chdir(tmp_path)
+    _refused(invoke("run", "--out", ""), "--out: got ''")
+    res = invoke(
+        "run", "--out", tmp_path / "a" / "b", "--set", "mode=sampled", "--set", "sample_period=5"
+    )
+    _refused(res, "sample_period")
+    _nothing_left(tmp_path, set())
+
+
+def test_initial_poses_override_a_preset_region() -> None:
+    poses = "[" + ", ".join(f"[{i}.0, 0.0, 0.0]" for i in range(6)) + "]"
+    res = invoke("check", "paper-sim-case1", "--set", f"vehicles.initial_poses={poses}")
+    assert res.exit_code == 0, res.output

@@ -105,8 +105,9 @@ T = TypeVar("T")
 
 
 def _print_error(message: str) -> None:
+    # The whole line, "error: " included, stays within MAX_ERROR_CHARS.
     err_console.print(
-        Text.assemble(("error:", "bold red"), " ", one_line(message)),
+        Text.assemble(("error:", "bold red"), " ", one_line(message, MAX_ERROR_CHARS - 7)),
         highlight=False,
         soft_wrap=True,
     )

@@ -23,6 +23,11 @@ from .toml import check_nesting, nesting_error
 __all__ = ["apply_overrides", "parse_override"]
 
 _MOTION = ("target", "motion")
+#: Keys of which a scenario has at most one: setting one removes the other.
+_EXCLUSIVE = {
+    ("vehicles", "initial_poses"): "initial_region",
+    ("vehicles", "initial_region"): "initial_poses",
+}
 
 
 def parse_override(item: str, data: Mapping[str, Any] | None = None) -> tuple[str, Any]:
@@ -93,5 +98,10 @@ def apply_overrides(
             if not isinstance(current, dict) or current.get("motion", "line") != value:
                 data["target"] = {"motion": value}
             continue
+        other = _EXCLUSIVE.get(tuple(path[:2])) if len(path) >= 2 else None
+        table = data.get("vehicles")
+        if other is not None and isinstance(table, dict):
+            # A preset resolves initial_region; given poses replace it.
+            table.pop(other, None)
         set_path(data, path, value)
     return Scenario(**data)
