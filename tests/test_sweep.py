@@ -448,3 +448,48 @@ def test_studies_ship_and_validate() -> None:
     assert noise.shape == (5, 4, 4)
     stab = load_sweep_spec("sampled-stability")
     assert stab.base.allow_unstable and not stab.base.filter.enabled
+
+
+@pytest.mark.parametrize("damage", ["truncated", "wrong-key", "forged"])
+def test_a_damaged_cell_is_named_then_recomputed(tmp_path: Path, damage: str) -> None:
+    out = tmp_path / "out"
+    small = {**TINY, "axes": {"filter.gain": [1.0]}, "zip": {}}
+    reference = encircle.sweep(small, out, workers=0)
+    task_file = sorted((out / "cells").glob("*.npz"))[0]
+    raw = task_file.read_bytes()
+    if damage == "truncated":
+        task_file.write_bytes(raw[: len(raw) // 2])
+    else:
+        with np.load(task_file) as data:
+            arrays = {name: data[name] for name in data.files}
+        if damage == "wrong-key":
+            arrays["renamed"] = arrays.pop("diverged")
+        else:
+            arrays["diverged"] = ~arrays["diverged"]  # a plausible edit, caught by the digest
+        np.savez(task_file, **arrays)
+    (out / "sweep.nc").unlink()
+    with pytest.raises(ResultFileError, match=r"cannot read this stored task") as info:
+        load_sweep(out)
+    assert task_file.name in str(info.value)
+    assert "\n" not in str(info.value)
+    again = encircle.sweep(small, out, workers=0)
+    xr.testing.assert_identical(results(again), results(reference))
+
+
+def test_huge_sweeps_refused_before_they_are_built(tmp_path: Path) -> None:
+    base = 'base = "paper-sim-case1"\n'
+    cases = {
+        "trials": base + "trials = 1000000000000\n",
+        "step": base + '[axes]\n"filter.gain" = { start = 1.0, stop = 2.0, step = 1e-12 }\n',
+        "cells": base
+        + '[axes]\n"filter.gain" = { start = 1.0, stop = 2.0, num = 2000 }\n'
+        + '"vehicles.gain" = { start = 1.0, stop = 2.0, num = 2000 }\n',
+    }
+    for name, text in cases.items():
+        path = tmp_path / f"{name}.toml"
+        path.write_text(text, encoding="utf-8")
+        res = runner.invoke(app, ["sweep", "--dry-run", str(path)])
+        lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+        assert res.exit_code == 2, (name, res.output)
+        assert len(lines) == 1 and lines[0].startswith("error: "), res.stderr
+        assert "Traceback" not in res.output
