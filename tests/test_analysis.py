@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import json
+from typing import Any
 
 import numpy as np
 import pytest
@@ -317,3 +318,48 @@ def test_documented_tradeoff_density_helps_only_a_fast_filter() -> None:
         sc = _six_leaders(e, 1.0, 0.01, 0.0)
         pred = encircle.analyze(sc).filter_noise_rms
         assert pred == pytest.approx(slow[name], rel=0.08)
+
+
+def _ring(n: int, leaders: int, *, gain: float | list[float] = 1.5) -> encircle.Scenario:
+    edges: list[list[Any]] = [["target", i] for i in range(1, n + 1, n // leaders)]
+    edges += [[i, i % n + 1] for i in range(1, n + 1)]
+    return encircle.load_scenario(
+        {
+            "mode": "sampled",
+            "sample_period": 0.01,
+            "vehicles": {"count": n, "gain": gain},
+            "graph": {"edges": edges, "undirected": True},
+        }
+    )
+
+
+def test_closed_form_margin_agrees_with_the_dense_computation_at_300(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from encircle import control
+
+    sc = _ring(300, 30)
+    g, k = sc.network, sc.vehicles.gains
+    periods = (0.01, 0.05)  # stable and unstable
+    closed = [control.sampled_spectral_radius(g, k, t) for t in periods]
+    best = control.max_stable_sample_period(g, k)
+    monkeypatch.setattr(control, "CLOSED_FORM_MIN", 10**9)  # the dense eigenvalue problems
+    dense = [control.sampled_spectral_radius(g, k, t) for t in periods]
+    np.testing.assert_allclose(closed, dense, rtol=1e-9)
+    assert best is not None
+    assert control.sampled_spectral_radius(g, k, 0.999 * best) < 1.0
+    assert control.sampled_spectral_radius(g, k, 1.001 * best) > 1.0
+
+
+def test_large_teams_get_the_spectra_extremes() -> None:
+    from encircle.analysis import EIGENVALUE_LIST_LIMIT
+
+    small, large = _ring(EIGENVALUE_LIST_LIMIT, 10), _ring(EIGENVALUE_LIST_LIMIT + 100, 10)
+    listed = encircle.analyze(small)
+    ranged = encircle.analyze(large).to_dict()
+    assert listed.eigenvalue_ranges is None
+    assert ranged["grounded_laplacian_eigenvalues"] is None
+    low, high = ranged["eigenvalue_ranges"]["grounded_laplacian"]
+    dense = np.linalg.eigvalsh(large.network.grounded_laplacian.toarray())
+    np.testing.assert_allclose([low, high], [dense[0], dense[-1]], rtol=1e-8)
+    assert ranged["eigenvalue_ranges"]["laplacian"] == [0.0, high]
