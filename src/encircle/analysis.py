@@ -115,13 +115,13 @@ def _grounded_range(graph: Graph) -> list[float]:
     import scipy.sparse.linalg as spla
 
     m = sp.csc_array(graph.grounded_laplacian)
-    if (m != m.T).nnz == 0:
+    if (m - m.T).count_nonzero() == 0:
         top = spla.eigsh(m, k=1, which="LA", return_eigenvectors=False, tol=1e-10)
         low = spla.eigsh(m, k=1, sigma=0.0, which="LM", return_eigenvectors=False, tol=1e-10)
         return [float(low[0]), float(top[0])]
-    top = spla.eigs(m, k=1, which="LR", return_eigenvectors=False, tol=1e-10)
-    low = spla.eigs(m, k=1, sigma=0.0, which="LM", return_eigenvectors=False, tol=1e-10)
-    return [float(low[0].real), float(top[0].real)]
+    right = spla.eigs(m, k=1, which="LR", return_eigenvectors=False, tol=1e-10)
+    left = spla.eigs(m, k=1, sigma=0.0, which="LM", return_eigenvectors=False, tol=1e-10)
+    return [float(left[0].real), float(right[0].real)]
 
 
 def _operators(source: Source | Mapping[str, Any] | Path) -> FilterOperators:
@@ -413,6 +413,31 @@ class Analysis:
         return self.to_text()
 
 
+#: Largest work of the noise series of :func:`filter_noise_rms`, in
+#: (sensor period / step) x leaders^3 multiply-adds: about a minute of one core.
+NOISE_SERIES_BUDGET = 1e11
+
+
+def _noise_rms(
+    ops: FilterOperators,
+    covariance: np.ndarray,
+    sensor_period: float,
+    step: float,
+    method: Literal["exact", "euler"],
+    notes: list[str],
+) -> float | None:
+    """The RMS over leaders of :func:`filter_noise_rms`, or None (with a note) beyond the budget."""
+    work = 2.0 * (sensor_period / step) * float(ops.index.size) ** 3
+    if work > NOISE_SERIES_BUDGET:
+        notes.append(
+            f"filter_noise_rms not computed: {sensor_period / step:.3g} steps per sensor period "
+            f"with {ops.index.size} leaders exceed the series' budget"
+        )
+        return None
+    rms = filter_noise_rms(ops, covariance, sensor_period, step, method)
+    return float(np.sqrt(np.mean(rms**2)))
+
+
 def analyze(scenario: Scenario | Mapping[str, Any] | str | Path) -> Analysis:
     """Analyse a scenario's graph, gains and filter (no simulation).
 
@@ -487,8 +512,7 @@ def analyze(scenario: Scenario | Mapping[str, Any] | str | Path) -> Analysis:
         )
     noise_rms: float | None
     if sc.mode == "exact":
-        rms = filter_noise_rms(ops, cov, sc.sensor.period, sc.dt)
-        noise_rms = float(np.sqrt(np.mean(rms**2)))
+        noise_rms = _noise_rms(ops, cov, sc.sensor.period, sc.dt, "exact", notes)
     else:
         step = period
         sensor = sc.sensor.period
@@ -498,8 +522,7 @@ def analyze(scenario: Scenario | Mapping[str, Any] | str | Path) -> Analysis:
             # The controller reads the newest sample at each tick: a fresh one every tick.
             effective = period if is_multiple(period, sensor) else math.nan
         if math.isfinite(effective) and is_multiple(effective, step):
-            rms = filter_noise_rms(ops, cov, effective, step, "euler")
-            noise_rms = float(np.sqrt(np.mean(rms**2)))
+            noise_rms = _noise_rms(ops, cov, effective, step, "euler", notes)
         else:
             noise_rms = None
             notes.append("filter_noise_rms not computed: sensor and sample periods incommensurate")

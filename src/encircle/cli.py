@@ -70,9 +70,16 @@ class _OneLineErrors(TyperGroup):
     error of the command is one line on stderr instead.
     """
 
-    def main(self, *args: Any, standalone_mode: bool = True, **kwargs: Any) -> Any:
+    def main(  # type: ignore[override]  # click's signature, with standalone_mode by keyword
+        self,
+        args: Any = None,
+        prog_name: str | None = None,
+        *,
+        standalone_mode: bool = True,
+        **kwargs: Any,
+    ) -> Any:
         try:
-            code = super().main(*args, standalone_mode=False, **kwargs)
+            code = super().main(args, prog_name, standalone_mode=False, **kwargs)
         except typer.TyperException as exc:
             # Typer's usage errors (click's): a message and an exit code of 2.
             _print_error(str(getattr(exc, "format_message", exc.__str__)()))

@@ -298,7 +298,7 @@ def _closed_form(graph: Graph, gains: np.ndarray) -> bool:
     if graph.n < CLOSED_FORM_MIN or np.ptp(gains) != 0.0:
         return False
     adjacency = graph.vehicle_adjacency
-    return bool((adjacency != adjacency.T).nnz == 0)
+    return bool((adjacency - adjacency.T).count_nonzero() == 0)
 
 
 def _root_modulus(mu: float, kt: float) -> float:

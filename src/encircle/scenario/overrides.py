@@ -24,7 +24,7 @@ __all__ = ["apply_overrides", "parse_override"]
 
 _MOTION = ("target", "motion")
 #: Keys of which a scenario has at most one: setting one removes the other.
-_EXCLUSIVE = {
+_EXCLUSIVE: dict[KeyPath, str] = {
     ("vehicles", "initial_poses"): "initial_region",
     ("vehicles", "initial_region"): "initial_poses",
 }
