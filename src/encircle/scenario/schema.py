@@ -286,12 +286,13 @@ class Scenario(_Spec):
                     "sample_period",
                     f"got {self.sample_period} s, expected a whole multiple of dt = {self.dt} s",
                 )
-        if self.sensor.period > self.duration:
+        sensing = self.filter.enabled or np.any(self.covariance != 0)
+        if sensing and self.sensor.period > self.duration:
+            # One sample for the whole run: the filter and the noise would see no update.
             raise ScenarioError(
                 "sensor.period",
                 f"got {self.sensor.period} s, expected at most duration = {self.duration} s",
             )
-        sensing = self.filter.enabled or np.any(self.covariance != 0)
         if sensing and not is_multiple(self.sensor.period, self.dt):
             raise ScenarioError(
                 "sensor.period",
