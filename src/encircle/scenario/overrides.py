@@ -18,10 +18,16 @@ from ..errors import ScenarioError
 from .load import load_scenario
 from .paths import KeyPath, field_at, parse_path, set_path
 from .schema import Scenario
+from .toml import check_nesting, nesting_error
 
 __all__ = ["apply_overrides", "parse_override"]
 
 _MOTION = ("target", "motion")
+#: Keys of which a scenario has at most one: setting one removes the other.
+_EXCLUSIVE: dict[KeyPath, str] = {
+    ("vehicles", "initial_poses"): "initial_region",
+    ("vehicles", "initial_region"): "initial_poses",
+}
 
 
 def parse_override(item: str, data: Mapping[str, Any] | None = None) -> tuple[str, Any]:
@@ -40,6 +46,9 @@ def parse_override(item: str, data: Mapping[str, Any] | None = None) -> tuple[st
         value: Any = tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
         value = text
+    except RecursionError:
+        raise nesting_error(f"--set {key}") from None
+    check_nesting(value, f"--set {key}")
     if data is not None and not isinstance(value, str):
         info = field_at(Scenario, parse_path(key, "--set"), data)
         if info is not None and info.annotation is str:
@@ -71,6 +80,7 @@ def apply_overrides(
     """
     data: dict[str, Any]
     if isinstance(source, Mapping):
+        check_nesting(source, "scenario")
         try:
             data = Scenario(**copy.deepcopy(dict(source))).to_dict()
         except ScenarioError:
@@ -88,5 +98,10 @@ def apply_overrides(
             if not isinstance(current, dict) or current.get("motion", "line") != value:
                 data["target"] = {"motion": value}
             continue
+        other = _EXCLUSIVE.get(tuple(path[:2])) if len(path) >= 2 else None
+        table = data.get("vehicles")
+        if other is not None and isinstance(table, dict):
+            # A preset resolves initial_region; given poses replace it.
+            table.pop(other, None)
         set_path(data, path, value)
     return Scenario(**data)
