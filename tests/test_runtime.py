@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from encircle import load_scenario, simulate
+from encircle import ScenarioError, load_scenario, simulate
 from encircle.control import LawOperators, enclosing_rhs, sampled_input, vehicle_sampled_input
 from encircle.filters import FilterOperators, filter_rhs, leader_filter_rhs
 from encircle.graph import Graph
@@ -409,3 +409,14 @@ def test_launched_realtime_rejects_bad_messages(tmp_path: Path) -> None:
     assert report.world["latency_count"] > 0
     err = np.abs(report.result.errors["err_radius"][0])
     assert np.isfinite(err).all() and err[-1].max() < err[0].max()
+
+
+@pytest.mark.parametrize("text", ["2@nan", "2@5:3", "2@-1", "0@1", "2@inf", "2@1:1", "x@1", "2"])
+def test_kill_refuses_impossible_times(text: str) -> None:
+    with pytest.raises(ScenarioError, match=r"^--kill: got .*expected VEHICLE@TIME"):
+        Kill.parse(text)
+
+
+def test_kill_parses_a_kill_and_a_restart() -> None:
+    assert Kill.parse("2@1.5:3") == Kill(2, 1.5, 3.0)
+    assert Kill.parse("3@0") == Kill(3, 0.0, None)

@@ -296,14 +296,24 @@ class Kill:
     @classmethod
     def parse(cls, text: str) -> Kill:
         """``"I@T"`` or ``"I@T:T2"`` (vehicle I killed at T s, restarted at T2 s)."""
+        expected = (
+            "expected VEHICLE@TIME or VEHICLE@TIME:RESTART with a vehicle number >= 1 "
+            "and finite times 0 <= TIME < RESTART (s)"
+        )
         try:
             who, when = text.split("@")
             at, _, again = when.partition(":")
-            return cls(int(who), float(at), float(again) if again else None)
+            kill = cls(int(who), float(at), float(again) if again else None)
         except ValueError:
-            raise ScenarioError(
-                "--kill", f"got {text!r}, expected VEHICLE@TIME or VEHICLE@TIME:RESTART"
-            ) from None
+            raise ScenarioError("--kill", f"got {text!r}, {expected}") from None
+        times = (kill.at,) if kill.restart is None else (kill.at, kill.restart)
+        if (
+            kill.vehicle < 1
+            or not all(math.isfinite(t) and t >= 0 for t in times)
+            or (kill.restart is not None and kill.restart <= kill.at)
+        ):
+            raise ScenarioError("--kill", f"got {text!r}, {expected}")
+        return kill
 
 
 @dataclass(frozen=True)
