@@ -9,7 +9,7 @@ import pytest
 
 import encircle
 from encircle import GraphError, ScenarioError
-from encircle.scenario import is_multiple, preset_names
+from encircle.scenario import Scenario, is_multiple, load_scenario, preset_names
 
 
 def test_defaults_build() -> None:
@@ -141,3 +141,46 @@ def test_toml_syntax_error_gives_line_and_column(tmp_path: Any) -> None:
 def test_simulate_rejects_bad_trials() -> None:
     with pytest.raises(ScenarioError, match="trials: got 0"):
         encircle.simulate({}, trials=0)
+
+
+# ------------------------------------------------------------------ safety keys
+def _case1_without_region(**updates: object) -> Scenario:
+    data = load_scenario("paper-sim-case1").to_dict()
+    data["vehicles"].pop("initial_region", None)
+    return load_scenario(data).replace(**updates)
+
+
+@pytest.mark.parametrize("preset", preset_names())
+def test_safety_enabled_alone_is_valid_on_every_preset(preset: str) -> None:
+    sc = load_scenario(preset).replace(**{"safety.enabled": True})
+    lim = sc.safety_limits
+    norm = float(np.hypot(*sc.vehicles.offset))
+    assert lim.distance == pytest.approx(2 * (0.1 + norm))
+    assert lim.target_distance == lim.distance and lim.sensing_radius > lim.distance
+
+
+def test_safety_distance_below_the_body_rule_is_refused_with_the_reason() -> None:
+    with pytest.raises(ScenarioError, match=r"^safety.distance: got 0.3, .*2 \(0.1 \+ 0.2\) = 0.6"):
+        load_scenario("paper-sim-case1").replace(**{"safety.distance": 0.3})
+
+
+def test_safety_refuses_an_infeasible_circle_with_the_numbers() -> None:
+    with pytest.raises(ScenarioError, match=r"^formation.radius: got 0.5, .*sin\(pi/6\) = 0.5 m"):
+        load_scenario("paper-sim-case1").replace(
+            **{"safety.enabled": True, "formation.radius": 0.5}
+        )
+    with pytest.raises(ScenarioError, match=r"obstacle 0 .* crosses the circle"):
+        load_scenario("paper-sim-case1").replace(
+            **{"safety.enabled": True, "obstacles": [{"center": [1.0, 2.0], "radius": 0.3}]}
+        )
+
+
+def test_safety_refuses_initial_poses_outside_the_safe_set() -> None:
+    far = [[3.0, 3.0, 0.0], [4.0, 4.0, 0.0], [5.0, 5.0, 0.0], [6.0, 6.0, 0.0]]
+    on = {"safety.enabled": True}
+    with pytest.raises(ScenarioError, match=r"vehicles 1 and 2 with virtual points 0\.1 m apart"):
+        _case1_without_region(**on, **{"vehicles.initial_poses": [[0, -2, 0], [0.1, -2, 0], *far]})
+    with pytest.raises(ScenarioError, match=r"initial_poses\[0\]: .*keep-out disc"):
+        _case1_without_region(**on, **{"vehicles.initial_poses": [[-0.5, 0, 0], [1, 1, 0], *far]})
+    # The same poses are accepted with the filter off.
+    _case1_without_region(**{"vehicles.initial_poses": [[-0.5, 0, 0], [1, 1, 0], *far]})

@@ -242,6 +242,8 @@ SECTIONS: list[tuple[str, type[BaseModel]]] = [
     ("graph", schema.GraphSpec),
     ("filter", schema.FilterSpec),
     ("sensor", schema.SensorSpec),
+    ("safety", schema.SafetySpec),
+    ("obstacles", schema.ObstacleSpec),
 ]
 
 
@@ -254,7 +256,7 @@ def _reference_rows() -> dict[str, dict[str, list[str]]]:
             section = ""
             rows[section] = {}
             continue
-        heading = re.match(r'^## `\[([a-z_.]+)\]`(?:, motion = "(\w+)")?$', line)
+        heading = re.match(r'^## `\[{1,2}([a-z_.]+)\]{1,2}`(?:, motion = "(\w+)")?$', line)
         if heading:
             section = heading.group(1) + (f":{heading.group(2)}" if heading.group(2) else "")
             rows[section] = {}

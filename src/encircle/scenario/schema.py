@@ -10,7 +10,7 @@ refused with the key path, the value and what was expected, always as one
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, NamedTuple
 
 import numpy as np
 from pydantic import (
@@ -26,6 +26,7 @@ from pydantic import (
 from ..errors import ScenarioError
 from ..graph import TARGET, Graph
 from ..noise import covariance_matrix
+from ..safety import check_distance, check_formation, default_distance
 from ..targets import CircleTarget, LineTarget, RampTarget, Target, WaypointsTarget
 from .messages import scenario_error
 from .paths import set_path
@@ -209,6 +210,61 @@ class SensorSpec(_Spec):
         return value
 
 
+# ------------------------------------------------------------------ safety
+#: Default sensing radius, in point distances d.
+SENSING_DISTANCES = 3.0
+#: Samples of the virtual target's path at which obstacles are checked against the circle.
+PATH_SAMPLES = 201
+
+
+class SafetySpec(_Spec):
+    """The safety filter on the virtual points (``docs/safety.md``)."""
+
+    enabled: bool = False
+    robot_radius: float = Field(0.1, ge=0)
+    distance: float | None = Field(None, gt=0)
+    target_distance: float | None = Field(None, ge=0)
+    sensing_radius: float | None = Field(None, gt=0)
+    gamma: float = Field(1.0, gt=0)
+
+
+class ObstacleSpec(_Spec):
+    """A static disc obstacle."""
+
+    center: Pair
+    radius: float = Field(gt=0)
+
+
+class SafetyLimits(NamedTuple):
+    """The resolved safety distances of a scenario (defaults filled in)."""
+
+    robot_radius: float  # rho, m
+    distance: float  # d between virtual points, m
+    target_distance: float  # d_0 between a virtual point and the target, m
+    sensing_radius: float  # m
+    margin: float  # mu = rho + |r_d|, the obstacle margin, m
+    gamma: float  # 1/s
+
+
+def safety_limits(spec: SafetySpec, offset: list[float]) -> SafetyLimits:
+    r"""The safety distances with their defaults: :math:`d = 2(\rho + |r_d|)` unless set
+    (a smaller value refused by :func:`~encircle.safety.check_distance`), :math:`d_0 = d`
+    (the target treated as a body of the vehicles' size), the sensing radius
+    :data:`SENSING_DISTANCES` d, the obstacle margin :math:`\mu = \rho + |r_d|`."""
+    rd = (offset[0], offset[1])
+    d = check_distance(spec.distance, spec.robot_radius, rd)
+    d0 = d if spec.target_distance is None else spec.target_distance
+    sensing = SENSING_DISTANCES * d if spec.sensing_radius is None else spec.sensing_radius
+    if sensing <= d:
+        raise ScenarioError(
+            "safety.sensing_radius",
+            f"got {sensing!r}, expected more than the distance {d:g} m (a vehicle must "
+            "sense every vehicle it could collide with)",
+        )
+    margin = 0.5 * default_distance(spec.robot_radius, rd)
+    return SafetyLimits(spec.robot_radius, d, d0, sensing, margin, spec.gamma)
+
+
 def default_edges(n: int) -> list[list[int | str]]:
     """The default graph: leaders {1, 2} and an undirected ring 1-2-...-N-1."""
     edges: list[list[int | str]] = [[TARGET, 1], [TARGET, 2]]
@@ -238,6 +294,8 @@ class Scenario(_Spec):
     graph: GraphSpec = GraphSpec()
     filter: FilterSpec = FilterSpec()
     sensor: SensorSpec = SensorSpec()
+    safety: SafetySpec = SafetySpec()
+    obstacles: list[ObstacleSpec] = []
 
     _graph: Graph = PrivateAttr()
 
@@ -289,6 +347,82 @@ class Scenario(_Spec):
         undirected = self.graph.undirected if self.graph.edges is not None else True
         self._graph = Graph.from_edges(n, edges, undirected=undirected)
         return self
+
+    @model_validator(mode="after")
+    def _safe(self) -> Scenario:
+        # The safety keys are resolved (and a too small distance refused) even with the
+        # filter off: robot_radius also sets the collisions metric.
+        lim = self.safety_limits
+        if self.safety.enabled:
+            self._check_safe_formation(lim)
+            if self.vehicles.initial_poses is not None:
+                self._check_safe_poses(lim)
+        return self
+
+    def _check_safe_formation(self, lim: SafetyLimits) -> None:
+        fm = self.formation
+        n = self.vehicles.count
+        # Smallest angular gap between neighbours on the circle; the speed-adaptive
+        # formation (25) shrinks every gap by exp(-k_r s) at the target's top speed s.
+        a = np.sort(np.mod(self.angles, TWO_PI))
+        gap = float(np.min(np.diff(np.append(a, a[0] + TWO_PI))))
+        target = self.build_target()
+        speed = target.max_speed(self.duration)
+        if fm.kind == "speed-adaptive":
+            gap *= math.exp(-fm.k_r * speed)
+        gamma = lim.gamma if self.mode == "exact" else 1.0 / self.sample_period
+        path = target.evaluate(np.linspace(0.0, self.duration, PATH_SAMPLES))
+        c, s = np.cos(path.theta), np.sin(path.theta)
+        ax, by = self.vehicles.offset
+        centers = path.r + np.column_stack([ax * c - by * s, ax * s + by * c])
+        obstacles = np.array([[*o.center, o.radius] for o in self.obstacles]).reshape(-1, 3)
+        # As a number of evenly spaced vehicles, so that the message reads 2 xi sin(pi/N).
+        n_even: float = TWO_PI / gap if n > 1 else 1
+        if abs(n_even - round(n_even)) <= 1e-9 * n_even:
+            n_even = round(n_even)
+        check_formation(
+            fm.radius,
+            n_even,
+            lim.distance,
+            lim.target_distance,
+            self.vehicles.offset,
+            obstacles,
+            centers=centers,
+            margin=lim.margin,
+            speed=speed,
+            gamma=gamma,
+        )
+
+    def _check_safe_poses(self, lim: SafetyLimits) -> None:
+        poses = np.asarray(self.vehicles.initial_poses, dtype=float)
+        ax, by = self.vehicles.offset
+        c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+        p = poses[:, :2] + np.column_stack([ax * c - by * s, ax * s + by * c])
+        dist = np.hypot(*(p[:, None, :] - p[None, :, :]).transpose(2, 0, 1))
+        np.fill_diagonal(dist, np.inf)
+        i, j = np.unravel_index(int(np.argmin(dist)), dist.shape)
+        if dist[i, j] < lim.distance:
+            raise ScenarioError(
+                "vehicles.initial_poses",
+                f"got vehicles {min(i, j) + 1} and {max(i, j) + 1} with virtual points "
+                f"{dist[i, j]:.4g} m apart, expected at least safety.distance = "
+                f"{lim.distance:g} m (outside the safe set)",
+            )
+        r0 = self.build_target().evaluate(np.zeros(1)).r[0]
+        d0 = np.hypot(*(p - r0).T)
+        k = int(np.argmin(d0))
+        if d0[k] < lim.target_distance:
+            raise ScenarioError(
+                f"vehicles.initial_poses[{k}]",
+                f"got vehicle {k + 1}'s virtual point {d0[k]:.4g} m from the target, expected "
+                f"at least safety.target_distance = {lim.target_distance:g} m (inside the "
+                "target's keep-out disc)",
+            )
+
+    @property
+    def safety_limits(self) -> SafetyLimits:
+        """The resolved safety distances (:func:`safety_limits`)."""
+        return safety_limits(self.safety, self.vehicles.offset)
 
     # ------------------------------------------------------------- built objects
     @property
