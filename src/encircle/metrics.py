@@ -28,7 +28,9 @@ __all__ = [
     "RUN_METRICS",
     "SETTLE_FRACTION",
     "SUMMARY_METRICS",
+    "SAFETY_METRICS",
     "Metric",
+    "body_metrics",
     "filter_window",
     "final_window",
     "objective_errors",
@@ -63,6 +65,9 @@ class Metric:
         The part of the run it is computed over, in words.
     label : str
         Short label for tables (the CLI's metrics table).
+    worst : str
+        ``"max"`` or ``"min"``: which end of the trials' values is the worst case
+        (:attr:`encircle.Result.metrics`).
     """
 
     name: str
@@ -71,6 +76,7 @@ class Metric:
     objective: str
     window: str
     label: str
+    worst: str = "max"
 
 
 _FINAL = f"last {FINAL_WINDOW:.0%} of the run"
@@ -119,6 +125,45 @@ SUMMARY_METRICS: tuple[Metric, ...] = (
         "RMS error of the leaders' estimate (34)",
     ),
 )
+
+#: Body and safety-filter metrics of every run, safety filter on or off (part of the summary).
+SAFETY_METRICS: tuple[Metric, ...] = (
+    Metric(
+        "min_separation",
+        "m",
+        "smallest distance between two body centres (x, y) over the run",
+        "safety",
+        "whole run",
+        "smallest body-centre separation",
+        "min",
+    ),
+    Metric(
+        "min_target_distance",
+        "m",
+        "smallest distance between a body centre and the target over the run",
+        "safety",
+        "whole run",
+        "smallest body-centre distance to the target",
+        "min",
+    ),
+    Metric(
+        "collisions",
+        "1",
+        "pairs of vehicles whose bodies (discs of safety.robot_radius) ever overlapped",
+        "safety",
+        "whole run",
+        "colliding pairs",
+    ),
+    Metric(
+        "safety_infeasible",
+        "1",
+        "vehicle commands whose safety QP was infeasible (relaxed fallback used)",
+        "safety",
+        "whole run",
+        "infeasible safety solves",
+    ),
+)
+SUMMARY_METRICS = SUMMARY_METRICS + SAFETY_METRICS
 
 #: Metrics of a run as a whole that sweeps store beside the summary metrics.
 RUN_METRICS: tuple[Metric, ...] = (
@@ -255,3 +300,50 @@ def summary_metrics(
             settle[k] = time[idx[-1] + 1]
     out["settling_time_radius"] = settle
     return out
+
+
+def body_metrics(
+    x: np.ndarray,
+    y: np.ndarray,
+    target_x: np.ndarray,
+    target_y: np.ndarray,
+    robot_radius: float,
+) -> dict[str, np.ndarray]:
+    r"""The body metrics of recorded positions.
+
+    :math:`\min_{k, i<j} \|r_i(t_k) - r_j(t_k)\|` (``min_separation``),
+    :math:`\min_{k, i} \|r_i(t_k) - r_{obj}(t_k)\|` (``min_target_distance``) and the
+    number of pairs :math:`i < j` with :math:`\|r_i(t_k) - r_j(t_k)\| < 2\rho` at some
+    :math:`t_k` (``collisions``), with :math:`r_i = (x_i, y_i)` the body centre.
+
+    Parameters
+    ----------
+    x, y : numpy.ndarray, shape (T, n_t, N)
+        Body centres, m.
+    target_x, target_y : numpy.ndarray, shape (n_t,)
+        Target position, m.
+    robot_radius : float
+        :math:`\rho`, m.
+
+    Returns
+    -------
+    dict of numpy.ndarray, each of shape (T,)
+    """
+    n = x.shape[-1]
+    sep2 = np.full(x.shape[0], np.inf)
+    hits = np.zeros(x.shape[0])
+    limit = (2.0 * robot_radius) ** 2
+    for i in range(n - 1):
+        dx = x[..., i, None] - x[..., i + 1 :]
+        dy = y[..., i, None] - y[..., i + 1 :]
+        d2 = dx * dx + dy * dy  # (T, n_t, N - i - 1)
+        sep2 = np.minimum(sep2, d2.min(axis=(1, 2)))
+        hits += (d2 < limit).any(axis=1).sum(axis=1)
+    tx = x - target_x[:, None]
+    ty = y - target_y[:, None]
+    t2 = (tx * tx + ty * ty).min(axis=(1, 2))
+    return {
+        "min_separation": np.sqrt(sep2),
+        "min_target_distance": np.sqrt(t2),
+        "collisions": hits,
+    }

@@ -15,7 +15,14 @@ import numpy as np
 
 from .errors import NotRecordedError
 from .layout import ERROR_VARS, TARGET_VARS, UNITS, VEHICLE_VARS
-from .metrics import METRICS, QUANTILES, filter_window, objective_errors, summary_metrics
+from .metrics import (
+    METRICS,
+    QUANTILES,
+    body_metrics,
+    filter_window,
+    objective_errors,
+    summary_metrics,
+)
 
 if TYPE_CHECKING:
     import xarray as xr
@@ -57,6 +64,9 @@ class Result:
         Ensemble percentiles computed during the run, each (len(QUANTILES), n_t).
     trial_count : int, optional
         Number of trials when no vehicle variable is kept.
+    counts : dict of numpy.ndarray, optional
+        Per-trial counts of the run that the signals do not show (the safety
+        filter's infeasible solves), each (trials,); NaN in the metrics when absent.
     """
 
     scenario: Scenario
@@ -70,6 +80,7 @@ class Result:
     summary: dict[str, np.ndarray] | None = None
     quantiles: dict[str, np.ndarray] | None = None
     trial_count: int | None = None
+    counts: dict[str, np.ndarray] | None = None
 
     @property
     def trials(self) -> int:
@@ -135,7 +146,7 @@ class Result:
         (``record="metrics"`` or ``K``), else from the recorded signals.
         """
         if self.summary is not None:
-            return dict(self.summary)
+            return {**self.summary, **self._counts()}
         e = self.errors
         out = summary_metrics(
             self.time,
@@ -148,7 +159,23 @@ class Result:
             out["filter_rmse"] = self.leader_rms_error("filter_x", "filter_y")
         else:
             out["filter_rmse"] = np.full(self.trials, np.nan)
+        out.update(
+            body_metrics(
+                self.data["x"],
+                self.data["y"],
+                self.data["target_x"],
+                self.data["target_y"],
+                self.scenario.safety.robot_radius,
+            )
+        )
+        out.update(self._counts())
         return out
+
+    def _counts(self) -> dict[str, np.ndarray]:
+        """The run's counts (:attr:`counts`), NaN for a count the result does not hold."""
+        counts = self.counts or {}
+        nan = np.full(self.trials, np.nan)
+        return {"safety_infeasible": np.asarray(counts.get("safety_infeasible", nan), float)}
 
     def leader_rms_error(self, x: str, y: str) -> np.ndarray:
         r"""RMS over the leaders and the filter window of a leader estimate minus the target, m.
@@ -205,6 +232,8 @@ class Result:
             never = name == "settling_time_radius" and bool(np.isnan(values).any())
             if never or np.all(np.isnan(values)):
                 out[name] = None
+            elif name in METRICS and METRICS[name].worst == "min":
+                out[name] = float(np.nanmin(values))
             else:
                 out[name] = float(np.nanmax(values))
         return out

@@ -243,11 +243,12 @@ class _Run:
             c1 = min(trials, c0 + chunk)
             state, noise = self._chunk_inputs(c0, c1)
             work, lwork, kwork = build.work_arrays(c1 - c0, n, self.m)
+            scr = build.scratch(self.plan, self.md, c1 - c0)
             part = build.chunk_outputs(out, c0, c1)
             for s in range(segments):
                 lo, hi = int(bounds[s]), min(int(bounds[s + 1]), limit)
                 if lo < hi:
-                    driver(lo, hi, state, work, lwork, kwork, self.md, self.tl, noise, part)
+                    driver(lo, hi, state, work, lwork, kwork, self.md, self.tl, noise, part, scr)
                 bad = fail[c0:c1, 0]
                 if (bad >= 0).any():
                     limit = min(limit, int(bad[bad >= 0].min()))
@@ -259,14 +260,24 @@ class _Run:
         summary = None
         if metrics:
             summary = self._summary(out.acc, out.lastbad, out.fsq)
+            summary.update(self._body_metrics(out))
+        counts = {"safety_infeasible": out.infeas.astype(float)}
         quant = None
         if self.kind == "metrics":
             quant = self._quantiles(out.ens, n_e)
         if limit <= self.n_steps:
             self._fail(fail, limit, out.rec, out.ens, summary)
-        return self._result(out.rec, summary, quant, self.n_steps + 1)
+        return self._result(out.rec, summary, quant, self.n_steps + 1, counts=counts)
 
     # --------------------------------------------------------------- outputs
+    def _body_metrics(self, out: Any) -> dict[str, np.ndarray]:
+        """The body metrics (:data:`~encircle.metrics.SAFETY_METRICS`) from the kernels' minima."""
+        return {
+            "min_separation": np.sqrt(out.sep),
+            "min_target_distance": np.sqrt(out.tdist),
+            "collisions": out.ncoll.astype(float),
+        }
+
     def _summary(self, acc: np.ndarray, lastbad: np.ndarray, fsq: np.ndarray) -> dict[str, Any]:
         """The summary metrics (:data:`~encircle.metrics.SUMMARY_METRICS`) from the sums."""
         out: dict[str, np.ndarray] = {}
@@ -299,6 +310,7 @@ class _Run:
         upto: int,
         *,
         message: str = "",
+        counts: dict[str, np.ndarray] | None = None,
     ) -> Result:
         """The result of steps ``< upto``."""
         if self.kind == "metrics":
@@ -333,6 +345,7 @@ class _Run:
             summary=summary,
             quantiles=quant,
             trial_count=self.trials,
+            counts=counts,
         )
 
     def _fail(

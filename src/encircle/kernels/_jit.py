@@ -12,10 +12,11 @@ _HERE = Path(__file__).resolve().parent
 
 
 def _source_stamp() -> bytes | None:
-    """A hash of every kernels module and of the layouts they compile in (None: no sources)."""
+    """A hash of every kernels module and of the layouts and safety blocks they compile in
+    (None: no sources)."""
     h = hashlib.sha256()
     try:
-        for path in (*sorted(_HERE.glob("*.py")), _HERE.parent / "layout.py"):
+        for path in (*sorted(_HERE.glob("*.py")), _HERE.parent / "layout.py", _HERE.parent / "safety.py"):
             h.update(path.name.encode())
             h.update(path.read_bytes())
     except OSError:

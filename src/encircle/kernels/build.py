@@ -11,6 +11,7 @@ from .._lazy import LazyModule
 from ..layout import CHANNELS, VEHICLE_VARS
 from ..metrics import SETTLE_FRACTION, filter_window, final_window
 from ..plan import Plan, TimeGrid
+from ..safety import sampled_distances, team_deviation_bound
 from ..targets import TargetState, virtual_target
 from ._jit import jit
 from .rk4 import STAGES
@@ -40,6 +41,8 @@ from .structures import (
     Law,
     Model,
     Outputs,
+    Safety,
+    Scratch,
     Solver,
     Timeline,
 )
@@ -54,6 +57,8 @@ __all__ = [
     "chunk_outputs",
     "model",
     "outputs",
+    "safety",
+    "scratch",
     "target_table",
     "timeline",
     "truth_table",
@@ -62,6 +67,8 @@ __all__ = [
 
 #: Exact mode applies a dense M^-1 up to this many vehicles, sparse LU factors beyond.
 DENSE_SOLVE_LIMIT = 300
+#: The safety phases loop over every pair up to this many vehicles, use a cell list beyond.
+PAIR_LOOP_LIMIT = 64
 
 
 # --------------------------------------------------------------- operators
@@ -221,6 +228,100 @@ def model(plan: Plan, exact: bool) -> Model:
         solver=solver,
         L=lower,
         U=upper,
+        safety=safety(plan, exact),
+    )
+
+
+def _target_deviation(plan: Plan, period: float, sub: int, dt: float) -> float:
+    """Largest departure of the target from its straight line r_k + t r_k' over a hold, m.
+
+    Sampled on the step grid of the whole run (the target's path is known in advance).
+    """
+    sc = plan.scenario
+    t = np.arange(0.0, sc.duration + period, period)
+    ts = plan.target.evaluate(t)
+    worst = 0.0
+    for j in range(1, sub + 1):
+        later = plan.target.evaluate(t + j * dt).r
+        dev = later - ts.r - (j * dt) * ts.v
+        worst = max(worst, float(np.hypot(dev[:, 0], dev[:, 1]).max()))
+    return worst
+
+
+def safety(plan: Plan, exact: bool) -> Safety:
+    r"""The safety group: the scenario's distances (exact mode), or their sampled forms.
+
+    Sampled mode (:func:`encircle.safety.sampled_distances` with :math:`\kappa = 1`,
+    :math:`\gamma = 1 / T_s`): each distance is tightened by the deviations of the two
+    points from their straight lines over a hold, :math:`2\varepsilon` for a pair,
+    :math:`\varepsilon + \varepsilon_0` for the target and :math:`\varepsilon` for an
+    obstacle, with :math:`\varepsilon` of :func:`encircle.safety.team_deviation_bound` at
+    the speed limits (0 without both limits: then the guarantee holds at the ticks)
+    and :math:`\varepsilon_0` the target's largest departure (:func:`_target_deviation`).
+    """
+    sc = plan.scenario
+    lim = sc.safety_limits
+    v = plan.vehicle
+    obs = np.array([[*o.center, o.radius + lim.margin] for o in sc.obstacles], dtype=float)
+    obs = obs.reshape(-1, 3)
+    d_pair, d_target, gamma = lim.distance, lim.target_distance, lim.gamma
+    if not exact and sc.safety.enabled:
+        period = sc.sample_period
+        sub = round(period / sc.dt)
+        vmax = math.inf if v.v_max is None else float(v.v_max)
+        omax = math.inf if v.omega_max is None else float(v.omega_max)
+        eps = team_deviation_bound(vmax, omax, math.hypot(v.alpha, v.beta), period)
+        eps = eps if math.isfinite(eps) else 0.0
+        eps0 = _target_deviation(plan, period, sub, sc.dt)
+        gamma = 1.0 / period
+        d_pair = sampled_distances(d_pair, 2.0 * eps, 1.0)[1]
+        d_target = sampled_distances(d_target, eps + eps0, 1.0)[1]
+        for o in range(len(obs)):
+            obs[o, 2] = sampled_distances(float(obs[o, 2]), eps, 1.0)[1]
+    return Safety(
+        on=int(sc.safety.enabled),
+        coll2=(2.0 * lim.robot_radius) ** 2,
+        d_pair=float(d_pair),
+        d_target=float(d_target),
+        gamma=float(gamma),
+        sensing2=float(lim.sensing_radius) ** 2,
+        grid=int(plan.n > PAIR_LOOP_LIMIT),
+        cell=float(lim.sensing_radius),
+        obs=np.ascontiguousarray(obs),
+    )
+
+
+def _buckets(n: int) -> int:
+    """Hash buckets of the cell list: the power of two of at least 2 N."""
+    return 1 << max(1, (2 * n - 1).bit_length())
+
+
+def scratch(plan: Plan, md: Model, trials: int) -> Scratch:
+    """Zeroed safety scratch of a chunk of ``trials`` trials (sized to what the run uses).
+
+    A vehicle's QP holds at most its sensed vehicles (every other vehicle for a small
+    team; for a large one, the most points at least d apart within the sensing
+    radius R of it, at most (2 R / d + 1)^2), the target, the obstacles and four
+    speed limits.
+    """
+    n = plan.n
+    sf = md.safety
+    m_max = 0
+    if sf.on:
+        d = plan.scenario.safety_limits.distance
+        packed = (2.0 * math.sqrt(sf.sensing2) / d + 1.0) ** 2
+        m_max = min(n - 1, int(packed)) + 1 + sf.obs.shape[0] + 4
+    grid = n if sf.grid else 0
+    h = _buckets(n) if sf.grid else 1
+    ints = np.zeros((trials, grid), dtype=np.int64)
+    return Scratch(
+        a=np.zeros((trials, n if sf.on else 0, m_max, 2)),
+        b=np.zeros((trials, n if sf.on else 0, m_max)),
+        cx=ints,
+        cy=ints.copy(),
+        start=np.zeros((trials, h + 1), dtype=np.int64),
+        fill=np.zeros((trials, h), dtype=np.int64),
+        order=ints.copy(),
     )
 
 
@@ -317,6 +418,11 @@ def outputs(
         ens=np.zeros((trials, 3, n_e)),
         ens_every=int(ens_every),
         fail=np.full((trials, 2), -1, dtype=np.int64),
+        sep=np.full(trials, math.inf),
+        tdist=np.full(trials, math.inf),
+        hits=np.full((trials, max(64, _buckets(2 * n)) if metrics else 0), -1, dtype=np.int64),
+        ncoll=np.zeros(trials, dtype=np.int64),
+        infeas=np.zeros(trials, dtype=np.int64),
     )
 
 
@@ -329,4 +435,9 @@ def chunk_outputs(out: Outputs, c0: int, c1: int) -> Outputs:
         fsq=out.fsq[c0:c1],
         ens=out.ens[c0:c1],
         fail=out.fail[c0:c1],
+        sep=out.sep[c0:c1],
+        tdist=out.tdist[c0:c1],
+        hits=out.hits[c0:c1],
+        ncoll=out.ncoll[c0:c1],
+        infeas=out.infeas[c0:c1],
     )

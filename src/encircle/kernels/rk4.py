@@ -16,9 +16,10 @@ Only the subdiagonal of A is non-zero, so stage s + 1 starts from
 :func:`rk4_step` is the step of both schedules; each passes its own three
 functions (every vehicle in one call, or parallel sweeps over blocks):
 
-``command(y, w, lw, md, trow, srow, noise, tr, si)``
+``command(y, w, lw, md, trow, srow, noise, tr, si, scr)``
     The controller at the stage state ``y`` (N, NCH) and target row ``trow``
-    (writes the work rows); see :func:`encircle.kernels.trials.exact_command`.
+    (writes the work rows; ``scr`` the trial's safety scratch); see
+    :func:`encircle.kernels.trials.exact_command`.
 ``slope(kout, y, ynext, h, w, lw, md)``
     ``kout`` = f(stage) from the work rows, ``ynext`` = ``y`` + ``h`` ``kout``
     (:func:`stage`).
@@ -70,7 +71,7 @@ def combine(lo, hi, y, ks, dt):  # type: ignore[no-untyped-def]
 
 
 @jit(inline="always")
-def rk4_step(command, slope, finish, k, y, ks, w, lw, md, tgt, dt, srow, noise, tr, si):  # type: ignore[no-untyped-def]
+def rk4_step(command, slope, finish, k, y, ks, w, lw, md, tgt, dt, srow, noise, tr, si, scr):  # type: ignore[no-untyped-def]
     """Advance ``y`` from t_k to t_k + dt; returns the first bad vehicle, or -1.
 
     The command at (t_k, y), stage 1, is already in the work rows (it is also what
@@ -82,5 +83,5 @@ def rk4_step(command, slope, finish, k, y, ks, w, lw, md, tgt, dt, srow, noise, 
     ystage = ks[STAGES]
     for s in range(STAGES - 1):
         slope(ks[s], y, ystage, A_SUB[s] * dt, w, lw, md)
-        command(ystage, w, lw, md, tgt[2 * k + C_HALF[s + 1]], srow, noise, tr, si)
+        command(ystage, w, lw, md, tgt[2 * k + C_HALF[s + 1]], srow, noise, tr, si, scr)
     return finish(y, ks, dt, w, lw, md)

@@ -38,6 +38,8 @@ __all__ = [
     "Law",
     "Model",
     "Outputs",
+    "Safety",
+    "Scratch",
     "Solver",
     "Timeline",
 ]
@@ -91,7 +93,9 @@ V, OM, DSPD = range(17, 20)
 TMP0, TMP1, TMP2 = range(20, 23)
 #: C2 error (of the metrics)
 SPC = 23
-NW = 24
+#: the safety filter's status of the vehicle's last solve (encircle.safety.UNCHANGED ...)
+SST = 24
+NW = 25
 
 # -------------------------------------------------------------- leader work rows
 # Rows of the leader work array lw (NL, m) of one trial:
@@ -172,6 +176,36 @@ class Solver(NamedTuple):
     perm_c: np.ndarray  # (N,) int64 column permutation: x[i] = z[perm_c[i]]
 
 
+class Safety(NamedTuple):
+    """The safety filter on the virtual points (:mod:`encircle.safety`) and the body metrics.
+
+    Distances are those the half-planes use: the scenario's in exact mode, tightened
+    by the arc bound (:func:`encircle.safety.sampled_distances`) in sampled mode.
+    """
+
+    on: int  # filter the inputs
+    coll2: float  # (2 rho)^2: body centres closer than 2 rho overlap, m^2
+    d_pair: float  # point distance of the pair half-planes, m
+    d_target: float  # point distance of the target half-plane, m
+    gamma: float  # barrier gain (kappa / T_s in sampled mode), 1/s
+    sensing2: float  # squared sensing radius, m^2
+    grid: int  # 1: neighbours by a cell list (large teams), 0: by a loop over all pairs
+    cell: float  # side of the cells (the sensing radius), m
+    obs: np.ndarray  # (K, 3) obstacles [cx, cy, radius + margin, tightened], m
+
+
+class Scratch(NamedTuple):
+    """Preallocated scratch of the safety phases, per trial of a chunk (never read back)."""
+
+    a: np.ndarray  # (T, N, m_max, 2) half-plane normals of each vehicle's QP
+    b: np.ndarray  # (T, N, m_max) their offsets
+    cx: np.ndarray  # (T, N) int64 cell coordinates of each point
+    cy: np.ndarray  # (T, N) int64
+    start: np.ndarray  # (T, H + 1) int64 first point of each hash bucket (counting sort)
+    fill: np.ndarray  # (T, H) int64 counting-sort cursor
+    order: np.ndarray  # (T, N) int64 points sorted by bucket
+
+
 class Model(NamedTuple):
     """Constants of a run (one compiled type for every scenario)."""
 
@@ -184,6 +218,7 @@ class Model(NamedTuple):
     solver: Solver
     L: Csr  # (N, N) unit-lower factor of P_r M P_c, or empty (dense solve, sampled mode)
     U: Csr  # (N, N) upper factor, or empty
+    safety: Safety
 
 
 class Timeline(NamedTuple):
@@ -217,3 +252,8 @@ class Outputs(NamedTuple):
     ens: np.ndarray  # (T, 3, n_e) worst vehicle's |C1|, |C2|, |C3| every ens_every-th step
     ens_every: int
     fail: np.ndarray  # (T, 2) int64: first step with a bad state (or -1) and the vehicle
+    sep: np.ndarray  # (T,) smallest squared distance between two body centres so far, m^2
+    tdist: np.ndarray  # (T,) smallest squared distance of a body centre to the target, m^2
+    hits: np.ndarray  # (T, H) int64 open-addressing set of overlapping pairs i N + j, -1 free
+    ncoll: np.ndarray  # (T,) int64 distinct pairs whose bodies overlapped
+    infeas: np.ndarray  # (T,) int64 infeasible solves of the filter (commands at the steps)

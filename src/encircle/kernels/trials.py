@@ -39,19 +39,21 @@ from .phases import (
     unicycle_inputs,
     virtual_points,
 )
+from .barrier import bin_points, count_infeasible, filter_inputs, separations
 from .rk4 import combine, rk4_step, stage
-from .structures import TCS, TSN, TTH, Model
+from .structures import TCS, TSN, TTH, VVX, VVY, Model, Scratch
 
 __all__ = ["run_trials"]
 
 
 @jit(inline="always")
-def command(st, w, lw, md, trow, srow, noise, tr, si, sampled):  # type: ignore[no-untyped-def]
+def command(st, w, lw, md, trow, srow, noise, tr, si, scr, sampled):  # type: ignore[no-untyped-def]
     """The controller of one trial at one instant: every phase over every vehicle.
 
     Virtual points (6), the leaders' measurements (32) and estimates (35)/(12), the
     enclosing positions, q, the solve of M U = q (``sampled``: the sampled law,
-    else exact), [v, omega] (10) and the speed statistic of (25).
+    else exact), the safety filter (with ``scr``, the trial's scratch), [v, omega]
+    (10) and the speed statistic of (25).
     """
     n = st.shape[0]
     law = md.law
@@ -69,6 +71,11 @@ def command(st, w, lw, md, trow, srow, noise, tr, si, sampled):  # type: ignore[
         dense_solve(0, n, w, md.solver.minv)
     else:
         sparse_solve(w, md.solver, md.L, md.U)
+    sf = md.safety
+    if sf.on:
+        if sf.grid:
+            bin_points(w[VVX], w[VVY], sf.cell, scr.cx, scr.cy, scr.start, scr.fill, scr.order)
+        filter_inputs(0, n, st, w, law, sf, scr.a, scr.b, scr.cx, scr.cy, scr.start, scr.order, trow)
     unicycle_inputs(0, n, w, law)
     if fm.adaptive:
         speed_statistic(0, n, st, w, lw, law, md.adj, fm)
@@ -77,9 +84,9 @@ def command(st, w, lw, md, trow, srow, noise, tr, si, sampled):  # type: ignore[
 # The adaptors below give the phases the signatures of rk4_step; inlined, they
 # cost nothing (a call would pass the constants by value).
 @jit(inline="always")
-def exact_command(st, w, lw, md, trow, srow, noise, tr, si):  # type: ignore[no-untyped-def]
+def exact_command(st, w, lw, md, trow, srow, noise, tr, si, scr):  # type: ignore[no-untyped-def]
     """The command of an RK4 stage (the exact solve)."""
-    command(st, w, lw, md, trow, srow, noise, tr, si, False)
+    command(st, w, lw, md, trow, srow, noise, tr, si, scr, False)
 
 
 @jit(inline="always")
@@ -98,9 +105,12 @@ def finish(y, ks, dt, w, lw, md):  # type: ignore[no-untyped-def]
 
 
 @jit(inline="always")
-def observe(tr, k, st, w, lw, md, tl, out):  # type: ignore[no-untyped-def]
-    """Record and accumulate the metrics of one trial at step k (state and command current)."""
+def observe(tr, k, st, w, lw, md, tl, out, scr, tick):  # type: ignore[no-untyped-def]
+    """Record and accumulate the metrics of one trial at step k (state and command current);
+    ``tick``: the command was computed at this step (its infeasible solves are counted)."""
     n = st.shape[0]
+    if md.safety.on and tick:
+        count_infeasible(tr, w, out)
     if out.rec.shape[2] > 0 and k % out.every == 0:
         record(0, n, tr, k // out.every, st, w, lw, md.law, md.filter.on, out.rec)
     if out.metrics:
@@ -109,14 +119,18 @@ def observe(tr, k, st, w, lw, md, tl, out):  # type: ignore[no-untyped-def]
         if full:
             accumulate(0, n, tr, k, w, md.formation, tl, out)
         team_metrics(tr, k, st, w, md.law, md.filter.on, tl, out)
+        separations(
+            tr, st, tl.truth[k], md.safety, scr.cx, scr.cy, scr.start, scr.fill, scr.order, out
+        )
 
 
 @jit()
-def steps_trial(tr, k0, k1, st, w, lw, ks, md, tl, noise, out):  # type: ignore[no-untyped-def]
+def steps_trial(tr, k0, k1, st, w, lw, ks, md, tl, noise, out, scr):  # type: ignore[no-untyped-def]
     """Steps k0 <= k < k1 of trial ``tr``; stops at the first bad state.
 
-    ``st`` (N, NCH), ``w`` (NW, N), ``lw`` (NL, m), ``ks`` (STAGES + 1, N, NCH): the
-    trial's slices of the chunk's arrays.
+    ``st`` (N, NCH), ``w`` (NW, N), ``lw`` (NL, m), ``ks`` (STAGES + 1, N, NCH),
+    ``scr`` (:class:`.structures.Scratch`, one trial): the trial's slices of the
+    chunk's arrays.
     """
     n = st.shape[0]
     dt = tl.dt
@@ -126,23 +140,25 @@ def steps_trial(tr, k0, k1, st, w, lw, ks, md, tl, noise, out):  # type: ignore[
         si = tl.midx[k]
         srow = tl.sample_r[si]
         if tl.exact:
-            exact_command(st, w, lw, md, tl.tgt[2 * k], srow, noise, tr, si)
-            observe(tr, k, st, w, lw, md, tl, out)
+            exact_command(st, w, lw, md, tl.tgt[2 * k], srow, noise, tr, si, scr)
+            observe(tr, k, st, w, lw, md, tl, out, scr, True)
             if k == tl.n_steps:
                 return
             bad = rk4_step(
-                exact_command, slope, finish, k, st, ks, w, lw, md, tl.tgt, dt, srow, noise, tr, si
-            )
+                exact_command, slope, finish, k, st, ks, w, lw, md, tl.tgt, dt, srow, noise, tr,
+                si, scr,
+            )  # fmt: skip
         else:
-            if k % tl.sub == 0:
+            tick = k % tl.sub == 0
+            if tick:
                 if k > 0:
                     tick_update(
                         0, n, st, w, lw, md.law, md.formation, md.filter.on, tl.period, tl.lp_gain
                     )
-                command(st, w, lw, md, tl.tgt[k], srow, noise, tr, si, True)
+                command(st, w, lw, md, tl.tgt[k], srow, noise, tr, si, scr, True)
             else:
                 virtual_points(0, n, st, w, md.law)
-            observe(tr, k, st, w, lw, md, tl, out)
+            observe(tr, k, st, w, lw, md, tl, out, scr, tick)
             if k == tl.n_steps:
                 return
             arc(0, n, st, w, dt)
@@ -155,21 +171,30 @@ def steps_trial(tr, k0, k1, st, w, lw, ks, md, tl, noise, out):  # type: ignore[
 
 @jit(parallel=True, _nrt=True)
 def _across_trials(  # type: ignore[no-untyped-def]
-    k0, k1, state, work, lwork, kwork, law, adj, fm, filt, F, G, solver, L, U, tl, noise, out
-):
+    k0, k1, state, work, lwork, kwork, law, adj, fm, filt, F, G, solver, L, U, sf, tl, noise, out,
+    scr,
+):  # fmt: skip
     """The parallel loop over trials; it takes the model's groups one by one (a tuple
-    of tuples cannot enter a parallel loop) and rebuilds the model in each trial."""
+    of tuples cannot enter a parallel loop) and rebuilds the model (and the trial's
+    scratch) in each trial."""
     for t in nb.prange(state.shape[0]):
         tr = np.int64(t)
-        md = Model(law, adj, fm, filt, F, G, solver, L, U)
-        steps_trial(tr, k0, k1, state[tr], work[tr], lwork[tr], kwork[tr], md, tl, noise, out)
+        md = Model(law, adj, fm, filt, F, G, solver, L, U, sf)
+        mine = Scratch(
+            scr.a[tr], scr.b[tr], scr.cx[tr], scr.cy[tr], scr.start[tr], scr.fill[tr],
+            scr.order[tr],
+        )  # fmt: skip
+        steps_trial(
+            tr, k0, k1, state[tr], work[tr], lwork[tr], kwork[tr], md, tl, noise, out, mine
+        )
 
 
 @jit(_nrt=True)
-def run_trials(k0, k1, state, work, lwork, kwork, md, tl, noise, out):  # type: ignore[no-untyped-def]
-    """Steps k0 <= k < k1 of every trial of the chunk, in parallel across trials."""
+def run_trials(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr):  # type: ignore[no-untyped-def]
+    """Steps k0 <= k < k1 of every trial of the chunk, in parallel across trials;
+    ``scr``: the chunk's safety scratch (:class:`.structures.Scratch`)."""
     _across_trials(
         k0, k1, state, work, lwork, kwork,
-        md.law, md.adj, md.formation, md.filter, md.F, md.G, md.solver, md.L, md.U,
-        tl, noise, out,
+        md.law, md.adj, md.formation, md.filter, md.F, md.G, md.solver, md.L, md.U, md.safety,
+        tl, noise, out, scr,
     )  # fmt: skip

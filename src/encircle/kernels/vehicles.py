@@ -47,8 +47,9 @@ from .phases import (
     unicycle_inputs,
     virtual_points,
 )
+from .barrier import bin_points, count_infeasible, filter_inputs, separations
 from .rk4 import combine, rk4_step, stage
-from .structures import BLOCK, TCS, TSN, TTH
+from .structures import BLOCK, TCS, TSN, TTH, VVX, VVY, Scratch
 
 __all__ = ["run_vehicles"]
 
@@ -111,6 +112,26 @@ def sweep_unicycle_inputs(w, law):  # type: ignore[no-untyped-def]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
         unicycle_inputs(lo, min(n, lo + BLOCK), w, law)
+
+
+@jit(parallel=True, _nrt=True)
+def sweep_filter(st, w, law, sf, scr, trow):  # type: ignore[no-untyped-def]
+    """The safety filter of every vehicle (the points binned before, when ``sf.grid``)."""
+    n = st.shape[0]
+    for c_ in nb.prange(n_blocks(n)):
+        lo = np.int64(c_) * BLOCK
+        filter_inputs(
+            lo, min(n, lo + BLOCK), st, w, law, sf, scr.a, scr.b, scr.cx, scr.cy, scr.start,
+            scr.order, trow,
+        )  # fmt: skip
+
+
+@jit()
+def safe_inputs(st, w, law, sf, scr, trow):  # type: ignore[no-untyped-def]
+    """Bin the virtual points (large teams; sequential) and filter every vehicle's input."""
+    if sf.grid:
+        bin_points(w[VVX], w[VVY], sf.cell, scr.cx, scr.cy, scr.start, scr.fill, scr.order)
+    sweep_filter(st, w, law, sf, scr, trow)
 
 
 @jit(parallel=True, _nrt=True)
@@ -206,13 +227,24 @@ def sweep_sampled_solve(w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_sampled_inputs(st, w, law, fm, grow, errors, full):  # type: ignore[no-untyped-def]
-    """u^k replaces u^(k-1), [v, omega] (10) and, with ``errors``, the C1-C3 errors."""
+def sweep_take_sampled(w):  # type: ignore[no-untyped-def]
+    """u^k replaces u^(k-1) (before the safety filter)."""
+    n = w.shape[1]
+    for c_ in nb.prange(n_blocks(n)):
+        lo = np.int64(c_) * BLOCK
+        take_sampled(lo, min(n, lo + BLOCK), w)
+
+
+@jit(parallel=True, _nrt=True)
+def sweep_sampled_inputs(st, w, law, fm, grow, errors, full, taken):  # type: ignore[no-untyped-def]
+    """u^k replaces u^(k-1) (unless ``taken``: the safety filter ran in between), [v, omega]
+    (10) and, with ``errors``, the C1-C3 errors."""
     n = st.shape[0]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
         hi = min(n, lo + BLOCK)
-        take_sampled(lo, hi, w)
+        if not taken:
+            take_sampled(lo, hi, w)
         unicycle_inputs(lo, hi, w, law)
         if errors:
             objective_errors(lo, hi, st, w, fm, grow, full)
@@ -220,7 +252,7 @@ def sweep_sampled_inputs(st, w, law, fm, grow, errors, full):  # type: ignore[no
 
 # ------------------------------------------------------------ the steps
 @jit()
-def command(st, w, lw, md, trow, srow, noise, tr, si):  # type: ignore[no-untyped-def]
+def command(st, w, lw, md, trow, srow, noise, tr, si, scr):  # type: ignore[no-untyped-def]
     """The controller at one instant of an exact-mode stage, sweep after sweep."""
     law = md.law
     fm = md.formation
@@ -234,6 +266,8 @@ def command(st, w, lw, md, trow, srow, noise, tr, si):  # type: ignore[no-untype
         sweep_dense_solve(w, md.solver.minv)
     else:
         sparse_solve(w, md.solver, md.L, md.U)
+    if md.safety.on:
+        safe_inputs(st, w, law, md.safety, scr, trow)
     sweep_unicycle_inputs(w, law)
     if fm.adaptive:
         sweep_speed_statistic(st, w, lw, law, md.adj, fm)
@@ -254,8 +288,11 @@ def finish(y, ks, dt, w, lw, md):  # type: ignore[no-untyped-def]
 
 
 @jit()
-def observe(tr, k, st, w, lw, md, tl, out, errors_done):  # type: ignore[no-untyped-def]
-    """Record and metrics at step k; ``errors_done``: a fused sweep wrote the C1-C3 errors."""
+def observe(tr, k, st, w, lw, md, tl, out, errors_done, scr, tick):  # type: ignore[no-untyped-def]
+    """Record and metrics at step k; ``errors_done``: a fused sweep wrote the C1-C3 errors;
+    ``tick``: the command was computed at this step (its infeasible solves are counted)."""
+    if md.safety.on and tick:
+        count_infeasible(tr, w, out)
     if out.rec.shape[2] > 0 and k % out.every == 0:
         sweep_record(tr, k // out.every, st, w, lw, md.law, md.filter.on, out.rec)
     if out.metrics:
@@ -265,10 +302,13 @@ def observe(tr, k, st, w, lw, md, tl, out, errors_done):  # type: ignore[no-unty
         if full:
             sweep_accumulate(tr, k, w, md.formation, tl, out)
         team_metrics(tr, k, st, w, md.law, md.filter.on, tl, out)
+        separations(
+            tr, st, tl.truth[k], md.safety, scr.cx, scr.cy, scr.start, scr.fill, scr.order, out
+        )
 
 
 @jit(_nrt=True)
-def sampled_step(tr, k, st, w, lw, md, tl, noise, out):  # type: ignore[no-untyped-def]
+def sampled_step(tr, k, st, w, lw, md, tl, noise, out, scr):  # type: ignore[no-untyped-def]
     """Step k of the sampled controller; returns the first bad vehicle, or -1."""
     law = md.law
     fm = md.formation
@@ -286,12 +326,17 @@ def sampled_step(tr, k, st, w, lw, md, tl, noise, out):  # type: ignore[no-untyp
             sweep_enclosing_positions(st, w, law, md.adj, fm, trow)
         sweep_sampled_solve(w, lw, law, md.adj, fm)
         full = full_metrics_step(k, tl, out)
-        sweep_sampled_inputs(st, w, law, fm, tl.truth[k], out.metrics != 0, full)
+        if md.safety.on:
+            sweep_take_sampled(w)
+            safe_inputs(st, w, law, md.safety, scr, trow)
+        sweep_sampled_inputs(
+            st, w, law, fm, tl.truth[k], out.metrics != 0, full, md.safety.on != 0
+        )
         if fm.adaptive:
             sweep_speed_statistic(st, w, lw, law, md.adj, fm)
     else:
         sweep_virtual_points(st, w, law)
-    observe(tr, k, st, w, lw, md, tl, out, tick)
+    observe(tr, k, st, w, lw, md, tl, out, tick, scr, tick)
     if k == tl.n_steps:
         return -1
     flags = np.full(n_blocks(st.shape[0]), -1, dtype=np.int64)
@@ -300,28 +345,34 @@ def sampled_step(tr, k, st, w, lw, md, tl, noise, out):  # type: ignore[no-untyp
 
 
 @jit(_nrt=True)
-def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out):  # type: ignore[no-untyped-def]
-    """Steps k0 <= k < k1, trial after trial, each sweep parallel across vehicle blocks."""
+def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr):  # type: ignore[no-untyped-def]
+    """Steps k0 <= k < k1, trial after trial, each sweep parallel across vehicle blocks;
+    ``scr``: the chunk's safety scratch (:class:`.structures.Scratch`)."""
     for tr in range(state.shape[0]):
         st = state[tr]
         w = work[tr]
         lw = lwork[tr]
         ks = kwork[tr]
+        mine = Scratch(
+            scr.a[tr], scr.b[tr], scr.cx[tr], scr.cy[tr], scr.start[tr], scr.fill[tr],
+            scr.order[tr],
+        )  # fmt: skip
         for k in range(k0, k1):
             if out.fail[tr, 0] >= 0:
                 break
             if tl.exact:
                 si = tl.midx[k]
                 srow = tl.sample_r[si]
-                command(st, w, lw, md, tl.tgt[2 * k], srow, noise, tr, si)
-                observe(tr, k, st, w, lw, md, tl, out, False)
+                command(st, w, lw, md, tl.tgt[2 * k], srow, noise, tr, si, mine)
+                observe(tr, k, st, w, lw, md, tl, out, False, mine, True)
                 if k == tl.n_steps:
                     break
                 bad = rk4_step(
-                    command, slope, finish, k, st, ks, w, lw, md, tl.tgt, tl.dt, srow, noise, tr, si
-                )
+                    command, slope, finish, k, st, ks, w, lw, md, tl.tgt, tl.dt, srow, noise, tr,
+                    si, mine,
+                )  # fmt: skip
             else:
-                bad = sampled_step(tr, k, st, w, lw, md, tl, noise, out)
+                bad = sampled_step(tr, k, st, w, lw, md, tl, noise, out, mine)
                 if k == tl.n_steps:
                     break
             if bad >= 0:

@@ -1,0 +1,242 @@
+r"""The safety phases of the step: the barrier filter of the inputs and the body metrics.
+
+Both schedules call these functions with the same arguments and types, so each is
+compiled once (they are calls, not inlined: the filter is the only phase with a
+QP, and a copy per schedule, mode and flag would multiply the compile time).
+
+The filter (:func:`filter_inputs`) runs after the law's solve and before
+:func:`.phases.unicycle_inputs`: vehicle i keeps its nominal input
+:math:`u_{nom,i}` (``w[UX], w[UY]``) if it satisfies every half-plane, else
+replaces it by the exact minimiser of :math:`\|u - u_{nom,i}\|^2` over
+
+* :math:`2 (p_i - p_j)^T u \ge -\tfrac{\gamma}{2} h_{ij}` for every vehicle j whose
+  virtual point is within the sensing radius (its share of the pair condition,
+  :func:`encircle.safety.pair_halfplane`),
+* :math:`2 (p_i - r_{obj})^T u \ge 2 (p_i - r_{obj})^T \dot r_{obj} - \gamma h_{i0}` for
+  the true target (:func:`encircle.safety.target_halfplane`),
+* one half-plane per obstacle and the speed limits (:func:`encircle.safety.speed_halfplanes`),
+
+solved by :func:`encircle.safety.solve_qp2_compiled`. No vehicle reads another's
+input, so the vehicles of a team can be filtered in any order or in parallel.
+
+Neighbours are found by a loop over every other vehicle (small teams), or by a
+cell list (:attr:`.structures.Safety.grid`): the points are binned into square
+cells of side the sensing radius, the occupied cells hashed into a table of at
+least 2N buckets filled by a counting sort (:func:`bin_points`), so each point is
+compared with the points of its 3 x 3 block of cells only and the cost stays linear
+in N. Both visit the neighbours in increasing index, so the half-planes (and the
+numbers) do not depend on which is used.
+"""
+
+from __future__ import annotations
+
+import math
+
+from ..safety import (
+    INFEASIBLE,
+    obstacle_halfplane,
+    pair_halfplane,
+    solve_qp2_compiled,
+    speed_halfplanes,
+    target_halfplane,
+)
+from ._jit import jit
+from .structures import GRX, GRY, PX, PY, SST, TH, TRX, TRY, TVX, TVY, UX, UY, VVX, VVY
+
+__all__ = ["bin_points", "count_infeasible", "filter_inputs", "separations"]
+
+# The half-plane builders of encircle.safety, compiled into the phases below.
+_pair = jit(forceinline=True)(pair_halfplane)
+_target = jit(forceinline=True)(target_halfplane)
+_obstacle = jit(forceinline=True)(obstacle_halfplane)
+_speed = jit(forceinline=True)(speed_halfplanes)
+
+# Multipliers of the cell hash (large primes: neighbouring cells land in different buckets).
+_HX = 73856093
+_HY = 19349663
+
+
+@jit(forceinline=True)
+def _bucket(gx, gy, mask):  # type: ignore[no-untyped-def]
+    """Hash bucket of cell (gx, gy)."""
+    return ((gx * _HX) ^ (gy * _HY)) & mask
+
+
+@jit()
+def bin_points(xs, ys, cell, cx, cy, start, fill, order):  # type: ignore[no-untyped-def]
+    """Bin the points (xs[i], ys[i]) into cells of side ``cell`` (m) by a counting sort.
+
+    Writes the cell coordinates ``cx, cy`` (N,) (from the lowest point, so they are
+    non-negative), ``start`` (H + 1,): the points of bucket g are
+    ``order[start[g]:start[g + 1]]``, in increasing index. H, a power of two of at
+    least 2N, is ``fill.size``.
+    """
+    n = xs.size
+    size = fill.size
+    mask = size - 1
+    xmin = xs[0]
+    ymin = ys[0]
+    for i in range(1, n):
+        xmin = min(xmin, xs[i])
+        ymin = min(ymin, ys[i])
+    for g in range(size + 1):
+        start[g] = 0
+    for i in range(n):
+        cx[i] = int(math.floor((xs[i] - xmin) / cell))
+        cy[i] = int(math.floor((ys[i] - ymin) / cell))
+        start[_bucket(cx[i], cy[i], mask) + 1] += 1
+    for g in range(size):
+        start[g + 1] += start[g]
+        fill[g] = start[g]
+    for i in range(n):
+        g = _bucket(cx[i], cy[i], mask)
+        order[fill[g]] = i
+        fill[g] += 1
+
+
+@jit(forceinline=True)
+def _pair_key(i, j, n, hits):  # type: ignore[no-untyped-def]
+    """Insert the pair i < j into the open-addressing set ``hits``; 1 if it is new, else 0.
+
+    A full set counts every further pair as new (the count is then an upper bound).
+    """
+    size = hits.size
+    key = i * n + j
+    g = (key * _HX) & (size - 1)
+    for _ in range(size):
+        if hits[g] == key:
+            return 0
+        if hits[g] < 0:
+            hits[g] = key
+            return 1
+        g = (g + 1) & (size - 1)
+    return 1
+
+
+@jit(forceinline=True)
+def _close_pair(tr, i, j, st, sf, out, best):  # type: ignore[no-untyped-def]
+    """The squared body distance of i and j; an overlap (< (2 rho)^2) enters the set."""
+    dx = st[i, PX] - st[j, PX]
+    dy = st[i, PY] - st[j, PY]
+    d2 = dx * dx + dy * dy
+    if d2 < sf.coll2:
+        out.ncoll[tr] += _pair_key(min(i, j), max(i, j), st.shape[0], out.hits[tr])
+    return min(best, d2)
+
+
+@jit()
+def separations(tr, st, grow, sf, cx, cy, start, fill, order, out):  # type: ignore[no-untyped-def]
+    """The body metrics at one step: smallest squared body-centre distance (``out.sep``),
+    to the target (``out.tdist``), and the overlapping pairs (``out.hits``, ``out.ncoll``).
+
+    Body centres are the vehicles' positions (x, y). With the cell list only pairs
+    within the sensing radius are visited: a smallest separation above it is then
+    kept as the sensing radius. ``grow``: the truth-table row of the step.
+    """
+    n = st.shape[0]
+    best = out.sep[tr]
+    if sf.grid:
+        bin_points(st[:, PX], st[:, PY], sf.cell, cx, cy, start, fill, order)
+        best = min(best, sf.cell * sf.cell)
+        mask = fill.size - 1
+        for i in range(n):
+            for ox in range(-1, 2):
+                for oy in range(-1, 2):
+                    gx = cx[i] + ox
+                    gy = cy[i] + oy
+                    g = _bucket(gx, gy, mask)
+                    for e in range(start[g], start[g + 1]):
+                        j = order[e]
+                        if j > i and cx[j] == gx and cy[j] == gy:
+                            best = _close_pair(tr, i, j, st, sf, out, best)
+    else:
+        for i in range(n):
+            for j in range(i + 1, n):
+                best = _close_pair(tr, i, j, st, sf, out, best)
+    out.sep[tr] = best
+    t2 = out.tdist[tr]
+    for i in range(n):
+        dx = st[i, PX] - grow[GRX]
+        dy = st[i, PY] - grow[GRY]
+        t2 = min(t2, dx * dx + dy * dy)
+    out.tdist[tr] = t2
+
+
+@jit(forceinline=True)
+def _sensed(i, j, w, sf, a, b, k):  # type: ignore[no-untyped-def]
+    """Vehicle i's share of the pair condition with j, if j is within the sensing radius."""
+    dx = w[VVX, i] - w[VVX, j]
+    dy = w[VVY, i] - w[VVY, j]
+    if dx * dx + dy * dy <= sf.sensing2:
+        a[k, 0], a[k, 1], b[k] = _pair(w[VVX, i], w[VVY, i], w[VVX, j], w[VVY, j], sf.d_pair, sf.gamma)
+        return k + 1
+    return k
+
+
+@jit()
+def filter_inputs(lo, hi, st, w, law, sf, a, b, cx, cy, start, order, trow):  # type: ignore[no-untyped-def]
+    """The filtered inputs of the vehicles lo <= i < hi into ``w[UX], w[UY]``, status ``w[SST]``.
+
+    Reads every vehicle's virtual point ``w[VVX], w[VVY]`` (binned by
+    :func:`bin_points` into ``cx, cy, start, order`` when ``sf.grid``) and the target
+    row ``trow`` (its true position and velocity: the proximity sensor); ``a`` (N,
+    m_max, 2) and ``b`` (N, m_max) hold each vehicle's half-planes.
+    """
+    n = st.shape[0]
+    mask = start.size - 2
+    # Rows left for the sensed vehicles after the target, obstacles and speed limits
+    # (build.scratch sizes them by a packing bound that a safe team never exceeds).
+    cap = a.shape[1] - 5 - sf.obs.shape[0]
+    for i in range(lo, hi):
+        ai = a[i]
+        bi = b[i]
+        k = 0
+        if sf.grid:
+            # The 3 x 3 block of cells, visited so that the neighbours come in
+            # increasing index like the plain loop: merge by the smallest next index.
+            last = -1
+            while True:
+                nxt = n
+                for ox in range(-1, 2):
+                    for oy in range(-1, 2):
+                        gx = cx[i] + ox
+                        gy = cy[i] + oy
+                        g = _bucket(gx, gy, mask)
+                        for e in range(start[g], start[g + 1]):
+                            j = order[e]
+                            if j > last and j < nxt and cx[j] == gx and cy[j] == gy:
+                                nxt = j
+                                break
+                if nxt == n:
+                    break
+                if nxt != i and k < cap:
+                    k = _sensed(i, nxt, w, sf, ai, bi, k)
+                last = nxt
+        else:
+            for j in range(n):
+                if j != i and k < cap:
+                    k = _sensed(i, j, w, sf, ai, bi, k)
+        ai[k, 0], ai[k, 1], bi[k] = _target(
+            w[VVX, i], w[VVY, i], trow[TRX], trow[TRY], trow[TVX], trow[TVY], sf.d_target, sf.gamma
+        )
+        k += 1
+        for o in range(sf.obs.shape[0]):
+            ai[k, 0], ai[k, 1], bi[k] = _obstacle(
+                w[VVX, i], w[VVY, i], sf.obs[o, 0], sf.obs[o, 1], sf.obs[o, 2], 0.0, sf.gamma
+            )
+            k += 1
+        k = _speed(st[i, TH], law.alpha, law.beta, law.vmax, law.omax, ai, bi, k)
+        ux, uy, status = solve_qp2_compiled(w[UX : UY + 1, i], ai, bi, k)
+        w[UX, i] = ux
+        w[UY, i] = uy
+        w[SST, i] = status
+
+
+@jit(forceinline=True)
+def count_infeasible(tr, w, out):  # type: ignore[no-untyped-def]
+    """Add the vehicles whose last solve was infeasible to ``out.infeas[tr]``."""
+    c = 0
+    for i in range(w.shape[1]):
+        if w[SST, i] == INFEASIBLE:
+            c += 1
+    out.infeas[tr] += c
