@@ -26,9 +26,9 @@ __all__ = [
     "METRICS",
     "QUANTILES",
     "RUN_METRICS",
+    "SAFETY_METRICS",
     "SETTLE_FRACTION",
     "SUMMARY_METRICS",
-    "SAFETY_METRICS",
     "Metric",
     "body_metrics",
     "filter_window",
@@ -161,6 +161,14 @@ SAFETY_METRICS: tuple[Metric, ...] = (
         "safety",
         "whole run",
         "infeasible safety solves",
+    ),
+    Metric(
+        "start_redraws",
+        "1",
+        "random initial poses redrawn to start inside the safe set",
+        "safety",
+        "initial poses",
+        "redrawn initial poses",
     ),
 )
 SUMMARY_METRICS = SUMMARY_METRICS + SAFETY_METRICS

@@ -23,7 +23,7 @@ import numpy as np
 
 from ._lazy import LazyModule
 from .control import LawOperators, max_stable_sample_period, sampled_spectral_radius
-from .errors import UnstableSettingError
+from .errors import ScenarioError, UnstableSettingError
 from .filters import FilterOperators
 from .formation import FormationParams, adaptive_angle, circle_positions, heading_statistic
 from .layout import ANGLE, CHANNELS, FILT, POSE
@@ -44,6 +44,7 @@ __all__ = [
     "check_sampled_stability",
     "draw_trials",
     "make_plan",
+    "safe_poses",
     "time_grid",
     "trial_rng",
 ]
@@ -207,17 +208,22 @@ class TrialDraws:
     measurements : numpy.ndarray, shape (T, n_samples, m, 2)
         Held measurements :math:`r_{obj}(t_s) + w` (a broadcast view when
         noise-free), m.
+    redraws : numpy.ndarray of int64, shape (T,)
+        Poses redrawn to start inside the safe set (:func:`safe_poses`); zeros with
+        the safety filter off or given poses.
     """
 
     state: np.ndarray
     noise: np.ndarray | None
     measurements: np.ndarray
+    redraws: np.ndarray
 
 
 def draw_trials(plan: Plan, grid: TimeGrid, seed: int, first_trial: int, count: int) -> TrialDraws:
     """Draw trials ``first_trial .. first_trial + count - 1``: poses, then noise."""
     rngs = [trial_rng(seed, first_trial + k) for k in range(count)]
-    state = initial_state(plan, rngs)
+    redraws = np.zeros(count, dtype=np.int64)
+    state = initial_state(plan, rngs, redraws)
     m = int(plan.leaders.size)
     sample_r = plan.target.evaluate(grid.sample_time).r
     noise: np.ndarray | None = None
@@ -230,15 +236,74 @@ def draw_trials(plan: Plan, grid: TimeGrid, seed: int, first_trial: int, count: 
     if plan.filter_on:
         # The filter starts at the first measurement.
         state[:, plan.leaders, FILT] = meas[:, 0]
-    return TrialDraws(state, noise, meas)
+    return TrialDraws(state, noise, meas, redraws)
 
 
-def initial_state(plan: Plan, rngs: list[np.random.Generator]) -> np.ndarray:
+#: Most poses a trial may redraw to start inside the safe set before the region is refused.
+MAX_REDRAWS = 100_000
+
+
+def safe_poses(
+    plan: Plan, rng: np.random.Generator, lo: np.ndarray, hi: np.ndarray
+) -> tuple[np.ndarray, int]:
+    r"""Poses drawn uniformly in the box [lo, hi] with the virtual points in the safe set.
+
+    Vehicle after vehicle, a pose :math:`[x, y, \theta]` is drawn (three numbers, in the
+    order ``rng.random((N, 3))`` would draw them) and redrawn while its virtual point
+    :math:`p_i = r_i + R(\theta_i) r_d` (6) is closer than ``safety.distance`` to an
+    earlier vehicle's or than ``safety.target_distance`` to the target at t = 0. A
+    trial whose first draw is safe gets the poses it gets with the filter off.
+
+    Returns
+    -------
+    poses : numpy.ndarray, shape (N, 3)
+        m, m, rad.
+    redraws : int
+        Poses drawn again.
+
+    Raises
+    ------
+    ScenarioError
+        After :data:`MAX_REDRAWS` redraws (the region is too small for the team).
+    """
+    sc = plan.scenario
+    lim = sc.safety_limits
+    alpha, beta = plan.vehicle.alpha, plan.vehicle.beta
+    r0 = plan.target.evaluate(np.array([0.0])).r[0]
+    n = plan.n
+    poses = np.empty((n, 3))
+    points = np.empty((n, 2))
+    redraws = 0
+    for i in range(n):
+        while True:
+            pose = lo + (hi - lo) * rng.random(3)
+            c, s = math.cos(pose[2]), math.sin(pose[2])
+            p = pose[:2] + np.array([alpha * c - beta * s, alpha * s + beta * c])
+            near = np.hypot(*(points[:i] - p).T) < lim.distance if i else np.zeros(0, bool)
+            if not near.any() and math.hypot(*(p - r0)) >= lim.target_distance:
+                break
+            redraws += 1
+            if redraws > MAX_REDRAWS:
+                raise ScenarioError(
+                    "vehicles.initial_region",
+                    f"got no safe start after {MAX_REDRAWS} redraws of {n} vehicles, expected "
+                    f"a region with room for virtual points {lim.distance:g} m apart and "
+                    f"{lim.target_distance:g} m from the target",
+                )
+        poses[i] = pose
+        points[i] = p
+    return poses, redraws
+
+
+def initial_state(
+    plan: Plan, rngs: list[np.random.Generator], redraws: np.ndarray | None = None
+) -> np.ndarray:
     """Initial state of one trial per generator, shape (len(rngs), N, CHANNELS).
 
     The poses are given (``vehicles.initial_poses``) or drawn uniformly from
-    ``vehicles.initial_region``; the filter channels are left at zero (see
-    :func:`draw_trials`).
+    ``vehicles.initial_region`` (inside the safe set with the safety filter on,
+    :func:`safe_poses`, the trials' redraws into ``redraws``); the filter channels are
+    left at zero (see :func:`draw_trials`).
     """
     sc = plan.scenario
     n = plan.n
@@ -251,7 +316,12 @@ def initial_state(plan: Plan, rngs: list[np.random.Generator]) -> np.ndarray:
         lo = np.array([region.x[0], region.y[0], region.theta[0]])
         hi = np.array([region.x[1], region.y[1], region.theta[1]])
         for k, rng in enumerate(rngs):
-            state[k, :, POSE] = lo + (hi - lo) * rng.random((n, 3))
+            if sc.safety.enabled:
+                state[k, :, POSE], again = safe_poses(plan, rng, lo, hi)
+                if redraws is not None:
+                    redraws[k] = again
+            else:
+                state[k, :, POSE] = lo + (hi - lo) * rng.random((n, 3))
     fm = plan.formation
     if fm.adaptive:
         if fm.heading_rule == "reference":

@@ -66,7 +66,8 @@ class Result:
         Number of trials when no vehicle variable is kept.
     counts : dict of numpy.ndarray, optional
         Per-trial counts of the run that the signals do not show (the safety
-        filter's infeasible solves), each (trials,); NaN in the metrics when absent.
+        filter's infeasible solves, the redraws of safe starts), each (trials,);
+        NaN in the metrics when absent.
     """
 
     scenario: Scenario
@@ -175,7 +176,8 @@ class Result:
         """The run's counts (:attr:`counts`), NaN for a count the result does not hold."""
         counts = self.counts or {}
         nan = np.full(self.trials, np.nan)
-        return {"safety_infeasible": np.asarray(counts.get("safety_infeasible", nan), float)}
+        names = ("safety_infeasible", "start_redraws")
+        return {name: np.asarray(counts.get(name, nan), dtype=float) for name in names}
 
     def leader_rms_error(self, x: str, y: str) -> np.ndarray:
         r"""RMS over the leaders and the filter window of a leader estimate minus the target, m.

@@ -206,6 +206,7 @@ class _Run:
         draws = draw_trials(self.plan, self.grid, self.root, self.first_trial + c0, c1 - c0)
         # The kernels add the noise to the target's samples themselves.
         noise = draws.noise if draws.noise is not None else np.zeros((1, 1, 1, 2))
+        self.redraws[c0:c1] = draws.redraws
         return np.ascontiguousarray(draws.state), np.ascontiguousarray(noise)
 
     def execute(self) -> Result:
@@ -227,6 +228,7 @@ class _Run:
         )
         fail = out.fail
         self.poses = np.full((trials, 3), np.nan)
+        self.redraws = np.zeros(trials, dtype=np.int64)
         chunk = trials if self.kind == "full" and self.schedule == "trials" else CHUNK_TRIALS
         chunk = max(1, min(chunk, trials))
         starts = list(range(0, trials, chunk))
@@ -261,7 +263,10 @@ class _Run:
         if metrics:
             summary = self._summary(out.acc, out.lastbad, out.fsq)
             summary.update(self._body_metrics(out))
-        counts = {"safety_infeasible": out.infeas.astype(float)}
+        counts = {
+            "safety_infeasible": out.infeas.astype(float),
+            "start_redraws": self.redraws.astype(float),
+        }
         quant = None
         if self.kind == "metrics":
             quant = self._quantiles(out.ens, n_e)

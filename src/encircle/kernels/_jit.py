@@ -16,7 +16,11 @@ def _source_stamp() -> bytes | None:
     (None: no sources)."""
     h = hashlib.sha256()
     try:
-        for path in (*sorted(_HERE.glob("*.py")), _HERE.parent / "layout.py", _HERE.parent / "safety.py"):
+        for path in (
+            *sorted(_HERE.glob("*.py")),
+            _HERE.parent / "layout.py",
+            _HERE.parent / "safety.py",
+        ):
             h.update(path.name.encode())
             h.update(path.read_bytes())
     except OSError:

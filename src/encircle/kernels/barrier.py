@@ -82,8 +82,8 @@ def bin_points(xs, ys, cell, cx, cy, start, fill, order):  # type: ignore[no-unt
     for g in range(size + 1):
         start[g] = 0
     for i in range(n):
-        cx[i] = int(math.floor((xs[i] - xmin) / cell))
-        cy[i] = int(math.floor((ys[i] - ymin) / cell))
+        cx[i] = math.floor((xs[i] - xmin) / cell)
+        cy[i] = math.floor((ys[i] - ymin) / cell)
         start[_bucket(cx[i], cy[i], mask) + 1] += 1
     for g in range(size):
         start[g + 1] += start[g]
@@ -168,7 +168,9 @@ def _sensed(i, j, w, sf, a, b, k):  # type: ignore[no-untyped-def]
     dx = w[VVX, i] - w[VVX, j]
     dy = w[VVY, i] - w[VVY, j]
     if dx * dx + dy * dy <= sf.sensing2:
-        a[k, 0], a[k, 1], b[k] = _pair(w[VVX, i], w[VVY, i], w[VVX, j], w[VVY, j], sf.d_pair, sf.gamma)
+        a[k, 0], a[k, 1], b[k] = _pair(
+            w[VVX, i], w[VVY, i], w[VVX, j], w[VVY, j], sf.d_pair, sf.gamma
+        )
         return k + 1
     return k
 

@@ -17,6 +17,7 @@ import numba as nb
 import numpy as np
 
 from ._jit import jit
+from .barrier import bin_points, count_infeasible, filter_inputs, separations
 from .phases import (
     accumulate,
     arc,
@@ -39,7 +40,6 @@ from .phases import (
     unicycle_inputs,
     virtual_points,
 )
-from .barrier import bin_points, count_infeasible, filter_inputs, separations
 from .rk4 import combine, rk4_step, stage
 from .structures import TCS, TSN, TTH, VVX, VVY, Model, Scratch
 
@@ -75,7 +75,9 @@ def command(st, w, lw, md, trow, srow, noise, tr, si, scr, sampled):  # type: ig
     if sf.on:
         if sf.grid:
             bin_points(w[VVX], w[VVY], sf.cell, scr.cx, scr.cy, scr.start, scr.fill, scr.order)
-        filter_inputs(0, n, st, w, law, sf, scr.a, scr.b, scr.cx, scr.cy, scr.start, scr.order, trow)
+        filter_inputs(
+            0, n, st, w, law, sf, scr.a, scr.b, scr.cx, scr.cy, scr.start, scr.order, trow
+        )
     unicycle_inputs(0, n, w, law)
     if fm.adaptive:
         speed_statistic(0, n, st, w, lw, law, md.adj, fm)
@@ -184,9 +186,7 @@ def _across_trials(  # type: ignore[no-untyped-def]
             scr.a[tr], scr.b[tr], scr.cx[tr], scr.cy[tr], scr.start[tr], scr.fill[tr],
             scr.order[tr],
         )  # fmt: skip
-        steps_trial(
-            tr, k0, k1, state[tr], work[tr], lwork[tr], kwork[tr], md, tl, noise, out, mine
-        )
+        steps_trial(tr, k0, k1, state[tr], work[tr], lwork[tr], kwork[tr], md, tl, noise, out, mine)
 
 
 @jit(_nrt=True)

@@ -25,6 +25,7 @@ import numba as nb
 import numpy as np
 
 from ._jit import jit
+from .barrier import bin_points, count_infeasible, filter_inputs, separations
 from .phases import (
     accumulate,
     arc,
@@ -47,7 +48,6 @@ from .phases import (
     unicycle_inputs,
     virtual_points,
 )
-from .barrier import bin_points, count_infeasible, filter_inputs, separations
 from .rk4 import combine, rk4_step, stage
 from .structures import BLOCK, TCS, TSN, TTH, VVX, VVY, Scratch
 
@@ -329,9 +329,7 @@ def sampled_step(tr, k, st, w, lw, md, tl, noise, out, scr):  # type: ignore[no-
         if md.safety.on:
             sweep_take_sampled(w)
             safe_inputs(st, w, law, md.safety, scr, trow)
-        sweep_sampled_inputs(
-            st, w, law, fm, tl.truth[k], out.metrics != 0, full, md.safety.on != 0
-        )
+        sweep_sampled_inputs(st, w, law, fm, tl.truth[k], out.metrics != 0, full, md.safety.on != 0)
         if fm.adaptive:
             sweep_speed_statistic(st, w, lw, law, md.adj, fm)
     else:
