@@ -163,6 +163,15 @@ SAFETY_METRICS: tuple[Metric, ...] = (
         "infeasible safety solves",
     ),
     Metric(
+        "safety_deadlocks",
+        "1",
+        "vehicles held by the safety filter away from their circle, nearly at rest relative "
+        "to the target, for a whole deadlock window (runs that keep metrics, filter on)",
+        "safety",
+        "sliding 5 s window",
+        "deadlocked vehicles",
+    ),
+    Metric(
         "start_redraws",
         "1",
         "random initial poses redrawn to start inside the safe set",

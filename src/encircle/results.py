@@ -66,8 +66,8 @@ class Result:
         Number of trials when no vehicle variable is kept.
     counts : dict of numpy.ndarray, optional
         Per-trial counts of the run that the signals do not show (the safety
-        filter's infeasible solves, the redraws of safe starts), each (trials,);
-        NaN in the metrics when absent.
+        filter's infeasible solves and deadlocks, the redraws of safe starts), each
+        (trials,); NaN in the metrics when absent.
     """
 
     scenario: Scenario
@@ -176,7 +176,7 @@ class Result:
         """The run's counts (:attr:`counts`), NaN for a count the result does not hold."""
         counts = self.counts or {}
         nan = np.full(self.trials, np.nan)
-        names = ("safety_infeasible", "start_redraws")
+        names = ("safety_infeasible", "safety_deadlocks", "start_redraws")
         return {name: np.asarray(counts.get(name, nan), dtype=float) for name in names}
 
     def leader_rms_error(self, x: str, y: str) -> np.ndarray:

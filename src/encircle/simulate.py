@@ -267,6 +267,9 @@ class _Run:
             "safety_infeasible": out.infeas.astype(float),
             "start_redraws": self.redraws.astype(float),
         }
+        if metrics and self.sc.safety.enabled:
+            # On the fly only (the stall test needs the filter's status, never recorded).
+            counts["safety_deadlocks"] = out.dead.astype(float)
         quant = None
         if self.kind == "metrics":
             quant = self._quantiles(out.ens, n_e)

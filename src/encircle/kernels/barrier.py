@@ -34,6 +34,7 @@ import math
 
 from ..safety import (
     INFEASIBLE,
+    UNCHANGED,
     obstacle_halfplane,
     pair_halfplane,
     solve_qp2_compiled,
@@ -41,9 +42,9 @@ from ..safety import (
     target_halfplane,
 )
 from ._jit import jit
-from .structures import GRX, GRY, PX, PY, SST, TH, TRX, TRY, TVX, TVY, UX, UY, VVX, VVY
+from .structures import GRX, GRY, PX, PY, SST, TH, TMP0, TRX, TRY, TVX, TVY, UX, UY, VVX, VVY
 
-__all__ = ["bin_points", "count_infeasible", "filter_inputs", "separations"]
+__all__ = ["bin_points", "count_infeasible", "deadlocks", "filter_inputs", "separations"]
 
 # The half-plane builders of encircle.safety, compiled into the phases below.
 _pair = jit(forceinline=True)(pair_halfplane)
@@ -242,3 +243,26 @@ def count_infeasible(tr, w, out):  # type: ignore[no-untyped-def]
         if w[SST, i] == INFEASIBLE:
             c += 1
     out.infeas[tr] += c
+
+
+@jit()
+def deadlocks(tr, w, sf, trow, out):  # type: ignore[no-untyped-def]
+    r"""Stall counters of the vehicles at one step, and the deadlocks they reach.
+
+    Vehicle i stalls while the filter changed its input (``w[SST]``), its C1 error
+    (``w[TMP0]``) exceeds ``sf.stall_error`` and
+    :math:`\|u_i - \dot r_{obj}\| \le` ``sf.stall_speed`` (``trow``: the target row);
+    a vehicle that stalls for ``sf.stall_steps`` consecutive steps counts once in
+    ``out.dead[tr]`` (the test of :func:`encircle.safety.detect_deadlock` over a
+    sliding window, on the fly).
+    """
+    for i in range(w.shape[1]):
+        dx = w[UX, i] - trow[TVX]
+        dy = w[UY, i] - trow[TVY]
+        held = w[SST, i] != UNCHANGED
+        if held and abs(w[TMP0, i]) > sf.stall_error and dx * dx + dy * dy <= sf.stall_speed**2:
+            out.stall[tr, i] += 1
+            if out.stall[tr, i] == sf.stall_steps:
+                out.dead[tr] += 1
+        else:
+            out.stall[tr, i] = 0

@@ -69,6 +69,11 @@ __all__ = [
 DENSE_SOLVE_LIMIT = 300
 #: The safety phases loop over every pair up to this many vehicles, use a cell list beyond.
 PAIR_LOOP_LIMIT = 64
+#: A deadlock: a vehicle held by the filter, away from its circle (|C1| above the settling
+#: threshold) and moving relative to the target slower than STALL_FRACTION k_min |C1|
+#: (a tenth of what the nominal law asks), for DEADLOCK_WINDOW seconds.
+DEADLOCK_WINDOW = 5.0
+STALL_FRACTION = 0.1
 
 
 # --------------------------------------------------------------- operators
@@ -265,6 +270,7 @@ def safety(plan: Plan, exact: bool) -> Safety:
     obs = np.array([[*o.center, o.radius + lim.margin] for o in sc.obstacles], dtype=float)
     obs = obs.reshape(-1, 3)
     d_pair, d_target, gamma = lim.distance, lim.target_distance, lim.gamma
+    settle = SETTLE_FRACTION * float(plan.formation.radius)
     if not exact and sc.safety.enabled:
         period = sc.sample_period
         sub = round(period / sc.dt)
@@ -288,6 +294,9 @@ def safety(plan: Plan, exact: bool) -> Safety:
         grid=int(plan.n > PAIR_LOOP_LIMIT),
         cell=float(lim.sensing_radius),
         obs=np.ascontiguousarray(obs),
+        stall_speed=STALL_FRACTION * float(np.min(plan.law.gains)) * settle,
+        stall_error=settle,
+        stall_steps=max(1, round(DEADLOCK_WINDOW / sc.dt)),
     )
 
 
@@ -423,6 +432,8 @@ def outputs(
         hits=np.full((trials, max(64, _buckets(2 * n)) if metrics else 0), -1, dtype=np.int64),
         ncoll=np.zeros(trials, dtype=np.int64),
         infeas=np.zeros(trials, dtype=np.int64),
+        stall=np.zeros((trials, n if metrics else 0), dtype=np.int64),
+        dead=np.zeros(trials, dtype=np.int64),
     )
 
 
@@ -440,4 +451,6 @@ def chunk_outputs(out: Outputs, c0: int, c1: int) -> Outputs:
         hits=out.hits[c0:c1],
         ncoll=out.ncoll[c0:c1],
         infeas=out.infeas[c0:c1],
+        stall=out.stall[c0:c1],
+        dead=out.dead[c0:c1],
     )

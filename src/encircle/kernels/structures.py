@@ -192,6 +192,9 @@ class Safety(NamedTuple):
     grid: int  # 1: neighbours by a cell list (large teams), 0: by a loop over all pairs
     cell: float  # side of the cells (the sensing radius), m
     obs: np.ndarray  # (K, 3) obstacles [cx, cy, radius + margin, tightened], m
+    stall_speed: float  # a vehicle slower than this relative to the target stalls, m/s
+    stall_error: float  # ... while its |C1| exceeds this, m
+    stall_steps: int  # steps of a stall that make a deadlock
 
 
 class Scratch(NamedTuple):
@@ -257,3 +260,5 @@ class Outputs(NamedTuple):
     hits: np.ndarray  # (T, H) int64 open-addressing set of overlapping pairs i N + j, -1 free
     ncoll: np.ndarray  # (T,) int64 distinct pairs whose bodies overlapped
     infeas: np.ndarray  # (T,) int64 infeasible solves of the filter (commands at the steps)
+    stall: np.ndarray  # (T, N) int64 consecutive steps each vehicle has stalled
+    dead: np.ndarray  # (T,) int64 vehicles that stalled for stall_steps steps at some time

@@ -17,7 +17,7 @@ import numba as nb
 import numpy as np
 
 from ._jit import jit
-from .barrier import bin_points, count_infeasible, filter_inputs, separations
+from .barrier import bin_points, count_infeasible, deadlocks, filter_inputs, separations
 from .phases import (
     accumulate,
     arc,
@@ -124,6 +124,8 @@ def observe(tr, k, st, w, lw, md, tl, out, scr, tick):  # type: ignore[no-untype
         separations(
             tr, st, tl.truth[k], md.safety, scr.cx, scr.cy, scr.start, scr.fill, scr.order, out
         )
+        if md.safety.on:
+            deadlocks(tr, w, md.safety, tl.tgt[2 * k if tl.exact else k], out)
 
 
 @jit()

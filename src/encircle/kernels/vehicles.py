@@ -25,7 +25,7 @@ import numba as nb
 import numpy as np
 
 from ._jit import jit
-from .barrier import bin_points, count_infeasible, filter_inputs, separations
+from .barrier import bin_points, count_infeasible, deadlocks, filter_inputs, separations
 from .phases import (
     accumulate,
     arc,
@@ -305,6 +305,8 @@ def observe(tr, k, st, w, lw, md, tl, out, errors_done, scr, tick):  # type: ign
         separations(
             tr, st, tl.truth[k], md.safety, scr.cx, scr.cy, scr.start, scr.fill, scr.order, out
         )
+        if md.safety.on:
+            deadlocks(tr, w, md.safety, tl.tgt[2 * k if tl.exact else k], out)
 
 
 @jit(_nrt=True)
