@@ -11,6 +11,7 @@ suite pays Numba's compile time once per schedule.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -402,3 +403,182 @@ def test_numerical_failure_keeps_the_partial_result(record: Any, schedule: Any) 
     if record == "full":
         assert err.result.time.size == 50
         assert np.isfinite(err.result["x"]).all()
+
+
+# ------------------------------------------------------------ the safety phases
+#: A start region with room for 70 vehicles' safe starts.
+WIDE = {"vehicles.initial_region": {"x": [-10.0, 0.0], "y": [-6.0, 6.0]}}
+
+
+def _case1(**updates: Any) -> encircle.Scenario:
+    return encircle.load_scenario("paper-sim-case1").replace(**updates)
+
+
+def _in_formation(sc: encircle.Scenario) -> list[list[float]]:
+    """Poses on the enclosing circle (16) about the virtual target at t = 0, heading 0."""
+    alpha, beta = sc.vehicles.offset
+    a = sc.angles
+    xi = sc.formation.radius
+    return [[alpha + xi * math.cos(t) - alpha, beta + xi * math.sin(t) - beta, 0.0] for t in a]
+
+
+@pytest.mark.parametrize("on", [False, True])
+@pytest.mark.parametrize("count", [6, 70])  # a pair loop, a cell list
+def test_body_metrics_on_the_fly_equal_their_numpy_definition(on: bool, count: int) -> None:
+    sc = _case1(
+        **{"duration": 4.0, "safety.enabled": on, "vehicles.count": count, "formation.radius": 10.0,
+           "graph.edges": _ring(count, [1, 2]), "graph.undirected": True,
+           **(WIDE if count > 6 else {})}
+    )  # fmt: skip
+    fly = encircle.simulate(sc, trials=3, seed=5, record=1)
+    assert fly.summary is not None
+    ref = fly.trial_metrics  # on the fly, every step
+    numpy = dataclasses.replace(fly, summary=None).trial_metrics  # from the records
+    for name in ("min_separation", "min_target_distance", "collisions"):
+        np.testing.assert_allclose(ref[name], numpy[name], rtol=1e-15, err_msg=name)
+    if not on and count == 6:
+        assert numpy["collisions"].sum() > 0  # the case the metric must see
+
+
+@st.composite
+def safe_scenarios(draw: st.DrawFn) -> dict[str, Any]:
+    n = draw(st.integers(3, 7))
+    mode = draw(st.sampled_from(["exact", "sampled"]))
+    sc: dict[str, Any] = {
+        "duration": 8.0,
+        "dt": 0.02,
+        "mode": mode,
+        "sample_period": 0.1,
+        "allow_unstable": True,
+        "seed": draw(st.integers(0, 1000)),
+        "vehicles": {
+            "count": n,
+            "gain": draw(st.floats(0.5, 2.0)),
+            "offset": [draw(st.floats(0.1, 0.3)), 0.0],
+            "initial_region": {"x": [-3.0, 0.0], "y": [-2.0, 2.0]},
+        },
+        "formation": {"radius": 3.0},
+        "graph": {"edges": _ring(n, [1, 2]), "undirected": True},
+        "safety": {"enabled": True, "robot_radius": draw(st.floats(0.05, 0.15))},
+    }
+    if mode == "sampled":
+        # Speed limits bound the arcs between ticks: the guarantee at every dt point.
+        sc["vehicles"] |= {"v_max": 1.0, "omega_max": 4.0}
+    return sc
+
+
+@settings(max_examples=6, deadline=None)
+@given(safe_scenarios())
+def test_the_filter_keeps_the_bodies_apart_at_every_step(sc: dict[str, Any]) -> None:
+    res = encircle.simulate(sc, trials=4, record="metrics")
+    m = res.trial_metrics
+    rho = sc["safety"]["robot_radius"]
+    assert np.all(m["min_separation"] >= 2 * rho - 2e-3), m["min_separation"]
+    assert np.all(m["collisions"] == 0)
+
+
+def test_the_filter_is_the_identity_while_no_constraint_is_active() -> None:
+    base = _case1(duration=10.0)
+    data = base.to_dict()
+    del data["vehicles"]["initial_region"]
+    data["vehicles"]["initial_poses"] = _in_formation(base)
+    off = encircle.simulate(data)
+    on = encircle.simulate(encircle.load_scenario(data).replace(**{"safety.enabled": True}))
+    for name in VEHICLE_VARS:
+        np.testing.assert_array_equal(on[name], off[name], err_msg=name)
+    assert on.metrics["safety_infeasible"] == 0
+
+
+@pytest.mark.parametrize("grid", [0, 1])
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(3, 12))
+def test_the_compiled_filter_equals_the_reference_team_filter(grid: int, seed: int, n: int) -> None:
+    from encircle import safety
+    from encircle.kernels import barrier, build
+    from encircle.kernels.structures import NW, TH, TRX, TRY, TVX, TVY, UX, UY, VVX, VVY
+    from encircle.layout import CHANNELS
+    from encircle.plan import make_plan
+
+    rng = np.random.default_rng(seed)
+    sc = _case1(
+        **{"safety.enabled": True, "vehicles.v_max": 0.5, "vehicles.omega_max": 2.0,
+           "obstacles": [{"center": [9.0, 9.0], "radius": 0.5}], "vehicles.count": n,
+           "graph.edges": _ring(n, [1]), "graph.undirected": True, "formation.radius": 5.0}
+    )  # fmt: skip
+    plan = make_plan(sc)
+    md = build.model(plan, True)
+    sf = md.safety._replace(grid=grid)
+    scr = build.scratch(plan, md._replace(safety=sf), 1)
+    pts = rng.uniform(-1.5, 1.5, (n, 2))
+    nom = rng.normal(0.0, 0.5, (n, 2))
+    heads = rng.uniform(-math.pi, math.pi, n)
+    w = np.zeros((NW, n))
+    w[VVX], w[VVY], w[UX], w[UY] = pts[:, 0], pts[:, 1], nom[:, 0], nom[:, 1]
+    state = np.zeros((n, CHANNELS))
+    state[:, TH] = heads
+    trow = np.zeros(10)
+    trow[[TRX, TRY, TVX, TVY]] = [0.3, -0.2, 0.06, 0.0]
+    cx, cy, start, fill, order = (x[0] for x in scr[2:])
+    if grid:
+        barrier.bin_points(w[VVX], w[VVY], sf.cell, cx, cy, start, fill, order)
+    barrier.filter_inputs(
+        0, n, state, w, md.law, sf, scr.a[0], scr.b[0], cx, cy, start, order, trow
+    )
+    ref, _ = safety.filter_inputs(
+        pts, nom, distance=sf.d_pair, sensing_radius=math.sqrt(sf.sensing2), gamma=sf.gamma,
+        target=trow[[TRX, TRY]], target_velocity=trow[[TVX, TVY]], target_distance=sf.d_target,
+        obstacles=sf.obs, margin=0.0, headings=heads, offset=tuple(sc.vehicles.offset),
+        v_max=0.5, omega_max=2.0,
+    )  # fmt: skip
+    np.testing.assert_array_equal(w[UX], ref[:, 0])
+    np.testing.assert_array_equal(w[UY], ref[:, 1])
+
+
+def test_two_groups_crossing_head_on_do_not_collide() -> None:
+    data = _case1(duration=30.0).to_dict()
+    del data["vehicles"]["initial_region"]
+    left = [[-4.0, y, 0.0] for y in (-0.8, 0.0, 0.8)]
+    right = [[4.0, y, math.pi] for y in (-0.8, 0.0, 0.8)]
+    data["vehicles"]["initial_poses"] = left + right
+    off = encircle.simulate(data)
+    on = encircle.simulate(encircle.load_scenario(data).replace(**{"safety.enabled": True}))
+    assert off.metrics["collisions"] >= 1  # without the filter two bodies meet
+    assert on.metrics["collisions"] == 0
+    assert on.metrics["min_separation"] >= 0.2 - 2e-3
+    assert on.metrics["final_max_abs_err_radius"] < 0.05  # and the team still encloses
+
+
+def test_a_team_of_20_on_the_smallest_feasible_circle_stays_apart() -> None:
+    n = 20
+    ring = {"vehicles.count": n, "graph.edges": _ring(n, [1, 2]), "graph.undirected": True}
+
+    def feasible(radius: float) -> bool:
+        try:
+            _case1(**{"safety.enabled": True, **ring, "formation.radius": radius})
+        except encircle.ScenarioError:
+            return False
+        return True
+
+    lo, hi = 1.0, 4.0
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if feasible(mid) else (mid, hi)
+    sc = _case1(**{"safety.enabled": True, "duration": 30.0, **ring, "formation.radius": hi})
+    m = encircle.simulate(sc, trials=4, seed=1, record="metrics").trial_metrics
+    assert np.all(m["collisions"] == 0)
+    assert np.all(m["min_separation"] >= 0.2 - 2e-3)
+
+
+@pytest.mark.parametrize("mode", ["exact", "sampled"])
+def test_schedules_agree_with_the_filter_on(mode: str) -> None:
+    sc = encircle.load_scenario("paper-experiment").replace(
+        **{"safety.enabled": True, "duration": 6.0, "mode": mode, "vehicles.count": 70,
+           "graph.edges": _ring(70, list(range(1, 71))), "graph.undirected": True,
+           "formation.radius": 8.0,
+           **WIDE}
+    )  # fmt: skip
+    a = encircle.simulate(sc, trials=1, seed=2, record=1, schedule="trials")
+    b = encircle.simulate(sc, trials=1, seed=2, record=1, schedule="vehicles")
+    for name in VEHICLE_VARS:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    assert a.trial_metrics["collisions"][0] == 0

@@ -228,7 +228,7 @@ def filter_inputs(lo, hi, st, w, law, sf, a, b, cx, cy, start, order, trow):  # 
                 w[VVX, i], w[VVY, i], sf.obs[o, 0], sf.obs[o, 1], sf.obs[o, 2], 0.0, sf.gamma
             )
             k += 1
-        k = _speed(st[i, TH], law.alpha, law.beta, law.vmax, law.omax, ai, bi, k)
+        k = _speed(st[i, TH], law.alpha, law.beta, sf.vcap, sf.wcap, ai, bi, k)
         ux, uy, status = solve_qp2_compiled(w[UX : UY + 1, i], ai, bi, k)
         w[UX, i] = ux
         w[UY, i] = uy

@@ -74,6 +74,11 @@ PAIR_LOOP_LIMIT = 64
 #: (a tenth of what the nominal law asks), for DEADLOCK_WINDOW seconds.
 DEADLOCK_WINDOW = 5.0
 STALL_FRACTION = 0.1
+#: Sampled mode without v_max (omega_max): the filter caps |v| at SAMPLED_STEP safety
+#: distances per tick and |omega| at SAMPLED_TURN rad per tick, so that the arcs between
+#: ticks have a bound (encircle.safety.team_deviation_bound) to tighten the distances by.
+SAMPLED_STEP = 1.0
+SAMPLED_TURN = 0.5
 
 
 # --------------------------------------------------------------- operators
@@ -261,8 +266,9 @@ def safety(plan: Plan, exact: bool) -> Safety:
     points from their straight lines over a hold, :math:`2\varepsilon` for a pair,
     :math:`\varepsilon + \varepsilon_0` for the target and :math:`\varepsilon` for an
     obstacle, with :math:`\varepsilon` of :func:`encircle.safety.team_deviation_bound` at
-    the speed limits (0 without both limits: then the guarantee holds at the ticks)
-    and :math:`\varepsilon_0` the target's largest departure (:func:`_target_deviation`).
+    the speed limits the QP imposes (``vehicles.v_max``, ``omega_max``, each capped by
+    :data:`SAMPLED_STEP` and :data:`SAMPLED_TURN`) and :math:`\varepsilon_0` the target's
+    largest departure (:func:`_target_deviation`).
     """
     sc = plan.scenario
     lim = sc.safety_limits
@@ -271,13 +277,14 @@ def safety(plan: Plan, exact: bool) -> Safety:
     obs = obs.reshape(-1, 3)
     d_pair, d_target, gamma = lim.distance, lim.target_distance, lim.gamma
     settle = SETTLE_FRACTION * float(plan.formation.radius)
+    vcap = math.inf if v.v_max is None else float(v.v_max)
+    wcap = math.inf if v.omega_max is None else float(v.omega_max)
     if not exact and sc.safety.enabled:
         period = sc.sample_period
         sub = round(period / sc.dt)
-        vmax = math.inf if v.v_max is None else float(v.v_max)
-        omax = math.inf if v.omega_max is None else float(v.omega_max)
-        eps = team_deviation_bound(vmax, omax, math.hypot(v.alpha, v.beta), period)
-        eps = eps if math.isfinite(eps) else 0.0
+        vcap = min(vcap, SAMPLED_STEP * lim.distance / period)
+        wcap = min(wcap, SAMPLED_TURN / period)
+        eps = team_deviation_bound(vcap, wcap, math.hypot(v.alpha, v.beta), period)
         eps0 = _target_deviation(plan, period, sub, sc.dt)
         gamma = 1.0 / period
         d_pair = sampled_distances(d_pair, 2.0 * eps, 1.0)[1]
@@ -294,6 +301,8 @@ def safety(plan: Plan, exact: bool) -> Safety:
         grid=int(plan.n > PAIR_LOOP_LIMIT),
         cell=float(lim.sensing_radius),
         obs=np.ascontiguousarray(obs),
+        vcap=vcap,
+        wcap=wcap,
         stall_speed=STALL_FRACTION * float(np.min(plan.law.gains)) * settle,
         stall_error=settle,
         stall_steps=max(1, round(DEADLOCK_WINDOW / sc.dt)),

@@ -192,6 +192,8 @@ class Safety(NamedTuple):
     grid: int  # 1: neighbours by a cell list (large teams), 0: by a loop over all pairs
     cell: float  # side of the cells (the sensing radius), m
     obs: np.ndarray  # (K, 3) obstacles [cx, cy, radius + margin, tightened], m
+    vcap: float  # |v| limit of the QP: v_max, or in sampled mode a cap when unset, m/s
+    wcap: float  # |omega| limit of the QP likewise, rad/s
     stall_speed: float  # a vehicle slower than this relative to the target stalls, m/s
     stall_error: float  # ... while its |C1| exceeds this, m
     stall_steps: int  # steps of a stall that make a deadlock
