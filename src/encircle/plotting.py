@@ -64,6 +64,7 @@ __all__ = [
     "filter_figure",
     "graph_figure",
     "measurement_figure",
+    "plot_min_separation",
     "plot_result",
     "relative_figure",
     "save_figure",
@@ -677,3 +678,52 @@ def _mp4_writer(fps: int) -> FFMpegWriter:
 
     mpl.rcParams["animation.ffmpeg_path"] = imageio_ffmpeg.get_ffmpeg_exe()
     return FFMpegWriter(fps=fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p"])
+
+
+def plot_min_separation(
+    results: Sequence[Result],
+    *,
+    labels: Sequence[str] | None = None,
+    trial: int = 0,
+    figsize: tuple[float, float] = (6.4, 3.6),
+    dpi: float | None = None,
+) -> Figure:
+    r"""The smallest body-centre separation :math:`\min_{i<j} \|r_i - r_j\|` against time.
+
+    One line per result (trial ``trial`` of each), with the bodies' contact distance
+    :math:`2\rho` (``safety.robot_radius`` of the first result) drawn: below it two
+    bodies overlap. ``labels``: one per result (default the scenario names).
+    """
+    if not results:
+        raise ValueError("results: got none, expected at least one result")
+    names = list(labels) if labels is not None else [r.scenario.name for r in results]
+    if len(names) != len(results):
+        raise ValueError(f"labels: got {len(names)}, expected one per result ({len(results)})")
+    colors = _colors(len(results))
+    with _style():
+        fig = _new_figure(figsize, dpi)
+        ax = fig.subplots()
+        for res, name, color in zip(results, names, colors, strict=True):
+            k = _check(res, trial)
+            x, y = res["x"][k], res["y"][k]
+            n = x.shape[1]
+            i, j = np.triu_indices(n, 1)
+            sep = np.hypot(x[:, i] - x[:, j], y[:, i] - y[:, j]).min(axis=1)
+            ax.plot(res.time, sep, color=color, label=f"{name} (min {np.nanmin(sep):.3g} m)")
+        rho = results[0].scenario.safety.robot_radius
+        ax.axhline(2 * rho, color="black", linestyle="--", linewidth=1.0)
+        ax.annotate(
+            f"2 robot_radius = {2 * rho:g} m (bodies touch)",
+            (0.99, 2 * rho),
+            xycoords=("axes fraction", "data"),
+            ha="right",
+            va="bottom",
+            fontsize=7.5,
+        )
+        ax.set_yscale("log")
+        ax.set_ylabel(r"$\min_{i<j} \|r_i - r_j\|$ [m]")
+        _time_axis(ax, results[0])
+        ax.legend(loc="lower right")
+        ax.set_title(_title(results[0], "Smallest body-centre separation"))
+        fig.tight_layout()
+    return fig
