@@ -76,6 +76,8 @@ def main() -> None:
         rho = res.scenario.safety.robot_radius
         print(f"safety {'on' if on else 'off'}: {trials} trials, {wall:.1f} s")
         print(f"  trials with a collision: {int((m['collisions'] > 0).sum())}")
+        if not on:
+            collided = m["collisions"] > 0
         print(f"  colliding pairs in all: {int(m['collisions'].sum())}")
         print(f"  smallest separation: {m['min_separation'].min():.4f} m (2 rho = {2 * rho:g} m)")
         print(f"  trials below 2 rho - 2 mm: {int((m['min_separation'] < 2 * rho - 2e-3).sum())}")
@@ -94,17 +96,18 @@ def main() -> None:
             print(f"  C1-C3 met: {met} of {trials} ({100 * met / trials:.2f} %)")
             for line in misses:
                 print("   ", line)
-    fig = plot_min_separation(
-        [
-            encircle.simulate("paper-sim-case1", seed=SEED, trials=1),
-            encircle.simulate(
-                encircle.load_scenario("paper-sim-case1").replace(**{"safety.enabled": True}),
-                seed=SEED,
-                trials=1,
-            ),
-        ],
-        labels=["without safety", "with safety"],
-    )
+    # The figure: the first trial that collides without the filter, with and without it.
+    first = int(np.flatnonzero(collided)[0])
+    runs = [
+        encircle.simulate(
+            encircle.load_scenario("paper-sim-case1").replace(**{"safety.enabled": on}),
+            seed=SEED,
+            first_trial=first,
+        )
+        for on in (False, True)
+    ]
+    fig = plot_min_separation(runs, labels=["without safety", "with safety"])
+    print(f"figure: trial {first}")
     fig.savefig(FIGURE, dpi=120)
     print(f"figure: {FIGURE.name}")
 

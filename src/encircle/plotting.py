@@ -714,16 +714,16 @@ def plot_min_separation(
         ax.axhline(2 * rho, color="black", linestyle="--", linewidth=1.0)
         ax.annotate(
             f"2 robot_radius = {2 * rho:g} m (bodies touch)",
-            (0.99, 2 * rho),
+            (0.01, 2 * rho),
             xycoords=("axes fraction", "data"),
-            ha="right",
+            ha="left",
             va="bottom",
             fontsize=7.5,
         )
         ax.set_yscale("log")
         ax.set_ylabel(r"$\min_{i<j} \|r_i - r_j\|$ [m]")
         _time_axis(ax, results[0])
-        ax.legend(loc="lower right")
+        ax.legend(loc="center right")
         ax.set_title(_title(results[0], "Smallest body-centre separation"))
         fig.tight_layout()
     return fig
