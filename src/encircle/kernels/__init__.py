@@ -15,6 +15,9 @@ Modules
     (:class:`~.structures.Outputs`) and the row layouts of every array.
 :mod:`.phases`
     The per-vehicle phases, shared by both schedules.
+:mod:`.barrier`
+    The safety filter of the inputs and the body metrics (:mod:`encircle.safety`),
+    shared by both schedules.
 :mod:`.rk4`
     The Butcher tableau of classical RK4 and the one step driver of exact mode.
 :mod:`.trials`, :mod:`.vehicles`
@@ -47,6 +50,10 @@ phase (:mod:`.phases`)          computes
 ``sparse_solve``                triangular factors :math:`P_r M P_c = LU`)
 ``sampled_solve``,              sampled mode: :math:`u^k = D^{-1}[q^k + \mathcal A_f u^{k-1}]`
 ``take_sampled``
+``filter_inputs``               with ``[safety] enabled`` (:mod:`.barrier`):
+                                :math:`u_i = \arg\min \|u - u_{nom,i}\|^2` over the barrier
+                                half-planes of the sensed vehicles, the target, the
+                                obstacles and the speed limits (``docs/safety.md``)
 ``unicycle_inputs``             :math:`[v, \omega] = B_i^{-1} u_i` (10), :math:`B_i` of (8),
                                 then the saturation
 ``speed_statistic``             the drive of the low-pass speed state :math:`\bar s_i` of
@@ -62,7 +69,8 @@ and the state evolves by
 
 ``record`` writes the recorded variables (:data:`encircle.layout.VEHICLE_VARS`);
 ``objective_errors``, ``accumulate`` and ``team_metrics`` the C1-C3 errors and the
-summary metrics (:mod:`encircle.metrics`) on the fly.
+summary metrics (:mod:`encircle.metrics`) on the fly; :mod:`.barrier`'s
+``separations``, ``count_infeasible`` and ``deadlocks`` the body and safety metrics.
 
 Arrays are indexed ``[trial, row, vehicle]``; the rows are named in :mod:`.structures`.
 The runtime (:mod:`encircle.runtime`) has its own per-agent arithmetic of the
