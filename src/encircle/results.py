@@ -175,9 +175,14 @@ class Result:
     def _counts(self) -> dict[str, np.ndarray]:
         """The run's counts (:attr:`counts`), NaN for a count the result does not hold."""
         counts = self.counts or {}
-        nan = np.full(self.trials, np.nan)
+        # With the filter off there is nothing to count: zeros, also for a result read
+        # back from a file (which does not keep the counts).
+        known = 0.0 if not self.scenario.safety.enabled else np.nan
         names = ("safety_infeasible", "safety_deadlocks", "start_redraws")
-        return {name: np.asarray(counts.get(name, nan), dtype=float) for name in names}
+        return {
+            name: np.asarray(counts.get(name, np.full(self.trials, known)), dtype=float)
+            for name in names
+        }
 
     def leader_rms_error(self, x: str, y: str) -> np.ndarray:
         r"""RMS over the leaders and the filter window of a leader estimate minus the target, m.
