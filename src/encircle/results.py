@@ -15,7 +15,14 @@ import numpy as np
 
 from .errors import NotRecordedError
 from .layout import ERROR_VARS, TARGET_VARS, UNITS, VEHICLE_VARS
-from .metrics import METRICS, QUANTILES, filter_window, objective_errors, summary_metrics
+from .metrics import (
+    METRICS,
+    QUANTILES,
+    body_metrics,
+    filter_window,
+    objective_errors,
+    summary_metrics,
+)
 
 if TYPE_CHECKING:
     import xarray as xr
@@ -57,6 +64,10 @@ class Result:
         Ensemble percentiles computed during the run, each (len(QUANTILES), n_t).
     trial_count : int, optional
         Number of trials when no vehicle variable is kept.
+    counts : dict of numpy.ndarray, optional
+        Per-trial counts of the run that the signals do not show (the safety
+        filter's infeasible solves and deadlocks, the redraws of safe starts), each
+        (trials,); NaN in the metrics when absent.
     """
 
     scenario: Scenario
@@ -70,6 +81,7 @@ class Result:
     summary: dict[str, np.ndarray] | None = None
     quantiles: dict[str, np.ndarray] | None = None
     trial_count: int | None = None
+    counts: dict[str, np.ndarray] | None = None
 
     @property
     def trials(self) -> int:
@@ -135,7 +147,7 @@ class Result:
         (``record="metrics"`` or ``K``), else from the recorded signals.
         """
         if self.summary is not None:
-            return dict(self.summary)
+            return {**self.summary, **self._counts()}
         e = self.errors
         out = summary_metrics(
             self.time,
@@ -148,7 +160,29 @@ class Result:
             out["filter_rmse"] = self.leader_rms_error("filter_x", "filter_y")
         else:
             out["filter_rmse"] = np.full(self.trials, np.nan)
+        out.update(
+            body_metrics(
+                self.data["x"],
+                self.data["y"],
+                self.data["target_x"],
+                self.data["target_y"],
+                self.scenario.safety.robot_radius,
+            )
+        )
+        out.update(self._counts())
         return out
+
+    def _counts(self) -> dict[str, np.ndarray]:
+        """The run's counts (:attr:`counts`), NaN for a count the result does not hold."""
+        counts = self.counts or {}
+        # With the filter off there is nothing to count: zeros, also for a result read
+        # back from a file (which does not keep the counts).
+        known = 0.0 if not self.scenario.safety.enabled else np.nan
+        names = ("safety_infeasible", "safety_deadlocks", "start_redraws")
+        return {
+            name: np.asarray(counts.get(name, np.full(self.trials, known)), dtype=float)
+            for name in names
+        }
 
     def leader_rms_error(self, x: str, y: str) -> np.ndarray:
         r"""RMS over the leaders and the filter window of a leader estimate minus the target, m.
@@ -205,6 +239,8 @@ class Result:
             never = name == "settling_time_radius" and bool(np.isnan(values).any())
             if never or np.all(np.isnan(values)):
                 out[name] = None
+            elif name in METRICS and METRICS[name].worst == "min":
+                out[name] = float(np.nanmin(values))
             else:
                 out[name] = float(np.nanmax(values))
         return out
