@@ -863,7 +863,7 @@ def _warn_insecure(cfg: RuntimeConfig) -> None:
 
     warning = insecure_warning(cfg)
     if warning is not None:
-        err_console.print(f"[bold yellow]{warning}[/]", highlight=False, soft_wrap=True)
+        err_console.print(warning, highlight=False, soft_wrap=True)
 
 
 _RtSummary = Annotated[str | None, typer.Option("--summary", help="Write counters as JSON here.")]
@@ -1000,7 +1000,7 @@ def launch_cmd(
     except Interrupted as stop:
         raise fail(str(stop), 128 + stop.signum) from None
     for problem in report.health.problems:
-        err_console.print(f"[bold red]unhealthy:[/] {problem}", highlight=False, soft_wrap=True)
+        err_console.print(f"unhealthy: {problem}", highlight=False, soft_wrap=True)
     if report.health.interrupted is not None:
         raise typer.Exit(128 + report.health.interrupted)
     if not report.health.ok:
