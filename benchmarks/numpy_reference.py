@@ -39,7 +39,17 @@ from encircle.formation import (
     wrap_angle,
 )
 from encircle.kernels.structures import DIVERGENCE_LIMIT
-from encircle.layout import ANGLE, FILT, POSE, SPEED, STATE_CHANNELS, TARGET_VARS, VEHICLE_VARS
+from encircle.layout import (
+    ANGLE,
+    ESTIMATE_TARGET_VARS,
+    ESTIMATE_VARS,
+    FILT,
+    POSE,
+    SPEED,
+    STATE_CHANNELS,
+    TARGET_VARS,
+    VEHICLE_VARS,
+)
 
 # The plan, time grid, draws and stability check are the package's own: the
 # baseline differs from encircle.simulate only in how the step is computed.
@@ -47,6 +57,7 @@ from encircle.plan import Plan, check_sampled_stability, draw_trials, make_plan,
 from encircle.results import Result
 from encircle.scenario import Scenario, load_scenario
 from encircle.targets import Target, TargetState, virtual_target
+from encircle.tracking import kinematics, track, tracking_gains
 from encircle.vehicles import (
     arc_step,
     inverse_input,
@@ -75,12 +86,18 @@ class Command:
     d_speed: np.ndarray | None  # (T, N) (s - s_bar)/tau
 
 
+#: The leaders' estimates at one instant (estimated mode): velocity (T, m, 2), heading
+#: (T, m) and turn rate (T, m) of encircle.tracking.
+Estimate = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
 def command(
     plan: Plan,
     state: np.ndarray,
     tgt: tuple[np.ndarray, np.ndarray, float, float],
     meas: np.ndarray,
     u_prev: np.ndarray | None,
+    estimate: Estimate | None = None,
 ) -> Command:
     """Evaluate the controller, filter and formation drives at one instant.
 
@@ -94,6 +111,9 @@ def command(
         Leaders' held measurements.
     u_prev : numpy.ndarray, shape (T, N, 2), or None
         Previous tick's inputs (sampled mode); ``None`` solves exactly.
+    estimate : Estimate, optional
+        The leaders' own estimates of the target's velocity, heading and turn rate
+        (``target_velocity = "estimated"``), used in (12) in place of the truth.
     """
     sc = plan.scenario
     alpha, beta = plan.vehicle.alpha, plan.vehicle.beta
@@ -118,10 +138,21 @@ def command(
         # An ideal sensor (Section IV): leaders see the true target continuously.
         est[:, lead] = tr
         est_v[:, lead] = tv
-    c, s = math.cos(tth), math.sin(tth)
-    off = np.array([alpha * c - beta * s, alpha * s + beta * c])
-    r_vobj = est + off
-    v_vobj = est_v + tom * np.array([-off[1], off[0]])
+    if estimate is None:
+        c, s = math.cos(tth), math.sin(tth)
+        off = np.array([alpha * c - beta * s, alpha * s + beta * c])
+        r_vobj = est + off
+        v_vobj = est_v + tom * np.array([-off[1], off[0]])
+    else:
+        ev, eth, eom = estimate
+        est_v[:, lead] = ev
+        c, s = np.cos(eth), np.sin(eth)
+        offs = np.zeros((t_count, n, 2))
+        offs[:, lead] = np.stack([alpha * c - beta * s, alpha * s + beta * c], axis=-1)
+        rates = np.zeros((t_count, n, 1))
+        rates[:, lead, 0] = eom
+        r_vobj = est + offs
+        v_vobj = est_v + rates * np.stack([-offs[..., 1], offs[..., 0]], axis=-1)
     b = plan.law.leader
 
     fm = plan.formation
@@ -195,6 +226,12 @@ class _Recorder:
         }
         for name in TARGET_VARS:
             self.data[name] = np.full(n_t, np.nan)
+        self.estimated = plan.scenario.filter.target_velocity == "estimated"
+        if self.estimated:
+            for name in ESTIMATE_VARS:
+                self.data[name] = np.full((trials, n_t, n), np.nan)
+            for name in ESTIMATE_TARGET_VARS:
+                self.data[name] = np.full(n_t, np.nan)
         self.filled = 0
 
     def put(
@@ -204,6 +241,7 @@ class _Recorder:
         cmd: Command,
         tgt: tuple[np.ndarray, np.ndarray, float, float],
         meas: np.ndarray,
+        estimate: Estimate | None = None,
     ) -> None:
         d = self.data
         plan = self.plan
@@ -231,6 +269,13 @@ class _Recorder:
         d["target_x"][k], d["target_y"][k] = r
         d["target_theta"][k] = th
         d["x_vobj"][k], d["y_vobj"][k] = rv[0]
+        if estimate is not None:
+            ev, eth, eom = estimate
+            d["est_vx"][:, k, lead] = ev[..., 0]
+            d["est_vy"][:, k, lead] = ev[..., 1]
+            d["est_theta"][:, k, lead] = eth
+            d["est_omega"][:, k, lead] = eom
+            d["target_vx"][k], d["target_vy"][k] = v
         self.filled = k + 1
 
     def truncated(self) -> dict[str, np.ndarray]:
@@ -292,6 +337,21 @@ def simulate_reference(
     def meas_at(t: float) -> np.ndarray:
         return meas_all[:, math.floor(t / period + 1e-9)]
 
+    estimates = None
+    if sc.filter.target_velocity == "estimated":
+        # Each leader's Kalman filter on its own measurements: (T, m, S, ...).
+        jerk = sc.filter.jerk_density
+        states = track(np.moveaxis(meas_all, 2, 1), period, jerk, sc.covariance)
+        vvar = tracking_gains(period, jerk, sc.covariance, grid.n_samples).velocity_variance
+        estimates = kinematics(states, vvar)
+
+    def estimate_at(t: float) -> Estimate | None:
+        if estimates is None:
+            return None
+        si = math.floor(t / period + 1e-9)
+        ev, eth, eom = estimates
+        return ev[:, :, si], eth[:, :, si], eom[:, :, si]
+
     time = grid.time
     rec = _Recorder(plan, trials, n_steps + 1)
 
@@ -299,7 +359,7 @@ def simulate_reference(
         k = rec.filled
         return Result(sc, root, first_trial, time[:k], rec.truncated(), complete=False, message=msg)
 
-    loop = _Loop(plan, time, meas_at, rec, first_trial, partial)
+    loop = _Loop(plan, time, meas_at, estimate_at, rec, first_trial, partial)
     (_run_exact if sc.mode == "exact" else _run_sampled)(loop, state)
     return Result(sc, root, first_trial, time, rec.data)
 
@@ -315,6 +375,8 @@ class _Loop:
         The run's steps, s.
     meas_at : callable
         The held measurements at time t, shape (T, m, 2), m.
+    estimate_at : callable
+        The leaders' held estimates at time t (estimated mode), or None.
     rec : _Recorder
     first_trial : int
     partial : callable
@@ -324,6 +386,7 @@ class _Loop:
     plan: Plan
     time: np.ndarray
     meas_at: Callable[[float], np.ndarray]
+    estimate_at: Callable[[float], Estimate | None]
     rec: _Recorder
     first_trial: int
     partial: Callable[[str], Result]
@@ -341,17 +404,20 @@ def _run_exact(loop: _Loop, state: np.ndarray) -> None:
     half = plan.target.evaluate(0.5 * dt * np.arange(2 * n_steps + 1))
     for k in range(n_steps + 1):
         meas = meas_at(time[k])
+        est = loop.estimate_at(time[k])
         tgt = _target_tuple(half, 2 * k)
-        c1 = command(plan, state, tgt, meas, None)
-        rec.put(k, state, c1, tgt, meas)
+        c1 = command(plan, state, tgt, meas, None, est)
+        rec.put(k, state, c1, tgt, meas, est)
         if k == n_steps:
             break
         mid = _target_tuple(half, 2 * k + 1)
         end = _target_tuple(half, 2 * k + 2)
         k1 = derivative(plan, state, c1)
-        k2 = derivative(plan, s2 := state + 0.5 * dt * k1, command(plan, s2, mid, meas, None))
-        k3 = derivative(plan, s3 := state + 0.5 * dt * k2, command(plan, s3, mid, meas, None))
-        k4 = derivative(plan, s4 := state + dt * k3, command(plan, s4, end, meas, None))
+        c2 = command(plan, s2 := state + 0.5 * dt * k1, mid, meas, None, est)
+        k2 = derivative(plan, s2, c2)
+        c3 = command(plan, s3 := state + 0.5 * dt * k2, mid, meas, None, est)
+        k3 = derivative(plan, s3, c3)
+        k4 = derivative(plan, s4 := state + dt * k3, command(plan, s4, end, meas, None, est))
         state = state + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         _check_finite(state, float(time[k + 1]), loop.first_trial, loop.partial)
 
@@ -374,10 +440,12 @@ def _run_sampled(loop: _Loop, state: np.ndarray) -> None:
             if cmd is not None:
                 state = tick_update(plan, state, cmd, period)
             meas = meas_at(time[k])
-            cmd = command(plan, state, tgt, meas, u_prev)
+            cmd = command(plan, state, tgt, meas, u_prev, loop.estimate_at(time[k]))
             u_prev = cmd.u
         assert cmd is not None
-        rec.put(k, state, cmd, tgt, meas)
+        # The estimates are recorded at every step (the leaders' filters run at the sensor
+        # instants, not at the ticks).
+        rec.put(k, state, cmd, tgt, meas, loop.estimate_at(time[k]))
         if k == n_steps:
             break
         nxt = state.copy()

@@ -57,7 +57,7 @@ def scenarios(draw: st.DrawFn) -> dict[str, Any]:
         "filter": {
             "enabled": draw(st.booleans()),
             "gain": 2.0,
-            "target_velocity": draw(st.sampled_from(["measured", "filter"])),
+            "target_velocity": draw(st.sampled_from(["measured", "filter", "estimated"])),
         },
         "sensor": {"covariance": draw(st.sampled_from([0.0, 0.01])), "period": 0.04},
         "formation": {
@@ -76,6 +76,9 @@ def scenarios(draw: st.DrawFn) -> dict[str, Any]:
             )
         ),
     }
+    if sc["filter"]["target_velocity"] == "estimated":
+        # The estimated heading is not used in (25)-(26): the mode takes the circle only.
+        sc["formation"]["kind"] = "circle"
     if draw(st.booleans()):
         sc["vehicles"]["v_max"] = 0.5
         sc["vehicles"]["omega_max"] = 1.5

@@ -13,6 +13,9 @@ State
 Record
     The recorded vehicle variables, in row order of the kernels' record array
     (trials, len(VEHICLE_VARS), n_rec, N): :data:`VEHICLE_VARS`.
+Estimate record
+    The leaders' target estimates (:data:`ESTIMATE_VARS`), a record of their own
+    (trials, len(ESTIMATE_VARS), n_rec, m) kept only in the estimated mode.
 Target rows
     Per-instant target variables of a result (:data:`TARGET_VARS`).
 """
@@ -23,6 +26,8 @@ __all__ = [
     "ANGLE",
     "CHANNELS",
     "ERROR_VARS",
+    "ESTIMATE_TARGET_VARS",
+    "ESTIMATE_VARS",
     "FILT",
     "POSE",
     "SPEED",
@@ -62,6 +67,12 @@ VEHICLE_VARS = (
     "filter_x",
     "filter_y",
 )
+#: The leaders' estimates of the target (dims trial, time, vehicle; NaN for followers),
+#: recorded only with ``filter.target_velocity = "estimated"`` (encircle.tracking).
+ESTIMATE_VARS = ("est_vx", "est_vy", "est_theta", "est_omega")
+#: The target's true velocity (dim time), kept beside the estimates (the reference of the
+#: ``target_velocity_rmse`` metric).
+ESTIMATE_TARGET_VARS = ("target_vx", "target_vy")
 #: C1-C3 error signals (dims trial, time, vehicle), derived from the record.
 ERROR_VARS = ("err_radius", "err_spacing", "err_heading")
 #: Target variables (dim time).
@@ -84,12 +95,18 @@ UNITS: dict[str, tuple[str, str]] = {
     "meas_y": ("m", "leader's noisy target measurement y, eq. (32); NaN for followers"),
     "filter_x": ("m", "consensus-filter state x, eq. (34); NaN for followers"),
     "filter_y": ("m", "consensus-filter state y, eq. (34); NaN for followers"),
+    "est_vx": ("m/s", "leader's Kalman estimate of the target velocity x; NaN for followers"),
+    "est_vy": ("m/s", "leader's Kalman estimate of the target velocity y; NaN for followers"),
+    "est_theta": ("rad", "leader's estimate of the target heading; NaN for followers"),
+    "est_omega": ("rad/s", "leader's estimate of the target turn rate; NaN for followers"),
     "err_radius": ("m", "C1 error ||r_vv,i - r_vobj|| - xi"),
     "err_spacing": ("rad", "C2 error wrap(phi_{i+1} - phi_i - assigned spacing)"),
     "err_heading": ("rad", "C3 error wrap(theta_i - theta_obj)"),
     "target_x": ("m", "target position x, eq. (11)"),
     "target_y": ("m", "target position y, eq. (11)"),
     "target_theta": ("rad", "target heading"),
+    "target_vx": ("m/s", "target velocity x, eq. (11)"),
+    "target_vy": ("m/s", "target velocity y, eq. (11)"),
     "x_vobj": ("m", "virtual target x, eq. (12)"),
     "y_vobj": ("m", "virtual target y, eq. (12)"),
 }

@@ -124,6 +124,15 @@ SUMMARY_METRICS: tuple[Metric, ...] = (
         _HALF,
         "RMS error of the leaders' estimate (34)",
     ),
+    Metric(
+        "target_velocity_rmse",
+        "m/s",
+        "RMS error of the leaders' Kalman estimates of the target velocity over leaders, "
+        'second half of the run (filter.target_velocity = "estimated"; NaN otherwise)',
+        "filter",
+        _HALF,
+        "RMS error of the leaders' target-velocity estimate",
+    ),
 )
 
 #: Body and safety-filter metrics of every run, safety filter on or off (part of the summary).

@@ -14,7 +14,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .errors import NotRecordedError
-from .layout import ERROR_VARS, TARGET_VARS, UNITS, VEHICLE_VARS
+from .layout import (
+    ERROR_VARS,
+    ESTIMATE_TARGET_VARS,
+    ESTIMATE_VARS,
+    TARGET_VARS,
+    UNITS,
+    VEHICLE_VARS,
+)
 from .metrics import (
     METRICS,
     QUANTILES,
@@ -111,13 +118,19 @@ class Result:
                 "no vehicle signals; expected a run with record='full' or an integer K"
             )
 
+    @property
+    def estimate_vars(self) -> tuple[str, ...]:
+        """The leaders' target estimates this result holds (:data:`~encircle.layout.ESTIMATE_VARS`,
+        recorded with ``filter.target_velocity = "estimated"``), or ``()``."""
+        return ESTIMATE_VARS if ESTIMATE_VARS[0] in self.data else ()
+
     def __getitem__(self, name: str) -> np.ndarray:
         if name in (*VEHICLE_VARS, *ERROR_VARS):
             self.require_signals(name)
         if name in ERROR_VARS:
             return self.errors[name]
         if name not in self.data:
-            known = ", ".join((*VEHICLE_VARS, *ERROR_VARS, *TARGET_VARS))
+            known = ", ".join((*VEHICLE_VARS, *self.estimate_vars, *ERROR_VARS, *TARGET_VARS))
             raise NotRecordedError(
                 f"{name!r} is not a variable of a result; expected one of {known}"
             )
@@ -160,6 +173,12 @@ class Result:
             out["filter_rmse"] = self.leader_rms_error("filter_x", "filter_y")
         else:
             out["filter_rmse"] = np.full(self.trials, np.nan)
+        if self.estimate_vars:
+            out["target_velocity_rmse"] = self.leader_rms_error(
+                "est_vx", "est_vy", reference=ESTIMATE_TARGET_VARS
+            )
+        else:
+            out["target_velocity_rmse"] = np.full(self.trials, np.nan)
         out.update(
             body_metrics(
                 self.data["x"],
@@ -184,19 +203,24 @@ class Result:
             for name in names
         }
 
-    def leader_rms_error(self, x: str, y: str) -> np.ndarray:
+    def leader_rms_error(
+        self, x: str, y: str, reference: tuple[str, str] = ("target_x", "target_y")
+    ) -> np.ndarray:
         r"""RMS over the leaders and the filter window of a leader estimate minus the target, m.
 
         :math:`\sqrt{\operatorname{mean}_{i \in \text{leaders},\, t_k \in W}
         \|(x_i(t_k), y_i(t_k)) - r_{obj}(t_k)\|^2}` per trial, with W the window
         of :func:`encircle.metrics.filter_window`. With ``"filter_x", "filter_y"``
         this is the ``filter_rmse`` metric; with ``"meas_x", "meas_y"`` the error
-        of the raw measurements (32).
+        of the raw measurements (32); with ``"est_vx", "est_vy"`` and ``reference =
+        ("target_vx", "target_vy")`` the ``target_velocity_rmse`` metric (m/s).
 
         Parameters
         ----------
         x, y : str
             Names of two vehicle variables, m.
+        reference : (str, str)
+            The two target variables they are compared with.
 
         Returns
         -------
@@ -204,8 +228,8 @@ class Result:
         """
         leaders = np.asarray(self.scenario.network.leaders) - 1
         half = filter_window(self.time)
-        dx = self[x][:, half][:, :, leaders] - self.data["target_x"][half, None]
-        dy = self[y][:, half][:, :, leaders] - self.data["target_y"][half, None]
+        dx = self[x][:, half][:, :, leaders] - self.data[reference[0]][half, None]
+        dy = self[y][:, half][:, :, leaders] - self.data[reference[1]][half, None]
         return np.sqrt(np.mean(dx**2 + dy**2, axis=(1, 2)))
 
     @cached_property
@@ -264,10 +288,11 @@ class Result:
             coords["trial"] = self.trial_numbers
         variables: dict[str, Any] = {}
         vdims = ("time", "vehicle") if single else ("trial", "time", "vehicle")
-        for name in (*VEHICLE_VARS, *ERROR_VARS):
+        for name in (*VEHICLE_VARS, *self.estimate_vars, *ERROR_VARS):
             arr = self[name]
             variables[name] = (vdims, arr[0] if single else arr)
-        for name in TARGET_VARS:
+        extra = ESTIMATE_TARGET_VARS if self.estimate_vars else ()
+        for name in (*TARGET_VARS, *extra):
             variables[name] = (("time",), self.data[name])
         return self._labelled(xr.Dataset(variables, coords=coords))
 

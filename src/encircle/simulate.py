@@ -40,7 +40,7 @@ from typing import Any, Literal
 import numpy as np
 
 from .errors import EncircleWarning, NumericalError, ScenarioError
-from .layout import ERROR_VARS, TARGET_VARS, VEHICLE_VARS
+from .layout import ERROR_VARS, ESTIMATE_TARGET_VARS, ESTIMATE_VARS, TARGET_VARS, VEHICLE_VARS
 from .metrics import QUANTILES
 from .plan import Plan, check_run_size, check_sampled_stability, draw_trials, make_plan, time_grid
 from .results import Result
@@ -201,6 +201,7 @@ class _Run:
         self.ens_every = max(1, -(-self.n_steps // (ENSEMBLE_POINTS - 1)))
         self.n_rec = 0 if kind == "metrics" else self.n_steps // every + 1
         self.m = int(plan.leaders.size)
+        self.erec: np.ndarray | None = None
 
     # ----------------------------------------------------------- chunk inputs
     def _chunk_inputs(self, c0: int, c1: int) -> tuple[np.ndarray, np.ndarray]:
@@ -228,6 +229,7 @@ class _Run:
             ens_every=self.ens_every,
         )
         fail = out.fail
+        self.erec = out.erec
         self.poses = np.full((trials, 3), np.nan)
         self.redraws = np.zeros(trials, dtype=np.int64)
         chunk = trials if self.kind == "full" and self.schedule == "trials" else CHUNK_TRIALS
@@ -263,6 +265,7 @@ class _Run:
         summary = None
         if metrics:
             summary = self._summary(out.acc, out.lastbad, out.fsq)
+            summary["target_velocity_rmse"] = self._velocity_rmse(out.vsq)
             summary.update(self._body_metrics(out))
         counts = {
             "safety_infeasible": out.infeas.astype(float),
@@ -304,6 +307,12 @@ class _Run:
             out["filter_rmse"] = np.full(lastbad.shape, np.nan)
         return out
 
+    def _velocity_rmse(self, vsq: np.ndarray) -> np.ndarray:
+        """``target_velocity_rmse`` from the kernels' sums of squared errors (NaN when off)."""
+        if self.sc.filter.target_velocity != "estimated":
+            return np.full(vsq.shape, np.nan)
+        return np.sqrt(vsq / (self.n_half * self.m))
+
     def _quantiles(self, ens: np.ndarray, n_e: int) -> dict[str, np.ndarray]:
         """Ensemble percentiles of the worst vehicle's C1-C3 errors at the first n_e instants."""
         return {
@@ -331,6 +340,15 @@ class _Run:
             for v, name in enumerate(VEHICLE_VARS):
                 data[name] = rec[:, v, : idx.size]
         steps = self.steps
+        erec = self.erec
+        if erec is not None and erec.shape[2] > 0:
+            # The leaders' estimates, NaN for followers (like the measurements).
+            for v, name in enumerate(ESTIMATE_VARS):
+                arr = np.full((self.trials, idx.size, self.plan.n), np.nan)
+                arr[:, :, self.plan.leaders] = erec[:, v, : idx.size]
+                data[name] = arr
+            for c, name in enumerate(ESTIMATE_TARGET_VARS):
+                data[name] = np.ascontiguousarray(steps.v[idx, c])
         rv, _ = virtual_target(
             TargetState(steps.r[idx], steps.v[idx], steps.theta[idx], steps.omega[idx]),
             self.plan.vehicle.alpha,

@@ -43,7 +43,7 @@ import numpy as np
 from ..analysis import Analysis, analyze
 from ..errors import InputError, ResultFileError, ScenarioError
 from ..jsondata import to_json_data
-from ..layout import ERROR_VARS, TARGET_VARS, VEHICLE_VARS
+from ..layout import ERROR_VARS, ESTIMATE_TARGET_VARS, ESTIMATE_VARS, TARGET_VARS, VEHICLE_VARS
 from ..metrics import SUMMARY_METRICS
 from ..results import Result
 from ..scenario import load_scenario
@@ -253,8 +253,10 @@ def _write_csv(ds: xr.Dataset, first_trial: int, path: Path) -> Path:
 def _write_mat(result: Result, toml_text: str, path: Path) -> Path:
     from scipy.io import savemat
 
-    arrays: dict[str, Any] = {name: result[name] for name in (*VEHICLE_VARS, *ERROR_VARS)}
-    arrays.update({name: result.data[name] for name in TARGET_VARS})
+    names = (*VEHICLE_VARS, *result.estimate_vars, *ERROR_VARS)
+    arrays: dict[str, Any] = {name: result[name] for name in names}
+    extra = ESTIMATE_TARGET_VARS if result.estimate_vars else ()
+    arrays.update({name: result.data[name] for name in (*TARGET_VARS, *extra)})
     arrays.update(
         time=result.time,
         vehicle=np.arange(1, result.scenario.vehicles.count + 1),
@@ -348,9 +350,12 @@ def _result_of(ds: xr.Dataset, scenario: Any) -> Result:
     else:
         multi = "trial" in ds.dims
         dims = (*(("trial",) if multi else ()), "time", "vehicle")
-        for name in VEHICLE_VARS:
+        held = ESTIMATE_VARS if ESTIMATE_VARS[0] in ds.data_vars else ()
+        for name in (*VEHICLE_VARS, *held):
             arr = np.asarray(ds[name].transpose(*dims))
             data[name] = arr if multi else arr[None]
+        for name in ESTIMATE_TARGET_VARS if held else ():
+            data[name] = np.asarray(ds[name].values)
         # record=K: the per-trial metrics computed on every step, when they were stored.
         every = {
             str(v)[len(_EVERY_STEP) :]: np.asarray(ds[v].values)

@@ -8,11 +8,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .._lazy import LazyModule
-from ..layout import CHANNELS, VEHICLE_VARS
+from ..layout import CHANNELS, ESTIMATE_VARS, VEHICLE_VARS
 from ..metrics import SETTLE_FRACTION, filter_window, final_window
 from ..plan import Plan, TimeGrid
 from ..safety import sampled_distances, team_deviation_bound
 from ..targets import TargetState, virtual_target
+from ..tracking import STATE, tracking_gains
 from ._jit import jit
 from .rk4 import STAGES
 from .structures import (
@@ -232,6 +233,8 @@ def model(plan: Plan, exact: bool) -> Model:
             on=int(plan.filter_on),
             vel_filter=int(sc.filter.target_velocity == "filter"),
             noisy=int(plan.noisy),
+            est=int(estimated(plan)),
+            sens_period=float(sc.sensor.period),
         ),
         F=csr(plan.filt.F),
         G=csr(plan.filt.G),
@@ -240,6 +243,11 @@ def model(plan: Plan, exact: bool) -> Model:
         U=upper,
         safety=safety(plan, exact),
     )
+
+
+def estimated(plan: Plan) -> bool:
+    """Whether the leaders use their own Kalman estimates (``target_velocity = "estimated"``)."""
+    return plan.scenario.filter.target_velocity == "estimated"
 
 
 def _target_deviation(plan: Plan, period: float, sub: int, dt: float) -> float:
@@ -399,7 +407,18 @@ def timeline(plan: Plan, grid: TimeGrid, exact: bool) -> tuple[Timeline, TargetS
         truth=truth_table(steps, alpha, beta),
         tail=final_window(grid.time).astype(np.int8),
         half=filter_window(grid.time).astype(np.int8),
+        est_gain=np.zeros((0, STATE, 2)),
+        est_vvar=np.zeros(0),
     )
+    if estimated(plan):
+        sc = plan.scenario
+        gains = tracking_gains(
+            grid.sensor_period, sc.filter.jerk_density, sc.covariance, grid.n_samples
+        )
+        tl = tl._replace(
+            est_gain=np.ascontiguousarray(gains.gain),
+            est_vvar=np.ascontiguousarray(gains.velocity_variance),
+        )
     return tl, steps
 
 
@@ -448,6 +467,11 @@ def outputs(
         infeas=np.zeros(trials, dtype=np.int64),
         stall=np.zeros((trials, n if metrics else 0), dtype=np.int64),
         dead=np.zeros(trials, dtype=np.int64),
+        erec=np.full(
+            (trials, len(ESTIMATE_VARS), n_rec if estimated(plan) else 0, plan.leaders.size),
+            np.nan,
+        ),
+        vsq=np.zeros(trials),
     )
 
 
@@ -467,4 +491,6 @@ def chunk_outputs(out: Outputs, c0: int, c1: int) -> Outputs:
         infeas=out.infeas[c0:c1],
         stall=out.stall[c0:c1],
         dead=out.dead[c0:c1],
+        erec=out.erec[c0:c1],
+        vsq=out.vsq[c0:c1],
     )

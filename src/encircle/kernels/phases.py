@@ -39,6 +39,20 @@ from .structures import (
     DFY,
     DIVERGENCE_LIMIT,
     DSPD,
+    EAX,
+    EAY,
+    EOM,
+    EOX,
+    EOY,
+    EPX,
+    EPY,
+    EREC_OM,
+    EREC_TH,
+    EREC_VX,
+    EREC_VY,
+    ETH,
+    EVX,
+    EVY,
     GRX,
     GRY,
     GTH,
@@ -115,13 +129,17 @@ __all__ = [
     "measure",
     "objective_errors",
     "record",
+    "record_estimates",
     "sampled_solve",
     "sparse_solve",
     "speed_statistic",
     "take_sampled",
     "team_metrics",
     "tick_update",
+    "track_samples",
+    "track_target",
     "unicycle_inputs",
+    "velocity_errors",
     "virtual_points",
     "wrap",
 ]
@@ -239,8 +257,10 @@ def leader_estimates(lo, hi, st, lw, law, filt, F, G, trow):  # type: ignore[no-
     (35): x_p' = k_c (G r_tilde - F x)_p, from the measurements ``lw[MX], lw[MY]`` and
     the leaders' filter states. The estimate of the target (the filter state, the
     measurement, or the true target for an ideal sensor) and of its velocity (the
-    filter derivative or the measured velocity) give r_vobj and r_vobj' by (12).
-    Writes ``lw[DFX] ... lw[VOY]``.
+    filter derivative or the measured velocity) give r_vobj and r_vobj' by (12); in the
+    estimated mode (``filt.est``) the velocity, the heading (through the offset
+    Rot(theta) r_d) and the turn rate are the leader's Kalman estimates
+    (:func:`track_target`). Writes ``lw[DFX] ... lw[VOY]``.
     """
     for p in range(lo, hi):
         i = law.lead[p]
@@ -280,12 +300,84 @@ def leader_estimates(lo, hi, st, lw, law, filt, F, G, trow):  # type: ignore[no-
             ey = trow[TRY]
             evx = trow[TVX]
             evy = trow[TVY]
-        ox = trow[TOX]
-        oy = trow[TOY]
+        if filt.est:
+            # The leader's own Kalman estimates (track_target) of r_obj', theta_obj, theta_obj'.
+            evx = lw[EVX, p]
+            evy = lw[EVY, p]
+            ox = lw[EOX, p]
+            oy = lw[EOY, p]
+            om = lw[EOM, p]
+        else:
+            ox = trow[TOX]
+            oy = trow[TOY]
+            om = trow[TOM]
         lw[ROX, p] = ex + ox
         lw[ROY, p] = ey + oy
-        lw[VOX, p] = evx + trow[TOM] * -oy
-        lw[VOY, p] = evy + trow[TOM] * ox
+        lw[VOX, p] = evx + om * -oy
+        lw[VOY, p] = evy + om * ox
+
+
+@jit(forceinline=True)
+def track_target(lo, hi, lw, law, filt, tl, noise, tr, si):  # type: ignore[no-untyped-def]
+    """Leader p's Kalman filter of the target at sensor sample ``si`` (encircle.tracking).
+
+    Sample 0 initialises x = [z_0, 0, 0]; later samples predict x^- = Phi x over the
+    sensor period ``filt.sens_period`` and update x = x^- + K_s (z_s - H x^-), with
+    z_s = r_obj(t_s) + w_s (32) and the gains ``tl.est_gain[si]`` (6, 2). Then the
+    heading atan2(v_y, v_x), the turn rate (v_x a_y - v_y a_x) / |v|^2 (0 while
+    |v|^2 <= ``tl.est_vvar[si]``) and the offset Rot(theta) r_d of (12). Writes
+    ``lw[EPX] ... lw[EOY]``; ``noise`` (T, S, m, 2) as in :func:`measure`.
+    """
+    for p in range(lo, hi):
+        zx = tl.sample_r[si, 0]
+        zy = tl.sample_r[si, 1]
+        if filt.noisy:
+            zx = zx + noise[tr, si, p, 0]
+            zy = zy + noise[tr, si, p, 1]
+        if si == 0:
+            lw[EPX, p] = zx
+            lw[EPY, p] = zy
+            for r in range(EVX, EAY + 1):
+                lw[r, p] = 0.0
+        else:
+            t = filt.sens_period
+            h = 0.5 * t * t
+            for r in range(2):  # the two axes: p, v, a in rows EPX + r, EVX + r, EAX + r
+                pr = lw[EPX + r, p]
+                vr = lw[EVX + r, p]
+                ar = lw[EAX + r, p]
+                lw[EPX + r, p] = pr + t * vr + h * ar
+                lw[EVX + r, p] = vr + t * ar
+            ix = zx - lw[EPX, p]
+            iy = zy - lw[EPY, p]
+            gain = tl.est_gain[si]
+            for r in range(6):  # rows EPX ... EAY in the state order [p, v, a]
+                lw[EPX + r, p] += gain[r, 0] * ix + gain[r, 1] * iy
+        vx = lw[EVX, p]
+        vy = lw[EVY, p]
+        sp2 = vx * vx + vy * vy
+        th = math.atan2(vy, vx)
+        om = 0.0
+        if sp2 > tl.est_vvar[si]:
+            om = (vx * lw[EAY, p] - vy * lw[EAX, p]) / sp2
+        c = math.cos(th)
+        s = math.sin(th)
+        lw[ETH, p] = th
+        lw[EOM, p] = om
+        lw[EOX, p] = law.alpha * c - law.beta * s
+        lw[EOY, p] = law.alpha * s + law.beta * c
+
+
+@jit(forceinline=True)
+def track_samples(lo, hi, k, lw, law, filt, tl, noise, tr):  # type: ignore[no-untyped-def]
+    """The sensor samples that arrive at step k, each through :func:`track_target`.
+
+    Samples midx[k-1] + 1 ... midx[k] (0 ... midx[0] at k = 0), so that every sample is
+    filtered once, whatever the steps, the ticks or the segments of a run.
+    """
+    first = 0 if k == 0 else tl.midx[k - 1] + 1
+    for si in range(first, tl.midx[k] + 1):
+        track_target(lo, hi, lw, law, filt, tl, noise, tr, si)
 
 
 @jit(forceinline=True)
@@ -559,6 +651,30 @@ def record(lo, hi, tr, j, st, w, lw, law, filter_on, rec):  # type: ignore[no-un
             if filter_on:
                 rec[tr, REC_FILTER_X, j, i] = st[i, XCX]
                 rec[tr, REC_FILTER_Y, j, i] = st[i, XCY]
+
+
+@jit(forceinline=True)
+def record_estimates(tr, j, lw, erec):  # type: ignore[no-untyped-def]
+    """Record the leaders' estimates at record index j: ``erec`` (T, 4, n_rec, m)."""
+    for p in range(erec.shape[3]):
+        erec[tr, EREC_VX, j, p] = lw[EVX, p]
+        erec[tr, EREC_VY, j, p] = lw[EVY, p]
+        erec[tr, EREC_TH, j, p] = lw[ETH, p]
+        erec[tr, EREC_OM, j, p] = lw[EOM, p]
+
+
+@jit(forceinline=True)
+def velocity_errors(tr, k, lw, m, tl, out):  # type: ignore[no-untyped-def]
+    """In the filter-RMSE window, the leaders' squared velocity-estimate errors into
+    ``out.vsq``: the sum over the m leaders of |v_hat_p - r_obj'(t_k)|^2."""
+    if tl.half[k]:
+        row = tl.tgt[2 * k if tl.exact else k]
+        acc = 0.0
+        for p in range(m):
+            dx = lw[EVX, p] - row[TVX]
+            dy = lw[EVY, p] - row[TVY]
+            acc += dx * dx + dy * dy
+        out.vsq[tr] += acc
 
 
 @jit(forceinline=True)

@@ -25,7 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..layout import ANGLE, CHANNELS, SPEED, STATE_CHANNELS, VEHICLE_VARS
+from ..layout import ANGLE, CHANNELS, ESTIMATE_VARS, SPEED, STATE_CHANNELS, VEHICLE_VARS
 
 __all__ = [
     "BLOCK",
@@ -101,7 +101,16 @@ NW = 25
 # Rows of the leader work array lw (NL, m) of one trial:
 #: filter derivative (35); virtual-target estimate r_vobj, its rate (12); measurement (32)
 DFX, DFY, ROX, ROY, VOX, VOY, MX, MY = range(8)
-NL = 8
+#: the leader's Kalman state [p, v, a] of the target (encircle.tracking), persisting
+#: between steps; the heading, turn rate and offset Rot(theta) r_d derived from it
+EPX, EPY, EVX, EVY, EAX, EAY, ETH, EOM, EOX, EOY = range(8, 18)
+NL = 18
+
+#: Rows of the estimate record (T, len(ESTIMATE_VARS), n_rec, m) (encircle.layout).
+EREC_VX = ESTIMATE_VARS.index("est_vx")
+EREC_VY = ESTIMATE_VARS.index("est_vy")
+EREC_TH = ESTIMATE_VARS.index("est_theta")
+EREC_OM = ESTIMATE_VARS.index("est_omega")
 
 # ----------------------------------------------------------------- target tables
 #: Columns of the target table tgt (n_g, 10): position, velocity, heading, turn rate,
@@ -165,6 +174,8 @@ class Filter(NamedTuple):
     on: int  # the leaders run the filter
     vel_filter: int  # the leaders take r_obj' from the filter derivative (else measured)
     noisy: int  # the measurements carry noise
+    est: int  # the leaders use their Kalman estimates of r_obj', theta_obj, theta_obj'
+    sens_period: float  # sensor period T of the Kalman filter's prediction, s
 
 
 class Solver(NamedTuple):
@@ -242,6 +253,8 @@ class Timeline(NamedTuple):
     truth: np.ndarray  # (n_steps + 1, 5) truth table
     tail: np.ndarray  # (n_steps + 1,) int8: step in the final metric window
     half: np.ndarray  # (n_steps + 1,) int8: step in the filter-RMSE window
+    est_gain: np.ndarray  # (S, 6, 2) Kalman gains K_s (encircle.tracking), or (0, 6, 2)
+    est_vvar: np.ndarray  # (S,) tr P_vv of sample s, m^2/s^2, or (0,)
 
 
 class Outputs(NamedTuple):
@@ -264,3 +277,5 @@ class Outputs(NamedTuple):
     infeas: np.ndarray  # (T,) int64 infeasible solves of the filter (commands at the steps)
     stall: np.ndarray  # (T, N) int64 consecutive steps each vehicle has stalled
     dead: np.ndarray  # (T,) int64 vehicles that stalled for stall_steps steps at some time
+    erec: np.ndarray  # (T, len(ESTIMATE_VARS), n_rec, m) leaders' estimates; (T, 4, 0, m): none
+    vsq: np.ndarray  # (T,) sum of squared velocity-estimate errors over the filter-RMSE window

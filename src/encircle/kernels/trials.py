@@ -31,13 +31,16 @@ from .phases import (
     measure,
     objective_errors,
     record,
+    record_estimates,
     sampled_solve,
     sparse_solve,
     speed_statistic,
     take_sampled,
     team_metrics,
     tick_update,
+    track_samples,
     unicycle_inputs,
+    velocity_errors,
     virtual_points,
 )
 from .rk4 import combine, rk4_step, stage
@@ -115,7 +118,11 @@ def observe(tr, k, st, w, lw, md, tl, out, scr, tick):  # type: ignore[no-untype
         count_infeasible(tr, w, out)
     if out.rec.shape[2] > 0 and k % out.every == 0:
         record(0, n, tr, k // out.every, st, w, lw, md.law, md.filter.on, out.rec)
+        if out.erec.shape[2] > 0:
+            record_estimates(tr, k // out.every, lw, out.erec)
     if out.metrics:
+        if md.filter.est:
+            velocity_errors(tr, k, lw, md.law.lead.size, tl, out)
         full = full_metrics_step(k, tl, out)
         objective_errors(0, n, st, w, md.formation, tl.truth[k], full)
         if full:
@@ -141,6 +148,8 @@ def steps_trial(tr, k0, k1, st, w, lw, ks, md, tl, noise, out, scr):  # type: ig
     for k in range(k0, k1):
         if out.fail[tr, 0] >= 0:
             return
+        if md.filter.est:
+            track_samples(0, md.law.lead.size, k, lw, md.law, md.filter, tl, noise, tr)
         si = tl.midx[k]
         srow = tl.sample_r[si]
         if tl.exact:

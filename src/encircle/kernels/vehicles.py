@@ -39,13 +39,16 @@ from .phases import (
     measure,
     objective_errors,
     record,
+    record_estimates,
     sampled_solve,
     sparse_solve,
     speed_statistic,
     take_sampled,
     team_metrics,
     tick_update,
+    track_samples,
     unicycle_inputs,
+    velocity_errors,
     virtual_points,
 )
 from .rk4 import combine, rk4_step, stage
@@ -295,7 +298,11 @@ def observe(tr, k, st, w, lw, md, tl, out, errors_done, scr, tick):  # type: ign
         count_infeasible(tr, w, out)
     if out.rec.shape[2] > 0 and k % out.every == 0:
         sweep_record(tr, k // out.every, st, w, lw, md.law, md.filter.on, out.rec)
+        if out.erec.shape[2] > 0:
+            record_estimates(tr, k // out.every, lw, out.erec)
     if out.metrics:
+        if md.filter.est:
+            velocity_errors(tr, k, lw, md.law.lead.size, tl, out)
         full = full_metrics_step(k, tl, out)
         if not errors_done:
             sweep_objective_errors(st, w, md.formation, tl.truth[k], full)
@@ -360,6 +367,8 @@ def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr):  #
         for k in range(k0, k1):
             if out.fail[tr, 0] >= 0:
                 break
+            if md.filter.est:
+                track_samples(0, md.law.lead.size, k, lw, md.law, md.filter, tl, noise, tr)
             if tl.exact:
                 si = tl.midx[k]
                 srow = tl.sample_r[si]

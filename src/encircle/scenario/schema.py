@@ -204,7 +204,9 @@ class FilterSpec(_Spec):
 
     enabled: bool = False
     gain: float = Field(5.0, gt=0, le=MAX_GAIN)
-    target_velocity: Literal["measured", "filter"] = "measured"
+    target_velocity: Literal["measured", "filter", "estimated"] = "measured"
+    #: White-jerk density q of the leaders' Kalman filter (encircle.tracking), m^2/s^5.
+    jerk_density: float = Field(1e-6, ge=0, le=1e6)
 
 
 class SensorSpec(_Spec):
@@ -344,6 +346,13 @@ class Scenario(_Spec):
                     "sample_period",
                     f"got {self.sample_period} s, expected a whole multiple of dt = {self.dt} s",
                 )
+        if self.filter.target_velocity == "estimated" and self.formation.kind != "circle":
+            # (25)-(26) would still take the leaders' target heading from the truth.
+            raise ScenarioError(
+                "filter.target_velocity",
+                f"got 'estimated' with formation.kind = {self.formation.kind!r}, expected "
+                "formation.kind = 'circle' (the estimated heading is not used in (25)-(26))",
+            )
         sensing = self.filter.enabled or np.any(self.covariance != 0)
         if sensing and self.sensor.period > self.duration:
             # One sample for the whole run: the filter and the noise would see no update.
