@@ -65,6 +65,11 @@ FIVE = load_scenario(
     }
 )
 
+#: The same, with each leader's own Kalman estimates of the target's velocity, heading and
+#: turn rate (filter.target_velocity = "estimated").
+EXPERIMENT_EST = EXPERIMENT.replace(**{"filter.target_velocity": "estimated"})
+FIVE_EST = FIVE.replace(**{"filter.target_velocity": "estimated"})
+
 STATE_VARS = ("x", "y", "theta", "v", "omega", "u_x", "u_y", "filter_x", "filter_y", "meas_x")
 
 
@@ -194,13 +199,24 @@ class LocalRun:
         self.bus.run(lambda: self.world.done, **kw)
 
 
-@pytest.mark.parametrize("sc", [EXPERIMENT, FIVE], ids=["experiment", "five"])
+@pytest.mark.parametrize(
+    "sc",
+    [EXPERIMENT, FIVE, EXPERIMENT_EST, FIVE_EST],
+    ids=["experiment", "five", "experiment-estimated", "five-estimated"],
+)
 def test_local_lockstep_equals_simulate(sc: Scenario) -> None:
     run = LocalRun(sc, RuntimeConfig())
     run.run()
     assert run.world.done
     assert_same_run(run.world.result(), simulate(sc), atol=1e-12)
     assert sum(run.world.missed) == 0
+
+
+def test_the_estimated_mode_with_a_faster_sensor_is_refused() -> None:
+    sc = FIVE_EST.replace(**{"sensor.period": 0.02})
+    with pytest.raises(ScenarioError, match="sensor.period") as info:
+        Agent(sc, 1, RuntimeConfig(), LocalBus().transport(), boot=1)
+    assert "\n" not in str(info.value)
 
 
 def test_local_bad_messages_are_counted_and_never_acted_on() -> None:
@@ -301,7 +317,9 @@ def _case_path(tmp_path: Path, sc: Scenario) -> Path:
 
 @pytest.mark.slow
 @needs_zenoh
-@pytest.mark.parametrize("sc", [EXPERIMENT, FIVE], ids=["experiment", "five"])
+@pytest.mark.parametrize(
+    "sc", [EXPERIMENT, FIVE, FIVE_EST], ids=["experiment", "five", "five-estimated"]
+)
 def test_launched_lockstep_equals_simulate(tmp_path: Path, sc: Scenario) -> None:
     report = launch(_case_path(tmp_path, sc), tmp_path / "out", RuntimeConfig(team="t1"))
     assert all(code == 0 for code in report.returncodes.values()), report.returncodes

@@ -5,7 +5,9 @@ the nearly-constant-acceleration model on its own noisy measurements
 (`encircle.tracking`) and uses its estimates of the velocity, heading and turn
 rate in (12) and (14). Prints, for `paper-sim-case1` and `paper-experiment`,
 the mean over TRIALS trials (and the worst trial) of the C1-C3 metrics and of
-`target_velocity_rmse`, for the two other modes and for the estimator at
+the RMS error of the velocity the leaders use (`target_velocity_rmse`; for
+`"filter"` the error of the derivative (35), computed here from full records;
+0 for `"measured"`), for the two other modes and for the estimator at
 several white-jerk densities q (`filter.jerk_density`, m^2/s^5), and the
 estimator's steady-state velocity standard deviation sqrt(tr P_vv / 2) per axis.
 
@@ -20,17 +22,40 @@ import warnings
 import numpy as np
 
 import encircle
-from encircle.plan import time_grid
+from encircle.filters import filter_rhs
+from encircle.metrics import filter_window
+from encircle.plan import make_plan, time_grid
 from encircle.tracking import tracking_gains
 
 TRIALS = 20
-JERKS = (1e-8, 1e-7, 1e-6, 1e-5, 1e-4)
+JERKS = (1e-10, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4)
 PRESETS = ("paper-sim-case1", "paper-experiment")
+
+
+def filter_velocity_rmse(sc: encircle.Scenario) -> np.ndarray:
+    """Per trial, the RMS error of the filter derivative (35) the leaders use as r_obj'.
+
+    From a full record: (35) at each step from the recorded filter states and held
+    measurements, over the leaders and the second half of the run.
+    """
+    res = encircle.simulate(sc, trials=TRIALS)
+    plan = make_plan(sc)
+    lead = plan.leaders
+    xc = np.stack([res["filter_x"], res["filter_y"]], axis=-1)[:, :, lead]
+    meas = np.stack([res["meas_x"], res["meas_y"]], axis=-1)[:, :, lead]
+    rate = filter_rhs(plan.filt, xc.reshape(-1, lead.size, 2), meas.reshape(-1, lead.size, 2))
+    err = rate.reshape(xc.shape) - plan.target.evaluate(res.time).v[None, :, None, :]
+    half = filter_window(res.time)
+    return np.sqrt(np.mean(np.sum(err[:, half] ** 2, axis=-1), axis=(1, 2)))
 
 
 def row(sc: encircle.Scenario, label: str) -> str:
     res = encircle.simulate(sc, trials=TRIALS, record="metrics")
-    m = res.trial_metrics
+    m = dict(res.trial_metrics)
+    if sc.filter.target_velocity == "filter":
+        m["target_velocity_rmse"] = filter_velocity_rmse(sc)
+    elif sc.filter.target_velocity == "measured":
+        m["target_velocity_rmse"] = np.zeros(TRIALS)
     c1 = m["final_max_abs_err_radius"]
     c2 = m["final_max_abs_err_spacing"]
     c3 = m["final_max_abs_err_heading"]

@@ -58,6 +58,7 @@ __all__ = [
     "kinematics",
     "nca_model",
     "track",
+    "track_update",
     "tracking_gains",
 ]
 
@@ -172,10 +173,34 @@ def track(meas: np.ndarray, period: float, jerk: float, cov: np.ndarray) -> np.n
     out = np.zeros((*z.shape[:-1], STATE))
     x = np.zeros((*z.shape[:-2], STATE))
     for s in range(samples):
-        pred = x @ phi.T if s > 0 else np.zeros_like(x)
-        x = pred + (z[..., s, :] - pred[..., :2]) @ gains[s].T
+        x = track_update(x, z[..., s, :], gains[s], phi if s > 0 else None)
         out[..., s, :] = x
     return out
+
+
+def track_update(
+    state: np.ndarray, meas: np.ndarray, gain: np.ndarray, phi: np.ndarray | None
+) -> np.ndarray:
+    r"""One step of the filter: :math:`x^- = \Phi x`, :math:`x = x^- + K (z - H x^-)`.
+
+    Parameters
+    ----------
+    state : numpy.ndarray, shape (..., 6)
+        :math:`x_{s-1}`.
+    meas : numpy.ndarray, shape (..., 2)
+        :math:`z_s`, m.
+    gain : numpy.ndarray, shape (6, 2)
+        :math:`K_s` (:attr:`TrackingGains.gain` ``[s]``).
+    phi : numpy.ndarray, shape (6, 6), or None
+        :math:`\Phi`; ``None`` at the first sample (:math:`x^- = 0`, the initialisation).
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 6)
+        :math:`x_s`.
+    """
+    pred = np.asarray(state) @ phi.T if phi is not None else np.zeros(np.shape(state))
+    return np.asarray(pred + (np.asarray(meas) - pred[..., :2]) @ gain.T)
 
 
 def kinematics(states: np.ndarray, velocity_variance: np.ndarray) -> tuple[np.ndarray, ...]:

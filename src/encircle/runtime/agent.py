@@ -37,8 +37,9 @@ import numpy as np
 from ..control import vehicle_sampled_input
 from ..errors import ScenarioError
 from ..filters import leader_filter_rhs
-from ..plan import Plan, make_plan
-from ..scenario import Scenario
+from ..plan import Plan, make_plan, time_grid
+from ..scenario import Scenario, is_multiple
+from ..tracking import kinematics, nca_model, track_update, tracking_gains
 from ..vehicles import inverse_input, saturate, virtual_point
 from .clock import NodeBase
 from .config import RuntimeConfig
@@ -60,6 +61,15 @@ def check_supported(sc: Scenario) -> None:
             "mode",
             f"got {sc.mode!r}, expected 'sampled': the runtime is the digital controller "
             "(set mode = 'sampled' and sample_period)",
+        )
+    if sc.filter.target_velocity == "estimated" and not is_multiple(
+        sc.sensor.period, sc.sample_period
+    ):
+        raise ScenarioError(
+            "sensor.period",
+            f"got {sc.sensor.period} s with filter.target_velocity = 'estimated', expected a "
+            f"whole multiple of sample_period = {sc.sample_period} s: an agent sees the "
+            "measurement only at its ticks",
         )
     if sc.formation.kind != "circle":
         raise ScenarioError(
@@ -166,6 +176,20 @@ class Agent(NodeBase):
         self.filter_gain = plan.filt.gain
         self.filter_velocity = scenario.filter.target_velocity == "filter"
         self.noisy = plan.noisy
+        self.estimated = scenario.filter.target_velocity == "estimated"
+        if self.estimated:
+            # The leader's own Kalman filter of the target (encircle.tracking), updated at
+            # each new sensor sample it observes.
+            grid = time_grid(scenario)
+            jerk = scenario.filter.jerk_density
+            self.sensor_period = grid.sensor_period
+            self.tracking = tracking_gains(
+                grid.sensor_period, jerk, scenario.covariance, grid.n_samples
+            )
+            self.phi = nca_model(grid.sensor_period, jerk)[0]
+        self.track: np.ndarray | None = None
+        self.track_sample = -1
+        self.tracked = 0
         self.config = config
         self.wait = config.neighbour_wait(scenario.sample_period)
         self.stale = config.stale_ticks
@@ -279,6 +303,9 @@ class Agent(NodeBase):
             elif self.d_filter is not None:
                 self.xc = self.xc + self.period * self.d_filter
             self.d_filter = None
+        if self.row.leader and self.estimated:
+            assert meas is not None
+            self._track(meas, msg.t)
         r_vv = virtual_point(pose, self.alpha, self.beta)
         body: dict[str, Any] = {
             "r_vv": r_vv.tolist(),
@@ -294,6 +321,18 @@ class Agent(NodeBase):
         self.waiting = True
         self.deadline = now + self.wait
         self._maybe_compute(now)
+
+    def _track(self, meas: np.ndarray, t: float) -> None:
+        """The Kalman update of a new sensor sample (the sample held at time t)."""
+        sample = math.floor(t / self.sensor_period + 1e-9)
+        if sample <= self.track_sample:
+            return
+        count = min(self.tracked, self.tracking.gain.shape[0] - 1)
+        phi = None if self.track is None else self.phi
+        prev = np.zeros(6) if self.track is None else self.track
+        self.track = track_update(prev, meas, self.tracking.gain[count], phi)
+        self.track_sample = sample
+        self.tracked += 1
 
     def _on_state(self, msg: Message, now: float) -> None:
         j = msg.src
@@ -363,6 +402,12 @@ class Agent(NodeBase):
             meas = np.asarray(body["meas"])
             off_theta, omega_t = tgt["theta"], tgt["omega"]
             est_v = np.asarray(tgt["v"])
+            if self.estimated and self.track is not None:
+                count = min(self.tracked, self.tracking.gain.shape[0]) - 1
+                vel, heading, turn = kinematics(
+                    self.track, self.tracking.velocity_variance[count]
+                )
+                est_v, off_theta, omega_t = np.asarray(vel), float(heading), float(turn)
             if self.filter_on:
                 assert self.xc is not None
                 fl = [

@@ -206,7 +206,7 @@ class FilterSpec(_Spec):
     gain: float = Field(5.0, gt=0, le=MAX_GAIN)
     target_velocity: Literal["measured", "filter", "estimated"] = "measured"
     #: White-jerk density q of the leaders' Kalman filter (encircle.tracking), m^2/s^5.
-    jerk_density: float = Field(1e-6, ge=0, le=1e6)
+    jerk_density: float = Field(1e-8, ge=0, le=1e6)
 
 
 class SensorSpec(_Spec):
