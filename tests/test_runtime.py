@@ -214,7 +214,7 @@ def test_local_lockstep_equals_simulate(sc: Scenario) -> None:
 
 def test_the_estimated_mode_with_a_faster_sensor_is_refused() -> None:
     sc = FIVE_EST.replace(**{"sensor.period": 0.02})
-    with pytest.raises(ScenarioError, match="sensor.period") as info:
+    with pytest.raises(ScenarioError, match=r"sensor\.period") as info:
         Agent(sc, 1, RuntimeConfig(), LocalBus().transport(), boot=1)
     assert "\n" not in str(info.value)
 

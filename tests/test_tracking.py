@@ -94,7 +94,9 @@ def test_the_heading_and_turn_rate_of_a_circle() -> None:
     t = period * np.arange(600)
     z = radius * np.stack([np.cos(rate * t), np.sin(rate * t)], axis=-1)
     gains = tracking_gains(period, 1e-4, np.zeros((2, 2)), t.size)
-    vel, heading, turn = kinematics(track(z, period, 1e-4, np.zeros((2, 2))), gains.velocity_variance)
+    vel, heading, turn = kinematics(
+        track(z, period, 1e-4, np.zeros((2, 2))), gains.velocity_variance
+    )
     tail = slice(300, None)
     np.testing.assert_allclose(np.hypot(*vel[tail].T), radius * rate, rtol=1e-3)
     wrapped = np.angle(np.exp(1j * (heading[tail] - (rate * t[tail] + math.pi / 2))))
@@ -110,9 +112,7 @@ def test_no_turn_rate_below_the_velocity_uncertainty() -> None:
 
 # ------------------------------------------------------------- in the kernels
 def _estimated(name: str, **keys: Any) -> encircle.Scenario:
-    return encircle.load_scenario(name).replace(
-        **{"filter.target_velocity": "estimated", **keys}
-    )
+    return encircle.load_scenario(name).replace(**{"filter.target_velocity": "estimated", **keys})
 
 
 SHORT = {"duration": 6.0}
@@ -200,7 +200,7 @@ def test_the_estimated_mode_uses_the_estimates() -> None:
 
 
 def test_the_estimated_mode_is_refused_with_the_speed_adaptive_formation() -> None:
-    with pytest.raises(ScenarioError, match="filter.target_velocity") as info:
+    with pytest.raises(ScenarioError, match=r"filter\.target_velocity") as info:
         _estimated("paper-sim-case2")
     assert "\n" not in str(info.value)
 

@@ -404,9 +404,7 @@ class Agent(NodeBase):
             est_v = np.asarray(tgt["v"])
             if self.estimated and self.track is not None:
                 count = min(self.tracked, self.tracking.gain.shape[0]) - 1
-                vel, heading, turn = kinematics(
-                    self.track, self.tracking.velocity_variance[count]
-                )
+                vel, heading, turn = kinematics(self.track, self.tracking.velocity_variance[count])
                 est_v, off_theta, omega_t = np.asarray(vel), float(heading), float(turn)
             if self.filter_on:
                 assert self.xc is not None
