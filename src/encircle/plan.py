@@ -30,7 +30,7 @@ from .control import LawOperators, max_stable_sample_period, sampled_spectral_ra
 from .errors import InputError, ScenarioError, UnstableSettingError
 from .filters import FilterOperators
 from .formation import FormationParams, adaptive_angle, circle_positions, heading_statistic
-from .layout import ANGLE, CHANNELS, FILT, POSE, VEHICLE_VARS
+from .layout import ANGLE, CHANNELS, ESTIMATE_VARS, FILT, POSE, VEHICLE_VARS
 from .noise import draw_noise
 from .scenario import Region, Scenario
 from .targets import Target, TargetState
@@ -531,8 +531,12 @@ def estimate_run(scenario: Scenario, trials: int = 1, record: str | int = "full"
         kept = trials * (METRIC_BYTES * n + METRIC_BYTES * ensemble)
     else:
         every = 1 if record == "full" else int(record)
-        # The recorded signals, and their copy into the result.
-        kept = 2.0 * trials * len(VEHICLE_VARS) * (steps / every + 1.0) * n * 8.0
+        # The recorded signals (with the leaders' estimates in the estimated mode), and
+        # their copy into the result.
+        rows = len(VEHICLE_VARS)
+        if sc.filter.target_velocity == "estimated":
+            rows += len(ESTIMATE_VARS)
+        kept = 2.0 * trials * rows * (steps / every + 1.0) * n * 8.0
     work = chunk * 8.0 * n * (24 + 6 * CHANNELS) + 8.0 * n * min(n, 300.0)
     return RunSize(
         bytes_steps=STEP_BYTES * steps,

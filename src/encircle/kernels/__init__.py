@@ -36,11 +36,15 @@ phase (:mod:`.phases`)          computes
 ``virtual_points``              :math:`r_{vv,i} = r_i + \mathrm{Rot}(\theta_i) r_d` (6)
 ``measure``                     the leaders' held measurements
                                 :math:`\tilde r_i = r_{obj}(t_s) + w_i` (32)
+``track_samples``               estimated mode, at each new sensor sample: each leader's
+                                Kalman update of its target state [p, v, a] and the
+                                heading and turn rate from it (:mod:`encircle.tracking`)
 ``leader_estimates``            the filter derivative
                                 :math:`\dot x^c = k_c[(I + \mathcal A)\tilde r -
                                 (I + \mathcal D + \mathcal L) x^c]` (35) and the virtual
                                 target :math:`r_{vobj}, \dot r_{vobj}` of each leader's
-                                estimate (12)
+                                estimate (12) (with its own velocity, heading and turn
+                                rate in the estimated mode)
 ``enclosing_positions``         :math:`R_i, \dot R_i` of the circle (16) or of the
                                 speed-adaptive formation (25)-(26) through its low-pass
                                 states; :math:`\hat r_i = r_{vv,i} - R_i`
@@ -67,7 +71,9 @@ and the state evolves by
 * ``arc``: the exact arc of (4) with :math:`v, \omega` held, and ``tick_update``: the
   filter's Euler step (35) and the exact hold of the low-pass states, in sampled mode.
 
-``record`` writes the recorded variables (:data:`encircle.layout.VEHICLE_VARS`);
+``record`` writes the recorded variables (:data:`encircle.layout.VEHICLE_VARS`) and
+``record_estimates`` the leaders' estimates (:data:`encircle.layout.ESTIMATE_VARS`);
+``velocity_errors`` the estimates' error (``target_velocity_rmse``);
 ``objective_errors``, ``accumulate`` and ``team_metrics`` the C1-C3 errors and the
 summary metrics (:mod:`encircle.metrics`) on the fly; :mod:`.barrier`'s
 ``separations``, ``count_infeasible`` and ``deadlocks`` the body and safety metrics.
