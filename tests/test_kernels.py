@@ -338,7 +338,11 @@ def test_metrics_equal_those_of_a_full_run() -> None:
     np.testing.assert_allclose(
         only.trial_metrics["filter_rmse"], full.trial_metrics["filter_rmse"], rtol=1e-12
     )
-    assert only.metrics == pytest.approx(full.metrics, rel=1e-12)
+    # The same metrics undefined (None) in both, the others equal.
+    undefined = {name for name, value in full.metrics.items() if value is None}
+    assert undefined == {name for name, value in only.metrics.items() if value is None}
+    defined = {name: value for name, value in full.metrics.items() if value is not None}
+    assert {name: only.metrics[name] for name in defined} == pytest.approx(defined, rel=1e-12)
     idx = np.searchsorted(full.time, only.time)
     np.testing.assert_allclose(full.time[idx], only.time)
     for name, q in only.error_quantiles.items():

@@ -131,7 +131,7 @@ SUMMARY_METRICS: tuple[Metric, ...] = (
         'second half of the run (filter.target_velocity = "estimated"; NaN otherwise)',
         "filter",
         _HALF,
-        "RMS error of the leaders' target-velocity estimate",
+        "RMS error of the estimated velocity",
     ),
 )
 
