@@ -9,7 +9,8 @@ the RMS error of the velocity the leaders use (`target_velocity_rmse`; for
 `"filter"` the error of the derivative (35), computed here from full records;
 0 for `"measured"`), for the two other modes and for the estimator at
 several white-jerk densities q (`filter.jerk_density`, m^2/s^5), and the
-estimator's steady-state velocity standard deviation sqrt(tr P_vv / 2) per axis.
+filter's own velocity standard deviation sqrt(tr P_vv / 2) per axis at
+the last sample.
 
 Run: python docs/scripts/estimated_velocity.py
 """
@@ -81,7 +82,7 @@ def main() -> None:
             sc = base.replace(**{"filter.target_velocity": "estimated", "filter.jerk_density": q})
             gains = tracking_gains(grid.sensor_period, q, sc.covariance, grid.n_samples)
             sd = math.sqrt(gains.velocity_variance[-1] / 2.0)
-            print(row(sc, f'`"estimated"`, q = {q:g} (filter sd {sd:.4f} m/s)'))
+            print(row(sc, f'`"estimated"`, q = {q:g} (last-sample sd {sd:.4f} m/s)'))
 
 
 if __name__ == "__main__":
