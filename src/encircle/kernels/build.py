@@ -452,19 +452,11 @@ def outputs(
 
 
 def chunk_outputs(out: Outputs, c0: int, c1: int) -> Outputs:
-    """The outputs of trials c0 <= t < c1 (views: the kernels write into ``out``)."""
+    """The outputs of trials c0 <= t < c1 (views: the kernels write into ``out``).
+
+    Every array of :class:`~.structures.Outputs` is indexed by trial first; the
+    scalars (``every``, ``metrics``, ``settle``, ``ens_every``) are shared.
+    """
     return out._replace(
-        rec=out.rec[c0:c1],
-        acc=out.acc[c0:c1],
-        lastbad=out.lastbad[c0:c1],
-        fsq=out.fsq[c0:c1],
-        ens=out.ens[c0:c1],
-        fail=out.fail[c0:c1],
-        sep=out.sep[c0:c1],
-        tdist=out.tdist[c0:c1],
-        hits=out.hits[c0:c1],
-        ncoll=out.ncoll[c0:c1],
-        infeas=out.infeas[c0:c1],
-        stall=out.stall[c0:c1],
-        dead=out.dead[c0:c1],
+        **{k: v[c0:c1] for k, v in out._asdict().items() if isinstance(v, np.ndarray)}
     )

@@ -113,6 +113,7 @@ __all__ = [
     "law_rhs",
     "leader_estimates",
     "measure",
+    "neighbour_sums",
     "objective_errors",
     "record",
     "sampled_solve",
@@ -137,6 +138,23 @@ def wrap(a: float) -> float:
     if t >= 0.0 and t < TWO_PI:
         return t - math.pi
     return t % TWO_PI - math.pi
+
+
+@jit(forceinline=True)
+def neighbour_sums(i, w, adj, rx, ry):  # type: ignore[no-untyped-def]
+    """sum_j a_ij (w[rx, j], w[ry, j]) over the in-neighbours j of vehicle i.
+
+    The unweighted neighbour sums of q (14)-(15), of the sampled law and of the
+    heading consensus (26); ``adj`` the adjacency (:class:`~.structures.Csr`),
+    summed in its storage order.
+    """
+    sx = 0.0
+    sy = 0.0
+    for e in range(adj.ptr[i], adj.ptr[i + 1]):
+        j = adj.idx[e]
+        sx += w[rx, j]
+        sy += w[ry, j]
+    return sx, sy
 
 
 # --------------------------------------------------------------- the command
@@ -188,12 +206,7 @@ def enclosing_positions(lo, hi, st, w, law, adj, fm, tth, tcs, tsn):  # type: ig
                     cc += math.cos(ref)
                 psi = math.atan2(ss + bi * tsn, cc + bi * tcs)
             else:
-                ss = 0.0
-                cc = 0.0
-                for e in range(adj.ptr[i], adj.ptr[i + 1]):
-                    j = adj.idx[e]
-                    ss += w[S, j]
-                    cc += w[C, j]
+                ss, cc = neighbour_sums(i, w, adj, S, C)
                 psi = math.atan2(ss + bi * tsn, cc + bi * tcs)
             raw = psi + fm.angles[i] * math.exp(-fm.k_r * st[i, SBAR])
             dang = wrap(raw - st[i, ABAR]) / fm.tau
@@ -296,12 +309,7 @@ def law_rhs(lo, hi, w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
     + (M R')_i, with the leader's own estimate of the virtual target.
     """
     for i in range(lo, hi):
-        nx = 0.0
-        ny = 0.0
-        for e in range(adj.ptr[i], adj.ptr[i + 1]):
-            j = adj.idx[e]
-            nx += w[RHX, j]
-            ny += w[RHY, j]
+        nx, ny = neighbour_sums(i, w, adj, RHX, RHY)
         k = law.gains[i]
         p = law.lpos[i]
         lx = 0.0
@@ -313,12 +321,7 @@ def law_rhs(lo, hi, w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
         qx = lx - k * (law.vdeg[i] * w[RHX, i] - nx)
         qy = ly - k * (law.vdeg[i] * w[RHY, i] - ny)
         if fm.adaptive:
-            rx = 0.0
-            ry = 0.0
-            for e in range(adj.ptr[i], adj.ptr[i + 1]):
-                j = adj.idx[e]
-                rx += w[RDX, j]
-                ry += w[RDY, j]
+            rx, ry = neighbour_sums(i, w, adj, RDX, RDY)
             qx = qx + law.deg[i] * w[RDX, i] - rx
             qy = qy + law.deg[i] * w[RDY, i] - ry
         w[QX, i] = qx
@@ -334,12 +337,7 @@ def sampled_solve(lo, hi, w, law, adj):  # type: ignore[no-untyped-def]
     them: :func:`take_sampled` does once every vehicle has its u^k.
     """
     for i in range(lo, hi):
-        ax = 0.0
-        ay = 0.0
-        for e in range(adj.ptr[i], adj.ptr[i + 1]):
-            j = adj.idx[e]
-            ax += w[UX, j]
-            ay += w[UY, j]
+        ax, ay = neighbour_sums(i, w, adj, UX, UY)
         w[UNX, i] = (w[QX, i] + ax) / law.deg[i]
         w[UNY, i] = (w[QY, i] + ay) / law.deg[i]
 

@@ -16,30 +16,9 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from . import phases as ph
 from ._jit import jit
 from .barrier import bin_points, count_infeasible, deadlocks, filter_inputs, separations
-from .phases import (
-    accumulate,
-    arc,
-    dense_solve,
-    derivative,
-    enclosing_positions,
-    first_bad,
-    full_metrics_step,
-    law_rhs,
-    leader_estimates,
-    measure,
-    objective_errors,
-    record,
-    sampled_solve,
-    sparse_solve,
-    speed_statistic,
-    take_sampled,
-    team_metrics,
-    tick_update,
-    unicycle_inputs,
-    virtual_points,
-)
 from .rk4 import combine, rk4_step, stage
 from .structures import TCS, TSN, TTH, VVX, VVY, Model, Scratch
 
@@ -59,18 +38,18 @@ def command(st, w, lw, md, trow, srow, noise, tr, si, scr, sampled):  # type: ig
     law = md.law
     fm = md.formation
     m = law.lead.size
-    virtual_points(0, n, st, w, law)
-    measure(0, m, lw, md.filter, srow, noise, tr, si)
-    leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
-    enclosing_positions(0, n, st, w, law, md.adj, fm, trow[TTH], trow[TCS], trow[TSN])
-    law_rhs(0, n, w, lw, law, md.adj, fm)
+    ph.virtual_points(0, n, st, w, law)
+    ph.measure(0, m, lw, md.filter, srow, noise, tr, si)
+    ph.leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
+    ph.enclosing_positions(0, n, st, w, law, md.adj, fm, trow[TTH], trow[TCS], trow[TSN])
+    ph.law_rhs(0, n, w, lw, law, md.adj, fm)
     if sampled:
-        sampled_solve(0, n, w, law, md.adj)
-        take_sampled(0, n, w)
+        ph.sampled_solve(0, n, w, law, md.adj)
+        ph.take_sampled(0, n, w)
     elif md.solver.dense:
-        dense_solve(0, n, w, md.solver.minv)
+        ph.dense_solve(0, n, w, md.solver.minv)
     else:
-        sparse_solve(w, md.solver, md.L, md.U)
+        ph.sparse_solve(w, md.solver, md.L, md.U)
     sf = md.safety
     if sf.on:
         if sf.grid:
@@ -78,9 +57,9 @@ def command(st, w, lw, md, trow, srow, noise, tr, si, scr, sampled):  # type: ig
         filter_inputs(
             0, n, st, w, law, sf, scr.a, scr.b, scr.cx, scr.cy, scr.start, scr.order, trow
         )
-    unicycle_inputs(0, n, w, law)
+    ph.unicycle_inputs(0, n, w, law)
     if fm.adaptive:
-        speed_statistic(0, n, st, w, lw, law, md.adj, fm)
+        ph.speed_statistic(0, n, st, w, lw, law, md.adj, fm)
 
 
 # The adaptors below give the phases the signatures of rk4_step; inlined, they
@@ -101,9 +80,9 @@ def slope(kout, y, ynext, h, w, lw, md):  # type: ignore[no-untyped-def]
 def finish(y, ks, dt, w, lw, md):  # type: ignore[no-untyped-def]
     """Last RK4 slope, the combination, and the first bad vehicle."""
     n = y.shape[0]
-    derivative(0, n, w, lw, md.law, md.formation, md.filter.on, ks[3])
+    ph.derivative(0, n, w, lw, md.law, md.formation, md.filter.on, ks[3])
     combine(0, n, y, ks, dt)
-    return first_bad(0, n, y)
+    return ph.first_bad(0, n, y)
 
 
 @jit(inline="always")
@@ -114,13 +93,13 @@ def observe(tr, k, st, w, lw, md, tl, out, scr, tick):  # type: ignore[no-untype
     if md.safety.on and tick:
         count_infeasible(tr, w, out)
     if out.rec.shape[2] > 0 and k % out.every == 0:
-        record(0, n, tr, k // out.every, st, w, lw, md.law, md.filter.on, out.rec)
+        ph.record(0, n, tr, k // out.every, st, w, lw, md.law, md.filter.on, out.rec)
     if out.metrics:
-        full = full_metrics_step(k, tl, out)
-        objective_errors(0, n, st, w, md.formation, tl.truth[k], full)
+        full = ph.full_metrics_step(k, tl, out)
+        ph.objective_errors(0, n, st, w, md.formation, tl.truth[k], full)
         if full:
-            accumulate(0, n, tr, k, w, md.formation, tl, out)
-        team_metrics(tr, k, st, w, md.law, md.filter.on, tl, out)
+            ph.accumulate(0, n, tr, k, w, md.formation, tl, out)
+        ph.team_metrics(tr, k, st, w, md.law, md.filter.on, tl, out)
         separations(
             tr, st, tl.truth[k], md.safety, scr.cx, scr.cy, scr.start, scr.fill, scr.order, out
         )
@@ -156,17 +135,17 @@ def steps_trial(tr, k0, k1, st, w, lw, ks, md, tl, noise, out, scr):  # type: ig
             tick = k % tl.sub == 0
             if tick:
                 if k > 0:
-                    tick_update(
+                    ph.tick_update(
                         0, n, st, w, lw, md.law, md.formation, md.filter.on, tl.period, tl.lp_gain
                     )
                 command(st, w, lw, md, tl.tgt[k], srow, noise, tr, si, scr, True)
             else:
-                virtual_points(0, n, st, w, md.law)
+                ph.virtual_points(0, n, st, w, md.law)
             observe(tr, k, st, w, lw, md, tl, out, scr, tick)
             if k == tl.n_steps:
                 return
-            arc(0, n, st, w, dt)
-            bad = first_bad(0, n, st)
+            ph.arc(0, n, st, w, dt)
+            bad = ph.first_bad(0, n, st)
         if bad >= 0:
             out.fail[tr, 0] = k + 1
             out.fail[tr, 1] = bad
