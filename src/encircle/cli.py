@@ -20,7 +20,7 @@ import tempfile
 import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
 
@@ -764,98 +764,57 @@ def _sweep_dry_run(
 # ---------------------------------------------------------------- (decentralized runtime)
 
 
+def _option(default: Any, help: str) -> Any:
+    """A runtime option's default and its help (the flag is the field's name)."""
+    return field(default=default, metadata={"help": help})
+
+
 # The runtime's options (see docs/runtime.md), declared once: each field of
-# `_RuntimeOptions` is an option of `agent`, `world` and `launch`, with this
-# annotation and the field's default (see `_with_runtime_options`).
+# `_RuntimeOptions` is an option --field-name of `agent`, `world` and `launch`,
+# with the field's type, default and help (see `_with_runtime_options`).
 @dataclass(frozen=True)
 class _RuntimeOptions:
-    team: Annotated[str, typer.Option("--team", help="Key prefix: encircle/<team>/...")] = "default"
-    clock: Annotated[str, typer.Option("--clock", help="lockstep (virtual time) or realtime.")] = (
-        "lockstep"
-    )
-    listen: Annotated[
-        list[str] | None, typer.Option("--listen", help="Zenoh endpoint(s) to listen on.")
-    ] = None
-    connect: Annotated[
-        list[str] | None, typer.Option("--connect", help="Zenoh endpoint(s) to connect to.")
-    ] = None
-    deadline: Annotated[
-        float, typer.Option("--deadline", help="Lock-step: wall s the world waits for a tick.")
-    ] = 1.0
-    wait: Annotated[
-        float | None, typer.Option("--wait", help="Wall s an agent waits for its neighbours.")
-    ] = None
-    stale_ticks: Annotated[
-        int, typer.Option("--stale-ticks", help="Ticks after which a silent neighbour is dropped.")
-    ] = 3
-    startup_timeout: Annotated[
-        float, typer.Option("--startup-timeout", help="s to wait for agents.")
-    ] = 30.0
-    idle_timeout: Annotated[
-        float, typer.Option("--idle-timeout", help="s of world silence to exit.")
-    ] = 10.0
-    seed: Annotated[int | None, typer.Option("--seed", help="Root seed (default: scenario's).")] = (
-        None
-    )
-    loss: Annotated[float, typer.Option("--loss", help="Probability a data message is lost.")] = 0.0
-    duplicate: Annotated[
-        float, typer.Option("--duplicate", help="Probability it is sent twice.")
-    ] = 0.0
-    delay: Annotated[float, typer.Option("--delay", help="Probability it is delayed.")] = 0.0
-    delay_time: Annotated[float, typer.Option("--delay-time", help="Delay, wall s.")] = 0.05
-    fault_seed: Annotated[int | None, typer.Option("--fault-seed", help="Seed of the faults.")] = (
-        None
-    )
-    keys: Annotated[
-        str | None,
-        typer.Option("--keys", help="Team keys (encircle keys): mutual TLS, signed messages."),
-    ] = None
-    zenoh_config: Annotated[
-        str | None, typer.Option("--zenoh-config", help="A Zenoh configuration file (JSON5).")
-    ] = None
-    insecure: Annotated[
-        bool, typer.Option("--insecure", help="Allow endpoints off loopback without keys.")
-    ] = False
-    max_missed: Annotated[
-        float, typer.Option("--max-missed", help="Fraction of ticks a vehicle may miss.")
-    ] = 0.05
-    max_speed: Annotated[
-        float, typer.Option("--max-speed", help="Hard limit on commanded speed, m/s.")
-    ] = 100.0
-    max_turn_rate: Annotated[
-        float, typer.Option("--max-turn-rate", help="Hard limit on commanded turn rate, rad/s.")
-    ] = 100.0
+    team: str = _option("default", "Key prefix: encircle/<team>/...")
+    clock: str = _option("lockstep", "lockstep (virtual time) or realtime.")
+    # `_option` is a dataclasses.field (the lists are never shared: the default is None).
+    listen: list[str] | None = _option(None, "Zenoh endpoint(s) to listen on.")  # noqa: RUF009
+    connect: list[str] | None = _option(None, "Zenoh endpoint(s) to connect to.")  # noqa: RUF009
+    deadline: float = _option(1.0, "Lock-step: wall s the world waits for a tick.")
+    wait: float | None = _option(None, "Wall s an agent waits for its neighbours.")
+    stale_ticks: int = _option(3, "Ticks after which a silent neighbour is dropped.")
+    startup_timeout: float = _option(30.0, "s to wait for agents.")
+    idle_timeout: float = _option(10.0, "s of world silence to exit.")
+    seed: int | None = _option(None, "Root seed (default: scenario's).")
+    loss: float = _option(0.0, "Probability a data message is lost.")
+    duplicate: float = _option(0.0, "Probability it is sent twice.")
+    delay: float = _option(0.0, "Probability it is delayed.")
+    delay_time: float = _option(0.05, "Delay, wall s.")
+    fault_seed: int | None = _option(None, "Seed of the faults.")
+    keys: str | None = _option(None, "Team keys (encircle keys): mutual TLS, signed messages.")
+    zenoh_config: str | None = _option(None, "A Zenoh configuration file (JSON5).")
+    insecure: bool = _option(False, "Allow endpoints off loopback without keys.")
+    max_missed: float = _option(0.05, "Fraction of ticks a vehicle may miss.")
+    max_speed: float = _option(100.0, "Hard limit on commanded speed, m/s.")
+    max_turn_rate: float = _option(100.0, "Hard limit on commanded turn rate, rad/s.")
 
     def config(self, default_listen: str) -> RuntimeConfig:
-        """The :class:`~encircle.runtime.config.RuntimeConfig` these options describe."""
+        """The :class:`~encircle.runtime.config.RuntimeConfig` these options describe.
+
+        The options are its fields of the same names, but for the endpoints (the
+        default ``default_listen`` and the world's loopback endpoint) and the
+        faults: the :class:`~encircle.runtime.config.Faults` fields of the same
+        names, with ``fault_seed`` for its ``seed``.
+        """
         from .runtime.config import DEFAULT_ENDPOINT, Faults, RuntimeConfig
 
-        faults = Faults(
-            loss=self.loss,
-            duplicate=self.duplicate,
-            delay=self.delay,
-            delay_time=self.delay_time,
-            seed=self.fault_seed,
+        given = {f.name: getattr(self, f.name) for f in fields(self)}
+        given["faults"] = Faults(
+            seed=given.pop("fault_seed"),
+            **{f.name: given.pop(f.name) for f in fields(Faults) if f.name != "seed"},
         )
-        return RuntimeConfig(
-            team=self.team,
-            clock=self.clock,  # type: ignore[arg-type]  # RuntimeConfig checks the value
-            listen=tuple(self.listen or [default_listen]),
-            connect=tuple(self.connect or [DEFAULT_ENDPOINT]),
-            deadline=self.deadline,
-            wait=self.wait,
-            stale_ticks=self.stale_ticks,
-            startup_timeout=self.startup_timeout,
-            idle_timeout=self.idle_timeout,
-            seed=self.seed,
-            faults=faults,
-            keys=self.keys,
-            zenoh_config=self.zenoh_config,
-            insecure=self.insecure,
-            max_missed=self.max_missed,
-            max_speed=self.max_speed,
-            max_turn_rate=self.max_turn_rate,
-        )
+        given["listen"] = tuple(given["listen"] or [default_listen])
+        given["connect"] = tuple(given["connect"] or [DEFAULT_ENDPOINT])
+        return RuntimeConfig(**given)
 
 
 def _warn_insecure(cfg: RuntimeConfig) -> None:
@@ -882,7 +841,10 @@ def _with_runtime_options(command: Callable[..., None]) -> Callable[..., None]:
             f.name,
             inspect.Parameter.POSITIONAL_OR_KEYWORD,
             default=f.default,
-            annotation=hints[f.name],
+            annotation=Annotated[
+                hints[f.name],
+                typer.Option("--" + f.name.replace("_", "-"), help=f.metadata["help"]),
+            ],
         )
         for f in fields(_RuntimeOptions)
     ]
@@ -900,8 +862,16 @@ def _with_runtime_options(command: Callable[..., None]) -> Callable[..., None]:
     return with_options
 
 
-@app.command("agent")
-@_with_runtime_options
+def _runtime_command(name: str) -> Callable[[Callable[..., None]], Callable[..., None]]:
+    """Register a command ``name`` of the runtime, with the options of :class:`_RuntimeOptions`."""
+
+    def register(command: Callable[..., None]) -> Callable[..., None]:
+        return app.command(name)(_with_runtime_options(command))
+
+    return register
+
+
+@_runtime_command("agent")
 def agent_cmd(
     scenario: Annotated[str, typer.Argument(help="Scenario file or preset name.")],
     vehicle: Annotated[int, typer.Option("--vehicle", help="This agent's vehicle, 1..N.")],
@@ -922,8 +892,7 @@ def agent_cmd(
     guarded(go)
 
 
-@app.command("world")
-@_with_runtime_options
+@_runtime_command("world")
 def world_cmd(
     scenario: Annotated[str, typer.Argument(help="Scenario file or preset name.")],
     runtime: _RuntimeOptions,
@@ -944,8 +913,7 @@ def world_cmd(
         raise fail("the world did not finish (see its log)", 1)
 
 
-@app.command("launch")
-@_with_runtime_options
+@_runtime_command("launch")
 def launch_cmd(
     scenario: Annotated[str, typer.Argument(help="Scenario file or preset name.")],
     out: Annotated[str, typer.Option("--out", help="Output directory.")],
