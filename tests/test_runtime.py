@@ -12,6 +12,7 @@ import json
 import math
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +38,7 @@ from encircle.runtime import (
     encode,
     launch,
 )
+from encircle.runtime.keys import Keyring, identity
 from encircle.runtime.messages import REJECT_REASONS, key
 from encircle.runtime.transport import fault_rng
 from encircle.scenario import Scenario, load_preset
@@ -169,14 +171,23 @@ def test_bad_messages_are_rejected_with_a_reason(
 
 # -------------------------------------------------------------- in-process runs
 class LocalRun:
-    """A world and N agents on a LocalBus (virtual clock)."""
+    """A world and N agents on a LocalBus (virtual clock), each with its keys when
+    ``keys`` is given."""
 
-    def __init__(self, sc: Scenario, cfg: RuntimeConfig, fault_seed: int = 1) -> None:
-        self.sc, self.cfg, self.bus, self.lines = sc, cfg, LocalBus(), []
+    def __init__(
+        self, sc: Scenario, cfg: RuntimeConfig, fault_seed: int = 1, keys: Path | None = None
+    ) -> None:
+        self.sc, self.cfg, self.keys, self.bus = sc, cfg, keys, LocalBus()
         self.fault_seed = fault_seed
-        self.world = World(sc, cfg, self.net(0), boot=1, log=self.lines.append, settle=0.0)
+        self.lines: list[str] = []
+        self.world = World(
+            sc, cfg, self.net(0), boot=1, log=self.lines.append, settle=0.0, keyring=self.ring(0)
+        )
         self.bus.attach(self.world)
         self.agents = {i: self.new_agent(i, boot=1) for i in range(1, sc.vehicles.count + 1)}
+
+    def ring(self, src: int) -> Keyring | None:
+        return None if self.keys is None else Keyring(self.keys, identity(src))
 
     def net(self, src: int) -> Any:
         t = self.bus.transport()
@@ -186,12 +197,49 @@ class LocalRun:
         return t
 
     def new_agent(self, i: int, boot: int) -> Agent:
-        a = Agent(self.sc, i, self.cfg, self.net(i), boot=boot, log=self.lines.append)
+        a = Agent(
+            self.sc,
+            i,
+            self.cfg,
+            self.net(i),
+            boot=boot,
+            log=self.lines.append,
+            keyring=self.ring(i),
+        )
         self.bus.attach(a)
         return a
 
     def run(self, **kw: Any) -> None:
         self.bus.run(lambda: self.world.done, **kw)
+
+    def restart(
+        self,
+        vehicle: int,
+        at: int,
+        down: int,
+        state: dict[str, Any],
+        before: Callable[[], None] | None = None,
+    ) -> Callable[[float], None]:
+        """A hook that stops agent ``vehicle`` at tick ``at`` and starts it again (boot 2)
+        ``down`` ticks later, after calling ``before``.
+
+        ``state`` receives the ticks ``killed`` and ``back`` and, in ``tap``, the
+        number of messages on the bus at the restart.
+        """
+
+        def hook(now: float) -> None:
+            w = self.world
+            if "killed" not in state and w.tick >= at:
+                self.bus.detach(self.agents[vehicle])
+                state["killed"] = w.tick
+            elif "killed" in state and "back" not in state and w.tick >= state["killed"] + down:
+                if before is not None:
+                    before()
+                self.agents[vehicle] = self.new_agent(vehicle, boot=2)
+                state["back"] = w.tick
+                state["tap"] = len(self.bus.tap)
+
+        return hook
 
 
 @pytest.mark.parametrize("sc", [EXPERIMENT, FIVE], ids=["experiment", "five"])
@@ -264,17 +312,7 @@ def test_local_killed_follower_rejoins() -> None:
     cfg = RuntimeConfig(deadline=0.2, stale_ticks=3)
     run = LocalRun(sc, cfg)
     state: dict[str, Any] = {}
-
-    def schedule(now: float) -> None:
-        w = run.world
-        if "killed" not in state and w.tick >= 30:
-            run.bus.detach(run.agents[4])
-            state["killed"] = w.tick
-        elif "killed" in state and "back" not in state and w.tick >= state["killed"] + 8:
-            run.agents[4] = run.new_agent(4, boot=2)
-            state["back"] = w.tick
-
-    run.run(hook=schedule)
+    run.run(hook=run.restart(4, at=30, down=8, state=state))
     w = run.world
     assert w.done and w.filled == w.time.size
     res = w.result()

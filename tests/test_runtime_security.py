@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -19,8 +20,8 @@ import pytest
 from cases import team_keys
 from encircle import simulate
 from encircle.errors import ScenarioError
-from encircle.runtime import Agent, Faults, FaultyTransport, LocalBus, Message, RuntimeConfig, World
-from encircle.runtime.keys import Keyring, identity, init_team, issue
+from encircle.runtime import Faults, Message, RuntimeConfig
+from encircle.runtime.keys import Keyring, init_team, issue
 from encircle.runtime.messages import (
     BOOT_SKEW,
     ROS2_NAMES,
@@ -31,9 +32,8 @@ from encircle.runtime.messages import (
     key,
     ros2_msg,
 )
-from encircle.runtime.transport import fault_rng
 from encircle.scenario import Scenario, load_preset
-from test_runtime import EXPERIMENT, FIVE, assert_same_run
+from test_runtime import EXPERIMENT, FIVE, LocalRun, assert_same_run
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "ros2"
 
@@ -161,46 +161,29 @@ def test_a_huge_boot_does_not_lock_out_the_real_sender() -> None:
 
 
 # ------------------------------------------------------------------ secured runs
-class Team:
+class Team(LocalRun):
     """A world and N agents on a LocalBus, each with its keys when ``keys`` is given."""
 
     def __init__(
         self, sc: Scenario, cfg: RuntimeConfig, keys: Path | None = None, fault_seed: int = 1
     ) -> None:
-        self.sc, self.cfg, self.keys, self.bus = sc, cfg, keys, LocalBus()
-        self.fault_seed = fault_seed
-        self.lines: list[str] = []
-        self.world = World(
-            sc, cfg, self.net(0), boot=1, log=self.lines.append, settle=0.0, keyring=self.ring(0)
-        )
-        self.bus.attach(self.world)
-        self.agents = {i: self.agent(i, boot=1) for i in range(1, sc.vehicles.count + 1)}
+        super().__init__(sc, cfg, fault_seed=fault_seed, keys=keys)
 
-    def ring(self, src: int) -> Keyring | None:
-        return None if self.keys is None else Keyring(self.keys, identity(src))
+    def once_at(
+        self, tick: int, done: list[bool]
+    ) -> Callable[[Callable[[float], None]], Callable[[float], None]]:
+        """Make a hook that runs once, at the first instant of the world's ``tick``
+        (and appends to ``done`` when it has)."""
 
-    def net(self, src: int) -> Any:
-        t = self.bus.transport()
-        if self.cfg.faults.active:
-            rng = fault_rng(self.fault_seed, src)
-            return FaultyTransport(t, self.cfg.faults, rng, lambda: self.bus.now)
-        return t
+        def decorate(action: Callable[[float], None]) -> Callable[[float], None]:
+            def hook(now: float) -> None:
+                if not done and self.world.tick == tick:
+                    done.append(True)
+                    action(now)
 
-    def agent(self, i: int, boot: int) -> Agent:
-        a = Agent(
-            self.sc,
-            i,
-            self.cfg,
-            self.net(i),
-            boot=boot,
-            log=self.lines.append,
-            keyring=self.ring(i),
-        )
-        self.bus.attach(a)
-        return a
+            return hook
 
-    def run(self, **kw: Any) -> None:
-        self.bus.run(lambda: self.world.done, **kw)
+        return decorate
 
     def refused(self) -> dict[str, int]:
         total = dict.fromkeys(SECURITY_REASONS, 0)
@@ -235,10 +218,8 @@ def test_a_peer_with_vehicle_2s_key_cannot_speak_for_others(keys: Path) -> None:
     expected = dict.fromkeys(SECURITY_REASONS, 0)
     done: list[bool] = []
 
+    @team.once_at(20, done)
     def attack(now: float) -> None:
-        if done or team.world.tick != 20:
-            return
-        done.append(True)
         big = 10**9
         forged = [
             # as vehicle 3, signed with vehicle 2's key
@@ -289,10 +270,8 @@ def test_replays_and_huge_boots_do_not_lock_out_the_real_sender() -> None:
     team = Team(EXPERIMENT, RuntimeConfig(team="blue"))
     done: list[bool] = []
 
+    @team.once_at(15, done)
     def attack(now: float) -> None:
-        if done or team.world.tick != 15:
-            return
-        done.append(True)
         k = key("blue", "state", 1)
         real = [p for kk, p in team.bus.tap if kk == k]
         new = json.loads(real[-1])
@@ -319,10 +298,8 @@ def test_the_world_bounds_every_command() -> None:
     team = Team(sc, RuntimeConfig(team="blue"))
     done: list[bool] = []
 
+    @team.once_at(10, done)
     def attack(now: float) -> None:
-        if done or team.world.tick != 10:
-            return
-        done.append(True)
         k = key("blue", "cmd", 1)
         real = json.loads(next(p for kk, p in reversed(team.bus.tap) if kk == k))
         tick = team.world.tick
@@ -348,10 +325,8 @@ def test_ticks_far_ahead_of_the_world_are_refused() -> None:
     team = Team(EXPERIMENT, RuntimeConfig(team="blue"))
     done: list[bool] = []
 
+    @team.once_at(5, done)
     def attack(now: float) -> None:
-        if done or team.world.tick != 5:
-            return
-        done.append(True)
         k = key("blue", "cmd", 2)
         real = json.loads(next(p for kk, p in reversed(team.bus.tap) if kk == k))
         team.bus.inject(k, json.dumps({**real, "seq": 10**6, "tick": 10**6}).encode())
@@ -404,20 +379,13 @@ def test_a_restarted_leader_rejoins_with_its_filter_state() -> None:
     team = Team(sc, cfg)
     state: dict[str, Any] = {}
 
-    def schedule(now: float) -> None:
-        w = team.world
-        if "killed" not in state and w.tick >= 30:
-            team.bus.detach(team.agents[1])
-            state["killed"] = w.tick
-        elif "killed" in state and "back" not in state and w.tick >= state["killed"] + 6:
-            state["held"] = w.xc[0].copy()
-            team.agents[1] = team.agent(1, boot=2)
-            state["back"] = len(team.bus.tap)
+    def hold() -> None:
+        state["held"] = team.world.xc[0].copy()
 
-    team.run(hook=schedule)
+    team.run(hook=team.restart(1, at=30, down=6, state=state, before=hold))
     assert team.world.done and "back" in state
     k = key("default", "state", 1)
-    first = next(json.loads(p) for kk, p in team.bus.tap[state["back"] :] if kk == k)
+    first = next(json.loads(p) for kk, p in team.bus.tap[state["tap"] :] if kk == k)
     assert first["boot"] == 2
     # Its filter starts from the state of its last command, not from a raw measurement.
     np.testing.assert_array_equal(first["xc"], state["held"])
