@@ -46,7 +46,7 @@ from encircle.layout import ANGLE, FILT, POSE, SPEED, STATE_CHANNELS, TARGET_VAR
 from encircle.plan import Plan, check_sampled_stability, draw_trials, make_plan, time_grid
 from encircle.results import Result
 from encircle.scenario import Scenario, load_scenario
-from encircle.targets import Target, TargetState, virtual_target
+from encircle.targets import TargetState, virtual_target
 from encircle.vehicles import (
     arc_step,
     inverse_input,
@@ -258,28 +258,18 @@ def _check_finite(
         )
 
 
-def simulate_reference(
-    scenario: Scenario | dict[str, Any],
-    *,
-    trials: int = 1,
-    seed: int | None = None,
-    first_trial: int = 0,
-    target: Target | None = None,
-) -> Result:
+def simulate_reference(scenario: Scenario | dict[str, Any], *, trials: int = 1) -> Result:
     """:func:`encircle.simulate` (full record, trial schedule), step by step in NumPy.
 
-    The arguments, the result and the errors are those of :func:`encircle.simulate`
-    with ``record="full"``; only the arithmetic of a step differs.
+    The result and the errors are those of ``encircle.simulate(scenario,
+    trials=trials)`` (the scenario's seed and target, trials 0 to T - 1); only the
+    arithmetic of a step differs.
     """
     sc = load_scenario(scenario)
     if not isinstance(trials, int) or trials < 1:
         raise ScenarioError("trials", f"got {trials!r}, expected a whole number >= 1")
-    if first_trial < 0:
-        raise ScenarioError("first_trial", f"got {first_trial!r}, expected >= 0")
-    root = sc.seed if seed is None else int(seed)
-    if root < 0:
-        raise ScenarioError("seed", f"got {root}, expected a non-negative integer")
-    plan = make_plan(sc, target)
+    root, first_trial = sc.seed, 0
+    plan = make_plan(sc)
     if sc.mode == "sampled" and not sc.allow_unstable:
         check_sampled_stability(plan)
 

@@ -161,6 +161,19 @@ def test_a_huge_boot_does_not_lock_out_the_real_sender() -> None:
 
 
 # ------------------------------------------------------------------ secured runs
+class Once:
+    """A hook that calls ``action(now)`` once, at the first instant of ``run``'s tick
+    ``tick``; ``done`` says whether it has."""
+
+    def __init__(self, run: LocalRun, tick: int, action: Callable[[float], None]) -> None:
+        self.run, self.tick, self.action, self.done = run, tick, action, False
+
+    def __call__(self, now: float) -> None:
+        if not self.done and self.run.world.tick == self.tick:
+            self.done = True
+            self.action(now)
+
+
 class Team(LocalRun):
     """A world and N agents on a LocalBus, each with its keys when ``keys`` is given."""
 
@@ -169,21 +182,9 @@ class Team(LocalRun):
     ) -> None:
         super().__init__(sc, cfg, fault_seed=fault_seed, keys=keys)
 
-    def once_at(
-        self, tick: int, done: list[bool]
-    ) -> Callable[[Callable[[float], None]], Callable[[float], None]]:
-        """Make a hook that runs once, at the first instant of the world's ``tick``
-        (and appends to ``done`` when it has)."""
-
-        def decorate(action: Callable[[float], None]) -> Callable[[float], None]:
-            def hook(now: float) -> None:
-                if not done and self.world.tick == tick:
-                    done.append(True)
-                    action(now)
-
-            return hook
-
-        return decorate
+    def once_at(self, tick: int) -> Callable[[Callable[[float], None]], Once]:
+        """Make ``action`` a hook that runs once, at the first instant of the world's ``tick``."""
+        return lambda action: Once(self, tick, action)
 
     def refused(self) -> dict[str, int]:
         total = dict.fromkeys(SECURITY_REASONS, 0)
@@ -216,9 +217,8 @@ def test_a_peer_with_vehicle_2s_key_cannot_speak_for_others(keys: Path) -> None:
     state_body = {"r_vv": [50.0, 50.0], "R": [0.0, 0.0], "u": [9.0, 9.0]}
     cmd_body = {"v": 1e300, "omega": -1e300, "u": [1e300, 0.0], "R": [0.0, 0.0]}
     expected = dict.fromkeys(SECURITY_REASONS, 0)
-    done: list[bool] = []
 
-    @team.once_at(20, done)
+    @team.once_at(20)
     def attack(now: float) -> None:
         big = 10**9
         forged = [
@@ -248,7 +248,7 @@ def test_a_peer_with_vehicle_2s_key_cannot_speak_for_others(keys: Path) -> None:
         expected["unsigned"] += _subscribers(team, key("blue", "state", 1))
 
     team.run(hook=attack)
-    assert done
+    assert attack.done
     got = team.refused()
     assert got == expected, (got, expected)
     assert sum(got.values()) >= 8
@@ -268,9 +268,8 @@ def _subscribers(team: Team, k: str) -> int:
 def test_replays_and_huge_boots_do_not_lock_out_the_real_sender() -> None:
     """Without keys: a replayed message and a huge boot are refused; vehicle 1 goes on."""
     team = Team(EXPERIMENT, RuntimeConfig(team="blue"))
-    done: list[bool] = []
 
-    @team.once_at(15, done)
+    @team.once_at(15)
     def attack(now: float) -> None:
         k = key("blue", "state", 1)
         real = [p for kk, p in team.bus.tap if kk == k]
@@ -296,9 +295,8 @@ def test_the_world_bounds_every_command() -> None:
     """A huge (finite) command is clipped to the vehicle's limits; huge vectors are refused."""
     sc = EXPERIMENT
     team = Team(sc, RuntimeConfig(team="blue"))
-    done: list[bool] = []
 
-    @team.once_at(10, done)
+    @team.once_at(10)
     def attack(now: float) -> None:
         k = key("blue", "cmd", 1)
         real = json.loads(next(p for kk, p in reversed(team.bus.tap) if kk == k))
@@ -311,7 +309,7 @@ def test_the_world_bounds_every_command() -> None:
     team.run(hook=attack)
     w = team.world
     res = w.result()
-    assert done and w.done
+    assert attack.done and w.done
     assert w.clipped[0] >= 1 and w.rejected["bounds"] == 1
     for name in ("x", "y", "theta", "v", "omega", "u_x"):
         assert np.isfinite(res.data[name]).all(), name
@@ -323,9 +321,8 @@ def test_the_world_bounds_every_command() -> None:
 
 def test_ticks_far_ahead_of_the_world_are_refused() -> None:
     team = Team(EXPERIMENT, RuntimeConfig(team="blue"))
-    done: list[bool] = []
 
-    @team.once_at(5, done)
+    @team.once_at(5)
     def attack(now: float) -> None:
         k = key("blue", "cmd", 2)
         real = json.loads(next(p for kk, p in reversed(team.bus.tap) if kk == k))

@@ -63,6 +63,16 @@ def _bucket(gx, gy, mask):  # type: ignore[no-untyped-def]
     return ((gx * _HX) ^ (gy * _HY)) & mask
 
 
+@jit(forceinline=True)
+def _block_cell(i, ox, oy, cx, cy, start, mask):  # type: ignore[no-untyped-def]
+    """The cell (gx, gy) at offset (ox, oy) from vehicle i's and the range [e0, e1) of
+    ``order`` holding its bucket's points (other cells' points may share the bucket)."""
+    gx = cx[i] + ox
+    gy = cy[i] + oy
+    g = _bucket(gx, gy, mask)
+    return gx, gy, start[g], start[g + 1]
+
+
 @jit()
 def bin_points(xs, ys, cell, cx, cy, start, fill, order):  # type: ignore[no-untyped-def]
     """Bin the points (xs[i], ys[i]) into cells of side ``cell`` (m) by a counting sort.
@@ -143,10 +153,8 @@ def separations(tr, st, grow, sf, cx, cy, start, fill, order, out):  # type: ign
         for i in range(n):
             for ox in range(-1, 2):
                 for oy in range(-1, 2):
-                    gx = cx[i] + ox
-                    gy = cy[i] + oy
-                    g = _bucket(gx, gy, mask)
-                    for e in range(start[g], start[g + 1]):
+                    gx, gy, e0, e1 = _block_cell(i, ox, oy, cx, cy, start, mask)
+                    for e in range(e0, e1):
                         j = order[e]
                         if j > i and cx[j] == gx and cy[j] == gy:
                             best = _close_pair(tr, i, j, st, sf, out, best)
@@ -202,10 +210,8 @@ def filter_inputs(lo, hi, st, w, law, sf, a, b, cx, cy, start, order, trow):  # 
                 nxt = n
                 for ox in range(-1, 2):
                     for oy in range(-1, 2):
-                        gx = cx[i] + ox
-                        gy = cy[i] + oy
-                        g = _bucket(gx, gy, mask)
-                        for e in range(start[g], start[g + 1]):
+                        gx, gy, e0, e1 = _block_cell(i, ox, oy, cx, cy, start, mask)
+                        for e in range(e0, e1):
                             j = order[e]
                             if j > last and j < nxt and cx[j] == gx and cy[j] == gy:
                                 nxt = j
