@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 import tomllib
+import typing
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +27,7 @@ from encircle.scenario import (
     set_path,
     spec_at,
 )
-from encircle.scenario.paths import field_at, key_paths
+from encircle.scenario.paths import field_at, key_paths, table_spec, tagged_members
 
 REFERENCE = Path(__file__).resolve().parent.parent / "docs" / "scenario-reference.md"
 
@@ -230,21 +231,26 @@ def test_unknown_preset_suggests_close_name() -> None:
 
 
 # ------------------------------------------------------------------ the reference doc
-SECTIONS: list[tuple[str, type[BaseModel]]] = [
-    ("", Scenario),
-    ("vehicles", schema.VehiclesSpec),
-    ("vehicles.initial_region", schema.Region),
-    ("formation", schema.FormationSpec),
-    ("target:line", schema.LineSpec),
-    ("target:ramp", schema.RampSpec),
-    ("target:circle", schema.CircleSpec),
-    ("target:waypoints", schema.WaypointsSpec),
-    ("graph", schema.GraphSpec),
-    ("filter", schema.FilterSpec),
-    ("sensor", schema.SensorSpec),
-    ("safety", schema.SafetySpec),
-    ("obstacles", schema.ObstacleSpec),
-]
+def _sections(model: type[BaseModel], prefix: str = "") -> list[tuple[str, type[BaseModel]]]:
+    """Every table of the schema by its heading in the reference: the dotted path, an
+    array of tables by its name, a tagged union's members as ``"target:line"``."""
+    out = [(prefix, model)]
+    for name, info in model.model_fields.items():
+        path = f"{prefix}.{name}" if prefix else name
+        members = tagged_members(info)
+        if members:
+            out += [(f"{path}:{tag}", member) for tag, member in members.items()]
+            continue
+        sub = table_spec(info, None)
+        if sub is None and typing.get_origin(info.annotation) is list:  # [[name]]
+            (item,) = typing.get_args(info.annotation)
+            sub = item if isinstance(item, type) and issubclass(item, BaseModel) else None
+        if sub is not None:
+            out += _sections(sub, path)
+    return out
+
+
+SECTIONS = _sections(Scenario)
 
 
 def _reference_rows() -> dict[str, dict[str, list[str]]]:
