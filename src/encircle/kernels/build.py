@@ -457,6 +457,7 @@ def chunk_outputs(out: Outputs, c0: int, c1: int) -> Outputs:
     Every array of :class:`~.structures.Outputs` is indexed by trial first; the
     scalars (``every``, ``metrics``, ``settle``, ``ens_every``) are shared.
     """
-    return out._replace(
-        **{k: v[c0:c1] for k, v in out._asdict().items() if isinstance(v, np.ndarray)}
-    )
+    views: dict[str, Any] = {
+        k: v[c0:c1] for k, v in out._asdict().items() if isinstance(v, np.ndarray)
+    }
+    return out._replace(**views)

@@ -83,6 +83,11 @@ Vec3 = tuple[float, float, float]
 _STRICT = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
 
 
+def _leaders(description: str) -> Any:
+    """A field only leaders send (followers leave it out: ``None``)."""
+    return Field(None, description="leaders: " + description)
+
+
 class Header(BaseModel):
     """The common header of every message."""
 
@@ -121,9 +126,9 @@ class Observation(Header):
 
     type: Literal["obs"]
     pose: Vec3 = Field(description="[x, y, theta] of vehicle i, m, m, rad")
-    meas: Vec2 | None = Field(None, description="leaders: held noisy target measurement (32), m")
-    target: Target | None = Field(None, description="leaders: the target as measured")
-    xc: Vec2 | None = Field(None, description="leaders: the filter state last commanded, m")
+    meas: Vec2 | None = _leaders("held noisy target measurement (32), m")
+    target: Target | None = _leaders("the target as measured")
+    xc: Vec2 | None = _leaders("the filter state last commanded, m")
 
 
 class State(Header):
@@ -133,8 +138,8 @@ class State(Header):
     r_vv: Vec2 = Field(description="virtual-vehicle position (6), m")
     R: Vec2 = Field(description="enclosing position R_i (16), m")
     u: Vec2 = Field(description="input of the previous tick u_i^{k-1}, m/s")
-    xc: Vec2 | None = Field(None, description="leaders: consensus-filter state (34), m")
-    meas: Vec2 | None = Field(None, description="leaders: the measurement this tick, m")
+    xc: Vec2 | None = _leaders("consensus-filter state (34), m")
+    meas: Vec2 | None = _leaders("the measurement this tick, m")
 
 
 class Command(Header):
@@ -145,7 +150,7 @@ class Command(Header):
     omega: float = Field(description="angular speed command (10), rad/s")
     u: Vec2 = Field(description="virtual-vehicle input u_i^k, m/s")
     R: Vec2 = Field(description="enclosing position R_i, m")
-    xc: Vec2 | None = Field(None, description="leaders: filter state, m")
+    xc: Vec2 | None = _leaders("filter state, m")
 
 
 class Clock(Header):
