@@ -12,6 +12,7 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import KW_ONLY, dataclass
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
@@ -38,6 +39,7 @@ MIN_SECONDS = 1.0
 ProgressArg = bool | Callable[[int, int], None] | None
 
 
+@dataclass(eq=False, repr=False)
 class ProgressBar:
     """A rich progress bar for work expected to last over :data:`MIN_SECONDS`.
 
@@ -62,26 +64,21 @@ class ProgressBar:
         Where to draw (default: standard error).
     """
 
-    def __init__(
-        self,
-        label: str,
-        *,
-        total: float = 1.0,
-        completed: float = 0.0,
-        show: bool | None = None,
-        unit: str | None = None,
-        console: Console | None = None,
-    ) -> None:
-        self.label = label
-        self.total = total
-        self.completed = completed
-        self.unit = unit
-        self.console = console
-        if show is None:
-            show = console.is_terminal if console is not None else sys.stderr.isatty()
-        self.show = show
+    label: str
+    _: KW_ONLY
+    total: float = 1.0
+    completed: float = 0.0
+    show: bool | None = None
+    unit: str | None = None
+    console: Console | None = None
+
+    def __post_init__(self) -> None:
+        if self.show is None:
+            self.show = (
+                self.console.is_terminal if self.console is not None else sys.stderr.isatty()
+            )
         self.start = time.monotonic()
-        self._initial = completed
+        self._initial = self.completed
         self.bar: Progress | None = None
         self._task: Any = None
 
