@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -19,8 +20,8 @@ import pytest
 from cases import team_keys
 from encircle import simulate
 from encircle.errors import ScenarioError
-from encircle.runtime import Agent, Faults, FaultyTransport, LocalBus, Message, RuntimeConfig, World
-from encircle.runtime.keys import Keyring, identity, init_team, issue
+from encircle.runtime import Faults, Message, RuntimeConfig
+from encircle.runtime.keys import Keyring, init_team, issue
 from encircle.runtime.messages import (
     BOOT_SKEW,
     ROS2_NAMES,
@@ -31,9 +32,8 @@ from encircle.runtime.messages import (
     key,
     ros2_msg,
 )
-from encircle.runtime.transport import fault_rng
 from encircle.scenario import Scenario, load_preset
-from test_runtime import EXPERIMENT, FIVE, assert_same_run
+from test_runtime import EXPERIMENT, FIVE, LocalRun, assert_same_run
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "ros2"
 
@@ -161,46 +161,30 @@ def test_a_huge_boot_does_not_lock_out_the_real_sender() -> None:
 
 
 # ------------------------------------------------------------------ secured runs
-class Team:
+class Once:
+    """A hook that calls ``action(now)`` once, at the first instant of ``run``'s tick
+    ``tick``; ``done`` says whether it has."""
+
+    def __init__(self, run: LocalRun, tick: int, action: Callable[[float], None]) -> None:
+        self.run, self.tick, self.action, self.done = run, tick, action, False
+
+    def __call__(self, now: float) -> None:
+        if not self.done and self.run.world.tick == self.tick:
+            self.done = True
+            self.action(now)
+
+
+class Team(LocalRun):
     """A world and N agents on a LocalBus, each with its keys when ``keys`` is given."""
 
     def __init__(
         self, sc: Scenario, cfg: RuntimeConfig, keys: Path | None = None, fault_seed: int = 1
     ) -> None:
-        self.sc, self.cfg, self.keys, self.bus = sc, cfg, keys, LocalBus()
-        self.fault_seed = fault_seed
-        self.lines: list[str] = []
-        self.world = World(
-            sc, cfg, self.net(0), boot=1, log=self.lines.append, settle=0.0, keyring=self.ring(0)
-        )
-        self.bus.attach(self.world)
-        self.agents = {i: self.agent(i, boot=1) for i in range(1, sc.vehicles.count + 1)}
+        super().__init__(sc, cfg, fault_seed=fault_seed, keys=keys)
 
-    def ring(self, src: int) -> Keyring | None:
-        return None if self.keys is None else Keyring(self.keys, identity(src))
-
-    def net(self, src: int) -> Any:
-        t = self.bus.transport()
-        if self.cfg.faults.active:
-            rng = fault_rng(self.fault_seed, src)
-            return FaultyTransport(t, self.cfg.faults, rng, lambda: self.bus.now)
-        return t
-
-    def agent(self, i: int, boot: int) -> Agent:
-        a = Agent(
-            self.sc,
-            i,
-            self.cfg,
-            self.net(i),
-            boot=boot,
-            log=self.lines.append,
-            keyring=self.ring(i),
-        )
-        self.bus.attach(a)
-        return a
-
-    def run(self, **kw: Any) -> None:
-        self.bus.run(lambda: self.world.done, **kw)
+    def once_at(self, tick: int) -> Callable[[Callable[[float], None]], Once]:
+        """Make ``action`` a hook that runs once, at the first instant of the world's ``tick``."""
+        return lambda action: Once(self, tick, action)
 
     def refused(self) -> dict[str, int]:
         total = dict.fromkeys(SECURITY_REASONS, 0)
@@ -233,12 +217,9 @@ def test_a_peer_with_vehicle_2s_key_cannot_speak_for_others(keys: Path) -> None:
     state_body = {"r_vv": [50.0, 50.0], "R": [0.0, 0.0], "u": [9.0, 9.0]}
     cmd_body = {"v": 1e300, "omega": -1e300, "u": [1e300, 0.0], "R": [0.0, 0.0]}
     expected = dict.fromkeys(SECURITY_REASONS, 0)
-    done: list[bool] = []
 
+    @team.once_at(20)
     def attack(now: float) -> None:
-        if done or team.world.tick != 20:
-            return
-        done.append(True)
         big = 10**9
         forged = [
             # as vehicle 3, signed with vehicle 2's key
@@ -267,7 +248,7 @@ def test_a_peer_with_vehicle_2s_key_cannot_speak_for_others(keys: Path) -> None:
         expected["unsigned"] += _subscribers(team, key("blue", "state", 1))
 
     team.run(hook=attack)
-    assert done
+    assert attack.done
     got = team.refused()
     assert got == expected, (got, expected)
     assert sum(got.values()) >= 8
@@ -287,12 +268,9 @@ def _subscribers(team: Team, k: str) -> int:
 def test_replays_and_huge_boots_do_not_lock_out_the_real_sender() -> None:
     """Without keys: a replayed message and a huge boot are refused; vehicle 1 goes on."""
     team = Team(EXPERIMENT, RuntimeConfig(team="blue"))
-    done: list[bool] = []
 
+    @team.once_at(15)
     def attack(now: float) -> None:
-        if done or team.world.tick != 15:
-            return
-        done.append(True)
         k = key("blue", "state", 1)
         real = [p for kk, p in team.bus.tap if kk == k]
         new = json.loads(real[-1])
@@ -317,12 +295,9 @@ def test_the_world_bounds_every_command() -> None:
     """A huge (finite) command is clipped to the vehicle's limits; huge vectors are refused."""
     sc = EXPERIMENT
     team = Team(sc, RuntimeConfig(team="blue"))
-    done: list[bool] = []
 
+    @team.once_at(10)
     def attack(now: float) -> None:
-        if done or team.world.tick != 10:
-            return
-        done.append(True)
         k = key("blue", "cmd", 1)
         real = json.loads(next(p for kk, p in reversed(team.bus.tap) if kk == k))
         tick = team.world.tick
@@ -334,7 +309,7 @@ def test_the_world_bounds_every_command() -> None:
     team.run(hook=attack)
     w = team.world
     res = w.result()
-    assert done and w.done
+    assert attack.done and w.done
     assert w.clipped[0] >= 1 and w.rejected["bounds"] == 1
     for name in ("x", "y", "theta", "v", "omega", "u_x"):
         assert np.isfinite(res.data[name]).all(), name
@@ -346,12 +321,9 @@ def test_the_world_bounds_every_command() -> None:
 
 def test_ticks_far_ahead_of_the_world_are_refused() -> None:
     team = Team(EXPERIMENT, RuntimeConfig(team="blue"))
-    done: list[bool] = []
 
+    @team.once_at(5)
     def attack(now: float) -> None:
-        if done or team.world.tick != 5:
-            return
-        done.append(True)
         k = key("blue", "cmd", 2)
         real = json.loads(next(p for kk, p in reversed(team.bus.tap) if kk == k))
         team.bus.inject(k, json.dumps({**real, "seq": 10**6, "tick": 10**6}).encode())
@@ -404,20 +376,13 @@ def test_a_restarted_leader_rejoins_with_its_filter_state() -> None:
     team = Team(sc, cfg)
     state: dict[str, Any] = {}
 
-    def schedule(now: float) -> None:
-        w = team.world
-        if "killed" not in state and w.tick >= 30:
-            team.bus.detach(team.agents[1])
-            state["killed"] = w.tick
-        elif "killed" in state and "back" not in state and w.tick >= state["killed"] + 6:
-            state["held"] = w.xc[0].copy()
-            team.agents[1] = team.agent(1, boot=2)
-            state["back"] = len(team.bus.tap)
+    def hold() -> None:
+        state["held"] = team.world.xc[0].copy()
 
-    team.run(hook=schedule)
+    team.run(hook=team.restart(1, at=30, down=6, state=state, before=hold))
     assert team.world.done and "back" in state
     k = key("default", "state", 1)
-    first = next(json.loads(p) for kk, p in team.bus.tap[state["back"] :] if kk == k)
+    first = next(json.loads(p) for kk, p in team.bus.tap[state["tap"] :] if kk == k)
     assert first["boot"] == 2
     # Its filter starts from the state of its last command, not from a raw measurement.
     np.testing.assert_array_equal(first["xc"], state["held"])
