@@ -574,7 +574,7 @@ def test_schedules_agree_with_the_filter_on(mode: str) -> None:
     sc = encircle.load_scenario("paper-experiment").replace(
         **{"safety.enabled": True, "duration": 6.0, "mode": mode, "vehicles.count": 70,
            "graph.edges": _ring(70, list(range(1, 71))), "graph.undirected": True,
-           "formation.radius": 8.0,
+           "formation.radius": 10.0,
            **WIDE}
     )  # fmt: skip
     a = encircle.simulate(sc, trials=1, seed=2, record=1, schedule="trials")

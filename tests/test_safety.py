@@ -528,3 +528,53 @@ def test_detect_deadlock() -> None:
     assert not safety.detect_deadlock(
         np.zeros((0, 3)), np.zeros((0, 3)), speed_tol=0.05, error_tol=0.1
     ).any()
+
+
+# ------------------------------------------------------------------ the sampled form's circle
+def _sampled_team(n: int, **updates: object) -> object:
+    from encircle import load_scenario
+
+    ring = [["target", 1], ["target", 2]] + [[i, i % n + 1] for i in range(1, n + 1)]
+    return load_scenario("paper-experiment").replace(
+        **{"vehicles.count": n, "graph.edges": ring, "graph.undirected": True, **updates}
+    )
+
+
+@pytest.mark.parametrize("target", [{}, {"target": {"motion": "circle", "speed": 0.3}}])
+def test_sampled_feasibility_uses_the_distances_of_the_kernels(target: dict[str, object]) -> None:
+    from encircle.kernels import build
+    from encircle.plan import make_plan
+
+    sc = _sampled_team(12, **{"safety.enabled": True, "formation.radius": 3.0, **target})
+    report = sc.safety_feasibility()  # type: ignore[attr-defined]
+    kernel = build.safety(make_plan(sc), exact=False)  # type: ignore[arg-type]
+    assert report["form"] == "sampled" and report["feasible"]
+    assert report["distance"] == kernel.d_pair
+    assert report["target_distance"] == kernel.d_target
+    lim = sc.safety_limits  # type: ignore[attr-defined]
+    assert report["distance"] > lim.distance and report["target_distance"] > lim.target_distance
+
+
+def test_sampled_feasibility_refuses_a_circle_inside_the_tightened_distance() -> None:
+    n = 12
+    # A target at rest: the share limit of a moving formation does not bind at the edge.
+    on = {"safety.enabled": True, "target.speed": 0.0}
+    # The report of the filter-off team gives the distances the filter would use.
+    d2 = _sampled_team(n, **{"target.speed": 0.0}).safety_feasibility()["distance"]  # type: ignore[attr-defined]
+    d = _sampled_team(n).safety_limits.distance  # type: ignore[attr-defined]
+    edge = d2 / (2.0 * math.sin(math.pi / n))  # neighbours exactly d_2 apart
+    assert edge > 1.01 * d / (2.0 * math.sin(math.pi / n))
+    _sampled_team(n, **on, **{"formation.radius": edge * (1 + 1e-9)})
+    with pytest.raises(ScenarioError, match=r"^formation.radius: .*sampled form's distance d_2"):
+        _sampled_team(n, **on, **{"formation.radius": edge * (1 - 1e-9)})
+    # Between the continuous and the sampled limit: exact mode takes the circle, sampled not.
+    between = 0.5 * (edge + d / (2.0 * math.sin(math.pi / n)))
+    _sampled_team(n, **on, **{"formation.radius": between, "mode": "exact"})
+    with pytest.raises(ScenarioError, match=r"^formation.radius: "):
+        _sampled_team(n, **on, **{"formation.radius": between})
+    # The target's keep-out disc, tightened the same way: three vehicles, the target binds.
+    form = _sampled_team(3).safety_feasibility()  # type: ignore[attr-defined]
+    near = 0.1 + form["target_distance"]  # xi - |r_d| = d_2 of the target
+    _sampled_team(3, **on, **{"formation.radius": near * (1 + 1e-9)})
+    with pytest.raises(ScenarioError, match=r"the target distance .* \(the sampled form's d_2\)"):
+        _sampled_team(3, **on, **{"formation.radius": near * (1 - 1e-9)})

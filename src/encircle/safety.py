@@ -44,7 +44,7 @@ rates in rad/s, periods in s, barrier gains :math:`\gamma` in 1/s.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import numba
 import numpy as np
@@ -54,7 +54,10 @@ from .errors import ScenarioError
 __all__ = [
     "CONSTRAINED",
     "INFEASIBLE",
+    "SAMPLED_STEP",
+    "SAMPLED_TURN",
     "UNCHANGED",
+    "SampledForm",
     "arc_deviation_bound",
     "check_distance",
     "check_formation",
@@ -66,6 +69,7 @@ __all__ = [
     "obstacle_halfplane",
     "pair_halfplane",
     "sampled_distances",
+    "sampled_form",
     "solve_qp2",
     "solve_qp2_compiled",
     "speed_halfplanes",
@@ -336,6 +340,72 @@ def team_deviation_bound(
         return math.inf
     # The formula of arc_deviation_bound, repeated so that this compiles on its own.
     return (v_max + omega_max * offset_norm) * period * min(0.5 * omega_max * period, 2.0)
+
+
+#: Sampled mode without ``v_max`` (``omega_max``): the filter caps |v| at SAMPLED_STEP
+#: safety distances per tick and |omega| at SAMPLED_TURN rad per tick, so that the arcs
+#: between ticks have a bound (:func:`team_deviation_bound`) to tighten the distances by.
+SAMPLED_STEP = 1.0
+SAMPLED_TURN = 0.5
+
+
+class SampledForm(NamedTuple):
+    """The sampled barrier form of a team's distances (:func:`sampled_form`)."""
+
+    v_cap: float  # |v| limit the QP imposes, m/s
+    omega_cap: float  # |omega| limit the QP imposes, rad/s
+    deviation: float  # eps, a vehicle's departure from its line over a hold, m
+    target_deviation: float  # eps_0, the target's departure over a hold, m
+    gamma: float  # 1 / T_s, 1/s
+    distance: float  # d_2 of a pair (deviation 2 eps), m
+    target_distance: float  # d_2 of the target (deviation eps + eps_0), m
+
+
+def sampled_form(
+    distance: float,
+    target_distance: float,
+    offset_norm: float,
+    period: float,
+    v_max: float | None,
+    omega_max: float | None,
+    target_deviation: float,
+) -> SampledForm:
+    r"""The distances the sampled filter puts in its half-planes (:math:`\kappa = 1`).
+
+    The speed limits are ``v_max`` and ``omega_max``, each capped at
+    :data:`SAMPLED_STEP` :math:`d / T_s` and :data:`SAMPLED_TURN` :math:`/ T_s`;
+    :math:`\varepsilon` is :func:`team_deviation_bound` at those limits, and
+    :func:`sampled_distances` tightens the pair distance by :math:`2\varepsilon` and
+    the target distance by :math:`\varepsilon + \varepsilon_0`, with
+    :math:`\gamma = 1 / T_s`.
+
+    Parameters
+    ----------
+    distance, target_distance : float
+        :math:`d` and :math:`d_0`, m.
+    offset_norm : float
+        :math:`|r_d|`, m.
+    period : float
+        :math:`T_s`, s.
+    v_max, omega_max : float or None
+        The vehicles' limits, m/s and rad/s (None: none).
+    target_deviation : float
+        :math:`\varepsilon_0`, m (:meth:`encircle.targets.Target.hold_departure`).
+    """
+    vcap = SAMPLED_STEP * distance / period
+    wcap = SAMPLED_TURN / period
+    vcap = vcap if v_max is None else min(float(v_max), vcap)
+    wcap = wcap if omega_max is None else min(float(omega_max), wcap)
+    eps = team_deviation_bound(vcap, wcap, offset_norm, period)
+    return SampledForm(
+        v_cap=vcap,
+        omega_cap=wcap,
+        deviation=eps,
+        target_deviation=float(target_deviation),
+        gamma=1.0 / period,
+        distance=sampled_distances(distance, 2.0 * eps, 1.0)[1],
+        target_distance=sampled_distances(target_distance, eps + target_deviation, 1.0)[1],
+    )
 
 
 def sampled_distances(distance: float, deviation: float, kappa: float) -> tuple[float, float]:
@@ -836,7 +906,7 @@ def check_distance(
 
 def formation_feasibility(
     radius: float,
-    n: int,
+    n: float,
     distance: float,
     target_distance: float,
     offset: tuple[float, float] | np.ndarray,
@@ -846,6 +916,7 @@ def formation_feasibility(
     margin: float | None = None,
     speed: float = 0.0,
     gamma: float = math.inf,
+    form: SampledForm | None = None,
 ) -> dict[str, object]:
     r"""Whether the enclosing circle itself satisfies the safety constraints.
 
@@ -869,8 +940,9 @@ def formation_feasibility(
     ----------
     radius : float
         :math:`\xi`, m.
-    n : int
-        Number of vehicles.
+    n : float
+        Number of vehicles (evenly spaced); a fractional number stands for a smallest
+        angular gap of :math:`2\pi / n`.
     distance, target_distance : float
         :math:`d` and :math:`d_0`, m.
     offset : pair of float
@@ -888,25 +960,37 @@ def formation_feasibility(
     gamma : float
         Barrier gain (:math:`\kappa / T_s` in the sampled form), 1/s; ``inf`` skips
         the share check.
+    form : SampledForm, optional
+        The sampled form (:func:`sampled_form`): the circle is checked against the
+        distances the sampled filter uses, the tightened :math:`d_2` of a pair and of
+        the target, each obstacle's :math:`\rho_o + \mu` tightened by
+        :math:`\varepsilon`, and its :math:`\gamma = 1 / T_s` (``gamma`` is then
+        ignored). Without it, the continuous form's ``distance`` and ``target_distance``.
 
     Returns
     -------
     dict
-        ``feasible`` (bool), ``neighbour_spacing`` (:math:`2\xi\sin(\pi/N)`, m;
-        ``inf`` for one vehicle), ``share_speed`` (:math:`\gamma (s^2 - d^2)/(4 s)`,
-        m/s; ``inf`` for one vehicle or ``gamma = inf``), ``target_clearance``
-        (:math:`\xi - |r_d|`, m),
+        ``form`` (``"continuous"`` or ``"sampled"``), ``distance`` and
+        ``target_distance`` (those checked, m), ``feasible`` (bool),
+        ``neighbour_spacing`` (:math:`2\xi\sin(\pi/N)`, m; ``inf`` for one vehicle),
+        ``share_speed`` (:math:`\gamma (s^2 - d^2)/(4 s)`, m/s; ``inf`` for one
+        vehicle or ``gamma = inf``), ``target_clearance`` (:math:`\xi - |r_d|`, m),
         ``obstacles`` (list of ``(obstacle, center, gap)`` for the crossings, gap in m,
         negative), ``reasons`` (list of one-line strings, empty if feasible).
     """
     norm = math.hypot(float(offset[0]), float(offset[1]))
     spacing = 2.0 * radius * math.sin(math.pi / n) if n >= 2 else math.inf
     clearance = radius - norm
+    mu = 0.5 * distance if margin is None else margin
+    which = "the distance"
+    if form is not None:
+        distance, target_distance, gamma = form.distance, form.target_distance, form.gamma
+        which = "the sampled form's distance d_2"
     reasons: list[str] = []
     if spacing <= distance:
         reasons.append(
             f"neighbours on the circle are 2 xi sin(pi/N) = 2 ({radius:g}) sin(pi/{n}) = "
-            f"{spacing:g} m apart, expected more than the distance {distance:g} m"
+            f"{spacing:g} m apart, expected more than {which} {distance:g} m"
         )
     share = math.inf
     if math.isfinite(spacing) and math.isfinite(gamma) and spacing > distance:
@@ -921,23 +1005,30 @@ def formation_feasibility(
             f"the circle (about the virtual target) comes xi - |offset| = {radius:g} - "
             f"{norm:g} = {clearance:g} m from the target, expected more than the target "
             f"distance {target_distance:g} m"
+            + (" (the sampled form's d_2)" if form is not None else "")
         )
     crossings: list[tuple[int, int, float]] = []
     if obstacles is not None and len(obstacles):
         obs = np.asarray(obstacles, dtype=float).reshape(-1, 3)
         ctr = np.zeros((1, 2)) if centers is None else np.asarray(centers, float).reshape(-1, 2)
-        mu = 0.5 * distance if margin is None else margin
         for o, (ox, oy, orad) in enumerate(obs):
+            keep = orad + mu
+            if form is not None:
+                keep = sampled_distances(keep, form.deviation, 1.0)[1]
             for c, (px, py) in enumerate(ctr):
-                gap = abs(math.hypot(ox - px, oy - py) - radius) - (orad + mu)
+                gap = abs(math.hypot(ox - px, oy - py) - radius) - keep
                 if gap < 0.0:
                     crossings.append((o, c, gap))
                     reasons.append(
-                        f"obstacle {o} (centre ({ox:g}, {oy:g}), radius {orad:g} m, margin "
-                        f"{mu:g} m) crosses the circle about ({px:g}, {py:g}) by {-gap:g} m"
+                        f"obstacle {o} (centre ({ox:g}, {oy:g}), radius {orad:g} m, kept "
+                        f"{keep:g} m from its centre) crosses the circle about ({px:g}, "
+                        f"{py:g}) by {-gap:g} m"
                     )
                     break
     return {
+        "form": "continuous" if form is None else "sampled",
+        "distance": distance,
+        "target_distance": target_distance,
         "feasible": not reasons,
         "neighbour_spacing": spacing,
         "share_speed": share,

@@ -14,6 +14,7 @@ Every model is a frozen dataclass with a vectorised :meth:`Target.evaluate`.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -67,6 +68,10 @@ def _finite_point(value: Sequence[float], path: str) -> np.ndarray:
     return arr
 
 
+#: Most instants :meth:`Target.hold_departure` evaluates the target at.
+HOLD_POINTS = 1_000_000
+
+
 class Target(ABC):
     """Base class of target motion models."""
 
@@ -81,6 +86,43 @@ class Target(ABC):
         """
         t = np.linspace(0.0, duration, 2001)
         return float(np.max(np.linalg.norm(self.evaluate(t).v, axis=1)))
+
+    def hold_departure(self, duration: float, period: float, dt: float) -> float:
+        r"""Largest departure of the target from its tangent line over a hold, m.
+
+        .. math:: \varepsilon_0 = \max_k \max_{1 \le j \le p}
+                  \|r(t_k + j\,dt) - r(t_k) - j\,dt\,\dot r(t_k)\|,
+                  \qquad t_k = k T,\ p = T / dt,
+
+        over the ticks of :math:`[0, \text{duration}]`: the target's share of the
+        deviation that the sampled barrier form tightens its distance by
+        (:func:`encircle.safety.sampled_distances`), zero for a straight line at
+        constant speed. At most :data:`HOLD_POINTS` instants are evaluated: beyond
+        that the ticks and the steps of a hold are evenly subsampled (both ends kept).
+
+        Parameters
+        ----------
+        duration, period, dt : float
+            The run's duration, its hold (sample) period T and its step, s.
+        """
+        # The ticks up to one past the end, as the kernels' inputs take them.
+        n_ticks = math.ceil((duration + period) / period)
+        steps = max(1, round(period / dt))
+        if n_ticks * steps > HOLD_POINTS:
+            last = period * (n_ticks - 1)
+            ticks = np.unique(np.linspace(0.0, last, min(n_ticks, HOLD_POINTS // 64)))
+            per_hold = max(1, HOLD_POINTS // ticks.size)
+            js = np.unique(np.linspace(1, steps, min(steps, per_hold)).round().astype(int))
+        else:
+            ticks = np.arange(0.0, duration + period, period)
+            js = np.arange(1, steps + 1)
+        base = self.evaluate(ticks)
+        worst = 0.0
+        for j in js:
+            later = self.evaluate(ticks + j * dt).r
+            dev = later - base.r - (j * dt) * base.v
+            worst = max(worst, float(np.hypot(dev[:, 0], dev[:, 1]).max()))
+        return worst
 
 
 def _along_line(

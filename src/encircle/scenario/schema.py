@@ -26,7 +26,7 @@ from pydantic import (
 from ..errors import ScenarioError
 from ..graph import TARGET, Graph
 from ..noise import covariance_matrix
-from ..safety import check_distance, check_formation, default_distance
+from ..safety import check_distance, default_distance, formation_feasibility, sampled_form
 from ..targets import CircleTarget, LineTarget, RampTarget, Target, WaypointsTarget
 from .messages import scenario_error
 from .paths import set_path
@@ -378,6 +378,30 @@ class Scenario(_Spec):
         return self
 
     def _check_safe_formation(self, lim: SafetyLimits) -> None:
+        report = self.safety_feasibility()
+        if not report["feasible"]:
+            reasons = report["reasons"]
+            assert isinstance(reasons, list)
+            raise ScenarioError(
+                "formation.radius",
+                f"got {self.formation.radius!r}, expected a circle that satisfies the safety "
+                "constraints: " + "; ".join(reasons),
+            )
+
+    def safety_feasibility(self) -> dict[str, object]:
+        """The enclosing circle against the safety constraints, for this team and run.
+
+        :func:`~encircle.safety.formation_feasibility` with the resolved
+        :attr:`safety_limits`: the smallest angular gap of the assigned angles
+        (shrunk by :math:`e^{-k_r s}` at the target's top speed s for the
+        speed-adaptive formation (25)), the obstacles at :data:`PATH_SAMPLES`
+        samples of the virtual target's path and, in sampled mode, the distances
+        of the sampled form the kernels use (:func:`~encircle.safety.sampled_form`).
+        With the filter on, an infeasible circle is refused when the scenario is
+        built; with it off this is what ``encircle check`` reports. The dict also
+        gives ``enabled``.
+        """
+        lim = self.safety_limits
         fm = self.formation
         n = self.vehicles.count
         # Smallest angular gap between neighbours on the circle; the speed-adaptive
@@ -388,7 +412,6 @@ class Scenario(_Spec):
         speed = target.max_speed(self.duration)
         if fm.kind == "speed-adaptive":
             gap *= math.exp(-fm.k_r * speed)
-        gamma = lim.gamma if self.mode == "exact" else 1.0 / self.sample_period
         path = target.evaluate(np.linspace(0.0, self.duration, PATH_SAMPLES))
         c, s = np.cos(path.theta), np.sin(path.theta)
         ax, by = self.vehicles.offset
@@ -398,18 +421,32 @@ class Scenario(_Spec):
         n_even: float = TWO_PI / gap if n > 1 else 1
         if abs(n_even - round(n_even)) <= 1e-9 * n_even:
             n_even = round(n_even)
-        check_formation(
+        form = None
+        if self.mode == "sampled":
+            period = self.sample_period
+            form = sampled_form(
+                lim.distance,
+                lim.target_distance,
+                math.hypot(ax, by),
+                period,
+                self.vehicles.v_max,
+                self.vehicles.omega_max,
+                target.hold_departure(self.duration, period, self.dt),
+            )
+        report = formation_feasibility(
             fm.radius,
             n_even,
             lim.distance,
             lim.target_distance,
-            self.vehicles.offset,
+            (ax, by),
             obstacles,
             centers=centers,
             margin=lim.margin,
             speed=speed,
-            gamma=gamma,
+            gamma=lim.gamma,
+            form=form,
         )
+        return {"enabled": self.safety.enabled, **report}
 
     def _check_safe_poses(self, lim: SafetyLimits) -> None:
         poses = np.asarray(self.vehicles.initial_poses, dtype=float)
