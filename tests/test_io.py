@@ -210,6 +210,10 @@ def test_metrics_json_units_and_analysis_come_from_their_sources(
     doc = json.loads((tmp_path / io.METRICS_FILE).read_text())
     assert doc["units"] == {m.name: m.unit for m in SUMMARY_METRICS}
     assert doc["analysis"] == json.loads(json.dumps(analysis.to_dict(), allow_nan=False))
+    # The circle's safety feasibility, computed for this team.
+    assert doc["analysis"]["safety"]["neighbour_spacing"] == pytest.approx(
+        analysis.safety["neighbour_spacing"]  # type: ignore[index]
+    )
 
 
 def test_metrics_only_result_cannot_be_written_as_signals(tmp_path: Path) -> None:
@@ -217,3 +221,51 @@ def test_metrics_only_result_cannot_be_written_as_signals(tmp_path: Path) -> Non
     for option in ("csv", "mat"):
         with pytest.raises(encircle.InputError, match=f"^{option}: .*keeps no signals"):
             save_result(result, tmp_path, **{option: True})
+
+
+@pytest.mark.parametrize("record", ["full", 3, "metrics"])
+def test_safety_metrics_and_counts_survive_the_round_trip(
+    tmp_path: Path, record: str | int
+) -> None:
+    from encircle.metrics import SAFETY_METRICS
+
+    # Random starts inside a small region: the safe starts are redrawn (nonzero counts).
+    sc = encircle.load_scenario("paper-sim-case1").replace(
+        **{"safety.enabled": True, "duration": 2.0}
+    )
+    result = encircle.simulate(sc, trials=3, seed=3, record=record)
+    assert result.counts is not None and result.counts["start_redraws"].sum() > 0
+    save_result(result, tmp_path)
+    loaded = load_result(tmp_path)
+    for m in SAFETY_METRICS:
+        before, after = result.trial_metrics[m.name], loaded.trial_metrics[m.name]
+        np.testing.assert_array_equal(after, before, err_msg=m.name)
+        # What the run counted is read back, never a NaN in its place; only the deadlock
+        # test, which needs the filter's status on every step, is absent from a full record.
+        if record != "full" or m.name != "safety_deadlocks":
+            assert np.isfinite(after).all(), m.name
+    assert loaded.metrics == result.metrics
+
+
+def test_saving_reuses_what_the_run_computed(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from encircle import analysis
+    from encircle.filters import FilterOperators
+    from encircle.jsondata import to_json_data
+
+    sc = encircle.load_scenario("paper-experiment").replace(duration=1.0)
+    result = encircle.simulate(sc, record="metrics")
+    assert result.setup is not None and result.setup.stability is not None
+    with monkeypatch.context() as m:
+        # The run built the filter operators and computed both spectral radii at T_s.
+        m.setattr(FilterOperators, "euler_spectral_radius", lambda *_a: pytest.fail("again"))
+        m.setattr(analysis, "FilterOperators", lambda *_a: pytest.fail("operators rebuilt"))
+        m.setattr(analysis, "sampled_spectral_radius", lambda *_a: pytest.fail("radius again"))
+        save_result(result, tmp_path)
+    doc = json.loads((tmp_path / "metrics.json").read_text())
+    # The same analysis as one computed from scratch.
+    fresh = to_json_data(encircle.analyze(sc).to_dict())
+    assert doc["analysis"] == json.loads(json.dumps(fresh, allow_nan=False))
+    # A result read back has no setup: its analysis is computed again, and agrees.
+    assert load_result(tmp_path).setup is None

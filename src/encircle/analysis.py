@@ -47,7 +47,7 @@ from .errors import EncircleWarning, ScenarioError, UnstableSettingError
 from .filters import FilterOperators, epsilon_bound, gershgorin_interval
 from .jsondata import to_json_data
 from .metrics import FILTER_WINDOW
-from .plan import draw_trials, make_plan, time_grid
+from .plan import RunSetup, draw_trials, make_plan, time_grid
 from .scenario import Scenario, is_multiple, load_scenario
 
 if TYPE_CHECKING:
@@ -288,6 +288,16 @@ class Analysis:
         (``"grounded_laplacian"``) and of :math:`\\mathcal{L}_{N+1}`
         (``"laplacian"``: the target's row of (3) is zero, so its eigenvalues
         are those of M and 0). ``None`` when the lists are given.
+    safety : dict or None
+        The safety feasibility of the formation circle for this team
+        (:meth:`Scenario.safety_feasibility <encircle.Scenario.safety_feasibility>`):
+        whether the filter is on, the form (continuous, or sampled with its
+        tightened distances), the neighbour spacing :math:`2\\xi\\sin(\\pi/N)`
+        against the distance, the target clearance :math:`\\xi - |r_d|` against
+        the target distance, the share speed, the obstacles that cross the
+        circle and the reasons it is infeasible. With the filter on, an
+        infeasible circle is refused before any analysis; with it off, this
+        says what turning it on would meet.
     """
 
     scenario: str
@@ -315,6 +325,7 @@ class Analysis:
     filter_noise_rms: float | None
     warnings: tuple[str, ...] = field(default=())
     eigenvalue_ranges: dict[str, list[float]] | None = None
+    safety: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-ready mapping of every field."""
@@ -348,6 +359,7 @@ class Analysis:
                 if self.eigenvalue_ranges is None
                 else {"eigenvalue_ranges": self.eigenvalue_ranges}
             ),
+            "safety": self.safety,
         }
 
     def to_json(self, indent: int | None = 2) -> str:
@@ -388,12 +400,36 @@ class Analysis:
             f"  filter_noise_rms (steady state, W = {self.covariance.tolist()} m^2, "
             f"sensor period {self.sensor_period:g} s): {noise}",
         ]
+        lines += self._safety_lines()
         if self.warnings:
             lines.append("warnings")
             lines += [f"  - {w}" for w in self.warnings]
         else:
             lines.append("warnings: none")
         return "\n".join(lines)
+
+    def _safety_lines(self) -> list[str]:
+        """The safety feasibility of the circle, one number per line."""
+        rep = self.safety
+        if rep is None:
+            return []
+        on = "on" if rep["enabled"] else "off (what enabling it would meet)"
+        form = rep["form"]
+        tight = ", the sampled form's tightened d_2" if form == "sampled" else ""
+        verdict = "feasible" if rep["feasible"] else "INFEASIBLE"
+        crossings = rep["obstacles"]
+        lines = [
+            f"safety filter: {on}; formation circle {verdict} ({form} form{tight})",
+            f"  neighbour spacing 2 xi sin(pi/N): {rep['neighbour_spacing']:.4g} m, "
+            f"distance {rep['distance']:.4g} m",
+            f"  target clearance xi - |r_d|: {rep['target_clearance']:.4g} m, "
+            f"target distance {rep['target_distance']:.4g} m",
+            f"  share speed gamma (s^2 - d^2) / (4 s): {rep['share_speed']:.4g} m/s, "
+            f"target max speed {self.target_max_speed:.4g} m/s",
+            f"  obstacles crossing the circle: {len(crossings) if crossings else 'none'}",
+        ]
+        lines += [f"  - {reason}" for reason in rep["reasons"]]
+        return lines
 
     def _spectra_lines(self) -> list[str]:
         ranges = self.eigenvalue_ranges
@@ -438,12 +474,19 @@ def _noise_rms(
     return float(np.sqrt(np.mean(rms**2)))
 
 
-def analyze(scenario: Scenario | Mapping[str, Any] | str | Path) -> Analysis:
+def analyze(
+    scenario: Scenario | Mapping[str, Any] | str | Path, *, setup: RunSetup | None = None
+) -> Analysis:
     """Analyse a scenario's graph, gains and filter (no simulation).
 
     Parameters
     ----------
     scenario : Scenario, mapping, path or preset name
+    setup : RunSetup, optional
+        What a run of this very scenario object already computed
+        (``Result.setup``): its filter operators, its target and the spectral
+        radii of its stability check are reused, not computed again. Ignored
+        when it belongs to another scenario.
 
     Returns
     -------
@@ -458,9 +501,12 @@ def analyze(scenario: Scenario | Mapping[str, Any] | str | Path) -> Analysis:
     get their extremes (``eigenvalue_ranges``) from two sparse solves.
     """
     sc = load_scenario(scenario)
+    if setup is not None and setup.plan.scenario is not sc:
+        setup = None
     graph = sc.network
     gains = sc.vehicles.gains
-    ops = FilterOperators(graph, sc.filter.gain)
+    ops = FilterOperators(graph, sc.filter.gain) if setup is None else setup.plan.filt
+    known = None if setup is None else setup.stability
     notes: list[str] = []
 
     dense = graph.n <= EIGENVALUE_LIST_LIMIT
@@ -480,15 +526,19 @@ def analyze(scenario: Scenario | Mapping[str, Any] | str | Path) -> Analysis:
         )
     fvals = ops.eigenvalues
     interval = gershgorin_interval(ops)
-    nu = sc.build_target().max_speed(sc.duration)
+    nu = (sc.build_target() if setup is None else setup.plan.target).max_speed(sc.duration)
     eps = epsilon_bound(ops, nu)
     if ops.adjacency.nnz == 0 and ops.index.size > 1:
         notes.append("the leaders share no edges: each filter only low-passes its own measurement")
 
     period = sc.sample_period
-    rho = sampled_spectral_radius(graph, gains, period)
+    # The run's stability check computed these at T_s for the same graph and gains.
+    rho = sampled_spectral_radius(graph, gains, period) if known is None else known.spectral_radius
     best = max_stable_sample_period(graph, gains)
-    frho = ops.euler_spectral_radius(period)
+    if known is not None and known.filter_spectral_radius is not None:
+        frho = known.filter_spectral_radius
+    else:
+        frho = ops.euler_spectral_radius(period)
     fbest = ops.euler_max_period()
     if sc.mode == "sampled" and rho >= 1:
         notes.append(
@@ -552,7 +602,19 @@ def analyze(scenario: Scenario | Mapping[str, Any] | str | Path) -> Analysis:
         filter_noise_rms=noise_rms,
         warnings=tuple(notes),
         eigenvalue_ranges=ranges,
+        safety=_safety_report(sc),
     )
+
+
+def _safety_report(sc: Scenario) -> dict[str, Any]:
+    """:meth:`Scenario.safety_feasibility` as plain data: crossings as named records."""
+    rep = dict(sc.safety_feasibility())
+    crossings = rep["obstacles"]
+    assert isinstance(crossings, list)
+    rep["obstacles"] = [
+        {"obstacle": int(o), "path_sample": int(c), "gap_m": float(gap)} for o, c, gap in crossings
+    ]
+    return rep
 
 
 # -------------------------------------------------------- transfer function

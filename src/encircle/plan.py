@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -44,7 +44,9 @@ else:
 __all__ = [
     "MEMORY_LIMIT_ENV",
     "Plan",
+    "RunSetup",
     "RunSize",
+    "Stability",
     "TimeGrid",
     "TrialDraws",
     "check_run_size",
@@ -347,8 +349,32 @@ def initial_state(
 
 
 # --------------------------------------------------------------- stability
-def check_sampled_stability(plan: Plan) -> None:
+class Stability(NamedTuple):
+    """The spectral radii :func:`check_sampled_stability` computed."""
+
+    spectral_radius: float  # of the sampled loop's tick-to-tick map at T_s
+    filter_spectral_radius: float | None  # rho(I - T_s k_c F) with the filter on, else None
+
+
+class RunSetup(NamedTuple):
+    """What a run computed before its first step: its operators and stability numbers.
+
+    :func:`~encircle.simulate` keeps it on the result (``Result.setup``) so that the
+    analysis written with the result (:func:`~encircle.analyze` with ``setup=``)
+    reuses them instead of computing them again.
+    """
+
+    plan: Plan
+    stability: Stability | None  # None: the run did not check (exact mode, allow_unstable)
+
+
+def check_sampled_stability(plan: Plan) -> Stability:
     """Refuse a sampled setting whose controller or filter is unstable.
+
+    Returns
+    -------
+    Stability
+        The spectral radii, when the setting is stable.
 
     Raises
     ------
@@ -370,6 +396,7 @@ def check_sampled_stability(plan: Plan) -> None:
             rho,
             best,
         )
+    frho: float | None = None
     if sc.filter.enabled:
         frho, best = sampled_filter_stability(plan, period)
         if frho >= 1.0:
@@ -381,6 +408,7 @@ def check_sampled_stability(plan: Plan) -> None:
                 frho,
                 best,
             )
+    return Stability(rho, frho)
 
 
 #: Largest leader count whose sampled-filter check uses dense eigenvalues.

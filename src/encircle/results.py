@@ -27,9 +27,14 @@ from .metrics import (
 if TYPE_CHECKING:
     import xarray as xr
 
+    from .plan import RunSetup
     from .scenario import Scenario
 
-__all__ = ["Result"]
+__all__ = ["COUNT_NAMES", "Result"]
+
+#: The per-trial counts a run keeps beside its signals (:attr:`Result.counts`): the
+#: safety filter's infeasible solves and deadlocks, the redraws of safe starts.
+COUNT_NAMES = ("safety_infeasible", "safety_deadlocks", "start_redraws")
 
 
 @dataclass(eq=False)
@@ -68,6 +73,10 @@ class Result:
         Per-trial counts of the run that the signals do not show (the safety
         filter's infeasible solves and deadlocks, the redraws of safe starts), each
         (trials,); NaN in the metrics when absent.
+    setup : RunSetup, optional
+        The run's operators and stability numbers, handed to the analysis
+        that saving writes (:func:`encircle.io.save_result`); None for a
+        result read from a file.
     """
 
     scenario: Scenario
@@ -82,6 +91,7 @@ class Result:
     quantiles: dict[str, np.ndarray] | None = None
     trial_count: int | None = None
     counts: dict[str, np.ndarray] | None = None
+    setup: RunSetup | None = None
 
     @property
     def trials(self) -> int:
@@ -175,13 +185,12 @@ class Result:
     def _counts(self) -> dict[str, np.ndarray]:
         """The run's counts (:attr:`counts`), NaN for a count the result does not hold."""
         counts = self.counts or {}
-        # With the filter off there is nothing to count: zeros, also for a result read
-        # back from a file (which does not keep the counts).
+        # With the filter off there is nothing to count: zeros, also for a result that
+        # does not hold them.
         known = 0.0 if not self.scenario.safety.enabled else np.nan
-        names = ("safety_infeasible", "safety_deadlocks", "start_redraws")
         return {
             name: np.asarray(counts.get(name, np.full(self.trials, known)), dtype=float)
-            for name in names
+            for name in COUNT_NAMES
         }
 
     def leader_rms_error(self, x: str, y: str) -> np.ndarray:

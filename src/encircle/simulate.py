@@ -42,7 +42,14 @@ import numpy as np
 from .errors import EncircleWarning, NumericalError, ScenarioError
 from .layout import ERROR_VARS, TARGET_VARS, VEHICLE_VARS
 from .metrics import QUANTILES
-from .plan import Plan, check_run_size, check_sampled_stability, draw_trials, make_plan, time_grid
+from .plan import (
+    RunSetup,
+    check_run_size,
+    check_sampled_stability,
+    draw_trials,
+    make_plan,
+    time_grid,
+)
 from .results import Result
 from .scenario import Scenario, load_scenario
 from .targets import Target, TargetState, virtual_target
@@ -55,6 +62,8 @@ VEHICLE_SCHEDULE_MIN = 1000
 CHUNK_TRIALS = 1024
 #: At most this many instants carry the ensemble percentiles of record="metrics".
 ENSEMBLE_POINTS = 201
+#: The end of a numerical failure's message: what the error's ``result`` holds.
+PARTIAL_NOTE = "the result up to the last good step is kept"
 #: Above this many vehicles the sampled stability check is skipped with a warning
 #: (an Arnoldi iteration on the 2N x 2N tick map takes longer than the run).
 STABILITY_CHECK_LIMIT = 20000
@@ -148,6 +157,7 @@ def simulate(
             "schedule", f"got {schedule!r}, expected 'auto', 'trials' or 'vehicles'"
         )
     plan = make_plan(sc, target)
+    stability = None
     if sc.mode == "sampled" and not sc.allow_unstable:
         if plan.n > STABILITY_CHECK_LIMIT:
             warnings.warn(
@@ -158,8 +168,9 @@ def simulate(
                 stacklevel=2,
             )
         else:
-            check_sampled_stability(plan)
-    return _Run(plan, trials, root, first_trial, kind, every, progress, schedule).execute()
+            stability = check_sampled_stability(plan)
+    setup = RunSetup(plan, stability)
+    return _Run(setup, trials, root, first_trial, kind, every, progress, schedule).execute()
 
 
 class _Run:
@@ -167,7 +178,7 @@ class _Run:
 
     def __init__(
         self,
-        plan: Plan,
+        setup: RunSetup,
         trials: int,
         root: int,
         first_trial: int,
@@ -178,7 +189,10 @@ class _Run:
     ) -> None:
         from .kernels import build
 
+        plan = setup.plan
         self.plan = plan
+        #: What the run computed before its first step, kept on the result.
+        self.setup = setup
         sc = plan.scenario
         self.sc = sc
         self.trials = trials
@@ -355,6 +369,7 @@ class _Run:
             quantiles=quant,
             trial_count=self.trials,
             counts=counts,
+            setup=self.setup,
         )
 
     def _fail(
@@ -373,7 +388,7 @@ class _Run:
         msg = (
             f"numerical failure at t = {t:.4g} s: vehicle {vehicle + 1} (trial "
             f"{self.first_trial + trial}) {what}, pose {np.array2string(pose, precision=4)}; "
-            "the result up to the last good step is kept"
+            f"{PARTIAL_NOTE}"
         )
         quant = None
         if self.kind == "metrics":

@@ -4,9 +4,11 @@ The folder that ``encircle run`` writes and :func:`load_result` reads:
 
 ``result.nc`` (:data:`NETCDF_FILE`)
     netCDF4 through xarray and h5netcdf: every variable of
-    :meth:`Result.to_xarray <encircle.Result.to_xarray>` with its units and, as
-    global attributes, the resolved scenario as TOML, the encircle version, the
-    seed, the first trial and whether the run completed. It alone is enough
+    :meth:`Result.to_xarray <encircle.Result.to_xarray>` with its units, the
+    per-trial counts of the safety filter (:attr:`Result.counts
+    <encircle.Result.counts>`, ``count_*``) and, as global attributes, the
+    resolved scenario as TOML, the encircle version, the seed, the first
+    trial and whether the run completed. It alone is enough
     to rebuild the result.
 ``metrics.json`` (:data:`METRICS_FILE`)
     :func:`metrics_document`: the summary and per-trial metrics with their
@@ -45,7 +47,7 @@ from ..errors import InputError, ResultFileError, ScenarioError
 from ..jsondata import to_json_data
 from ..layout import ERROR_VARS, TARGET_VARS, VEHICLE_VARS
 from ..metrics import SUMMARY_METRICS
-from ..results import Result
+from ..results import COUNT_NAMES, Result
 from ..scenario import load_scenario
 from ..version import __version__
 
@@ -79,6 +81,8 @@ _PARTIAL_PREFIX = ".encircle-partial-"
 _EVERY_STEP = "every_step_"
 #: Prefix of the ensemble percentiles of a metrics-only run.
 _QUANTILE = "quantile_"
+#: Prefix of the per-trial counts (:data:`encircle.results.COUNT_NAMES`) of a run with signals.
+_COUNT = "count_"
 
 
 # ------------------------------------------------------------------- writing
@@ -102,7 +106,8 @@ def save_result(
         Also write ``result.mat``.
     analysis : Analysis, optional
         The scenario's analysis for ``metrics.json``; computed with
-        :func:`~encircle.analyze` when not given.
+        :func:`~encircle.analyze` when not given, reusing what the run
+        computed (:attr:`Result.setup <encircle.Result.setup>`).
 
     Returns
     -------
@@ -125,7 +130,8 @@ def save_result(
         )
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
-    document = metrics_document(result, analysis or analyze(result.scenario))
+    # The run hands over what it computed before its first step (result.setup).
+    document = metrics_document(result, analysis or analyze(result.scenario, setup=result.setup))
     staging = Path(tempfile.mkdtemp(prefix=_PARTIAL_PREFIX, dir=out))
     try:
         names = _write_files(result, staging, document, csv=csv, mat=mat)
@@ -237,6 +243,11 @@ def _dataset(result: Result, toml_text: str) -> xr.Dataset:
         # record=K: the per-trial metrics were computed on every step, keep them.
         for name, values in result.summary.items():
             ds[f"{_EVERY_STEP}{name}"] = (("metric_trial",), np.asarray(values))
+    if result.has_signals:
+        # The signals do not show the safety filter's counts: keep those the run holds (a
+        # metrics-only dataset has them among its per-trial metrics already).
+        for name, values in (result.counts or {}).items():
+            ds[f"{_COUNT}{name}"] = (("metric_trial",), np.asarray(values, dtype=float))
     return ds
 
 
@@ -337,9 +348,11 @@ def _result_of(ds: xr.Dataset, scenario: Any) -> Result:
         # A record="metrics" result: per-trial metrics and ensemble percentiles only.
         extra["record"] = "metrics"
         extra["trial_count"] = int(ds.sizes["trial"])
-        extra["summary"] = {
+        summary = {
             str(v): np.asarray(ds[v].values) for v in ds.data_vars if ds[v].dims == ("trial",)
         }
+        extra["counts"] = {name: summary.pop(name) for name in COUNT_NAMES if name in summary}
+        extra["summary"] = summary
         extra["quantiles"] = {
             str(v)[len(_QUANTILE) :]: np.asarray(ds[v].transpose("quantile", "time").values)
             for v in ds.data_vars
@@ -360,6 +373,11 @@ def _result_of(ds: xr.Dataset, scenario: Any) -> Result:
         record = str(attrs.get("record", "full"))
         extra["record"] = int(record) if record.isdigit() else record
         extra["summary"] = every or None
+        extra["counts"] = {
+            name: np.asarray(ds[f"{_COUNT}{name}"].values)
+            for name in COUNT_NAMES
+            if f"{_COUNT}{name}" in ds.data_vars
+        }
     return Result(
         scenario=scenario,
         seed=int(attrs["seed"]),
