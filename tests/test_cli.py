@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
+import re
 import subprocess
 import sys
 import tomllib
@@ -153,7 +155,14 @@ def test_numerical_failure_exits_3_and_keeps_partial(tmp_path: Path) -> None:
     out = tmp_path / "nf"
     res = invoke("run", "paper-sim-case1", "-o", out, "--no-plots", *DIVERGING)
     assert res.exit_code == 3, res.output
-    assert "numerical failure at t = " in res.stderr and "vehicle " in res.stderr
+    # One line: when, which vehicle, and where the partial result is.
+    lines = res.stderr.splitlines()
+    assert len(lines) == 1, res.stderr
+    assert re.match(
+        r"error: numerical failure at t = [0-9.e+-]+ s: vehicle \d+ \(trial 0\) .*; the "
+        r"partial result \(0\.\.[0-9.e+-]+ s\) is saved in '.*nf'$",
+        lines[0],
+    ), lines[0]
     partial = encircle.load_result(out)
     assert not partial.complete
     assert 0.0 < partial.time[-1] < 10.0
@@ -197,6 +206,35 @@ def test_check_sampled_reports_stability_margin() -> None:
     assert rho < 1.0
     text = invoke("check", "paper-experiment")
     assert text.exit_code == 0 and "sampled_spectral_radius" in text.stdout
+
+
+def test_check_reports_the_safety_feasibility_of_the_circle() -> None:
+    # Filter off, an obstacle on the circle: valid, and the report says what enabling meets.
+    crossing = ["--set", "obstacles=[{center = [1.0, 2.0], radius = 0.3}]"]
+    res = invoke("check", "paper-sim-case1", "--json", *crossing)
+    assert res.exit_code == 0, res.output
+    rep = json.loads(res.stdout)["analysis"]["safety"]
+    sc = encircle.load_scenario("paper-sim-case1")
+    n, xi = sc.vehicles.count, sc.formation.radius
+    assert rep["enabled"] is False and rep["feasible"] is False and rep["form"] == "continuous"
+    assert rep["neighbour_spacing"] == pytest.approx(2 * xi * math.sin(math.pi / n))
+    assert rep["distance"] == sc.safety_limits.distance
+    assert [c["obstacle"] for c in rep["obstacles"]] == [0] and rep["obstacles"][0]["gap_m"] < 0
+    text = invoke("check", "paper-sim-case1", *crossing)
+    assert text.exit_code == 0, text.output
+    assert "formation circle INFEASIBLE" in text.stdout
+    assert "obstacles crossing the circle: 1" in text.stdout
+    assert "obstacle 0 (centre (1, 2)" in text.stdout
+    # Filter on, sampled: the tightened distances, and a feasible circle.
+    res = invoke("check", "paper-experiment", "--json", "--set", "safety.enabled=true")
+    rep = json.loads(res.stdout)["analysis"]["safety"]
+    assert rep["enabled"] is True and rep["feasible"] is True and rep["form"] == "sampled"
+    assert rep["obstacles"] == [] and rep["reasons"] == []
+    assert rep["distance"] > encircle.load_scenario("paper-experiment").safety_limits.distance
+    text = invoke("check", "paper-experiment", "--set", "safety.enabled=true")
+    assert "safety filter: on; formation circle feasible (sampled form" in text.stdout
+    # The same report in the run folder's metrics.json (the analysis section).
+    assert "safety" in encircle.analyze("paper-experiment").to_dict()
 
 
 def test_check_computes_the_analysis_once(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -131,21 +131,25 @@ def fail(message: str, code: int = EXIT_BAD_INPUT) -> typer.Exit:
     return typer.Exit(code)
 
 
-def guarded(fn: Callable[[], T], on_numerical: Callable[[NumericalError], None] | None = None) -> T:
+def guarded(fn: Callable[[], T], on_numerical: Callable[[NumericalError], str] | None = None) -> T:
     """Run ``fn``, mapping library errors to the CLI's exit codes.
 
-    ``NumericalError`` calls ``on_numerical`` (to save the partial result) and
-    exits 3. Every other :class:`~encircle.EncircleError` (an ``InputError``,
-    or a ``NotRecordedError`` for a result that kept only metrics) and every
+    ``NumericalError`` calls ``on_numerical`` (to save the partial result; it
+    returns where that went, which ends the error's one line) and exits 3.
+    Every other :class:`~encircle.EncircleError` (an ``InputError``, or a
+    ``NotRecordedError`` for a result that kept only metrics) and every
     ``OSError`` naming a file (one that cannot be read or written) exit 2
     with one line.
     """
     try:
         return fn()
     except NumericalError as exc:
+        message = str(exc)
         if on_numerical is not None:
-            on_numerical(exc)
-        raise fail(str(exc), EXIT_NUMERICAL) from None
+            from .simulate import PARTIAL_NOTE
+
+            message = f"{message.removesuffix(PARTIAL_NOTE).rstrip('; ')}; {on_numerical(exc)}"
+        raise fail(message, EXIT_NUMERICAL) from None
     except EncircleError as exc:
         raise fail(str(exc)) from None
     except OSError as exc:
@@ -425,19 +429,17 @@ def _run_into(
     """The run command once its inputs are checked: simulate, save, draw, report."""
     from .simulate import simulate
 
-    def save_partial(exc: NumericalError) -> None:
+    def save_partial(exc: NumericalError) -> str:
+        """Save the partial result; where it is, for the error's one line."""
         from .io import save_result
 
         partial = exc.result
         try:
             save_result(partial, directory, csv=csv, mat=mat)
         except Exception as save_exc:  # the numerical error is the one to report
-            err_console.print(f"could not save the partial result: {save_exc}", highlight=False)
-            return
+            return f"the partial result could not be saved in '{directory}' ({save_exc})"
         span = f"0..{partial.time[-1]:g} s" if partial.time.size else "no steps"
-        err_console.print(
-            f"partial result ({span}) saved to {directory}", highlight=False, soft_wrap=True
-        )
+        return f"the partial result ({span}) is saved in '{directory}'"
 
     with _warnings_as_lines(), _ProgressBar(sc.name, quiet) as bar:
         result = guarded(
