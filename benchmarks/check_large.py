@@ -5,7 +5,8 @@ in a child process (``python -m encircle.cli check FILE --json --record metrics`
 includes the start of the interpreter, the validation of 10,000 edges, the
 run-size check and the whole analysis. The sampled loop's margin comes from
 its closed form (two sparse extreme eigenvalues), not from a scan of dense
-20,000 x 20,000 eigenvalue problems. Prints one JSON line::
+20,000 x 20,000 eigenvalue problems. Part of ``make bench`` (the ``check-large``
+case of ``benchmarks/run.py``, target: under 10 s); alone it prints one JSON line::
 
     python benchmarks/check_large.py [--vehicles 10000] [--leaders 100]
 """
@@ -19,6 +20,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -54,14 +56,11 @@ def ring_scenario(vehicles: int, leaders: int) -> str:
     )
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--vehicles", type=int, default=10_000)
-    parser.add_argument("--leaders", type=int, default=100)
-    args = parser.parse_args()
+def measure(vehicles: int = 10_000, leaders: int = 100) -> dict[str, Any]:
+    """Check the ring of ``vehicles`` with ``leaders`` leaders in a child process; the figures."""
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "ring.toml"
-        path.write_text(ring_scenario(args.vehicles, args.leaders), encoding="utf-8")
+        path.write_text(ring_scenario(vehicles, leaders), encoding="utf-8")
         command = [
             sys.executable,
             "-m",
@@ -75,23 +74,27 @@ def main() -> None:
         start = time.perf_counter()
         done = subprocess.run(command, capture_output=True, text=True, check=False)
         seconds = time.perf_counter() - start
-    doc = json.loads(done.stdout)
+    doc = json.loads(done.stdout) if done.stdout.strip() else {"error": done.stderr.strip()}
     analysis = doc.get("analysis", {})
-    print(
-        json.dumps(
-            {
-                "case": "check_large",
-                "vehicles": args.vehicles,
-                "leaders": args.leaders,
-                "exit_code": done.returncode,
-                "seconds": round(seconds, 3),
-                "sampled_spectral_radius": analysis.get("sampled_spectral_radius"),
-                "max_stable_sample_period_s": analysis.get("max_stable_sample_period"),
-                "eigenvalue_ranges": analysis.get("eigenvalue_ranges"),
-                "error": doc.get("error"),
-            }
-        )
-    )
+    return {
+        "case": "check_large",
+        "vehicles": vehicles,
+        "leaders": leaders,
+        "exit_code": done.returncode,
+        "seconds": round(seconds, 3),
+        "sampled_spectral_radius": analysis.get("sampled_spectral_radius"),
+        "max_stable_sample_period_s": analysis.get("max_stable_sample_period"),
+        "eigenvalue_ranges": analysis.get("eigenvalue_ranges"),
+        "error": doc.get("error"),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--vehicles", type=int, default=10_000)
+    parser.add_argument("--leaders", type=int, default=100)
+    args = parser.parse_args()
+    print(json.dumps(measure(args.vehicles, args.leaders)))
 
 
 if __name__ == "__main__":

@@ -189,6 +189,97 @@ def case_p3_numpy(mode: str, n: int, steps: int) -> dict[str, Any]:
     return {"numpy": time.perf_counter() - t0, "peak_mib": _peak_mib()}
 
 
+def case_check_large() -> dict[str, Any]:
+    """``encircle check`` on a 10,000-vehicle ring with 100 leaders, sampled (a child process)."""
+    from benchmarks.check_large import measure
+
+    return measure(10_000, 100)
+
+
+def _alternate(runs: dict[str, Any], repeat: int) -> dict[str, list[float]]:
+    """Time each of ``runs`` (name: call) ``repeat`` times, interleaved (the load drifts)."""
+    times: dict[str, list[float]] = {name: [] for name in runs}
+    for _ in range(repeat):
+        for name, call in runs.items():
+            t0 = time.perf_counter()
+            call()
+            times[name].append(time.perf_counter() - t0)
+    return times
+
+
+def case_safety_mc(trials: int) -> dict[str, Any]:
+    """Case 1 Monte Carlo (record='metrics') with the safety filter and without."""
+    import encircle
+
+    off = encircle.load_scenario("paper-sim-case1")
+    on = off.replace(**{"safety.enabled": True})
+    for sc in (off, on):
+        encircle.simulate(sc.replace(duration=0.1), trials=4, record="metrics")
+    out: dict[str, Any] = {}
+
+    def run(sc: Any, key: str) -> None:
+        out[key] = encircle.simulate(sc, trials=trials, record="metrics").metrics
+
+    times = _alternate({"off": lambda: run(off, "m_off"), "on": lambda: run(on, "m_on")}, 2)
+    return {
+        "trials": trials,
+        "off": min(times["off"]),
+        "on": min(times["on"]),
+        "runs": times,
+        "collisions_off": out["m_off"]["collisions"],
+        "collisions_on": out["m_on"]["collisions"],
+        "peak_mib": _peak_mib(),
+    }
+
+
+def safety_large_scenario(n: int, ticks: int) -> Any:
+    """The P3 sampled team of ``n`` vehicles on the smallest circle the safety rule takes, x 1.25.
+
+    The starts are spread over a square with room for the safe-start draws
+    (about 9 m^2 per vehicle).
+    """
+    sc = p3_scenario("sampled", n)
+    half = 1.5 * math.sqrt(n)
+    sc = sc.replace(
+        **{
+            "duration": ticks * sc.dt,
+            "vehicles.initial_region": {"x": [-half, half], "y": [-half, half]},
+        }
+    )
+    rep = sc.safety_feasibility()
+    radius = 1.25 * float(rep["distance"]) / (2.0 * math.sin(math.pi / n))
+    return sc.replace(**{"formation.radius": radius})
+
+
+def case_safety_large(n: int, ticks: int) -> dict[str, Any]:
+    """A sampled team of ``n`` vehicles, ``ticks`` ticks, record='metrics': safety on and off."""
+    import encircle
+
+    off = safety_large_scenario(n, ticks)
+    on = off.replace(**{"safety.enabled": True})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for sc in (off, on):
+            encircle.simulate(sc.replace(duration=2 * sc.dt), record="metrics")
+        out: dict[str, Any] = {}
+
+        def run(sc: Any, key: str) -> None:
+            out[key] = encircle.simulate(sc, record="metrics").metrics
+
+        times = _alternate({"off": lambda: run(off, "m_off"), "on": lambda: run(on, "m_on")}, 2)
+    return {
+        "vehicles": n,
+        "ticks": ticks,
+        "radius": off.formation.radius,
+        "off": min(times["off"]),
+        "on": min(times["on"]),
+        "runs": times,
+        "collisions_off": out["m_off"]["collisions"],
+        "collisions_on": out["m_on"]["collisions"],
+        "peak_mib": _peak_mib(),
+    }
+
+
 def case_ceiling() -> dict[str, Any]:
     """Measured memory bandwidth (copy) and sin+cos throughput, one and all cores."""
     import numba
@@ -259,6 +350,9 @@ CASES = {
     "P3-exact-numpy": lambda: case_p3_numpy("exact", 100_000, 5),
     "ceiling": case_ceiling,
     "startup": case_startup,
+    "check-large": case_check_large,
+    "safety-P2": lambda: case_safety_mc(10_000),
+    "safety-large": lambda: case_safety_large(10_000, 1000),
 }
 
 
@@ -348,6 +442,7 @@ def machine() -> str:
 def _targets(p1: dict[str, Any], p2: dict[str, Any], results: dict[str, Any]) -> str:
     s = results["startup"]
     ps, pe = results["P3-sampled"], results["P3-exact"]
+    c, sm, sl = results["check-large"], results["safety-P2"], results["safety-large"]
     checks = [
         ("P1 <= 20 ms", p1["ours"] <= 0.02, f"{1e3 * p1['ours']:.1f} ms"),
         (
@@ -359,11 +454,36 @@ def _targets(p1: dict[str, Any], p2: dict[str, Any], results: dict[str, Any]) ->
         ("P3 sampled <= 10 s", ps["ours"] <= 10, f"{ps['ours']:.1f} s"),
         ("P3 exact <= 60 s", pe["ours"] <= 60, f"{pe['ours']:.1f} s"),
         ("import <= 0.3 s", s["import"] <= 0.3, f"{s['import']:.3f} s"),
+        (
+            "check of a 10,000-vehicle sampled ring <= 10 s",
+            c["exit_code"] == 0 and c["seconds"] <= 10,
+            f"{c['seconds']:.1f} s, exit {c['exit_code']}, spectral radius "
+            f"{c['sampled_spectral_radius']}",
+        ),
+        (
+            "Case 1 Monte Carlo with safety <= 1.5x without",
+            sm["on"] <= 1.5 * sm["off"],
+            f"{sm['on'] / sm['off']:.2f}x ({sm['on']:.1f} s vs {sm['off']:.1f} s, "
+            f"{sm['trials']:,} trials)",
+        ),
+        (
+            "10,000-vehicle sampled team with safety <= 2x without",
+            sl["on"] <= 2 * sl["off"],
+            f"{sl['on'] / sl['off']:.2f}x ({sl['on']:.1f} s vs {sl['off']:.1f} s, "
+            f"{sl['ticks']:,} ticks, radius {sl['radius']:.0f} m)",
+        ),
     ]
     lines = [f"- {name}: {'met' if ok else 'MISSED'} ({value})" for name, ok, value in checks]
     runs = ", ".join(f"{t:.1f}" for t in p2["runs"])
     runs3 = ", ".join(f"{t:.1f}" for t in ps["runs"])
     lines.append(f"- Every run (s): P2 {runs}; P3 sampled {runs3}; the table keeps the best.")
+    for name, r in (("Case 1 Monte Carlo", sm), ("10,000-vehicle team", sl)):
+        lines.append(
+            f"- Safety, {name}: every run (s, interleaved) off "
+            f"{', '.join(f'{t:.1f}' for t in r['runs']['off'])}, on "
+            f"{', '.join(f'{t:.1f}' for t in r['runs']['on'])}; colliding pairs (worst trial) "
+            f"{r['collisions_off']:.0f} off, {r['collisions_on']:.0f} on."
+        )
     lines.append(
         "- What the speed came from (found with a sampling profiler, `perf record -e "
         "cpu-clock`, the compiled code's hot addresses disassembled in the live process): "
