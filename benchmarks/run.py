@@ -196,40 +196,43 @@ def case_check_large() -> dict[str, Any]:
     return measure(10_000, 100)
 
 
-def _alternate(runs: dict[str, Any], repeat: int) -> dict[str, list[float]]:
-    """Time each of ``runs`` (name: call) ``repeat`` times, interleaved (the load drifts)."""
-    times: dict[str, list[float]] = {name: [] for name in runs}
-    for _ in range(repeat):
-        for name, call in runs.items():
-            t0 = time.perf_counter()
-            call()
-            times[name].append(time.perf_counter() - t0)
-    return times
+def _safety_on_off(off: Any, trials: int, repeat: int = 2) -> dict[str, Any]:
+    """Time ``simulate(record='metrics')`` with the safety filter off and on, interleaved.
+
+    The two runs alternate ``repeat`` times (the load of a shared machine drifts);
+    each is warmed up first on two steps. Returns the best time of each, every
+    time, and the worst trial's colliding pairs.
+    """
+    import encircle
+
+    scenarios = {"off": off, "on": off.replace(**{"safety.enabled": True})}
+    times: dict[str, list[float]] = {name: [] for name in scenarios}
+    metrics: dict[str, Any] = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for sc in scenarios.values():
+            encircle.simulate(sc.replace(duration=2 * sc.dt), trials=min(trials, 4),
+                              record="metrics")  # fmt: skip
+        for _ in range(repeat):
+            for name, sc in scenarios.items():
+                t0 = time.perf_counter()
+                metrics[name] = encircle.simulate(sc, trials=trials, record="metrics").metrics
+                times[name].append(time.perf_counter() - t0)
+    return {
+        "off": min(times["off"]),
+        "on": min(times["on"]),
+        "runs": times,
+        "collisions_off": metrics["off"]["collisions"],
+        "collisions_on": metrics["on"]["collisions"],
+        "peak_mib": _peak_mib(),
+    }
 
 
 def case_safety_mc(trials: int) -> dict[str, Any]:
     """Case 1 Monte Carlo (record='metrics') with the safety filter and without."""
     import encircle
 
-    off = encircle.load_scenario("paper-sim-case1")
-    on = off.replace(**{"safety.enabled": True})
-    for sc in (off, on):
-        encircle.simulate(sc.replace(duration=0.1), trials=4, record="metrics")
-    out: dict[str, Any] = {}
-
-    def run(sc: Any, key: str) -> None:
-        out[key] = encircle.simulate(sc, trials=trials, record="metrics").metrics
-
-    times = _alternate({"off": lambda: run(off, "m_off"), "on": lambda: run(on, "m_on")}, 2)
-    return {
-        "trials": trials,
-        "off": min(times["off"]),
-        "on": min(times["on"]),
-        "runs": times,
-        "collisions_off": out["m_off"]["collisions"],
-        "collisions_on": out["m_on"]["collisions"],
-        "peak_mib": _peak_mib(),
-    }
+    return {"trials": trials, **_safety_on_off(encircle.load_scenario("paper-sim-case1"), trials)}
 
 
 def safety_large_scenario(n: int, ticks: int) -> Any:
@@ -253,31 +256,9 @@ def safety_large_scenario(n: int, ticks: int) -> Any:
 
 def case_safety_large(n: int, ticks: int) -> dict[str, Any]:
     """A sampled team of ``n`` vehicles, ``ticks`` ticks, record='metrics': safety on and off."""
-    import encircle
-
     off = safety_large_scenario(n, ticks)
-    on = off.replace(**{"safety.enabled": True})
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        for sc in (off, on):
-            encircle.simulate(sc.replace(duration=2 * sc.dt), record="metrics")
-        out: dict[str, Any] = {}
-
-        def run(sc: Any, key: str) -> None:
-            out[key] = encircle.simulate(sc, record="metrics").metrics
-
-        times = _alternate({"off": lambda: run(off, "m_off"), "on": lambda: run(on, "m_on")}, 2)
-    return {
-        "vehicles": n,
-        "ticks": ticks,
-        "radius": off.formation.radius,
-        "off": min(times["off"]),
-        "on": min(times["on"]),
-        "runs": times,
-        "collisions_off": out["m_off"]["collisions"],
-        "collisions_on": out["m_on"]["collisions"],
-        "peak_mib": _peak_mib(),
-    }
+    return {"vehicles": n, "ticks": ticks, "radius": off.formation.radius,
+            **_safety_on_off(off, 1)}  # fmt: skip
 
 
 def case_ceiling() -> dict[str, Any]:

@@ -16,6 +16,7 @@ import encircle
 from cases import small
 from encircle.io import load_result, save_result
 from encircle.layout import UNITS, VEHICLE_VARS
+from encircle.metrics import METRICS
 
 SMALL: dict[str, Any] = small(sensor={"covariance": [[0.01, 0.002], [0.002, 0.02]], "period": 0.1})
 
@@ -60,7 +61,12 @@ def test_netcdf_contents(tmp_path: Path, multi: encircle.Result) -> None:
     save_result(multi, tmp_path)
     with xr.open_dataset(tmp_path / "result.nc", engine="h5netcdf") as ds:
         for var in ds.data_vars:
-            assert ds[var].attrs["units"] == UNITS[str(var)][0]
+            name = str(var)
+            if name.startswith("count_"):  # the safety counts, with the registry's units
+                assert ds[var].attrs["units"] == METRICS[name.removeprefix("count_")].unit
+            else:
+                assert ds[var].attrs["units"] == UNITS[name][0]
+        assert {"count_safety_infeasible", "count_start_redraws"} <= set(ds.data_vars)
         assert set(VEHICLE_VARS) <= set(ds.data_vars)
         assert ds["x"].dims == ("trial", "time", "vehicle")
         assert ds["trial"].values.tolist() == [4, 5, 6]

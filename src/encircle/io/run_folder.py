@@ -46,7 +46,7 @@ from ..analysis import Analysis, analyze
 from ..errors import InputError, ResultFileError, ScenarioError
 from ..jsondata import to_json_data
 from ..layout import ERROR_VARS, TARGET_VARS, VEHICLE_VARS
-from ..metrics import SUMMARY_METRICS
+from ..metrics import METRICS, SUMMARY_METRICS
 from ..results import COUNT_NAMES, Result
 from ..scenario import load_scenario
 from ..version import __version__
@@ -248,11 +248,15 @@ def _dataset(result: Result, toml_text: str) -> xr.Dataset:
         # metrics-only dataset has them among its per-trial metrics already).
         for name, values in (result.counts or {}).items():
             ds[f"{_COUNT}{name}"] = (("metric_trial",), np.asarray(values, dtype=float))
+            metric = METRICS[name]
+            ds[f"{_COUNT}{name}"].attrs.update(units=metric.unit, long_name=metric.long_name)
     return ds
 
 
 def _write_csv(ds: xr.Dataset, first_trial: int, path: Path) -> Path:
-    frame = ds.to_dataframe().reset_index()
+    # One row per (trial, time, vehicle): the per-trial metrics and counts stay in result.nc.
+    per_trial = [v for v in ds.data_vars if "metric_trial" in ds[v].dims]
+    frame = ds.drop_vars(per_trial).to_dataframe().reset_index()
     if "trial" not in frame.columns:
         frame.insert(0, "trial", first_trial)
     lead = ["trial", "time", "vehicle"]
