@@ -200,7 +200,7 @@ def _safety_on_off(off: Any, trials: int, repeat: int = 2) -> dict[str, Any]:
     """Time ``simulate(record='metrics')`` with the safety filter off and on, interleaved.
 
     The two runs alternate ``repeat`` times (the load of a shared machine drifts);
-    each is warmed up first on two steps. Returns the best time of each, every
+    each is warmed up first on a short run. Returns the best time of each, every
     time, and the worst trial's colliding pairs.
     """
     import encircle
@@ -211,8 +211,8 @@ def _safety_on_off(off: Any, trials: int, repeat: int = 2) -> dict[str, Any]:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for sc in scenarios.values():
-            encircle.simulate(sc.replace(duration=2 * sc.dt), trials=min(trials, 4),
-                              record="metrics")  # fmt: skip
+            warm = sc.replace(duration=max(2 * sc.dt, sc.sensor.period))
+            encircle.simulate(warm, trials=min(trials, 4), record="metrics")
         for _ in range(repeat):
             for name, sc in scenarios.items():
                 t0 = time.perf_counter()

@@ -155,8 +155,9 @@ def test_numerical_failure_exits_3_and_keeps_partial(tmp_path: Path) -> None:
     out = tmp_path / "nf"
     res = invoke("run", "paper-sim-case1", "-o", out, "--no-plots", *DIVERGING)
     assert res.exit_code == 3, res.output
-    # One line: when, which vehicle, and where the partial result is.
-    lines = res.stderr.splitlines()
+    # One line: when, which vehicle, and where the partial result is. (A run slow enough
+    # for the progress bar leaves a blank line when stderr is not a terminal.)
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
     assert len(lines) == 1, res.stderr
     assert re.match(
         r"error: numerical failure at t = [0-9.e+-]+ s: vehicle \d+ \(trial 0\) .*; the "
