@@ -213,10 +213,10 @@ def test_animate_rejects_bad_arguments(noisy_run: Result, tmp_path: Path) -> Non
 
 
 def test_frame_indices_are_bounded_and_span_the_run() -> None:
-    idx = plotting._frame_indices(1001, 200)
+    idx = plotting.frame_indices(1001, 200)
     assert idx.size <= 200 and idx[0] == 0 and idx[-1] == 1000
     assert np.all(np.diff(idx) > 0)
-    assert plotting._frame_indices(3, 200).tolist() == [0, 1, 2]
+    assert plotting.frame_indices(3, 200).tolist() == [0, 1, 2]
 
 
 def test_package_exports_the_plotting_functions() -> None:

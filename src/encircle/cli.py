@@ -760,6 +760,43 @@ def _sweep_dry_run(
         console.print(line, highlight=False)
 
 
+# ---------------------------------------------------------------- view
+@app.command("view")
+def view_command(
+    path: Annotated[Path, typer.Argument(help="A run folder or a sweep folder.")],
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Write the page to this HTML file instead.")
+    ] = None,
+    port: Annotated[int, typer.Option("--port", help="Port on 127.0.0.1 (0: a free one).")] = 0,
+    no_open: Annotated[bool, typer.Option("--no-open", help="Do not open a browser.")] = False,
+) -> None:
+    """Show a run or a sweep in the browser: served on 127.0.0.1, or one offline HTML file."""
+    from .view.pages import page_of
+
+    html, note = guarded(lambda: page_of(path))
+    _note(note, False)
+    if out is not None:
+        from .view import write_page
+
+        written = guarded(lambda: write_page(html, out))
+        console.print(f"wrote {written}", highlight=False, soft_wrap=True)
+        return
+    from .view.serve import PageServer
+
+    server = guarded(lambda: PageServer(html, port))
+    console.print(f"serving {path} at {server.url} (Ctrl-C to stop)", highlight=False)
+    if not no_open:
+        import webbrowser
+
+        webbrowser.open(server.url)
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.close()
+
+
 # ---------------------------------------------------------------- agent, world, launch
 # ---------------------------------------------------------------- (decentralized runtime)
 

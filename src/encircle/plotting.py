@@ -46,6 +46,7 @@ import numpy as np
 from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.colors import to_hex
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, FancyArrowPatch, Polygon
@@ -62,6 +63,7 @@ __all__ = [
     "animate",
     "error_figure",
     "filter_figure",
+    "frame_indices",
     "graph_figure",
     "measurement_figure",
     "plot_min_separation",
@@ -69,6 +71,7 @@ __all__ = [
     "relative_figure",
     "save_figure",
     "trajectory_figure",
+    "vehicle_colors",
 ]
 
 #: File written by :func:`plot_result` for each figure function.
@@ -126,6 +129,11 @@ def _colors(n: int) -> list[Any]:
         return [mpl.colormaps["tab10"](i) for i in range(n)]
     cmap = mpl.colormaps["viridis"]
     return [cmap(x) for x in np.linspace(0.0, 0.9, n)]
+
+
+def vehicle_colors(n: int) -> list[str]:
+    """The colours of vehicles 1..n in every figure, as ``#rrggbb`` (for the browser viewer)."""
+    return [to_hex(c) for c in _colors(n)]
 
 
 def _check(result: Result, trial: int) -> int:
@@ -531,8 +539,22 @@ def graph_figure(
 
 
 # ------------------------------------------------------------------- animation
-def _frame_indices(n_t: int, max_frames: int) -> np.ndarray:
-    """At most ``max_frames`` evenly spaced record indices, first and last included."""
+def frame_indices(n_t: int, max_frames: int) -> np.ndarray:
+    """At most ``max_frames`` evenly spaced record indices, first and last included.
+
+    The frames of :func:`animate` and of the browser viewer (:mod:`encircle.view`).
+
+    Parameters
+    ----------
+    n_t : int
+        Number of recorded samples.
+    max_frames : int
+        Upper bound on the number of indices returned.
+
+    Returns
+    -------
+    numpy.ndarray of int, shape (n_frames,), increasing
+    """
     count = max(1, min(n_t, max_frames))
     return np.unique(np.round(np.linspace(0, n_t - 1, count)).astype(int))
 
@@ -611,7 +633,7 @@ def animate(
     n = result.scenario.vehicles.count
     xi = result.scenario.formation.radius
     colors = _colors(n)
-    frames = _frame_indices(result.time.size, max_frames)
+    frames = frame_indices(result.time.size, max_frames)
     x, y, th = d["x"][k], d["y"][k], d["theta"][k]
     xv, yv = d["x_vv"][k], d["y_vv"][k]
     size = 0.15 * xi

@@ -1,0 +1,79 @@
+"""One self-contained HTML page from Bokeh models: scripts, styles and data inline.
+
+Every page of :mod:`encircle.view` is written by :func:`standalone_html`:
+Bokeh's own file template with its JavaScript and CSS embedded (``INLINE``
+resources, no CDN), the data inside the document as base64 arrays, and a
+Content-Security-Policy that forbids the page any request at all (``connect-src
+'none'``, scripts and styles inline only, images from ``data:`` and ``blob:``).
+The page therefore works offline, from a file or from the local server of
+:mod:`encircle.view.serve`, and a browser refuses, with a console error, any
+attempt to reach another host.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+__all__ = ["CONTENT_SECURITY_POLICY", "standalone_html", "write_page"]
+
+#: What the page may load: nothing from any host; its inline scripts (Bokeh
+#: compiles CustomJS callbacks with ``new Function``, hence 'unsafe-eval'),
+#: inline styles, and images made in the page.
+CONTENT_SECURITY_POLICY = (
+    "default-src 'none'; script-src 'unsafe-inline' 'unsafe-eval'; "
+    "style-src 'unsafe-inline'; img-src data: blob:; font-src data:; "
+    "connect-src 'none'; base-uri 'none'; form-action 'none'"
+)
+
+_PREAMBLE = (
+    "{% block preamble %}"
+    f'<meta http-equiv="Content-Security-Policy" content="{CONTENT_SECURITY_POLICY}">'
+    '<meta name="viewport" content="width=device-width, initial-scale=1">'
+    "{% endblock %}"
+)
+
+
+def standalone_html(root: Any, title: str) -> str:
+    """The HTML text of one page holding the Bokeh model ``root`` and everything it needs.
+
+    Parameters
+    ----------
+    root : bokeh.model.Model
+        The page's layout.
+    title : str
+        The page's title (escaped by Bokeh's template).
+
+    Returns
+    -------
+    str
+        A complete HTML document: Bokeh's JavaScript and CSS inline, the
+        document as JSON with its arrays in base64, the policy of
+        :data:`CONTENT_SECURITY_POLICY`.
+    """
+    from bokeh.embed import file_html
+    from bokeh.resources import INLINE
+
+    return file_html(root, resources=INLINE, title=title, template=_PREAMBLE)
+
+
+def write_page(html: str, path: str | Path) -> Path:
+    """Write ``html`` to ``path`` whole or not at all (a temporary file, then a rename).
+
+    Raises
+    ------
+    OSError
+        The folder does not exist or cannot be written (the error names the file).
+    """
+    out = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=".encircle-view-", suffix=".html", dir=out.parent or ".")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(html)
+        os.replace(tmp, out)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return out
