@@ -376,3 +376,98 @@ def test_a_large_run_makes_a_small_page_that_loads_fast(
     assert size < 15e6
     assert loaded < 30.0  # a shared two-core machine; typically a few seconds
     assert chromium.console_errors() == []
+
+
+# ------------------------------------------------------------------ sweeps
+SWEEP: dict[str, Any] = {
+    "base": "paper-sim-case1",
+    "trials": 3,
+    "seed": 5,
+    "set": {"duration": 1.0, "dt": 0.05},
+    "axes": {"filter.gain": [1.0, 5.0, 10.0], "sensor.covariance": [0.001, 0.01]},
+    "zip": {"vehicles.gain": [1.0, 2.0], "formation.radius": [1.5, 2.0]},
+}
+
+
+@pytest.fixture(scope="module")
+def sweep_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    import encircle
+
+    folder = tmp_path_factory.mktemp("sweep")
+    encircle.sweep(SWEEP, folder, workers=0, progress=False)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def sweep_file(sweep_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("sweep-page") / "sweep.html"
+    got = CliRunner().invoke(app, ["view", str(sweep_dir), "--out", str(out)])
+    assert got.exit_code == 0, got.output
+    assert "12 cells" in got.output
+    return out
+
+
+def cell_numbers(text: str) -> dict[str, list[str]]:
+    """The metric rows of the cell panel: name -> [median, 5 %, 95 %]."""
+    rows = re.findall(
+        r"<tr><td>([a-z_]+)</td><td>([^<]*)</td><td>([^<]*)</td><td>([^<]*)</td>", text
+    )
+    return {name: [a, b, c] for name, a, b, c in rows}
+
+
+def test_sweep_page_shows_a_cells_numbers(
+    chromium: harness.Browser, sweep_file: Path, sweep_dir: Path
+) -> None:
+    import encircle
+
+    ds = encircle.load_sweep(sweep_dir)
+    chromium.open(sweep_file.as_uri(), ready=READY.replace("'bodies').data.x", "'heat').data.x"))
+    assert chromium.console_errors() == []
+    assert chromium.foreign_requests() == []
+    # The heatmap of filter_rmse over (filter.gain, sensor.covariance), zip fixed at 0.
+    heat = chromium.js(
+        f"const d = {chromium.model('heat')}.data; return [Array.from(d.value), Array.from(d.cell)];"
+    )
+    med = (
+        ds["filter_rmse"].isel(zip=0).median("trial").transpose("sensor.covariance", "filter.gain")
+    )
+    np.testing.assert_allclose(heat[0], med.values.ravel(), rtol=1e-12)
+    # A real click on the heatmap's top-right cell: gain 10, covariance 0.01.
+    sx, sy = chromium.js(
+        """
+        const p = Bokeh.documents[0].get_model_by_name('heatmap');
+        function find(v) {
+          if (v.model === p) return v;
+          for (const c of (v.child_views || [])) { const r = find(c); if (r) return r; }
+          return null;
+        }
+        let v = null;
+        for (const r of Bokeh.index.roots) v = v || find(r);
+        const b = v.el.getBoundingClientRect(), f = v.frame.bbox;
+        return [b.left + f.left + 5 * f.width / 6, b.top + f.top + f.height / 4];
+        """
+    )
+    from selenium.webdriver.common.actions.action_builder import ActionBuilder
+
+    actions = ActionBuilder(chromium.driver)
+    actions.pointer_action.move_to_location(round(sx), round(sy)).click()
+    actions.perform()
+    chromium.wait(f"{chromium.model('cell')}.text.includes('cell ')")
+    text = chromium.js(f"return {chromium.model('cell')}.text;")
+    assert "filter.gain = 10" in text and "sensor.covariance = 0.01" in text
+    cell = ds.isel({"filter.gain": 2, "sensor.covariance": 1, "zip": 0})
+    got = cell_numbers(text)
+    for name in ("filter_rmse", "final_max_abs_err_radius"):
+        values = cell[name].values
+        expected = np.nanpercentile(values, [50, 5, 95])
+        np.testing.assert_allclose([float(v) for v in got[name]], expected, rtol=5e-3)
+    assert f"seed {int(cell['cell_seed'])}" in text
+    # Another metric and the zip axis on x: the bands follow.
+    set_value(chromium, "metric", "final_max_abs_err_radius")
+    set_value(chromium, "x_axis", "zip")
+    labels = chromium.js(f"return Array.from({chromium.model('bandplot')}.x_range.factors);")
+    assert labels == [
+        "vehicles.gain=1, formation.radius=1.5",
+        "vehicles.gain=2, formation.radius=2",
+    ]
+    assert chromium.console_errors() == []

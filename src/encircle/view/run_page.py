@@ -239,9 +239,21 @@ def run_document(result: Result, limits: ViewLimits = DEFAULT_LIMITS) -> tuple[A
         return ColumnDataSource({c: [] for c in names}, name=name)
 
     bodies = empty(
-        "x", "y", "theta", "xs", "ys", "vehicle", "color", "line", "width", "role", "e1", "e2",
-        "e3", name="bodies",
-    )  # fmt: skip
+        "x",
+        "y",
+        "theta",
+        "xs",
+        "ys",
+        "vehicle",
+        "color",
+        "line",
+        "width",
+        "role",
+        "e1",
+        "e2",
+        "e3",
+        name="bodies",
+    )
     points = empty("x", "y", "vehicle", "color", name="points")
     links = empty("x0", "y0", "x1", "y1", name="edges")
     leads = empty("x0", "y0", "x1", "y1", name="leads")
@@ -262,25 +274,65 @@ def run_document(result: Result, limits: ViewLimits = DEFAULT_LIMITS) -> tuple[A
         + ("" if result.complete else f" (partial: stopped at t = {result.time[-1]:.4g} s)"),
         name="plane",
     )
-    plane.line("tx", "ty", source=frame_source, color="black", line_dash="dashed",
-               legend_label="target path")  # fmt: skip
+    plane.line(
+        "tx",
+        "ty",
+        source=frame_source,
+        color="black",
+        line_dash="dashed",
+        legend_label="target path",
+    )
     plane.multi_line("xs", "ys", source=trails, line_color="color", line_alpha=0.6, line_width=1.2)
-    plane.segment("x0", "y0", "x1", "y1", source=links, color="gray", line_width=1,
-                  legend_label="graph edge")  # fmt: skip
-    plane.segment("x0", "y0", "x1", "y1", source=leads, color="black", line_dash="dotted",
-                  line_width=1.2, legend_label="target → leader")  # fmt: skip
-    plane.circle("x", "y", radius=xi, source=circle, fill_alpha=0, line_color="gray",
-                 line_dash="dotted", line_width=1.5,
-                 legend_label=f"circle ξ = {xi:g} m")  # fmt: skip
+    plane.segment(
+        "x0", "y0", "x1", "y1", source=links, color="gray", line_width=1, legend_label="graph edge"
+    )
+    plane.segment(
+        "x0",
+        "y0",
+        "x1",
+        "y1",
+        source=leads,
+        color="black",
+        line_dash="dotted",
+        line_width=1.2,
+        legend_label="target → leader",
+    )
+    plane.circle(
+        "x",
+        "y",
+        radius=xi,
+        source=circle,
+        fill_alpha=0,
+        line_color="gray",
+        line_dash="dotted",
+        line_width=1.5,
+        legend_label=f"circle ξ = {xi:g} m",
+    )
     body_renderer = plane.patches(
-        "xs", "ys", source=bodies, fill_color="color", fill_alpha=0.85, line_color="line",
-        line_width="width", nonselection_fill_alpha=0.25, nonselection_line_alpha=0.3,
+        "xs",
+        "ys",
+        source=bodies,
+        fill_color="color",
+        fill_alpha=0.85,
+        line_color="line",
+        line_width="width",
+        nonselection_fill_alpha=0.25,
+        nonselection_line_alpha=0.3,
         legend_label="vehicle (leaders outlined)",
-    )  # fmt: skip
-    plane.scatter("x", "y", source=points, size=6, fill_color="color", line_color="black",
-                  nonselection_fill_alpha=0.25, legend_label="virtual point r_vv")  # fmt: skip
-    plane.scatter("x", "y", source=target, marker="star", size=16, color="black",
-                  legend_label="target")  # fmt: skip
+    )
+    plane.scatter(
+        "x",
+        "y",
+        source=points,
+        size=6,
+        fill_color="color",
+        line_color="black",
+        nonselection_fill_alpha=0.25,
+        legend_label="virtual point r_vv",
+    )
+    plane.scatter(
+        "x", "y", source=target, marker="star", size=16, color="black", legend_label="target"
+    )
     plane.legend.location = "top_left"
     plane.legend.label_text_font_size = "9pt"
     plane.legend.background_fill_alpha = 0.7
@@ -313,9 +365,13 @@ def run_document(result: Result, limits: ViewLimits = DEFAULT_LIMITS) -> tuple[A
     ]
     for k, (label, key) in enumerate(names):
         p = figure(
-            width=560, height=150 if k < 4 else 175, x_range=time_range, title=label,
-            tools="xpan,xwheel_zoom,reset,tap", name=f"plot_{key}",
-        )  # fmt: skip
+            width=560,
+            height=150 if k < 4 else 175,
+            x_range=time_range,
+            title=label,
+            tools="xpan,xwheel_zoom,reset,tap",
+            name=f"plot_{key}",
+        )
         src = empty("xs", "ys", "vehicle", "color", name=key)
         r = p.multi_line("xs", "ys", source=src, line_color="color", line_width=1.3)
         r.selection_glyph = MultiLine(line_color="color", line_width=3.2)
@@ -324,12 +380,23 @@ def run_document(result: Result, limits: ViewLimits = DEFAULT_LIMITS) -> tuple[A
         p.add_tools(HoverTool(renderers=[r], tooltips=[("vehicle", "@vehicle")]))
         if key.startswith("est"):
             col = "tx" if key == "estx" else "ty"
-            p.line("time", col, source=frame_source, color="black", line_dash="dashed",
-                   legend_label="true target")  # fmt: skip
+            p.line(
+                "time",
+                col,
+                source=frame_source,
+                color="black",
+                line_dash="dashed",
+                legend_label="true target",
+            )
             p.legend.location = "top_right"
             p.legend.label_text_font_size = "8pt"
-        span = Span(location=t0, dimension="height", line_color="crimson", line_width=1.5,
-                    name=f"cursor_{key}")  # fmt: skip
+        span = Span(
+            location=t0,
+            dimension="height",
+            line_color="crimson",
+            line_width=1.5,
+            name=f"cursor_{key}",
+        )
         p.add_layout(span)
         p.xaxis.axis_label = "time t [s]" if k == len(names) - 1 else None
         p.title.text_font_size = "9pt"
@@ -337,20 +404,34 @@ def run_document(result: Result, limits: ViewLimits = DEFAULT_LIMITS) -> tuple[A
         curve_sources.append(src)
         spans.append(span)
 
-    slider = Slider(start=0, end=max(len(frames) - 1, 1), value=0, step=1, title="frame",
-                    width=440, name="slider", disabled=len(frames) < 2)  # fmt: skip
+    slider = Slider(
+        start=0,
+        end=max(len(frames) - 1, 1),
+        value=0,
+        step=1,
+        title="frame",
+        width=440,
+        name="slider",
+        disabled=len(frames) < 2,
+    )
     play = Toggle(label="▶ Play", button_type="success", width=90, name="play")
     rates = [0.25, 0.5, 1, 2, 5, 10, 20, 50, 100, 200]
     default = min(rates, key=lambda r: abs(np.log((t1 - t0 + 1e-9) / 20.0 / r)))
     speed = Select(
-        title="speed (× real time)", value=f"{default:g}",
-        options=[f"{r:g}" for r in rates], width=120, name="speed",
-    )  # fmt: skip
+        title="speed (× real time)",
+        value=f"{default:g}",
+        options=[f"{r:g}" for r in rates],
+        width=120,
+        name="speed",
+    )
     trial = Select(
-        title="trial", value="0", width=110, name="trial",
+        title="trial",
+        value="0",
+        width=110,
+        name="trial",
         options=[(str(k), str(t)) for k, t in enumerate(trial_numbers)],
         disabled=info.trials < 2,
-    )  # fmt: skip
+    )
     clock = Div(text="", width=300, name="clock")
     shown = f"{len(frames)} of {info.recorded} recorded samples" + (
         f"; trials {info.trials} of {result.trials}" if info.trials < result.trials else ""
