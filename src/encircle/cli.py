@@ -195,6 +195,11 @@ SetOpt = Annotated[
 ]
 
 
+# The robotics logs (docs/viewing.md): Rerun's .rrd and Foxglove's MCAP, beside the result.
+_RerunOpt = Annotated[bool, typer.Option("--rerun", help="Also write run.rrd (Rerun).")]
+_McapOpt = Annotated[bool, typer.Option("--mcap", help="Also write run.mcap (Foxglove).")]
+
+
 @contextmanager
 def _warnings_as_lines() -> Iterator[None]:
     """Show library warnings as one 'warning:' line each, not Python's two-line form."""
@@ -351,6 +356,8 @@ def run(
             "percentiles only), or K (every K-th step).",
         ),
     ] = "full",
+    rerun: _RerunOpt = False,
+    mcap: _McapOpt = False,
 ) -> None:
     """Simulate a scenario, save the result and figures, print the C1-C3 metrics.
 
@@ -368,6 +375,9 @@ def run(
     if trials < 1:
         raise fail(f"--trials: got {trials}, expected a whole number >= 1")
     keep = _parse_record(record)
+    logs = [k for k, on in (("rerun", rerun), ("mcap", mcap)) if on]
+    if keep == "metrics" and logs:
+        raise fail(f"--record: got 'metrics' with --{logs[0]}, expected --record full or K")
     if keep == "metrics" and (csv or mat):
         raise fail(
             f"--record: got 'metrics' with {'--csv' if csv else '--mat'}, expected "
@@ -387,6 +397,7 @@ def run(
             quiet=quiet,
             no_plots=no_plots,
             animate=animate,
+            logs=logs,
         )
 
 
@@ -421,8 +432,9 @@ def _run_into(
     quiet: bool,
     no_plots: bool,
     animate: bool,
+    logs: list[Any] | None = None,
 ) -> None:
-    """The run command once its inputs are checked: simulate, save, draw, report."""
+    """The run command once its inputs are checked: simulate, save, draw, log, report."""
     from .simulate import simulate
 
     def save_partial(exc: NumericalError) -> None:
@@ -449,6 +461,11 @@ def _run_into(
     else:
         with _warnings_as_lines():
             _figures(result, directory, plots=not no_plots, animate=animate, quiet=quiet)
+        if logs:
+            from .logs import write_logs
+
+            files = guarded(lambda: write_logs(result, directory, logs))
+            _note(f"logs: {', '.join(str(f) for f in files)}", quiet)
     if not quiet:
         console.print(_metrics_table(result))
         console.print(f"result written to {directory}", highlight=False, soft_wrap=True)
@@ -966,15 +983,19 @@ def world_cmd(
     runtime: _RuntimeOptions,
     log: Annotated[str | None, typer.Option("--log", help="Write the record (.npz) here.")] = None,
     summary: _RtSummary = None,
+    rerun: Annotated[str | None, typer.Option("--rerun", help="Write a Rerun .rrd live.")] = None,
+    mcap: Annotated[str | None, typer.Option("--mcap", help="Write an MCAP file live.")] = None,
 ) -> None:
     """Emulate the plant and the camera, run the clock and log the run."""
     from .runtime.config import DEFAULT_ENDPOINT
     from .runtime.launch import read_scenario, run_world
 
+    live: dict[Any, str] = {k: p for k, p in (("rerun", rerun), ("mcap", mcap)) if p is not None}
+
     def go() -> World:
         cfg = runtime.config(DEFAULT_ENDPOINT)
         _warn_insecure(cfg)
-        return run_world(read_scenario(scenario), cfg, log, summary)
+        return run_world(read_scenario(scenario), cfg, log, summary, live)
 
     world = guarded(go)
     if not world.done:
@@ -992,6 +1013,8 @@ def launch_cmd(
         typer.Option("--kill", help="VEHICLE@T[:T2]: kill at run time T s, restart at T2 s."),
     ] = None,
     no_plots: Annotated[bool, typer.Option("--no-plots", help="Do not draw figures.")] = False,
+    rerun: _RerunOpt = False,
+    mcap: _McapOpt = False,
 ) -> None:
     """Start the world and one agent process per vehicle, run, stop them, save the result.
 
@@ -1015,7 +1038,8 @@ def launch_cmd(
         cfg = runtime.config(DEFAULT_ENDPOINT)
         _warn_insecure(cfg)
         kills = [Kill.parse(k) for k in kill or []]
-        report = launch(read_scenario(scenario), out, cfg, kills=kills)
+        live = [k for k, on in (("rerun", rerun), ("mcap", mcap)) if on]
+        report = launch(read_scenario(scenario), out, cfg, kills=kills, live=live)  # type: ignore[arg-type]
         w = report.world
         rejected = sum(w.get("rejected", {}).values())
         console.print(

@@ -71,6 +71,9 @@ RUN_FILES = (
     "figures",
     "animation.gif",
     "animation.mp4",
+    "view.html",
+    "run.rrd",
+    "run.mcap",
 )
 #: Prefix of the temporary folder a run is written to before it is moved into place.
 _PARTIAL_PREFIX = ".encircle-partial-"

@@ -36,6 +36,7 @@ from typing import Any
 
 from ..errors import ScenarioError
 from ..io import save_result
+from ..logs import LOG_FILES, LogKind, open_log
 from ..plan import check_sampled_stability, make_plan
 from ..results import Result
 from ..scenario import Scenario, load_scenario
@@ -211,13 +212,23 @@ def run_world(
     config: RuntimeConfig,
     log: str | Path | None = None,
     summary: str | Path | None = None,
+    live: Mapping[LogKind, str | Path] | None = None,
 ) -> World:
-    """Run the world in this process; write its log (``.npz``) and summary (JSON)."""
+    """Run the world in this process; write its log (``.npz``) and summary (JSON).
+
+    ``live`` maps a kind of robotics log (``"rerun"``, ``"mcap"``) to the file
+    the world writes it to as it records (:mod:`encircle.logs`).
+    """
     check_supported(scenario)
     _terminate_on_signal()
     parent = _bind_to_parent()
     keys = keyring(config, 0)
     world = World(scenario, config, _NullTransport(), time.time_ns(), keyring=keys)
+    try:
+        for kind, path in (live or {}).items():
+            world.logs.append(open_log(kind, path, scenario, world.n_steps + 1))
+    except OSError as exc:
+        raise ScenarioError(f"--{kind}", f"cannot write {str(path)!r} ({exc.strerror})") from None
     net = _transport(config, 0, _fault_seed(scenario, config), keys, config.listen)
     world.net = net
     try:
@@ -237,6 +248,8 @@ def run_world(
         except OSError as exc:
             raise ScenarioError("--log", f"cannot write the world's record: {exc}") from None
         finally:
+            for live_log in world.logs:
+                live_log.close()
             _close(net)
 
 
@@ -588,6 +601,7 @@ def launch(
     config: RuntimeConfig | None = None,
     *,
     kills: Sequence[Kill] = (),
+    live: Sequence[LogKind] = (),
 ) -> LaunchReport:
     """Start the world and one agent process per vehicle, run, stop, and save.
 
@@ -602,6 +616,10 @@ def launch(
         Endpoints as :func:`team_endpoints` makes them match.
     kills : sequence of Kill
         Fault schedule: agents to kill and restart at given run times.
+    live : sequence of {"rerun", "mcap"}
+        Robotics logs the world writes live, as it records, to ``logs/run.rrd``
+        and ``logs/run.mcap`` (open them while the run goes on); moved to
+        ``run.rrd`` and ``run.mcap`` beside the result at the end.
 
     Returns
     -------
@@ -631,6 +649,7 @@ def launch(
         for src in range(n + 1):
             keyring(cfg, src)
     out = Path(out)
+    logs_wanted = tuple(live)
     logs = _prepare_out(out)
     scen_path = logs / "scenario.json"
     scen_path.write_text(json.dumps(sc.to_dict(), indent=1), encoding="utf-8")
@@ -656,6 +675,8 @@ def launch(
             try:
                 wargs = ["world", str(scen_path), *cfg.to_args()]
                 wargs += ["--log", str(logs / "world.npz"), "--summary", str(logs / "world.json")]
+                for kind in logs_wanted:
+                    wargs += [f"--{kind}", str(logs / LOG_FILES[kind])]
                 world = team.start("world", wargs)
                 _wait_listening(cfg.connect[0], world, timeout=20.0)
                 if world.poll() is not None:
@@ -723,6 +744,9 @@ def launch(
             },
         )
         save_result(result, out)
+        for kind in logs_wanted:
+            if (logs / LOG_FILES[kind]).exists():
+                (logs / LOG_FILES[kind]).replace(out / LOG_FILES[kind])
     except OSError as exc:
         raise ScenarioError("--out", f"cannot write the results to {str(out)!r}: {exc}") from None
     return LaunchReport(result, world_summary, agents, codes, out, health)

@@ -45,6 +45,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..layout import POSE, TARGET_VARS, VEHICLE_VARS
+from ..logs import LogWriter, frame_at
 from ..plan import check_sampled_stability, draw_trials, make_plan, time_grid
 from ..results import Result
 from ..scenario import Scenario
@@ -155,6 +156,8 @@ class World(NodeBase):
             config.max_turn_rate, math.inf if vp.omega_max is None else vp.omega_max
         )
         self.clipped = np.zeros(n, dtype=int)
+        #: Logs written live, a frame per recorded step (``encircle world --rerun/--mcap``).
+        self.logs: list[LogWriter] = []
 
     # -------------------------------------------------------------- node API
     def start(self, now: float) -> None:
@@ -370,6 +373,18 @@ class World(NodeBase):
         d["target_theta"][s] = th
         d["x_vobj"][s], d["y_vobj"][s] = rv[0]
         self.filled = s + 1
+        if self.logs:
+            frame = frame_at(
+                self.scenario,
+                float(self.time[s]),
+                self.pose.copy(),
+                vv,
+                np.array([r[0], r[1], th]),
+                rv[0].copy(),
+                np.column_stack([d["filter_x"][0, s], d["filter_y"][0, s]]),
+            )
+            for log in self.logs:
+                log.write(frame)
 
     def _finish(self, now: float) -> None:
         self.phase = "finished"
