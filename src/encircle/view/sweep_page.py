@@ -194,6 +194,7 @@ def sweep_html(ds: xr.Dataset, title: str = "sweep") -> tuple[str, int]:
         source=heat,
         line_color="white",
         fill_color={"field": "value", "transform": mapper},
+        nonselection_fill_alpha=0.6,
     )
     heatmap.text(
         "x",
