@@ -471,3 +471,17 @@ def test_sweep_page_shows_a_cells_numbers(
         "vehicles.gain=2, formation.radius=2",
     ]
     assert chromium.console_errors() == []
+
+
+def test_cli_view_without_bokeh_says_which_extra(
+    run_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "bokeh" else real(name, *a)
+    )
+    got = CliRunner().invoke(app, ["view", str(run_dir), "--out", str(run_dir / "v.html")])
+    assert got.exit_code == 2
+    assert "encircle[view]" in got.output and len(got.output.strip().splitlines()) == 1

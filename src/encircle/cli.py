@@ -198,6 +198,25 @@ SetOpt = Annotated[
 # The robotics logs (docs/viewing.md): Rerun's .rrd and Foxglove's MCAP, beside the result.
 _RerunOpt = Annotated[bool, typer.Option("--rerun", help="Also write run.rrd (Rerun).")]
 _McapOpt = Annotated[bool, typer.Option("--mcap", help="Also write run.mcap (Foxglove).")]
+#: The packages of each optional feature, and the extra that installs them.
+_EXTRAS = {
+    "view": (("bokeh",), "view"),
+    "--rerun": (("rerun",), "logs"),
+    "--mcap": (("mcap", "mcap_protobuf", "foxglove_schemas_protobuf"), "logs"),
+}
+
+
+def _require(feature: str) -> None:
+    """Refuse, in one line, a feature whose optional packages are not installed."""
+    import importlib.util
+
+    modules, extra = _EXTRAS[feature]
+    missing = [m for m in modules if importlib.util.find_spec(m) is None]
+    if missing:
+        raise fail(
+            f"{feature}: needs {', '.join(missing)}, not installed; expected the "
+            f"{extra!r} extra (pip install 'encircle[{extra}]')"
+        )
 
 
 @contextmanager
@@ -376,6 +395,8 @@ def run(
         raise fail(f"--trials: got {trials}, expected a whole number >= 1")
     keep = _parse_record(record)
     logs = [k for k, on in (("rerun", rerun), ("mcap", mcap)) if on]
+    for kind in logs:
+        _require(f"--{kind}")
     if keep == "metrics" and logs:
         raise fail(f"--record: got 'metrics' with --{logs[0]}, expected --record full or K")
     if keep == "metrics" and (csv or mat):
@@ -788,6 +809,7 @@ def view_command(
     no_open: Annotated[bool, typer.Option("--no-open", help="Do not open a browser.")] = False,
 ) -> None:
     """Show a run or a sweep in the browser: served on 127.0.0.1, or one offline HTML file."""
+    _require("view")
     from .view.pages import page_of
 
     html, note = guarded(lambda: page_of(path))
@@ -1039,6 +1061,8 @@ def launch_cmd(
         _warn_insecure(cfg)
         kills = [Kill.parse(k) for k in kill or []]
         live = [k for k, on in (("rerun", rerun), ("mcap", mcap)) if on]
+        for kind in live:
+            _require(f"--{kind}")
         report = launch(read_scenario(scenario), out, cfg, kills=kills, live=live)  # type: ignore[arg-type]
         w = report.world
         rejected = sum(w.get("rejected", {}).values())
