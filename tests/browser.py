@@ -118,6 +118,39 @@ class Browser:
             raise LookupError(f"no element {css!r}" + (f" with {text!r}" if text else ""))
         return element
 
+    def to_screen(self, plot: str, x: Any, y: Any) -> tuple[float, float]:
+        """Viewport pixel of data point (x, y) (numbers or factors) of the figure named ``plot``.
+
+        Read from the figure's view: its box on the page and its frame's scales.
+        """
+        sx, sy = self.js(
+            """
+            const [name, x, y] = arguments;
+            const p = Bokeh.documents[0].get_model_by_name(name);
+            function find(v) {
+              if (v.model === p) return v;
+              for (const c of (v.child_views || [])) { const r = find(c); if (r) return r; }
+              return null;
+            }
+            let v = null;
+            for (const r of Bokeh.index.roots) v = v || find(r);
+            const box = v.el.getBoundingClientRect();
+            return [box.left + v.frame.x_scale.compute(x), box.top + v.frame.y_scale.compute(y)];
+            """,
+            plot,
+            x,
+            y,
+        )
+        return float(sx), float(sy)
+
+    def click_at(self, sx: float, sy: float) -> None:
+        """A real mouse click at viewport pixel (sx, sy)."""
+        from selenium.webdriver.common.actions.action_builder import ActionBuilder
+
+        actions = ActionBuilder(self.driver)
+        actions.pointer_action.move_to_location(round(sx), round(sy)).click()
+        actions.perform()
+
     def drain(self) -> None:
         """Move Chromium's pending console and network entries into this object."""
         for entry in self.driver.get_log("browser"):

@@ -104,29 +104,6 @@ def value(b: harness.Browser, name: str) -> Any:
     return b.js(f"return {b.model(name)}.value;")
 
 
-def plane_to_screen(b: harness.Browser, x: float, y: float) -> tuple[float, float]:
-    """Viewport pixel of the plane's data point (x, y), from Bokeh's own scales."""
-    return tuple(
-        b.js(
-            """
-            const p = Bokeh.documents[0].get_model_by_name('plane');
-            function find(v) {
-              if (v.model === p) return v;
-              for (const c of (v.child_views || [])) { const r = find(c); if (r) return r; }
-              return null;
-            }
-            let v = null;
-            for (const r of Bokeh.index.roots) v = v || find(r);
-            const box = v.el.getBoundingClientRect();
-            return [box.left + v.frame.x_scale.compute(arguments[0]),
-                    box.top + v.frame.y_scale.compute(arguments[1])];
-            """,
-            x,
-            y,
-        )
-    )
-
-
 # ------------------------------------------------------------ without a browser
 @given(
     n=st.integers(1, 3000),
@@ -271,16 +248,12 @@ def test_play_advances_time_and_pause_stops_it(page: harness.Browser) -> None:
 
 def test_clicking_a_body_highlights_its_curves(page: harness.Browser, result: Any) -> None:
     from selenium.webdriver.common.action_chains import ActionChains
-    from selenium.webdriver.common.actions.action_builder import ActionBuilder
 
     last = view_frames(result).frames.size - 1
     set_value(page, "slider", last)
     got = bodies(page)
     i = 2  # a follower: vehicle 3
-    sx, sy = plane_to_screen(page, got["x"][i], got["y"][i])
-    actions = ActionBuilder(page.driver)
-    actions.pointer_action.move_to_location(round(sx), round(sy)).click()
-    actions.perform()
+    page.click_at(*page.to_screen("plane", got["x"][i], got["y"][i]))
     ActionChains(page.driver).pause(0.2).perform()
     for name in ("bodies", "err1", "err2", "err3"):
         assert page.js(f"return Array.from({page.model(name)}.selected.indices);") == [i], name
@@ -432,26 +405,8 @@ def test_sweep_page_shows_a_cells_numbers(
         ds["filter_rmse"].isel(zip=0).median("trial").transpose("sensor.covariance", "filter.gain")
     )
     np.testing.assert_allclose(heat[0], med.values.ravel(), rtol=1e-12)
-    # A real click on the heatmap's top-right cell: gain 10, covariance 0.01.
-    sx, sy = chromium.js(
-        """
-        const p = Bokeh.documents[0].get_model_by_name('heatmap');
-        function find(v) {
-          if (v.model === p) return v;
-          for (const c of (v.child_views || [])) { const r = find(c); if (r) return r; }
-          return null;
-        }
-        let v = null;
-        for (const r of Bokeh.index.roots) v = v || find(r);
-        const b = v.el.getBoundingClientRect(), f = v.frame.bbox;
-        return [b.left + f.left + 5 * f.width / 6, b.top + f.top + f.height / 4];
-        """
-    )
-    from selenium.webdriver.common.actions.action_builder import ActionBuilder
-
-    actions = ActionBuilder(chromium.driver)
-    actions.pointer_action.move_to_location(round(sx), round(sy)).click()
-    actions.perform()
+    # A real click on the heatmap's cell gain 10, covariance 0.01.
+    chromium.click_at(*chromium.to_screen("heatmap", "10", "0.01"))
     chromium.wait(f"{chromium.model('cell')}.text.includes('cell ')")
     text = chromium.js(f"return {chromium.model('cell')}.text;")
     assert "filter.gain = 10" in text and "sensor.covariance = 0.01" in text

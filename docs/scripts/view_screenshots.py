@@ -17,7 +17,6 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tests"))
 
 import browser as harness  # noqa: E402  # the tests' harness, on the path above
-
 import encircle  # noqa: E402
 from encircle.view import run_html, write_page  # noqa: E402
 from encircle.view.pages import page_of  # noqa: E402
@@ -31,33 +30,6 @@ SWEEP = {
 }
 
 
-def _click(b: harness.Browser, plot: str, x: float | str, y: float | str) -> None:
-    """Click the data point (x, y) of the figure named ``plot``."""
-    from selenium.webdriver.common.actions.action_builder import ActionBuilder
-
-    sx, sy = b.js(
-        """
-        const p = Bokeh.documents[0].get_model_by_name(arguments[0]);
-        function find(v) {
-          if (v.model === p) return v;
-          for (const c of (v.child_views || [])) { const r = find(c); if (r) return r; }
-          return null;
-        }
-        let v = null;
-        for (const r of Bokeh.index.roots) v = v || find(r);
-        const box = v.el.getBoundingClientRect();
-        return [box.left + v.frame.x_scale.compute(arguments[1]),
-                box.top + v.frame.y_scale.compute(arguments[2])];
-        """,
-        plot,
-        x,
-        y,
-    )
-    actions = ActionBuilder(b.driver)
-    actions.pointer_action.move_to_location(round(sx), round(sy)).click()
-    actions.perform()
-
-
 def main(out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp, harness.browser(1200, 900) as b:
@@ -69,7 +41,7 @@ def main(out: Path) -> None:
         frame = int((info.frames <= result.time.searchsorted(12.0)).sum()) - 1
         b.js(f"{b.model('slider')}.value = arguments[0];", frame)
         xs = b.js(f"const d = {b.model('bodies')}.data; return [d.x[2], d.y[2]];")
-        _click(b, "plane", xs[0], xs[1])
+        b.click_at(*b.to_screen("plane", xs[0], xs[1]))
         assert b.console_errors() == [], b.console_errors()
         (out / "view-run.png").write_bytes(b.screenshot())
 
@@ -79,7 +51,7 @@ def main(out: Path) -> None:
         page = write_page(html, Path(tmp) / "sweep.html")
         b.driver.set_window_size(1200, 1250)
         b.open(page.as_uri(), ready="Bokeh.documents.length > 0")
-        _click(b, "heatmap", "2", "0.01")
+        b.click_at(*b.to_screen("heatmap", "2", "0.01"))
         assert b.console_errors() == [], b.console_errors()
         (out / "view-sweep.png").write_bytes(b.screenshot())
 

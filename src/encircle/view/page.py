@@ -14,10 +14,12 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Callable
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
-__all__ = ["CONTENT_SECURITY_POLICY", "standalone_html", "write_page"]
+__all__ = ["CONTENT_SECURITY_POLICY", "Behaviour", "page_document", "standalone_html", "write_page"]
 
 #: What the page may load: nothing from any host; its inline scripts (Bokeh
 #: compiles CustomJS callbacks with ``new Function``, hence 'unsafe-eval'),
@@ -34,6 +36,39 @@ _PREAMBLE = (
     '<meta name="viewport" content="width=device-width, initial-scale=1">'
     "{% endblock %}"
 )
+
+
+class Behaviour:
+    """The callbacks of a page: one script of this package, told by ``action`` what happened.
+
+    Parameters
+    ----------
+    script : str
+        File name of the JavaScript beside this module (``run_page.js``).
+    args : dict
+        The models and data every callback sees (CustomJS arguments).
+    """
+
+    def __init__(self, script: str, args: dict[str, Any]) -> None:
+        self.code = resources.files(__package__).joinpath(script).read_text(encoding="utf-8")
+        self.args = args
+
+    def __call__(self, action: str, **extra: Any) -> Any:
+        """A ``bokeh.models.CustomJS`` running the script with ``action`` and ``extra``."""
+        from bokeh.models import CustomJS
+
+        return CustomJS(args={**self.args, "action": action, **extra}, code=self.code)
+
+
+def page_document(root: Any, title: str, on_ready: Callable[[], Any]) -> Any:
+    """A Bokeh document holding ``root`` that runs ``on_ready()`` (a CustomJS) once loaded."""
+    from bokeh.document import Document
+    from bokeh.events import DocumentReady
+
+    doc = Document(title=title)
+    doc.add_root(root)
+    doc.js_on_event(DocumentReady, on_ready())
+    return doc
 
 
 def standalone_html(root: Any, title: str) -> str:

@@ -31,7 +31,6 @@ in all, the frames thinned evenly to fit. Every sample costs the page about
 from __future__ import annotations
 
 import html
-from importlib import resources
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
@@ -39,6 +38,7 @@ import numpy as np
 from ..errors import InputError
 from ..metrics import SUMMARY_METRICS
 from ..plotting import frame_indices, vehicle_colors
+from .page import Behaviour, page_document, standalone_html
 
 if TYPE_CHECKING:
     from ..results import Result
@@ -118,10 +118,6 @@ def view_frames(result: Result, limits: ViewLimits = DEFAULT_LIMITS) -> PageData
     return PageData(frame_indices(n_t, per_trial), trials, n_t)
 
 
-def _js() -> str:
-    return resources.files(__package__).joinpath("run_page.js").read_text(encoding="utf-8")
-
-
 def _plane_ranges(result: Result, trials: int, xi: float) -> tuple[tuple[float, float], ...]:
     """Equal-scale x and y ranges holding every body, virtual point and the target."""
     d = result.data
@@ -157,12 +153,9 @@ def run_document(result: Result, limits: ViewLimits = DEFAULT_LIMITS) -> tuple[A
     -------
     (bokeh.document.Document, PageData)
     """
-    from bokeh.document import Document
-    from bokeh.events import DocumentReady
     from bokeh.layouts import column, row
     from bokeh.models import (
         ColumnDataSource,
-        CustomJS,
         Div,
         HoverTool,
         MultiLine,
@@ -459,10 +452,10 @@ def run_document(result: Result, limits: ViewLimits = DEFAULT_LIMITS) -> tuple[A
         "metrics": metrics,
         "meta": meta,
     }
-    code = _js()
+    behaviour = Behaviour("run_page.js", args)
 
-    def callback(action: str, origin: Any = None) -> CustomJS:
-        return CustomJS(args={**args, "action": action, "origin": origin}, code=code)
+    def callback(action: str, origin: Any = None) -> Any:
+        return behaviour(action, origin=origin)
 
     slider.js_on_change("value", callback("frame"))
     play.js_on_change("active", callback("play"))
@@ -473,15 +466,10 @@ def run_document(result: Result, limits: ViewLimits = DEFAULT_LIMITS) -> tuple[A
         column(plane, row(play, speed, trial), slider, clock, notes, metrics),
         column(*plots),
     )
-    doc = Document(title=f"encircle view: {sc.name}")
-    doc.add_root(layout)
-    doc.js_on_event(DocumentReady, callback("init"))
-    return doc, info
+    return page_document(layout, f"encircle view: {sc.name}", lambda: callback("init")), info
 
 
 def run_html(result: Result, limits: ViewLimits = DEFAULT_LIMITS) -> tuple[str, PageData]:
     """The page of ``result`` as one self-contained HTML text, and what it holds."""
-    from .page import standalone_html
-
     doc, info = run_document(result, limits)
     return standalone_html(doc, f"encircle view: {result.scenario.name}"), info

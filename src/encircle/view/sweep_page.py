@@ -22,12 +22,12 @@ from __future__ import annotations
 import html
 import json
 import warnings
-from importlib import resources
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..errors import InputError
+from .page import Behaviour, page_document, standalone_html
 
 if TYPE_CHECKING:
     import xarray as xr
@@ -87,13 +87,10 @@ def sweep_html(ds: xr.Dataset, title: str = "sweep") -> tuple[str, int]:
     InputError
         More than :data:`MAX_CELLS` cells, or no metric with a value.
     """
-    from bokeh.document import Document
-    from bokeh.events import DocumentReady
     from bokeh.layouts import column, row
     from bokeh.models import (
         ColorBar,
         ColumnDataSource,
-        CustomJS,
         Div,
         FactorRange,
         HoverTool,
@@ -103,8 +100,6 @@ def sweep_html(ds: xr.Dataset, title: str = "sweep") -> tuple[str, int]:
     )
     from bokeh.palettes import Category10_10, Viridis256
     from bokeh.plotting import figure
-
-    from .page import standalone_html
 
     dims, labels = _axes(ds)
     shape = [len(v) for v in labels]
@@ -253,10 +248,7 @@ def sweep_html(ds: xr.Dataset, title: str = "sweep") -> tuple[str, int]:
         "info": info,
         "axes_of": {"hx": heatmap.xaxis[0], "hy": heatmap.yaxis[0], "bx": bandplot.xaxis[0]},
     }
-    code = resources.files(__package__).joinpath("sweep_page.js").read_text(encoding="utf-8")
-
-    def callback(action: str) -> CustomJS:
-        return CustomJS(args={**args, "action": action}, code=code)
+    callback = Behaviour("sweep_page.js", args)
 
     for widget in (metric, x_axis, y_axis, *fixed):
         widget.js_on_change("value", callback("draw"))
@@ -273,7 +265,5 @@ def sweep_html(ds: xr.Dataset, title: str = "sweep") -> tuple[str, int]:
         row(*fixed) if fixed else Div(text=""),
         row(column(heatmap, bandplot, legend), info),
     )
-    doc = Document(title=f"encircle view: {title}")
-    doc.add_root(layout)
-    doc.js_on_event(DocumentReady, callback("draw"))
+    doc = page_document(layout, f"encircle view: {title}", lambda: callback("draw"))
     return standalone_html(doc, f"encircle view: {title}"), cells
