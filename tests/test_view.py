@@ -440,3 +440,11 @@ def test_cli_view_without_bokeh_says_which_extra(
     got = CliRunner().invoke(app, ["view", str(run_dir), "--out", str(run_dir / "v.html")])
     assert got.exit_code == 2
     assert "encircle[view]" in got.output and len(got.output.strip().splitlines()) == 1
+
+
+def test_cli_view_refuses_a_bad_port_before_building_the_page(run_dir: Path) -> None:
+    got = CliRunner().invoke(app, ["view", str(run_dir), "--no-open", "--port", "70000"])
+    assert got.exit_code == 2
+    assert got.output.strip().splitlines() == [
+        "error: --port: got 70000, expected 0 (any free port) to 65535"
+    ]

@@ -811,18 +811,26 @@ def view_command(
     """Show a run or a sweep in the browser: served on 127.0.0.1, or one offline HTML file."""
     _require("view")
     from .view.pages import page_of
+    from .view.serve import PageServer
 
-    html, note = guarded(lambda: page_of(path))
+    # The port is bound first: a port in use is refused before the page is built.
+    server = guarded(lambda: PageServer("", port)) if out is None else None
+    try:
+        html, note = guarded(lambda: page_of(path))
+    except BaseException:
+        if server is not None:
+            server.close()
+        raise
     _note(note, False)
     if out is not None:
         from .view import write_page
 
-        written = guarded(lambda: write_page(html, out))
+        target = out
+        written = guarded(lambda: write_page(html, target))
         console.print(f"wrote {written}", highlight=False, soft_wrap=True)
         return
-    from .view.serve import PageServer
-
-    server = guarded(lambda: PageServer(html, port))
+    assert server is not None  # bound above when there is no --out
+    server.publish(html)
     console.print(f"serving {path} at {server.url} (Ctrl-C to stop)", highlight=False)
     if not no_open:
         import webbrowser

@@ -93,6 +93,10 @@ class PageServer:
         self._server.page = html.encode("utf-8")
         self._thread: threading.Thread | None = None
 
+    def publish(self, html: str) -> None:
+        """Serve ``html`` from now on (a server may be bound before its page is built)."""
+        self._server.page = html.encode("utf-8")
+
     @property
     def url(self) -> str:
         """The page's address."""
