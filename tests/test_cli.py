@@ -260,8 +260,8 @@ def test_runtime_commands_share_the_runtime_options() -> None:
     for cmd, params in names.items():
         assert shared <= params, cmd
     assert names["agent"] - shared == {"scenario", "vehicle", "summary"}
-    assert names["world"] - shared == {"scenario", "log", "summary"}
-    assert names["launch"] - shared == {"scenario", "out", "kill", "no_plots"}
+    assert names["world"] - shared == {"scenario", "log", "summary", "rerun", "mcap"}
+    assert names["launch"] - shared == {"scenario", "out", "kill", "no_plots", "rerun", "mcap"}
     # The options a launcher passes to its children give back the same configuration.
     cfg = cli._RuntimeOptions(team="t", loss=0.2, wait=0.1, seed=4).config("tcp/127.0.0.1:0")
     ctx = group.commands["agent"].make_context(  # type: ignore[attr-defined]
