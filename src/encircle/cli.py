@@ -199,6 +199,30 @@ SetOpt = Annotated[
 ]
 
 
+# The robotics logs (docs/viewing.md): Rerun's .rrd and Foxglove's MCAP, beside the result.
+_RerunOpt = Annotated[bool, typer.Option("--rerun", help="Also write run.rrd (Rerun).")]
+_McapOpt = Annotated[bool, typer.Option("--mcap", help="Also write run.mcap (Foxglove).")]
+#: The packages of each optional feature, and the extra that installs them.
+_EXTRAS = {
+    "view": (("bokeh",), "view"),
+    "--rerun": (("rerun",), "logs"),
+    "--mcap": (("mcap", "mcap_protobuf", "foxglove_schemas_protobuf"), "logs"),
+}
+
+
+def _require(feature: str) -> None:
+    """Refuse, in one line, a feature whose optional packages are not installed."""
+    import importlib.util
+
+    modules, extra = _EXTRAS[feature]
+    missing = [m for m in modules if importlib.util.find_spec(m) is None]
+    if missing:
+        raise fail(
+            f"{feature}: needs {', '.join(missing)}, not installed; expected the "
+            f"{extra!r} extra (pip install 'encircle[{extra}]')"
+        )
+
+
 @contextmanager
 def _warnings_as_lines() -> Iterator[None]:
     """Show library warnings as one 'warning:' line each, not Python's two-line form."""
@@ -355,6 +379,8 @@ def run(
             "percentiles only), or K (every K-th step).",
         ),
     ] = "full",
+    rerun: _RerunOpt = False,
+    mcap: _McapOpt = False,
 ) -> None:
     """Simulate a scenario, save the result and figures, print the C1-C3 metrics.
 
@@ -372,6 +398,11 @@ def run(
     if trials < 1:
         raise fail(f"--trials: got {trials}, expected a whole number >= 1")
     keep = _parse_record(record)
+    logs = [k for k, on in (("rerun", rerun), ("mcap", mcap)) if on]
+    for kind in logs:
+        _require(f"--{kind}")
+    if keep == "metrics" and logs:
+        raise fail(f"--record: got 'metrics' with --{logs[0]}, expected --record full or K")
     if keep == "metrics" and (csv or mat):
         raise fail(
             f"--record: got 'metrics' with {'--csv' if csv else '--mat'}, expected "
@@ -391,6 +422,7 @@ def run(
             quiet=quiet,
             no_plots=no_plots,
             animate=animate,
+            logs=logs,
         )
 
 
@@ -425,8 +457,9 @@ def _run_into(
     quiet: bool,
     no_plots: bool,
     animate: bool,
+    logs: list[Any] | None = None,
 ) -> None:
-    """The run command once its inputs are checked: simulate, save, draw, report."""
+    """The run command once its inputs are checked: simulate, save, draw, log, report."""
     from .simulate import simulate
 
     def save_partial(exc: NumericalError) -> str:
@@ -451,6 +484,11 @@ def _run_into(
     else:
         with _warnings_as_lines():
             _figures(result, directory, plots=not no_plots, animate=animate, quiet=quiet)
+        if logs:
+            from .logs import write_logs
+
+            files = guarded(lambda: write_logs(result, directory, logs))
+            _note(f"logs: {', '.join(str(f) for f in files)}", quiet)
     if not quiet:
         console.print(_metrics_table(result))
         console.print(f"result written to {directory}", highlight=False, soft_wrap=True)
@@ -762,6 +800,52 @@ def _sweep_dry_run(
         console.print(line, highlight=False)
 
 
+# ---------------------------------------------------------------- view
+@app.command("view")
+def view_command(
+    path: Annotated[Path, typer.Argument(help="A run folder or a sweep folder.")],
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Write the page to this HTML file instead.")
+    ] = None,
+    port: Annotated[int, typer.Option("--port", help="Port on 127.0.0.1 (0: a free one).")] = 0,
+    no_open: Annotated[bool, typer.Option("--no-open", help="Do not open a browser.")] = False,
+) -> None:
+    """Show a run or a sweep in the browser: served on 127.0.0.1, or one offline HTML file."""
+    _require("view")
+    from .view.pages import page_of
+    from .view.serve import PageServer
+
+    # The port is bound first: a port in use is refused before the page is built.
+    server = guarded(lambda: PageServer("", port)) if out is None else None
+    try:
+        html, note = guarded(lambda: page_of(path))
+    except BaseException:
+        if server is not None:
+            server.close()
+        raise
+    _note(note, False)
+    if out is not None:
+        from .view import write_page
+
+        target = out
+        written = guarded(lambda: write_page(html, target))
+        console.print(f"wrote {written}", highlight=False, soft_wrap=True)
+        return
+    assert server is not None  # bound above when there is no --out
+    server.publish(html)
+    console.print(f"serving {path} at {server.url} (Ctrl-C to stop)", highlight=False)
+    if not no_open:
+        import webbrowser
+
+        webbrowser.open(server.url)
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.close()
+
+
 # ---------------------------------------------------------------- agent, world, launch
 # ---------------------------------------------------------------- (decentralized runtime)
 
@@ -900,15 +984,19 @@ def world_cmd(
     runtime: _RuntimeOptions,
     log: Annotated[str | None, typer.Option("--log", help="Write the record (.npz) here.")] = None,
     summary: _RtSummary = None,
+    rerun: Annotated[str | None, typer.Option("--rerun", help="Write a Rerun .rrd live.")] = None,
+    mcap: Annotated[str | None, typer.Option("--mcap", help="Write an MCAP file live.")] = None,
 ) -> None:
     """Emulate the plant and the camera, run the clock and log the run."""
     from .runtime.config import DEFAULT_ENDPOINT
     from .runtime.launch import read_scenario, run_world
 
+    live: dict[Any, str] = {k: p for k, p in (("rerun", rerun), ("mcap", mcap)) if p is not None}
+
     def go() -> World:
         cfg = runtime.config(DEFAULT_ENDPOINT)
         _warn_insecure(cfg)
-        return run_world(read_scenario(scenario), cfg, log, summary)
+        return run_world(read_scenario(scenario), cfg, log, summary, live)
 
     world = guarded(go)
     if not world.done:
@@ -925,6 +1013,8 @@ def launch_cmd(
         typer.Option("--kill", help="VEHICLE@T[:T2]: kill at run time T s, restart at T2 s."),
     ] = None,
     no_plots: Annotated[bool, typer.Option("--no-plots", help="Do not draw figures.")] = False,
+    rerun: _RerunOpt = False,
+    mcap: _McapOpt = False,
 ) -> None:
     """Start the world and one agent process per vehicle, run, stop them, save the result.
 
@@ -948,7 +1038,10 @@ def launch_cmd(
         cfg = runtime.config(DEFAULT_ENDPOINT)
         _warn_insecure(cfg)
         kills = [Kill.parse(k) for k in kill or []]
-        report = launch(read_scenario(scenario), out, cfg, kills=kills)
+        live = [k for k, on in (("rerun", rerun), ("mcap", mcap)) if on]
+        for kind in live:
+            _require(f"--{kind}")
+        report = launch(read_scenario(scenario), out, cfg, kills=kills, live=live)  # type: ignore[arg-type]
         w = report.world
         rejected = sum(w.get("rejected", {}).values())
         console.print(
