@@ -548,6 +548,27 @@ def test_two_groups_crossing_head_on_do_not_collide() -> None:
     assert on.metrics["final_max_abs_err_radius"] < 0.05  # and the team still encloses
 
 
+#: A start of Case 1 (seed 11, trial 12, rounded) where vehicles 2 and 6 must swap sides
+#: behind the target: without the escape rule they stall against the target's keep-out
+#: disc and each other for good.
+CROSSING = [[-2.01, 2.28, 2.84], [-2.33, -0.41, 1.72], [-2.77, 0.62, 4.98],
+            [-3.89, -1.22, 5.45], [-3.86, 1.39, 2.53], [-1.69, 1.24, 0.39]]  # fmt: skip
+
+
+@pytest.mark.parametrize("schedule", ["trials", "vehicles"])
+def test_the_escape_rule_resolves_a_crossing_deadlock(schedule: str) -> None:
+    data = _case1(duration=30.0, **{"sensor.covariance": 0.0}).to_dict()
+    del data["vehicles"]["initial_region"]
+    data["vehicles"]["initial_poses"] = CROSSING
+    sc = encircle.load_scenario(data).replace(**{"safety.enabled": True})
+    stuck = encircle.simulate(sc.replace(**{"safety.escape": False}), record="metrics").metrics
+    assert stuck["safety_deadlocks"] == 2 and stuck["final_max_abs_err_radius"] > 1.0
+    free = encircle.simulate(sc, record="metrics", schedule=schedule).metrics
+    assert free["safety_deadlocks"] == 0
+    assert free["final_max_abs_err_radius"] < 0.05 * 2.0  # C1 met
+    assert free["collisions"] == 0 and free["min_separation"] >= 0.2 - 2e-3
+
+
 def test_a_team_of_20_on_the_smallest_feasible_circle_stays_apart() -> None:
     n = 20
     ring = {"vehicles.count": n, "graph.edges": _ring(n, [1, 2]), "graph.undirected": True}

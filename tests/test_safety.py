@@ -356,6 +356,8 @@ def test_team_filter_satisfies_every_constraint_of_every_vehicle(seed: int, n: i
     rng = np.random.default_rng(seed)
     p = rng.uniform(-2, 2, size=(n, 2))
     u_nom = rng.normal(scale=2.0, size=(n, 2))
+    # Some vehicles escape a deadlock: a different nominal input, the same constraints.
+    escaping = rng.random(n) < 0.5
     theta = rng.uniform(-math.pi, math.pi, n)
     target, tvel = rng.uniform(-2, 2, size=2), rng.normal(scale=0.3, size=2)
     obstacles = np.column_stack([rng.uniform(-3, 3, size=(2, 2)), rng.uniform(0.1, 0.5, 2)])
@@ -376,8 +378,11 @@ def test_team_filter_satisfies_every_constraint_of_every_vehicle(seed: int, n: i
         offset=(alpha, beta),
         v_max=v_max,
         omega_max=omega_max,
+        escaping=escaping,
     )
     for i in range(n):
+        if escaping[i]:
+            u_nom[i] = safety.roundabout_input(*p[i], *target, *tvel, *u_nom[i])
         # The constraints of vehicle i, written out from the barrier functions.
         rows, rhs = [], []
         for j in range(n):
@@ -528,3 +533,101 @@ def test_detect_deadlock() -> None:
     assert not safety.detect_deadlock(
         np.zeros((0, 3)), np.zeros((0, 3)), speed_tol=0.05, error_tol=0.1
     ).any()
+
+
+# ------------------------------------------------------------------ deadlock escape
+@given(seeds)
+def test_roundabout_input_is_the_counterclockwise_tangent_at_the_same_relative_speed(
+    seed: int,
+) -> None:
+    rng = np.random.default_rng(seed)
+    p, c, v, u = rng.normal(size=(4, 2))
+    e = np.array(safety.roundabout_input(*p, *c, *v, *u))
+    rel, delta = e - v, p - c
+    assert np.linalg.norm(rel) == pytest.approx(np.linalg.norm(u - v), rel=1e-12)
+    assert abs(delta @ rel) <= 1e-12 * (1 + np.linalg.norm(delta) * np.linalg.norm(rel))
+    assert delta[0] * rel[1] - delta[1] * rel[0] >= 0.0  # counterclockwise about the target
+    assert safety.roundabout_input(*c, *c, *v, *u) == tuple(u)  # no direction at the centre
+
+
+def _update(count: int, esc: int, status: int, nom: tuple[float, float], u: tuple[float, float],
+            steps: int = 3) -> tuple[int, int]:  # fmt: skip
+    # A vehicle at (1, 0) from a target at rest: a nominal with u_y < 0 is clockwise.
+    return safety.escape_update(count, esc, status, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, *nom, *u,
+                                0.01, 0.1, steps)  # fmt: skip
+
+
+def test_escape_starts_after_the_stall_window_for_a_clockwise_nominal_only() -> None:
+    held, cw, ccw, still = safety.CONSTRAINED, (0.0, -1.0), (0.0, 1.0), (0.001, 0.0)
+    state = (0, 0)
+    for expected in ((1, 0), (2, 0), (0, 1)):
+        state = _update(*state, held, cw, still)
+        assert state == expected
+    # Counterclockwise: it has the right of way and keeps counting, never escapes.
+    state = (0, 0)
+    for _ in range(10):
+        state = _update(*state, held, ccw, still)
+    assert state == (10, 0)
+    # Any command that is not a stall resets the count.
+    assert _update(2, 0, safety.UNCHANGED, cw, still) == (0, 0)  # not held by the filter
+    assert _update(2, 0, held, cw, (0.0, -0.05)) == (0, 0)  # moving
+    assert _update(2, 0, held, (0.0, -0.05), still) == (0, 0)  # the nominal asks for little
+    # An escape lasts while the nominal is clockwise and ends when it turns.
+    assert _update(0, 1, held, cw, (0.0, 1.0)) == (0, 1)
+    assert _update(0, 1, safety.UNCHANGED, ccw, (0.0, 1.0)) == (0, 0)
+
+
+@settings(max_examples=6, deadline=None)
+@given(seeds, st.sampled_from([None, 0.2]))
+def test_escape_keeps_every_constraint_at_every_sampled_point(
+    seed: int, period: float | None
+) -> None:
+    """Single integrators (continuous form, Euler steps) or unicycles (sampled form, held
+    inputs, exact arcs) driven through the filter *with* the escape rule: the rule turns
+    nominal inputs only, so the distances hold at every dt point as without it."""
+    rng = np.random.default_rng(seed)
+    n, d, d0, alpha, beta = 5, 0.5, 0.5, 0.2, 0.0
+    v_max, omega_max, sub = 0.8, 2.0, 8
+    target, tvel = np.zeros(2), np.array([0.05, 0.0])
+    eps = 0.0 if period is None else safety.team_deviation_bound(v_max, omega_max, alpha, period)
+    d1 = d if period is None else safety.sampled_distances(d, 2 * eps, 1.0)[0]
+    pts: list[np.ndarray] = []
+    while len(pts) < n:
+        q = rng.uniform(-2.5, 2.5, size=2)
+        if np.linalg.norm(q - target) >= d1 + 0.3 and all(np.linalg.norm(q - r) >= d1 for r in pts):
+            pts.append(q)
+    theta = rng.uniform(-math.pi, math.pi, n)
+    poses = np.column_stack(
+        [np.array(pts) - alpha * np.column_stack([np.cos(theta), np.sin(theta)]), theta]
+    )
+    # Goals on the far side of the target: the straight paths cross (deadlock-prone).
+    goals = -1.5 * np.array(pts) / np.linalg.norm(pts, axis=1)[:, None]
+    count, esc = np.zeros(n, int), np.zeros(n, int)
+    h = 0.05 if period is None else period / sub
+    worst, escapes = math.inf, 0
+    for _ in range(150 if period is None else 60):
+        p = virtual_point(poses, alpha, beta)
+        nom = 1.5 * (goals - p)
+        kw: dict = {"period": period, "deviation": eps} if period else {"gamma": 2.0}
+        u, status = safety.filter_inputs(
+            p, nom, distance=d, sensing_radius=3.0, target=target, target_velocity=tvel,
+            target_distance=d0, headings=poses[:, 2], offset=(alpha, beta), v_max=v_max,
+            omega_max=omega_max, escaping=esc.astype(bool), **kw,
+        )  # fmt: skip
+        assume(np.all(status != safety.INFEASIBLE))
+        for i in range(n):
+            count[i], esc[i] = safety.escape_update(
+                count[i], esc[i], status[i], *p[i], *target, *tvel, *nom[i], *u[i], 0.05, 0.2, 3
+            )
+        escapes += int(esc.sum())
+        v, omega = inverse_input(u, poses[:, 2], alpha, beta)
+        for _ in range(1 if period is None else sub):
+            if period is None:
+                poses[:, :2] = poses[:, :2] + h * u  # headings fixed: the points move by h u
+            else:
+                poses = arc_step(poses, v, omega, h)
+            q = virtual_point(poses, alpha, beta)
+            target = target + h * tvel
+            gaps = np.linalg.norm(q[:, None] - q[None], axis=2) + np.diag(np.full(n, np.inf))
+            worst = min(worst, float(gaps.min()))
+    assert worst >= d - 1e-9

@@ -60,11 +60,13 @@ __all__ = [
     "check_formation",
     "default_distance",
     "detect_deadlock",
+    "escape_update",
     "filter_inputs",
     "formation_feasibility",
     "neighbour_pairs",
     "obstacle_halfplane",
     "pair_halfplane",
+    "roundabout_input",
     "sampled_distances",
     "solve_qp2",
     "solve_qp2_compiled",
@@ -645,6 +647,7 @@ def filter_inputs(
     kappa: float = 1.0,
     deviation: float = 0.0,
     target_deviation: float = 0.0,
+    escaping: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     r"""The decentralized safety filter of a whole team (reference implementation).
 
@@ -690,6 +693,9 @@ def filter_inputs(
         Speed limits (m/s, rad/s); ``math.inf`` for none.
     period, kappa, deviation, target_deviation : float
         Sampled form, see above.
+    escaping : numpy.ndarray of bool, shape (N,), optional
+        Vehicles whose nominal input is first turned by :func:`roundabout_input`
+        (the deadlock escape of :func:`escape_update`; needs ``target``).
 
     Returns
     -------
@@ -735,6 +741,11 @@ def filter_inputs(
     status = np.empty(n, dtype=np.int64)
     for i in range(n):
         x, y = pts[i]
+        u_i = nom[i]
+        if escaping is not None and escaping[i] and has_target:
+            u_i = np.array(
+                roundabout_input(x, y, tgt[0], tgt[1], tvel[0], tvel[1], nom[i, 0], nom[i, 1])
+            )
         k = 0
         for j in dst[bounds[i] : bounds[i + 1]]:
             a[k, 0], a[k, 1], b[k] = pair_halfplane(x, y, pts[j, 0], pts[j, 1], d_pair, g)
@@ -752,11 +763,139 @@ def filter_inputs(
             k += 1
         if headings is not None:
             k = speed_halfplanes(float(headings[i]), alpha, beta, v_max, omega_max, a, b, k)
-        ux, uy, st = solve_qp2_compiled(nom[i], a, b, k)
+        ux, uy, st = solve_qp2_compiled(u_i, a, b, k)
         out[i, 0] = ux
         out[i, 1] = uy
         status[i] = st
     return out, status
+
+
+# ------------------------------------------------------------------ deadlock escape
+def roundabout_input(
+    x: float, y: float, tx: float, ty: float, tvx: float, tvy: float, ux: float, uy: float
+) -> tuple[float, float]:
+    r"""A nominal input turned onto the counterclockwise tangent about the target.
+
+    With :math:`\Delta = p_i - r_{obj}` and the nominal input relative to the target
+    :math:`w = u_{nom} - \dot r_{obj}`, the escape input keeps the relative speed and
+    takes the direction of the counterclockwise tangent :math:`J \Delta / \|\Delta\|`,
+    :math:`J = [[0, -1], [1, 0]]`:
+
+    .. math:: u_{esc} = \dot r_{obj} + \|w\|\, J \Delta / \|\Delta\|,
+
+    so that :math:`\Delta^T (u_{esc} - \dot r_{obj}) = 0` (no approach to the target)
+    and :math:`\Delta \times (u_{esc} - \dot r_{obj}) = \|w\| \|\Delta\| \ge 0`. Every
+    escaping vehicle turns the same way round the common centre (a roundabout), so two
+    escaping vehicles never meet head on. It is a *nominal* input: the filter still
+    applies every constraint to it. At :math:`\Delta = 0` the nominal is returned.
+
+    Parameters
+    ----------
+    x, y : float
+        Virtual point :math:`p_i`, m.
+    tx, ty, tvx, tvy : float
+        Target position (m) and velocity (m/s).
+    ux, uy : float
+        Nominal input, m/s.
+
+    Returns
+    -------
+    ex, ey : float
+        :math:`u_{esc}`, m/s.
+    """
+    dx = x - tx
+    dy = y - ty
+    r = math.sqrt(dx * dx + dy * dy)
+    if r == 0.0:
+        return ux, uy
+    wx = ux - tvx
+    wy = uy - tvy
+    s = math.sqrt(wx * wx + wy * wy) / r
+    return tvx - s * dy, tvy + s * dx
+
+
+def escape_update(
+    count: int,
+    escaping: int,
+    status: int,
+    x: float,
+    y: float,
+    tx: float,
+    ty: float,
+    tvx: float,
+    tvy: float,
+    nx: float,
+    ny: float,
+    ux: float,
+    uy: float,
+    stall_speed: float,
+    demand: float,
+    steps: int,
+) -> tuple[int, int]:
+    r"""One update of a vehicle's deadlock escape (a right-of-way rule round the target).
+
+    A vehicle *stalls* at a command when the filter changed its input
+    (``status`` not :data:`UNCHANGED`), its nominal input asks for motion relative to
+    the target, :math:`\|u_{nom} - \dot r_{obj}\| \ge` ``demand``, and the filtered input
+    gives almost none, :math:`\|u - \dot r_{obj}\| \le` ``stall_speed``. The counter
+    counts consecutive stalls. After ``steps`` of them a vehicle whose nominal input
+    would take it *clockwise* round the target,
+    :math:`\Delta \times (u_{nom} - \dot r_{obj}) < 0` with :math:`\Delta = p_i - r_{obj}`,
+    escapes: its nominal input is replaced by :func:`roundabout_input` (counterclockwise)
+    until its own nominal input turns counterclockwise too (it has passed the point
+    opposite its goal), when the escape ends. A stalled vehicle whose nominal is
+    already counterclockwise keeps its course: it has the right of way, and the
+    vehicles blocking it are the ones that yield.
+
+    The rule changes the nominal input only, never the constraints, so the filtered
+    input satisfies every half-plane whatever the escape state (the guarantees of the
+    filter are unchanged); it uses only what the filter already uses (the vehicle's own
+    inputs and the target's position and velocity).
+
+    Parameters
+    ----------
+    count : int
+        Consecutive stalls so far.
+    escaping : int
+        1 while escaping, else 0.
+    status : int
+        The filter's status of this command.
+    x, y : float
+        Virtual point, m.
+    tx, ty, tvx, tvy : float
+        Target position (m) and velocity (m/s).
+    nx, ny : float
+        The vehicle's own nominal input (before any escape), m/s.
+    ux, uy : float
+        The filtered input, m/s.
+    stall_speed, demand : float
+        Thresholds, m/s.
+    steps : int
+        Consecutive stalls that start an escape (at least 1).
+
+    Returns
+    -------
+    count, escaping : int
+        The new state.
+    """
+    wx = nx - tvx
+    wy = ny - tvy
+    clockwise = (x - tx) * wy - (y - ty) * wx < 0.0
+    if escaping:
+        return 0, 1 if clockwise else 0
+    fx = ux - tvx
+    fy = uy - tvy
+    stalled = (
+        status != UNCHANGED
+        and fx * fx + fy * fy <= stall_speed * stall_speed
+        and wx * wx + wy * wy >= demand * demand
+    )
+    if not stalled:
+        return 0, 0
+    count += 1
+    if count >= steps and clockwise:
+        return 0, 1
+    return count, 0
 
 
 # ------------------------------------------------------------------ feasibility

@@ -35,22 +35,53 @@ import math
 from ..safety import (
     INFEASIBLE,
     UNCHANGED,
+    escape_update,
     obstacle_halfplane,
     pair_halfplane,
+    roundabout_input,
     solve_qp2_compiled,
     speed_halfplanes,
     target_halfplane,
 )
 from ._jit import jit
-from .structures import GRX, GRY, PX, PY, SST, TH, TMP0, TRX, TRY, TVX, TVY, UX, UY, VVX, VVY
+from .structures import (
+    ESC,
+    GRX,
+    GRY,
+    NOMX,
+    NOMY,
+    PX,
+    PY,
+    SST,
+    STL,
+    TH,
+    TMP0,
+    TRX,
+    TRY,
+    TVX,
+    TVY,
+    UX,
+    UY,
+    VVX,
+    VVY,
+)
 
-__all__ = ["bin_points", "count_infeasible", "deadlocks", "filter_inputs", "separations"]
+__all__ = [
+    "bin_points",
+    "count_infeasible",
+    "deadlocks",
+    "escape_step",
+    "filter_inputs",
+    "separations",
+]
 
 # The half-plane builders of encircle.safety, compiled into the phases below.
 _pair = jit(forceinline=True)(pair_halfplane)
 _target = jit(forceinline=True)(target_halfplane)
 _obstacle = jit(forceinline=True)(obstacle_halfplane)
 _speed = jit(forceinline=True)(speed_halfplanes)
+_roundabout = jit(forceinline=True)(roundabout_input)
+_escape = jit(forceinline=True)(escape_update)
 
 # Multipliers of the cell hash (large primes: neighbouring cells land in different buckets).
 _HX = 73856093
@@ -183,7 +214,9 @@ def filter_inputs(lo, hi, st, w, law, sf, a, b, cx, cy, start, order, trow):  # 
     Reads every vehicle's virtual point ``w[VVX], w[VVY]`` (binned by
     :func:`bin_points` into ``cx, cy, start, order`` when ``sf.grid``) and the target
     row ``trow`` (its true position and velocity: the proximity sensor); ``a`` (N,
-    m_max, 2) and ``b`` (N, m_max) hold each vehicle's half-planes.
+    m_max, 2) and ``b`` (N, m_max) hold each vehicle's half-planes. The nominal input
+    is kept in ``w[NOMX], w[NOMY]``; a vehicle escaping a deadlock (``w[ESC]``, with
+    ``sf.escape``) is filtered from :func:`encircle.safety.roundabout_input` of it.
     """
     n = st.shape[0]
     mask = start.size - 2
@@ -193,6 +226,12 @@ def filter_inputs(lo, hi, st, w, law, sf, a, b, cx, cy, start, order, trow):  # 
     for i in range(lo, hi):
         ai = a[i]
         bi = b[i]
+        w[NOMX, i] = w[UX, i]
+        w[NOMY, i] = w[UY, i]
+        if sf.escape and w[ESC, i] != 0.0:
+            w[UX, i], w[UY, i] = _roundabout(
+                w[VVX, i], w[VVY, i], trow[TRX], trow[TRY], trow[TVX], trow[TVY], w[UX, i], w[UY, i]
+            )
         k = 0
         if sf.grid:
             # The 3 x 3 block of cells, visited so that the neighbours come in
@@ -233,6 +272,29 @@ def filter_inputs(lo, hi, st, w, law, sf, a, b, cx, cy, start, order, trow):  # 
         w[UX, i] = ux
         w[UY, i] = uy
         w[SST, i] = status
+
+
+@jit()
+def escape_step(lo, hi, w, sf, trow):  # type: ignore[no-untyped-def]
+    """The deadlock escape's update of vehicles lo <= i < hi after a command (once a step,
+    or a tick; :func:`encircle.safety.escape_update`); returns how many vehicles started
+    or ended an escape. Reads the nominal, filtered input and status the filter left in
+    ``w`` and the target row ``trow``; writes ``w[STL], w[ESC]``.
+    """
+    changed = 0
+    if not sf.escape:
+        return changed
+    for i in range(lo, hi):
+        count, esc = _escape(
+            int(w[STL, i]), int(w[ESC, i]), int(w[SST, i]), w[VVX, i], w[VVY, i],
+            trow[TRX], trow[TRY], trow[TVX], trow[TVY], w[NOMX, i], w[NOMY, i], w[UX, i],
+            w[UY, i], sf.stall_speed, sf.demand, sf.escape_steps,
+        )  # fmt: skip
+        if esc != int(w[ESC, i]):
+            changed += 1
+        w[STL, i] = count
+        w[ESC, i] = esc
+    return changed
 
 
 @jit(forceinline=True)

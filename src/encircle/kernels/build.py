@@ -74,6 +74,11 @@ PAIR_LOOP_LIMIT = 64
 #: (a tenth of what the nominal law asks), for DEADLOCK_WINDOW seconds.
 DEADLOCK_WINDOW = 5.0
 STALL_FRACTION = 0.1
+#: The deadlock escape (encircle.safety.escape_update) starts after ESCAPE_AFTER seconds
+#: of stalled commands: a vehicle held although its nominal input asks for at least
+#: k_min times the settling threshold (what the law asks at that error) relative to the
+#: target, and moving slower than STALL_FRACTION of that.
+ESCAPE_AFTER = 1.0
 #: Sampled mode without v_max (omega_max): the filter caps |v| at SAMPLED_STEP safety
 #: distances per tick and |omega| at SAMPLED_TURN rad per tick, so that the arcs between
 #: ticks have a bound (encircle.safety.team_deviation_bound) to tighten the distances by.
@@ -306,6 +311,9 @@ def safety(plan: Plan, exact: bool) -> Safety:
         stall_speed=STALL_FRACTION * float(np.min(plan.law.gains)) * settle,
         stall_error=settle,
         stall_steps=max(1, round(DEADLOCK_WINDOW / sc.dt)),
+        escape=int(sc.safety.escape),
+        demand=float(np.min(plan.law.gains)) * settle,
+        escape_steps=max(1, round(ESCAPE_AFTER / (sc.dt if exact else sc.sample_period))),
     )
 
 

@@ -95,7 +95,10 @@ TMP0, TMP1, TMP2 = range(20, 23)
 SPC = 23
 #: the safety filter's status of the vehicle's last solve (encircle.safety.UNCHANGED ...)
 SST = 24
-NW = 25
+#: the safety filter: the nominal input before it (and before a deadlock escape), the
+#: escape state (1 while escaping) and the consecutive stalls (encircle.safety.escape_update)
+NOMX, NOMY, ESC, STL = range(25, 29)
+NW = 29
 
 # -------------------------------------------------------------- leader work rows
 # Rows of the leader work array lw (NL, m) of one trial:
@@ -197,6 +200,9 @@ class Safety(NamedTuple):
     stall_speed: float  # a vehicle slower than this relative to the target stalls, m/s
     stall_error: float  # ... while its |C1| exceeds this, m
     stall_steps: int  # steps of a stall that make a deadlock
+    escape: int  # 1: the deadlock escape of encircle.safety.escape_update
+    demand: float  # a nominal input this fast relative to the target asks for motion, m/s
+    escape_steps: int  # consecutive stalled commands (steps, or ticks) that start an escape
 
 
 class Scratch(NamedTuple):

@@ -17,7 +17,14 @@ import numba as nb
 import numpy as np
 
 from ._jit import jit
-from .barrier import bin_points, count_infeasible, deadlocks, filter_inputs, separations
+from .barrier import (
+    bin_points,
+    count_infeasible,
+    deadlocks,
+    escape_step,
+    filter_inputs,
+    separations,
+)
 from .phases import (
     accumulate,
     arc,
@@ -145,6 +152,9 @@ def steps_trial(tr, k0, k1, st, w, lw, ks, md, tl, noise, out, scr):  # type: ig
         srow = tl.sample_r[si]
         if tl.exact:
             exact_command(st, w, lw, md, tl.tgt[2 * k], srow, noise, tr, si, scr)
+            if md.safety.on and escape_step(0, n, w, md.safety, tl.tgt[2 * k]) > 0:
+                # An escape started or ended: the step's command again, with the new state.
+                exact_command(st, w, lw, md, tl.tgt[2 * k], srow, noise, tr, si, scr)
             observe(tr, k, st, w, lw, md, tl, out, scr, True)
             if k == tl.n_steps:
                 return
@@ -160,6 +170,8 @@ def steps_trial(tr, k0, k1, st, w, lw, ks, md, tl, noise, out, scr):  # type: ig
                         0, n, st, w, lw, md.law, md.formation, md.filter.on, tl.period, tl.lp_gain
                     )
                 command(st, w, lw, md, tl.tgt[k], srow, noise, tr, si, scr, True)
+                if md.safety.on:
+                    escape_step(0, n, w, md.safety, tl.tgt[k])
             else:
                 virtual_points(0, n, st, w, md.law)
             observe(tr, k, st, w, lw, md, tl, out, scr, tick)

@@ -25,7 +25,14 @@ import numba as nb
 import numpy as np
 
 from ._jit import jit
-from .barrier import bin_points, count_infeasible, deadlocks, filter_inputs, separations
+from .barrier import (
+    bin_points,
+    count_infeasible,
+    deadlocks,
+    escape_step,
+    filter_inputs,
+    separations,
+)
 from .phases import (
     accumulate,
     arc,
@@ -331,6 +338,7 @@ def sampled_step(tr, k, st, w, lw, md, tl, noise, out, scr):  # type: ignore[no-
         if md.safety.on:
             sweep_take_sampled(w)
             safe_inputs(st, w, law, md.safety, scr, trow)
+            escape_step(0, st.shape[0], w, md.safety, trow)
         sweep_sampled_inputs(st, w, law, fm, tl.truth[k], out.metrics != 0, full, md.safety.on != 0)
         if fm.adaptive:
             sweep_speed_statistic(st, w, lw, law, md.adj, fm)
@@ -364,6 +372,9 @@ def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr):  #
                 si = tl.midx[k]
                 srow = tl.sample_r[si]
                 command(st, w, lw, md, tl.tgt[2 * k], srow, noise, tr, si, mine)
+                if md.safety.on and escape_step(0, st.shape[0], w, md.safety, tl.tgt[2 * k]) > 0:
+                    # An escape started or ended: the step's command again, with the new state.
+                    command(st, w, lw, md, tl.tgt[2 * k], srow, noise, tr, si, mine)
                 observe(tr, k, st, w, lw, md, tl, out, False, mine, True)
                 if k == tl.n_steps:
                     break

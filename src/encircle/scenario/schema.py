@@ -237,6 +237,7 @@ class SafetySpec(_Spec):
     target_distance: float | None = Field(None, ge=0)
     sensing_radius: float | None = Field(None, gt=0)
     gamma: float = Field(1.0, gt=0)
+    escape: bool = True
 
 
 class ObstacleSpec(_Spec):
