@@ -60,7 +60,7 @@ def _met(m: dict[str, np.ndarray], sc: encircle.Scenario) -> tuple[np.ndarray, .
 
 
 def _misses(m: dict[str, np.ndarray], sc: encircle.Scenario) -> list[str]:
-    ok1, ok2, _ = _met(m, sc)
+    ok1, ok2, ok3 = _met(m, sc)
     out = []
     for t in np.flatnonzero(~(ok1 & ok2)):
         failed = [c for c, ok in (("C1", ok1), ("C2", ok2), ("C3", ok3)) if not ok[t]]
