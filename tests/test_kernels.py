@@ -569,6 +569,29 @@ def test_the_escape_rule_resolves_a_crossing_deadlock(schedule: str) -> None:
     assert free["collisions"] == 0 and free["min_separation"] >= 0.2 - 2e-3
 
 
+@pytest.mark.slow
+def test_case1_from_random_starts_with_safety_meets_c1_to_c3() -> None:
+    """250 random starts of Case 1 (seed 11), the filter with its defaults: no collision,
+    bodies at least 2 rho - 2 mm apart, C1 and C2 in at least 99 % of the trials; C3 (and
+    so C1-C3) in at least 99 % without the measurement noise, whose heading jitter alone
+    decides C3 (about a third of the trials miss it with the noise, filter on or off)."""
+    from encircle.report import HEADING_TOL, RADIUS_TOL, SPACING_TOL
+
+    trials = 250
+    for noise in (0.01, 0.0):
+        sc = _case1(**{"safety.enabled": True, "sensor.covariance": noise})
+        m = encircle.simulate(sc, trials=trials, seed=11, record="metrics").trial_metrics
+        assert np.all(m["collisions"] == 0)
+        assert m["min_separation"].min() >= 2 * 0.1 - 2e-3
+        ok = (m["final_max_abs_err_radius"] < RADIUS_TOL * 2.0) & (
+            m["final_max_abs_err_spacing"] < SPACING_TOL * 2 * math.pi / 6
+        )
+        assert ok.sum() >= 0.99 * trials
+        if noise == 0.0:
+            ok &= m["final_max_abs_err_heading"] < HEADING_TOL
+            assert ok.sum() >= 0.99 * trials
+
+
 def test_a_team_of_20_on_the_smallest_feasible_circle_stays_apart() -> None:
     n = 20
     ring = {"vehicles.count": n, "graph.edges": _ring(n, [1, 2]), "graph.undirected": True}

@@ -65,6 +65,12 @@ FIVE = load_scenario(
     }
 )
 
+#: FIVE with the safety filter on, started close together: the filter acts (it changes
+#: the inputs by metres per second); agents filter from the world's proximity reports.
+SAFE_FIVE = FIVE.replace(
+    **{"safety.enabled": True, "vehicles.initial_region": {"x": [-2.0, 0.0], "y": [-1.5, 1.5]}}
+)
+
 STATE_VARS = ("x", "y", "theta", "v", "omega", "u_x", "u_y", "filter_x", "filter_y", "meas_x")
 
 
@@ -194,13 +200,47 @@ class LocalRun:
         self.bus.run(lambda: self.world.done, **kw)
 
 
-@pytest.mark.parametrize("sc", [EXPERIMENT, FIVE], ids=["experiment", "five"])
+@pytest.mark.parametrize("sc", [EXPERIMENT, FIVE, SAFE_FIVE], ids=["experiment", "five", "safe"])
 def test_local_lockstep_equals_simulate(sc: Scenario) -> None:
     run = LocalRun(sc, RuntimeConfig())
     run.run()
     assert run.world.done
     assert_same_run(run.world.result(), simulate(sc), atol=1e-12)
     assert sum(run.world.missed) == 0
+
+
+def test_the_safety_filter_acts_in_the_runtime_and_agents_see_only_their_neighbourhood() -> None:
+    from encircle.vehicles import virtual_point
+
+    run = LocalRun(SAFE_FIVE, RuntimeConfig())
+    run.run()
+    summaries = [a.summary() for a in run.agents.values()]
+    assert sum(x["safety_constrained"] for x in summaries) > 10  # the filter acted
+    # The agents' infeasible solves are the kernels' (the start is inside the tightened
+    # sampled distances, so there are some).
+    ref = simulate(SAFE_FIVE, record="metrics").metrics["safety_infeasible"]
+    assert sum(x["safety_infeasible"] for x in summaries) == ref
+    assert run.world.result().metrics["collisions"] == 0
+    # Each proximity report lists, by number, exactly the vehicles within the sensing radius.
+    radius = SAFE_FIVE.safety_limits.sensing_radius
+    poses: dict[tuple[int, int], np.ndarray] = {}
+    reports = []
+    for k_obs, payload in run.bus.tap:
+        if "/obs/" in k_obs:
+            msg = decode(payload, k_obs, run.cfg.team)
+            i = int(k_obs.rsplit("/", 1)[1])
+            poses[msg.tick, i] = np.asarray(msg.body["pose"])
+            reports.append((msg.tick, i, msg.body["proximity"]))
+    assert len(reports) > 5 * 20
+    offset = SAFE_FIVE.vehicles.offset
+    for tick, i, prox in reports:
+        listed = [v["vehicle"] for v in prox["vehicles"]]
+        assert listed == sorted(listed) and i not in listed
+        me = virtual_point(poses[tick, i], *offset)
+        for j in range(1, 6):
+            if j != i:
+                gap = float(np.hypot(*(me - virtual_point(poses[tick, j], *offset))))
+                assert (j in listed) == (gap <= radius), (tick, i, j, gap)
 
 
 def test_local_bad_messages_are_counted_and_never_acted_on() -> None:
@@ -301,7 +341,7 @@ def _case_path(tmp_path: Path, sc: Scenario) -> Path:
 
 @pytest.mark.slow
 @needs_zenoh
-@pytest.mark.parametrize("sc", [EXPERIMENT, FIVE], ids=["experiment", "five"])
+@pytest.mark.parametrize("sc", [EXPERIMENT, FIVE, SAFE_FIVE], ids=["experiment", "five", "safe"])
 def test_launched_lockstep_equals_simulate(tmp_path: Path, sc: Scenario) -> None:
     report = launch(_case_path(tmp_path, sc), tmp_path / "out", RuntimeConfig(team="t1"))
     assert all(code == 0 for code in report.returncodes.values()), report.returncodes

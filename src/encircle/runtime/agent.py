@@ -16,7 +16,11 @@ heading), agent i
    sampled law, :func:`encircle.control.vehicle_sampled_input`,
    :math:`u_i^k = (q_i^k + \sum_j a_{ij} u_j^{k-1})/\deg_i`, and of the filter,
    :func:`encircle.filters.leader_filter_rhs` over :math:`\mathcal J_i = \mathcal N_i\cup\{i\}`;
-4. sends :math:`[v, \omega] = \operatorname{sat}(B^{-1}u_i^k)` to the world.
+4. with the safety filter on, filters :math:`u_i^k` from the world's proximity
+   report (the true target and the vehicles within the sensing radius), the
+   sampled filter of :func:`encircle.simulate` (``Agent._safe_input``): the
+   published :math:`u_i^{k}` is then the filtered one, as the kernels feed back;
+5. sends :math:`[v, \omega] = \operatorname{sat}(B^{-1}u_i^k)` to the world.
 
 A neighbour whose newest state is older than ``stale_ticks`` ticks is dropped
 from the sums (:math:`\deg_i` renormalised) and logged; it is taken back, and
@@ -37,7 +41,9 @@ import numpy as np
 from ..control import vehicle_sampled_input
 from ..errors import ScenarioError
 from ..filters import leader_filter_rhs
+from ..kernels.build import safety as safety_group
 from ..plan import Plan, make_plan
+from ..safety import INFEASIBLE, UNCHANGED, escape_update, filter_inputs
 from ..scenario import Scenario
 from ..vehicles import inverse_input, saturate, virtual_point
 from .clock import NodeBase
@@ -167,6 +173,7 @@ class Agent(NodeBase):
         self.filter_velocity = scenario.filter.target_velocity == "filter"
         self.noisy = plan.noisy
         self.config = config
+        self._safety_setup(plan)
         self.wait = config.neighbour_wait(scenario.sample_period)
         self.stale = config.stale_ticks
 
@@ -255,6 +262,10 @@ class Agent(NodeBase):
     # ------------------------------------------------------------ the tick
     def _on_obs(self, msg: Message, now: float) -> None:
         if msg.tick <= self.tick:
+            return
+        if self.safety is not None and "proximity" not in msg.body:
+            self.rejected["malformed"] += 1
+            self.event("rejected", reason="malformed", key="obs", detail="obs without proximity")
             return
         if self.row.leader and ("meas" not in msg.body or "target" not in msg.body):
             self.rejected["malformed"] += 1
@@ -387,6 +398,8 @@ class Agent(NodeBase):
         u = vehicle_sampled_input(
             self.row.gain, float(self.row.leader), rhat, r_vobj, v_vobj, rhat_n, u_n
         )
+        if self.safety is not None:
+            u = self._safe_input(u, pose, body["proximity"])
         v, omega = inverse_input(u, pose[2], self.alpha, self.beta)
         v, omega = saturate(np.asarray(v), np.asarray(omega), self.v_max, self.omega_max)
         self.u_last = u
@@ -401,6 +414,55 @@ class Agent(NodeBase):
         self.send("cmd", self.row.vehicle, k, self.obs.t, cmd)
         self.ticks_computed += 1
 
+    # ------------------------------------------------------- the safety filter
+    def _safety_setup(self, plan: Plan) -> None:
+        """The safety filter's constants, those of the sampled kernels (distances tightened
+        for the held inputs, gain 1 / T_s, the QP's speed caps), and the escape state."""
+        self.safety = safety_group(plan, exact=False) if plan.scenario.safety.enabled else None
+        self.stalls = 0
+        self.escaping = 0
+        self.infeasible = 0
+        self.constrained = 0
+
+    def _safe_input(self, u: np.ndarray, pose: np.ndarray, prox: dict[str, Any]) -> np.ndarray:
+        r"""Vehicle i's input through the safety filter, from its proximity report.
+
+        The same QP as :func:`encircle.simulate` in sampled mode: one pair share per
+        sensed vehicle (their virtual points from the reported poses, by increasing
+        number), the true target, the obstacles and the speed caps, solved by
+        :func:`encircle.safety.filter_inputs` (its row of the vehicle itself), a nominal
+        turned by the deadlock escape while it lasts; then the escape's update
+        (:func:`encircle.safety.escape_update`), which takes effect at the next tick.
+        """
+        sf = self.safety
+        assert sf is not None
+        own = virtual_point(pose, self.alpha, self.beta)
+        others = [np.asarray(x["pose"]) for x in prox["vehicles"]]
+        pts = np.vstack(
+            [own[None], *(virtual_point(p, self.alpha, self.beta)[None] for p in others)]
+        )
+        heads = np.array([pose[2], *(p[2] for p in others)])
+        nom = np.zeros_like(pts)
+        nom[0] = u
+        tr, tv = np.asarray(prox["target_r"]), np.asarray(prox["target_v"])
+        escaping = np.zeros(len(pts), dtype=bool)
+        escaping[0] = bool(self.escaping and sf.escape)
+        out, status = filter_inputs(
+            pts, nom, distance=sf.d_pair, sensing_radius=math.sqrt(sf.sensing2), gamma=sf.gamma,
+            target=tr, target_velocity=tv, target_distance=sf.d_target, obstacles=sf.obs,
+            margin=0.0, headings=heads, offset=(self.alpha, self.beta), v_max=sf.vcap,
+            omega_max=sf.wcap, escaping=escaping,
+        )  # fmt: skip
+        self.infeasible += int(status[0] == INFEASIBLE)
+        self.constrained += int(status[0] != UNCHANGED)
+        if sf.escape:
+            self.stalls, self.escaping = escape_update(
+                self.stalls, self.escaping, int(status[0]), own[0], own[1], tr[0], tr[1], tv[0],
+                tv[1], u[0], u[1], out[0, 0], out[0, 1], sf.stall_speed, sf.demand,
+                sf.escape_steps,
+            )  # fmt: skip
+        return np.array(out[0])
+
     def summary(self) -> dict[str, Any]:
         out = super().summary()
         out.update(
@@ -411,4 +473,7 @@ class Agent(NodeBase):
             waits_expired=self.waits_expired,
             faults=getattr(self.net, "counts", {}),
         )
+        if self.safety is not None:
+            out["safety_constrained"] = self.constrained
+            out["safety_infeasible"] = self.infeasible
         return out

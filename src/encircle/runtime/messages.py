@@ -27,12 +27,15 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 __all__ = [
     "AHEAD_TICKS",
     "BOOT_SKEW",
+    "MAX_NEARBY",
     "REJECT_REASONS",
     "ROS2_NAMES",
     "SCHEMAS",
     "SCHEMA_VERSION",
     "SECURITY_REASONS",
     "Message",
+    "Nearby",
+    "Proximity",
     "Rejected",
     "SequenceGuard",
     "decode",
@@ -109,6 +112,34 @@ class Target(BaseModel):
     omega: float = Field(description="target turn rate, rad/s")
 
 
+#: Most vehicles a proximity report lists (more than a safe team packs into any
+#: sensing disc the scenario limits allow; bounds the message).
+MAX_NEARBY = 4096
+
+
+class Nearby(BaseModel):
+    """A vehicle the camera sees within the receiver's sensing radius."""
+
+    model_config = _STRICT
+
+    vehicle: int = Field(ge=1, lt=2**31, description="1-based vehicle number")
+    pose: Vec3 = Field(description="[x, y, theta] of that vehicle, m, m, rad")
+    velocity: Vec2 = Field(description="velocity of its virtual point, m/s")
+
+
+class Proximity(BaseModel):
+    """The proximity sensor of the safety filter: what every vehicle senses, every tick."""
+
+    model_config = _STRICT
+
+    target_r: Vec2 = Field(description="true target position, m")
+    target_v: Vec2 = Field(description="true target velocity, m/s")
+    vehicles: tuple[Nearby, ...] = Field(
+        max_length=MAX_NEARBY,
+        description="the vehicles whose virtual points are within the sensing radius, by number",
+    )
+
+
 class Hello(Header):
     """Agent i -> world and out-neighbours, during startup."""
 
@@ -124,6 +155,7 @@ class Observation(Header):
     meas: Vec2 | None = Field(None, description="leaders: held noisy target measurement (32), m")
     target: Target | None = Field(None, description="leaders: the target as measured")
     xc: Vec2 | None = Field(None, description="leaders: the filter state last commanded, m")
+    proximity: Proximity | None = Field(None, description="safety filter on: the proximity sensor")
 
 
 class State(Header):
@@ -336,6 +368,8 @@ class SequenceGuard:
 ROS2_NAMES: dict[type[BaseModel], str] = {
     Header: "Header",
     Target: "Target",
+    Nearby: "Nearby",
+    Proximity: "Proximity",
     Hello: "Hello",
     Observation: "Observation",
     State: "State",
@@ -354,6 +388,10 @@ def _ros2_type(annotation: Any) -> tuple[str, bool]:
         return base, True
     if isinstance(annotation, type) and issubclass(annotation, BaseModel):
         return f"encircle_msgs/{ROS2_NAMES[annotation]}", False
+    if typing.get_origin(annotation) is tuple and args[-1] is Ellipsis:
+        # A variable-length sequence (its bound is the field's max_length).
+        base, _ = _ros2_type(args[0])
+        return f"{base}[]", False
     if typing.get_origin(annotation) is tuple:
         return f"{_ROS2_SCALARS[args[0]]}[{len(args)}]", False
     if typing.get_origin(annotation) is Literal:
@@ -381,6 +419,9 @@ def ros2_msg(model: type[BaseModel]) -> str:
         lines.append(f"uint8 SCHEMA_VERSION={SCHEMA_VERSION}")
     for fname, info in own.items():
         ros, optional = _ros2_type(info.annotation)
+        bound = next((m.max_length for m in info.metadata if hasattr(m, "max_length")), None)
+        if ros.endswith("[]") and bound is not None:
+            ros = f"{ros[:-2]}[<={bound}]"
         # ROS 2 field names are lower case; the bridge maps ``R`` to ``r``.
         wire = (info.alias or fname).lower()
         if optional:

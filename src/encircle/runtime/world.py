@@ -5,7 +5,9 @@ The world integrates the unicycles (4) exactly between commands
 holds each vehicle's latest command until the next one, and at every
 controller tick publishes to each agent its pose and, to each leader, the
 held noisy measurement (32) of the target (with the target's measured
-velocity, heading and turn rate, Assumption 3). It records everything on the
+velocity, heading and turn rate, Assumption 3); with the safety filter on, to
+every agent the proximity sensor's report (:meth:`World._proximity`: the true
+target and the vehicles within the sensing radius). It records everything on the
 ``dt`` grid in the layout of :class:`encircle.Result`.
 
 Randomness is the simulator's, for the same seed: trial 0's generator
@@ -47,6 +49,7 @@ import numpy as np
 from ..layout import POSE, TARGET_VARS, VEHICLE_VARS
 from ..plan import check_sampled_stability, draw_trials, make_plan, time_grid
 from ..results import Result
+from ..safety import neighbour_pairs
 from ..scenario import Scenario
 from ..targets import TargetState, virtual_target
 from ..vehicles import arc_step, virtual_point
@@ -269,8 +272,11 @@ class World(NodeBase):
             "omega": float(self.ts.omega[s]),
         }
         self.obs_wall = now
+        prox = self._proximity(s)
         for i in range(self.n):
             body: dict[str, Any] = {"pose": self.pose[i].tolist()}
+            if prox is not None:
+                body["proximity"] = prox[i]
             slot = self.leader_slot.get(i)
             if slot is not None:
                 body["meas"] = self.tick_meas[slot].tolist()
@@ -280,6 +286,46 @@ class World(NodeBase):
             self.send("obs", i + 1, k, t, body)
         self.send("clock", 0, k, t, {"done": False})
         self.deadline = now + self.config.deadline
+
+    def _proximity(self, s: int) -> list[dict[str, Any]] | None:
+        r"""The proximity sensor's report to every vehicle at step ``s`` (the safety filter on).
+
+        Vehicle i is told the true target position and velocity and, by increasing
+        number, the pose and the virtual point's velocity
+        :math:`B(\theta_j)[v_j, \omega_j]^T` (held command; zero when stopped) of every
+        vehicle j whose virtual point is within the sensing radius of its own, the
+        test of the kernels (:func:`encircle.safety.neighbour_pairs`). ``None`` with the
+        filter off.
+        """
+        if not self.scenario.safety.enabled:
+            return None
+        vp = self.plan.vehicle
+        vv = virtual_point(self.pose, vp.alpha, vp.beta)
+        pi, pj = neighbour_pairs(vv, self.scenario.safety_limits.sensing_radius)
+        v = np.where(self.stopped, 0.0, self.v)
+        om = np.where(self.stopped, 0.0, self.omega)
+        c, sn = np.cos(self.pose[:, 2]), np.sin(self.pose[:, 2])
+        vel = np.column_stack(
+            [
+                v * c - om * (vp.alpha * sn + vp.beta * c),
+                v * sn + om * (vp.alpha * c - vp.beta * sn),
+            ]
+        )
+        near: list[list[int]] = [[] for _ in range(self.n)]
+        for i, j in zip(pi.tolist(), pj.tolist(), strict=True):
+            near[i].append(j)
+            near[j].append(i)
+        target = {"target_r": self.ts.r[s].tolist(), "target_v": self.ts.v[s].tolist()}
+        return [
+            {
+                **target,
+                "vehicles": [
+                    {"vehicle": j + 1, "pose": self.pose[j].tolist(), "velocity": vel[j].tolist()}
+                    for j in sorted(near[i])
+                ],
+            }
+            for i in range(self.n)
+        ]
 
     def _close_tick(self) -> None:
         """Count the missed deadlines of the tick just ended."""
