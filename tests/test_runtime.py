@@ -343,7 +343,10 @@ def _case_path(tmp_path: Path, sc: Scenario) -> Path:
 @needs_zenoh
 @pytest.mark.parametrize("sc", [EXPERIMENT, FIVE, SAFE_FIVE], ids=["experiment", "five", "safe"])
 def test_launched_lockstep_equals_simulate(tmp_path: Path, sc: Scenario) -> None:
-    report = launch(_case_path(tmp_path, sc), tmp_path / "out", RuntimeConfig(team="t1"))
+    # Agents with the safety filter load its compiled QP before they report ready: give a
+    # loaded machine time to start them.
+    cfg = RuntimeConfig(team="t1", startup_timeout=120.0)
+    report = launch(_case_path(tmp_path, sc), tmp_path / "out", cfg)
     assert all(code == 0 for code in report.returncodes.values()), report.returncodes
     assert report.world["complete"]
     assert_same_run(report.result, simulate(sc), atol=1e-9)

@@ -419,6 +419,10 @@ class Agent(NodeBase):
         """The safety filter's constants, those of the sampled kernels (distances tightened
         for the held inputs, gain 1 / T_s, the QP's speed caps), and the escape state."""
         self.safety = safety_group(plan, exact=False) if plan.scenario.safety.enabled else None
+        if self.safety is not None:
+            # Load the compiled QP and cell list now, before the agent reports ready: the
+            # first tick must not wait for them (a lock-step world would time it out).
+            filter_inputs(np.eye(2), np.zeros((2, 2)), distance=0.5, sensing_radius=2.0)
         self.stalls = 0
         self.escaping = 0
         self.infeasible = 0

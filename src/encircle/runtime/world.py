@@ -158,6 +158,8 @@ class World(NodeBase):
             config.max_turn_rate, math.inf if vp.omega_max is None else vp.omega_max
         )
         self.clipped = np.zeros(n, dtype=int)
+        if sc.safety.enabled:
+            self._proximity(0)  # load the compiled cell list before the run starts
 
     # -------------------------------------------------------------- node API
     def start(self, now: float) -> None:
