@@ -267,7 +267,21 @@ def filter_inputs(lo, hi, st, w, law, sf, a, b, cx, cy, start, order, trow):  # 
                 w[VVX, i], w[VVY, i], sf.obs[o, 0], sf.obs[o, 1], sf.obs[o, 2], 0.0, sf.gamma
             )
             k += 1
-        k = _speed(st[i, TH], law.alpha, law.beta, sf.vcap, sf.wcap, ai, bi, k)
+        if sf.vcap < math.inf or sf.wcap < math.inf:
+            # (Without limits the function writes nothing: skip its cosine and sine.)
+            k = _speed(st[i, TH], law.alpha, law.beta, sf.vcap, sf.wcap, ai, bi, k)
+        # The first test of solve_qp2, here: a nominal input that satisfies every
+        # half-plane (the usual case) is returned unchanged without the call.
+        ux = w[UX, i]
+        uy = w[UY, i]
+        inside = True
+        for r in range(k):
+            if ai[r, 0] * ux + ai[r, 1] * uy < bi[r]:
+                inside = False
+                break
+        if inside:
+            w[SST, i] = UNCHANGED
+            continue
         ux, uy, status = solve_qp2_compiled(w[UX : UY + 1, i], ai, bi, k)
         w[UX, i] = ux
         w[UY, i] = uy

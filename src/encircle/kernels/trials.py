@@ -48,7 +48,7 @@ from .phases import (
     virtual_points,
 )
 from .rk4 import combine, rk4_step, stage
-from .structures import TCS, TSN, TTH, VVX, VVY, Model, Scratch
+from .structures import NOMX, NOMY, TCS, TSN, TTH, UX, UY, VVX, VVY, Model, Scratch
 
 __all__ = ["run_trials"]
 
@@ -88,6 +88,27 @@ def command(st, w, lw, md, trow, srow, noise, tr, si, scr, sampled):  # type: ig
     unicycle_inputs(0, n, w, law)
     if fm.adaptive:
         speed_statistic(0, n, st, w, lw, law, md.adj, fm)
+
+
+@jit()
+def refilter(st, w, lw, md, trow, scr):  # type: ignore[no-untyped-def]
+    """The end of a command again from its nominal inputs (``w[NOMX], w[NOMY]``): the
+    safety filter, [v, omega] and the speed statistic, after the escape state changed.
+
+    The same numbers as the whole command again (the law's part depends on the state
+    only), at the cost of a call that is rare; not inlined, so that the schedule is not
+    compiled with one more copy of the command.
+    """
+    n = st.shape[0]
+    law = md.law
+    sf = md.safety
+    for i in range(n):
+        w[UX, i] = w[NOMX, i]
+        w[UY, i] = w[NOMY, i]
+    filter_inputs(0, n, st, w, law, sf, scr.a, scr.b, scr.cx, scr.cy, scr.start, scr.order, trow)
+    unicycle_inputs(0, n, w, law)
+    if md.formation.adaptive:
+        speed_statistic(0, n, st, w, lw, law, md.adj, md.formation)
 
 
 # The adaptors below give the phases the signatures of rk4_step; inlined, they
@@ -154,7 +175,7 @@ def steps_trial(tr, k0, k1, st, w, lw, ks, md, tl, noise, out, scr):  # type: ig
             exact_command(st, w, lw, md, tl.tgt[2 * k], srow, noise, tr, si, scr)
             if md.safety.on and escape_step(0, n, w, md.safety, tl.tgt[2 * k]) > 0:
                 # An escape started or ended: the step's command again, with the new state.
-                exact_command(st, w, lw, md, tl.tgt[2 * k], srow, noise, tr, si, scr)
+                refilter(st, w, lw, md, tl.tgt[2 * k], scr)
             observe(tr, k, st, w, lw, md, tl, out, scr, True)
             if k == tl.n_steps:
                 return

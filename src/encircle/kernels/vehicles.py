@@ -56,7 +56,7 @@ from .phases import (
     virtual_points,
 )
 from .rk4 import combine, rk4_step, stage
-from .structures import BLOCK, TCS, TSN, TTH, VVX, VVY, Scratch
+from .structures import BLOCK, NOMX, NOMY, TCS, TSN, TTH, UX, UY, VVX, VVY, Scratch
 
 __all__ = ["run_vehicles"]
 
@@ -139,6 +139,20 @@ def safe_inputs(st, w, law, sf, scr, trow):  # type: ignore[no-untyped-def]
     if sf.grid:
         bin_points(w[VVX], w[VVY], sf.cell, scr.cx, scr.cy, scr.start, scr.fill, scr.order)
     sweep_filter(st, w, law, sf, scr, trow)
+
+
+@jit()
+def refilter(st, w, lw, md, trow, scr):  # type: ignore[no-untyped-def]
+    """The end of a command again from its nominal inputs (``w[NOMX], w[NOMY]``): the
+    safety filter, [v, omega] and the speed statistic, after the escape state changed
+    (the same numbers as the whole command again)."""
+    for i in range(st.shape[0]):
+        w[UX, i] = w[NOMX, i]
+        w[UY, i] = w[NOMY, i]
+    safe_inputs(st, w, md.law, md.safety, scr, trow)
+    sweep_unicycle_inputs(w, md.law)
+    if md.formation.adaptive:
+        sweep_speed_statistic(st, w, lw, md.law, md.adj, md.formation)
 
 
 @jit(parallel=True, _nrt=True)
@@ -374,7 +388,7 @@ def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr):  #
                 command(st, w, lw, md, tl.tgt[2 * k], srow, noise, tr, si, mine)
                 if md.safety.on and escape_step(0, st.shape[0], w, md.safety, tl.tgt[2 * k]) > 0:
                     # An escape started or ended: the step's command again, with the new state.
-                    command(st, w, lw, md, tl.tgt[2 * k], srow, noise, tr, si, mine)
+                    refilter(st, w, lw, md, tl.tgt[2 * k], mine)
                 observe(tr, k, st, w, lw, md, tl, out, False, mine, True)
                 if k == tl.n_steps:
                     break
