@@ -522,7 +522,20 @@ def test_the_compiled_filter_equals_the_reference_team_filter(grid: int, seed: i
     if grid:
         barrier.bin_points(w[VVX], w[VVY], sf.cell, cx, cy, start, fill, order)
     barrier.filter_inputs(
-        0, n, state, w, md.law, sf, scr.a[0], scr.b[0], cx, cy, start, order, trow
+        0,
+        n,
+        state,
+        w,
+        md.law.alpha,
+        md.law.beta,
+        sf,
+        scr.a[0],
+        scr.b[0],
+        cx,
+        cy,
+        start,
+        order,
+        trow,
     )
     ref, _ = safety.filter_inputs(
         pts, nom, distance=sf.d_pair, sensing_radius=math.sqrt(sf.sensing2), gamma=sf.gamma,

@@ -216,12 +216,14 @@ def _sensed(i, j, w, sf, a, b, k):  # type: ignore[no-untyped-def]
 
 
 @jit()
-def filter_inputs(lo, hi, st, w, law, sf, a, b, cx, cy, start, order, trow):  # type: ignore[no-untyped-def]
+def filter_inputs(lo, hi, st, w, alpha, beta, sf, a, b, cx, cy, start, order, trow):  # type: ignore[no-untyped-def]
     """The filtered inputs of the vehicles lo <= i < hi into ``w[UX], w[UY]``, status ``w[SST]``.
 
     Reads every vehicle's virtual point ``w[VVX], w[VVY]`` (binned by
     :func:`bin_points` into ``cx, cy, start, order`` when ``sf.grid``) and the target
-    row ``trow`` (its true position and velocity: the proximity sensor); ``a`` (N,
+    row ``trow`` (its true position and velocity: the proximity sensor); ``alpha, beta``
+    the offset r_d (the speed limits' half-planes; scalars, not the law's group, which a
+    call would copy); ``a`` (N,
     m_max, 2) and ``b`` (N, m_max) hold each vehicle's half-planes. The nominal input
     is kept in ``w[NOMX], w[NOMY]``; a vehicle escaping a deadlock (``w[ESC]``, with
     ``sf.escape``) is filtered from :func:`encircle.safety.roundabout_input` of it.
@@ -275,7 +277,7 @@ def filter_inputs(lo, hi, st, w, law, sf, a, b, cx, cy, start, order, trow):  # 
             k += 1
         if sf.vcap < math.inf or sf.wcap < math.inf:
             # (Without limits the function writes nothing: skip its cosine and sine.)
-            k = _speed(st[i, TH], law.alpha, law.beta, sf.vcap, sf.wcap, ai, bi, k)
+            k = _speed(st[i, TH], alpha, beta, sf.vcap, sf.wcap, ai, bi, k)
         # The first test of solve_qp2, here: a nominal input that satisfies every
         # half-plane (the usual case) is returned unchanged without the call.
         ux = w[UX, i]

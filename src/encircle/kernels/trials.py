@@ -62,7 +62,20 @@ def command(st, w, lw, md, trow, srow, noise, tr, si, scr, sampled):  # type: ig
         if sf.grid:
             bin_points(w[VVX], w[VVY], sf.cell, scr.cx, scr.cy, scr.start, scr.fill, scr.order)
         filter_inputs(
-            0, n, st, w, law, sf, scr.a, scr.b, scr.cx, scr.cy, scr.start, scr.order, trow
+            0,
+            n,
+            st,
+            w,
+            law.alpha,
+            law.beta,
+            sf,
+            scr.a,
+            scr.b,
+            scr.cx,
+            scr.cy,
+            scr.start,
+            scr.order,
+            trow,
         )
     ph.unicycle_inputs(0, n, w, law)
     if fm.adaptive:
@@ -84,7 +97,22 @@ def refilter(st, w, lw, md, trow, scr):  # type: ignore[no-untyped-def]
     for i in range(n):
         w[UX, i] = w[NOMX, i]
         w[UY, i] = w[NOMY, i]
-    filter_inputs(0, n, st, w, law, sf, scr.a, scr.b, scr.cx, scr.cy, scr.start, scr.order, trow)
+    filter_inputs(
+        0,
+        n,
+        st,
+        w,
+        law.alpha,
+        law.beta,
+        sf,
+        scr.a,
+        scr.b,
+        scr.cx,
+        scr.cy,
+        scr.start,
+        scr.order,
+        trow,
+    )
     ph.unicycle_inputs(0, n, w, law)
     if md.formation.adaptive:
         ph.speed_statistic(0, n, st, w, lw, law, md.adj, md.formation)

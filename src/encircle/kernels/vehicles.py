@@ -128,8 +128,8 @@ def sweep_filter(st, w, law, sf, scr, trow):  # type: ignore[no-untyped-def]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
         filter_inputs(
-            lo, min(n, lo + BLOCK), st, w, law, sf, scr.a, scr.b, scr.cx, scr.cy, scr.start,
-            scr.order, trow,
+            lo, min(n, lo + BLOCK), st, w, law.alpha, law.beta, sf, scr.a, scr.b, scr.cx,
+            scr.cy, scr.start, scr.order, trow,
         )  # fmt: skip
 
 
