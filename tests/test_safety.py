@@ -553,7 +553,7 @@ def test_roundabout_input_is_the_counterclockwise_tangent_at_the_same_relative_s
 def _update(count: int, esc: int, status: int, nom: tuple[float, float], u: tuple[float, float],
             steps: int = 3) -> tuple[int, int]:  # fmt: skip
     # A vehicle at (1, 0) from a target at rest: a nominal with u_y < 0 is clockwise.
-    return safety.escape_update(count, esc, status, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, *nom, *u,
+    return safety.escape_update(count, esc, status, (1.0, 0.0), (0.0, 0.0, 0.0, 0.0), nom, u,
                                 0.01, 0.1, steps)  # fmt: skip
 
 
@@ -617,8 +617,9 @@ def test_escape_keeps_every_constraint_at_every_sampled_point(
         assume(np.all(status != safety.INFEASIBLE))
         for i in range(n):
             count[i], esc[i] = safety.escape_update(
-                count[i], esc[i], status[i], *p[i], *target, *tvel, *nom[i], *u[i], 0.05, 0.2, 3
-            )
+                count[i], esc[i], status[i], (p[i, 0], p[i, 1]), (*target, *tvel),
+                (nom[i, 0], nom[i, 1]), (u[i, 0], u[i, 1]), 0.05, 0.2, 3,
+            )  # fmt: skip
         escapes += int(esc.sum())
         v, omega = inverse_input(u, poses[:, 2], alpha, beta)
         for _ in range(1 if period is None else sub):

@@ -818,16 +818,10 @@ def escape_update(
     count: int,
     escaping: int,
     status: int,
-    x: float,
-    y: float,
-    tx: float,
-    ty: float,
-    tvx: float,
-    tvy: float,
-    nx: float,
-    ny: float,
-    ux: float,
-    uy: float,
+    point: tuple[float, float],
+    target: tuple[float, float, float, float],
+    nominal: tuple[float, float],
+    filtered: tuple[float, float],
     stall_speed: float,
     demand: float,
     steps: int,
@@ -860,13 +854,13 @@ def escape_update(
         1 while escaping, else 0.
     status : int
         The filter's status of this command.
-    x, y : float
-        Virtual point, m.
-    tx, ty, tvx, tvy : float
-        Target position (m) and velocity (m/s).
-    nx, ny : float
+    point : pair of float
+        Virtual point :math:`p_i`, m.
+    target : 4 floats
+        Target position (m) and velocity (m/s), ``(x, y, vx, vy)``.
+    nominal : pair of float
         The vehicle's own nominal input (before any escape), m/s.
-    ux, uy : float
+    filtered : pair of float
         The filtered input, m/s.
     stall_speed, demand : float
         Thresholds, m/s.
@@ -878,13 +872,14 @@ def escape_update(
     count, escaping : int
         The new state.
     """
-    wx = nx - tvx
-    wy = ny - tvy
-    clockwise = (x - tx) * wy - (y - ty) * wx < 0.0
+    tx, ty, tvx, tvy = target
+    wx = nominal[0] - tvx
+    wy = nominal[1] - tvy
+    clockwise = (point[0] - tx) * wy - (point[1] - ty) * wx < 0.0
     if escaping:
         return 0, 1 if clockwise else 0
-    fx = ux - tvx
-    fy = uy - tvy
+    fx = filtered[0] - tvx
+    fy = filtered[1] - tvy
     stalled = (
         status != UNCHANGED
         and fx * fx + fy * fy <= stall_speed * stall_speed

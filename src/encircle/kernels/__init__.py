@@ -70,7 +70,8 @@ and the state evolves by
 ``record`` writes the recorded variables (:data:`encircle.layout.VEHICLE_VARS`);
 ``objective_errors``, ``accumulate`` and ``team_metrics`` the C1-C3 errors and the
 summary metrics (:mod:`encircle.metrics`) on the fly; :mod:`.barrier`'s
-``separations``, ``count_infeasible`` and ``deadlocks`` the body and safety metrics.
+``separations``, ``count_infeasible`` and ``deadlocks`` the body and safety metrics,
+and ``escape_step`` the deadlock escape's state (once a step, or a tick).
 
 Arrays are indexed ``[trial, row, vehicle]``; the rows are named in :mod:`.structures`.
 The runtime (:mod:`encircle.runtime`) has its own per-agent arithmetic of the

@@ -308,9 +308,9 @@ def escape_step(lo, hi, w, sf, trow):  # type: ignore[no-untyped-def]
         return changed
     for i in range(lo, hi):
         count, esc = _escape(
-            int(w[STL, i]), int(w[ESC, i]), int(w[SST, i]), w[VVX, i], w[VVY, i],
-            trow[TRX], trow[TRY], trow[TVX], trow[TVY], w[NOMX, i], w[NOMY, i], w[UX, i],
-            w[UY, i], sf.stall_speed, sf.demand, sf.escape_steps,
+            int(w[STL, i]), int(w[ESC, i]), int(w[SST, i]), (w[VVX, i], w[VVY, i]),
+            (trow[TRX], trow[TRY], trow[TVX], trow[TVY]), (w[NOMX, i], w[NOMY, i]),
+            (w[UX, i], w[UY, i]), sf.stall_speed, sf.demand, sf.escape_steps,
         )  # fmt: skip
         if esc != int(w[ESC, i]):
             changed += 1

@@ -16,16 +16,9 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from . import barrier as bar
 from . import phases as ph
 from ._jit import jit
-from .barrier import (
-    bin_points,
-    count_infeasible,
-    deadlocks,
-    escape_step,
-    filter_inputs,
-    separations,
-)
 from .rk4 import combine, rk4_step, stage
 from .structures import NOMX, NOMY, TCS, TSN, TTH, UX, UY, VVX, VVY, Model, Scratch
 
@@ -57,29 +50,24 @@ def command(st, w, lw, md, trow, srow, noise, tr, si, scr, sampled):  # type: ig
         ph.dense_solve(0, n, w, md.solver.minv)
     else:
         ph.sparse_solve(w, md.solver, md.L, md.U)
-    sf = md.safety
-    if sf.on:
-        if sf.grid:
-            bin_points(w[VVX], w[VVY], sf.cell, scr.cx, scr.cy, scr.start, scr.fill, scr.order)
-        filter_inputs(
-            0,
-            n,
-            st,
-            w,
-            law.alpha,
-            law.beta,
-            sf,
-            scr.a,
-            scr.b,
-            scr.cx,
-            scr.cy,
-            scr.start,
-            scr.order,
-            trow,
-        )
+    if md.safety.on:
+        safe_filter(st, w, md, trow, scr)
     ph.unicycle_inputs(0, n, w, law)
     if fm.adaptive:
         ph.speed_statistic(0, n, st, w, lw, law, md.adj, fm)
+
+
+@jit(inline="always")
+def safe_filter(st, w, md, trow, scr):  # type: ignore[no-untyped-def]
+    """The safety filter of every vehicle (the virtual points binned first for the cell
+    list), with ``scr``, the trial's scratch."""
+    sf = md.safety
+    if sf.grid:
+        bar.bin_points(w[VVX], w[VVY], sf.cell, scr.cx, scr.cy, scr.start, scr.fill, scr.order)
+    bar.filter_inputs(
+        0, st.shape[0], st, w, md.law.alpha, md.law.beta, sf, scr.a, scr.b, scr.cx, scr.cy,
+        scr.start, scr.order, trow,
+    )  # fmt: skip
 
 
 @jit()
@@ -93,26 +81,10 @@ def refilter(st, w, lw, md, trow, scr):  # type: ignore[no-untyped-def]
     """
     n = st.shape[0]
     law = md.law
-    sf = md.safety
     for i in range(n):
         w[UX, i] = w[NOMX, i]
         w[UY, i] = w[NOMY, i]
-    filter_inputs(
-        0,
-        n,
-        st,
-        w,
-        law.alpha,
-        law.beta,
-        sf,
-        scr.a,
-        scr.b,
-        scr.cx,
-        scr.cy,
-        scr.start,
-        scr.order,
-        trow,
-    )
+    safe_filter(st, w, md, trow, scr)
     ph.unicycle_inputs(0, n, w, law)
     if md.formation.adaptive:
         ph.speed_statistic(0, n, st, w, lw, law, md.adj, md.formation)
@@ -147,7 +119,7 @@ def observe(tr, k, st, w, lw, md, tl, out, scr, tick):  # type: ignore[no-untype
     ``tick``: the command was computed at this step (its infeasible solves are counted)."""
     n = st.shape[0]
     if md.safety.on and tick:
-        count_infeasible(tr, w, out)
+        bar.count_infeasible(tr, w, out)
     if out.rec.shape[2] > 0 and k % out.every == 0:
         ph.record(0, n, tr, k // out.every, st, w, lw, md.law, md.filter.on, out.rec)
     if out.metrics:
@@ -156,11 +128,11 @@ def observe(tr, k, st, w, lw, md, tl, out, scr, tick):  # type: ignore[no-untype
         if full:
             ph.accumulate(0, n, tr, k, w, md.formation, tl, out)
         ph.team_metrics(tr, k, st, w, md.law, md.filter.on, tl, out)
-        separations(
+        bar.separations(
             tr, st, tl.truth[k], md.safety, scr.cx, scr.cy, scr.start, scr.fill, scr.order, out
         )
         if md.safety.on:
-            deadlocks(tr, w, md.safety, tl.tgt[2 * k if tl.exact else k], out)
+            bar.deadlocks(tr, w, md.safety, tl.tgt[2 * k if tl.exact else k], out)
 
 
 @jit()
@@ -180,7 +152,7 @@ def steps_trial(tr, k0, k1, st, w, lw, ks, md, tl, noise, out, scr):  # type: ig
         srow = tl.sample_r[si]
         if tl.exact:
             exact_command(st, w, lw, md, tl.tgt[2 * k], srow, noise, tr, si, scr)
-            if md.safety.on and escape_step(0, n, w, md.safety, tl.tgt[2 * k]) > 0:
+            if md.safety.on and bar.escape_step(0, n, w, md.safety, tl.tgt[2 * k]) > 0:
                 # An escape started or ended: the step's command again, with the new state.
                 refilter(st, w, lw, md, tl.tgt[2 * k], scr)
             observe(tr, k, st, w, lw, md, tl, out, scr, True)
@@ -199,7 +171,7 @@ def steps_trial(tr, k0, k1, st, w, lw, ks, md, tl, noise, out, scr):  # type: ig
                     )
                 command(st, w, lw, md, tl.tgt[k], srow, noise, tr, si, scr, True)
                 if md.safety.on:
-                    escape_step(0, n, w, md.safety, tl.tgt[k])
+                    bar.escape_step(0, n, w, md.safety, tl.tgt[k])
             else:
                 ph.virtual_points(0, n, st, w, md.law)
             observe(tr, k, st, w, lw, md, tl, out, scr, tick)

@@ -461,9 +461,9 @@ class Agent(NodeBase):
         self.constrained += int(status[0] != UNCHANGED)
         if sf.escape:
             self.stalls, self.escaping = escape_update(
-                self.stalls, self.escaping, int(status[0]), own[0], own[1], tr[0], tr[1], tv[0],
-                tv[1], u[0], u[1], out[0, 0], out[0, 1], sf.stall_speed, sf.demand,
-                sf.escape_steps,
+                self.stalls, self.escaping, int(status[0]), (own[0], own[1]),
+                (tr[0], tr[1], tv[0], tv[1]), (u[0], u[1]), (out[0, 0], out[0, 1]),
+                sf.stall_speed, sf.demand, sf.escape_steps,
             )  # fmt: skip
         return np.array(out[0])
 
