@@ -57,7 +57,7 @@ def scenarios(draw: st.DrawFn) -> dict[str, Any]:
         "filter": {
             "enabled": draw(st.booleans()),
             "gain": 2.0,
-            "target_velocity": draw(st.sampled_from(["measured", "filter"])),
+            "target_velocity": draw(st.sampled_from(["measured", "filter", "estimated"])),
         },
         "sensor": {"covariance": draw(st.sampled_from([0.0, 0.01])), "period": 0.04},
         "formation": {
@@ -76,6 +76,9 @@ def scenarios(draw: st.DrawFn) -> dict[str, Any]:
             )
         ),
     }
+    if sc["filter"]["target_velocity"] == "estimated":
+        # The estimated heading is not used in (25)-(26): the mode takes the circle only.
+        sc["formation"]["kind"] = "circle"
     if draw(st.booleans()):
         sc["vehicles"]["v_max"] = 0.5
         sc["vehicles"]["omega_max"] = 1.5
@@ -335,7 +338,11 @@ def test_metrics_equal_those_of_a_full_run() -> None:
     np.testing.assert_allclose(
         only.trial_metrics["filter_rmse"], full.trial_metrics["filter_rmse"], rtol=1e-12
     )
-    assert only.metrics == pytest.approx(full.metrics, rel=1e-12)
+    # The same metrics undefined (None) in both, the others equal.
+    undefined = {name for name, value in full.metrics.items() if value is None}
+    assert undefined == {name for name, value in only.metrics.items() if value is None}
+    defined = {name: value for name, value in full.metrics.items() if value is not None}
+    assert {name: only.metrics[name] for name in defined} == pytest.approx(defined, rel=1e-12)
     idx = np.searchsorted(full.time, only.time)
     np.testing.assert_allclose(full.time[idx], only.time)
     for name, q in only.error_quantiles.items():
@@ -631,7 +638,7 @@ def test_schedules_agree_with_the_filter_on(mode: str) -> None:
     sc = encircle.load_scenario("paper-experiment").replace(
         **{"safety.enabled": True, "duration": 6.0, "mode": mode, "vehicles.count": 70,
            "graph.edges": _ring(70, list(range(1, 71))), "graph.undirected": True,
-           "formation.radius": 8.0,
+           "formation.radius": 10.0,
            **WIDE}
     )  # fmt: skip
     a = encircle.simulate(sc, trials=1, seed=2, record=1, schedule="trials")

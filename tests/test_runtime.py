@@ -73,6 +73,11 @@ SAFE_FIVE = FIVE.replace(
     **{"safety.enabled": True, "vehicles.initial_region": {"x": [-2.0, 0.0], "y": [-1.5, 1.5]}}
 )
 
+#: The same, with each leader's own Kalman estimates of the target's velocity, heading and
+#: turn rate (filter.target_velocity = "estimated").
+EXPERIMENT_EST = EXPERIMENT.replace(**{"filter.target_velocity": "estimated"})
+FIVE_EST = FIVE.replace(**{"filter.target_velocity": "estimated"})
+
 STATE_VARS = ("x", "y", "theta", "v", "omega", "u_x", "u_y", "filter_x", "filter_y", "meas_x")
 
 
@@ -248,7 +253,11 @@ class LocalRun:
         return hook
 
 
-@pytest.mark.parametrize("sc", [EXPERIMENT, FIVE, SAFE_FIVE], ids=["experiment", "five", "safe"])
+@pytest.mark.parametrize(
+    "sc",
+    [EXPERIMENT, FIVE, EXPERIMENT_EST, FIVE_EST, SAFE_FIVE],
+    ids=["experiment", "five", "experiment-estimated", "five-estimated", "safe"],
+)
 def test_local_lockstep_equals_simulate(sc: Scenario) -> None:
     run = LocalRun(sc, RuntimeConfig())
     run.run()
@@ -289,6 +298,13 @@ def test_the_safety_filter_acts_in_the_runtime_and_agents_see_only_their_neighbo
             if j != i:
                 gap = float(np.hypot(*(me - virtual_point(poses[tick, j], *offset))))
                 assert (j in listed) == (gap <= radius), (tick, i, j, gap)
+
+
+def test_the_estimated_mode_with_a_faster_sensor_is_refused() -> None:
+    sc = FIVE_EST.replace(**{"sensor.period": 0.02})
+    with pytest.raises(ScenarioError, match=r"sensor\.period") as info:
+        Agent(sc, 1, RuntimeConfig(), LocalBus().transport(), boot=1)
+    assert "\n" not in str(info.value)
 
 
 def test_local_bad_messages_are_counted_and_never_acted_on() -> None:
@@ -379,7 +395,11 @@ def _case_path(tmp_path: Path, sc: Scenario) -> Path:
 
 @pytest.mark.slow
 @needs_zenoh
-@pytest.mark.parametrize("sc", [EXPERIMENT, FIVE, SAFE_FIVE], ids=["experiment", "five", "safe"])
+@pytest.mark.parametrize(
+    "sc",
+    [EXPERIMENT, FIVE, FIVE_EST, SAFE_FIVE],
+    ids=["experiment", "five", "five-estimated", "safe"],
+)
 def test_launched_lockstep_equals_simulate(tmp_path: Path, sc: Scenario) -> None:
     # Agents with the safety filter load its compiled QP before they report ready: give a
     # loaded machine time to start them.
