@@ -214,6 +214,90 @@ def test_unstable_sampled_cell_refused_unless_allowed() -> None:
     load_sweep_spec({**spec, "set": {"duration": 4.0, "allow_unstable": True}})
 
 
+# ------------------------------------------------------------------ named zip groups
+GROUPS_TOML = """
+base = "paper-sim-case1"
+trials = 2
+seed = 5
+[set]
+duration = 0.5
+dt = 0.05
+[axes]
+"vehicles.offset[0]" = [0.2, 0.3]
+[zip]                               # the unnamed group, as before
+"vehicles.gain" = [1.0, 2.0]
+[zip.filter]                        # a scenario table: the key filter.gain of the unnamed group
+gain = [2.0, 4.0]
+[zip.noise]                         # a named group
+"sensor.covariance" = [0.001, 0.01, 0.1]
+formation.radius = { start = 1.5, stop = 2.5, num = 3 }   # a range table is a value
+[zip.period]
+"sensor.period" = [0.1, 0.2]
+"""
+
+
+def test_named_zip_groups_are_crossed(tmp_path: Path) -> None:
+    path = tmp_path / "groups.toml"
+    path.write_text(GROUPS_TOML, encoding="utf-8")
+    spec = load_sweep_spec(path)
+    assert [(a.dim, a.keys) for a in spec.axes] == [
+        ("vehicles.offset[0]", ("vehicles.offset[0]",)),
+        ("zip", ("vehicles.gain", "filter.gain")),
+        ("zip.noise", ("sensor.covariance", "formation.radius")),
+        ("zip.period", ("sensor.period",)),
+    ]
+    assert spec.shape == (2, 2, 3, 2)
+    # Within a group the keys move together; the groups are crossed (C order).
+    assert spec.assignment(1 * 12 + 0 * 6 + 2 * 2 + 1) == {
+        "vehicles.offset[0]": 0.3,
+        "vehicles.gain": 1.0,
+        "filter.gain": 2.0,
+        "sensor.covariance": 0.1,
+        "formation.radius": 2.5,
+        "sensor.period": 0.2,
+    }
+    cells = {tuple(sorted(spec.assignment(c).items())) for c in range(spec.n_cells)}
+    assert len(cells) == spec.n_cells == 24
+    ds = encircle.sweep(path, tmp_path / "out", workers=0)
+    assert ds["filter_rmse"].dims == (
+        "vehicles.offset[0]",
+        "zip",
+        "zip.noise",
+        "zip.period",
+        "trial",
+    )
+    assert ds["formation.radius"].dims == ("zip.noise",)
+    assert ds["formation.radius"].values.tolist() == [1.5, 2.0, 2.5]
+    assert ds["sensor.period"].dims == ("zip.period",)
+    assert ds["filter.gain"].dims == ("zip",)
+    cell = 17
+    direct = encircle.simulate(spec.cell_scenario(cell), trials=2, seed=spec.cell_seed(cell))
+    got = ds["final_max_abs_err_radius"].values.reshape(-1, 2)[cell]
+    np.testing.assert_array_equal(got, direct.trial_metrics["final_max_abs_err_radius"])
+    xr.testing.assert_identical(results(load_sweep(tmp_path / "out")), results(ds))
+    from encircle.sweep.plots import summary_figures
+
+    figures = summary_figures(ds, tmp_path / "figures", metrics=["filter_rmse"])
+    assert len(figures) == 2
+
+
+def test_plain_zip_table_keeps_its_meaning() -> None:
+    nested = load_sweep_spec({**TINY, "zip": {"vehicles": {"gain": [1.0, 2.0]}}})
+    quoted = load_sweep_spec({**TINY, "zip": {"vehicles.gain": [1.0, 2.0]}})
+    assert nested.digest == quoted.digest
+    assert [a.dim for a in nested.axes][-1] == "zip"
+    ranged = load_sweep_spec({**TINY, "zip": {"vehicles.gain": {"start": 1, "stop": 2, "num": 2}}})
+    assert ranged.axes[-1].values == ((1.0, 2.0),)
+
+
+def test_changed_group_is_named(tmp_path: Path) -> None:
+    small = {**TINY, "axes": {}, "zip": {"a": {"filter.gain": [1.0, 2.0]}}}
+    encircle.sweep(small, tmp_path / "out", workers=0)
+    changed = {**small, "zip": {"a": {"filter.gain": [1.0, 3.0]}}}
+    with pytest.raises(ScenarioError, match=r"different sweep \(changed: zip\.a\)"):
+        encircle.sweep(changed, tmp_path / "out", workers=0)
+
+
 # -------------------------------------------------------------- storage, resumption
 def test_interrupted_then_resumed_computes_only_missing(
     tmp_path: Path, tiny_reference: xr.Dataset
@@ -378,8 +462,29 @@ runner = CliRunner()
             '[axes]\n"sensor.covariance" = { start = 0.0, stop = 1.0, num = 3, scale = "log" }\n',
             "axes.sensor.covariance",
         ),
+        (
+            '[zip.noise]\n"filter.gain" = [1.0, 2.0]\n"sensor.covariance" = [0.1]\n',
+            "zip.noise.sensor.covariance",
+        ),
+        ('[zip.noise]\n"filter.gian" = [1.0, 2.0]\n', "zip.noise.filter.gian"),
+        ('[zip.a]\n"filter.gain" = [1.0]\n[zip.b]\n"filter.gain" = [2.0]\n', "zip.b.filter.gain"),
+        ('[axes]\n"filter.gain" = [1.0]\n[zip.b]\n"filter.gain" = [2.0]\n', "zip.b.filter.gain"),
+        ("[zip.noise]\n", "zip.noise"),
+        ('[zip.noise]\n"filter.gain" = [1.0, -2.0]\n', "zip.noise.filter.gain"),
     ],
-    ids=["unknown-key", "empty-axis", "zip-lengths", "refused-value", "log-range-at-zero"],
+    ids=[
+        "unknown-key",
+        "empty-axis",
+        "zip-lengths",
+        "refused-value",
+        "log-range-at-zero",
+        "group-lengths",
+        "group-unknown-key",
+        "key-in-two-groups",
+        "key-in-axes-and-group",
+        "empty-group",
+        "group-refused-value",
+    ],
 )
 def test_bad_sweep_file_exits_2_naming_the_field(tmp_path: Path, content: str, field: str) -> None:
     path = tmp_path / "bad.toml"

@@ -1,7 +1,8 @@
 """The stored tasks of a sweep as one :class:`xarray.Dataset`.
 
 Dimensions: one per ``[axes]`` key (named by its key path), ``zip`` for the
-zipped keys (each key a coordinate on it), then ``trial``. Variables: every
+unnamed group of zipped keys and ``zip.NAME`` for each named group (each
+zipped key a coordinate on its group's dimension), then ``trial``. Variables: every
 summary metric of :data:`encircle.metrics.SUMMARY_METRICS` and the run
 metrics ``diverged`` and ``divergence_time`` (units and long names from
 :data:`encircle.metrics.METRICS`), ``done`` (the trial has been computed)
@@ -20,7 +21,7 @@ from ..errors import ResultFileError
 from ..jsondata import to_json_data
 from ..metrics import METRICS, SUMMARY_METRICS
 from .axes import scalar_kind
-from .spec import ZIP_DIM, SweepSpec
+from .spec import SweepSpec, is_zip_dim
 from .store import MANIFEST, RESULT, Store, read_manifest
 
 if TYPE_CHECKING:
@@ -47,10 +48,10 @@ def _coord_array(values: list[Any]) -> np.ndarray:
 def _coords(spec: SweepSpec) -> dict[str, Any]:
     coords: dict[str, Any] = {}
     for axis in spec.axes:
-        if axis.dim == ZIP_DIM:
-            coords[ZIP_DIM] = (ZIP_DIM, np.arange(len(axis)))
+        if is_zip_dim(axis.dim):
+            coords[axis.dim] = (axis.dim, np.arange(len(axis)))
             for k, key in enumerate(axis.keys):
-                coords[key] = (ZIP_DIM, _coord_array(axis.coordinate(k)))
+                coords[key] = (axis.dim, _coord_array(axis.coordinate(k)))
         else:
             coords[axis.dim] = (axis.dim, _coord_array(axis.coordinate(0)))
     coords["trial"] = ("trial", np.arange(spec.trials))
@@ -126,8 +127,9 @@ def load_sweep(out: str | Path) -> xr.Dataset:
     computed so far, with NaN (and ``done = False``) where a trial is missing
     and the attribute ``complete = 0``.
 
-    Dimensions: one per ``[axes]`` key (named by its key path), ``zip`` for
-    the zipped keys (each a coordinate on it), and ``trial``.
+    Dimensions: one per ``[axes]`` key (named by its key path), ``zip`` and
+    ``zip.NAME`` for the groups of zipped keys (each key a coordinate on its
+    group's dimension), and ``trial``.
 
     Raises
     ------

@@ -36,9 +36,10 @@ class Axis:
     Attributes
     ----------
     dim : str
-        Dimension name: the key path, or ``"zip"`` for the zipped keys.
+        Dimension name: the key path, or ``"zip"`` / ``"zip.NAME"`` for a
+        group of zipped keys.
     table : str
-        ``"axes"`` or ``"zip"`` (for error messages).
+        ``"axes"``, ``"zip"`` or ``"zip.NAME"`` (for error messages).
     keys : tuple of str
         Key paths set along this dimension.
     values : tuple of tuple

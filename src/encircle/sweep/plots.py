@@ -19,6 +19,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .spec import is_zip_dim
+
 if TYPE_CHECKING:
     import xarray as xr
     from matplotlib.axes import Axes
@@ -42,13 +44,13 @@ class _AxisInfo:
 
 def _axis_info(ds: xr.Dataset, dim: str) -> _AxisInfo:
     """How the sweep dimension ``dim`` is drawn."""
-    if dim == "zip":
-        keys = [str(k) for k, c in ds.coords.items() if c.dims == ("zip",) and k != "zip"]
-        coord = ds[keys[0]] if keys else ds["zip"]
-        name = " / ".join(keys) or "zip"
+    if is_zip_dim(dim):
+        keys = [str(k) for k, c in ds.coords.items() if c.dims == (dim,) and k != dim]
+        coord = ds[keys[0]] if keys else ds[dim]
+        name = " / ".join(keys) or dim
         labels = [
-            " / ".join(_fmt(ds[k].values[i]) for k in keys) for i in range(ds.sizes["zip"])
-        ] or [str(i) for i in range(ds.sizes["zip"])]
+            " / ".join(_fmt(ds[k].values[i]) for k in keys) for i in range(ds.sizes[dim])
+        ] or [str(i) for i in range(ds.sizes[dim])]
     else:
         coord = ds[dim]
         name = dim

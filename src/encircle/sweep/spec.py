@@ -2,8 +2,8 @@ r"""Sweep files: a base scenario, fixed overrides, axes over key paths, trials a
 
 A sweep file names a base scenario, fixed overrides, and axes over scenario
 keys given by key path (``filter.gain``, ``vehicles.offset[0]``). The cells
-are the cartesian product of the ``[axes]`` with one shared dimension for
-the ``[zip]`` axes (which vary together)::
+are the cartesian product of the ``[axes]`` with one dimension for each group
+of ``[zip]`` axes (the axes of a group vary together)::
 
     base = "paper-sim-case1"      # preset name or scenario file (relative to this file)
     trials = 20                   # Monte Carlo trials per cell
@@ -15,9 +15,18 @@ the ``[zip]`` axes (which vary together)::
     "filter.gain" = [1.0, 5.0, 10.0]
     "sensor.covariance" = { start = 0.001, stop = 0.1, num = 5, scale = "log" }
     "graph.edges" = { values = [[...], [...]], labels = ["ring", "complete"] }
-    [zip]
+    [zip]                         # the unnamed group: dimension "zip"
     "vehicles.gain" = [0.3, 0.6]
     "sample_period" = [0.2, 0.1]
+    [zip.noise]                   # a named group: dimension "zip.noise"
+    "sensor.covariance" = [0.001, 0.01, 0.1]
+    "filter.gain" = [1.0, 2.0, 5.0]
+
+A sub-table of ``[zip]`` is a named group when its name is not a table of
+the scenario (``[zip.filter] gain = [...]`` is the key ``filter.gain`` of the
+unnamed group) and its keys are not those of a range table (a range table
+is a value). The dimensions are ordered as written: the ``[axes]`` keys,
+then the unnamed group, then the named groups.
 
 Seeds. Cell :math:`c` (flat C-order index over the axes) runs with the root
 seed drawn from ``SeedSequence(seed, spawn_key=(c,))``, and trial :math:`i`
@@ -32,6 +41,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,12 +64,13 @@ __all__ = [
     "Task",
     "cell_seed",
     "digest",
+    "is_zip_dim",
     "load_sweep_spec",
     "study_names",
     "study_path",
 ]
 
-#: Name of the dimension shared by the ``[zip]`` keys.
+#: Name of the dimension of the unnamed ``[zip]`` group; a named group NAME has ``zip.NAME``.
 ZIP_DIM = "zip"
 _TOP_KEYS = (
     "axes",
@@ -72,6 +83,11 @@ _TOP_KEYS = (
     "trials_per_task",
     "zip",
 )
+
+
+def is_zip_dim(dim: str) -> bool:
+    """Whether the sweep dimension ``dim`` is a group of zipped keys (``zip``, ``zip.NAME``)."""
+    return dim == ZIP_DIM or dim.startswith(f"{ZIP_DIM}.")
 
 
 @dataclass(frozen=True, order=True)
@@ -198,7 +214,7 @@ class SweepSpec:
         axes = tuple(
             Axis(
                 a["dim"],
-                "zip" if a["dim"] == ZIP_DIM else "axes",
+                a["dim"] if is_zip_dim(a["dim"]) else "axes",
                 tuple(a["keys"]),
                 tuple(tuple(v) for v in a["values"]),
                 tuple(tuple(x) if x else None for x in a["labels"]),
@@ -286,24 +302,31 @@ def _parse(data: dict[str, Any], folder: Path, source: str) -> SweepSpec:
             raise ScenarioError(f"set.{key}", f"value {value!r} refused: {exc}") from None
 
     cart = _flatten(_table(data.get("axes", {}), "axes"), leaf_tables=True)
-    zipped = _flatten(_table(data.get("zip", {}), "zip"), leaf_tables=True)
-    for key in cart:
-        if key in zipped:
-            raise ScenarioError(f"zip.{key}", "got the key in both [axes] and [zip], expected one")
-        if key in overrides:
-            raise ScenarioError(f"axes.{key}", "got the key in both [set] and [axes], expected one")
-    for key in zipped:
-        if key in overrides:
-            raise ScenarioError(f"zip.{key}", "got the key in both [set] and [zip], expected one")
+    groups = _zip_groups(base, _table(data.get("zip", {}), "zip"))
     if ZIP_DIM in cart:
         raise ScenarioError("axes.zip", "'zip' is not a scenario key (the [zip] table is separate)")
+    seen: dict[str, str] = {key: "axes" for key in cart}
+    for key in cart:
+        if key in overrides:
+            raise ScenarioError(f"axes.{key}", "got the key in both [set] and [axes], expected one")
+    for dim, zipped in groups.items():
+        for key in zipped:
+            if key in seen:
+                raise ScenarioError(
+                    f"{dim}.{key}",
+                    f"got the key in both [{seen[key]}] and [{dim}], expected one",
+                )
+            if key in overrides:
+                raise ScenarioError(
+                    f"{dim}.{key}", f"got the key in both [set] and [{dim}], expected one"
+                )
+            seen[key] = dim
     axes: list[Axis] = []
     for key, entry in cart.items():
         _check_key(base, key, "axes")
         parsed = axis_values(entry, f"axes.{key}")
         axes.append(Axis(key, "axes", (key,), (parsed.values,), (parsed.labels,), (parsed.scale,)))
-    if zipped:
-        axes.append(_zip_axis(base, zipped))
+    axes.extend(_zip_axis(base, dim, zipped) for dim, zipped in groups.items())
 
     spec = SweepSpec(
         base=base,
@@ -343,22 +366,55 @@ def _check_size(spec: SweepSpec) -> None:
         )
 
 
-def _zip_axis(base: Scenario, zipped: Mapping[str, Any]) -> Axis:
-    """The one dimension of the ``[zip]`` keys, which must have equal lengths."""
+#: A named ``[zip.NAME]`` group: a plain name.
+_GROUP_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_-]*")
+
+
+def _zip_groups(base: Scenario, table: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
+    """The ``[zip]`` table as its groups: dimension name -> flat key paths and their entries.
+
+    The plain keys (and the sub-tables named after a scenario table, and the
+    range tables) make the unnamed group ``zip``; every other sub-table is the
+    named group ``zip.NAME``. The unnamed group comes first, then the named
+    ones in the order written.
+    """
+    data = base.to_dict()
+    plain: dict[str, Any] = {}
+    named: dict[str, dict[str, Any]] = {}
+    for name, value in table.items():
+        if (
+            isinstance(value, Mapping)
+            and value
+            and not _is_leaf_table(value)
+            and _GROUP_NAME.fullmatch(name)
+            and spec_at(Scenario, (name,), data) is None
+        ):
+            named[f"{ZIP_DIM}.{name}"] = _flatten(value, leaf_tables=True)
+        elif isinstance(value, Mapping) and not value and "." not in name:
+            raise ScenarioError(f"zip.{name}", "got an empty table, expected zipped keys in it")
+        else:
+            plain[name] = value
+    groups = {ZIP_DIM: _flatten(plain, leaf_tables=True)} if plain else {}
+    groups.update(named)
+    return groups
+
+
+def _zip_axis(base: Scenario, dim: str, zipped: Mapping[str, Any]) -> Axis:
+    """The one dimension ``dim`` of a group of zipped keys, which must have equal lengths."""
     keys = list(zipped)
     parsed = []
     for key, entry in zipped.items():
-        _check_key(base, key, "zip")
-        parsed.append(axis_values(entry, f"zip.{key}"))
+        _check_key(base, key, dim)
+        parsed.append(axis_values(entry, f"{dim}.{key}"))
         if len(parsed[-1].values) != len(parsed[0].values):
             raise ScenarioError(
-                f"zip.{key}",
+                f"{dim}.{key}",
                 f"got {len(parsed[-1].values)} values, expected {len(parsed[0].values)} like "
-                f"zip.{keys[0]} (zipped axes vary together and must have equal lengths)",
+                f"{dim}.{keys[0]} (zipped axes vary together and must have equal lengths)",
             )
     return Axis(
-        ZIP_DIM,
-        "zip",
+        dim,
+        dim,
         tuple(keys),
         tuple(p.values for p in parsed),
         tuple(p.labels for p in parsed),

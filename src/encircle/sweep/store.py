@@ -36,7 +36,7 @@ import numpy as np
 from ..errors import ResultFileError, ScenarioError
 from ..jsondata import to_json_data
 from ..metrics import SUMMARY_METRICS
-from .spec import ZIP_DIM, SweepSpec, Task, digest
+from .spec import SweepSpec, Task, digest, is_zip_dim
 
 if TYPE_CHECKING:
     import xarray as xr
@@ -281,6 +281,6 @@ def _changes(old: Mapping[str, Any], new: Mapping[str, Any]) -> str:
     if "axes" in diff:
         o_axes = {a["dim"]: a for a in old.get("axes", [])}
         n_axes = {a["dim"]: a for a in new.get("axes", [])}
-        sub = [f"axes.{d}" if d != ZIP_DIM else "zip" for d in _differing(o_axes, n_axes)]
+        sub = [d if is_zip_dim(d) else f"axes.{d}" for d in _differing(o_axes, n_axes)]
         diff = [d for d in diff if d != "axes"] + (sub or ["axes order"])
     return ", ".join(diff) or "unknown"
