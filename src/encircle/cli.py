@@ -653,6 +653,30 @@ def sweep_command(
     scheduler: Annotated[
         str | None, typer.Option("--scheduler", help="Address of an existing Dask scheduler.")
     ] = None,
+    slurm: Annotated[
+        bool, typer.Option("--slurm", help="Run the workers as SLURM batch jobs (dask-jobqueue).")
+    ] = False,
+    pbs: Annotated[bool, typer.Option("--pbs", help="Run the workers as PBS batch jobs.")] = False,
+    partition: Annotated[
+        str | None, typer.Option("--partition", help="Batch jobs: partition (PBS: queue).")
+    ] = None,
+    account: Annotated[
+        str | None, typer.Option("--account", help="Batch jobs: account to charge.")
+    ] = None,
+    walltime: Annotated[
+        str | None, typer.Option("--walltime", help="Batch jobs: time limit, [D-]HH:MM:SS.")
+    ] = None,
+    job_cores: Annotated[
+        int | None, typer.Option("--job-cores", help="Batch jobs: cores (workers) per job.")
+    ] = None,
+    job_memory: Annotated[
+        str | None, typer.Option("--job-memory", help="Batch jobs: memory per job, e.g. 4GB.")
+    ] = None,
+    jobs: Annotated[int | None, typer.Option("--jobs", help="Batch jobs: how many.")] = None,
+    job_extra: Annotated[
+        list[str] | None,
+        typer.Option("--job-extra", help="Batch jobs: one more #SBATCH/#PBS directive (repeat)."),
+    ] = None,
     dry_run: Annotated[
         bool, typer.Option("--dry-run", help="List the cells and the estimated cost; run nothing.")
     ] = False,
@@ -676,12 +700,47 @@ def sweep_command(
         return
     if (file is None) == (study is None):
         raise fail("sweep: expected a sweep file or --study NAME (exactly one)")
-    if workers is not None and scheduler is not None:
-        raise fail("--workers: got both --workers and --scheduler, expected at most one")
+    where = [
+        name
+        for name, given in (
+            ("--workers", workers is not None),
+            ("--scheduler", scheduler is not None),
+            ("--slurm", slurm),
+            ("--pbs", pbs),
+        )
+        if given
+    ]
+    if len(where) > 1:
+        raise fail(f"{where[0]}: got {' and '.join(where)}, expected at most one")
     source = str(guarded(lambda: study_path(study)) if study is not None else file)
     spec = guarded(lambda: load_sweep_spec(source))
+    job_options = {
+        key: value
+        for key, value in (
+            ("partition", partition),
+            ("account", account),
+            ("walltime", walltime),
+            ("cores", job_cores),
+            ("memory", job_memory),
+            ("jobs", jobs),
+            ("extra", job_extra or None),
+        )
+        if value is not None
+    }
+    cluster: dict[str, Any] | None = None
+    if slurm or pbs:
+        cluster = {"system": "slurm" if slurm else "pbs", **job_options}
+    elif job_options:
+        first = next(iter(job_options))
+        raise fail(f"--{first}: a batch-job option, expected with --slurm or --pbs")
+    profile = None
+    if cluster is not None:
+        from .sweep.cluster import resolve_profile
+
+        options = cluster
+        profile = guarded(lambda: resolve_profile(spec.cluster, options))
     if dry_run:
-        _sweep_dry_run(spec, out, workers, scheduler, estimate_cost)
+        _sweep_dry_run(spec, out, workers, scheduler, estimate_cost, profile)
         return
     if out is None:
         raise fail("--out: missing, expected an output directory for the results")
@@ -693,6 +752,7 @@ def sweep_command(
                 folder,
                 workers=workers,
                 scheduler=scheduler,
+                cluster=profile,
                 progress=False if quiet else None,
             )
         )
@@ -723,7 +783,12 @@ def sweep_command(
 
 
 def _sweep_dry_run(
-    spec: Any, out: str | None, workers: int | None, scheduler: str | None, estimate: Any
+    spec: Any,
+    out: str | None,
+    workers: int | None,
+    scheduler: str | None,
+    estimate: Any,
+    profile: Any = None,
 ) -> None:
     import os
 
@@ -744,6 +809,8 @@ def _sweep_dry_run(
             table.add_row(str(cell), spec.describe(cell), str(spec.cell_seed(cell)))
     console.print(table)
     n_workers = workers if workers else (None if scheduler else os.cpu_count() or 1)
+    if profile is not None:
+        n_workers = profile.jobs * profile.workers_per_job
     lines = [
         f"cells {cost.cells}, trials per cell {spec.trials}, tasks {cost.tasks} "
         f"({spec.trials_per_task} trials each), still to run {cost.todo_tasks}",
@@ -758,6 +825,15 @@ def _sweep_dry_run(
             )
     for line in lines:
         console.print(line, highlight=False)
+    if profile is not None:
+        from .sweep.cluster import job_script
+
+        console.print(
+            f"{profile.jobs} {profile.system.upper()} job(s) of {profile.workers_per_job} "
+            "worker(s), each running this script:",
+            highlight=False,
+        )
+        console.print(guarded(lambda: job_script(profile)), highlight=False, soft_wrap=True)
 
 
 # ---------------------------------------------------------------- agent, world, launch

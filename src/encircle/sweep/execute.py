@@ -8,19 +8,20 @@ an interrupted sweep resumes where it stopped.
 
 from __future__ import annotations
 
-import os
+import threading
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..errors import EncircleError, InputError, NumericalError, SchedulerError
+from ..errors import EncircleError, InputError, NumericalError
 from ..metrics import SUMMARY_METRICS
 from ..progress import ProgressArg, ProgressBar, ProgressCallback, progress_reporter
 from ..scenario import load_scenario
 from ..simulate import simulate
 from .assemble import assemble
+from .cluster import ClusterProfile, Connection, connect, resolve_profile
 from .spec import SweepSpec, Task, load_sweep_spec
 from .store import Store
 
@@ -28,9 +29,6 @@ if TYPE_CHECKING:
     import xarray as xr
 
 __all__ = ["run_task", "sweep"]
-
-#: Seconds to wait for a Dask scheduler to answer.
-CONNECT_TIMEOUT = "20s"
 
 
 def _finished(trial_metrics: Mapping[str, np.ndarray], n: int) -> dict[str, np.ndarray]:
@@ -96,6 +94,7 @@ def sweep(
     *,
     workers: int | None = None,
     scheduler: Any = None,
+    cluster: ClusterProfile | Mapping[str, Any] | str | bool | None = None,
     progress: ProgressArg = None,
 ) -> xr.Dataset:
     """Run a sweep (or resume it) and return its per-trial metrics.
@@ -111,10 +110,17 @@ def sweep(
         each); default: every core. ``0`` runs in this process without Dask.
     scheduler : str, distributed.Client or cluster, optional
         An existing Dask cluster: a scheduler address such as
-        ``"tcp://10.0.0.5:8786"``, a ``Client``, or a cluster object (its
-        ``scheduler_address`` is used). Its workers need ``encircle``
-        installed; they return small arrays, and only this process writes
-        to ``out``.
+        ``"tcp://10.0.0.5:8786"`` (which must answer within
+        :data:`~encircle.sweep.cluster.CONNECT_SECONDS`), a ``Client``, or a
+        cluster object. Its workers need ``encircle`` installed; they return
+        small arrays, and only this process writes to ``out``.
+    cluster : {"slurm", "pbs"}, True, mapping or ClusterProfile, optional
+        Run on batch jobs (dask-jobqueue): the sweep file's ``[cluster]``
+        table, with the system named here (``"slurm"``), or as it is
+        (``True``), or with the settings of a mapping on top (``partition``,
+        ``account``, ``walltime``, ``cores``, ``memory``, ``jobs``, ``extra``,
+        ...: see :class:`~encircle.sweep.cluster.ClusterProfile`). The jobs
+        are cancelled when the sweep ends.
     progress : bool or callable, optional
         Show a progress bar with ETA (default: when stderr is a terminal and
         the sweep lasts over a second), or a function ``progress(done, total)``
@@ -130,19 +136,27 @@ def sweep(
     ScenarioError
         A bad sweep, or ``out`` holds a different sweep.
     SchedulerError
-        The scheduler cannot be reached, or the local cluster cannot start.
+        The scheduler cannot be reached, the local cluster cannot start, or
+        the batch system refuses the jobs (nothing is written to ``out``).
     ResultFileError
         A stored task file is damaged.
     EncircleError
-        Some tasks failed with an unexpected error; the others are stored.
+        Some tasks failed with an unexpected error, or every batch job ended
+        before the sweep did; the tasks finished are stored.
     """
     spec = load_sweep_spec(spec_or_path)
-    if workers is not None and scheduler is not None:
-        raise InputError("workers", "got both workers and scheduler, expected at most one")
+    chosen = [n for n, v in (("workers", workers), ("scheduler", scheduler)) if v is not None]
+    if cluster is not None and cluster is not False:
+        chosen.append("cluster")
+    if len(chosen) > 1:
+        raise InputError(chosen[0], f"got both {' and '.join(chosen)}, expected at most one")
     if workers is not None and (isinstance(workers, bool) or workers < 0):
         raise InputError("workers", f"got {workers!r}, expected a whole number >= 0")
+    profile = None
+    if cluster is not None and cluster is not False:
+        profile = resolve_profile(spec.cluster, cluster)
     store = Store(out, spec)
-    store.open()
+    store.check()
     store.drop_damaged()
     tasks = spec.tasks()
     done = store.done()
@@ -152,69 +166,56 @@ def sweep(
         with progress_reporter(
             progress, "sweep", total=total, completed=total - len(todo), unit="tasks"
         ) as report:
-            if workers == 0 and scheduler is None:
+            if workers == 0 and scheduler is None and profile is None:
+                store.open()
                 for task in todo:
                     store.write(task, run_task(*_task_args(spec, task)))
                     report.advance()
             else:
-                _run_dask(spec, store, todo, workers, scheduler, report)
+                # Connect before writing anything: a wrong address leaves no folder behind.
+                with connect(workers, scheduler, profile) as connection:
+                    store.open()
+                    _run_dask(spec, store, todo, connection, report)
+    store.open()
     ds = assemble(spec, store)
     store.write_result(ds)
     return ds
-
-
-def _connect(workers: int | None, scheduler: Any) -> tuple[Any, Any, bool]:
-    """The Dask client to use, the local cluster started for it (or None), and who owns it."""
-    from distributed import Client, LocalCluster
-
-    if scheduler is None:
-        try:
-            cluster = LocalCluster(
-                n_workers=workers or os.cpu_count() or 1,
-                threads_per_worker=1,
-                processes=True,
-                dashboard_address=":0",
-            )
-        except (OSError, TimeoutError) as exc:
-            raise SchedulerError("workers", f"cannot start a local Dask cluster: {exc}") from None
-        return Client(cluster), cluster, True
-    if isinstance(scheduler, Client):
-        return scheduler, None, False
-    address = getattr(scheduler, "scheduler_address", scheduler)
-    try:
-        return Client(address, timeout=CONNECT_TIMEOUT), None, True
-    except (OSError, TimeoutError, ValueError) as exc:
-        raise SchedulerError(
-            "scheduler", f"got {address!r}, cannot connect to a Dask scheduler there: {exc}"
-        ) from None
 
 
 def _run_dask(
     spec: SweepSpec,
     store: Store,
     todo: list[Task],
-    workers: int | None,
-    scheduler: Any,
+    connection: Connection,
     report: ProgressBar | ProgressCallback,
 ) -> None:
     from distributed import as_completed
 
-    client, cluster, own_client = _connect(workers, scheduler)
+    client = connection.client
     failures: list[str] = []
-    try:
-        prefix = f"encircle-sweep-{spec.digest[:12]}"
-        futures = {
-            client.submit(
-                run_task,
-                *_task_args(spec, task),
-                key=f"{prefix}-{task.cell}-{task.first}",
-                pure=False,
-            ): task
-            for task in todo
-        }
+    prefix = f"encircle-sweep-{spec.digest[:12]}"
+    futures = {
+        client.submit(
+            run_task,
+            *_task_args(spec, task),
+            key=f"{prefix}-{task.cell}-{task.first}",
+            pure=False,
+        ): task
+        for task in todo
+    }
+    lock = threading.Lock()
+
+    def stop() -> None:
+        with lock:
+            client.cancel([f for f in futures if not f.done()])
+
+    left = 0
+    with connection.watch(stop) as watch:
         for fut in as_completed(futures):
             task = futures[fut]
-            if fut.status == "error":
+            if fut.status == "cancelled":
+                left += 1
+            elif fut.status == "error":
                 failures.append(
                     f"cell {task.cell} trials {task.first}..{task.stop - 1}: {fut.exception()!r}"
                 )
@@ -222,11 +223,12 @@ def _run_dask(
                 store.write(task, fut.result())
                 report.advance()
             fut.release()
-    finally:
-        if own_client:
-            client.close()
-        if cluster is not None:
-            cluster.close()
+    if left and watch is not None and watch.ended:
+        raise EncircleError(
+            f"every batch job ended (cancelled, or out of walltime) with {left} of "
+            f"{len(spec.tasks())} tasks still to run; the others are stored in {store.dir}: "
+            "run the same command again to compute only the rest"
+        )
     if failures:
         raise EncircleError(
             f"{len(failures)} task(s) failed (the others are stored; run again to retry): "

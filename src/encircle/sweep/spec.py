@@ -57,6 +57,7 @@ from ..scenario.load import packaged_file, packaged_names
 from ..scenario.messages import closest, did_you_mean, table_name
 from ..scenario.paths import format_path, key_paths, parse_path, spec_at
 from .axes import RANGE_KEYS, Axis, axis_values
+from .cluster import ClusterProfile, cluster_profile
 
 __all__ = [
     "ZIP_DIM",
@@ -75,6 +76,7 @@ ZIP_DIM = "zip"
 _TOP_KEYS = (
     "axes",
     "base",
+    "cluster",
     "description",
     "name",
     "seed",
@@ -133,6 +135,8 @@ class SweepSpec:
     name: str = "sweep"
     description: str = ""
     source: str = "<mapping>"
+    #: The ``[cluster]`` table: where the sweep may run (not part of its numbers).
+    cluster: ClusterProfile | None = None
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -339,6 +343,7 @@ def _parse(data: dict[str, Any], folder: Path, source: str) -> SweepSpec:
         name=str(data.get("name", Path(source).stem if source != "<mapping>" else "sweep")),
         description=str(data.get("description", "")),
         source=source,
+        cluster=cluster_profile(data["cluster"]) if "cluster" in data else None,
     )
     _check_size(spec)
     _validate_cells(spec)

@@ -86,8 +86,13 @@ class Store:
     def result_path(self) -> Path:
         return self.dir / RESULT
 
-    def open(self) -> None:
-        """Create the directory, or check that it holds this very sweep.
+    def check(self) -> bool:
+        """Check, writing nothing, that ``out`` is new, empty or holds this very sweep.
+
+        Returns
+        -------
+        bool
+            Whether ``out`` already holds this sweep's manifest.
 
         Raises
         ------
@@ -107,13 +112,20 @@ class Store:
                     f"{self.dir} holds results of a different sweep (changed: {changed}); "
                     "expected the same sweep file to resume, or a new output directory",
                 )
-            return
+            return True
         if self.dir.exists() and any(self.dir.iterdir()):
             raise ScenarioError(
                 "out",
                 f"got {str(self.dir)!r}, a non-empty directory without a sweep manifest; "
                 "expected a new or empty directory, or one written by this sweep",
             )
+        return False
+
+    def open(self) -> None:
+        """Create the directory, or check that it holds this very sweep (see :meth:`check`)."""
+        spec = self.spec
+        if self.check():
+            return
         try:
             self.cells.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
