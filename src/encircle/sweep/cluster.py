@@ -15,6 +15,8 @@ off loopback, so it speaks TLS by default with a certificate made for the
 run (``Security.temporary``): the workers read it from a private folder
 (mode 0700) on the file system the jobs share with this machine
 (``shared_dir``, the home folder by default), deleted when the sweep ends.
+Before submitting, SLURM is asked whether it would take the job
+(``sbatch --test-only``), so a wrong partition or account is one line.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+import time
 from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from concurrent.futures import TimeoutError as FutureTimeout
@@ -51,6 +54,8 @@ __all__ = [
 CONNECT_SECONDS = 4.0
 #: Seconds between two looks at the batch queue while a sweep runs.
 QUEUE_POLL_SECONDS = 2.0
+#: Longest wait for the batch system to take the jobs (not to start them), s.
+SUBMIT_SECONDS = 120.0
 
 System = Literal["slurm", "pbs"]
 _SYSTEMS: tuple[System, ...] = ("slurm", "pbs")
@@ -273,6 +278,58 @@ def _last_line(text: str) -> str:
     return lines[-1] if lines else text.strip()
 
 
+def _tls_files(folder: Path) -> Any:
+    """A ``Security`` with a certificate made for this run, its files written to ``folder``.
+
+    One self-signed certificate and key (``Security.temporary``) for every role;
+    the workers read the files, so ``folder`` must be on a file system the jobs share.
+    """
+    from distributed.security import Security
+
+    made = Security.temporary()
+    paths = {}
+    for name, text in (
+        ("ca", made.tls_ca_file),
+        ("cert", made.tls_worker_cert),
+        ("key", made.tls_worker_key),
+    ):
+        path = folder / f"{name}.pem"
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w", encoding="ascii") as f:
+            f.write(text)
+        paths[name] = str(path)
+    cert, key = paths["cert"], paths["key"]
+    return Security(
+        tls_ca_file=paths["ca"],
+        tls_scheduler_cert=cert,
+        tls_scheduler_key=key,
+        tls_worker_cert=cert,
+        tls_worker_key=key,
+        tls_client_cert=cert,
+        tls_client_key=key,
+        require_encryption=True,
+    )
+
+
+def _test_submission(profile: ClusterProfile) -> None:
+    """Ask SLURM whether it would accept the job (``sbatch --test-only``), submitting nothing."""
+    with tempfile.NamedTemporaryFile("w", suffix=".sh", prefix="encircle-job-") as script:
+        script.write(job_script(profile))
+        script.flush()
+        try:
+            out = subprocess.run(
+                ["sbatch", "--test-only", script.name],
+                capture_output=True,
+                text=True,
+                timeout=60,
+                check=False,
+            )
+        except (OSError, subprocess.TimeoutExpired) as exc:
+            raise SchedulerError("--slurm", f"cannot run sbatch: {exc}") from None
+    if out.returncode != 0:
+        raise SchedulerError("--slurm", f"sbatch refused the job: {_last_line(out.stderr)}")
+
+
 @contextlib.contextmanager
 def _batch_cluster(profile: ClusterProfile) -> Iterator[Any]:
     """A running jobqueue cluster with ``profile.jobs`` jobs submitted; closed on exit."""
@@ -282,41 +339,44 @@ def _batch_cluster(profile: ClusterProfile) -> Iterator[Any]:
         raise SchedulerError(
             f"--{profile.system}", f"cannot submit batch jobs: no '{submit}' command on PATH"
         )
+    if profile.system == "slurm":
+        _test_submission(profile)
     options = profile.jobqueue_options()
     certificates: Path | None = None
-    if profile.tls:
-        from distributed.security import Security
-
-        shared = Path(os.path.expanduser(profile.shared_dir or "~"))
-        try:
-            certificates = Path(tempfile.mkdtemp(prefix=".encircle-tls-", dir=shared))
-        except OSError as exc:
-            raise SchedulerError(
-                "cluster.shared_dir", f"got {str(shared)!r}, cannot write there: {exc.strerror}"
-            ) from None
-        options["security"] = Security.temporary()
-        options["shared_temp_directory"] = str(certificates)
+    cluster = None
     try:
+        if profile.tls:
+            shared = Path(os.path.expanduser(profile.shared_dir or "~"))
+            try:
+                certificates = Path(tempfile.mkdtemp(prefix=".encircle-tls-", dir=shared))
+            except OSError as exc:
+                raise SchedulerError(
+                    "cluster.shared_dir",
+                    f"got {str(shared)!r}, cannot write there: {exc.strerror}",
+                ) from None
+            options["security"] = _tls_files(certificates)
         try:
             cluster = cls(**options)
         except (OSError, ValueError, RuntimeError) as exc:
             raise SchedulerError("cluster", f"cannot start the scheduler: {exc}") from None
-        try:
-            cluster.scale(jobs=profile.jobs)
-            # scale() submits in the background; waiting for the cluster's state here
-            # turns a refused submission (a bad partition or account) into an error
-            # now, instead of a sweep that waits for workers that never come.
-            cluster.sync(cluster._correct_state)
-        except RuntimeError as exc:
-            cluster.close()
+        cluster.scale(jobs=profile.jobs)
+        # scale() submits in the background: wait until every job is submitted, so
+        # that a refused one is an error now, not a sweep waiting for no workers.
+        deadline = time.monotonic() + SUBMIT_SECONDS
+        while len(cluster.workers) < profile.jobs and time.monotonic() < deadline:
+            time.sleep(0.1)
+        if not all(getattr(j, "job_id", None) for j in cluster.workers.values()):
             raise SchedulerError(
-                f"--{profile.system}", f"{submit} refused the job: {_last_line(str(exc))}"
-            ) from None
-        try:
-            yield cluster
-        finally:
-            cluster.close()
+                f"--{profile.system}",
+                f"{submit} refused the job or did not answer within {SUBMIT_SECONDS:g} s "
+                "(its message is in the log above)",
+            )
+        yield cluster
     finally:
+        if cluster is not None:
+            # distributed asserts that every job started; one that was refused did not.
+            with contextlib.suppress(AssertionError):
+                cluster.close()
         if certificates is not None:
             shutil.rmtree(certificates, ignore_errors=True)
 
