@@ -33,7 +33,11 @@ from encircle.sweep.cluster import ClusterProfile, cluster_profile, job_script
 
 runner = CliRunner()
 SRC = str(Path(encircle.__file__).parents[1])
-ENV = {**os.environ, "PYTHONPATH": SRC}
+ENV = {
+    **os.environ,
+    "PYTHONPATH": SRC,
+    "PATH": os.pathsep.join([os.environ.get("PATH", ""), "/usr/sbin", "/sbin"]),
+}
 CLI = [sys.executable, "-c", "import sys; from encircle.cli import entry; sys.exit(entry())"]
 
 # 12 cells of one task (4 trials, ~0.2 s each): long enough to cancel a job mid-sweep.
@@ -57,8 +61,12 @@ def results(ds: xr.Dataset) -> xr.Dataset:
     return out
 
 
+#: Where Debian puts the daemons, also when the PATH lacks the sbin folders.
+SEARCH_PATH = ENV["PATH"]
+
+
 def _need(programs: tuple[str, ...], what: str) -> None:
-    missing = [p for p in programs if shutil.which(p) is None]
+    missing = [p for p in programs if shutil.which(p, path=SEARCH_PATH) is None]
     if missing:
         message = f"{what}: {', '.join(missing)} not installed (.ci/run installs them)"
         if os.environ.get("CI"):

@@ -5,6 +5,7 @@
 * :mod:`~encircle.sweep.store`: the output directory (manifest, task files);
 * :mod:`~encircle.sweep.assemble`: the stored tasks as one xarray Dataset;
 * :mod:`~encircle.sweep.cost`: the cost estimate of a dry run;
+* :mod:`~encircle.sweep.cluster`: where the tasks run (local, a scheduler, SLURM/PBS jobs);
 * :mod:`~encircle.sweep.execute`: running the tasks, in process or on Dask;
 * :mod:`~encircle.sweep.plots`: summary figures (matplotlib; not imported here).
 
@@ -19,12 +20,14 @@ from __future__ import annotations
 
 from .assemble import load_sweep
 from .axes import Axis
+from .cluster import ClusterProfile
 from .cost import Cost, estimate_cost
 from .execute import run_task, sweep
 from .spec import SweepSpec, Task, cell_seed, load_sweep_spec, study_names, study_path
 
 __all__ = [
     "Axis",
+    "ClusterProfile",
     "Cost",
     "SweepSpec",
     "Task",
