@@ -395,16 +395,12 @@ def test_damaged_store_files_are_result_file_errors(tmp_path: Path) -> None:
         load_sweep(out)
 
 
-def test_unreachable_scheduler_is_a_scheduler_error(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    from encircle.sweep import execute
-
-    monkeypatch.setattr(execute, "CONNECT_TIMEOUT", "1s")
+def test_unreachable_scheduler_is_a_scheduler_error(tmp_path: Path) -> None:
     with pytest.raises(
-        SchedulerError, match=r"^scheduler: got 'tcp://127.0.0.1:1', cannot connect"
+        SchedulerError, match=r"^scheduler: got 'tcp://127.0.0.1:1', no Dask scheduler answered"
     ):
         encircle.sweep(TINY, tmp_path / "out", scheduler="tcp://127.0.0.1:1")
+    assert not (tmp_path / "out").exists()
 
 
 # ---------------------------------------------------------------------------- Dask

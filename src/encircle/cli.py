@@ -731,8 +731,11 @@ def sweep_command(
     if slurm or pbs:
         cluster = {"system": "slurm" if slurm else "pbs", **job_options}
     elif job_options:
+        option = {"cores": "job-cores", "memory": "job-memory", "extra": "job-extra"}
         first = next(iter(job_options))
-        raise fail(f"--{first}: a batch-job option, expected with --slurm or --pbs")
+        raise fail(
+            f"--{option.get(first, first)}: a batch-job option, expected with --slurm or --pbs"
+        )
     profile = None
     if cluster is not None:
         from .sweep.cluster import resolve_profile
