@@ -15,6 +15,8 @@ from typing import Any
 import numpy as np
 import pytest
 import xarray as xr
+from hypothesis import given
+from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 import encircle
@@ -279,6 +281,46 @@ def test_named_zip_groups_are_crossed(tmp_path: Path) -> None:
 
     figures = summary_figures(ds, tmp_path / "figures", metrics=["filter_rmse"])
     assert len(figures) == 2
+
+
+# Keys that take any positive number, for random groupings.
+_POSITIVE_KEYS = (
+    "filter.gain",
+    "vehicles.gain",
+    "sensor.covariance",
+    "formation.radius",
+    "vehicles.offset[0]",
+)
+
+
+@given(
+    data=st.data(),
+    lengths=st.lists(st.integers(1, 3), min_size=1, max_size=4),
+)
+def test_groups_are_a_cartesian_product_of_lockstep_keys(data: Any, lengths: list[int]) -> None:
+    """Any split of keys into [axes] and named groups: the cells are the product of the
+    dimensions, and within a dimension every key takes its i-th value at position i."""
+    keys = data.draw(st.permutations(_POSITIVE_KEYS))[: len(lengths)]
+    axes, zipped, dims = {}, {}, []
+    for d, (key, n) in enumerate(zip(keys, lengths, strict=True)):
+        values = [1.0 + 0.5 * i + 0.01 * d for i in range(n)]
+        if data.draw(st.booleans()):
+            axes[key] = values
+        else:
+            zipped[f"g{d}"] = {key: values}
+    dims = [*axes, *(f"zip.{g}" for g in zipped)]
+    spec = load_sweep_spec({**TINY, "axes": axes, "zip": zipped})
+    assert [a.dim for a in spec.axes] == dims
+    assert spec.n_cells == int(np.prod([len(a) for a in spec.axes]))
+    seen = set()
+    for cell in range(spec.n_cells):
+        pos = np.unravel_index(cell, spec.shape)
+        assignment = spec.assignment(cell)
+        for axis, i in zip(spec.axes, pos, strict=True):
+            for key, values in zip(axis.keys, axis.values, strict=True):
+                assert assignment[key] == values[i]
+        seen.add(tuple(sorted(assignment.items())))
+    assert len(seen) == spec.n_cells
 
 
 def test_plain_zip_table_keeps_its_meaning() -> None:
