@@ -9,6 +9,7 @@ instead under CI (``CI=1``), where ``.ci/run`` installs them.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import signal
@@ -460,8 +461,8 @@ class Queue:
     def __init__(self, env: dict[str, str]) -> None:
         self.env = env
         self.seen: set[tuple[str, str, str]] = set()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
 
     def now(self) -> list[tuple[str, str, str]]:
         out = subprocess.run(
@@ -473,7 +474,7 @@ class Queue:
         return [tuple(ln.split("|")) for ln in out.stdout.split()]  # type: ignore[misc]
 
     def _run(self) -> None:
-        while not self._stop.wait(0.2):
+        while not self.stop.wait(0.2):
             self.seen.update(self.now())
 
     def running(self) -> list[str]:
@@ -481,13 +482,17 @@ class Queue:
             {i for i, name, state in self.seen if state == "RUNNING" and name == "encircle-sweep"}
         )
 
-    def __enter__(self) -> Queue:
-        self._thread.start()
-        return self
 
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join()
+@contextlib.contextmanager
+def watching(env: dict[str, str]) -> Iterator[Queue]:
+    """A :class:`Queue` polling ``squeue`` for as long as the block runs."""
+    queue = Queue(env)
+    queue.thread.start()
+    try:
+        yield queue
+    finally:
+        queue.stop.set()
+        queue.thread.join()
 
 
 def _sweep_file(folder: Path, jobs: int) -> Path:
@@ -528,7 +533,7 @@ def test_slurm_jobs_survive_a_cancelled_job(
     path = _sweep_file(tmp_path, jobs=2)
     out = tmp_path / "out"
     state: dict[str, Any] = {}
-    with Queue(slurm) as queue:
+    with watching(slurm) as queue:
         killer = threading.Thread(target=_cancel_after, args=(out, 2, queue, slurm, state))
         killer.start()
         res = _run_cli(
@@ -557,7 +562,7 @@ def test_slurm_every_job_cancelled_then_rerun_completes_the_rest(
     out = tmp_path / "out"
     args = ["sweep", str(path), "--out", str(out), "--slurm", "--jobs", "1", "-q", "--no-figures"]
     state: dict[str, Any] = {}
-    with Queue(slurm) as queue:
+    with watching(slurm) as queue:
         killer = threading.Thread(target=_cancel_after, args=(out, 2, queue, slurm, state))
         killer.start()
         first = _run_cli(args, slurm, tmp_path)
