@@ -132,7 +132,9 @@ class ClusterProfile:
             "job_extra_directives": list(self.extra),
             "python": self.python or sys.executable,
             "job_name": "encircle-sweep",
-            "scheduler_options": {"dashboard_address": None},
+            # The scheduler's HTTP server (dashboard, health, metrics) has no
+            # authentication: no dashboard, and the rest on loopback, any free port.
+            "scheduler_options": {"dashboard": False, "dashboard_address": "127.0.0.1:0"},
         }
         if self.interface is not None:
             options["interface"] = self.interface
