@@ -15,6 +15,8 @@ from typing import Any
 import numpy as np
 import pytest
 import xarray as xr
+from hypothesis import given
+from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 import encircle
@@ -214,6 +216,130 @@ def test_unstable_sampled_cell_refused_unless_allowed() -> None:
     load_sweep_spec({**spec, "set": {"duration": 4.0, "allow_unstable": True}})
 
 
+# ------------------------------------------------------------------ named zip groups
+GROUPS_TOML = """
+base = "paper-sim-case1"
+trials = 2
+seed = 5
+[set]
+duration = 0.5
+dt = 0.05
+[axes]
+"vehicles.offset[0]" = [0.2, 0.3]
+[zip]                               # the unnamed group, as before
+"vehicles.gain" = [1.0, 2.0]
+[zip.filter]                        # a scenario table: the key filter.gain of the unnamed group
+gain = [2.0, 4.0]
+[zip.noise]                         # a named group
+"sensor.covariance" = [0.001, 0.01, 0.1]
+formation.radius = { start = 1.5, stop = 2.5, num = 3 }   # a range table is a value
+[zip.period]
+"sensor.period" = [0.1, 0.2]
+"""
+
+
+def test_named_zip_groups_are_crossed(tmp_path: Path) -> None:
+    path = tmp_path / "groups.toml"
+    path.write_text(GROUPS_TOML, encoding="utf-8")
+    spec = load_sweep_spec(path)
+    assert [(a.dim, a.keys) for a in spec.axes] == [
+        ("vehicles.offset[0]", ("vehicles.offset[0]",)),
+        ("zip", ("vehicles.gain", "filter.gain")),
+        ("zip.noise", ("sensor.covariance", "formation.radius")),
+        ("zip.period", ("sensor.period",)),
+    ]
+    assert spec.shape == (2, 2, 3, 2)
+    # Within a group the keys move together; the groups are crossed (C order).
+    assert spec.assignment(1 * 12 + 0 * 6 + 2 * 2 + 1) == {
+        "vehicles.offset[0]": 0.3,
+        "vehicles.gain": 1.0,
+        "filter.gain": 2.0,
+        "sensor.covariance": 0.1,
+        "formation.radius": 2.5,
+        "sensor.period": 0.2,
+    }
+    cells = {tuple(sorted(spec.assignment(c).items())) for c in range(spec.n_cells)}
+    assert len(cells) == spec.n_cells == 24
+    ds = encircle.sweep(path, tmp_path / "out", workers=0)
+    assert ds["filter_rmse"].dims == (
+        "vehicles.offset[0]",
+        "zip",
+        "zip.noise",
+        "zip.period",
+        "trial",
+    )
+    assert ds["formation.radius"].dims == ("zip.noise",)
+    assert ds["formation.radius"].values.tolist() == [1.5, 2.0, 2.5]
+    assert ds["sensor.period"].dims == ("zip.period",)
+    assert ds["filter.gain"].dims == ("zip",)
+    cell = 17
+    direct = encircle.simulate(spec.cell_scenario(cell), trials=2, seed=spec.cell_seed(cell))
+    got = ds["final_max_abs_err_radius"].values.reshape(-1, 2)[cell]
+    np.testing.assert_array_equal(got, direct.trial_metrics["final_max_abs_err_radius"])
+    xr.testing.assert_identical(results(load_sweep(tmp_path / "out")), results(ds))
+    from encircle.sweep.plots import summary_figures
+
+    figures = summary_figures(ds, tmp_path / "figures", metrics=["filter_rmse"])
+    assert len(figures) == 2
+
+
+# Keys that take any positive number, for random groupings.
+_POSITIVE_KEYS = (
+    "filter.gain",
+    "vehicles.gain",
+    "sensor.covariance",
+    "formation.radius",
+    "vehicles.offset[0]",
+)
+
+
+@given(
+    data=st.data(),
+    lengths=st.lists(st.integers(1, 3), min_size=1, max_size=4),
+)
+def test_groups_are_a_cartesian_product_of_lockstep_keys(data: Any, lengths: list[int]) -> None:
+    """Any split of keys into [axes] and named groups: the cells are the product of the
+    dimensions, and within a dimension every key takes its i-th value at position i."""
+    keys = data.draw(st.permutations(_POSITIVE_KEYS))[: len(lengths)]
+    axes, zipped, dims = {}, {}, []
+    for d, (key, n) in enumerate(zip(keys, lengths, strict=True)):
+        values = [1.0 + 0.5 * i + 0.01 * d for i in range(n)]
+        if data.draw(st.booleans()):
+            axes[key] = values
+        else:
+            zipped[f"g{d}"] = {key: values}
+    dims = [*axes, *(f"zip.{g}" for g in zipped)]
+    spec = load_sweep_spec({**TINY, "axes": axes, "zip": zipped})
+    assert [a.dim for a in spec.axes] == dims
+    assert spec.n_cells == int(np.prod([len(a) for a in spec.axes]))
+    seen = set()
+    for cell in range(spec.n_cells):
+        pos = np.unravel_index(cell, spec.shape)
+        assignment = spec.assignment(cell)
+        for axis, i in zip(spec.axes, pos, strict=True):
+            for key, values in zip(axis.keys, axis.values, strict=True):
+                assert assignment[key] == values[i]
+        seen.add(tuple(sorted(assignment.items())))
+    assert len(seen) == spec.n_cells
+
+
+def test_plain_zip_table_keeps_its_meaning() -> None:
+    nested = load_sweep_spec({**TINY, "zip": {"vehicles": {"gain": [1.0, 2.0]}}})
+    quoted = load_sweep_spec({**TINY, "zip": {"vehicles.gain": [1.0, 2.0]}})
+    assert nested.digest == quoted.digest
+    assert [a.dim for a in nested.axes][-1] == "zip"
+    ranged = load_sweep_spec({**TINY, "zip": {"vehicles.gain": {"start": 1, "stop": 2, "num": 2}}})
+    assert ranged.axes[-1].values == ((1.0, 2.0),)
+
+
+def test_changed_group_is_named(tmp_path: Path) -> None:
+    small = {**TINY, "axes": {}, "zip": {"a": {"filter.gain": [1.0, 2.0]}}}
+    encircle.sweep(small, tmp_path / "out", workers=0)
+    changed = {**small, "zip": {"a": {"filter.gain": [1.0, 3.0]}}}
+    with pytest.raises(ScenarioError, match=r"different sweep \(changed: zip\.a\)"):
+        encircle.sweep(changed, tmp_path / "out", workers=0)
+
+
 # -------------------------------------------------------------- storage, resumption
 def test_interrupted_then_resumed_computes_only_missing(
     tmp_path: Path, tiny_reference: xr.Dataset
@@ -311,16 +437,12 @@ def test_damaged_store_files_are_result_file_errors(tmp_path: Path) -> None:
         load_sweep(out)
 
 
-def test_unreachable_scheduler_is_a_scheduler_error(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    from encircle.sweep import execute
-
-    monkeypatch.setattr(execute, "CONNECT_TIMEOUT", "1s")
+def test_unreachable_scheduler_is_a_scheduler_error(tmp_path: Path) -> None:
     with pytest.raises(
-        SchedulerError, match=r"^scheduler: got 'tcp://127.0.0.1:1', cannot connect"
+        SchedulerError, match=r"^scheduler: got 'tcp://127.0.0.1:1', no Dask scheduler answered"
     ):
         encircle.sweep(TINY, tmp_path / "out", scheduler="tcp://127.0.0.1:1")
+    assert not (tmp_path / "out").exists()
 
 
 # ---------------------------------------------------------------------------- Dask
@@ -378,8 +500,29 @@ runner = CliRunner()
             '[axes]\n"sensor.covariance" = { start = 0.0, stop = 1.0, num = 3, scale = "log" }\n',
             "axes.sensor.covariance",
         ),
+        (
+            '[zip.noise]\n"filter.gain" = [1.0, 2.0]\n"sensor.covariance" = [0.1]\n',
+            "zip.noise.sensor.covariance",
+        ),
+        ('[zip.noise]\n"filter.gian" = [1.0, 2.0]\n', "zip.noise.filter.gian"),
+        ('[zip.a]\n"filter.gain" = [1.0]\n[zip.b]\n"filter.gain" = [2.0]\n', "zip.b.filter.gain"),
+        ('[axes]\n"filter.gain" = [1.0]\n[zip.b]\n"filter.gain" = [2.0]\n', "zip.b.filter.gain"),
+        ("[zip.noise]\n", "zip.noise"),
+        ('[zip.noise]\n"filter.gain" = [1.0, -2.0]\n', "zip.noise.filter.gain"),
     ],
-    ids=["unknown-key", "empty-axis", "zip-lengths", "refused-value", "log-range-at-zero"],
+    ids=[
+        "unknown-key",
+        "empty-axis",
+        "zip-lengths",
+        "refused-value",
+        "log-range-at-zero",
+        "group-lengths",
+        "group-unknown-key",
+        "key-in-two-groups",
+        "key-in-axes-and-group",
+        "empty-group",
+        "group-refused-value",
+    ],
 )
 def test_bad_sweep_file_exits_2_naming_the_field(tmp_path: Path, content: str, field: str) -> None:
     path = tmp_path / "bad.toml"
