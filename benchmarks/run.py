@@ -94,6 +94,9 @@ def p3_scenario(mode: str, n: int) -> Any:
             "graph": {"edges": big_graph(n), "undirected": False},
             "formation": {"radius": 20.0},
             "sensor": {"covariance": 0.0, "period": dt},
+            # A point-mass workload: 100,000 vehicles on a 20 m circle overlap by the
+            # million, and the body metrics would count them instead of timing the loop.
+            "safety": {"body_metrics": False},
         }
     )
 
@@ -613,6 +616,10 @@ bound applies; P3 takes the smaller of the two bounds.
   factors hold about 12 million nonzeros and factoring takes about 25 s; at
   N = 100,000 it does not fit. Exact mode on such graphs needs an iterative solver
   (not implemented).
+- P3 is a point-mass workload: its 100,000 vehicles end on a 20 m circle, a few
+  millimetres apart, so it runs with `safety.body_metrics = false` (the body metrics
+  would visit every overlapping pair at every step). The safety rows time a team on a
+  circle large enough for its bodies.
 - Above 20,000 vehicles the sampled-mode stability check (an Arnoldi iteration on the
   2N x 2N tick map) is skipped with a warning.
 

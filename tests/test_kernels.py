@@ -447,6 +447,37 @@ def test_body_metrics_on_the_fly_equal_their_numpy_definition(on: bool, count: i
         assert numpy["collisions"].sum() > 0  # the case the metric must see
 
 
+def test_body_metrics_can_be_left_out_of_a_point_mass_run() -> None:
+    sc = _case1(duration=4.0)
+    both = encircle.simulate(sc, trials=3, seed=5, record="metrics").trial_metrics
+    off = encircle.simulate(
+        sc.replace(**{"safety.body_metrics": False}), trials=3, seed=5, record="metrics"
+    ).trial_metrics
+    for name in ("min_separation", "min_target_distance", "collisions"):
+        assert np.isnan(off[name]).all(), name
+        assert np.isfinite(both[name]).all(), name
+    for name in ("final_max_abs_err_radius", "final_max_abs_err_spacing", "filter_rmse"):
+        np.testing.assert_array_equal(off[name], both[name], err_msg=name)
+    with pytest.raises(encircle.ScenarioError, match=r"safety\.body_metrics"):
+        sc.replace(**{"safety.enabled": True, "safety.body_metrics": False})
+
+
+def test_a_packed_team_counts_its_overlaps_from_below_and_stays_cheap() -> None:
+    # 300 vehicles in a 1 m square: thousands of overlapping pairs at the start, more
+    # than half the pair set holds, so the count stops probing and becomes an upper bound.
+    n = 300
+    sc = _case1(
+        **{"duration": 0.5, "vehicles.count": n, "formation.radius": 10.0,
+           "graph.edges": _ring(n, [1, 2]), "graph.undirected": True,
+           "vehicles.initial_region": {"x": [-0.5, 0.5], "y": [-0.5, 0.5]}}
+    )  # fmt: skip
+    res = encircle.simulate(sc, trials=1, seed=2, record=1)
+    fly = res.trial_metrics["collisions"][0]
+    exact = dataclasses.replace(res, summary=None).trial_metrics["collisions"][0]
+    assert exact > 1024  # more pairs than half the set's 2,048 slots
+    assert fly >= exact
+
+
 @st.composite
 def safe_scenarios(draw: st.DrawFn) -> dict[str, Any]:
     n = draw(st.integers(3, 7))

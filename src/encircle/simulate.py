@@ -297,7 +297,11 @@ class _Run:
 
     # --------------------------------------------------------------- outputs
     def _body_metrics(self, out: Any) -> dict[str, np.ndarray]:
-        """The body metrics (:data:`~encircle.metrics.SAFETY_METRICS`) from the kernels' minima."""
+        """The body metrics (:data:`~encircle.metrics.SAFETY_METRICS`) from the kernels' minima;
+        NaN with ``safety.body_metrics = false``, where the kernels skip them."""
+        if not self.sc.safety.body_metrics:
+            nan = np.full(out.sep.shape, np.nan)
+            return {"min_separation": nan, "min_target_distance": nan, "collisions": nan}
         return {
             "min_separation": np.sqrt(out.sep),
             "min_target_distance": np.sqrt(out.tdist),

@@ -137,12 +137,18 @@ def bin_points(xs, ys, cell, cx, cy, start, fill, order):  # type: ignore[no-unt
 
 
 @jit(forceinline=True)
-def _pair_key(i, j, n, hits):  # type: ignore[no-untyped-def]
+def _pair_key(i, j, n, hits, count):  # type: ignore[no-untyped-def]
     """Insert the pair i < j into the open-addressing set ``hits``; 1 if it is new, else 0.
 
-    A full set counts every further pair as new (the count is then an upper bound).
+    ``count``: the pairs counted so far. Once it reaches half the set's size, every
+    further pair counts as new without a probe (the count is then an upper bound):
+    a fuller set would make each probe walk long runs of taken slots, and a team
+    packed so tightly that its bodies overlap by the thousand would spend its run
+    there.
     """
     size = hits.size
+    if 2 * count >= size:
+        return 1
     key = i * n + j
     g = (key * _HX) & (size - 1)
     for _ in range(size):
@@ -162,7 +168,7 @@ def _close_pair(tr, i, j, st, sf, out, best):  # type: ignore[no-untyped-def]
     dy = st[i, PY] - st[j, PY]
     d2 = dx * dx + dy * dy
     if d2 < sf.coll2:
-        out.ncoll[tr] += _pair_key(min(i, j), max(i, j), st.shape[0], out.hits[tr])
+        out.ncoll[tr] += _pair_key(min(i, j), max(i, j), st.shape[0], out.hits[tr], out.ncoll[tr])
     return min(best, d2)
 
 

@@ -306,6 +306,7 @@ def safety(plan: Plan, exact: bool) -> Safety:
             obs[o, 2] = sampled_distances(float(obs[o, 2]), eps, 1.0)[1]
     return Safety(
         on=int(sc.safety.enabled),
+        bodies=int(sc.safety.body_metrics),
         coll2=(2.0 * lim.robot_radius) ** 2,
         d_pair=float(d_pair),
         d_target=float(d_target),

@@ -198,6 +198,7 @@ class Safety(NamedTuple):
     """
 
     on: int  # filter the inputs
+    bodies: int  # compute the body metrics (smallest separations, overlapping pairs)
     coll2: float  # (2 rho)^2: body centres closer than 2 rho overlap, m^2
     d_pair: float  # point distance of the pair half-planes, m
     d_target: float  # point distance of the target half-plane, m

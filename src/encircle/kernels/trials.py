@@ -132,9 +132,10 @@ def observe(tr, k, st, w, lw, md, tl, out, scr, tick):  # type: ignore[no-untype
         if full:
             ph.accumulate(0, n, tr, k, w, md.formation, tl, out)
         ph.team_metrics(tr, k, st, w, md.law, md.filter.on, tl, out)
-        bar.separations(
-            tr, st, tl.truth[k], md.safety, scr.cx, scr.cy, scr.start, scr.fill, scr.order, out
-        )
+        if md.safety.bodies:
+            bar.separations(
+                tr, st, tl.truth[k], md.safety, scr.cx, scr.cy, scr.start, scr.fill, scr.order, out
+            )
         if md.safety.on:
             bar.deadlocks(tr, w, md.safety, tl.tgt[2 * k if tl.exact else k], out)
 

@@ -330,9 +330,10 @@ def observe(tr, k, st, w, lw, md, tl, out, errors_done, scr, tick):  # type: ign
         if full:
             sweep_accumulate(tr, k, w, md.formation, tl, out)
         team_metrics(tr, k, st, w, md.law, md.filter.on, tl, out)
-        separations(
-            tr, st, tl.truth[k], md.safety, scr.cx, scr.cy, scr.start, scr.fill, scr.order, out
-        )
+        if md.safety.bodies:
+            separations(
+                tr, st, tl.truth[k], md.safety, scr.cx, scr.cy, scr.start, scr.fill, scr.order, out
+            )
         if md.safety.on:
             deadlocks(tr, w, md.safety, tl.tgt[2 * k if tl.exact else k], out)
 

@@ -240,6 +240,7 @@ class SafetySpec(_Spec):
     sensing_radius: float | None = Field(None, gt=0)
     gamma: float = Field(1.0, gt=0)
     escape: bool = True
+    body_metrics: bool = True
 
 
 class ObstacleSpec(_Spec):
@@ -274,6 +275,12 @@ def safety_limits(spec: SafetySpec, offset: list[float]) -> SafetyLimits:
             "safety.sensing_radius",
             f"got {sensing!r}, expected more than the distance {d:g} m (a vehicle must "
             "sense every vehicle it could collide with)",
+        )
+    if spec.enabled and not spec.body_metrics:
+        raise ScenarioError(
+            "safety.body_metrics",
+            "got false, expected true while safety.enabled is true (the filter's "
+            "guarantee is checked by the body metrics)",
         )
     margin = 0.5 * default_distance(spec.robot_radius, rd)
     return SafetyLimits(spec.robot_radius, d, d0, sensing, margin, spec.gamma)
