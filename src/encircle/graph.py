@@ -27,7 +27,7 @@ if TYPE_CHECKING:
 else:
     sp = LazyModule("scipy.sparse")
 
-__all__ = ["TARGET", "Graph"]
+__all__ = ["TARGET", "Graph", "edge_arrays", "reached_from_target"]
 
 TARGET = "target"
 
@@ -54,6 +54,70 @@ def _node_index(node: Any, n: int, path: str) -> int:
 
 def _label(index: int, n: int) -> Node:
     return TARGET if index == n else index + 1
+
+
+def edge_arrays(
+    n: int,
+    edges: Iterable[Sequence[Node]],
+    *,
+    undirected: bool = False,
+    path: str = "graph.edges",
+) -> tuple[np.ndarray, np.ndarray]:
+    """The internal indices ``(sources, targets)``, each (E,) int64, of an edge list.
+
+    Checks each edge as :meth:`Graph.from_edges` does (nodes, no self-loop, no
+    duplicate, no edge into the target) but not Assumption 2, so that graphs over a
+    part of the team (a changing team) can be parsed; see :func:`reached_from_target`.
+    """
+    if n < 2:
+        raise GraphError("vehicles.count", f"got {n}, expected at least 2 vehicles")
+    seen: dict[tuple[int, int], int] = {}
+    src: list[int] = []
+    dst: list[int] = []
+    for k, edge in enumerate(edges):
+        here = f"{path}[{k}]"
+        if isinstance(edge, str | bytes) or len(edge) != 2:
+            raise GraphError(here, f"got {edge!r}, expected a pair [from, to]")
+        a = _node_index(edge[0], n, f"{here}[0]")
+        b = _node_index(edge[1], n, f"{here}[1]")
+        if b == n:
+            raise GraphError(
+                here,
+                f"got {list(edge)!r}, expected no edge into the target "
+                "(the target receives no information)",
+            )
+        if a == b:
+            raise GraphError(here, f"got self-loop {list(edge)!r}, expected from != to")
+        pairs = [(a, b)]
+        if undirected and a != n:
+            pairs.append((b, a))
+        for p in pairs:
+            if p in seen:
+                first = seen[p]
+                how = " (the graph is undirected)" if undirected else ""
+                raise GraphError(
+                    here,
+                    f"got {list(edge)!r}, which duplicates edges[{first}]{how}; "
+                    "expected each edge once",
+                )
+            seen[p] = k
+            src.append(p[0])
+            dst.append(p[1])
+    return np.array(src, dtype=np.int64), np.array(dst, dtype=np.int64)
+
+
+def reached_from_target(n: int, sources: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Which vehicles a directed path from the target reaches, shape (N,) bool (Assumption 2)."""
+    # csgraph pulls in scipy.linalg: imported here to keep ``import encircle`` light.
+    from scipy.sparse.csgraph import breadth_first_order
+
+    m = n + 1
+    # Row i of `forward` lists the nodes that i sends to: the transpose of A.
+    forward = sp.csr_array((np.ones(sources.size), (sources, targets)), shape=(m, m))
+    order = breadth_first_order(forward, n, directed=True, return_predecessors=False)
+    reached = np.zeros(m, dtype=bool)
+    reached[order] = True
+    return reached[:n]
 
 
 @dataclass(frozen=True, eq=False)
@@ -129,41 +193,8 @@ class Graph:
         path : str
             Key path used in error messages.
         """
-        if n < 2:
-            raise GraphError("vehicles.count", f"got {n}, expected at least 2 vehicles")
-        seen: dict[tuple[int, int], int] = {}
-        src: list[int] = []
-        dst: list[int] = []
-        for k, edge in enumerate(edges):
-            here = f"{path}[{k}]"
-            if isinstance(edge, str | bytes) or len(edge) != 2:
-                raise GraphError(here, f"got {edge!r}, expected a pair [from, to]")
-            a = _node_index(edge[0], n, f"{here}[0]")
-            b = _node_index(edge[1], n, f"{here}[1]")
-            if b == n:
-                raise GraphError(
-                    here,
-                    f"got {list(edge)!r}, expected no edge into the target "
-                    "(the target receives no information)",
-                )
-            if a == b:
-                raise GraphError(here, f"got self-loop {list(edge)!r}, expected from != to")
-            pairs = [(a, b)]
-            if undirected and a != n:
-                pairs.append((b, a))
-            for p in pairs:
-                if p in seen:
-                    first = seen[p]
-                    how = " (the graph is undirected)" if undirected else ""
-                    raise GraphError(
-                        here,
-                        f"got {list(edge)!r}, which duplicates edges[{first}]{how}; "
-                        "expected each edge once",
-                    )
-                seen[p] = k
-                src.append(p[0])
-                dst.append(p[1])
-        return cls(n, np.array(src, dtype=np.int64), np.array(dst, dtype=np.int64))
+        src, dst = edge_arrays(n, edges, undirected=undirected, path=path)
+        return cls(n, src, dst)
 
     @classmethod
     def from_networkx(cls, graph: nx.DiGraph | nx.Graph, n: int | None = None) -> Graph:
@@ -288,18 +319,8 @@ class Graph:
     # -------------------------------------------------------------- reachability
     def unreachable(self) -> list[int]:
         """Vehicles (1-based) with no directed path from the target (Assumption 2)."""
-        # csgraph pulls in scipy.linalg: imported here to keep ``import encircle`` light.
-        from scipy.sparse.csgraph import breadth_first_order
-
-        m = self.n + 1
-        # Row i of `forward` lists the nodes that i sends to: the transpose of A.
-        forward = sp.csr_array(
-            (np.ones(self.sources.size), (self.sources, self.targets)), shape=(m, m)
-        )
-        order = breadth_first_order(forward, self.n, directed=True, return_predecessors=False)
-        reached = np.zeros(m, dtype=bool)
-        reached[order] = True
-        return [int(i) + 1 for i in np.flatnonzero(~reached[: self.n])]
+        reached = reached_from_target(self.n, self.sources, self.targets)
+        return [int(i) + 1 for i in np.flatnonzero(~reached)]
 
     @property
     def num_edges(self) -> int:

@@ -24,10 +24,11 @@ from pydantic import (
 )
 
 from ..errors import ScenarioError
-from ..graph import TARGET, Graph
+from ..graph import TARGET, Graph, edge_arrays
 from ..noise import covariance_matrix
 from ..safety import check_distance, check_formation, default_distance
 from ..targets import CircleTarget, LineTarget, RampTarget, Target, WaypointsTarget
+from ..teams import Epoch, TeamEvent, team_epochs
 from .messages import scenario_error
 from .paths import set_path
 from .toml import check_nesting, dumps_toml
@@ -47,6 +48,8 @@ Pair = Annotated[list[float], Field(min_length=2, max_length=2)]
 MAX_VEHICLES = 1_000_000
 #: Largest gain k_i or k_c, 1/s: a larger one makes every step map overflow to inf.
 MAX_GAIN = 1e6
+#: Largest team whose graph may change in exact mode (a dense M^-1 is refactored per change).
+MAX_CHANGING_EXACT = 300
 
 
 def is_multiple(a: float, b: float) -> bool:
@@ -147,6 +150,8 @@ class FormationSpec(_Spec):
     speed_rule: Literal["mean", "sum", "reference"] = "mean"
     tau: float = Field(0.5, gt=0)
     rate: Literal["filtered", "zero"] = "filtered"
+    respace: bool = False
+    respace_rate: float = Field(0.05, gt=0, le=MAX_GAIN)
 
 
 class LineSpec(_Spec):
@@ -192,11 +197,54 @@ TargetSpec = Annotated[
 ]
 
 
+class ScheduleEntry(_Spec):
+    """A graph of the schedule: ``edges`` from ``time`` on (s)."""
+
+    time: float
+    edges: list[list[int | str]]
+
+
+#: Largest stale_ticks (a bound on the hold of a silent link, in ticks).
+MAX_STALE_TICKS = 1_000_000
+
+
 class GraphSpec(_Spec):
-    """Edges ``[from, to]``: ``to`` receives ``from``'s information."""
+    """Edges ``[from, to]``: ``to`` receives ``from``'s information; the changing graph."""
 
     edges: list[list[int | str]] | None = None
     undirected: bool = False
+    schedule: list[ScheduleEntry] = []
+    allow_unrooted: bool = False
+    link_loss: float | None = Field(None, ge=0, lt=1)
+    link_up_time: float | None = Field(None, gt=0)
+    link_down_time: float | None = Field(None, gt=0)
+    target_link_loss: float | None = Field(None, ge=0, lt=1)
+    target_link_up_time: float | None = Field(None, gt=0)
+    target_link_down_time: float | None = Field(None, gt=0)
+    stale_ticks: int = Field(3, ge=1, le=MAX_STALE_TICKS)
+
+    @property
+    def link_failures(self) -> bool:
+        """Whether any link-failure key is set."""
+        keys = (
+            self.link_loss,
+            self.link_up_time,
+            self.link_down_time,
+            self.target_link_loss,
+            self.target_link_up_time,
+            self.target_link_down_time,
+        )
+        return any(k is not None for k in keys)
+
+
+class EventSpec(_Spec):
+    """A vehicle lost or joining at ``time`` (s); a join gives its pose and edges."""
+
+    time: float
+    kind: Literal["lose", "join"]
+    vehicle: int
+    pose: Annotated[list[float], Field(min_length=3, max_length=3)] | None = None
+    edges: list[list[int | str]] | None = None
 
 
 class FilterSpec(_Spec):
@@ -307,8 +355,10 @@ class Scenario(_Spec):
     sensor: SensorSpec = SensorSpec()
     safety: SafetySpec = SafetySpec()
     obstacles: list[ObstacleSpec] = []
+    events: list[EventSpec] = []
 
     _graph: Graph = PrivateAttr()
+    _epochs: list[Epoch] = PrivateAttr(default_factory=list)
 
     def __init__(self, **data: Any) -> None:
         check_nesting(data, "scenario")
@@ -363,8 +413,175 @@ class Scenario(_Spec):
             )
         edges = self.graph.edges if self.graph.edges is not None else default_edges(n)
         undirected = self.graph.undirected if self.graph.edges is not None else True
-        self._graph = Graph.from_edges(n, edges, undirected=undirected)
+        if self.changing:
+            self._graph = self._changing_team(edges, undirected)
+        else:
+            self._graph = Graph.from_edges(n, edges, undirected=undirected)
         return self
+
+    # ------------------------------------------------------------ a changing team
+    @property
+    def changing(self) -> bool:
+        """Whether the team changes: a schedule, link failures, events or re-spacing."""
+        g = self.graph
+        return bool(g.schedule or self.events or g.link_failures or self.formation.respace)
+
+    @property
+    def epochs(self) -> list[Epoch]:
+        """The run's epochs of constant graph and membership (:func:`encircle.teams.team_epochs`);
+        empty for a team that does not change."""
+        return self._epochs
+
+    def _changing_team(self, edges: list[list[int | str]], undirected: bool) -> Graph:
+        """Check the keys of a changing team; the union of every graph of the run."""
+        n = self.vehicles.count
+        g = self.graph
+        self._check_links()
+        if self.formation.kind != "circle":
+            raise ScenarioError(
+                "formation.kind",
+                f"got {self.formation.kind!r}, expected 'circle' with a changing team "
+                "([graph] schedule, link failures, [[events]] or formation.respace)",
+            )
+        if self.mode == "exact" and n > MAX_CHANGING_EXACT:
+            raise ScenarioError(
+                "vehicles.count",
+                f"got {n}, expected at most {MAX_CHANGING_EXACT} vehicles for a changing team "
+                "in exact mode (its M^-1 is refactored when the graph changes); use sampled mode",
+            )
+        base = edge_arrays(n, edges, undirected=undirected)
+        schedule = []
+        last = 0.0
+        for k, entry in enumerate(g.schedule):
+            here = f"graph.schedule[{k}]"
+            self._check_time(f"{here}.time", entry.time)
+            if k and entry.time <= last:
+                raise ScenarioError(
+                    f"{here}.time",
+                    f"got {entry.time!r} s, expected a time after graph.schedule[{k - 1}].time "
+                    f"= {last!r} s (increasing times)",
+                )
+            last = entry.time
+            src, dst = edge_arrays(n, entry.edges, undirected=undirected, path=f"{here}.edges")
+            schedule.append((entry.time, src, dst))
+        events = self._team_events(undirected)
+        epochs = team_epochs(n, base, schedule, events)
+        if not g.allow_unrooted:
+            for ep in epochs:
+                bad = ep.unreachable()
+                if bad.size:
+                    names = ", ".join(str(int(i) + 1) for i in bad)
+                    key = f"{ep.where}.edges" if ep.where.startswith("graph.schedule") else ep.where
+                    raise ScenarioError(
+                        key,
+                        f"leaves vehicle(s) {names} unreachable from the target from t = "
+                        f"{ep.start:g} s; expected every vehicle present reachable by a directed "
+                        "path (Assumption 2), or graph.allow_unrooted = true",
+                    )
+        self._epochs = epochs
+        src = np.concatenate([base[0], *(s[1] for s in schedule), *(e.sources for e in events)])
+        dst = np.concatenate([base[1], *(s[2] for s in schedule), *(e.targets for e in events)])
+        # The union of the graphs, each edge once in its first place.
+        _, first = np.unique(np.stack([src, dst]), axis=1, return_index=True)
+        keep = np.sort(first)
+        union = (src[keep], dst[keep])
+        try:
+            return Graph(n, union[0], union[1])
+        except ScenarioError as exc:
+            raise ScenarioError(
+                "graph.allow_unrooted",
+                f"got true, but {exc.detail}; expected every vehicle reached in some "
+                "graph of the run",
+            ) from None
+
+    def _check_time(self, path: str, t: float) -> None:
+        if not 0.0 < t < self.duration:
+            raise ScenarioError(
+                path,
+                f"got {t!r} s, expected a time inside the run, 0 < t < duration = "
+                f"{self.duration!r} s",
+            )
+
+    def _team_events(self, undirected: bool) -> list[TeamEvent]:
+        """The ``[[events]]`` checked (times, vehicles, membership) as :class:`TeamEvent`."""
+        n = self.vehicles.count
+        events: list[TeamEvent] = []
+        for k, ev in enumerate(self.events):
+            here = f"events[{k}]"
+            self._check_time(f"{here}.time", ev.time)
+            if not 1 <= ev.vehicle <= n:
+                raise ScenarioError(
+                    f"{here}.vehicle",
+                    f"got {ev.vehicle!r}, expected a vehicle number 1..{n} (vehicles.count "
+                    "counts every vehicle ever present)",
+                )
+            no = np.zeros(0, dtype=np.int64)
+            if ev.kind == "join":
+                for key in ("pose", "edges"):
+                    if getattr(ev, key) is None:
+                        raise ScenarioError(
+                            f"{here}.{key}", f"is not set, expected the {key} of a joining vehicle"
+                        )
+                src, dst = edge_arrays(
+                    n, ev.edges or [], undirected=undirected, path=f"{here}.edges"
+                )
+                events.append(TeamEvent(ev.time, False, ev.vehicle - 1, src, dst))
+            else:
+                for key in ("pose", "edges"):
+                    if getattr(ev, key) is not None:
+                        raise ScenarioError(
+                            f"{here}.{key}",
+                            f"got {getattr(ev, key)!r}, expected no {key} for a lost vehicle",
+                        )
+                events.append(TeamEvent(ev.time, True, ev.vehicle - 1, no, no))
+        present = np.ones(n, dtype=bool)
+        seen = np.zeros(n, dtype=bool)
+        for k in sorted(range(len(events)), key=lambda j: events[j].time):
+            te = events[k]
+            i = te.vehicle
+            if not seen[i]:
+                seen[i] = True
+                present[i] = te.lose
+            if te.lose and not present[i]:
+                raise ScenarioError(
+                    f"events[{k}].vehicle",
+                    f"got vehicle {i + 1}, which is not present at t = {te.time:g} s; expected "
+                    "the loss of a present vehicle",
+                )
+            if not te.lose and present[i]:
+                raise ScenarioError(
+                    f"events[{k}].vehicle",
+                    f"got vehicle {i + 1}, which is present at t = {te.time:g} s; expected the "
+                    "join of an absent vehicle (lost before, or absent from the start)",
+                )
+            present[i] = not te.lose
+        return events
+
+    def _check_links(self) -> None:
+        """The link keys of the run's mode only; exact-mode durations given in pairs."""
+        g = self.graph
+        sampled = ("link_loss", "target_link_loss")
+        exact = ("link_up_time", "link_down_time", "target_link_up_time", "target_link_down_time")
+        wrong, right = (exact, "link_loss") if self.mode == "sampled" else (sampled, "link_up_time")
+        for key in wrong:
+            if getattr(g, key) is not None:
+                raise ScenarioError(
+                    f"graph.{key}",
+                    f"got {getattr(g, key)!r} with mode = {self.mode!r}, expected graph.{right} "
+                    "and its kin in this mode (link_loss is for sampled mode, the up and down "
+                    "times for exact mode)",
+                )
+        if self.mode == "exact":
+            for prefix in ("", "target_"):
+                up = getattr(g, f"{prefix}link_up_time")
+                down = getattr(g, f"{prefix}link_down_time")
+                if (up is None) != (down is None):
+                    missing = f"{prefix}link_down_time" if down is None else f"{prefix}link_up_time"
+                    raise ScenarioError(
+                        f"graph.{missing}",
+                        f"is not set, expected graph.{prefix}link_up_time and "
+                        f"graph.{prefix}link_down_time together",
+                    )
 
     @model_validator(mode="after")
     def _safe(self) -> Scenario:
