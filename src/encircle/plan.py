@@ -9,7 +9,11 @@ derives its numbers from here, so they agree by construction:
   sensor instants ``t_s = s T_sens`` with the sample held at each step;
 * :func:`trial_rng`: trial ``i`` draws from ``SeedSequence(seed, spawn_key=(i,))``;
 * :func:`draw_trials`: the draw order of a trial, **initial poses first, then
-  the measurement noise**, so the poses do not depend on the noise setting;
+  the measurement noise, then the link failures of a changing team**, so the
+  poses do not depend on the noise setting and neither on the link failures;
+* :func:`link_count`, :func:`link_instants`, :func:`draw_links`: the links of a
+  changing team, their instants and their states; :func:`epoch_index`: the epoch
+  (:mod:`encircle.teams`) in force at each step;
 * :func:`check_sampled_stability`: the refusal of an unstable sampled setting;
 * :func:`estimate_run` and :func:`check_run_size`: the memory and time of a
   run from its sizes, and the refusal, before anything is allocated, of one
@@ -34,6 +38,7 @@ from .layout import ANGLE, CHANNELS, FILT, POSE, VEHICLE_VARS
 from .noise import draw_noise
 from .scenario import Region, Scenario
 from .targets import Target, TargetState
+from .teams import bernoulli_links, markov_links
 from .vehicles import VehicleParams
 
 if TYPE_CHECKING:
@@ -49,8 +54,12 @@ __all__ = [
     "TrialDraws",
     "check_run_size",
     "check_sampled_stability",
+    "draw_links",
     "draw_trials",
+    "epoch_index",
     "estimate_run",
+    "link_count",
+    "link_instants",
     "make_plan",
     "memory_limit",
     "safe_poses",
@@ -220,16 +229,24 @@ class TrialDraws:
     redraws : numpy.ndarray of int64, shape (T,)
         Poses redrawn to start inside the safe set (:func:`safe_poses`); zeros with
         the safety filter off or given poses.
+    links : numpy.ndarray of int8 or None, shape (T, n_li, L)
+        A changing team's link states (:func:`draw_links`), 1 where up; ``None``
+        without link failures.
     """
 
     state: np.ndarray
     noise: np.ndarray | None
     measurements: np.ndarray
     redraws: np.ndarray
+    links: np.ndarray | None = None
 
 
 def draw_trials(plan: Plan, grid: TimeGrid, seed: int, first_trial: int, count: int) -> TrialDraws:
-    """Draw trials ``first_trial .. first_trial + count - 1``: poses, then noise."""
+    """Draw trials ``first_trial .. first_trial + count - 1``: poses, then noise, then links.
+
+    A vehicle absent at t = 0 (its first event a join) gets its pose drawn like the
+    others (the draws do not depend on the events), then replaced by its join pose.
+    """
     rngs = [trial_rng(seed, first_trial + k) for k in range(count)]
     redraws = np.zeros(count, dtype=np.int64)
     state = initial_state(plan, rngs, redraws)
@@ -245,7 +262,90 @@ def draw_trials(plan: Plan, grid: TimeGrid, seed: int, first_trial: int, count: 
     if plan.filter_on:
         # The filter starts at the first measurement.
         state[:, plan.leaders, FILT] = meas[:, 0]
-    return TrialDraws(state, noise, meas, redraws)
+    links = None
+    if plan.scenario.changing:
+        join_poses(plan.scenario, state)
+        if plan.scenario.graph.link_failures:
+            links = np.stack([draw_links(plan, grid, rng) for rng in rngs])
+    return TrialDraws(state, noise, meas, redraws, links)
+
+
+# ----------------------------------------------------------- a changing team
+def join_poses(scenario: Scenario, state: np.ndarray) -> None:
+    """Vehicles absent at t = 0 start at the pose of their first join (state (T, N, CHANNELS))."""
+    seen: set[int] = set()
+    for ev in sorted(scenario.events, key=lambda e: e.time):
+        if ev.vehicle in seen:
+            continue
+        seen.add(ev.vehicle)
+        if ev.kind == "join" and ev.pose is not None:
+            state[:, ev.vehicle - 1, POSE] = np.asarray(ev.pose, dtype=float)
+
+
+def link_count(plan: Plan) -> int:
+    """Links L of a changing team: the E edges of the union graph, then the N target links.
+
+    Link e < E is entry e of the vehicles' adjacency (the union of the run's graphs,
+    :attr:`Scenario.network`) in CSR order, rows the receivers, senders ascending;
+    link E + i is vehicle i's view of the target (drawn for every vehicle, read
+    only where i is a leader).
+    """
+    adj = sp.csr_array(plan.law.adjacency)
+    adj.sum_duplicates()
+    return int(adj.nnz) + plan.n
+
+
+def link_instants(scenario: Scenario, grid: TimeGrid) -> int:
+    """Instants at which the links are drawn: the ticks (sampled mode) or the steps (exact)."""
+    if scenario.mode == "sampled":
+        return grid.n_steps // grid.sub + 1
+    return grid.n_steps + 1
+
+
+def draw_links(plan: Plan, grid: TimeGrid, rng: np.random.Generator) -> np.ndarray:
+    """One trial's link states, shape (n_li, L) int8, 1 where up (:func:`link_count`).
+
+    Sampled mode: independent Bernoulli draws (:func:`encircle.teams.bernoulli_links`)
+    with ``link_loss`` on the vehicle links and ``target_link_loss`` (default
+    ``link_loss``) on the target links; every link is up at the first tick (the
+    run starts from a connected team). Exact mode: the Markov chains of
+    :func:`encircle.teams.markov_links` with the up and down times.
+    """
+    sc = plan.scenario
+    g = sc.graph
+    count = link_count(plan)
+    e = count - plan.n
+    instants = link_instants(sc, grid)
+    if sc.mode == "sampled":
+        loss = np.empty(count)
+        lv = g.link_loss or 0.0
+        loss[:e] = lv
+        loss[e:] = g.target_link_loss if g.target_link_loss is not None else lv
+        up = bernoulli_links(rng, instants, loss)
+        up[0] = 1
+        return up
+    up_t = np.full(count, math.inf)
+    down_t = np.ones(count)
+    if g.link_up_time is not None and g.link_down_time is not None:
+        up_t[:e], down_t[:e] = g.link_up_time, g.link_down_time
+    tu = g.target_link_up_time if g.target_link_up_time is not None else g.link_up_time
+    td = g.target_link_down_time if g.target_link_down_time is not None else g.link_down_time
+    if tu is not None and td is not None:
+        up_t[e:], down_t[e:] = tu, td
+    return markov_links(rng, instants, grid.dt, up_t, down_t)
+
+
+def epoch_index(scenario: Scenario, grid: TimeGrid) -> np.ndarray:
+    """The epoch (:attr:`Scenario.epochs`) in force at each step, shape (n_steps + 1,) int64.
+
+    An epoch starting at t applies from the first step at or after t; in sampled
+    mode from the first controller tick at or after t (the controller sees the
+    change there).
+    """
+    starts = np.array([ep.start for ep in scenario.epochs])
+    step = np.ceil(starts / grid.tick - 1e-9).astype(np.int64) * grid.sub
+    k = np.arange(grid.n_steps + 1)
+    return (np.searchsorted(step, k, side="right") - 1).astype(np.int64)
 
 
 #: Most poses a trial may redraw to start inside the safe set before the region is refused.

@@ -147,6 +147,8 @@ def simulate(
         raise ScenarioError(
             "schedule", f"got {schedule!r}, expected 'auto', 'trials' or 'vehicles'"
         )
+    if sc.changing:
+        schedule = _changing_schedule(record, schedule)
     plan = make_plan(sc, target)
     if sc.mode == "sampled" and not sc.allow_unstable:
         if plan.n > STABILITY_CHECK_LIMIT:
@@ -160,6 +162,24 @@ def simulate(
         else:
             check_sampled_stability(plan)
     return _Run(plan, trials, root, first_trial, kind, every, progress, schedule).execute()
+
+
+def _changing_schedule(record: Any, schedule: str) -> str:
+    """A changing team runs on the trial schedule and keeps its signals (its C1-C3 metrics,
+    over the vehicles present, come from the record)."""
+    if record == "metrics":
+        raise ScenarioError(
+            "record",
+            "got 'metrics', expected 'full' or a whole number K for a changing team (its "
+            "metrics over the vehicles present are taken from the recorded signals)",
+        )
+    if schedule == "vehicles":
+        raise ScenarioError(
+            "schedule",
+            "got 'vehicles', expected 'auto' or 'trials' for a changing team (it runs on "
+            "the trial schedule)",
+        )
+    return "trials"
 
 
 class _Run:
@@ -203,12 +223,12 @@ class _Run:
         self.m = int(plan.leaders.size)
 
     # ----------------------------------------------------------- chunk inputs
-    def _chunk_inputs(self, c0: int, c1: int) -> tuple[np.ndarray, np.ndarray]:
+    def _chunk_inputs(self, c0: int, c1: int) -> tuple[np.ndarray, np.ndarray, Any]:
         draws = draw_trials(self.plan, self.grid, self.root, self.first_trial + c0, c1 - c0)
         # The kernels add the noise to the target's samples themselves.
         noise = draws.noise if draws.noise is not None else np.zeros((1, 1, 1, 2))
         self.redraws[c0:c1] = draws.redraws
-        return np.ascontiguousarray(draws.state), np.ascontiguousarray(noise)
+        return np.ascontiguousarray(draws.state), np.ascontiguousarray(noise), draws.links
 
     def execute(self) -> Result:
         from .kernels import build
@@ -216,7 +236,8 @@ class _Run:
         from .kernels.vehicles import run_vehicles
 
         n, trials = self.plan.n, self.trials
-        metrics = self.kind != "full"
+        # A changing team's metrics come from the record (Result.trial_metrics).
+        metrics = self.kind != "full" and not self.sc.changing
         n_e = self.n_steps // self.ens_every + 1 if metrics else 0
         out = build.outputs(
             self.plan,
@@ -244,9 +265,9 @@ class _Run:
             self.progress(0.0)
         for c0 in starts:
             c1 = min(trials, c0 + chunk)
-            state, noise = self._chunk_inputs(c0, c1)
+            state, noise, links = self._chunk_inputs(c0, c1)
             work, lwork, kwork = build.work_arrays(c1 - c0, n, self.m, self.tl.exact == 1)
-            scr = build.scratch(self.plan, self.md, c1 - c0)
+            scr = build.scratch(self.plan, self.md, c1 - c0, links)
             part = build.chunk_outputs(out, c0, c1)
             for s in range(segments):
                 lo, hi = int(bounds[s]), min(int(bounds[s + 1]), limit)

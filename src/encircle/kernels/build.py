@@ -10,9 +10,10 @@ import numpy as np
 from .._lazy import LazyModule
 from ..layout import CHANNELS, VEHICLE_VARS
 from ..metrics import SETTLE_FRACTION, filter_window, final_window
-from ..plan import Plan, TimeGrid
+from ..plan import Plan, TimeGrid, epoch_index, link_count, time_grid
 from ..safety import sampled_distances, team_deviation_bound
 from ..targets import TargetState, virtual_target
+from ..teams import respace_profile
 from ._jit import jit
 from .rk4 import STAGES
 from .structures import (
@@ -44,6 +45,7 @@ from .structures import (
     Safety,
     Scratch,
     Solver,
+    Teams,
     Timeline,
 )
 
@@ -60,6 +62,7 @@ __all__ = [
     "safety",
     "scratch",
     "target_table",
+    "teams",
     "timeline",
     "truth_table",
     "work_arrays",
@@ -239,6 +242,52 @@ def model(plan: Plan, exact: bool) -> Model:
         L=lower,
         U=upper,
         safety=safety(plan, exact),
+        teams=teams(plan, time_grid(sc)),
+    )
+
+
+def teams(plan: Plan, grid: TimeGrid) -> Teams:
+    """The changing team's group: each epoch's edges as a mask of the union's CSR entries.
+
+    For a team that does not change, a group with ``on = 0`` and empty tables.
+    """
+    sc = plan.scenario
+    n = plan.n
+    if not sc.changing:
+        return Teams(
+            on=0,
+            links=0,
+            respace=0,
+            stale=1,
+            epoch=np.zeros(1, dtype=np.int64),
+            emask=np.zeros((1, 0), dtype=np.int8),
+            tmask=np.zeros((1, 0), dtype=np.int8),
+            present=np.zeros((1, 0), dtype=np.int8),
+        )
+    adj = csr(plan.law.adjacency)
+    rows = np.repeat(np.arange(n), np.diff(adj.ptr))
+    epochs = sc.epochs
+    emask = np.zeros((len(epochs), adj.idx.size), dtype=np.int8)
+    tmask = np.zeros((len(epochs), n), dtype=np.int8)
+    for k, ep in enumerate(epochs):
+        vehicle = ep.sources < n
+        edge = np.zeros((n, n), dtype=bool) if n <= DENSE_SOLVE_LIMIT else None
+        if edge is not None:
+            edge[ep.targets[vehicle], ep.sources[vehicle]] = True
+            emask[k] = edge[rows, adj.idx]
+        else:
+            keys = set(zip(ep.targets[vehicle].tolist(), ep.sources[vehicle].tolist(), strict=True))
+            emask[k] = [(int(i), int(j)) in keys for i, j in zip(rows, adj.idx, strict=True)]
+        tmask[k, ep.targets[~vehicle]] = 1
+    return Teams(
+        on=1,
+        links=int(sc.graph.link_failures),
+        respace=int(sc.formation.respace),
+        stale=int(sc.graph.stale_ticks),
+        epoch=epoch_index(sc, grid),
+        emask=emask,
+        tmask=tmask,
+        present=np.array([ep.present for ep in epochs], dtype=np.int8),
     )
 
 
@@ -314,8 +363,11 @@ def _buckets(n: int) -> int:
     return 1 << max(1, (2 * n - 1).bit_length())
 
 
-def scratch(plan: Plan, md: Model, trials: int) -> Scratch:
-    """Zeroed safety scratch of a chunk of ``trials`` trials (sized to what the run uses).
+def scratch(plan: Plan, md: Model, trials: int, links: np.ndarray | None = None) -> Scratch:
+    """Zeroed scratch of a chunk of ``trials`` trials (sized to what the run uses).
+
+    ``links`` (T, n_li, L): the chunk's drawn link states (:func:`encircle.plan.draw_links`),
+    or None. The team's fields are empty unless the team changes.
 
     A vehicle's QP holds at most its sensed vehicles (every other vehicle for a small
     team; for a large one, the most points at least d apart within the sensing
@@ -340,7 +392,37 @@ def scratch(plan: Plan, md: Model, trials: int) -> Scratch:
         start=np.zeros((trials, h + 1), dtype=np.int64),
         fill=np.zeros((trials, h), dtype=np.int64),
         order=ints.copy(),
+        **team_scratch(plan, md, trials, links),
     )
+
+
+def team_scratch(
+    plan: Plan, md: Model, trials: int, links: np.ndarray | None
+) -> dict[str, np.ndarray]:
+    """The changing team's fields of :class:`Scratch` (zero-size for a fixed team)."""
+    on = md.teams.on != 0
+    n = plan.n if on else 0
+    e = md.adj.idx.size if on else 0
+    count = link_count(plan) if on else 0
+    m = int(plan.leaders.size) if on else 0
+    exact = on and plan.scenario.mode == "exact"
+    nn = n if exact else 0
+    up = links if links is not None else np.zeros((trials, 0, 0), dtype=np.int8)
+    return {
+        "up": np.ascontiguousarray(up, dtype=np.int8),
+        "wt": np.zeros((trials, e)),
+        "bt": np.zeros((trials, n)),
+        "vd": np.zeros((trials, n)),
+        "dg": np.zeros((trials, n)),
+        "age": np.full((trials, count), md.teams.stale + 1, dtype=np.int64),
+        "hold": np.zeros((trials, 4, e)),
+        "lhold": np.zeros((trials, 6, m)),
+        "minv": np.zeros((trials, nn, nn)),
+        "lu": np.zeros((trials, nn, nn)),
+        "pat": np.full((trials, count), -1, dtype=np.int8),
+        "reach": np.zeros((trials, n), dtype=np.int8),
+        "here": np.zeros((trials, n), dtype=np.int8),
+    }
 
 
 # ------------------------------------------------------------------ tables
@@ -384,6 +466,9 @@ def timeline(plan: Plan, grid: TimeGrid, exact: bool) -> tuple[Timeline, TargetS
     else:
         steps = plan.target.evaluate(grid.time)
         tgt = target_table(steps, alpha, beta)
+    if plan.scenario.formation.respace:
+        t_g = 0.5 * dt * np.arange(2 * n_steps + 1) if exact else grid.time
+        tgt = np.ascontiguousarray(np.hstack([tgt, respace_columns(plan, t_g)]))
     tau = plan.formation.tau
     tick = grid.tick
     tl = Timeline(
@@ -401,6 +486,18 @@ def timeline(plan: Plan, grid: TimeGrid, exact: bool) -> tuple[Timeline, TargetS
         half=filter_window(grid.time).astype(np.int8),
     )
     return tl, steps
+
+
+def respace_columns(plan: Plan, times: np.ndarray) -> np.ndarray:
+    r"""The re-spaced circle (16) on ``times``: columns ``4 i + (0 .. 3)`` are
+    :math:`R_i = \xi [\cos a_i, \sin a_i]` and :math:`\dot R_i = \xi \dot a_i
+    [-\sin a_i, \cos a_i]` (:func:`encircle.teams.respace_profile`), shape (n_t, 4 N)."""
+    sc = plan.scenario
+    a, a_dot = respace_profile(times, sc.epochs, sc.angles, sc.formation.respace_rate)
+    xi = float(plan.formation.radius)
+    c, s = np.cos(a), np.sin(a)
+    cols = np.stack([xi * c, xi * s, -xi * a_dot * s, xi * a_dot * c], axis=2)
+    return cols.reshape(times.size, 4 * plan.n)
 
 
 # ------------------------------------------------------------------ arrays

@@ -41,6 +41,7 @@ __all__ = [
     "Safety",
     "Scratch",
     "Solver",
+    "Teams",
     "Timeline",
 ]
 
@@ -199,8 +200,32 @@ class Safety(NamedTuple):
     stall_steps: int  # steps of a stall that make a deadlock
 
 
+class Teams(NamedTuple):
+    """A changing team (:mod:`encircle.teams`, :mod:`.teams`): epochs, link draws, re-spacing.
+
+    Links are numbered as :func:`encircle.plan.link_count` defines: the E entries of
+    :attr:`Model.adj` (the union of the run's graphs) in CSR order, then the N target
+    links (link E + i: vehicle i's view of the target). With ``respace``, the target
+    table has 4 N more columns: ``NTGT + 4 i + (0, 1, 2, 3)`` hold R_i x, y and
+    R_i' x, y of vehicle i at the instant of the row (the re-spaced circle (16)).
+    """
+
+    on: int  # the team changes (every field below is read only then)
+    links: int  # link failures are drawn (else every link is up)
+    respace: int  # the enclosing positions come from the target table's extra columns
+    stale: int  # sampled mode: ticks a held value is used after its last reception
+    epoch: np.ndarray  # (n_steps + 1,) int64: epoch in force at step k
+    emask: np.ndarray  # (n_ep, E) int8: entry e of adj is an edge of the epoch's graph
+    tmask: np.ndarray  # (n_ep, N) int8: vehicle i sees the target in the epoch's graph
+    present: np.ndarray  # (n_ep, N) int8: vehicle i is present in the epoch
+
+
 class Scratch(NamedTuple):
-    """Preallocated scratch of the safety phases, per trial of a chunk (never read back)."""
+    """Preallocated per-trial scratch of the safety phases and of a changing team.
+
+    The safety fields are never read back; the team's (``up`` ... ``here``) carry a
+    trial's link state from tick to tick (zero-size unless :attr:`Teams.on`).
+    """
 
     a: np.ndarray  # (T, N, m_max, 2) half-plane normals of each vehicle's QP
     b: np.ndarray  # (T, N, m_max) their offsets
@@ -209,6 +234,19 @@ class Scratch(NamedTuple):
     start: np.ndarray  # (T, H + 1) int64 first point of each hash bucket (counting sort)
     fill: np.ndarray  # (T, H) int64 counting-sort cursor
     order: np.ndarray  # (T, N) int64 points sorted by bucket
+    up: np.ndarray  # (T, n_li, E + N) int8 link drawn up at link instant j (ticks or steps)
+    wt: np.ndarray  # (T, E) a_ij of entry e in the law now (0 or 1)
+    bt: np.ndarray  # (T, N) b_i in the law now
+    vd: np.ndarray  # (T, N) in-degree among vehicles in the law now
+    dg: np.ndarray  # (T, N) deg_i = vd_i + b_i
+    age: np.ndarray  # (T, E + N) int64 ticks since link l last delivered (sampled mode)
+    hold: np.ndarray  # (T, 4, E) r_hat_j x, y and u_j x, y last delivered over entry e
+    lhold: np.ndarray  # (T, 6, m) leader p's last measurement, r_vobj and r_vobj' estimates
+    minv: np.ndarray  # (T, N, N) exact mode: inverse of the law's M on the up sub-graph
+    lu: np.ndarray  # (T, N, N) exact mode: the elimination's work matrix
+    pat: np.ndarray  # (T, E + N) int8 the weights M was last built for (-1: never)
+    reach: np.ndarray  # (T, N) int8 exact mode: reached from the target on the up sub-graph
+    here: np.ndarray  # (T, N) int8 vehicle i is present now
 
 
 class Model(NamedTuple):
@@ -224,6 +262,7 @@ class Model(NamedTuple):
     L: Csr  # (N, N) unit-lower factor of P_r M P_c, or empty (dense solve, sampled mode)
     U: Csr  # (N, N) upper factor, or empty
     safety: Safety
+    teams: Teams
 
 
 class Timeline(NamedTuple):

@@ -42,8 +42,19 @@ from .phases import (
 )
 from .rk4 import combine, rk4_step, stage
 from .structures import TCS, TSN, TTH, VVX, VVY, Model, Scratch
+from .teams import (
+    team_estimates,
+    team_exact_solve,
+    team_law_rhs,
+    team_links,
+    team_measure,
+    team_positions,
+    team_receive,
+    team_sampled_solve,
+    team_stop,
+)
 
-__all__ = ["run_trials"]
+__all__ = ["run_trials", "trial_scratch"]
 
 
 @jit(inline="always")
@@ -61,16 +72,19 @@ def command(st, w, lw, md, trow, srow, noise, tr, si, scr, sampled):  # type: ig
     m = law.lead.size
     virtual_points(0, n, st, w, law)
     measure(0, m, lw, md.filter, srow, noise, tr, si)
-    leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
-    enclosing_positions(0, n, st, w, law, md.adj, fm, trow[TTH], trow[TCS], trow[TSN])
-    law_rhs(0, n, w, lw, law, md.adj, fm)
-    if sampled:
-        sampled_solve(0, n, w, law, md.adj)
-        take_sampled(0, n, w)
-    elif md.solver.dense:
-        dense_solve(0, n, w, md.solver.minv)
+    if md.teams.on:
+        changing_command(st, w, lw, md, trow, si, scr, sampled)
     else:
-        sparse_solve(w, md.solver, md.L, md.U)
+        leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
+        enclosing_positions(0, n, st, w, law, md.adj, fm, trow[TTH], trow[TCS], trow[TSN])
+        law_rhs(0, n, w, lw, law, md.adj, fm)
+        if sampled:
+            sampled_solve(0, n, w, law, md.adj)
+            take_sampled(0, n, w)
+        elif md.solver.dense:
+            dense_solve(0, n, w, md.solver.minv)
+        else:
+            sparse_solve(w, md.solver, md.L, md.U)
     sf = md.safety
     if sf.on:
         if sf.grid:
@@ -79,8 +93,37 @@ def command(st, w, lw, md, trow, srow, noise, tr, si, scr, sampled):  # type: ig
             0, n, st, w, law, sf, scr.a, scr.b, scr.cx, scr.cy, scr.start, scr.order, trow
         )
     unicycle_inputs(0, n, w, law)
+    if md.teams.on:
+        team_stop(0, n, w, scr)
     if fm.adaptive:
         speed_statistic(0, n, st, w, lw, law, md.adj, fm)
+
+
+@jit(inline="always")
+def changing_command(st, w, lw, md, trow, si, scr, sampled):  # type: ignore[no-untyped-def]
+    """The estimates, positions, q and solve of a changing team (:mod:`.teams`), after the
+    measurements: the law on the links in the law now (held values in sampled mode)."""
+    n = st.shape[0]
+    law = md.law
+    fm = md.formation
+    tm = md.teams
+    m = law.lead.size
+    team_measure(0, m, lw, law, scr, si == 0)
+    leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
+    if sampled:
+        team_estimates(0, m, lw, law, scr)
+    if tm.respace:
+        team_positions(0, n, w, trow)
+    else:
+        enclosing_positions(0, n, st, w, law, md.adj, fm, trow[TTH], trow[TCS], trow[TSN])
+    if sampled:
+        team_receive(0, n, w, md.adj, scr)
+    team_law_rhs(0, n, w, lw, law, md.adj, tm, scr, sampled)
+    if sampled:
+        team_sampled_solve(0, n, w, md.adj, scr)
+        take_sampled(0, n, w)
+    else:
+        team_exact_solve(0, n, w, scr)
 
 
 # The adaptors below give the phases the signatures of rk4_step; inlined, they
@@ -143,6 +186,8 @@ def steps_trial(tr, k0, k1, st, w, lw, ks, md, tl, noise, out, scr):  # type: ig
             return
         si = tl.midx[k]
         srow = tl.sample_r[si]
+        if md.teams.on and (tl.exact or k % tl.sub == 0):
+            team_links(k, k if tl.exact else k // tl.sub, md.adj, md.teams, scr, not tl.exact)
         if tl.exact:
             exact_command(st, w, lw, md, tl.tgt[2 * k], srow, noise, tr, si, scr)
             observe(tr, k, st, w, lw, md, tl, out, scr, True)
@@ -173,21 +218,29 @@ def steps_trial(tr, k0, k1, st, w, lw, ks, md, tl, noise, out, scr):  # type: ig
             return
 
 
+@jit(inline="always")
+def trial_scratch(scr, tr):  # type: ignore[no-untyped-def]
+    """Trial ``tr``'s slices of the chunk's :class:`.structures.Scratch`."""
+    return Scratch(
+        scr.a[tr], scr.b[tr], scr.cx[tr], scr.cy[tr], scr.start[tr], scr.fill[tr],
+        scr.order[tr], scr.up[tr], scr.wt[tr], scr.bt[tr], scr.vd[tr], scr.dg[tr],
+        scr.age[tr], scr.hold[tr], scr.lhold[tr], scr.minv[tr], scr.lu[tr], scr.pat[tr],
+        scr.reach[tr], scr.here[tr],
+    )  # fmt: skip
+
+
 @jit(parallel=True, _nrt=True)
 def _across_trials(  # type: ignore[no-untyped-def]
-    k0, k1, state, work, lwork, kwork, law, adj, fm, filt, F, G, solver, L, U, sf, tl, noise, out,
-    scr,
+    k0, k1, state, work, lwork, kwork, law, adj, fm, filt, F, G, solver, L, U, sf, tm, tl, noise,
+    out, scr,
 ):  # fmt: skip
     """The parallel loop over trials; it takes the model's groups one by one (a tuple
     of tuples cannot enter a parallel loop) and rebuilds the model (and the trial's
     scratch) in each trial."""
     for t in nb.prange(state.shape[0]):
         tr = np.int64(t)
-        md = Model(law, adj, fm, filt, F, G, solver, L, U, sf)
-        mine = Scratch(
-            scr.a[tr], scr.b[tr], scr.cx[tr], scr.cy[tr], scr.start[tr], scr.fill[tr],
-            scr.order[tr],
-        )  # fmt: skip
+        md = Model(law, adj, fm, filt, F, G, solver, L, U, sf, tm)
+        mine = trial_scratch(scr, tr)
         steps_trial(tr, k0, k1, state[tr], work[tr], lwork[tr], kwork[tr], md, tl, noise, out, mine)
 
 
@@ -198,5 +251,5 @@ def run_trials(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr):  # t
     _across_trials(
         k0, k1, state, work, lwork, kwork,
         md.law, md.adj, md.formation, md.filter, md.F, md.G, md.solver, md.L, md.U, md.safety,
-        tl, noise, out, scr,
+        md.teams, tl, noise, out, scr,
     )  # fmt: skip

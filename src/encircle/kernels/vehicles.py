@@ -49,7 +49,8 @@ from .phases import (
     virtual_points,
 )
 from .rk4 import combine, rk4_step, stage
-from .structures import BLOCK, TCS, TSN, TTH, VVX, VVY, Scratch
+from .structures import BLOCK, TCS, TSN, TTH, VVX, VVY
+from .trials import trial_scratch
 
 __all__ = ["run_vehicles"]
 
@@ -353,10 +354,7 @@ def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr):  #
         w = work[tr]
         lw = lwork[tr]
         ks = kwork[tr]
-        mine = Scratch(
-            scr.a[tr], scr.b[tr], scr.cx[tr], scr.cy[tr], scr.start[tr], scr.fill[tr],
-            scr.order[tr],
-        )  # fmt: skip
+        mine = trial_scratch(scr, tr)
         for k in range(k0, k1):
             if out.fail[tr, 0] >= 0:
                 break
