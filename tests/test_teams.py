@@ -12,8 +12,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
+from encircle import simulate
 from encircle.cli import app
 from encircle.errors import ScenarioError
+from encircle.report import HEADING_TOL, RADIUS_TOL, SPACING_TOL
 from encircle.scenario import dumps_toml, load_scenario
 from encircle.teams import (
     SMOOTHSTEP_PEAK,
@@ -292,3 +294,190 @@ def test_markov_links_have_the_mean_durations() -> None:
         expect = 1.0 / -math.expm1(-dt / mean)
         assert abs(runs[kinds == kind][1:].mean() / expect - 1.0) < 0.08
     assert abs((1 - s.mean()) - down_t / (up_t + down_t)) < 0.03
+
+
+# --------------------------------------------------------------- simulations
+TWO_PI = 2.0 * math.pi
+
+
+def final_gaps(res: Any, keep: list[int]) -> np.ndarray:
+    """Bearing gaps round the target between consecutive vehicles of ``keep`` at the end, rad."""
+    x = res["x_vv"][0, -1, keep] - res["x_vobj"][-1]
+    y = res["y_vv"][0, -1, keep] - res["y_vobj"][-1]
+    phi = np.arctan2(y, x)
+    return np.mod(np.diff(np.append(phi, phi[0])), TWO_PI)
+
+
+def ideal(data: dict[str, Any]) -> dict[str, Any]:
+    """The scenario with an ideal sensor (filter off, no noise): the error decays at rate k."""
+    data["filter"]["enabled"] = False
+    data["sensor"]["covariance"] = 0.0
+    return data
+
+
+def enclosing_error(res: Any) -> np.ndarray:
+    """|r_hat_i - r_vobj|, the error of (14)-(15), shape (n_t, N), m."""
+    ex = res["x_vv"][0] - res["R_x"][0] - res["x_vobj"][:, None]
+    ey = res["y_vv"][0] - res["R_y"][0] - res["y_vobj"][:, None]
+    return np.hypot(ex, ey)
+
+
+@pytest.fixture(scope="module")
+def lose4() -> dict[str, Any]:
+    out = {}
+    for respace in (False, True):
+        data = case1(
+            duration=60.0,
+            formation={"respace": respace},
+            events=[{"time": 25.0, "kind": "lose", "vehicle": 4}],
+        )
+        out[respace] = simulate(data)
+    return out
+
+
+def test_a_loss_with_respace_ends_evenly_spaced_with_c1_c3_met(lose4: dict[bool, Any]) -> None:
+    res = lose4[True]
+    keep = [0, 1, 2, 4, 5]
+    np.testing.assert_allclose(final_gaps(res, keep), TWO_PI / 5, atol=SPACING_TOL * TWO_PI / 5)
+    m = res.trial_metrics
+    assert m["final_max_abs_err_radius"][0] < RADIUS_TOL * 2.0
+    assert m["final_max_abs_err_spacing"][0] < SPACING_TOL * TWO_PI / 5
+    assert m["final_max_abs_err_heading"][0] < HEADING_TOL
+    assert 0.0 < m["respace_time"][0] < 35.0
+    # The lost vehicle stopped where it was, and is not present from 25 s on.
+    k = int(np.searchsorted(res.time, 25.0))
+    assert np.all(res["x"][0, k:, 3] == res["x"][0, k, 3])
+    assert res["present"][0, k:, 3].sum() == 0 and res["present"][0, :k, 3].all()
+    assert np.isnan(res["err_radius"][0, k:, 3]).all()
+
+
+def test_a_loss_without_respace_keeps_the_gap(lose4: dict[bool, Any]) -> None:
+    res = lose4[False]
+    gaps = final_gaps(res, [0, 1, 2, 4, 5])
+    # The gap left by vehicle 4 stays twice the others: 2 (2 pi / 6), not 2 pi / 5.
+    np.testing.assert_allclose(gaps, [1, 1, 2, 1, 1] * np.full(5, TWO_PI / 6), atol=0.05)
+    m = res.trial_metrics
+    assert m["final_max_abs_err_spacing"][0] < SPACING_TOL * TWO_PI / 6  # to the assignment
+    assert np.isnan(m["respace_time"][0])  # never evenly spaced
+
+
+def test_a_join_ends_with_six_evenly_spaced() -> None:
+    data = case1(
+        duration=60.0,
+        graph={"edges": RING5},
+        formation={"respace": True},
+        events=[
+            {
+                "time": 30.0,
+                "kind": "join",
+                "vehicle": 6,
+                "pose": [-3.0, 2.0, 0.0],
+                "edges": [[5, 6], [6, 1]],
+            }
+        ],
+    )
+    res = simulate(data)
+    np.testing.assert_allclose(final_gaps(res, list(range(6))), TWO_PI / 6, atol=0.05 * TWO_PI / 6)
+    k = int(np.searchsorted(res.time, 30.0))
+    assert np.all(res["x"][0, :k, 5] == -3.0) and not res["present"][0, :k, 5].any()
+    assert res["present"][0, k:].all()
+    # Before the join the five present were evenly spaced too (re-spacing from t = 0).
+    np.testing.assert_allclose(
+        np.mod(np.diff(res.assigned_angles[k - 1, :5]), TWO_PI), TWO_PI / 5, atol=1e-12
+    )
+    assert res.trial_metrics["final_max_abs_err_radius"][0] < RADIUS_TOL * 2.0
+
+
+def test_a_follower_cut_off_stops_decaying_then_decays_at_rate_k() -> None:
+    cut = [["target", 1], ["target", 2], [1, 2], [2, 3], [5, 6], [6, 1]]
+    full = case1()["graph"]["edges"]
+    data = ideal(
+        case1(
+            duration=30.0,
+            graph={
+                "allow_unrooted": True,
+                "schedule": [{"time": 10.0, "edges": cut}, {"time": 20.0, "edges": full}],
+            },
+        )
+    )
+    sc = load_scenario(data)
+    assert unreachable_intervals(sc.epochs, sc.duration) == [(4, 10.0, 20.0)]
+    res = simulate(sc)
+    e = enclosing_error(res)[:, 3]
+    t = res.time
+    k = 1.5
+    k10, k20 = np.searchsorted(t, 10.0), np.searchsorted(t, 20.0)
+    # Before the cut: exp(-k t); during it vehicle 4 holds still while the target moves on.
+    np.testing.assert_allclose(e[:k10], e[0] * np.exp(-k * t[:k10]), rtol=1e-6)
+    assert e[k20] > 1e6 * e[k10] * math.exp(-k * 10.0)
+    assert e[k20] > 0.5  # about 10 s x 0.06 m/s of target travel
+    # After it: exp(-k (t - 20)) again.
+    after = slice(k20, k20 + 1000)
+    np.testing.assert_allclose(e[after], e[k20] * np.exp(-k * (t[after] - 20.0)), rtol=1e-6)
+
+
+def test_switching_rooted_graphs_every_2_s_still_decays_at_rate_k() -> None:
+    other = [["target", 3], [3, 4], [4, 5], [5, 6], [6, 1], [1, 2]]
+    full = case1()["graph"]["edges"]
+    schedule = [{"time": 2.0 * j, "edges": other if j % 2 else full} for j in range(1, 10)]
+    data = ideal(case1(duration=20.0, graph={"schedule": schedule, "undirected": False}))
+    data["graph"]["edges"] = full + [[b, a] for a, b in full if a != "target"]
+    res = simulate(data)
+    e = enclosing_error(res)
+    t = res.time
+    live = t <= 12.0  # beyond, the error nears round-off
+    np.testing.assert_allclose(e[live], e[0] * np.exp(-1.5 * t[live, None]), rtol=1e-6)
+
+
+def test_a_team_that_changes_nothing_runs_as_the_fixed_team() -> None:
+    # Sampled mode: every link up gives the fixed-graph law to the bit.
+    data = load_scenario("paper-experiment").to_dict()
+    fixed = simulate(data, trials=2, seed=3)
+    data["graph"]["link_loss"] = 0.0
+    data["graph"]["schedule"] = [{"time": 10.0, "edges": data["graph"]["edges"]}]
+    same = simulate(data, trials=2, seed=3)
+    for name in ("x", "y", "theta", "u_x", "filter_x"):
+        np.testing.assert_array_equal(same[name], fixed[name])
+    # Exact mode: its M^-1 is refactored in the kernel, equal to round-off.
+    d1 = case1(duration=10.0)
+    d2 = case1(duration=10.0, graph={"schedule": [{"time": 5.0, "edges": d1["graph"]["edges"]}]})
+    a, b = simulate(d1), simulate(d2)
+    np.testing.assert_allclose(b["x"], a["x"], atol=1e-9)
+
+
+def test_link_draws_repeat_per_trial() -> None:
+    data = load_scenario("paper-experiment").to_dict()
+    data["duration"] = 10.0
+    data["graph"]["link_loss"] = 0.4
+    many = simulate(data, trials=3, seed=7)
+    one = simulate(data, trials=1, seed=7, first_trial=1)
+    np.testing.assert_array_equal(one["x"][0], many["x"][1])
+    again = simulate(data, trials=3, seed=7)
+    np.testing.assert_array_equal(again["x"], many["x"])
+    data["graph"]["link_loss"] = 0.0
+    lossless = simulate(data, trials=3, seed=7)
+    assert not np.array_equal(lossless["x"], many["x"])
+    # Same poses: the link draws come after the poses and the noise.
+    np.testing.assert_array_equal(lossless["x"][:, 0], many["x"][:, 0])
+
+
+def test_a_changing_team_refuses_metrics_only_and_the_vehicle_schedule() -> None:
+    data = case1(events=[{"time": 25.0, "kind": "lose", "vehicle": 4}])
+    with pytest.raises(ScenarioError, match="record: got 'metrics'"):
+        simulate(data, record="metrics")
+    with pytest.raises(ScenarioError, match="schedule: got 'vehicles'"):
+        simulate(data, schedule="vehicles")
+
+
+def test_check_lists_the_unreachable_intervals(tmp_path: Path) -> None:
+    cut = [["target", 1], ["target", 2], [1, 2], [2, 3], [3, 4], [4, 5]]
+    data = case1(graph={"allow_unrooted": True, "schedule": [{"time": 10.0, "edges": cut}]})
+    path = tmp_path / "cut.toml"
+    path.write_text(dumps_toml(data), encoding="utf-8")
+    res = CliRunner().invoke(app, ["check", str(path)])
+    assert res.exit_code == 0, res.output
+    assert "UNREACHABLE: vehicle 6 from 10 s to 50 s" in res.stdout
+    doc = CliRunner().invoke(app, ["check", str(path), "--json"])
+    assert [6, 10.0, 50.0] in __import__("json").loads(doc.stdout)["analysis"][
+        "unreachable_intervals"
+    ]

@@ -49,6 +49,7 @@ from .jsondata import to_json_data
 from .metrics import FILTER_WINDOW
 from .plan import draw_trials, make_plan, time_grid
 from .scenario import Scenario, is_multiple, load_scenario
+from .teams import unreachable_intervals
 
 if TYPE_CHECKING:
     from collections.abc import Iterator, Mapping
@@ -288,6 +289,11 @@ class Analysis:
         (``"grounded_laplacian"``) and of :math:`\\mathcal{L}_{N+1}`
         (``"laplacian"``: the target's row of (3) is zero, so its eigenvalues
         are those of M and 0). ``None`` when the lists are given.
+    unreachable_intervals : tuple of (int, float, float)
+        A changing team with ``graph.allow_unrooted``: every interval (vehicle, start s,
+        end s) in which a vehicle present is unreachable from the target
+        (:func:`encircle.teams.unreachable_intervals`); empty otherwise. The spectra
+        of a changing team are those of the union of its graphs.
     """
 
     scenario: str
@@ -315,6 +321,7 @@ class Analysis:
     filter_noise_rms: float | None
     warnings: tuple[str, ...] = field(default=())
     eigenvalue_ranges: dict[str, list[float]] | None = None
+    unreachable_intervals: tuple[tuple[int, float, float], ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-ready mapping of every field."""
@@ -348,6 +355,7 @@ class Analysis:
                 if self.eigenvalue_ranges is None
                 else {"eigenvalue_ranges": self.eigenvalue_ranges}
             ),
+            "unreachable_intervals": [list(v) for v in self.unreachable_intervals],
         }
 
     def to_json(self, indent: int | None = 2) -> str:
@@ -370,6 +378,7 @@ class Analysis:
             "graph",
             f"  leaders: {list(self.leaders)}   followers: {list(self.followers)}",
             f"  reachable from the target (Assumption 2): {'yes' if self.reachable else 'NO'}",
+            *self._unreachable_lines(),
             *self._spectra_lines(),
             "enclosing law (14)-(15)",
             f"  convergence_rate (exact mode, e' = -K e): {self.convergence_rate:.4g} 1/s",
@@ -394,6 +403,12 @@ class Analysis:
         else:
             lines.append("warnings: none")
         return "\n".join(lines)
+
+    def _unreachable_lines(self) -> list[str]:
+        return [
+            f"  UNREACHABLE: vehicle {v} from {t0:g} s to {t1:g} s (graph.allow_unrooted)"
+            for v, t0, t1 in self.unreachable_intervals
+        ]
 
     def _spectra_lines(self) -> list[str]:
         ranges = self.eigenvalue_ranges
@@ -462,6 +477,11 @@ def analyze(scenario: Scenario | Mapping[str, Any] | str | Path) -> Analysis:
     gains = sc.vehicles.gains
     ops = FilterOperators(graph, sc.filter.gain)
     notes: list[str] = []
+    if sc.changing:
+        notes.append(
+            f"a changing team ({len(sc.epochs)} epoch(s)): the spectra and periods below are "
+            "those of the union of the run's graphs; each graph was checked for Assumption 2"
+        )
 
     dense = graph.n <= EIGENVALUE_LIST_LIMIT
     lap = _sorted_eigenvalues(graph.laplacian().toarray()) if dense else None
@@ -552,6 +572,7 @@ def analyze(scenario: Scenario | Mapping[str, Any] | str | Path) -> Analysis:
         filter_noise_rms=noise_rms,
         warnings=tuple(notes),
         eigenvalue_ranges=ranges,
+        unreachable_intervals=tuple(unreachable_intervals(sc.epochs, sc.duration)),
     )
 
 

@@ -25,6 +25,7 @@ __all__ = [
     "ERROR_VARS",
     "FILT",
     "POSE",
+    "PRESENT",
     "SPEED",
     "STATE_CHANNELS",
     "TARGET_VARS",
@@ -64,6 +65,8 @@ VEHICLE_VARS = (
 )
 #: C1-C3 error signals (dims trial, time, vehicle), derived from the record.
 ERROR_VARS = ("err_radius", "err_spacing", "err_heading")
+#: Membership of a changing team (dims trial, time, vehicle): 1 while the vehicle is present.
+PRESENT = "present"
 #: Target variables (dim time).
 TARGET_VARS = ("target_x", "target_y", "target_theta", "x_vobj", "y_vobj")
 
@@ -84,6 +87,7 @@ UNITS: dict[str, tuple[str, str]] = {
     "meas_y": ("m", "leader's noisy target measurement y, eq. (32); NaN for followers"),
     "filter_x": ("m", "consensus-filter state x, eq. (34); NaN for followers"),
     "filter_y": ("m", "consensus-filter state y, eq. (34); NaN for followers"),
+    "present": ("1", "the vehicle is present (a changing team: not yet joined or lost is 0)"),
     "err_radius": ("m", "C1 error ||r_vv,i - r_vobj|| - xi"),
     "err_spacing": ("rad", "C2 error wrap(phi_{i+1} - phi_i - assigned spacing)"),
     "err_heading": ("rad", "C3 error wrap(theta_i - theta_obj)"),

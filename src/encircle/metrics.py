@@ -13,6 +13,8 @@ while the target moves: that is the formation's purpose.
 
 from __future__ import annotations
 
+import itertools
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,12 +31,16 @@ __all__ = [
     "SAFETY_METRICS",
     "SETTLE_FRACTION",
     "SUMMARY_METRICS",
+    "TEAM_METRICS",
     "Metric",
     "body_metrics",
     "filter_window",
     "final_window",
     "objective_errors",
+    "respace_time",
     "summary_metrics",
+    "team_objective_errors",
+    "team_summary_metrics",
 ]
 
 #: Fraction of the run, at its end, over which the final C1-C3 errors are averaged.
@@ -180,7 +186,25 @@ SAFETY_METRICS: tuple[Metric, ...] = (
         "redrawn initial poses",
     ),
 )
-SUMMARY_METRICS = SUMMARY_METRICS + SAFETY_METRICS
+#: Tolerances of the re-spacing time: every spacing error below RESPACE_SPACING (rad) and
+#: every radius error below RESPACE_RADIUS of the radius.
+RESPACE_SPACING = 0.05
+RESPACE_RADIUS = 0.05
+
+#: Metrics of a changing team (``docs/changing-teams.md``); NaN for a team that does not change.
+TEAM_METRICS: tuple[Metric, ...] = (
+    Metric(
+        "respace_time",
+        "s",
+        f"time from the last loss or join until every spacing error to even spacing "
+        f"2 pi / n among the vehicles present stays below {RESPACE_SPACING:g} rad and every "
+        f"|C1| below {RESPACE_RADIUS:.0%} of xi; NaN if never, or with no loss or join",
+        "C2",
+        "from the last loss or join",
+        "re-spacing time after the last loss or join",
+    ),
+)
+SUMMARY_METRICS = SUMMARY_METRICS + SAFETY_METRICS + TEAM_METRICS
 
 #: Metrics of a run as a whole that sweeps store beside the summary metrics.
 RUN_METRICS: tuple[Metric, ...] = (
@@ -364,3 +388,140 @@ def body_metrics(
         "min_target_distance": np.sqrt(t2),
         "collisions": hits,
     }
+
+
+# ------------------------------------------------------------ a changing team
+def _circle_successors(angles: np.ndarray, present: np.ndarray) -> np.ndarray:
+    """Each present vehicle's successor round the circle in the order of ``angles``, (N,)
+    int (-1 for an absent vehicle; a vehicle alone is its own successor)."""
+    idx = np.flatnonzero(present)
+    nxt = np.full(present.size, -1)
+    if idx.size:
+        order = idx[np.argsort(np.mod(angles[idx], 2.0 * np.pi), kind="stable")]
+        nxt[order] = np.roll(order, -1)
+    return nxt
+
+
+def team_objective_errors(
+    x_vv: np.ndarray,
+    y_vv: np.ndarray,
+    theta: np.ndarray,
+    x_vobj: np.ndarray,
+    y_vobj: np.ndarray,
+    target_theta: np.ndarray,
+    radius: float,
+    angles: np.ndarray,
+    present: np.ndarray,
+    *,
+    even: bool = False,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    r"""C1-C3 errors over the vehicles present (NaN for the others).
+
+    C2 of vehicle i is :math:`\operatorname{wrap}(\varphi_{s(i)} - \varphi_i -
+    (a_{s(i)} - a_i))`, with :math:`s(i)` the next vehicle present round the circle in
+    the order of the assigned angles :math:`a(t)` (or, with ``even``, against the even
+    spacing :math:`2\pi/n` of the n vehicles present).
+
+    Parameters
+    ----------
+    x_vv, y_vv, theta : numpy.ndarray, shape (T, n_t, N)
+    x_vobj, y_vobj, target_theta : numpy.ndarray, shape (n_t,)
+    radius : float
+        m.
+    angles : numpy.ndarray, shape (n_t, N)
+        Assigned angles at each instant, rad.
+    present : numpy.ndarray of bool, shape (n_t, N)
+
+    Returns
+    -------
+    err_radius (m), err_spacing (rad), err_heading (rad), each (T, n_t, N).
+    """
+    dx = x_vv - x_vobj[:, None]
+    dy = y_vv - y_vobj[:, None]
+    absent = ~present[None]
+    err_radius = np.where(absent, np.nan, np.hypot(dx, dy) - radius)
+    err_heading = np.where(absent, np.nan, wrap_angle(theta - target_theta[:, None]))
+    phi = np.arctan2(dy, dx)
+    err_spacing = np.full(phi.shape, np.nan)
+    # The order round the circle changes only with the membership (re-spacing keeps it).
+    change = np.flatnonzero(np.any(present[1:] != present[:-1], axis=1)) + 1
+    bounds = np.concatenate([[0], change, [present.shape[0]]])
+    for k0, k1 in itertools.pairwise(bounds):
+        nxt = _circle_successors(angles[k0], present[k0])
+        idx = np.flatnonzero(nxt >= 0)
+        if idx.size == 0:
+            continue
+        j = nxt[idx]
+        if even:
+            assigned = np.full((k1 - k0, idx.size), 2.0 * np.pi / idx.size)
+        else:
+            assigned = angles[k0:k1, j] - angles[k0:k1, idx]
+        err_spacing[:, k0:k1, idx] = wrap_angle(phi[:, k0:k1, j] - phi[:, k0:k1, idx] - assigned)
+    return err_radius, err_spacing, err_heading
+
+
+def team_summary_metrics(
+    time: np.ndarray,
+    err_radius: np.ndarray,
+    err_spacing: np.ndarray,
+    err_heading: np.ndarray,
+    radius: float,
+) -> dict[str, np.ndarray]:
+    """:func:`summary_metrics` over the vehicles present (NaN errors left out)."""
+    window = final_window(time)
+    out: dict[str, np.ndarray] = {}
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for name, err in (
+            ("radius", err_radius),
+            ("spacing", err_spacing),
+            ("heading", err_heading),
+        ):
+            mean = np.nanmean(np.abs(err[:, window, :]), axis=1)
+            out[f"final_max_abs_err_{name}"] = np.nanmax(mean, axis=1)
+    bad = (np.abs(err_radius) > SETTLE_FRACTION * radius).any(axis=2)
+    out["settling_time_radius"] = _time_from(time, bad, 0)
+    return out
+
+
+def _time_from(time: np.ndarray, bad: np.ndarray, k0: int) -> np.ndarray:
+    """Per trial, the first instant from which ``bad`` (T, n_t) stays false on [k0, n_t); NaN
+    if it is still true at the last instant."""
+    out = np.full(bad.shape[0], np.nan)
+    for k in range(bad.shape[0]):
+        idx = np.flatnonzero(bad[k, k0:])
+        if idx.size == 0:
+            out[k] = time[k0]
+        elif k0 + idx[-1] < time.size - 1:
+            out[k] = time[k0 + idx[-1] + 1]
+    return out
+
+
+def respace_time(
+    time: np.ndarray,
+    err_radius: np.ndarray,
+    even_spacing: np.ndarray,
+    radius: float,
+    event_time: float | None,
+) -> np.ndarray:
+    """The ``respace_time`` metric (:data:`TEAM_METRICS`), shape (T,), s.
+
+    Parameters
+    ----------
+    time : numpy.ndarray, shape (n_t,)
+    err_radius, even_spacing : numpy.ndarray, shape (T, n_t, N)
+        C1 errors and the spacing errors to even spacing (:func:`team_objective_errors`
+        with ``even``), NaN for the vehicles absent.
+    event_time : float or None
+        The last loss or join, s; None for none.
+    """
+    if event_time is None:
+        return np.full(err_radius.shape[0], np.nan)
+    with np.errstate(invalid="ignore"):
+        bad = (np.abs(even_spacing) >= RESPACE_SPACING) | (
+            np.abs(err_radius) >= RESPACE_RADIUS * radius
+        )
+    k0 = int(np.searchsorted(time, event_time - 1e-9))
+    if k0 >= time.size:
+        return np.full(err_radius.shape[0], np.nan)
+    return _time_from(time, bad.any(axis=2), k0) - event_time

@@ -14,15 +14,20 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .errors import NotRecordedError
-from .layout import ERROR_VARS, TARGET_VARS, UNITS, VEHICLE_VARS
+from .layout import ERROR_VARS, PRESENT, TARGET_VARS, UNITS, VEHICLE_VARS
 from .metrics import (
     METRICS,
     QUANTILES,
     body_metrics,
     filter_window,
     objective_errors,
+    respace_time,
     summary_metrics,
+    team_objective_errors,
+    team_summary_metrics,
 )
+from .plan import epoch_index, time_grid
+from .teams import respace_profile
 
 if TYPE_CHECKING:
     import xarray as xr
@@ -116,6 +121,8 @@ class Result:
             self.require_signals(name)
         if name in ERROR_VARS:
             return self.errors[name]
+        if name == PRESENT:
+            return self.present
         if name not in self.data:
             known = ", ".join((*VEHICLE_VARS, *ERROR_VARS, *TARGET_VARS))
             raise NotRecordedError(
@@ -123,10 +130,62 @@ class Result:
             )
         return self.data[name]
 
+    # ------------------------------------------------------------ a changing team
+    @cached_property
+    def present(self) -> np.ndarray:
+        """Which vehicles are present at each record time, shape (trials, n_t, N) bool.
+
+        All true for a team that does not change; else from the scenario's epochs on the
+        step grid (:func:`encircle.plan.epoch_index`).
+        """
+        sc = self.scenario
+        shape = (self.trials, self.time.size, sc.vehicles.count)
+        if not sc.changing:
+            return np.ones(shape, dtype=bool)
+        grid = time_grid(sc)
+        steps = np.clip(np.rint(self.time / grid.dt).astype(np.int64), 0, grid.n_steps)
+        table = np.array([ep.present for ep in sc.epochs], dtype=bool)
+        return np.broadcast_to(table[epoch_index(sc, grid)[steps]], shape)
+
+    @cached_property
+    def assigned_angles(self) -> np.ndarray:
+        """The assigned angles a_i at each record time, shape (n_t, N), rad (re-spaced with
+        ``formation.respace``)."""
+        sc = self.scenario
+        if sc.formation.respace:
+            return respace_profile(self.time, sc.epochs, sc.angles, sc.formation.respace_rate)[0]
+        return np.broadcast_to(sc.angles, (self.time.size, sc.vehicles.count))
+
+    def _team_errors(self, even: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return team_objective_errors(
+            self.data["x_vv"],
+            self.data["y_vv"],
+            self.data["theta"],
+            self.data["x_vobj"],
+            self.data["y_vobj"],
+            self.data["target_theta"],
+            self.scenario.formation.radius,
+            self.assigned_angles,
+            self.present[0],
+            even=even,
+        )
+
+    def _respace_time(self) -> np.ndarray:
+        sc = self.scenario
+        events = [ev.time for ev in sc.events]
+        if not events or not self.has_signals:
+            return np.full(self.trials, np.nan)
+        radius, even, _ = self._team_errors(True)
+        return respace_time(self.time, radius, even, sc.formation.radius, max(events))
+
     @cached_property
     def errors(self) -> dict[str, np.ndarray]:
-        """C1-C3 error signals, each of shape (trials, n_t, N)."""
+        """C1-C3 error signals, each of shape (trials, n_t, N); for a changing team over the
+        vehicles present (NaN for the others), C2 to the next vehicle present round the
+        circle (:func:`encircle.metrics.team_objective_errors`)."""
         self.require_signals("errors")
+        if self.scenario.changing:
+            return dict(zip(ERROR_VARS, self._team_errors(False), strict=True))
         errors = objective_errors(
             self.data["x_vv"],
             self.data["y_vv"],
@@ -147,9 +206,10 @@ class Result:
         (``record="metrics"`` or ``K``), else from the recorded signals.
         """
         if self.summary is not None:
-            return {**self.summary, **self._counts()}
+            return {**self.summary, **self._counts(), "respace_time": np.full(self.trials, np.nan)}
         e = self.errors
-        out = summary_metrics(
+        summarise = team_summary_metrics if self.scenario.changing else summary_metrics
+        out = summarise(
             self.time,
             e["err_radius"],
             e["err_spacing"],
@@ -170,6 +230,7 @@ class Result:
             )
         )
         out.update(self._counts())
+        out["respace_time"] = self._respace_time()
         return out
 
     def _counts(self) -> dict[str, np.ndarray]:
@@ -264,7 +325,8 @@ class Result:
             coords["trial"] = self.trial_numbers
         variables: dict[str, Any] = {}
         vdims = ("time", "vehicle") if single else ("trial", "time", "vehicle")
-        for name in (*VEHICLE_VARS, *ERROR_VARS):
+        names = (*VEHICLE_VARS, *ERROR_VARS, *((PRESENT,) if self.scenario.changing else ()))
+        for name in names:
             arr = self[name]
             variables[name] = (vdims, arr[0] if single else arr)
         for name in TARGET_VARS:

@@ -164,7 +164,7 @@ def simulate(
     return _Run(plan, trials, root, first_trial, kind, every, progress, schedule).execute()
 
 
-def _changing_schedule(record: Any, schedule: str) -> str:
+def _changing_schedule(record: Any, schedule: str) -> Literal["trials"]:
     """A changing team runs on the trial schedule and keeps its signals (its C1-C3 metrics,
     over the vehicles present, come from the record)."""
     if record == "metrics":
