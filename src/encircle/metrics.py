@@ -39,7 +39,6 @@ __all__ = [
     "objective_errors",
     "respace_time",
     "summary_metrics",
-    "team_objective_errors",
     "team_summary_metrics",
 ]
 
@@ -268,8 +267,11 @@ def objective_errors(
     target_theta: np.ndarray,
     radius: float,
     angles: np.ndarray,
+    present: np.ndarray | None = None,
+    *,
+    even: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """C1-C3 errors.
+    """C1-C3 errors (with ``present``, of a changing team: :func:`_present_errors`).
 
     Parameters
     ----------
@@ -280,7 +282,9 @@ def objective_errors(
     radius : float
         :math:`\\xi`, m.
     angles : numpy.ndarray, shape (N,)
-        Assigned angles, rad.
+        Assigned angles, rad; with ``present``, shape (n_t, N), at each instant.
+    present : numpy.ndarray of bool, shape (n_t, N), optional
+        The vehicles present (a changing team); ``even``: C2 against even spacing.
 
     Returns
     -------
@@ -288,6 +292,8 @@ def objective_errors(
     """
     dx = x_vv - x_vobj[:, None]
     dy = y_vv - y_vobj[:, None]
+    if present is not None:
+        return _present_errors(dx, dy, theta, target_theta, radius, angles, present, even)
     err_radius = np.hypot(dx, dy) - radius
     phi = np.arctan2(dy, dx)
     assigned = np.roll(angles, -1) - angles
@@ -402,42 +408,25 @@ def _circle_successors(angles: np.ndarray, present: np.ndarray) -> np.ndarray:
     return nxt
 
 
-def team_objective_errors(
-    x_vv: np.ndarray,
-    y_vv: np.ndarray,
+def _present_errors(
+    dx: np.ndarray,
+    dy: np.ndarray,
     theta: np.ndarray,
-    x_vobj: np.ndarray,
-    y_vobj: np.ndarray,
     target_theta: np.ndarray,
     radius: float,
     angles: np.ndarray,
     present: np.ndarray,
-    *,
-    even: bool = False,
+    even: bool,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     r"""C1-C3 errors over the vehicles present (NaN for the others).
 
     C2 of vehicle i is :math:`\operatorname{wrap}(\varphi_{s(i)} - \varphi_i -
     (a_{s(i)} - a_i))`, with :math:`s(i)` the next vehicle present round the circle in
     the order of the assigned angles :math:`a(t)` (or, with ``even``, against the even
-    spacing :math:`2\pi/n` of the n vehicles present).
-
-    Parameters
-    ----------
-    x_vv, y_vv, theta : numpy.ndarray, shape (T, n_t, N)
-    x_vobj, y_vobj, target_theta : numpy.ndarray, shape (n_t,)
-    radius : float
-        m.
-    angles : numpy.ndarray, shape (n_t, N)
-        Assigned angles at each instant, rad.
-    present : numpy.ndarray of bool, shape (n_t, N)
-
-    Returns
-    -------
-    err_radius (m), err_spacing (rad), err_heading (rad), each (T, n_t, N).
+    spacing :math:`2\pi/n` of the n vehicles present). ``dx, dy`` (T, n_t, N): the
+    virtual points relative to the virtual target, m; the rest as
+    :func:`objective_errors`.
     """
-    dx = x_vv - x_vobj[:, None]
-    dy = y_vv - y_vobj[:, None]
     absent = ~present[None]
     err_radius = np.where(absent, np.nan, np.hypot(dx, dy) - radius)
     err_heading = np.where(absent, np.nan, wrap_angle(theta - target_theta[:, None]))
@@ -510,7 +499,7 @@ def respace_time(
     ----------
     time : numpy.ndarray, shape (n_t,)
     err_radius, even_spacing : numpy.ndarray, shape (T, n_t, N)
-        C1 errors and the spacing errors to even spacing (:func:`team_objective_errors`
+        C1 errors and the spacing errors to even spacing (:func:`objective_errors`
         with ``even``), NaN for the vehicles absent.
     event_time : float or None
         The last loss or join, s; None for none.

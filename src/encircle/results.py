@@ -7,6 +7,7 @@ writing it to a run folder and reading it back is :mod:`encircle.io`.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from functools import cached_property
 from typing import TYPE_CHECKING, Any
@@ -23,7 +24,6 @@ from .metrics import (
     objective_errors,
     respace_time,
     summary_metrics,
-    team_objective_errors,
     team_summary_metrics,
 )
 from .plan import epoch_index, time_grid
@@ -156,8 +156,11 @@ class Result:
             return respace_profile(self.time, sc.epochs, sc.angles, sc.formation.respace_rate)[0]
         return np.broadcast_to(sc.angles, (self.time.size, sc.vehicles.count))
 
-    def _team_errors(self, even: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return team_objective_errors(
+    def _objective_errors(self, even: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """C1-C3 (:func:`encircle.metrics.objective_errors`); over the vehicles present for a
+        changing team."""
+        changing = self.scenario.changing
+        return objective_errors(
             self.data["x_vv"],
             self.data["y_vv"],
             self.data["theta"],
@@ -165,8 +168,8 @@ class Result:
             self.data["y_vobj"],
             self.data["target_theta"],
             self.scenario.formation.radius,
-            self.assigned_angles,
-            self.present[0],
+            self.assigned_angles if changing else self.scenario.angles,
+            self.present[0] if changing else None,
             even=even,
         )
 
@@ -175,28 +178,16 @@ class Result:
         events = [ev.time for ev in sc.events]
         if not events or not self.has_signals:
             return np.full(self.trials, np.nan)
-        radius, even, _ = self._team_errors(True)
+        radius, even, _ = self._objective_errors(even=True)
         return respace_time(self.time, radius, even, sc.formation.radius, max(events))
 
     @cached_property
     def errors(self) -> dict[str, np.ndarray]:
         """C1-C3 error signals, each of shape (trials, n_t, N); for a changing team over the
         vehicles present (NaN for the others), C2 to the next vehicle present round the
-        circle (:func:`encircle.metrics.team_objective_errors`)."""
+        circle (:func:`encircle.metrics.objective_errors` with ``present``)."""
         self.require_signals("errors")
-        if self.scenario.changing:
-            return dict(zip(ERROR_VARS, self._team_errors(False), strict=True))
-        errors = objective_errors(
-            self.data["x_vv"],
-            self.data["y_vv"],
-            self.data["theta"],
-            self.data["x_vobj"],
-            self.data["y_vobj"],
-            self.data["target_theta"],
-            self.scenario.formation.radius,
-            self.scenario.angles,
-        )
-        return dict(zip(ERROR_VARS, errors, strict=True))
+        return dict(zip(ERROR_VARS, self._objective_errors(), strict=True))
 
     @cached_property
     def trial_metrics(self) -> dict[str, np.ndarray]:
@@ -280,6 +271,14 @@ class Result:
         """
         if self.quantiles is not None:
             return dict(self.quantiles)
+        if self.scenario.changing:
+            # Over the vehicles present (the others' errors are NaN).
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                return {
+                    name: np.quantile(np.nanmax(np.abs(err), axis=2), QUANTILES, axis=0)
+                    for name, err in self.errors.items()
+                }
         return {
             name: np.quantile(np.abs(err).max(axis=2), QUANTILES, axis=0)
             for name, err in self.errors.items()

@@ -148,7 +148,13 @@ def simulate(
             "schedule", f"got {schedule!r}, expected 'auto', 'trials' or 'vehicles'"
         )
     if sc.changing:
-        schedule = _changing_schedule(record, schedule)
+        schedule = _changing_schedule(schedule)
+        if kind == "metrics":
+            full = simulate(
+                sc, trials=trials, seed=root, first_trial=first_trial, target=target,
+                progress=progress, schedule=schedule,
+            )  # fmt: skip
+            return _metrics_only(full)
     plan = make_plan(sc, target)
     if sc.mode == "sampled" and not sc.allow_unstable:
         if plan.n > STABILITY_CHECK_LIMIT:
@@ -164,15 +170,34 @@ def simulate(
     return _Run(plan, trials, root, first_trial, kind, every, progress, schedule).execute()
 
 
-def _changing_schedule(record: Any, schedule: str) -> Literal["trials"]:
-    """A changing team runs on the trial schedule and keeps its signals (its C1-C3 metrics,
-    over the vehicles present, come from the record)."""
-    if record == "metrics":
-        raise ScenarioError(
-            "record",
-            "got 'metrics', expected 'full' or a whole number K for a changing team (its "
-            "metrics over the vehicles present are taken from the recorded signals)",
-        )
+def _metrics_only(full: Result) -> Result:
+    """The metrics-only result of a changing team, from its full record (its C1-C3 metrics
+    over the vehicles present are computed from the signals, not in the kernels)."""
+    n_steps = full.time.size - 1
+    ens_every = max(1, -(-n_steps // (ENSEMBLE_POINTS - 1)))
+    idx = np.arange(0, full.time.size, ens_every)
+    counts = {k: v for k, v in (full.counts or {}).items()}
+    summary = {k: v for k, v in full.trial_metrics.items() if k not in counts}
+    quant = {name: q[:, idx] for name, q in full.error_quantiles.items()}
+    return Result(
+        full.scenario,
+        full.seed,
+        full.first_trial,
+        full.time[idx],
+        {name: full.data[name][idx] for name in TARGET_VARS},
+        complete=full.complete,
+        message=full.message,
+        record="metrics",
+        summary=summary,
+        quantiles=quant,
+        trial_count=full.trials,
+        counts=counts,
+    )
+
+
+def _changing_schedule(schedule: str) -> Literal["trials"]:
+    """A changing team runs on the trial schedule (its metrics, over the vehicles present,
+    come from the recorded signals)."""
     if schedule == "vehicles":
         raise ScenarioError(
             "schedule",

@@ -18,6 +18,10 @@ Modules
 :mod:`.barrier`
     The safety filter of the inputs and the body metrics (:mod:`encircle.safety`),
     shared by both schedules.
+:mod:`.teams`
+    The phases of a changing team (:mod:`encircle.teams`): the law's weights from the
+    epoch and the drawn link states, the held values of sampled mode, the law and its
+    solves on the links that are up; entered only when the team changes.
 :mod:`.rk4`
     The Butcher tableau of classical RK4 and the one step driver of exact mode.
 :mod:`.trials`, :mod:`.vehicles`
@@ -59,6 +63,15 @@ phase (:mod:`.phases`)          computes
 ``speed_statistic``             the drive of the low-pass speed state :math:`\bar s_i` of
                                 (25)
 =============================  ==============================================================
+
+A changing team (:mod:`.teams`, ``docs/changing-teams.md``) first sets the law's
+weights ``team_links`` (:math:`a_{ij}, b_i, \deg_i` of the epoch's graph on the links
+up; in exact mode :math:`M_{up}^{-1}` over the reachable vehicles), then runs
+``team_measure``/``team_estimates`` (held target views), ``team_positions`` (the
+re-spaced circle (16) with :math:`\dot R_i`), ``team_receive`` (held neighbour values,
+sampled mode), ``team_law_rhs`` (14)-(15) and ``team_sampled_solve`` or
+``team_exact_solve`` in place of the fixed-graph ones, and ``team_stop`` (absent
+vehicles hold still) after ``unicycle_inputs``.
 
 and the state evolves by
 

@@ -60,6 +60,7 @@ from .structures import (
 
 __all__ = [
     "factor",
+    "link_weight",
     "team_estimates",
     "team_exact_solve",
     "team_law_rhs",
@@ -83,38 +84,19 @@ def team_links(k, row, adj, tm, scr, sampled):  # type: ignore[no-untyped-def]
     ep = tm.epoch[k]
     n = tm.tmask.shape[1]
     ne = adj.ptr[n]
-    gone = tm.stale + 1
     changed = False
     for i in range(n):
         vd = 0.0
         for e in range(adj.ptr[i], adj.ptr[i + 1]):
-            on = tm.emask[ep, e] != 0
-            up = scr.up[row, e] != 0 if tm.links else True
-            if on and up:
-                scr.age[e] = 0
-            elif on and sampled:
-                scr.age[e] = min(scr.age[e] + 1, gone)
-            else:
-                scr.age[e] = gone
-            a = 1.0 if scr.age[e] <= tm.stale else 0.0
+            a = link_weight(e, tm.emask[ep, e] != 0, row, tm, scr, sampled)
             scr.wt[e] = a
             vd += a
-            if scr.pat[e] != a:
-                changed = True
-                scr.pat[e] = a
+            changed |= scr.pat[e] != a
+            scr.pat[e] = a
         lt = ne + i
-        on = tm.tmask[ep, i] != 0
-        up = scr.up[row, lt] != 0 if tm.links else True
-        if on and up:
-            scr.age[lt] = 0
-        elif on and sampled:
-            scr.age[lt] = min(scr.age[lt] + 1, gone)
-        else:
-            scr.age[lt] = gone
-        b = 1.0 if scr.age[lt] <= tm.stale else 0.0
-        if scr.pat[lt] != b:
-            changed = True
-            scr.pat[lt] = b
+        b = link_weight(lt, tm.tmask[ep, i] != 0, row, tm, scr, sampled)
+        changed |= scr.pat[lt] != b
+        scr.pat[lt] = b
         scr.bt[i] = b
         scr.vd[i] = vd
         scr.dg[i] = vd + b
@@ -122,6 +104,25 @@ def team_links(k, row, adj, tm, scr, sampled):  # type: ignore[no-untyped-def]
     if not sampled and changed:
         reachable(n, adj, scr)
         factor(n, adj, scr)
+
+
+@jit(forceinline=True)
+def link_weight(lt, on, row, tm, scr, sampled):  # type: ignore[no-untyped-def]
+    """Link ``lt``'s weight in the law now (1.0 or 0.0), its age ``scr.age[lt]`` updated.
+
+    ``on``: the link is an edge of the epoch's graph. It delivers (age 0) when on and
+    drawn up at ``row``; on and down, it ages by a tick (sampled mode) and stays in the
+    law while its age is at most ``tm.stale``; off (or down in exact mode), it is out.
+    """
+    gone = tm.stale + 1
+    up = scr.up[row, lt] != 0 if tm.links else True
+    if on and up:
+        scr.age[lt] = 0
+    elif on and sampled:
+        scr.age[lt] = min(scr.age[lt] + 1, gone)
+    else:
+        scr.age[lt] = gone
+    return 1.0 if scr.age[lt] <= tm.stale else 0.0
 
 
 @jit(forceinline=True)
