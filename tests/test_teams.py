@@ -511,3 +511,16 @@ def test_sampled_link_loss_0_3_on_the_experiment_converges_within_the_bound() ->
     data["graph"]["link_loss"] = 0.0
     clean = simulate(data, trials=20, seed=0, record="metrics").trial_metrics
     assert clean["settling_time_radius"].max() < m["settling_time_radius"].max()
+
+
+def test_the_runtime_reads_stale_ticks_from_the_scenario_and_refuses_a_changing_team() -> None:
+    from encircle.runtime.agent import check_supported
+    from encircle.runtime.config import RuntimeConfig
+
+    sc = load_scenario("paper-experiment").replace(**{"graph.stale_ticks": 7})
+    assert RuntimeConfig().stale(sc) == 7
+    assert RuntimeConfig(stale_ticks=2).stale(sc) == 2
+    assert "--stale-ticks" not in RuntimeConfig().to_args()
+    lossy = sc.replace(**{"graph.link_loss": 0.2})
+    with pytest.raises(ScenarioError, match="graph.link_loss: is set, expected a fixed team"):
+        check_supported(lossy)

@@ -86,7 +86,8 @@ def main() -> None:
     fig.tight_layout()
     fig.savefig(FIGURES / "changing-teams.png", dpi=120)
     print(
-        "| sweep | p | settling median (s) | settling worst (s) | unsettled | final |C1| median (m) | worst (m) | final |C2| worst (rad) |"
+        "| sweep | p | settling median (s) | settling worst (s) | unsettled "
+        "| final C1 median (m) | worst (m) | final C2 worst (rad) |"
     )
     print("|---|---|---|---|---|---|---|---|")
     for label, rows in (("link_loss", links), ("target_link_loss", target)):

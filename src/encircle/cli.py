@@ -786,8 +786,12 @@ class _RuntimeOptions:
         float | None, typer.Option("--wait", help="Wall s an agent waits for its neighbours.")
     ] = None
     stale_ticks: Annotated[
-        int, typer.Option("--stale-ticks", help="Ticks after which a silent neighbour is dropped.")
-    ] = 3
+        int | None,
+        typer.Option(
+            "--stale-ticks",
+            help="Ticks after which a silent neighbour is dropped (default: graph.stale_ticks).",
+        ),
+    ] = None
     startup_timeout: Annotated[
         float, typer.Option("--startup-timeout", help="s to wait for agents.")
     ] = 30.0

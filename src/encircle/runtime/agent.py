@@ -48,7 +48,7 @@ from .transport import GONE, Transport
 if TYPE_CHECKING:
     from .keys import Keyring
 
-__all__ = ["Agent", "AgentRow", "check_supported"]
+__all__ = ["Agent", "AgentRow", "check_supported", "check_team_supported"]
 
 HELLO_PERIOD = 0.1
 
@@ -67,6 +67,26 @@ def check_supported(sc: Scenario) -> None:
             f"got {sc.formation.kind!r}, expected 'circle': the runtime implements the fixed "
             "enclosing positions (16) only",
         )
+    check_team_supported(sc)
+
+
+def check_team_supported(sc: Scenario) -> None:
+    """Refuse a changing team (``docs/changing-teams.md``): the runtime does not run it yet."""
+    if not sc.changing:
+        return
+    g = sc.graph
+    keys = [
+        ("graph.schedule", bool(g.schedule)),
+        ("events", bool(sc.events)),
+        ("formation.respace", sc.formation.respace),
+        *((f"graph.{k}", getattr(g, k) is not None) for k in ("link_loss", "target_link_loss")),
+    ]
+    key = next((k for k, on in keys if on), "graph")
+    raise ScenarioError(
+        key,
+        "is set, expected a fixed team: the runtime does not yet run a changing team "
+        "(schedule, events, link failures, re-spacing); encircle run simulates it",
+    )
 
 
 @dataclass(frozen=True)
@@ -168,7 +188,7 @@ class Agent(NodeBase):
         self.noisy = plan.noisy
         self.config = config
         self.wait = config.neighbour_wait(scenario.sample_period)
-        self.stale = config.stale_ticks
+        self.stale = config.stale(scenario)
 
         self.tick = -1
         self.waiting = False

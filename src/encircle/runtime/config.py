@@ -11,10 +11,13 @@ from __future__ import annotations
 import ipaddress
 import math
 from dataclasses import asdict, dataclass, field
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from ..errors import ScenarioError
 from .messages import valid_team
+
+if TYPE_CHECKING:
+    from ..scenario import Scenario
 
 __all__ = ["DEFAULT_ENDPOINT", "DEFAULT_TLS_ENDPOINT", "Faults", "RuntimeConfig", "is_loopback"]
 
@@ -113,9 +116,10 @@ class RuntimeConfig:
         Wall-clock seconds an agent waits for its in-neighbours' states of a
         tick before computing with the last values; default half of
         ``deadline`` (lock-step) or of the sample period (real time).
-    stale_ticks : int
+    stale_ticks : int or None
         A neighbour (agent) or a vehicle's command (world) older than this
-        many ticks is dropped (agent: removed from the sums, world: vehicle stopped).
+        many ticks is dropped (agent: removed from the sums, world: vehicle stopped);
+        ``None``: the scenario's ``graph.stale_ticks`` (:meth:`stale`).
     startup_timeout : float
         Seconds the world waits for all agents to report ready.
     idle_timeout : float
@@ -146,7 +150,7 @@ class RuntimeConfig:
     connect: tuple[str, ...] = (DEFAULT_ENDPOINT,)
     deadline: float = 1.0
     wait: float | None = None
-    stale_ticks: int = 3
+    stale_ticks: int | None = None
     startup_timeout: float = 30.0
     idle_timeout: float = 10.0
     seed: int | None = None
@@ -182,7 +186,9 @@ class RuntimeConfig:
                 raise ScenarioError(f"runtime.{name}", f"got {value!r}, expected a time > 0 s")
         if self.wait is not None and not (math.isfinite(self.wait) and self.wait >= 0):
             raise ScenarioError("runtime.wait", f"got {self.wait!r}, expected a time >= 0 s")
-        if not (isinstance(self.stale_ticks, int) and self.stale_ticks >= 1):
+        if self.stale_ticks is not None and not (
+            isinstance(self.stale_ticks, int) and self.stale_ticks >= 1
+        ):
             raise ScenarioError(
                 "runtime.stale_ticks", f"got {self.stale_ticks!r}, expected a whole number >= 1"
             )
@@ -227,6 +233,10 @@ class RuntimeConfig:
             return self.wait
         return 0.5 * (self.deadline if self.clock == "lockstep" else sample_period)
 
+    def stale(self, scenario: Scenario) -> int:
+        """The staleness in ticks: ``stale_ticks``, else the scenario's ``graph.stale_ticks``."""
+        return self.stale_ticks if self.stale_ticks is not None else scenario.graph.stale_ticks
+
     def to_args(self) -> list[str]:
         """CLI options that rebuild this configuration in a child process."""
         f = self.faults
@@ -235,7 +245,9 @@ class RuntimeConfig:
             args += ["--listen", ep]
         for ep in self.connect:
             args += ["--connect", ep]
-        args += ["--deadline", repr(self.deadline), "--stale-ticks", str(self.stale_ticks)]
+        args += ["--deadline", repr(self.deadline)]
+        if self.stale_ticks is not None:
+            args += ["--stale-ticks", str(self.stale_ticks)]
         args += ["--startup-timeout", repr(self.startup_timeout)]
         args += ["--idle-timeout", repr(self.idle_timeout)]
         if self.wait is not None:

@@ -305,7 +305,9 @@ class World(NodeBase):
 
     def _apply_watchdog(self) -> None:
         for i in range(self.n):
-            if not self.stopped[i] and self.tick - self.cmd_tick[i] > self.config.stale_ticks:
+            if not self.stopped[i] and self.tick - self.cmd_tick[i] > self.config.stale(
+                self.scenario
+            ):
                 self.stopped[i] = True
                 self.event(
                     "vehicle_stopped",
