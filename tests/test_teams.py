@@ -468,13 +468,18 @@ def test_link_draws_repeat_per_trial() -> None:
 
 
 def test_a_changing_team_metrics_only_equal_the_full_run_and_no_vehicle_schedule() -> None:
-    data = case1(duration=20.0, events=[{"time": 10.0, "kind": "lose", "vehicle": 4}])
+    data = case1(
+        duration=30.0,
+        formation={"respace": True},
+        events=[{"time": 10.0, "kind": "lose", "vehicle": 4}],
+    )
     full = simulate(data, trials=2)
     only = simulate(data, trials=2, record="metrics")
     assert not only.has_signals
     for name, value in full.trial_metrics.items():
         np.testing.assert_array_equal(only.trial_metrics[name], value)
     assert np.isfinite(only.error_quantiles["err_radius"]).all()
+    assert np.isfinite(only.trial_metrics["respace_time"]).all()
     with pytest.raises(ScenarioError, match="schedule: got 'vehicles'"):
         simulate(data, schedule="vehicles")
 
@@ -522,5 +527,5 @@ def test_the_runtime_reads_stale_ticks_from_the_scenario_and_refuses_a_changing_
     assert RuntimeConfig(stale_ticks=2).stale(sc) == 2
     assert "--stale-ticks" not in RuntimeConfig().to_args()
     lossy = sc.replace(**{"graph.link_loss": 0.2})
-    with pytest.raises(ScenarioError, match="graph.link_loss: is set, expected a fixed team"):
+    with pytest.raises(ScenarioError, match=r"graph\.link_loss: is set, expected a fixed team"):
         check_supported(lossy)

@@ -197,7 +197,9 @@ class Result:
         (``record="metrics"`` or ``K``), else from the recorded signals.
         """
         if self.summary is not None:
-            return {**self.summary, **self._counts(), "respace_time": np.full(self.trials, np.nan)}
+            # A fixed team's kernels do not compute respace_time: NaN, as it is by definition.
+            nan = np.full(self.trials, np.nan)
+            return {"respace_time": nan, **self.summary, **self._counts()}
         e = self.errors
         summarise = team_summary_metrics if self.scenario.changing else summary_metrics
         out = summarise(

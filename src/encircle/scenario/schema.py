@@ -48,6 +48,8 @@ Pair = Annotated[list[float], Field(min_length=2, max_length=2)]
 MAX_VEHICLES = 1_000_000
 #: Largest gain k_i or k_c, 1/s: a larger one makes every step map overflow to inf.
 MAX_GAIN = 1e6
+#: Most epochs x (union edges + vehicles) of a changing team (its masks are int8 tables).
+MAX_EPOCH_CELLS = 100_000_000
 #: Largest team whose graph may change in exact mode (a dense M^-1 is refactored per change).
 MAX_CHANGING_EXACT = 300
 
@@ -485,6 +487,12 @@ class Scenario(_Spec):
         _, first = np.unique(np.stack([src, dst]), axis=1, return_index=True)
         keep = np.sort(first)
         union = (src[keep], dst[keep])
+        if len(epochs) * (keep.size + n) > MAX_EPOCH_CELLS:
+            raise ScenarioError(
+                "graph.schedule",
+                f"got {len(epochs)} epochs of a union graph of {keep.size} edges, expected "
+                f"at most {MAX_EPOCH_CELLS:.0e} epoch-edges (the masks of the compiled law)",
+            )
         try:
             return Graph(n, union[0], union[1])
         except ScenarioError as exc:
