@@ -126,6 +126,16 @@ BAD: list[tuple[str, dict[str, Any], str]] = [
         "events[0].edges: got [[5, 6]], expected no edges for a lost vehicle",
     ),
     (
+        "rejoin-after-loss",
+        case1(
+            events=[
+                {"time": 10.0, "kind": "lose", "vehicle": 6},
+                {"time": 20.0, "kind": "join", "vehicle": 6, "pose": [0, 0, 0], "edges": [[5, 6]]},
+            ]
+        ),
+        "events[1].vehicle: got vehicle 6, which was lost before t = 20 s",
+    ),
+    (
         "lose-twice",
         case1(
             events=[
@@ -467,7 +477,7 @@ def test_link_draws_repeat_per_trial() -> None:
     np.testing.assert_array_equal(lossless["x"][:, 0], many["x"][:, 0])
 
 
-def test_a_changing_team_metrics_only_equal_the_full_run_and_no_vehicle_schedule() -> None:
+def test_a_changing_team_metrics_only_equal_the_full_run() -> None:
     data = case1(
         duration=30.0,
         formation={"respace": True},
@@ -480,8 +490,33 @@ def test_a_changing_team_metrics_only_equal_the_full_run_and_no_vehicle_schedule
         np.testing.assert_array_equal(only.trial_metrics[name], value)
     assert np.isfinite(only.error_quantiles["err_radius"]).all()
     assert np.isfinite(only.trial_metrics["respace_time"]).all()
-    with pytest.raises(ScenarioError, match="schedule: got 'vehicles'"):
-        simulate(data, schedule="vehicles")
+
+
+@pytest.mark.parametrize("mode", ["exact", "sampled"])
+def test_both_schedules_give_the_same_numbers(mode: str) -> None:
+    data = case1(
+        duration=12.0,
+        mode=mode,
+        formation={"respace": True},
+        events=[
+            {"time": 4.0, "kind": "lose", "vehicle": 4},
+            {
+                "time": 8.0,
+                "kind": "join",
+                "vehicle": 4,
+                "pose": [1.0, -2.0, 0.5],
+                "edges": [[3, 4]],
+            },
+        ],
+    )
+    if mode == "exact":
+        data["graph"].update(link_up_time=2.0, link_down_time=0.5)
+    else:
+        data["graph"]["link_loss"] = 0.3
+    a = simulate(data, trials=2, seed=5, schedule="trials")
+    b = simulate(data, trials=2, seed=5, schedule="vehicles")
+    for name in ("x", "y", "theta", "u_x", "R_x", "filter_x"):
+        np.testing.assert_array_equal(b[name], a[name])
 
 
 def test_check_lists_the_unreachable_intervals(tmp_path: Path) -> None:

@@ -195,16 +195,14 @@ def _metrics_only(full: Result) -> Result:
     )
 
 
-def _changing_schedule(schedule: str) -> Literal["trials"]:
-    """A changing team runs on the trial schedule (its metrics, over the vehicles present,
-    come from the recorded signals)."""
-    if schedule == "vehicles":
+def _changing_schedule(schedule: str) -> Literal["auto", "trials", "vehicles"]:
+    """The schedule of a changing team: as asked (its exact mode has at most
+    :data:`~encircle.scenario.schema.MAX_CHANGING_EXACT` vehicles)."""
+    if schedule not in ("auto", "trials", "vehicles"):
         raise ScenarioError(
-            "schedule",
-            "got 'vehicles', expected 'auto' or 'trials' for a changing team (it runs on "
-            "the trial schedule)",
+            "schedule", f"got {schedule!r}, expected 'auto', 'trials' or 'vehicles'"
         )
-    return "trials"
+    return schedule  # type: ignore[return-value]
 
 
 class _Run:

@@ -12,7 +12,8 @@ the sweep before (so fusing changes no number): four sweeps instead of nine (tic
 update, virtual points and fixed enclosing positions; q and the sampled law; u^k,
 [v, omega] and the C1-C3 errors; the arcs), six instead of ten with the
 speed-adaptive formation, whose enclosing positions and speed statistic read the
-neighbours' values of the sweep before.
+neighbours' values of the sweep before. A changing team (:mod:`.teams`) runs its
+own sweeps (:func:`changing_sweeps`) in place of the estimates, q and the solve.
 
 Arrays as in :mod:`.trials`; a sweep's arguments are those of the phases it runs
 (:mod:`.phases`), and ``flags`` (n_blocks,) int64 receives each block's first bad
@@ -50,6 +51,17 @@ from .phases import (
 )
 from .rk4 import combine, rk4_step, stage
 from .structures import BLOCK, TCS, TSN, TTH, VVX, VVY
+from .teams import (
+    team_estimates,
+    team_exact_solve,
+    team_law_rhs,
+    team_links,
+    team_measure,
+    team_positions,
+    team_receive,
+    team_sampled_solve,
+    team_stop,
+)
 from .trials import trial_scratch
 
 __all__ = ["run_vehicles"]
@@ -251,6 +263,72 @@ def sweep_sampled_inputs(st, w, law, fm, grow, errors, full, taken):  # type: ig
             objective_errors(lo, hi, st, w, fm, grow, full)
 
 
+# Sweeps of a changing team (:mod:`.teams`).
+@jit(parallel=True, _nrt=True)
+def sweep_team_positions(w, trow):  # type: ignore[no-untyped-def]
+    n = w.shape[1]
+    for c_ in nb.prange(n_blocks(n)):
+        lo = np.int64(c_) * BLOCK
+        team_positions(lo, min(n, lo + BLOCK), w, trow)
+
+
+@jit(parallel=True, _nrt=True)
+def sweep_team_receive(w, adj, scr):  # type: ignore[no-untyped-def]
+    n = w.shape[1]
+    for c_ in nb.prange(n_blocks(n)):
+        lo = np.int64(c_) * BLOCK
+        team_receive(lo, min(n, lo + BLOCK), w, adj, scr)
+
+
+@jit(parallel=True, _nrt=True)
+def sweep_team_law(w, lw, law, adj, tm, scr, sampled):  # type: ignore[no-untyped-def]
+    """q on the links in the law and, in sampled mode, the sampled law u^k (into UN)."""
+    n = w.shape[1]
+    for c_ in nb.prange(n_blocks(n)):
+        lo = np.int64(c_) * BLOCK
+        hi = min(n, lo + BLOCK)
+        team_law_rhs(lo, hi, w, lw, law, adj, tm, scr, sampled)
+        if sampled:
+            team_sampled_solve(lo, hi, w, adj, scr)
+
+
+@jit(parallel=True, _nrt=True)
+def sweep_team_exact_solve(w, scr):  # type: ignore[no-untyped-def]
+    n = w.shape[1]
+    for c_ in nb.prange(n_blocks(n)):
+        lo = np.int64(c_) * BLOCK
+        team_exact_solve(lo, min(n, lo + BLOCK), w, scr)
+
+
+@jit(parallel=True, _nrt=True)
+def sweep_team_stop(w, scr):  # type: ignore[no-untyped-def]
+    n = w.shape[1]
+    for c_ in nb.prange(n_blocks(n)):
+        lo = np.int64(c_) * BLOCK
+        team_stop(lo, min(n, lo + BLOCK), w, scr)
+
+
+@jit()
+def changing_sweeps(st, w, lw, md, trow, si, scr, sampled):  # type: ignore[no-untyped-def]
+    """A changing team's estimates, positions, q and solve after the measurements, as
+    :func:`.trials.changing_command` (sampled mode: u^k left in the UN rows)."""
+    law = md.law
+    m = law.lead.size
+    team_measure(0, m, lw, law, scr, si == 0)
+    leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
+    if sampled:
+        team_estimates(0, m, lw, law, scr)
+    if md.teams.respace:
+        sweep_team_positions(w, trow)
+    else:
+        sweep_enclosing_positions(st, w, law, md.adj, md.formation, trow)
+    if sampled:
+        sweep_team_receive(w, md.adj, scr)
+    sweep_team_law(w, lw, law, md.adj, md.teams, scr, sampled)
+    if not sampled:
+        sweep_team_exact_solve(w, scr)
+
+
 # ------------------------------------------------------------ the steps
 @jit()
 def command(st, w, lw, md, trow, srow, noise, tr, si, scr):  # type: ignore[no-untyped-def]
@@ -260,16 +338,21 @@ def command(st, w, lw, md, trow, srow, noise, tr, si, scr):  # type: ignore[no-u
     m = law.lead.size
     sweep_virtual_points(st, w, law)
     measure(0, m, lw, md.filter, srow, noise, tr, si)
-    leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
-    sweep_enclosing_positions(st, w, law, md.adj, fm, trow)
-    sweep_law_rhs(w, lw, law, md.adj, fm)
-    if md.solver.dense:
-        sweep_dense_solve(w, md.solver.minv)
+    if md.teams.on:
+        changing_sweeps(st, w, lw, md, trow, si, scr, False)
     else:
-        sparse_solve(w, md.solver, md.L, md.U)
+        leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
+        sweep_enclosing_positions(st, w, law, md.adj, fm, trow)
+        sweep_law_rhs(w, lw, law, md.adj, fm)
+        if md.solver.dense:
+            sweep_dense_solve(w, md.solver.minv)
+        else:
+            sparse_solve(w, md.solver, md.L, md.U)
     if md.safety.on:
         safe_inputs(st, w, law, md.safety, scr, trow)
     sweep_unicycle_inputs(w, law)
+    if md.teams.on:
+        sweep_team_stop(w, scr)
     if fm.adaptive:
         sweep_speed_statistic(st, w, lw, law, md.adj, fm)
 
@@ -324,15 +407,20 @@ def sampled_step(tr, k, st, w, lw, md, tl, noise, out, scr):  # type: ignore[no-
             st, w, lw, law, md.adj, fm, md.filter.on, tl.period, tl.lp_gain, trow, k > 0
         )
         measure(0, m, lw, md.filter, tl.sample_r[si], noise, tr, si)
-        leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
-        if fm.adaptive:
-            sweep_enclosing_positions(st, w, law, md.adj, fm, trow)
-        sweep_sampled_solve(w, lw, law, md.adj, fm)
+        if md.teams.on:
+            changing_sweeps(st, w, lw, md, trow, si, scr, True)
+        else:
+            leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
+            if fm.adaptive:
+                sweep_enclosing_positions(st, w, law, md.adj, fm, trow)
+            sweep_sampled_solve(w, lw, law, md.adj, fm)
         full = full_metrics_step(k, tl, out)
         if md.safety.on:
             sweep_take_sampled(w)
             safe_inputs(st, w, law, md.safety, scr, trow)
         sweep_sampled_inputs(st, w, law, fm, tl.truth[k], out.metrics != 0, full, md.safety.on != 0)
+        if md.teams.on:
+            sweep_team_stop(w, scr)
         if fm.adaptive:
             sweep_speed_statistic(st, w, lw, law, md.adj, fm)
     else:
@@ -358,6 +446,8 @@ def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr):  #
         for k in range(k0, k1):
             if out.fail[tr, 0] >= 0:
                 break
+            if md.teams.on and (tl.exact or k % tl.sub == 0):
+                team_links(k, k if tl.exact else k // tl.sub, md.adj, md.teams, mine, not tl.exact)
             if tl.exact:
                 si = tl.midx[k]
                 srow = tl.sample_r[si]

@@ -544,6 +544,7 @@ class Scenario(_Spec):
                 events.append(TeamEvent(ev.time, True, ev.vehicle - 1, no, no))
         present = np.ones(n, dtype=bool)
         seen = np.zeros(n, dtype=bool)
+        lost = np.zeros(n, dtype=bool)
         for k in sorted(range(len(events)), key=lambda j: events[j].time):
             te = events[k]
             i = te.vehicle
@@ -560,8 +561,16 @@ class Scenario(_Spec):
                 raise ScenarioError(
                     f"events[{k}].vehicle",
                     f"got vehicle {i + 1}, which is present at t = {te.time:g} s; expected the "
-                    "join of an absent vehicle (lost before, or absent from the start)",
+                    "join of a vehicle absent from the start",
                 )
+            if not te.lose and lost[i]:
+                raise ScenarioError(
+                    f"events[{k}].vehicle",
+                    f"got vehicle {i + 1}, which was lost before t = {te.time:g} s; expected "
+                    "the join of a vehicle absent from the start (a lost vehicle stays lost; "
+                    "give the newcomer its own number)",
+                )
+            lost[i] |= te.lose
             present[i] = not te.lose
         return events
 
