@@ -17,21 +17,11 @@ import numba as nb
 import numpy as np
 
 from . import phases as ph
+from . import teams as chg
 from ._jit import jit
 from .barrier import bin_points, count_infeasible, deadlocks, filter_inputs, separations
 from .rk4 import combine, rk4_step, stage
 from .structures import TCS, TSN, TTH, VVX, VVY, Model, Scratch
-from .teams import (
-    team_estimates,
-    team_exact_solve,
-    team_law_rhs,
-    team_links,
-    team_measure,
-    team_positions,
-    team_receive,
-    team_sampled_solve,
-    team_stop,
-)
 
 __all__ = ["run_trials", "trial_scratch"]
 
@@ -73,7 +63,7 @@ def command(st, w, lw, md, trow, srow, noise, tr, si, scr, sampled):  # type: ig
         )
     ph.unicycle_inputs(0, n, w, law)
     if md.teams.on:
-        team_stop(0, n, w, scr)
+        chg.team_stop(0, n, w, scr)
     if fm.adaptive:
         ph.speed_statistic(0, n, st, w, lw, law, md.adj, fm)
 
@@ -87,22 +77,22 @@ def changing_command(st, w, lw, md, trow, si, scr, sampled):  # type: ignore[no-
     fm = md.formation
     tm = md.teams
     m = law.lead.size
-    team_measure(0, m, lw, law, scr, si == 0)
+    chg.team_measure(0, m, lw, law, scr, si == 0)
     ph.leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
     if sampled:
-        team_estimates(0, m, lw, law, scr)
+        chg.team_estimates(0, m, lw, law, scr)
     if tm.respace:
-        team_positions(0, n, w, trow)
+        chg.team_positions(0, n, w, trow)
     else:
         ph.enclosing_positions(0, n, st, w, law, md.adj, fm, trow[TTH], trow[TCS], trow[TSN])
     if sampled:
-        team_receive(0, n, w, md.adj, scr)
-    team_law_rhs(0, n, w, lw, law, md.adj, tm, scr, sampled)
+        chg.team_receive(0, n, w, md.adj, scr)
+    chg.team_law_rhs(0, n, w, lw, law, md.adj, tm, scr, sampled)
     if sampled:
-        team_sampled_solve(0, n, w, md.adj, scr)
+        chg.team_sampled_solve(0, n, w, md.adj, scr)
         ph.take_sampled(0, n, w)
     else:
-        team_exact_solve(0, n, w, scr)
+        chg.team_exact_solve(0, n, w, scr)
 
 
 # The adaptors below give the phases the signatures of rk4_step; inlined, they
@@ -166,7 +156,7 @@ def steps_trial(tr, k0, k1, st, w, lw, ks, md, tl, noise, out, scr):  # type: ig
         si = tl.midx[k]
         srow = tl.sample_r[si]
         if md.teams.on and (tl.exact or k % tl.sub == 0):
-            team_links(k, k if tl.exact else k // tl.sub, md.adj, md.teams, scr, not tl.exact)
+            chg.team_links(k, k if tl.exact else k // tl.sub, md.adj, md.teams, scr, not tl.exact)
         if tl.exact:
             exact_command(st, w, lw, md, tl.tgt[2 * k], srow, noise, tr, si, scr)
             observe(tr, k, st, w, lw, md, tl, out, scr, True)

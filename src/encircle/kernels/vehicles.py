@@ -25,6 +25,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from . import teams as chg
 from ._jit import jit
 from .barrier import bin_points, count_infeasible, deadlocks, filter_inputs, separations
 from .phases import (
@@ -51,17 +52,6 @@ from .phases import (
 )
 from .rk4 import combine, rk4_step, stage
 from .structures import BLOCK, TCS, TSN, TTH, VVX, VVY
-from .teams import (
-    team_estimates,
-    team_exact_solve,
-    team_law_rhs,
-    team_links,
-    team_measure,
-    team_positions,
-    team_receive,
-    team_sampled_solve,
-    team_stop,
-)
 from .trials import trial_scratch
 
 __all__ = ["run_vehicles"]
@@ -269,7 +259,7 @@ def sweep_team_positions(w, trow):  # type: ignore[no-untyped-def]
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
-        team_positions(lo, min(n, lo + BLOCK), w, trow)
+        chg.team_positions(lo, min(n, lo + BLOCK), w, trow)
 
 
 @jit(parallel=True, _nrt=True)
@@ -277,7 +267,7 @@ def sweep_team_receive(w, adj, scr):  # type: ignore[no-untyped-def]
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
-        team_receive(lo, min(n, lo + BLOCK), w, adj, scr)
+        chg.team_receive(lo, min(n, lo + BLOCK), w, adj, scr)
 
 
 @jit(parallel=True, _nrt=True)
@@ -287,9 +277,9 @@ def sweep_team_law(w, lw, law, adj, tm, scr, sampled):  # type: ignore[no-untype
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
         hi = min(n, lo + BLOCK)
-        team_law_rhs(lo, hi, w, lw, law, adj, tm, scr, sampled)
+        chg.team_law_rhs(lo, hi, w, lw, law, adj, tm, scr, sampled)
         if sampled:
-            team_sampled_solve(lo, hi, w, adj, scr)
+            chg.team_sampled_solve(lo, hi, w, adj, scr)
 
 
 @jit(parallel=True, _nrt=True)
@@ -297,7 +287,7 @@ def sweep_team_exact_solve(w, scr):  # type: ignore[no-untyped-def]
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
-        team_exact_solve(lo, min(n, lo + BLOCK), w, scr)
+        chg.team_exact_solve(lo, min(n, lo + BLOCK), w, scr)
 
 
 @jit(parallel=True, _nrt=True)
@@ -305,7 +295,7 @@ def sweep_team_stop(w, scr):  # type: ignore[no-untyped-def]
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
-        team_stop(lo, min(n, lo + BLOCK), w, scr)
+        chg.team_stop(lo, min(n, lo + BLOCK), w, scr)
 
 
 @jit()
@@ -314,10 +304,10 @@ def changing_sweeps(st, w, lw, md, trow, si, scr, sampled):  # type: ignore[no-u
     :func:`.trials.changing_command` (sampled mode: u^k left in the UN rows)."""
     law = md.law
     m = law.lead.size
-    team_measure(0, m, lw, law, scr, si == 0)
+    chg.team_measure(0, m, lw, law, scr, si == 0)
     leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
     if sampled:
-        team_estimates(0, m, lw, law, scr)
+        chg.team_estimates(0, m, lw, law, scr)
     if md.teams.respace:
         sweep_team_positions(w, trow)
     else:
@@ -447,7 +437,9 @@ def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr):  #
             if out.fail[tr, 0] >= 0:
                 break
             if md.teams.on and (tl.exact or k % tl.sub == 0):
-                team_links(k, k if tl.exact else k // tl.sub, md.adj, md.teams, mine, not tl.exact)
+                chg.team_links(
+                    k, k if tl.exact else k // tl.sub, md.adj, md.teams, mine, not tl.exact
+                )
             if tl.exact:
                 si = tl.midx[k]
                 srow = tl.sample_r[si]
