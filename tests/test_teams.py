@@ -497,15 +497,16 @@ def test_both_schedules_give_the_same_numbers(mode: str) -> None:
     data = case1(
         duration=12.0,
         mode=mode,
+        graph={"edges": RING5},
         formation={"respace": True},
         events=[
             {"time": 4.0, "kind": "lose", "vehicle": 4},
             {
                 "time": 8.0,
                 "kind": "join",
-                "vehicle": 4,
+                "vehicle": 6,
                 "pose": [1.0, -2.0, 0.5],
-                "edges": [[3, 4]],
+                "edges": [[5, 6], [6, 1]],
             },
         ],
     )
@@ -513,6 +514,7 @@ def test_both_schedules_give_the_same_numbers(mode: str) -> None:
         data["graph"].update(link_up_time=2.0, link_down_time=0.5)
     else:
         data["graph"]["link_loss"] = 0.3
+        data["sample_period"] = 0.05  # 0.2 s is unstable for k = 1.5 on this ring
     a = simulate(data, trials=2, seed=5, schedule="trials")
     b = simulate(data, trials=2, seed=5, schedule="vehicles")
     for name in ("x", "y", "theta", "u_x", "R_x", "filter_x"):
