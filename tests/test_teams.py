@@ -151,6 +151,14 @@ BAD: list[tuple[str, dict[str, Any], str]] = [
         "formation.kind: got 'speed-adaptive', expected 'circle' with a changing team",
     ),
     ("respace-rate", case1(formation={"respace_rate": 0.0}), "formation.respace_rate"),
+    (
+        "estimated-velocity",
+        {
+            **case1(formation={"respace": True}),
+            "filter": {"enabled": True, "target_velocity": "estimated"},
+        },
+        "filter.target_velocity: got 'estimated' with a changing team",
+    ),
     ("stale-ticks", case1(graph={"stale_ticks": 0}), "graph.stale_ticks"),
     (
         "event-kind",

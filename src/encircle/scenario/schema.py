@@ -454,6 +454,12 @@ class Scenario(_Spec):
                 f"got {self.formation.kind!r}, expected 'circle' with a changing team "
                 "([graph] schedule, link failures, [[events]] or formation.respace)",
             )
+        if self.filter.target_velocity == "estimated":
+            raise ScenarioError(
+                "filter.target_velocity",
+                "got 'estimated' with a changing team, expected 'measured' or 'filter' (the "
+                "leaders' Kalman estimates do not hold through a failed target link yet)",
+            )
         if self.mode == "exact" and n > MAX_CHANGING_EXACT:
             raise ScenarioError(
                 "vehicles.count",
