@@ -525,7 +525,7 @@ def test_the_compiled_filter_equals_the_reference_team_filter(grid: int, seed: i
     state[:, TH] = heads
     trow = np.zeros(10)
     trow[[TRX, TRY, TVX, TVY]] = [0.3, -0.2, 0.06, 0.0]
-    cx, cy, start, fill, order = (x[0] for x in scr[2:])
+    cx, cy, start, fill, order = (x[0] for x in (scr.cx, scr.cy, scr.start, scr.fill, scr.order))
     if grid:
         barrier.bin_points(w[VVX], w[VVY], sf.cell, cx, cy, start, fill, order)
     barrier.filter_inputs(
