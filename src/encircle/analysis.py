@@ -49,6 +49,7 @@ from .jsondata import to_json_data
 from .metrics import FILTER_WINDOW
 from .plan import RunSetup, draw_trials, make_plan, time_grid
 from .scenario import Scenario, is_multiple, load_scenario
+from .teams import unreachable_intervals
 
 if TYPE_CHECKING:
     from collections.abc import Iterator, Mapping
@@ -298,6 +299,11 @@ class Analysis:
         circle and the reasons it is infeasible. With the filter on, an
         infeasible circle is refused before any analysis; with it off, this
         says what turning it on would meet.
+    unreachable_intervals : tuple of (int, float, float)
+        A changing team with ``graph.allow_unrooted``: every interval (vehicle, start s,
+        end s) in which a vehicle present is unreachable from the target
+        (:func:`encircle.teams.unreachable_intervals`); empty otherwise. The spectra
+        of a changing team are those of the union of its graphs.
     """
 
     scenario: str
@@ -326,6 +332,7 @@ class Analysis:
     warnings: tuple[str, ...] = field(default=())
     eigenvalue_ranges: dict[str, list[float]] | None = None
     safety: dict[str, Any] | None = None
+    unreachable_intervals: tuple[tuple[int, float, float], ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-ready mapping of every field."""
@@ -360,6 +367,7 @@ class Analysis:
                 else {"eigenvalue_ranges": self.eigenvalue_ranges}
             ),
             "safety": self.safety,
+            "unreachable_intervals": [list(v) for v in self.unreachable_intervals],
         }
 
     def to_json(self, indent: int | None = 2) -> str:
@@ -382,6 +390,7 @@ class Analysis:
             "graph",
             f"  leaders: {list(self.leaders)}   followers: {list(self.followers)}",
             f"  reachable from the target (Assumption 2): {'yes' if self.reachable else 'NO'}",
+            *self._unreachable_lines(),
             *self._spectra_lines(),
             "enclosing law (14)-(15)",
             f"  convergence_rate (exact mode, e' = -K e): {self.convergence_rate:.4g} 1/s",
@@ -430,6 +439,12 @@ class Analysis:
         ]
         lines += [f"  - {reason}" for reason in rep["reasons"]]
         return lines
+
+    def _unreachable_lines(self) -> list[str]:
+        return [
+            f"  UNREACHABLE: vehicle {v} from {t0:g} s to {t1:g} s (graph.allow_unrooted)"
+            for v, t0, t1 in self.unreachable_intervals
+        ]
 
     def _spectra_lines(self) -> list[str]:
         ranges = self.eigenvalue_ranges
@@ -508,6 +523,11 @@ def analyze(
     ops = FilterOperators(graph, sc.filter.gain) if setup is None else setup.plan.filt
     known = None if setup is None else setup.stability
     notes: list[str] = []
+    if sc.changing:
+        notes.append(
+            f"a changing team ({len(sc.epochs)} epoch(s)): the spectra and periods below are "
+            "those of the union of the run's graphs; each graph was checked for Assumption 2"
+        )
 
     dense = graph.n <= EIGENVALUE_LIST_LIMIT
     lap = _sorted_eigenvalues(graph.laplacian().toarray()) if dense else None
@@ -603,6 +623,7 @@ def analyze(
         warnings=tuple(notes),
         eigenvalue_ranges=ranges,
         safety=_safety_report(sc),
+        unreachable_intervals=tuple(unreachable_intervals(sc.epochs, sc.duration)),
     )
 
 

@@ -946,7 +946,9 @@ class _RuntimeOptions:
     connect: list[str] | None = _option(None, "Zenoh endpoint(s) to connect to.")  # noqa: RUF009
     deadline: float = _option(1.0, "Lock-step: wall s the world waits for a tick.")
     wait: float | None = _option(None, "Wall s an agent waits for its neighbours.")
-    stale_ticks: int = _option(3, "Ticks after which a silent neighbour is dropped.")
+    stale_ticks: int | None = _option(
+        None, "Ticks after which a silent neighbour is dropped (default: graph.stale_ticks)."
+    )
     startup_timeout: float = _option(30.0, "s to wait for agents.")
     idle_timeout: float = _option(10.0, "s of world silence to exit.")
     seed: int | None = _option(None, "Root seed (default: scenario's).")

@@ -30,6 +30,7 @@ __all__ = [
     "ESTIMATE_VARS",
     "FILT",
     "POSE",
+    "PRESENT",
     "SPEED",
     "STATE_CHANNELS",
     "TARGET_VARS",
@@ -75,6 +76,8 @@ ESTIMATE_VARS = ("est_vx", "est_vy", "est_theta", "est_omega")
 ESTIMATE_TARGET_VARS = ("target_vx", "target_vy")
 #: C1-C3 error signals (dims trial, time, vehicle), derived from the record.
 ERROR_VARS = ("err_radius", "err_spacing", "err_heading")
+#: Membership of a changing team (dims trial, time, vehicle): 1 while the vehicle is present.
+PRESENT = "present"
 #: Target variables (dim time).
 TARGET_VARS = ("target_x", "target_y", "target_theta", "x_vobj", "y_vobj")
 
@@ -95,6 +98,7 @@ UNITS: dict[str, tuple[str, str]] = {
     "meas_y": ("m", "leader's noisy target measurement y, eq. (32); NaN for followers"),
     "filter_x": ("m", "consensus-filter state x, eq. (34); NaN for followers"),
     "filter_y": ("m", "consensus-filter state y, eq. (34); NaN for followers"),
+    "present": ("1", "the vehicle is present (a changing team: not yet joined or lost is 0)"),
     "est_vx": ("m/s", "leader's Kalman estimate of the target velocity x; NaN for followers"),
     "est_vy": ("m/s", "leader's Kalman estimate of the target velocity y; NaN for followers"),
     "est_theta": ("rad", "leader's estimate of the target heading; NaN for followers"),

@@ -7,6 +7,7 @@ writing it to a run folder and reading it back is :mod:`encircle.io`.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from functools import cached_property
 from typing import TYPE_CHECKING, Any
@@ -18,6 +19,7 @@ from .layout import (
     ERROR_VARS,
     ESTIMATE_TARGET_VARS,
     ESTIMATE_VARS,
+    PRESENT,
     TARGET_VARS,
     UNITS,
     VEHICLE_VARS,
@@ -28,8 +30,12 @@ from .metrics import (
     body_metrics,
     filter_window,
     objective_errors,
+    respace_time,
     summary_metrics,
+    team_summary_metrics,
 )
+from .plan import epoch_index, time_grid
+from .teams import respace_profile
 
 if TYPE_CHECKING:
     import xarray as xr
@@ -139,6 +145,8 @@ class Result:
             self.require_signals(name)
         if name in ERROR_VARS:
             return self.errors[name]
+        if name == PRESENT:
+            return self.present
         if name not in self.data:
             known = ", ".join((*VEHICLE_VARS, *self.estimate_vars, *ERROR_VARS, *TARGET_VARS))
             raise NotRecordedError(
@@ -146,11 +154,37 @@ class Result:
             )
         return self.data[name]
 
+    # ------------------------------------------------------------ a changing team
     @cached_property
-    def errors(self) -> dict[str, np.ndarray]:
-        """C1-C3 error signals, each of shape (trials, n_t, N)."""
-        self.require_signals("errors")
-        errors = objective_errors(
+    def present(self) -> np.ndarray:
+        """Which vehicles are present at each record time, shape (trials, n_t, N) bool.
+
+        All true for a team that does not change; else from the scenario's epochs on the
+        step grid (:func:`encircle.plan.epoch_index`).
+        """
+        sc = self.scenario
+        shape = (self.trials, self.time.size, sc.vehicles.count)
+        if not sc.changing:
+            return np.ones(shape, dtype=bool)
+        grid = time_grid(sc)
+        steps = np.clip(np.rint(self.time / grid.dt).astype(np.int64), 0, grid.n_steps)
+        table = np.array([ep.present for ep in sc.epochs], dtype=bool)
+        return np.broadcast_to(table[epoch_index(sc, grid)[steps]], shape)
+
+    @cached_property
+    def assigned_angles(self) -> np.ndarray:
+        """The assigned angles a_i at each record time, shape (n_t, N), rad (re-spaced with
+        ``formation.respace``)."""
+        sc = self.scenario
+        if sc.formation.respace:
+            return respace_profile(self.time, sc.epochs, sc.angles, sc.formation.respace_rate)[0]
+        return np.broadcast_to(sc.angles, (self.time.size, sc.vehicles.count))
+
+    def _objective_errors(self, even: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """C1-C3 (:func:`encircle.metrics.objective_errors`); over the vehicles present for a
+        changing team."""
+        changing = self.scenario.changing
+        return objective_errors(
             self.data["x_vv"],
             self.data["y_vv"],
             self.data["theta"],
@@ -158,9 +192,26 @@ class Result:
             self.data["y_vobj"],
             self.data["target_theta"],
             self.scenario.formation.radius,
-            self.scenario.angles,
+            self.assigned_angles if changing else self.scenario.angles,
+            self.present[0] if changing else None,
+            even=even,
         )
-        return dict(zip(ERROR_VARS, errors, strict=True))
+
+    def _respace_time(self) -> np.ndarray:
+        sc = self.scenario
+        events = [ev.time for ev in sc.events]
+        if not events or not self.has_signals:
+            return np.full(self.trials, np.nan)
+        radius, even, _ = self._objective_errors(even=True)
+        return respace_time(self.time, radius, even, sc.formation.radius, max(events))
+
+    @cached_property
+    def errors(self) -> dict[str, np.ndarray]:
+        """C1-C3 error signals, each of shape (trials, n_t, N); for a changing team over the
+        vehicles present (NaN for the others), C2 to the next vehicle present round the
+        circle (:func:`encircle.metrics.objective_errors` with ``present``)."""
+        self.require_signals("errors")
+        return dict(zip(ERROR_VARS, self._objective_errors(), strict=True))
 
     @cached_property
     def trial_metrics(self) -> dict[str, np.ndarray]:
@@ -170,9 +221,12 @@ class Result:
         (``record="metrics"`` or ``K``), else from the recorded signals.
         """
         if self.summary is not None:
-            return {**self.summary, **self._counts()}
+            # A fixed team's kernels do not compute respace_time: NaN, as it is by definition.
+            nan = np.full(self.trials, np.nan)
+            return {"respace_time": nan, **self.summary, **self._counts()}
         e = self.errors
-        out = summary_metrics(
+        summarise = team_summary_metrics if self.scenario.changing else summary_metrics
+        out = summarise(
             self.time,
             e["err_radius"],
             e["err_spacing"],
@@ -199,6 +253,7 @@ class Result:
             )
         )
         out.update(self._counts())
+        out["respace_time"] = self._respace_time()
         return out
 
     def _counts(self) -> dict[str, np.ndarray]:
@@ -252,6 +307,14 @@ class Result:
         """
         if self.quantiles is not None:
             return dict(self.quantiles)
+        if self.scenario.changing:
+            # Over the vehicles present (the others' errors are NaN).
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                return {
+                    name: np.quantile(np.nanmax(np.abs(err), axis=2), QUANTILES, axis=0)
+                    for name, err in self.errors.items()
+                }
         return {
             name: np.quantile(np.abs(err).max(axis=2), QUANTILES, axis=0)
             for name, err in self.errors.items()
@@ -297,7 +360,8 @@ class Result:
             coords["trial"] = self.trial_numbers
         variables: dict[str, Any] = {}
         vdims = ("time", "vehicle") if single else ("trial", "time", "vehicle")
-        for name in (*VEHICLE_VARS, *self.estimate_vars, *ERROR_VARS):
+        present = (PRESENT,) if self.scenario.changing else ()
+        for name in (*VEHICLE_VARS, *self.estimate_vars, *ERROR_VARS, *present):
             arr = self[name]
             variables[name] = (vdims, arr[0] if single else arr)
         extra = ESTIMATE_TARGET_VARS if self.estimate_vars else ()

@@ -156,6 +156,14 @@ def simulate(
         raise ScenarioError(
             "schedule", f"got {schedule!r}, expected 'auto', 'trials' or 'vehicles'"
         )
+    if sc.changing:
+        schedule = _changing_schedule(schedule)
+        if kind == "metrics":
+            full = simulate(
+                sc, trials=trials, seed=root, first_trial=first_trial, target=target,
+                progress=progress, schedule=schedule,
+            )  # fmt: skip
+            return _metrics_only(full)
     plan = make_plan(sc, target)
     stability = None
     if sc.mode == "sampled" and not sc.allow_unstable:
@@ -171,6 +179,41 @@ def simulate(
             stability = check_sampled_stability(plan)
     setup = RunSetup(plan, stability)
     return _Run(setup, trials, root, first_trial, kind, every, progress, schedule).execute()
+
+
+def _metrics_only(full: Result) -> Result:
+    """The metrics-only result of a changing team, from its full record (its C1-C3 metrics
+    over the vehicles present are computed from the signals, not in the kernels)."""
+    n_steps = full.time.size - 1
+    ens_every = max(1, -(-n_steps // (ENSEMBLE_POINTS - 1)))
+    idx = np.arange(0, full.time.size, ens_every)
+    counts = {k: v for k, v in (full.counts or {}).items()}
+    summary = {k: v for k, v in full.trial_metrics.items() if k not in counts}
+    quant = {name: q[:, idx] for name, q in full.error_quantiles.items()}
+    return Result(
+        full.scenario,
+        full.seed,
+        full.first_trial,
+        full.time[idx],
+        {name: full.data[name][idx] for name in TARGET_VARS},
+        complete=full.complete,
+        message=full.message,
+        record="metrics",
+        summary=summary,
+        quantiles=quant,
+        trial_count=full.trials,
+        counts=counts,
+    )
+
+
+def _changing_schedule(schedule: str) -> Literal["auto", "trials", "vehicles"]:
+    """The schedule of a changing team: as asked (its exact mode has at most
+    :data:`~encircle.scenario.schema.MAX_CHANGING_EXACT` vehicles)."""
+    if schedule not in ("auto", "trials", "vehicles"):
+        raise ScenarioError(
+            "schedule", f"got {schedule!r}, expected 'auto', 'trials' or 'vehicles'"
+        )
+    return schedule  # type: ignore[return-value]
 
 
 class _Run:
@@ -218,12 +261,12 @@ class _Run:
         self.erec: np.ndarray | None = None
 
     # ----------------------------------------------------------- chunk inputs
-    def _chunk_inputs(self, c0: int, c1: int) -> tuple[np.ndarray, np.ndarray]:
+    def _chunk_inputs(self, c0: int, c1: int) -> tuple[np.ndarray, np.ndarray, Any]:
         draws = draw_trials(self.plan, self.grid, self.root, self.first_trial + c0, c1 - c0)
         # The kernels add the noise to the target's samples themselves.
         noise = draws.noise if draws.noise is not None else np.zeros((1, 1, 1, 2))
         self.redraws[c0:c1] = draws.redraws
-        return np.ascontiguousarray(draws.state), np.ascontiguousarray(noise)
+        return np.ascontiguousarray(draws.state), np.ascontiguousarray(noise), draws.links
 
     def execute(self) -> Result:
         from .kernels import build
@@ -231,7 +274,8 @@ class _Run:
         from .kernels.vehicles import run_vehicles
 
         n, trials = self.plan.n, self.trials
-        metrics = self.kind != "full"
+        # A changing team's metrics come from the record (Result.trial_metrics).
+        metrics = self.kind != "full" and not self.sc.changing
         n_e = self.n_steps // self.ens_every + 1 if metrics else 0
         out = build.outputs(
             self.plan,
@@ -260,9 +304,9 @@ class _Run:
             self.progress(0.0)
         for c0 in starts:
             c1 = min(trials, c0 + chunk)
-            state, noise = self._chunk_inputs(c0, c1)
+            state, noise, links = self._chunk_inputs(c0, c1)
             work, lwork, kwork = build.work_arrays(c1 - c0, n, self.m, self.tl.exact == 1)
-            scr = build.scratch(self.plan, self.md, c1 - c0)
+            scr = build.scratch(self.plan, self.md, c1 - c0, links)
             part = build.chunk_outputs(out, c0, c1)
             for s in range(segments):
                 lo, hi = int(bounds[s]), min(int(bounds[s + 1]), limit)
