@@ -98,6 +98,7 @@ def refilter(st, w, lw, md, trow, scr):  # type: ignore[no-untyped-def]
         ph.speed_statistic(0, n, st, w, lw, law, md.adj, md.formation)
 
 
+@jit(inline="always")
 def changing_command(st, w, lw, md, trow, si, scr, sampled):  # type: ignore[no-untyped-def]
     """The estimates, positions, q and solve of a changing team (:mod:`.teams`), after the
     measurements: the law on the links in the law now (held values in sampled mode)."""
