@@ -14,25 +14,26 @@ from typing import Any
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from benchmarks.numpy_reference import command, derivative
+from benchmarks.numpy_reference import command, derivative, on_leader_rows, operators
 from encircle.plan import draw_trials, make_plan, time_grid
 
 
 def solve_ivp_case(sc: Any, seed: int = 0) -> np.ndarray:
     """Integrate trial ``seed``'s run; returns the states on the dt grid, (n_t, N, 7)."""
     plan = make_plan(sc)
+    ops = operators(plan)
     grid = time_grid(sc)
     period, n_samples = grid.sensor_period, grid.n_samples
     draws = draw_trials(plan, grid, seed, 0, 1)
     state = draws.state
-    meas_all = draws.measurements[0]
+    meas_all = on_leader_rows(plan, draws.measurements[0])  # (S, N, 2)
     shape = state.shape
 
     def rhs(t: float, y: np.ndarray, meas: np.ndarray) -> np.ndarray:
         ts = plan.target.evaluate(np.array([t]))
         tgt = (ts.r[0], ts.v[0], float(ts.theta[0]), float(ts.omega[0]))
         s = y.reshape(shape)
-        return derivative(plan, s, command(plan, s, tgt, meas[None], None)).ravel()
+        return derivative(ops, s, command(ops, s, tgt, meas[None], None)).ravel()
 
     out = [state[0]]
     y = state.ravel()

@@ -19,7 +19,7 @@ import sys
 import tempfile
 import warnings
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
@@ -439,7 +439,10 @@ def _run_into(
             f"partial result ({span}) saved to {directory}", highlight=False, soft_wrap=True
         )
 
-    with _warnings_as_lines(), _ProgressBar(sc.name, quiet) as bar:
+    from .compile_notice import compile_notice
+
+    notice = compile_notice(sc.mode, err_console) if not quiet else nullcontext()
+    with _warnings_as_lines(), _ProgressBar(sc.name, quiet) as bar, notice:
         result = guarded(
             lambda: simulate(sc, trials=trials, progress=bar, record=keep), save_partial
         )
