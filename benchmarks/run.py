@@ -501,9 +501,13 @@ bound applies; P3 takes the smaller of the two bounds.
 ## Notes
 
 - Baselines run the same scenario, model and dt in the same way (one process each).
-  The NumPy baseline is the per-step vectorised RK4 of `benchmarks/numpy_reference.py`;
-  where its full run would take too long (P2, P3) it runs fewer trials or steps and the
-  time is scaled linearly, as the table says.
+  The NumPy baseline is `benchmarks/numpy_reference.py`, the best plain NumPy version
+  of the same loop that we know: one step at a time, vectorised over trials and
+  vehicles (no Python loop over either), dense operators and a precomputed inverse of
+  M up to 1,000 vehicles (scipy.sparse and SuperLU beyond), the filter on the leaders'
+  rows of the (T, N, 2) arrays, one cosine and sine of the heading per evaluation.
+  Where its full run would take too long (P2, P3) it runs fewer trials or steps and
+  the time is scaled linearly, as the table says.
 - The P3 graph is a random digraph rooted at the target in which each vehicle hears
   four nodes ranked before it in a random order (`big_graph` in `benchmarks/run.py`). It
   is acyclic, so exact mode factors M without fill (topological order). A random
