@@ -48,7 +48,16 @@ from encircle.formation import (
     wrap_angle,
 )
 from encircle.kernels.structures import DIVERGENCE_LIMIT
-from encircle.layout import ANGLE, FILT, POSE, SPEED, STATE_CHANNELS, VEHICLE_VARS
+from encircle.layout import (
+    ANGLE,
+    ESTIMATE_TARGET_VARS,
+    ESTIMATE_VARS,
+    FILT,
+    POSE,
+    SPEED,
+    STATE_CHANNELS,
+    VEHICLE_VARS,
+)
 
 # The plan, time grid, draws and stability check are the package's own: the
 # baseline differs from encircle.simulate only in how the step is computed.
@@ -56,6 +65,7 @@ from encircle.plan import Plan, check_sampled_stability, draw_trials, make_plan,
 from encircle.results import Result
 from encircle.scenario import Scenario, load_scenario
 from encircle.targets import TargetState, virtual_target
+from encircle.tracking import kinematics, track, tracking_gains
 from encircle.vehicles import arc_step, saturate, virtual_point
 
 __all__ = [
@@ -169,6 +179,11 @@ def operators(plan: Plan) -> Operators:
     )
 
 
+#: The leaders' estimates at one instant (estimated mode): velocity (T, m, 2), heading
+#: (T, m) and turn rate (T, m) of encircle.tracking.
+Estimate = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
 class Command(NamedTuple):
     """What the controller computes from a state at one instant."""
 
@@ -190,6 +205,7 @@ def command(
     tgt: tuple[np.ndarray, np.ndarray, float, float],
     meas: np.ndarray,
     u_prev: np.ndarray | None,
+    estimate: Estimate | None = None,
 ) -> Command:
     """Evaluate the controller, filter and formation drives at one instant.
 
@@ -204,6 +220,9 @@ def command(
         (:func:`on_leader_rows`), m.
     u_prev : numpy.ndarray, shape (T, N, 2), or None
         Previous tick's inputs (sampled mode); ``None`` solves exactly.
+    estimate : Estimate, optional
+        The leaders' own estimates of the target's velocity, heading and turn rate
+        (``target_velocity = "estimated"``), used in (12) in place of the truth.
     """
     plan = ops.plan
     sc = plan.scenario
@@ -227,10 +246,21 @@ def command(
         # An ideal sensor (Section IV): leaders see the true target continuously.
         est = tr
     # The virtual target (12) as each leader estimates it, and its velocity.
-    c, s = math.cos(tth), math.sin(tth)
-    off = np.array([alpha * c - beta * s, alpha * s + beta * c])
-    r_vobj = est + off
-    v_vobj = est_v + tom * np.array([-off[1], off[0]])
+    if estimate is None:
+        c, s = math.cos(tth), math.sin(tth)
+        off = np.array([alpha * c - beta * s, alpha * s + beta * c])
+        r_vobj = est + off
+        v_vobj = est_v + tom * np.array([-off[1], off[0]])
+    else:
+        ev, eth, eom = estimate
+        est_v = on_leader_rows(plan, ev)
+        c_l, s_l = np.cos(eth), np.sin(eth)
+        offs = on_leader_rows(
+            plan, np.stack([alpha * c_l - beta * s_l, alpha * s_l + beta * c_l], axis=-1)
+        )
+        rates = on_leader_rows(plan, eom[..., None])
+        r_vobj = est + offs
+        v_vobj = est_v + rates * np.stack([-offs[..., 1], offs[..., 0]], axis=-1)
 
     fm = plan.formation
     d_angle = d_speed = None
@@ -331,10 +361,20 @@ class _Recorder:
             x_vobj=rv[:, 0],
             y_vobj=rv[:, 1],
         )
+        if plan.scenario.filter.target_velocity == "estimated":
+            for name in ESTIMATE_VARS:
+                self.data[name] = np.full((trials, n_t, n), np.nan)
+            self.data.update(zip(ESTIMATE_TARGET_VARS, target.v.T, strict=True))
         self.filled = 0
 
     def put(
-        self, k: int, state: np.ndarray, cmd: Command, vv: np.ndarray, meas: np.ndarray
+        self,
+        k: int,
+        state: np.ndarray,
+        cmd: Command,
+        vv: np.ndarray,
+        meas: np.ndarray,
+        estimate: Estimate | None = None,
     ) -> None:
         """Record index k: the state, the command in force, the virtual points (6)."""
         d = self.data
@@ -355,6 +395,12 @@ class _Recorder:
         if self.plan.filter_on:
             d["filter_x"][:, k, lead] = state[:, lead, FILT_X]
             d["filter_y"][:, k, lead] = state[:, lead, FILT_Y]
+        if estimate is not None:
+            ev, eth, eom = estimate
+            d["est_vx"][:, k, lead] = ev[..., 0]
+            d["est_vy"][:, k, lead] = ev[..., 1]
+            d["est_theta"][:, k, lead] = eth
+            d["est_omega"][:, k, lead] = eom
         self.filled = k + 1
 
     def truncated(self) -> dict[str, np.ndarray]:
@@ -408,6 +454,21 @@ def simulate_reference(scenario: Scenario | dict[str, Any], *, trials: int = 1) 
     def meas_at(t: float) -> np.ndarray:
         return meas_all[:, math.floor(t / period + 1e-9)]
 
+    estimates = None
+    if sc.filter.target_velocity == "estimated":
+        # Each leader's Kalman filter on its own measurements: (T, m, S, ...).
+        jerk = sc.filter.jerk_density
+        states = track(np.moveaxis(draws.measurements, 2, 1), period, jerk, sc.covariance)
+        vvar = tracking_gains(period, jerk, sc.covariance, grid.n_samples).velocity_variance
+        estimates = kinematics(states, vvar)
+
+    def estimate_at(t: float) -> Estimate | None:
+        if estimates is None:
+            return None
+        si = math.floor(t / period + 1e-9)
+        ev, eth, eom = estimates
+        return ev[:, :, si], eth[:, :, si], eom[:, :, si]
+
     time = grid.time
     dt = float(time[1] - time[0])
     # Exact mode samples the target on the half-step grid (RK4's midpoints), sampled
@@ -423,7 +484,7 @@ def simulate_reference(scenario: Scenario | dict[str, Any], *, trials: int = 1) 
         k = rec.filled
         return Result(sc, root, first_trial, time[:k], rec.truncated(), complete=False, message=msg)
 
-    loop = _Loop(operators(plan), time, target, meas_at, rec, first_trial, partial)
+    loop = _Loop(operators(plan), time, target, meas_at, estimate_at, rec, first_trial, partial)
     (_run_exact if sc.mode == "exact" else _run_sampled)(loop, state)
     return Result(sc, root, first_trial, time, rec.data)
 
@@ -441,7 +502,9 @@ class _Loop:
         The true target on the half-step grid (exact mode, 2 n_t - 1 instants) or
         on the steps (sampled mode).
     meas_at : callable
-        The held measurements at time t, shape (T, m, 2), m.
+        The held measurements at time t on the leaders' rows, shape (T, N, 2), m.
+    estimate_at : callable
+        The leaders' held estimates at time t (estimated mode), or None.
     rec : _Recorder
     first_trial : int
     partial : callable
@@ -452,6 +515,7 @@ class _Loop:
     time: np.ndarray
     target: TargetState
     meas_at: Callable[[float], np.ndarray]
+    estimate_at: Callable[[float], Estimate | None]
     rec: _Recorder
     first_trial: int
     partial: Callable[[str], Result]
@@ -468,16 +532,17 @@ def _run_exact(loop: _Loop, state: np.ndarray) -> None:
     n_steps = time.size - 1
     for k in range(n_steps + 1):
         meas = meas_at(time[k])
-        c1 = command(ops, state, _target_tuple(half, 2 * k), meas, None)
-        rec.put(k, state, c1, c1.vv, meas)
+        est = loop.estimate_at(time[k])
+        c1 = command(ops, state, _target_tuple(half, 2 * k), meas, None, est)
+        rec.put(k, state, c1, c1.vv, meas, est)
         if k == n_steps:
             break
         mid = _target_tuple(half, 2 * k + 1)
         end = _target_tuple(half, 2 * k + 2)
         k1 = derivative(ops, state, c1)
-        k2 = derivative(ops, s2 := state + 0.5 * dt * k1, command(ops, s2, mid, meas, None))
-        k3 = derivative(ops, s3 := state + 0.5 * dt * k2, command(ops, s3, mid, meas, None))
-        k4 = derivative(ops, s4 := state + dt * k3, command(ops, s4, end, meas, None))
+        k2 = derivative(ops, s2 := state + 0.5 * dt * k1, command(ops, s2, mid, meas, None, est))
+        k3 = derivative(ops, s3 := state + 0.5 * dt * k2, command(ops, s3, mid, meas, None, est))
+        k4 = derivative(ops, s4 := state + dt * k3, command(ops, s4, end, meas, None, est))
         state = state + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         _check_finite(state, float(time[k + 1]), loop.first_trial, loop.partial)
 
@@ -499,12 +564,14 @@ def _run_sampled(loop: _Loop, state: np.ndarray) -> None:
             if cmd is not None:
                 state = tick_update(plan, state, cmd, period)
             meas = meas_at(time[k])
-            cmd = command(ops, state, _target_tuple(ts, k), meas, u_prev)
+            cmd = command(ops, state, _target_tuple(ts, k), meas, u_prev, loop.estimate_at(time[k]))
             u_prev = cmd.u
         assert cmd is not None
         # Between ticks the pose moves on under the held command.
         vv = cmd.vv if k % sub == 0 else virtual_point(state[..., POSE], alpha, beta)
-        rec.put(k, state, cmd, vv, meas)
+        # The estimates are recorded at every step (the leaders' filters run at the sensor
+        # instants, not at the ticks).
+        rec.put(k, state, cmd, vv, meas, loop.estimate_at(time[k]))
         if k == n_steps:
             break
         nxt = state.copy()

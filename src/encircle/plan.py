@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -30,7 +30,7 @@ from .control import LawOperators, max_stable_sample_period, sampled_spectral_ra
 from .errors import InputError, ScenarioError, UnstableSettingError
 from .filters import FilterOperators
 from .formation import FormationParams, adaptive_angle, circle_positions, heading_statistic
-from .layout import ANGLE, CHANNELS, FILT, POSE, VEHICLE_VARS
+from .layout import ANGLE, CHANNELS, ESTIMATE_VARS, FILT, POSE, VEHICLE_VARS
 from .noise import draw_noise
 from .scenario import Region, Scenario
 from .targets import Target, TargetState
@@ -44,7 +44,9 @@ else:
 __all__ = [
     "MEMORY_LIMIT_ENV",
     "Plan",
+    "RunSetup",
     "RunSize",
+    "Stability",
     "TimeGrid",
     "TrialDraws",
     "check_run_size",
@@ -347,8 +349,32 @@ def initial_state(
 
 
 # --------------------------------------------------------------- stability
-def check_sampled_stability(plan: Plan) -> None:
+class Stability(NamedTuple):
+    """The spectral radii :func:`check_sampled_stability` computed."""
+
+    spectral_radius: float  # of the sampled loop's tick-to-tick map at T_s
+    filter_spectral_radius: float | None  # rho(I - T_s k_c F) with the filter on, else None
+
+
+class RunSetup(NamedTuple):
+    """What a run computed before its first step: its operators and stability numbers.
+
+    :func:`~encircle.simulate` keeps it on the result (``Result.setup``) so that the
+    analysis written with the result (:func:`~encircle.analyze` with ``setup=``)
+    reuses them instead of computing them again.
+    """
+
+    plan: Plan
+    stability: Stability | None  # None: the run did not check (exact mode, allow_unstable)
+
+
+def check_sampled_stability(plan: Plan) -> Stability:
     """Refuse a sampled setting whose controller or filter is unstable.
+
+    Returns
+    -------
+    Stability
+        The spectral radii, when the setting is stable.
 
     Raises
     ------
@@ -370,6 +396,7 @@ def check_sampled_stability(plan: Plan) -> None:
             rho,
             best,
         )
+    frho: float | None = None
     if sc.filter.enabled:
         frho, best = sampled_filter_stability(plan, period)
         if frho >= 1.0:
@@ -381,6 +408,7 @@ def check_sampled_stability(plan: Plan) -> None:
                 frho,
                 best,
             )
+    return Stability(rho, frho)
 
 
 #: Largest leader count whose sampled-filter check uses dense eigenvalues.
@@ -531,8 +559,12 @@ def estimate_run(scenario: Scenario, trials: int = 1, record: str | int = "full"
         kept = trials * (METRIC_BYTES * n + METRIC_BYTES * ensemble)
     else:
         every = 1 if record == "full" else int(record)
-        # The recorded signals, and their copy into the result.
-        kept = 2.0 * trials * len(VEHICLE_VARS) * (steps / every + 1.0) * n * 8.0
+        # The recorded signals (with the leaders' estimates in the estimated mode), and
+        # their copy into the result.
+        rows = len(VEHICLE_VARS)
+        if sc.filter.target_velocity == "estimated":
+            rows += len(ESTIMATE_VARS)
+        kept = 2.0 * trials * rows * (steps / every + 1.0) * n * 8.0
     work = chunk * 8.0 * n * (24 + 6 * CHANNELS) + 8.0 * n * min(n, 300.0)
     return RunSize(
         bytes_steps=STEP_BYTES * steps,

@@ -40,9 +40,16 @@ from typing import Any, Literal
 import numpy as np
 
 from .errors import EncircleWarning, NumericalError, ScenarioError
-from .layout import ERROR_VARS, TARGET_VARS, VEHICLE_VARS
+from .layout import ERROR_VARS, ESTIMATE_TARGET_VARS, ESTIMATE_VARS, TARGET_VARS, VEHICLE_VARS
 from .metrics import QUANTILES
-from .plan import Plan, check_run_size, check_sampled_stability, draw_trials, make_plan, time_grid
+from .plan import (
+    RunSetup,
+    check_run_size,
+    check_sampled_stability,
+    draw_trials,
+    make_plan,
+    time_grid,
+)
 from .results import Result
 from .scenario import Scenario, load_scenario
 from .targets import Target, TargetState, virtual_target
@@ -55,6 +62,8 @@ VEHICLE_SCHEDULE_MIN = 1000
 CHUNK_TRIALS = 1024
 #: At most this many instants carry the ensemble percentiles of record="metrics".
 ENSEMBLE_POINTS = 201
+#: The end of a numerical failure's message: what the error's ``result`` holds.
+PARTIAL_NOTE = "the result up to the last good step is kept"
 #: Above this many vehicles the sampled stability check is skipped with a warning
 #: (an Arnoldi iteration on the 2N x 2N tick map takes longer than the run).
 STABILITY_CHECK_LIMIT = 20000
@@ -148,6 +157,7 @@ def simulate(
             "schedule", f"got {schedule!r}, expected 'auto', 'trials' or 'vehicles'"
         )
     plan = make_plan(sc, target)
+    stability = None
     if sc.mode == "sampled" and not sc.allow_unstable:
         if plan.n > STABILITY_CHECK_LIMIT:
             warnings.warn(
@@ -158,8 +168,9 @@ def simulate(
                 stacklevel=2,
             )
         else:
-            check_sampled_stability(plan)
-    return _Run(plan, trials, root, first_trial, kind, every, progress, schedule).execute()
+            stability = check_sampled_stability(plan)
+    setup = RunSetup(plan, stability)
+    return _Run(setup, trials, root, first_trial, kind, every, progress, schedule).execute()
 
 
 class _Run:
@@ -167,7 +178,7 @@ class _Run:
 
     def __init__(
         self,
-        plan: Plan,
+        setup: RunSetup,
         trials: int,
         root: int,
         first_trial: int,
@@ -178,7 +189,10 @@ class _Run:
     ) -> None:
         from .kernels import build
 
+        plan = setup.plan
         self.plan = plan
+        #: What the run computed before its first step, kept on the result.
+        self.setup = setup
         sc = plan.scenario
         self.sc = sc
         self.trials = trials
@@ -201,6 +215,7 @@ class _Run:
         self.ens_every = max(1, -(-self.n_steps // (ENSEMBLE_POINTS - 1)))
         self.n_rec = 0 if kind == "metrics" else self.n_steps // every + 1
         self.m = int(plan.leaders.size)
+        self.erec: np.ndarray | None = None
 
     # ----------------------------------------------------------- chunk inputs
     def _chunk_inputs(self, c0: int, c1: int) -> tuple[np.ndarray, np.ndarray]:
@@ -228,6 +243,7 @@ class _Run:
             ens_every=self.ens_every,
         )
         fail = out.fail
+        self.erec = out.erec
         self.poses = np.full((trials, 3), np.nan)
         self.redraws = np.zeros(trials, dtype=np.int64)
         chunk = trials if self.kind == "full" and self.schedule == "trials" else CHUNK_TRIALS
@@ -263,6 +279,7 @@ class _Run:
         summary = None
         if metrics:
             summary = self._summary(out.acc, out.lastbad, out.fsq)
+            summary["target_velocity_rmse"] = self._velocity_rmse(out.vsq)
             summary.update(self._body_metrics(out))
         counts = {
             "safety_infeasible": out.infeas.astype(float),
@@ -304,6 +321,12 @@ class _Run:
             out["filter_rmse"] = np.full(lastbad.shape, np.nan)
         return out
 
+    def _velocity_rmse(self, vsq: np.ndarray) -> np.ndarray:
+        """``target_velocity_rmse`` from the kernels' sums of squared errors (NaN when off)."""
+        if self.sc.filter.target_velocity != "estimated":
+            return np.full(vsq.shape, np.nan)
+        return np.sqrt(vsq / (self.n_half * self.m))
+
     def _quantiles(self, ens: np.ndarray, n_e: int) -> dict[str, np.ndarray]:
         """Ensemble percentiles of the worst vehicle's C1-C3 errors at the first n_e instants."""
         return {
@@ -331,6 +354,15 @@ class _Run:
             for v, name in enumerate(VEHICLE_VARS):
                 data[name] = rec[:, v, : idx.size]
         steps = self.steps
+        erec = self.erec
+        if erec is not None and erec.shape[2] > 0:
+            # The leaders' estimates, NaN for followers (like the measurements).
+            for v, name in enumerate(ESTIMATE_VARS):
+                arr = np.full((self.trials, idx.size, self.plan.n), np.nan)
+                arr[:, :, self.plan.leaders] = erec[:, v, : idx.size]
+                data[name] = arr
+            for c, name in enumerate(ESTIMATE_TARGET_VARS):
+                data[name] = np.ascontiguousarray(steps.v[idx, c])
         rv, _ = virtual_target(
             TargetState(steps.r[idx], steps.v[idx], steps.theta[idx], steps.omega[idx]),
             self.plan.vehicle.alpha,
@@ -355,6 +387,7 @@ class _Run:
             quantiles=quant,
             trial_count=self.trials,
             counts=counts,
+            setup=self.setup,
         )
 
     def _fail(
@@ -373,7 +406,7 @@ class _Run:
         msg = (
             f"numerical failure at t = {t:.4g} s: vehicle {vehicle + 1} (trial "
             f"{self.first_trial + trial}) {what}, pose {np.array2string(pose, precision=4)}; "
-            "the result up to the last good step is kept"
+            f"{PARTIAL_NOTE}"
         )
         quant = None
         if self.kind == "metrics":
