@@ -29,7 +29,8 @@ __all__ = ["COMPILE_SECONDS", "compile_notice"]
 #: Seconds a cold run spends compiling, by mode, rounded: the CPU time (user) of
 #: ``encircle run PRESET -q --no-plots`` with ``NUMBA_CACHE_DIR`` an empty folder,
 #: minus that of the same run with the cache filled (paper-sim-case1, exact: 56.1 s
-#: - 2.9 s; paper-experiment, sampled: 58.7 s - about 3 s). CPU time, not wall time:
+#: - 2.9 s; paper-experiment, sampled: 58.7 s cold, its warm run taken as the exact
+#: one's, not measured). CPU time, not wall time:
 #: on the shared 2-core machine of the measurement the wall times were 337 s and
 #: 537 s (other jobs running); an unloaded machine compiles in about the CPU time.
 COMPILE_SECONDS = {"exact": 53, "sampled": 56}
