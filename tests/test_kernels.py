@@ -529,7 +529,20 @@ def test_the_compiled_filter_equals_the_reference_team_filter(grid: int, seed: i
     if grid:
         barrier.bin_points(w[VVX], w[VVY], sf.cell, cx, cy, start, fill, order)
     barrier.filter_inputs(
-        0, n, state, w, md.law, sf, scr.a[0], scr.b[0], cx, cy, start, order, trow
+        0,
+        n,
+        state,
+        w,
+        md.law.alpha,
+        md.law.beta,
+        sf,
+        scr.a[0],
+        scr.b[0],
+        cx,
+        cy,
+        start,
+        order,
+        trow,
     )
     ref, _ = safety.filter_inputs(
         pts, nom, distance=sf.d_pair, sensing_radius=math.sqrt(sf.sensing2), gamma=sf.gamma,
@@ -553,6 +566,50 @@ def test_two_groups_crossing_head_on_do_not_collide() -> None:
     assert on.metrics["collisions"] == 0
     assert on.metrics["min_separation"] >= 0.2 - 2e-3
     assert on.metrics["final_max_abs_err_radius"] < 0.05  # and the team still encloses
+
+
+#: A start of Case 1 (seed 11, trial 12, rounded) where vehicles 2 and 6 must swap sides
+#: behind the target: without the escape rule they stall against the target's keep-out
+#: disc and each other for good.
+CROSSING = [[-2.01, 2.28, 2.84], [-2.33, -0.41, 1.72], [-2.77, 0.62, 4.98],
+            [-3.89, -1.22, 5.45], [-3.86, 1.39, 2.53], [-1.69, 1.24, 0.39]]  # fmt: skip
+
+
+@pytest.mark.parametrize("schedule", ["trials", "vehicles"])
+def test_the_escape_rule_resolves_a_crossing_deadlock(schedule: str) -> None:
+    data = _case1(duration=30.0, **{"sensor.covariance": 0.0}).to_dict()
+    del data["vehicles"]["initial_region"]
+    data["vehicles"]["initial_poses"] = CROSSING
+    sc = encircle.load_scenario(data).replace(**{"safety.enabled": True})
+    stuck = encircle.simulate(sc.replace(**{"safety.escape": False}), record="metrics").metrics
+    assert stuck["safety_deadlocks"] == 2 and stuck["final_max_abs_err_radius"] > 1.0
+    free = encircle.simulate(sc, record="metrics", schedule=schedule).metrics
+    assert free["safety_deadlocks"] == 0
+    assert free["final_max_abs_err_radius"] < 0.05 * 2.0  # C1 met
+    assert free["collisions"] == 0 and free["min_separation"] >= 0.2 - 2e-3
+
+
+@pytest.mark.slow
+def test_case1_from_random_starts_with_safety_meets_c1_to_c3() -> None:
+    """250 random starts of Case 1 (seed 11), the filter with its defaults: no collision,
+    bodies at least 2 rho - 2 mm apart, C1 and C2 in at least 99 % of the trials; C3 (and
+    so C1-C3) in at least 99 % without the measurement noise, whose heading jitter alone
+    decides C3 (about a third of the trials miss it with the noise, filter on or off)."""
+    from encircle.report import HEADING_TOL, RADIUS_TOL, SPACING_TOL
+
+    trials = 250
+    for noise in (0.01, 0.0):
+        sc = _case1(**{"safety.enabled": True, "sensor.covariance": noise})
+        m = encircle.simulate(sc, trials=trials, seed=11, record="metrics").trial_metrics
+        assert np.all(m["collisions"] == 0)
+        assert m["min_separation"].min() >= 2 * 0.1 - 2e-3
+        ok = (m["final_max_abs_err_radius"] < RADIUS_TOL * 2.0) & (
+            m["final_max_abs_err_spacing"] < SPACING_TOL * 2 * math.pi / 6
+        )
+        assert ok.sum() >= 0.99 * trials
+        if noise == 0.0:
+            ok &= m["final_max_abs_err_heading"] < HEADING_TOL
+            assert ok.sum() >= 0.99 * trials
 
 
 def test_a_team_of_20_on_the_smallest_feasible_circle_stays_apart() -> None:

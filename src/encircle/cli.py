@@ -199,6 +199,30 @@ SetOpt = Annotated[
 ]
 
 
+# The robotics logs (docs/viewing.md): Rerun's .rrd and Foxglove's MCAP, beside the result.
+_RerunOpt = Annotated[bool, typer.Option("--rerun", help="Also write run.rrd (Rerun).")]
+_McapOpt = Annotated[bool, typer.Option("--mcap", help="Also write run.mcap (Foxglove).")]
+#: The packages of each optional feature, and the extra that installs them.
+_EXTRAS = {
+    "view": (("bokeh",), "view"),
+    "--rerun": (("rerun",), "logs"),
+    "--mcap": (("mcap", "mcap_protobuf", "foxglove_schemas_protobuf"), "logs"),
+}
+
+
+def _require(feature: str) -> None:
+    """Refuse, in one line, a feature whose optional packages are not installed."""
+    import importlib.util
+
+    modules, extra = _EXTRAS[feature]
+    missing = [m for m in modules if importlib.util.find_spec(m) is None]
+    if missing:
+        raise fail(
+            f"{feature}: needs {', '.join(missing)}, not installed; expected the "
+            f"{extra!r} extra (pip install 'encircle[{extra}]')"
+        )
+
+
 @contextmanager
 def _warnings_as_lines() -> Iterator[None]:
     """Show library warnings as one 'warning:' line each, not Python's two-line form."""
@@ -355,6 +379,8 @@ def run(
             "percentiles only), or K (every K-th step).",
         ),
     ] = "full",
+    rerun: _RerunOpt = False,
+    mcap: _McapOpt = False,
 ) -> None:
     """Simulate a scenario, save the result and figures, print the C1-C3 metrics.
 
@@ -372,6 +398,11 @@ def run(
     if trials < 1:
         raise fail(f"--trials: got {trials}, expected a whole number >= 1")
     keep = _parse_record(record)
+    logs = [k for k, on in (("rerun", rerun), ("mcap", mcap)) if on]
+    for kind in logs:
+        _require(f"--{kind}")
+    if keep == "metrics" and logs:
+        raise fail(f"--record: got 'metrics' with --{logs[0]}, expected --record full or K")
     if keep == "metrics" and (csv or mat):
         raise fail(
             f"--record: got 'metrics' with {'--csv' if csv else '--mat'}, expected "
@@ -391,6 +422,7 @@ def run(
             quiet=quiet,
             no_plots=no_plots,
             animate=animate,
+            logs=logs,
         )
 
 
@@ -425,8 +457,9 @@ def _run_into(
     quiet: bool,
     no_plots: bool,
     animate: bool,
+    logs: list[Any] | None = None,
 ) -> None:
-    """The run command once its inputs are checked: simulate, save, draw, report."""
+    """The run command once its inputs are checked: simulate, save, draw, log, report."""
     from .simulate import simulate
 
     def save_partial(exc: NumericalError) -> str:
@@ -454,6 +487,11 @@ def _run_into(
     else:
         with _warnings_as_lines():
             _figures(result, directory, plots=not no_plots, animate=animate, quiet=quiet)
+        if logs:
+            from .logs import write_logs
+
+            files = guarded(lambda: write_logs(result, directory, logs))
+            _note(f"logs: {', '.join(str(f) for f in files)}", quiet)
     if not quiet:
         console.print(_metrics_table(result))
         console.print(f"result written to {directory}", highlight=False, soft_wrap=True)
@@ -658,6 +696,30 @@ def sweep_command(
     scheduler: Annotated[
         str | None, typer.Option("--scheduler", help="Address of an existing Dask scheduler.")
     ] = None,
+    slurm: Annotated[
+        bool, typer.Option("--slurm", help="Run the workers as SLURM batch jobs (dask-jobqueue).")
+    ] = False,
+    pbs: Annotated[bool, typer.Option("--pbs", help="Run the workers as PBS batch jobs.")] = False,
+    partition: Annotated[
+        str | None, typer.Option("--partition", help="Batch jobs: partition (PBS: queue).")
+    ] = None,
+    account: Annotated[
+        str | None, typer.Option("--account", help="Batch jobs: account to charge.")
+    ] = None,
+    walltime: Annotated[
+        str | None, typer.Option("--walltime", help="Batch jobs: time limit, [D-]HH:MM:SS.")
+    ] = None,
+    job_cores: Annotated[
+        int | None, typer.Option("--job-cores", help="Batch jobs: cores (workers) per job.")
+    ] = None,
+    job_memory: Annotated[
+        str | None, typer.Option("--job-memory", help="Batch jobs: memory per job, e.g. 4GB.")
+    ] = None,
+    jobs: Annotated[int | None, typer.Option("--jobs", help="Batch jobs: how many.")] = None,
+    job_extra: Annotated[
+        list[str] | None,
+        typer.Option("--job-extra", help="Batch jobs: one more #SBATCH/#PBS directive (repeat)."),
+    ] = None,
     dry_run: Annotated[
         bool, typer.Option("--dry-run", help="List the cells and the estimated cost; run nothing.")
     ] = False,
@@ -681,12 +743,50 @@ def sweep_command(
         return
     if (file is None) == (study is None):
         raise fail("sweep: expected a sweep file or --study NAME (exactly one)")
-    if workers is not None and scheduler is not None:
-        raise fail("--workers: got both --workers and --scheduler, expected at most one")
+    where = [
+        name
+        for name, given in (
+            ("--workers", workers is not None),
+            ("--scheduler", scheduler is not None),
+            ("--slurm", slurm),
+            ("--pbs", pbs),
+        )
+        if given
+    ]
+    if len(where) > 1:
+        raise fail(f"{where[0]}: got {' and '.join(where)}, expected at most one")
     source = str(guarded(lambda: study_path(study)) if study is not None else file)
     spec = guarded(lambda: load_sweep_spec(source))
+    job_options = {
+        key: value
+        for key, value in (
+            ("partition", partition),
+            ("account", account),
+            ("walltime", walltime),
+            ("cores", job_cores),
+            ("memory", job_memory),
+            ("jobs", jobs),
+            ("extra", job_extra or None),
+        )
+        if value is not None
+    }
+    cluster: dict[str, Any] | None = None
+    if slurm or pbs:
+        cluster = {"system": "slurm" if slurm else "pbs", **job_options}
+    elif job_options:
+        option = {"cores": "job-cores", "memory": "job-memory", "extra": "job-extra"}
+        first = next(iter(job_options))
+        raise fail(
+            f"--{option.get(first, first)}: a batch-job option, expected with --slurm or --pbs"
+        )
+    profile = None
+    if cluster is not None:
+        from .sweep.cluster import resolve_profile
+
+        options = cluster
+        profile = guarded(lambda: resolve_profile(spec.cluster, options))
     if dry_run:
-        _sweep_dry_run(spec, out, workers, scheduler, estimate_cost)
+        _sweep_dry_run(spec, out, workers, scheduler, estimate_cost, profile)
         return
     if out is None:
         raise fail("--out: missing, expected an output directory for the results")
@@ -698,6 +798,7 @@ def sweep_command(
                 folder,
                 workers=workers,
                 scheduler=scheduler,
+                cluster=profile,
                 progress=False if quiet else None,
             )
         )
@@ -728,7 +829,12 @@ def sweep_command(
 
 
 def _sweep_dry_run(
-    spec: Any, out: str | None, workers: int | None, scheduler: str | None, estimate: Any
+    spec: Any,
+    out: str | None,
+    workers: int | None,
+    scheduler: str | None,
+    estimate: Any,
+    profile: Any = None,
 ) -> None:
     import os
 
@@ -749,6 +855,8 @@ def _sweep_dry_run(
             table.add_row(str(cell), spec.describe(cell), str(spec.cell_seed(cell)))
     console.print(table)
     n_workers = workers if workers else (None if scheduler else os.cpu_count() or 1)
+    if profile is not None:
+        n_workers = profile.jobs * profile.workers_per_job
     lines = [
         f"cells {cost.cells}, trials per cell {spec.trials}, tasks {cost.tasks} "
         f"({spec.trials_per_task} trials each), still to run {cost.todo_tasks}",
@@ -763,6 +871,61 @@ def _sweep_dry_run(
             )
     for line in lines:
         console.print(line, highlight=False)
+    if profile is not None:
+        from .sweep.cluster import job_script
+
+        console.print(
+            f"{profile.jobs} {profile.system.upper()} job(s) of {profile.workers_per_job} "
+            "worker(s), each running this script:",
+            highlight=False,
+        )
+        console.print(guarded(lambda: job_script(profile)), highlight=False, soft_wrap=True)
+
+
+# ---------------------------------------------------------------- view
+@app.command("view")
+def view_command(
+    path: Annotated[Path, typer.Argument(help="A run folder or a sweep folder.")],
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Write the page to this HTML file instead.")
+    ] = None,
+    port: Annotated[int, typer.Option("--port", help="Port on 127.0.0.1 (0: a free one).")] = 0,
+    no_open: Annotated[bool, typer.Option("--no-open", help="Do not open a browser.")] = False,
+) -> None:
+    """Show a run or a sweep in the browser: served on 127.0.0.1, or one offline HTML file."""
+    _require("view")
+    from .view.pages import page_of
+    from .view.serve import PageServer
+
+    # The port is bound first: a port in use is refused before the page is built.
+    server = guarded(lambda: PageServer("", port)) if out is None else None
+    try:
+        html, note = guarded(lambda: page_of(path))
+    except BaseException:
+        if server is not None:
+            server.close()
+        raise
+    _note(note, False)
+    if out is not None:
+        from .view import write_page
+
+        target = out
+        written = guarded(lambda: write_page(html, target))
+        console.print(f"wrote {written}", highlight=False, soft_wrap=True)
+        return
+    assert server is not None  # bound above when there is no --out
+    server.publish(html)
+    console.print(f"serving {path} at {server.url} (Ctrl-C to stop)", highlight=False)
+    if not no_open:
+        import webbrowser
+
+        webbrowser.open(server.url)
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.close()
 
 
 # ---------------------------------------------------------------- agent, world, launch
@@ -903,15 +1066,19 @@ def world_cmd(
     runtime: _RuntimeOptions,
     log: Annotated[str | None, typer.Option("--log", help="Write the record (.npz) here.")] = None,
     summary: _RtSummary = None,
+    rerun: Annotated[str | None, typer.Option("--rerun", help="Write a Rerun .rrd live.")] = None,
+    mcap: Annotated[str | None, typer.Option("--mcap", help="Write an MCAP file live.")] = None,
 ) -> None:
     """Emulate the plant and the camera, run the clock and log the run."""
     from .runtime.config import DEFAULT_ENDPOINT
     from .runtime.launch import read_scenario, run_world
 
+    live: dict[Any, str] = {k: p for k, p in (("rerun", rerun), ("mcap", mcap)) if p is not None}
+
     def go() -> World:
         cfg = runtime.config(DEFAULT_ENDPOINT)
         _warn_insecure(cfg)
-        return run_world(read_scenario(scenario), cfg, log, summary)
+        return run_world(read_scenario(scenario), cfg, log, summary, live)
 
     world = guarded(go)
     if not world.done:
@@ -928,6 +1095,8 @@ def launch_cmd(
         typer.Option("--kill", help="VEHICLE@T[:T2]: kill at run time T s, restart at T2 s."),
     ] = None,
     no_plots: Annotated[bool, typer.Option("--no-plots", help="Do not draw figures.")] = False,
+    rerun: _RerunOpt = False,
+    mcap: _McapOpt = False,
 ) -> None:
     """Start the world and one agent process per vehicle, run, stop them, save the result.
 
@@ -951,7 +1120,10 @@ def launch_cmd(
         cfg = runtime.config(DEFAULT_ENDPOINT)
         _warn_insecure(cfg)
         kills = [Kill.parse(k) for k in kill or []]
-        report = launch(read_scenario(scenario), out, cfg, kills=kills)
+        live = [k for k, on in (("rerun", rerun), ("mcap", mcap)) if on]
+        for kind in live:
+            _require(f"--{kind}")
+        report = launch(read_scenario(scenario), out, cfg, kills=kills, live=live)  # type: ignore[arg-type]
         w = report.world
         rejected = sum(w.get("rejected", {}).values())
         console.print(

@@ -25,7 +25,14 @@ import numba as nb
 import numpy as np
 
 from ._jit import jit
-from .barrier import bin_points, count_infeasible, deadlocks, filter_inputs, separations
+from .barrier import (
+    bin_points,
+    count_infeasible,
+    deadlocks,
+    escape_step,
+    filter_inputs,
+    separations,
+)
 from .phases import (
     accumulate,
     arc,
@@ -52,7 +59,7 @@ from .phases import (
     virtual_points,
 )
 from .rk4 import combine, rk4_step, stage
-from .structures import BLOCK, TCS, TSN, TTH, VVX, VVY, Scratch
+from .structures import BLOCK, NOMX, NOMY, TCS, TSN, TTH, UX, UY, VVX, VVY, Scratch
 
 __all__ = ["run_vehicles"]
 
@@ -124,8 +131,8 @@ def sweep_filter(st, w, law, sf, scr, trow):  # type: ignore[no-untyped-def]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
         filter_inputs(
-            lo, min(n, lo + BLOCK), st, w, law, sf, scr.a, scr.b, scr.cx, scr.cy, scr.start,
-            scr.order, trow,
+            lo, min(n, lo + BLOCK), st, w, law.alpha, law.beta, sf, scr.a, scr.b, scr.cx,
+            scr.cy, scr.start, scr.order, trow,
         )  # fmt: skip
 
 
@@ -135,6 +142,20 @@ def safe_inputs(st, w, law, sf, scr, trow):  # type: ignore[no-untyped-def]
     if sf.grid:
         bin_points(w[VVX], w[VVY], sf.cell, scr.cx, scr.cy, scr.start, scr.fill, scr.order)
     sweep_filter(st, w, law, sf, scr, trow)
+
+
+@jit()
+def refilter(st, w, lw, md, trow, scr):  # type: ignore[no-untyped-def]
+    """The end of a command again from its nominal inputs (``w[NOMX], w[NOMY]``): the
+    safety filter, [v, omega] and the speed statistic, after the escape state changed
+    (the same numbers as the whole command again)."""
+    for i in range(st.shape[0]):
+        w[UX, i] = w[NOMX, i]
+        w[UY, i] = w[NOMY, i]
+    safe_inputs(st, w, md.law, md.safety, scr, trow)
+    sweep_unicycle_inputs(w, md.law)
+    if md.formation.adaptive:
+        sweep_speed_statistic(st, w, lw, md.law, md.adj, md.formation)
 
 
 @jit(parallel=True, _nrt=True)
@@ -338,6 +359,7 @@ def sampled_step(tr, k, st, w, lw, md, tl, noise, out, scr):  # type: ignore[no-
         if md.safety.on:
             sweep_take_sampled(w)
             safe_inputs(st, w, law, md.safety, scr, trow)
+            escape_step(0, st.shape[0], w, md.safety, trow)
         sweep_sampled_inputs(st, w, law, fm, tl.truth[k], out.metrics != 0, full, md.safety.on != 0)
         if fm.adaptive:
             sweep_speed_statistic(st, w, lw, law, md.adj, fm)
@@ -373,6 +395,9 @@ def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr):  #
                 si = tl.midx[k]
                 srow = tl.sample_r[si]
                 command(st, w, lw, md, tl.tgt[2 * k], srow, noise, tr, si, mine)
+                if md.safety.on and escape_step(0, st.shape[0], w, md.safety, tl.tgt[2 * k]) > 0:
+                    # An escape started or ended: the step's command again, with the new state.
+                    refilter(st, w, lw, md, tl.tgt[2 * k], mine)
                 observe(tr, k, st, w, lw, md, tl, out, False, mine, True)
                 if k == tl.n_steps:
                     break
