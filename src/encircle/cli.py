@@ -19,7 +19,7 @@ import sys
 import tempfile
 import warnings
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
@@ -474,7 +474,10 @@ def _run_into(
         span = f"0..{partial.time[-1]:g} s" if partial.time.size else "no steps"
         return f"the partial result ({span}) is saved in '{directory}'"
 
-    with _warnings_as_lines(), _ProgressBar(sc.name, quiet) as bar:
+    from .compile_notice import compile_notice
+
+    notice = compile_notice(sc.mode, err_console) if not quiet else nullcontext()
+    with _warnings_as_lines(), _ProgressBar(sc.name, quiet) as bar, notice:
         result = guarded(
             lambda: simulate(sc, trials=trials, progress=bar, record=keep), save_partial
         )
