@@ -678,6 +678,11 @@ def reproduce(
 EXIT_INTERRUPTED = 130
 
 
+def _batch(help: str) -> Any:
+    """A batch-job option of ``sweep`` (its flag from the parameter's name)."""
+    return typer.Option(help=f"Batch jobs: {help}")
+
+
 @app.command("sweep")
 def sweep_command(
     file: Annotated[
@@ -700,25 +705,14 @@ def sweep_command(
         bool, typer.Option("--slurm", help="Run the workers as SLURM batch jobs (dask-jobqueue).")
     ] = False,
     pbs: Annotated[bool, typer.Option("--pbs", help="Run the workers as PBS batch jobs.")] = False,
-    partition: Annotated[
-        str | None, typer.Option("--partition", help="Batch jobs: partition (PBS: queue).")
-    ] = None,
-    account: Annotated[
-        str | None, typer.Option("--account", help="Batch jobs: account to charge.")
-    ] = None,
-    walltime: Annotated[
-        str | None, typer.Option("--walltime", help="Batch jobs: time limit, [D-]HH:MM:SS.")
-    ] = None,
-    job_cores: Annotated[
-        int | None, typer.Option("--job-cores", help="Batch jobs: cores (workers) per job.")
-    ] = None,
-    job_memory: Annotated[
-        str | None, typer.Option("--job-memory", help="Batch jobs: memory per job, e.g. 4GB.")
-    ] = None,
-    jobs: Annotated[int | None, typer.Option("--jobs", help="Batch jobs: how many.")] = None,
+    partition: Annotated[str | None, _batch("partition (PBS: queue).")] = None,
+    account: Annotated[str | None, _batch("account to charge.")] = None,
+    walltime: Annotated[str | None, _batch("time limit, [D-]HH:MM:SS.")] = None,
+    job_cores: Annotated[int | None, _batch("cores (workers) per job.")] = None,
+    job_memory: Annotated[str | None, _batch("memory per job, e.g. 4GB.")] = None,
+    jobs: Annotated[int | None, _batch("how many.")] = None,
     job_extra: Annotated[
-        list[str] | None,
-        typer.Option("--job-extra", help="Batch jobs: one more #SBATCH/#PBS directive (repeat)."),
+        list[str] | None, _batch("one more #SBATCH/#PBS directive (repeat).")
     ] = None,
     dry_run: Annotated[
         bool, typer.Option("--dry-run", help="List the cells and the estimated cost; run nothing.")

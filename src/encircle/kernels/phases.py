@@ -394,6 +394,30 @@ def track_samples(lo, hi, k, lw, law, filt, tl, noise, tr):  # type: ignore[no-u
 
 
 @jit(forceinline=True)
+def consensus_q(i, k, b, vdeg, p, w, lw, nx, ny, rates, deg, rx, ry):  # type: ignore[no-untyped-def]
+    """q_i of (14)-(15) from its parts, as (qx, qy):
+    b [r_vobj' - k (r_hat_i - r_vobj)] - k (vdeg r_hat_i - sum_j a_ij r_hat_j), plus
+    (M R')_i = deg R_i' - sum_j a_ij R_j' when ``rates`` (the formation moves).
+
+    ``p``: vehicle i's leader row (its own estimates of the virtual target), or -1 for
+    a vehicle that does not hear the target; ``b``: the weight of that link; ``vdeg``:
+    the weighted in-degree over the vehicles, ``deg`` with the target link; ``nx, ny``:
+    the neighbour sums of r_hat_j, m; ``rx, ry``: those of R_j', m/s.
+    """
+    lx = 0.0
+    ly = 0.0
+    if p >= 0:
+        lx = b * (lw[VOX, p] - k * (w[RHX, i] - lw[ROX, p]))
+        ly = b * (lw[VOY, p] - k * (w[RHY, i] - lw[ROY, p]))
+    qx = lx - k * (vdeg * w[RHX, i] - nx)
+    qy = ly - k * (vdeg * w[RHY, i] - ny)
+    if rates:
+        qx = qx + deg * w[RDX, i] - rx
+        qy = qy + deg * w[RDY, i] - ry
+    return qx, qy
+
+
+@jit(forceinline=True)
 def law_rhs(lo, hi, w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
     """q_i of M U = q (14)-(15) (NOTES section 3) into ``w[QX], w[QY]``.
 
@@ -402,22 +426,14 @@ def law_rhs(lo, hi, w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
     """
     for i in range(lo, hi):
         nx, ny = neighbour_sums(i, w, adj, RHX, RHY)
-        k = law.gains[i]
-        p = law.lpos[i]
-        lx = 0.0
-        ly = 0.0
-        if p >= 0:
-            bi = law.b[i]
-            lx = bi * (lw[VOX, p] - k * (w[RHX, i] - lw[ROX, p]))
-            ly = bi * (lw[VOY, p] - k * (w[RHY, i] - lw[ROY, p]))
-        qx = lx - k * (law.vdeg[i] * w[RHX, i] - nx)
-        qy = ly - k * (law.vdeg[i] * w[RHY, i] - ny)
+        rx = 0.0
+        ry = 0.0
         if fm.adaptive:
             rx, ry = neighbour_sums(i, w, adj, RDX, RDY)
-            qx = qx + law.deg[i] * w[RDX, i] - rx
-            qy = qy + law.deg[i] * w[RDY, i] - ry
-        w[QX, i] = qx
-        w[QY, i] = qy
+        w[QX, i], w[QY, i] = consensus_q(
+            i, law.gains[i], law.b[i], law.vdeg[i], law.lpos[i], w, lw, nx, ny,
+            fm.adaptive, law.deg[i], rx, ry,
+        )  # fmt: skip
 
 
 # -------------------------------------------------------------------- solves

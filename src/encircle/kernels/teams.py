@@ -32,6 +32,7 @@ and the per-trial fields of :class:`~.structures.Scratch` (``scr``) of one trial
 from __future__ import annotations
 
 from ._jit import jit
+from .phases import consensus_q
 from .structures import (
     MX,
     MY,
@@ -292,19 +293,11 @@ def team_law_rhs(lo, hi, w, lw, law, adj, tm, scr, sampled):  # type: ignore[no-
                 rx += w[RDX, j]
                 ry += w[RDY, j]
         k = law.gains[i]
-        p = law.lpos[i]
-        lx = 0.0
-        ly = 0.0
-        if p >= 0 and scr.bt[i] != 0.0:
-            lx = lw[VOX, p] - k * (w[RHX, i] - lw[ROX, p])
-            ly = lw[VOY, p] - k * (w[RHY, i] - lw[ROY, p])
-        qx = lx - k * (scr.vd[i] * w[RHX, i] - nx)
-        qy = ly - k * (scr.vd[i] * w[RHY, i] - ny)
-        if tm.respace:
-            qx = qx + scr.dg[i] * w[RDX, i] - rx
-            qy = qy + scr.dg[i] * w[RDY, i] - ry
-        w[QX, i] = qx
-        w[QY, i] = qy
+        # A leader whose view of the target is down is a follower for now (row -1).
+        p = law.lpos[i] if scr.bt[i] != 0.0 else -1
+        w[QX, i], w[QY, i] = consensus_q(
+            i, k, scr.bt[i], scr.vd[i], p, w, lw, nx, ny, tm.respace, scr.dg[i], rx, ry
+        )
 
 
 @jit(forceinline=True)
