@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..errors import ResultFileError, ScenarioError
+from ..files import atomic_write, new_file_mode
 from ..jsondata import to_json_data
 from ..metrics import SUMMARY_METRICS
 from .spec import SweepSpec, Task, digest, is_zip_dim
@@ -235,6 +236,7 @@ class Store:
             # fletcher32: a checksum per chunk, verified by HDF5 when the file is read.
             encoding = {str(v): {"fletcher32": True} for v in ds.data_vars}
             ds.to_netcdf(tmp, engine="h5netcdf", encoding=encoding)
+            os.chmod(tmp, new_file_mode())
             os.replace(tmp, self.result_path)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
@@ -243,20 +245,6 @@ class Store:
 
 def _sha256(payload: bytes) -> str:
     return hashlib.sha256(payload).hexdigest()
-
-
-def atomic_write(path: Path, payload: bytes) -> None:
-    """Write to a temporary file in the same folder, fsync, then rename over ``path``."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(payload)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def read_manifest(folder: str | Path) -> dict[str, Any]:

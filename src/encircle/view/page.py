@@ -12,12 +12,12 @@ attempt to reach another host.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
 from typing import Any
+
+from ..files import atomic_write
 
 __all__ = ["CONTENT_SECURITY_POLICY", "Behaviour", "page_document", "standalone_html", "write_page"]
 
@@ -102,13 +102,4 @@ def write_page(html: str, path: str | Path) -> Path:
     OSError
         The folder does not exist or cannot be written (the error names the file).
     """
-    out = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=".encircle-view-", suffix=".html", dir=out.parent or ".")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(html)
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return out
+    return atomic_write(path, html.encode("utf-8"))
