@@ -8,8 +8,10 @@ an interrupted sweep resumes where it stopped.
 
 from __future__ import annotations
 
+import logging
 import threading
 from collections.abc import Mapping
+from concurrent.futures import CancelledError
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -182,6 +184,11 @@ def sweep(
     return ds
 
 
+def _lost_gather(record: logging.LogRecord) -> bool:
+    """False for the scheduler's "Couldn't gather keys" record (a job ended under a task)."""
+    return not record.getMessage().startswith("Couldn't gather keys")
+
+
 def _run_dask(
     spec: SweepSpec,
     store: Store,
@@ -210,19 +217,32 @@ def _run_dask(
             client.cancel([f for f in futures if not f.done()])
 
     left = 0
-    with connection.watch(stop) as watch:
-        for fut in as_completed(futures):
-            task = futures[fut]
-            if fut.status == "cancelled":
-                left += 1
-            elif fut.status == "error":
-                failures.append(
-                    f"cell {task.cell} trials {task.first}..{task.stop - 1}: {fut.exception()!r}"
-                )
-            else:
-                store.write(task, fut.result())
-                report.advance()
-            fut.release()
+    # A gather that loses the race with a cancelled job is counted below; the
+    # scheduler's own log line about it would be a second line on stderr.
+    scheduler_log = logging.getLogger("distributed.scheduler")
+    scheduler_log.addFilter(_lost_gather)
+    try:
+        with connection.watch(stop) as watch:
+            for fut in as_completed(futures):
+                task = futures[fut]
+                if fut.status == "cancelled":
+                    left += 1
+                elif fut.status == "error":
+                    span = f"{task.first}..{task.stop - 1}"
+                    failures.append(f"cell {task.cell} trials {span}: {fut.exception()!r}")
+                else:
+                    try:
+                        value = fut.result()
+                    except CancelledError:
+                        # Cancelled between the status check and the gather: the jobs
+                        # ended under it, as for a future already marked cancelled.
+                        left += 1
+                    else:
+                        store.write(task, value)
+                        report.advance()
+                fut.release()
+    finally:
+        scheduler_log.removeFilter(_lost_gather)
     if left and watch is not None and watch.ended:
         raise EncircleError(
             f"every batch job ended (cancelled, or out of walltime) with {left} of "
