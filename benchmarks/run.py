@@ -199,17 +199,33 @@ def case_check_large() -> dict[str, Any]:
     return measure(10_000, 100)
 
 
-def _safety_on_off(off: Any, trials: int, repeat: int = 2) -> dict[str, Any]:
+#: Repetitions of each safety workload, the filter off and on interleaved.
+SAFETY_REPEAT = 3
+
+
+def _one_thread() -> None:
+    """One Numba thread for the safety workloads (set before numba is imported): they
+    are judged by process CPU time, which with more threads would also count the
+    threads' waiting."""
+    os.environ["NUMBA_NUM_THREADS"] = "1"
+
+
+def _safety_on_off(off: Any, trials: int, repeat: int = SAFETY_REPEAT) -> dict[str, Any]:
     """Time ``simulate(record='metrics')`` with the safety filter off and on, interleaved.
 
     The two runs alternate ``repeat`` times (the load of a shared machine drifts);
-    each is warmed up first on a short run. Returns the best time of each, every
-    time, and the worst trial's colliding pairs.
+    each is warmed up first on a short run. Each run is timed by process CPU time
+    (``time.process_time``; one Numba thread, :func:`_one_thread`) and by wall time.
+    Returns the best CPU time of each (``off``, ``on``), the best wall times, every
+    run, and the worst trial's colliding pairs.
     """
+    import numba
+
     import encircle
 
     scenarios = {"off": off, "on": off.replace(**{"safety.enabled": True})}
-    times: dict[str, list[float]] = {name: [] for name in scenarios}
+    cpu: dict[str, list[float]] = {name: [] for name in scenarios}
+    wall: dict[str, list[float]] = {name: [] for name in scenarios}
     metrics: dict[str, Any] = {}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -218,31 +234,40 @@ def _safety_on_off(off: Any, trials: int, repeat: int = 2) -> dict[str, Any]:
             encircle.simulate(warm, trials=min(trials, 4), record="metrics")
         for _ in range(repeat):
             for name, sc in scenarios.items():
+                c0 = time.process_time()
                 t0 = time.perf_counter()
                 metrics[name] = encircle.simulate(sc, trials=trials, record="metrics").metrics
-                times[name].append(time.perf_counter() - t0)
+                wall[name].append(time.perf_counter() - t0)
+                cpu[name].append(time.process_time() - c0)
     return {
-        "off": min(times["off"]),
-        "on": min(times["on"]),
-        "runs": times,
+        "off": min(cpu["off"]),
+        "on": min(cpu["on"]),
+        "wall_off": min(wall["off"]),
+        "wall_on": min(wall["on"]),
+        "runs": cpu,
+        "wall_runs": wall,
+        "threads": numba.get_num_threads(),
         "collisions_off": metrics["off"]["collisions"],
         "collisions_on": metrics["on"]["collisions"],
         "peak_mib": _peak_mib(),
     }
 
 
-def case_safety_mc(trials: int) -> dict[str, Any]:
+def case_safety_mc(trials: int, repeat: int = SAFETY_REPEAT) -> dict[str, Any]:
     """Case 1 Monte Carlo (record='metrics') with the safety filter and without."""
+    _one_thread()
     import encircle
 
-    return {"trials": trials, **_safety_on_off(encircle.load_scenario("paper-sim-case1"), trials)}
+    off = encircle.load_scenario("paper-sim-case1")
+    return {"trials": trials, **_safety_on_off(off, trials, repeat)}
 
 
 def safety_large_scenario(n: int, ticks: int) -> Any:
     """The P3 sampled team of ``n`` vehicles on the smallest circle the safety rule takes, x 1.25.
 
     The starts are spread over a square with room for the safe-start draws
-    (about 9 m^2 per vehicle).
+    (about 9 m^2 per vehicle). Unlike P3 it keeps the body metrics (the filter needs
+    them on, and the filter-off run is timed with them too).
     """
     sc = p3_scenario("sampled", n)
     half = 1.5 * math.sqrt(n)
@@ -250,6 +275,7 @@ def safety_large_scenario(n: int, ticks: int) -> Any:
         **{
             "duration": ticks * sc.dt,
             "vehicles.initial_region": {"x": [-half, half], "y": [-half, half]},
+            "safety.body_metrics": True,
         }
     )
     rep = sc.safety_feasibility()
@@ -257,11 +283,12 @@ def safety_large_scenario(n: int, ticks: int) -> Any:
     return sc.replace(**{"formation.radius": radius})
 
 
-def case_safety_large(n: int, ticks: int) -> dict[str, Any]:
+def case_safety_large(n: int, ticks: int, repeat: int = SAFETY_REPEAT) -> dict[str, Any]:
     """A sampled team of ``n`` vehicles, ``ticks`` ticks, record='metrics': safety on and off."""
+    _one_thread()
     off = safety_large_scenario(n, ticks)
     return {"vehicles": n, "ticks": ticks, "radius": off.formation.radius,
-            **_safety_on_off(off, 1)}  # fmt: skip
+            **_safety_on_off(off, 1, repeat)}  # fmt: skip
 
 
 def case_ceiling() -> dict[str, Any]:
@@ -445,13 +472,13 @@ def _targets(p1: dict[str, Any], p2: dict[str, Any], results: dict[str, Any]) ->
             f"{c['sampled_spectral_radius']}",
         ),
         (
-            "Case 1 Monte Carlo with safety <= 1.5x without",
+            "Case 1 Monte Carlo with safety <= 1.5x without (process CPU time, 1 thread)",
             sm["on"] <= 1.5 * sm["off"],
             f"{sm['on'] / sm['off']:.2f}x ({sm['on']:.1f} s vs {sm['off']:.1f} s, "
             f"{sm['trials']:,} trials)",
         ),
         (
-            "10,000-vehicle sampled team with safety <= 2x without",
+            "10,000-vehicle sampled team with safety <= 2x without (process CPU time, 1 thread)",
             sl["on"] <= 2 * sl["off"],
             f"{sl['on'] / sl['off']:.2f}x ({sl['on']:.1f} s vs {sl['off']:.1f} s, "
             f"{sl['ticks']:,} ticks, radius {sl['radius']:.0f} m)",
@@ -463,10 +490,11 @@ def _targets(p1: dict[str, Any], p2: dict[str, Any], results: dict[str, Any]) ->
     lines.append(f"- Every run (s): P2 {runs}; P3 sampled {runs3}; the table keeps the best.")
     for name, r in (("Case 1 Monte Carlo", sm), ("10,000-vehicle team", sl)):
         lines.append(
-            f"- Safety, {name}: every run (s, interleaved) off "
-            f"{', '.join(f'{t:.1f}' for t in r['runs']['off'])}, on "
-            f"{', '.join(f'{t:.1f}' for t in r['runs']['on'])}; colliding pairs (worst trial) "
-            f"{r['collisions_off']:.0f} off, {r['collisions_on']:.0f} on."
+            f"- Safety, {name}: every run (process CPU s, interleaved, {r['threads']} Numba "
+            f"thread) off {', '.join(f'{t:.1f}' for t in r['runs']['off'])}, on "
+            f"{', '.join(f'{t:.1f}' for t in r['runs']['on'])}; best wall time "
+            f"{r['wall_off']:.1f} s off, {r['wall_on']:.1f} s on; colliding pairs (worst "
+            f"trial) {r['collisions_off']:.0f} off, {r['collisions_on']:.0f} on."
         )
     lines.append(
         "- What the speed came from (found with a sampling profiler, `perf record -e "

@@ -682,3 +682,45 @@ def test_sampled_feasibility_refuses_a_circle_inside_the_tightened_distance() ->
     _sampled_team(3, **on, **{"formation.radius": near * (1 + 1e-9)})
     with pytest.raises(ScenarioError, match=r"the target distance .* \(the sampled form's d_2\)"):
         _sampled_team(3, **on, **{"formation.radius": near * (1 - 1e-9)})
+
+
+# ------------------------------------------------------------------ Case 1, paired
+def test_the_filter_does_not_stop_case1_enclosing_in_paired_trials() -> None:
+    """Case 1 from random starts (seed 11), the filter off and on, trial by trial.
+
+    A trial whose first draw of starts is safe (no redraw) starts from the same poses
+    with the same noise in both runs (the noise is drawn after the poses), so the filter
+    is the only difference. At most 1 % of the paired trials that meet C1-C3 without
+    the filter miss with it, and each such miss is C3 alone, its heading error within
+    1 mrad of the filter-off run's: the threshold crossed by the transient's trace, not
+    a team kept from its circle (docs/safety.md section 11: 10,000 trials on the same
+    draws).
+    """
+    from encircle import load_scenario, simulate
+    from encircle.report import HEADING_TOL, RADIUS_TOL, SPACING_TOL
+
+    trials = 500
+    sc = load_scenario("paper-sim-case1")
+    xi, n = sc.formation.radius, sc.vehicles.count
+
+    def met(m: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        c12 = (m["final_max_abs_err_radius"] < RADIUS_TOL * xi) & (
+            m["final_max_abs_err_spacing"] < SPACING_TOL * 2 * math.pi / n
+        )
+        return c12, c12 & (m["final_max_abs_err_heading"] < HEADING_TOL)
+
+    off = simulate(sc, trials=trials, seed=11, record="metrics").trial_metrics
+    on_sc = sc.replace(**{"safety.enabled": True})
+    on = simulate(on_sc, trials=trials, seed=11, record="metrics").trial_metrics
+    same = on["start_redraws"] == 0
+    met_off = met(off)[1] & same
+    c12_on, met_on = met(on)
+    # Enough pairs, and enough of them with the filter at work (a collision without it).
+    assert same.sum() >= trials // 3
+    assert (met_off & (off["collisions"] > 0)).sum() >= trials // 10
+    assert np.all(on["collisions"] == 0)
+    lost = np.flatnonzero(met_off & ~met_on)
+    assert lost.size <= 0.01 * met_off.sum(), f"trials {lost.tolist()}"
+    assert np.all(c12_on[lost])
+    shift = on["final_max_abs_err_heading"][lost] - off["final_max_abs_err_heading"][lost]
+    assert np.all(np.abs(shift) < 1e-3)

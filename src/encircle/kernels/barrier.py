@@ -24,8 +24,13 @@ cell list (:attr:`.structures.Safety.grid`): the points are binned into square
 cells of side the sensing radius, the occupied cells hashed into a table of at
 least 2N buckets filled by a counting sort (:func:`bin_points`), so each point is
 compared with the points of its 3 x 3 block of cells only and the cost stays linear
-in N. Both visit the neighbours in increasing index, so the half-planes (and the
-numbers) do not depend on which is used.
+in N. Both give the sensed vehicles in increasing index (the cell list sorts the few
+it collects), so the half-planes (and the numbers) do not depend on which is used.
+
+:func:`filter_inputs` is inlined: it settles the usual case of a small team (no two
+points within the sensing radius, no speed limits, no escape, every nominal input
+inside its target and obstacle half-planes) without a call, and calls
+:func:`_filter_all`, the filter with every half-plane, for the rest.
 """
 
 from __future__ import annotations
@@ -221,24 +226,92 @@ def _sensed(i, j, w, sf, a, b, k):  # type: ignore[no-untyped-def]
     return k
 
 
-@jit()
-def filter_inputs(lo, hi, st, w, alpha, beta, sf, a, b, cx, cy, start, order, trow):  # type: ignore[no-untyped-def]
-    """The filtered inputs of the vehicles lo <= i < hi into ``w[UX], w[UY]``, status ``w[SST]``.
+@jit(forceinline=True)
+def _apart(w, n, sensing2):  # type: ignore[no-untyped-def]
+    """True if no two of the n virtual points are within the sensing radius (then no
+    vehicle has a pair half-plane): one test per pair, the first close pair ends it."""
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx = w[VVX, i] - w[VVX, j]
+            dy = w[VVY, i] - w[VVY, j]
+            if dx * dx + dy * dy <= sensing2:
+                return False
+    return True
 
-    Reads every vehicle's virtual point ``w[VVX], w[VVY]`` (binned by
-    :func:`bin_points` into ``cx, cy, start, order`` when ``sf.grid``) and the target
-    row ``trow`` (its true position and velocity: the proximity sensor); ``alpha, beta``
-    the offset r_d (the speed limits' half-planes; scalars, not the law's group, which a
-    call would copy); ``a`` (N,
-    m_max, 2) and ``b`` (N, m_max) hold each vehicle's half-planes. The nominal input
-    is kept in ``w[NOMX], w[NOMY]``; a vehicle escaping a deadlock (``w[ESC]``, with
-    ``sf.escape``) is filtered from :func:`encircle.safety.roundabout_input` of it.
+
+@jit(forceinline=True)
+def _grid_sensed(i, w, sf, a, b, cx, cy, start, order, mask, cap):  # type: ignore[no-untyped-def]
+    """Vehicle i's pair half-planes from the cell list, in increasing index of the other
+    vehicle, into rows 0, 1, ... of ``a, b``; returns how many, or -1 if more than
+    ``cap`` vehicles are sensed.
+
+    One pass over the 3 x 3 block of cells collects the sensed vehicles (their indices
+    held in ``b`` meanwhile), an insertion sort puts them in increasing index (a vehicle
+    senses a handful), and the half-planes are written in that order: the rows of the
+    plain loop over every vehicle.
     """
+    k = 0
+    for ox in range(-1, 2):
+        for oy in range(-1, 2):
+            gx, gy, e0, e1 = _block_cell(i, ox, oy, cx, cy, start, mask)
+            for e in range(e0, e1):
+                j = order[e]
+                if j != i and cx[j] == gx and cy[j] == gy:
+                    dx = w[VVX, i] - w[VVX, j]
+                    dy = w[VVY, i] - w[VVY, j]
+                    if dx * dx + dy * dy <= sf.sensing2:
+                        if k == cap:
+                            return -1
+                        b[k] = j
+                        k += 1
+    for r in range(1, k):
+        v = b[r]
+        q = r - 1
+        while q >= 0 and b[q] > v:
+            b[q + 1] = b[q]
+            q -= 1
+        b[q + 1] = v
+    for r in range(k):
+        j = int(b[r])
+        a[r, 0], a[r, 1], b[r] = _pair(
+            w[VVX, i], w[VVY, i], w[VVX, j], w[VVY, j], sf.d_pair, sf.gamma
+        )
+    return k
+
+
+@jit(forceinline=True)
+def _merge_sensed(i, n, w, sf, a, b, cx, cy, start, order, mask, cap):  # type: ignore[no-untyped-def]
+    """The first ``cap`` sensed vehicles of the 3 x 3 block by increasing index (a merge
+    on the next smallest index; for a team packed beyond the bound of ``build.scratch``)."""
+    k = 0
+    last = -1
+    while True:
+        nxt = n
+        for ox in range(-1, 2):
+            for oy in range(-1, 2):
+                gx, gy, e0, e1 = _block_cell(i, ox, oy, cx, cy, start, mask)
+                for e in range(e0, e1):
+                    j = order[e]
+                    if j > last and j < nxt and cx[j] == gx and cy[j] == gy:
+                        nxt = j
+                        break
+        if nxt == n:
+            break
+        if nxt != i and k < cap:
+            k = _sensed(i, nxt, w, sf, a, b, k)
+        last = nxt
+    return k
+
+
+@jit()
+def _filter_all(lo, hi, st, w, alpha, beta, sf, a, b, cx, cy, start, order, trow):  # type: ignore[no-untyped-def]
+    """:func:`filter_inputs` of the vehicles lo <= i < hi, every half-plane assembled."""
     n = st.shape[0]
     mask = start.size - 2
     # Rows left for the sensed vehicles after the target, obstacles and speed limits
     # (build.scratch sizes them by a packing bound that a safe team never exceeds).
     cap = a.shape[1] - 5 - sf.obs.shape[0]
+    apart = False if sf.grid else _apart(w, n, sf.sensing2)
     for i in range(lo, hi):
         ai = a[i]
         bi = b[i]
@@ -250,25 +323,10 @@ def filter_inputs(lo, hi, st, w, alpha, beta, sf, a, b, cx, cy, start, order, tr
             )
         k = 0
         if sf.grid:
-            # The 3 x 3 block of cells, visited so that the neighbours come in
-            # increasing index like the plain loop: merge by the smallest next index.
-            last = -1
-            while True:
-                nxt = n
-                for ox in range(-1, 2):
-                    for oy in range(-1, 2):
-                        gx, gy, e0, e1 = _block_cell(i, ox, oy, cx, cy, start, mask)
-                        for e in range(e0, e1):
-                            j = order[e]
-                            if j > last and j < nxt and cx[j] == gx and cy[j] == gy:
-                                nxt = j
-                                break
-                if nxt == n:
-                    break
-                if nxt != i and k < cap:
-                    k = _sensed(i, nxt, w, sf, ai, bi, k)
-                last = nxt
-        else:
+            k = _grid_sensed(i, w, sf, ai, bi, cx, cy, start, order, mask, cap)
+            if k < 0:
+                k = _merge_sensed(i, n, w, sf, ai, bi, cx, cy, start, order, mask, cap)
+        elif not apart:
             for j in range(n):
                 if j != i and k < cap:
                     k = _sensed(i, j, w, sf, ai, bi, k)
@@ -302,7 +360,64 @@ def filter_inputs(lo, hi, st, w, alpha, beta, sf, a, b, cx, cy, start, order, tr
         w[SST, i] = status
 
 
-@jit()
+@jit(forceinline=True)
+def _kept(i, w, sf, trow):  # type: ignore[no-untyped-def]
+    """Whether vehicle i's nominal input satisfies its target and obstacle half-planes
+    (the same numbers and the same exact test as :func:`_filter_all`)."""
+    ux = w[UX, i]
+    uy = w[UY, i]
+    ax, ay, bt = _target(
+        w[VVX, i], w[VVY, i], trow[TRX], trow[TRY], trow[TVX], trow[TVY], sf.d_target, sf.gamma
+    )
+    if ax * ux + ay * uy < bt:
+        return False
+    for o in range(sf.obs.shape[0]):
+        ax, ay, bt = _obstacle(
+            w[VVX, i], w[VVY, i], sf.obs[o, 0], sf.obs[o, 1], sf.obs[o, 2], 0.0, sf.gamma
+        )
+        if ax * ux + ay * uy < bt:
+            return False
+    return True
+
+
+@jit(forceinline=True)
+def filter_inputs(lo, hi, st, w, alpha, beta, sf, a, b, cx, cy, start, order, trow):  # type: ignore[no-untyped-def]
+    """The filtered inputs of the vehicles lo <= i < hi into ``w[UX], w[UY]``, status ``w[SST]``.
+
+    Reads every vehicle's virtual point ``w[VVX], w[VVY]`` (binned by
+    :func:`bin_points` into ``cx, cy, start, order`` when ``sf.grid``) and the target
+    row ``trow`` (its true position and velocity: the proximity sensor); ``alpha, beta``
+    the offset r_d (the speed limits' half-planes; scalars, not the law's group, which a
+    call would copy); ``a`` (N, m_max, 2) and ``b`` (N, m_max) hold each vehicle's
+    half-planes. The nominal input is kept in ``w[NOMX], w[NOMY]``; a vehicle escaping a
+    deadlock (``w[ESC]``, with ``sf.escape``) is filtered from
+    :func:`encircle.safety.roundabout_input` of it.
+
+    Inlined into the command, it first settles the usual case without a call: a small
+    team (the loop over every vehicle) of which no two points are within the sensing
+    radius has no pair half-plane, so without speed limits and escapes a vehicle whose
+    nominal input satisfies its target and obstacle half-planes keeps it (``UNCHANGED``),
+    exactly what :func:`_filter_all` returns; from the first vehicle that does not,
+    :func:`_filter_all` (a call) filters the rest.
+    """
+    first = lo
+    if (
+        not sf.grid
+        and not (sf.vcap < math.inf or sf.wcap < math.inf)
+        and _apart(w, st.shape[0], sf.sensing2)
+    ):
+        while first < hi:
+            if (sf.escape and w[ESC, first] != 0.0) or not _kept(first, w, sf, trow):
+                break
+            w[NOMX, first] = w[UX, first]
+            w[NOMY, first] = w[UY, first]
+            w[SST, first] = UNCHANGED
+            first += 1
+    if first < hi:
+        _filter_all(first, hi, st, w, alpha, beta, sf, a, b, cx, cy, start, order, trow)
+
+
+@jit(forceinline=True)
 def escape_step(lo, hi, w, sf, trow):  # type: ignore[no-untyped-def]
     """The deadlock escape's update of vehicles lo <= i < hi after a command (once a step,
     or a tick; :func:`encircle.safety.escape_update`); returns how many vehicles started
@@ -335,7 +450,7 @@ def count_infeasible(tr, w, out):  # type: ignore[no-untyped-def]
     out.infeas[tr] += c
 
 
-@jit()
+@jit(forceinline=True)
 def deadlocks(tr, w, sf, trow, out):  # type: ignore[no-untyped-def]
     r"""Stall counters of the vehicles at one step, and the deadlocks they reach.
 

@@ -11,7 +11,7 @@ from .._lazy import LazyModule
 from ..layout import CHANNELS, ESTIMATE_VARS, VEHICLE_VARS
 from ..metrics import SETTLE_FRACTION, filter_window, final_window
 from ..plan import Plan, TimeGrid, epoch_index, link_count, time_grid
-from ..safety import sampled_distances, team_deviation_bound
+from ..safety import sampled_distances, sampled_form
 from ..targets import TargetState, virtual_target
 from ..teams import respace_profile
 from ..tracking import STATE, tracking_gains
@@ -83,11 +83,6 @@ STALL_FRACTION = 0.1
 #: k_min times the settling threshold (what the law asks at that error) relative to the
 #: target, and moving slower than STALL_FRACTION of that.
 ESCAPE_AFTER = 1.0
-#: Sampled mode without v_max (omega_max): the filter caps |v| at SAMPLED_STEP safety
-#: distances per tick and |omega| at SAMPLED_TURN rad per tick, so that the arcs between
-#: ticks have a bound (encircle.safety.team_deviation_bound) to tighten the distances by.
-SAMPLED_STEP = 1.0
-SAMPLED_TURN = 0.5
 
 
 # --------------------------------------------------------------- operators
@@ -304,33 +299,17 @@ def estimated(plan: Plan) -> bool:
     return plan.scenario.filter.target_velocity == "estimated"
 
 
-def _target_deviation(plan: Plan, period: float, sub: int, dt: float) -> float:
-    """Largest departure of the target from its straight line r_k + t r_k' over a hold, m.
-
-    Sampled on the step grid of the whole run (the target's path is known in advance).
-    """
-    sc = plan.scenario
-    t = np.arange(0.0, sc.duration + period, period)
-    ts = plan.target.evaluate(t)
-    worst = 0.0
-    for j in range(1, sub + 1):
-        later = plan.target.evaluate(t + j * dt).r
-        dev = later - ts.r - (j * dt) * ts.v
-        worst = max(worst, float(np.hypot(dev[:, 0], dev[:, 1]).max()))
-    return worst
-
-
 def safety(plan: Plan, exact: bool) -> Safety:
     r"""The safety group: the scenario's distances (exact mode), or their sampled forms.
 
-    Sampled mode (:func:`encircle.safety.sampled_distances` with :math:`\kappa = 1`,
-    :math:`\gamma = 1 / T_s`): each distance is tightened by the deviations of the two
-    points from their straight lines over a hold, :math:`2\varepsilon` for a pair,
-    :math:`\varepsilon + \varepsilon_0` for the target and :math:`\varepsilon` for an
-    obstacle, with :math:`\varepsilon` of :func:`encircle.safety.team_deviation_bound` at
-    the speed limits the QP imposes (``vehicles.v_max``, ``omega_max``, each capped by
-    :data:`SAMPLED_STEP` and :data:`SAMPLED_TURN`) and :math:`\varepsilon_0` the target's
-    largest departure (:func:`_target_deviation`).
+    Sampled mode: the speed caps, the gain and the pair and target distances are those
+    of :func:`encircle.safety.sampled_form` (:math:`\kappa = 1`, :math:`\gamma = 1 / T_s`;
+    the caps :data:`encircle.safety.SAMPLED_STEP` and :data:`encircle.safety.SAMPLED_TURN`
+    when a limit is unset), with :math:`\varepsilon_0` the target's largest departure
+    from its tangent line over a hold (:meth:`encircle.targets.Target.hold_departure`),
+    the numbers :meth:`encircle.scenario.Scenario.safety_feasibility` checks the circle
+    with; each obstacle's radius (plus the margin) is tightened by :math:`\varepsilon`
+    (:func:`encircle.safety.sampled_distances`).
     """
     sc = plan.scenario
     lim = sc.safety_limits
@@ -343,16 +322,19 @@ def safety(plan: Plan, exact: bool) -> Safety:
     wcap = math.inf if v.omega_max is None else float(v.omega_max)
     if not exact and sc.safety.enabled:
         period = sc.sample_period
-        sub = round(period / sc.dt)
-        vcap = min(vcap, SAMPLED_STEP * lim.distance / period)
-        wcap = min(wcap, SAMPLED_TURN / period)
-        eps = team_deviation_bound(vcap, wcap, math.hypot(v.alpha, v.beta), period)
-        eps0 = _target_deviation(plan, period, sub, sc.dt)
-        gamma = 1.0 / period
-        d_pair = sampled_distances(d_pair, 2.0 * eps, 1.0)[1]
-        d_target = sampled_distances(d_target, eps + eps0, 1.0)[1]
+        form = sampled_form(
+            lim.distance,
+            lim.target_distance,
+            math.hypot(v.alpha, v.beta),
+            period,
+            v.v_max,
+            v.omega_max,
+            plan.target.hold_departure(sc.duration, period, sc.dt),
+        )
+        vcap, wcap, gamma = form.v_cap, form.omega_cap, form.gamma
+        d_pair, d_target = form.distance, form.target_distance
         for o in range(len(obs)):
-            obs[o, 2] = sampled_distances(float(obs[o, 2]), eps, 1.0)[1]
+            obs[o, 2] = sampled_distances(float(obs[o, 2]), form.deviation, 1.0)[1]
     return Safety(
         on=int(sc.safety.enabled),
         bodies=int(sc.safety.body_metrics),
