@@ -724,3 +724,47 @@ def test_the_filter_does_not_stop_case1_enclosing_in_paired_trials() -> None:
     assert np.all(c12_on[lost])
     shift = on["final_max_abs_err_heading"][lost] - off["final_max_abs_err_heading"][lost]
     assert np.all(np.abs(shift) < 1e-3)
+
+
+@pytest.mark.parametrize("n", [6, 40])
+def test_safe_starts_are_safe_and_those_of_the_plain_redraw_loop(n: int) -> None:
+    """plan.safe_poses (earlier points looked up by cells) draws the poses and redraws of
+    the loop that compares each draw with every earlier point, and they are safe."""
+    from encircle import load_scenario
+    from encircle.plan import make_plan, safe_poses, trial_rng
+
+    ring = [["target", 1], ["target", 2]] + [[i, i % n + 1] for i in range(1, n + 1)]
+    sc = load_scenario("paper-sim-case1").replace(
+        **{"safety.enabled": True, "vehicles.count": n, "graph.edges": ring,
+           "formation.radius": 5.0, "vehicles.initial_region": {"x": [-4, 4], "y": [-5, 3]}}
+    )  # fmt: skip
+    plan = make_plan(sc)
+    lim = sc.safety_limits
+    alpha, beta = sc.vehicles.offset
+    lo, hi = np.array([-4.0, -5.0, 0.0]), np.array([4.0, 3.0, 2 * math.pi])
+
+    def plain(rng: np.random.Generator) -> tuple[np.ndarray, int]:
+        poses, points, redraws = np.empty((n, 3)), np.empty((n, 2)), 0
+        for i in range(n):
+            while True:
+                pose = lo + (hi - lo) * rng.random(3)
+                c, s = math.cos(pose[2]), math.sin(pose[2])
+                p = pose[:2] + np.array([alpha * c - beta * s, alpha * s + beta * c])
+                near = np.hypot(*(points[:i] - p).T) < lim.distance
+                if not near.any() and math.hypot(*p) >= lim.target_distance:
+                    break
+                redraws += 1
+            poses[i], points[i] = pose, p
+        return poses, redraws
+
+    total = 0
+    for trial in range(20):
+        poses, redraws = safe_poses(plan, trial_rng(3, trial), lo, hi)
+        ref, ref_redraws = plain(trial_rng(3, trial))
+        assert np.array_equal(poses, ref) and redraws == ref_redraws
+        total += redraws
+        p = virtual_point(poses, alpha, beta)
+        gaps = np.linalg.norm(p[:, None] - p[None], axis=2) + np.diag(np.full(n, np.inf))
+        assert gaps.min() >= lim.distance
+        assert np.linalg.norm(p, axis=1).min() >= lim.target_distance
+    assert total > 0  # the redraws were exercised

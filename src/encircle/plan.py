@@ -384,13 +384,25 @@ def safe_poses(
     n = plan.n
     poses = np.empty((n, 3))
     points = np.empty((n, 2))
+    # The earlier points by square cells of side (just over) the distance: a point closer
+    # than it to p lies in p's cell or an adjacent one, so only those are compared (the
+    # same test on fewer points: the same poses, in time linear in N).
+    side = lim.distance * (1.0 + 1e-9)
+    cells: dict[tuple[int, int], list[int]] = {}
     redraws = 0
     for i in range(n):
         while True:
             pose = lo + (hi - lo) * rng.random(3)
             c, s = math.cos(pose[2]), math.sin(pose[2])
             p = pose[:2] + np.array([alpha * c - beta * s, alpha * s + beta * c])
-            near = np.hypot(*(points[:i] - p).T) < lim.distance if i else np.zeros(0, bool)
+            key = (math.floor(p[0] / side), math.floor(p[1] / side))
+            block = [
+                j
+                for ox in (-1, 0, 1)
+                for oy in (-1, 0, 1)
+                for j in cells.get((key[0] + ox, key[1] + oy), ())
+            ]
+            near = np.hypot(*(points[block] - p).T) < lim.distance
             if not near.any() and math.hypot(*(p - r0)) >= lim.target_distance:
                 break
             redraws += 1
@@ -403,6 +415,7 @@ def safe_poses(
                 )
         poses[i] = pose
         points[i] = p
+        cells.setdefault(key, []).append(i)
     return poses, redraws
 
 
