@@ -206,7 +206,11 @@ def main() -> None:
     print(f"  missed with the filter, met without it on the same draws: {lost.size}")
     for t in lost:
         why = _reason(t, m) or "no deadlock, no infeasible solve"
-        print(f"    trial {t}: with {_errors(t, m)}; without {_errors(t, same)}; {why}")
+        settle = (
+            f"C1 settles at {m['settling_time_radius'][t]:.4g} s "
+            f"({same['settling_time_radius'][t]:.4g} s without)"
+        )
+        print(f"    trial {t}: with {_errors(t, m)}; without {_errors(t, same)}; {settle}; {why}")
     gained = np.flatnonzero(~off_same & on)
     print(f"  met with the filter, missed without it on the same draws: {gained.size}")
     for t in gained:
