@@ -172,7 +172,7 @@ def _close_pair(tr, i, j, st, sf, out, best):  # type: ignore[no-untyped-def]
     return min(best, d2)
 
 
-@jit()
+@jit(forceinline=True)
 def separations(tr, st, grow, sf, cx, cy, start, fill, order, out):  # type: ignore[no-untyped-def]
     """The body metrics at one step: smallest squared body-centre distance (``out.sep``),
     to the target (``out.tdist``), and the overlapping pairs (``out.hits``, ``out.ncoll``).
