@@ -1,8 +1,11 @@
 r"""The safety phases of the step: the barrier filter of the inputs and the body metrics.
 
-Both schedules call these functions with the same arguments and types, so each is
-compiled once (they are calls, not inlined: the filter is the only phase with a
-QP, and a copy per schedule, mode and flag would multiply the compile time).
+Both schedules call these functions with the same arguments and types. The filter
+with every half-plane (:func:`_filter_all`) is compiled once and called, not inlined
+(it is the only phase with a QP, and a copy per schedule, mode and flag would multiply
+the compile time); the small phases (the filter's usual case, the body metrics, the
+deadlock counters and the escape update) are inlined, which saves a call that copies
+their arguments.
 
 The filter (:func:`filter_inputs`) runs after the law's solve and before
 :func:`.phases.unicycle_inputs`: vehicle i keeps its nominal input
