@@ -31,6 +31,7 @@ from encircle.runtime import (
     Kill,
     LocalBus,
     Message,
+    NodeIO,
     Rejected,
     RuntimeConfig,
     World,
@@ -77,6 +78,64 @@ SAFE_FIVE = FIVE.replace(
 #: turn rate (filter.target_velocity = "estimated").
 EXPERIMENT_EST = EXPERIMENT.replace(**{"filter.target_velocity": "estimated"})
 FIVE_EST = FIVE.replace(**{"filter.target_velocity": "estimated"})
+
+#: A changing team on six vehicles (leaders 1, 2; filter and noise on): a graph switch at
+#: 4 s (the edge 1-2 replaced by 1-3), every link, the leaders' views of the target
+#: included, down at 30 % of the ticks, and follower 4 lost at 6.05 s (between two ticks).
+CHANGING = load_scenario(
+    {
+        "name": "changing",
+        "duration": 10.0,
+        "dt": 0.02,
+        "mode": "sampled",
+        "sample_period": 0.1,
+        "seed": 5,
+        "vehicles": {"count": 6, "gain": 0.8, "offset": [0.2, 0.05]},
+        "formation": {"radius": 1.5},
+        "graph": {
+            "edges": [["target", 1], ["target", 2], [1, 2], [2, 3], [3, 4], [4, 5], [5, 6],
+                      [6, 1]],
+            "undirected": True,
+            "schedule": [
+                {"time": 4.0, "edges": [["target", 1], ["target", 2], [1, 3], [2, 3], [3, 4],
+                                        [4, 5], [5, 6], [6, 1]]},
+            ],
+            "link_loss": 0.3,
+            "stale_ticks": 3,
+        },
+        "events": [{"time": 6.05, "kind": "lose", "vehicle": 4}],
+        "filter": {"enabled": True, "gain": 2.0},
+        "sensor": {"covariance": 0.01, "period": 0.2},
+    }
+)  # fmt: skip
+
+#: Five vehicles, then a sixth joins at 3 s between 5 and 1, the angles re-spaced (fast, so
+#: that the move ends within the run), every link down at 20 % of the ticks; then vehicle
+#: 3 is lost at 7 s and the five re-space again.
+JOIN = load_scenario(
+    {
+        "name": "join",
+        "duration": 12.0,
+        "dt": 0.02,
+        "mode": "sampled",
+        "sample_period": 0.1,
+        "seed": 9,
+        "vehicles": {"count": 6, "gain": 0.8, "offset": [0.2, 0.05]},
+        "formation": {"radius": 1.5, "respace": True, "respace_rate": 0.4},
+        "graph": {
+            "edges": [["target", 1], ["target", 2], [1, 2], [2, 3], [3, 4], [4, 5], [5, 1]],
+            "undirected": True,
+            "link_loss": 0.2,
+        },
+        "events": [
+            {"time": 3.0, "kind": "join", "vehicle": 6, "pose": [0.5, -2.0, 1.0],
+             "edges": [[5, 6], [6, 1]]},
+            {"time": 7.0, "kind": "lose", "vehicle": 3},
+        ],
+        "filter": {"enabled": True, "gain": 2.0},
+        "sensor": {"covariance": 0.01, "period": 0.2},
+    }
+)  # fmt: skip
 
 STATE_VARS = ("x", "y", "theta", "v", "omega", "u_x", "u_y", "filter_x", "filter_y", "meas_x")
 
@@ -186,14 +245,20 @@ class LocalRun:
     ``keys`` is given."""
 
     def __init__(
-        self, sc: Scenario, cfg: RuntimeConfig, fault_seed: int = 1, keys: Path | None = None
+        self,
+        sc: Scenario,
+        cfg: RuntimeConfig,
+        fault_seed: int = 1,
+        keys: Path | None = None,
+        agent_sc: Scenario | None = None,
     ) -> None:
         self.sc, self.cfg, self.keys, self.bus = sc, cfg, keys, LocalBus()
+        #: What the agents are given (the world's scenario unless told otherwise).
+        self.agent_sc = sc if agent_sc is None else agent_sc
         self.fault_seed = fault_seed
         self.lines: list[str] = []
-        self.world = World(
-            sc, cfg, self.net(0), boot=1, log=self.lines.append, settle=0.0, keyring=self.ring(0)
-        )
+        io = NodeIO(self.net(0), boot=1, log=self.lines.append, keyring=self.ring(0))
+        self.world = World(sc, cfg, io, settle=0.0)
         self.bus.attach(self.world)
         self.agents = {i: self.new_agent(i, boot=1) for i in range(1, sc.vehicles.count + 1)}
 
@@ -208,15 +273,8 @@ class LocalRun:
         return t
 
     def new_agent(self, i: int, boot: int) -> Agent:
-        a = Agent(
-            self.sc,
-            i,
-            self.cfg,
-            self.net(i),
-            boot=boot,
-            log=self.lines.append,
-            keyring=self.ring(i),
-        )
+        io = NodeIO(self.net(i), boot=boot, log=self.lines.append, keyring=self.ring(i))
+        a = Agent(self.agent_sc, i, self.cfg, io)
         self.bus.attach(a)
         return a
 
@@ -266,6 +324,93 @@ def test_local_lockstep_equals_simulate(sc: Scenario) -> None:
     assert sum(run.world.missed) == 0
 
 
+@pytest.mark.parametrize("sc", [CHANGING, JOIN], ids=["schedule-loss-lost", "join-respace"])
+def test_local_lockstep_of_a_changing_team_equals_simulate_to_the_bit(sc: Scenario) -> None:
+    ref = simulate(sc)
+    run = LocalRun(sc, RuntimeConfig())
+    run.run()
+    assert run.world.done and sum(run.world.missed) == 0
+    got = run.world.result()
+    np.testing.assert_array_equal(got.time, ref.time)
+    for name in (*STATE_VARS, "R_x", "R_y"):
+        np.testing.assert_array_equal(got.data[name], ref.data[name], err_msg=name)
+    # The failures really happened, and the absent vehicles held still.
+    assert sum(a.view.links_down for a in run.agents.values() if a.view) > 100
+    present = got.present[0]
+    assert not present.all()
+    assert np.all(got.data["v"][0][~present] == 0.0)
+
+
+def test_agents_learn_the_membership_from_the_world_not_from_their_scenario() -> None:
+    """The agents are told the join at 5 s and the loss at 9 s; the world (the plant and
+    the camera) has them at 3 s and 7 s. The run is the world's scenario's, to the bit:
+    the agents' epochs and re-spaced angles come from what the camera reports."""
+    told = JOIN.replace(
+        events=[{**JOIN.events[0].model_dump(), "time": 5.0}, {**JOIN.events[1].model_dump(),
+                "time": 9.0}]
+    )  # fmt: skip
+    run = LocalRun(JOIN, RuntimeConfig(), agent_sc=told)
+    seen: dict[int, list[tuple[int, ...]]] = {i: [] for i in run.agents}
+
+    def watch(now: float) -> None:
+        for i, a in run.agents.items():
+            if a.view is not None and a.view.epochs and a.tick >= 0:
+                here = tuple(int(v) + 1 for v in np.flatnonzero(a.view.present(a.tick * a.sub)))
+                if not seen[i] or seen[i][-1] != here:
+                    seen[i].append(here)
+
+    run.run(hook=watch)
+    assert run.world.done
+    for i in run.agents:
+        assert seen[i] == [(1, 2, 3, 4, 5), (1, 2, 3, 4, 5, 6), (1, 2, 4, 5, 6)], (i, seen[i])
+        membership = [e for e in run.agents[i].events if e["event"] == "membership"]
+        assert [e["tick"] for e in membership] == [0, 30, 70]
+    got, ref = run.world.result(), simulate(JOIN)
+    for name in (*STATE_VARS, "R_x", "R_y"):
+        np.testing.assert_array_equal(got.data[name], ref.data[name], err_msg=name)
+    # What the agents were told would give another run.
+    assert not np.array_equal(simulate(told).data["R_x"], ref.data["R_x"])
+
+
+def test_an_agent_that_starts_late_learns_the_past_membership() -> None:
+    """A report lists every change so far: an agent started after the join (a restart)
+    rebuilds the same epochs as one that saw it happen."""
+    run = LocalRun(JOIN, RuntimeConfig())
+    state: dict[str, Any] = {}
+    run.run(hook=run.restart(2, at=40, down=3, state=state))
+    back = run.agents[2]
+    other = run.agents[1]
+    assert back.view is not None and other.view is not None
+    assert len(back.view.epochs) == len(other.view.epochs) == 3
+    for a, b in zip(back.view.epochs, other.view.epochs, strict=True):
+        assert a.start == b.start and np.array_equal(a.present, b.present)
+        np.testing.assert_array_equal(a.sources, b.sources)
+        np.testing.assert_array_equal(a.targets, b.targets)
+    assert back.view.table is not None and other.view.table is not None
+    np.testing.assert_array_equal(back.view.table, other.view.table)
+    ticks = [e["tick"] for e in back.events if e["event"] == "membership"]
+    assert len(ticks) == 2 and 30 < state["back"] <= ticks[0] < 70 == ticks[1]
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [
+        ({"mode": "exact", "graph.link_loss": None, "graph.link_up_time": 5.0,
+          "graph.link_down_time": 1.0}, "mode"),
+        ({"safety.enabled": True}, "safety.enabled"),
+        ({"filter.target_velocity": "estimated"}, "filter.target_velocity"),
+    ],
+    ids=["exact", "safety", "estimated"],
+)  # fmt: skip
+def test_what_the_runtime_does_not_run_of_a_changing_team_is_refused_in_one_line(
+    change: dict[str, Any], field: str
+) -> None:
+    with pytest.raises(ScenarioError) as info:
+        sc = CHANGING.replace(**change)
+        Agent(sc, 1, RuntimeConfig(), NodeIO(LocalBus().transport(), boot=1))
+    assert str(info.value).startswith(f"{field}: ") and "\n" not in str(info.value)
+
+
 def test_the_safety_filter_acts_in_the_runtime_and_agents_see_only_their_neighbourhood() -> None:
     from encircle.vehicles import virtual_point
 
@@ -303,7 +448,7 @@ def test_the_safety_filter_acts_in_the_runtime_and_agents_see_only_their_neighbo
 def test_the_estimated_mode_with_a_faster_sensor_is_refused() -> None:
     sc = FIVE_EST.replace(**{"sensor.period": 0.02})
     with pytest.raises(ScenarioError, match=r"sensor\.period") as info:
-        Agent(sc, 1, RuntimeConfig(), LocalBus().transport(), boot=1)
+        Agent(sc, 1, RuntimeConfig(), NodeIO(LocalBus().transport(), boot=1))
     assert "\n" not in str(info.value)
 
 
@@ -410,6 +555,21 @@ def test_launched_lockstep_equals_simulate(tmp_path: Path, sc: Scenario) -> None
     assert_same_run(report.result, simulate(sc), atol=1e-9)
     assert (tmp_path / "out" / "metrics.json").exists()
     assert sum(sum(a[0]["rejected"].values()) for a in report.agents.values()) == 0
+
+
+@pytest.mark.slow
+@needs_zenoh
+@pytest.mark.parametrize("sc", [CHANGING, JOIN], ids=["schedule-loss-lost", "join-respace"])
+def test_launched_changing_team_equals_simulate(tmp_path: Path, sc: Scenario) -> None:
+    cfg = RuntimeConfig(team="t6", startup_timeout=120.0)
+    report = launch(_case_path(tmp_path, sc), tmp_path / "out", cfg)
+    assert all(code == 0 for code in report.returncodes.values()), report.returncodes
+    assert report.world["complete"] and report.health.ok, report.health.problems
+    ref = simulate(sc)
+    assert_same_run(report.result, ref, atol=1e-9)
+    np.testing.assert_allclose(report.result.data["R_x"], ref.data["R_x"], rtol=0, atol=1e-9)
+    assert sum(a[0]["links_down"] for a in report.agents.values()) > 100
+    assert [e["tick"] for e in report.world["events"] if e["event"] == "membership"][0] == 0
 
 
 @pytest.mark.slow

@@ -30,7 +30,8 @@ from encircle.runtime import RuntimeConfig, launch
 from encircle.runtime.keys import init_team, issue
 from encircle.runtime.launch import EXIT_UNHEALTHY, free_port
 from encircle.scenario import Scenario, load_preset
-from test_runtime import EXPERIMENT, assert_same_run, needs_zenoh
+from encircle.scenario.paths import set_path
+from test_runtime import CHANGING, EXPERIMENT, assert_same_run, needs_zenoh
 
 pytestmark = [pytest.mark.slow, needs_zenoh]
 SRC = str(Path(__file__).resolve().parents[1] / "src")
@@ -314,6 +315,31 @@ def test_failures_to_bind_connect_or_write_are_one_line(tmp_path: Path, keys: Pa
         lines = [ln for ln in done.stderr.splitlines() if ln.strip()]
         assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
         assert field in lines[0], (field, lines[0])
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [
+        ({"mode": "exact", "graph.link_loss": None, "graph.link_up_time": 5.0,
+          "graph.link_down_time": 1.0}, "mode"),
+        ({"safety.enabled": True}, "safety.enabled"),
+        ({"filter.target_velocity": "estimated"}, "filter.target_velocity"),
+    ],
+    ids=["exact", "safety", "estimated"],
+)  # fmt: skip
+def test_launch_refuses_what_it_does_not_run_of_a_changing_team(
+    tmp_path: Path, change: dict[str, Any], field: str
+) -> None:
+    data = CHANGING.to_dict()
+    for path, value in change.items():
+        set_path(data, path, value)
+    case = tmp_path / "case.json"
+    case.write_text(json.dumps(data), encoding="utf-8")
+    done = _cli("launch", str(case), "--out", str(tmp_path / "out"), "--no-plots", timeout=60)
+    assert done.returncode == 2, done.stderr
+    lines = [ln for ln in done.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
+    assert f"{field}:" in lines[0], lines[0]
 
 
 def test_a_zenoh_configuration_file_is_the_base(tmp_path: Path) -> None:

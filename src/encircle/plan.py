@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
@@ -38,7 +39,7 @@ from .layout import ANGLE, CHANNELS, ESTIMATE_VARS, FILT, POSE, VEHICLE_VARS
 from .noise import draw_noise
 from .scenario import Region, Scenario
 from .targets import Target, TargetState
-from .teams import bernoulli_links, markov_links
+from .teams import Epoch, bernoulli_links, markov_links
 from .vehicles import VehicleParams
 
 if TYPE_CHECKING:
@@ -337,14 +338,17 @@ def draw_links(plan: Plan, grid: TimeGrid, rng: np.random.Generator) -> np.ndarr
     return markov_links(rng, instants, grid.dt, up_t, down_t)
 
 
-def epoch_index(scenario: Scenario, grid: TimeGrid) -> np.ndarray:
-    """The epoch (:attr:`Scenario.epochs`) in force at each step, shape (n_steps + 1,) int64.
+def epoch_index(
+    scenario: Scenario, grid: TimeGrid, epochs: Sequence[Epoch] | None = None
+) -> np.ndarray:
+    """The epoch (:attr:`Scenario.epochs`, or ``epochs``) in force at each step, shape
+    (n_steps + 1,) int64.
 
     An epoch starting at t applies from the first step at or after t; in sampled
     mode from the first controller tick at or after t (the controller sees the
     change there).
     """
-    starts = np.array([ep.start for ep in scenario.epochs])
+    starts = np.array([ep.start for ep in (scenario.epochs if epochs is None else epochs)])
     step = np.ceil(starts / grid.tick - 1e-9).astype(np.int64) * grid.sub
     k = np.arange(grid.n_steps + 1)
     return (np.searchsorted(step, k, side="right") - 1).astype(np.int64)

@@ -38,6 +38,7 @@ __all__ = [
     "SMOOTHSTEP_PEAK",
     "Epoch",
     "TeamEvent",
+    "TeamParts",
     "bernoulli_links",
     "even_angles",
     "markov_links",
@@ -59,6 +60,14 @@ class TeamEvent(NamedTuple):
     vehicle: int  # 0-based
     sources: np.ndarray  # (E,) int64: the joining vehicle's edges (empty for a loss)
     targets: np.ndarray  # (E,) int64
+
+
+class TeamParts(NamedTuple):
+    """The inputs of :func:`team_epochs` a scenario was checked with (internal indices)."""
+
+    base: tuple[np.ndarray, np.ndarray]  # [graph] edges: (sources, targets), each (E,)
+    schedule: list[tuple[float, np.ndarray, np.ndarray]]  # (time s, sources, targets)
+    events: list[TeamEvent]  # in the order of [[events]]
 
 
 class Epoch(NamedTuple):
@@ -93,6 +102,7 @@ def team_epochs(
     base: tuple[np.ndarray, np.ndarray],
     schedule: Sequence[tuple[float, np.ndarray, np.ndarray]],
     events: Sequence[TeamEvent],
+    present: np.ndarray | None = None,
 ) -> list[Epoch]:
     """The epochs of a run, in time order (the first starts at t = 0).
 
@@ -108,8 +118,11 @@ def team_epochs(
         Membership changes; at one instant the schedule applies first, then the
         events in their order. A membership inconsistency (a join of a vehicle
         present, a loss of one absent) is the caller's to refuse.
+    present : numpy.ndarray, shape (N,) bool, optional
+        The vehicles present at t = 0; default :func:`initially_present` of ``events``
+        (given by whoever knows only the events so far, e.g. a runtime agent).
     """
-    present = initially_present(n, events)
+    present = initially_present(n, events) if present is None else present.copy()
     graph = base
     joined: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     changes: list[tuple[float, int, int]] = [(t, 0, k) for k, (t, _, _) in enumerate(schedule)]

@@ -3,6 +3,7 @@ r"""The kernels' inputs from a :class:`~encircle.plan.Plan`: constants, tables a
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -13,7 +14,7 @@ from ..metrics import SETTLE_FRACTION, filter_window, final_window
 from ..plan import Plan, TimeGrid, epoch_index, link_count, time_grid
 from ..safety import sampled_distances, team_deviation_bound
 from ..targets import TargetState, virtual_target
-from ..teams import respace_profile
+from ..teams import Epoch, respace_profile
 from ..tracking import STATE, tracking_gains
 from ._jit import jit
 from .rk4 import STAGES
@@ -516,12 +517,18 @@ def timeline(plan: Plan, grid: TimeGrid, exact: bool) -> tuple[Timeline, TargetS
     return tl, steps
 
 
-def respace_columns(plan: Plan, times: np.ndarray) -> np.ndarray:
+def respace_columns(
+    plan: Plan, times: np.ndarray, epochs: Sequence[Epoch] | None = None
+) -> np.ndarray:
     r"""The re-spaced circle (16) on ``times``: columns ``4 i + (0 .. 3)`` are
     :math:`R_i = \xi [\cos a_i, \sin a_i]` and :math:`\dot R_i = \xi \dot a_i
-    [-\sin a_i, \cos a_i]` (:func:`encircle.teams.respace_profile`), shape (n_t, 4 N)."""
+    [-\sin a_i, \cos a_i]` (:func:`encircle.teams.respace_profile`), shape (n_t, 4 N).
+
+    ``epochs``: the membership to re-space for (default the scenario's epochs; a runtime
+    agent passes the epochs of the membership it has observed)."""
     sc = plan.scenario
-    a, a_dot = respace_profile(times, sc.epochs, sc.angles, sc.formation.respace_rate)
+    eps = sc.epochs if epochs is None else epochs
+    a, a_dot = respace_profile(times, eps, sc.angles, sc.formation.respace_rate)
     xi = float(plan.formation.radius)
     c, s = np.cos(a), np.sin(a)
     cols = np.stack([xi * c, xi * s, -xi * a_dot * s, xi * a_dot * c], axis=2)

@@ -18,6 +18,7 @@ Importing this package does not import ``zenoh``; opening a
 from __future__ import annotations
 
 from .agent import Agent, AgentRow
+from .clock import NodeIO
 from .config import Faults, RuntimeConfig
 from .launch import Kill, LaunchReport, launch, run_agent, run_world
 from .messages import SCHEMA_VERSION, Message, Rejected, decode, encode
@@ -34,6 +35,7 @@ __all__ = [
     "LaunchReport",
     "LocalBus",
     "Message",
+    "NodeIO",
     "Rejected",
     "RuntimeConfig",
     "World",

@@ -47,9 +47,10 @@ from ..safety import INFEASIBLE, UNCHANGED, escape_update, filter_inputs
 from ..scenario import Scenario, is_multiple
 from ..tracking import kinematics, nca_model, track_update, tracking_gains
 from ..vehicles import inverse_input, saturate, virtual_point
-from .clock import NodeBase
+from .clock import NodeBase, NodeIO
 from .config import RuntimeConfig
 from .messages import AHEAD_TICKS, Message, key
+from .team import TeamView
 from .transport import GONE, Transport
 
 if TYPE_CHECKING:
@@ -87,22 +88,17 @@ def check_supported(sc: Scenario) -> None:
 
 
 def check_team_supported(sc: Scenario) -> None:
-    """Refuse a changing team (``docs/changing-teams.md``): the runtime does not run it yet."""
-    if not sc.changing:
-        return
-    g = sc.graph
-    keys = [
-        ("graph.schedule", bool(g.schedule)),
-        ("events", bool(sc.events)),
-        ("formation.respace", sc.formation.respace),
-        *((f"graph.{k}", getattr(g, k) is not None) for k in ("link_loss", "target_link_loss")),
-    ]
-    key = next((k for k, on in keys if on), "graph")
-    raise ScenarioError(
-        key,
-        "is set, expected a fixed team: the runtime does not yet run a changing team "
-        "(schedule, events, link failures, re-spacing); encircle run simulates it",
-    )
+    """Refuse what the runtime does not run of a changing team (``docs/changing-teams.md``).
+
+    Sampled mode runs (the mode check comes first); the safety filter with a changing
+    team does not yet.
+    """
+    if sc.changing and sc.safety.enabled:
+        raise ScenarioError(
+            "safety.enabled",
+            "got true with a changing team, expected false: the runtime does not yet run "
+            "the safety filter of a changing team; encircle run simulates it",
+        )
 
 
 @dataclass(frozen=True)
@@ -171,27 +167,13 @@ class Agent(NodeBase):
     vehicle : int
         1-based vehicle number.
     config : RuntimeConfig
-    net : Transport
-    boot : int
-        Incarnation number (e.g. ``time.time_ns()`` at start).
-    log : callable, optional
-        One line per event.
-    keyring : Keyring, optional
-        This vehicle's keys on a secured team.
+    io : NodeIO
+        Its transport, incarnation (e.g. ``time.time_ns()`` at start), log and keys.
     """
 
-    def __init__(
-        self,
-        scenario: Scenario,
-        vehicle: int,
-        config: RuntimeConfig,
-        net: Transport,
-        boot: int,
-        log: Callable[[str], None] | None = None,
-        keyring: Keyring | None = None,
-    ) -> None:
+    def __init__(self, scenario: Scenario, vehicle: int, config: RuntimeConfig, io: NodeIO) -> None:
         check_supported(scenario)
-        super().__init__(config.team, vehicle, net, boot, log, keyring)
+        super().__init__(config.team, vehicle, io)
         plan = make_plan(scenario)
         self.row = AgentRow.from_plan(plan, vehicle)
         p = plan.vehicle
@@ -203,10 +185,10 @@ class Agent(NodeBase):
         self.filter_velocity = scenario.filter.target_velocity == "filter"
         self.noisy = plan.noisy
         self.estimated = scenario.filter.target_velocity == "estimated"
+        grid = time_grid(scenario)
         if self.estimated:
             # The leader's own Kalman filter of the target (encircle.tracking), updated at
             # each new sensor sample it observes.
-            grid = time_grid(scenario)
             jerk = scenario.filter.jerk_density
             self.sensor_period = grid.sensor_period
             self.tracking = tracking_gains(
@@ -220,6 +202,21 @@ class Agent(NodeBase):
         self._safety_setup(plan)
         self.wait = config.neighbour_wait(scenario.sample_period)
         self.stale = config.stale(scenario)
+        self.sub = grid.sub
+        self.sample_index = grid.sample_index
+        #: A changing team: links, their draws and the observed membership (else None).
+        self.view: TeamView | None = None
+        if scenario.changing:
+            seed = scenario.seed if config.seed is None else int(config.seed)
+            self.view = TeamView(plan, grid, vehicle, seed, self.stale)
+        self.here = True
+        self.on_links = np.ones(len(self.row.in_neighbours), dtype=bool)
+        self.target_now = True
+        self.held: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.est_held = (np.zeros(2), np.zeros(2))
+        self.meas_held: np.ndarray | None = None
+        self.meas_now: np.ndarray | None = None
+        self.r_now = self.row.position
 
         self.tick = -1
         self.waiting = False
@@ -315,6 +312,10 @@ class Agent(NodeBase):
             self.rejected["malformed"] += 1
             self.event("rejected", reason="malformed", key="obs", detail="leader obs without meas")
             return
+        if self.view is not None and "members" not in msg.body:
+            self.rejected["malformed"] += 1
+            self.event("rejected", reason="malformed", key="obs", detail="obs without members")
+            return
         if self.waiting:
             # The next observation came before the neighbours did: finish the old tick.
             self._compute(now)
@@ -325,6 +326,9 @@ class Agent(NodeBase):
         self.tick = msg.tick
         pose = np.asarray(msg.body["pose"])
         meas = np.asarray(msg.body["meas"]) if self.row.leader else None
+        if self.view is not None:
+            meas = self._team_obs(msg, meas)
+        self.meas_now = meas
         if self.row.leader and self.filter_on:
             assert meas is not None
             if self.xc is None:
@@ -340,7 +344,7 @@ class Agent(NodeBase):
         r_vv = virtual_point(pose, self.alpha, self.beta)
         body: dict[str, Any] = {
             "r_vv": r_vv.tolist(),
-            "R": self.row.position.tolist(),
+            "R": self.r_now.tolist(),
             "u": self.u_last.tolist(),
         }
         if self.row.leader:
@@ -352,6 +356,61 @@ class Agent(NodeBase):
         self.waiting = True
         self.deadline = now + self.wait
         self._maybe_compute(now)
+
+    def _team_obs(self, msg: Message, meas: np.ndarray | None) -> np.ndarray | None:
+        """A changing team at the start of a tick: the membership the observation reports,
+        the epoch in force, the view of the target (link E + i) and the held measurement,
+        the circle's R_i. Returns the measurement to use (held while the view is down)."""
+        team = self.view
+        assert team is not None
+        k = msg.tick
+        s = k * self.sub
+        if team.observe(msg.body["members"]):
+            gone = [int(v) + 1 for v in np.flatnonzero(~team.present(s))]
+            self.event("membership", tick=k, absent=gone)
+        self.on_links, on_target = team.in_graph(s)
+        self.here = bool(team.present(s)[team.i])
+        d = self.on_links.size
+        lane = np.array([d])
+        self.target_now = bool(team.deliver(k, lane, np.array([on_target]), np.ones(1, bool))[0])
+        if team.respace:
+            self.r_now = team.position(s, team.i)[0]
+        if meas is None:
+            return None
+        # The measurement of the first sensor sample is always taken (the filter starts
+        # from it); later ones only while the view of the target delivers.
+        if self.meas_held is None or self.target_now or self.sample_index[s] == 0:
+            self.meas_held = meas
+        return self.meas_held
+
+    def _team_inputs(
+        self, k: int
+    ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """A changing team's law inputs at tick k: b_i and, over the links in the law,
+        the held r_hat_j, u_j^(k-1) and (re-spacing) R_i', R_j'."""
+        team = self.view
+        assert team is not None
+        senders = team.senders
+        d = senders.size
+        lanes = slice(0, d)
+        arrived = np.zeros(d, dtype=bool)
+        for lane, j in enumerate(senders):
+            nb = self.neighbours.get(int(j) + 1)
+            arrived[lane] = nb is not None and nb.tick == k
+        now = team.deliver(k, lanes, self.on_links, arrived)
+        for lane in np.flatnonzero(now):
+            nb = self.neighbours[int(senders[lane]) + 1]
+            self.held[int(lane)] = (nb.r_vv - nb.r, nb.u)
+        use = np.flatnonzero(team.weights(lanes))
+        rhat_n = np.array([self.held[int(x)][0] for x in use]).reshape(-1, 2)
+        u_n = np.array([self.held[int(x)][1] for x in use]).reshape(-1, 2)
+        b = 1.0 if team.weights(np.array([d]))[0] else 0.0
+        if not team.respace:
+            return b, rhat_n, u_n, None, None
+        s = k * self.sub
+        r_dot = team.position(s, team.i)[1]
+        r_dot_n = np.array([team.position(s, int(senders[x]))[1] for x in use]).reshape(-1, 2)
+        return b, rhat_n, u_n, r_dot, r_dot_n
 
     def _track(self, meas: np.ndarray, t: float) -> None:
         """The Kalman update of a new sensor sample (the sample held at time t)."""
@@ -420,17 +479,26 @@ class Agent(NodeBase):
         body = self.obs.body
         pose = np.asarray(body["pose"])
         r_vv = virtual_point(pose, self.alpha, self.beta)
-        rhat = r_vv - self.row.position
+        rhat = r_vv - self.r_now
         nbs = [self.neighbours[j] for j in use]
-        rhat_n = np.array([x.r_vv - x.r for x in nbs]).reshape(-1, 2)
-        u_n = np.array([x.u for x in nbs]).reshape(-1, 2)
+        leader = float(self.row.leader)
+        r_dot: np.ndarray | None = None
+        r_dot_n: np.ndarray | None = None
+        if self.view is None:
+            rhat_n = np.array([x.r_vv - x.r for x in nbs]).reshape(-1, 2)
+            u_n = np.array([x.u for x in nbs]).reshape(-1, 2)
+        else:
+            # The law on the links that deliver or hold (the filter below still takes
+            # every leader neighbour's current state, as the simulator's does).
+            leader, rhat_n, u_n, r_dot, r_dot_n = self._team_inputs(k)
 
         est = np.zeros(2)
         est_v = np.zeros(2)
         off_theta, omega_t = 0.0, 0.0
         if self.row.leader:
             tgt = body["target"]
-            meas = np.asarray(body["meas"])
+            assert self.meas_now is not None
+            meas = self.meas_now
             off_theta, omega_t = tgt["theta"], tgt["omega"]
             est_v = np.asarray(tgt["v"])
             if self.estimated and self.track is not None:
@@ -458,22 +526,34 @@ class Agent(NodeBase):
         off = np.array([self.alpha * c - self.beta * s, self.alpha * s + self.beta * c])
         r_vobj = est + off
         v_vobj = est_v + omega_t * np.array([-off[1], off[0]])
+        if self.view is not None:
+            # The estimate of the virtual target is held while the view of the target
+            # delivers nothing (b_i drops after stale_ticks).
+            if self.target_now:
+                self.est_held = (r_vobj, v_vobj)
+            else:
+                r_vobj, v_vobj = self.est_held
         u = vehicle_sampled_input(
-            self.row.gain, float(self.row.leader), rhat, r_vobj, v_vobj, rhat_n, u_n
+            self.row.gain, leader, rhat, r_vobj, v_vobj, rhat_n, u_n, r_dot, r_dot_n
         )
         if self.safety is not None:
             u = self._safe_input(u, pose, body["proximity"])
         v, omega = inverse_input(u, pose[2], self.alpha, self.beta)
         v, omega = saturate(np.asarray(v), np.asarray(omega), self.v_max, self.omega_max)
+        if not self.here:
+            # Absent (lost, or not yet joined): the vehicle holds still.
+            u, v, omega = np.zeros(2), np.zeros(()), np.zeros(())
         self.u_last = u
         cmd: dict[str, Any] = {
             "v": float(v),
             "omega": float(omega),
             "u": u.tolist(),
-            "R": self.row.position.tolist(),
+            "R": self.r_now.tolist(),
         }
         if self.xc is not None:
             cmd["xc"] = self.xc.tolist()
+        if self.meas_now is not None:
+            cmd["meas"] = self.meas_now.tolist()
         self.send("cmd", self.row.vehicle, k, self.obs.t, cmd)
         self.ticks_computed += 1
 
@@ -540,6 +620,8 @@ class Agent(NodeBase):
             waits_expired=self.waits_expired,
             faults=getattr(self.net, "counts", {}),
         )
+        if self.view is not None:
+            out["links_down"] = self.view.links_down
         if self.safety is not None:
             out["safety_constrained"] = self.constrained
             out["safety_infeasible"] = self.infeasible

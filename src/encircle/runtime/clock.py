@@ -18,6 +18,7 @@ import sys
 import time
 from collections import Counter
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from .messages import REJECT_REASONS, Message, Rejected, SequenceGuard, decode, encode, key
@@ -26,20 +27,18 @@ from .transport import Transport
 if TYPE_CHECKING:
     from .keys import Keyring
 
-__all__ = ["NodeBase", "run_node"]
+__all__ = ["NodeBase", "NodeIO", "run_node"]
 
 #: Longest sleep of the loop between checks, s (keeps shutdown responsive).
 MAX_SLEEP = 0.05
 
 
-class NodeBase:
-    """Sequencing, validation, counters and the event log of a node.
+@dataclass
+class NodeIO:
+    """What a node (an agent or the world) is given besides its logic.
 
-    Parameters
+    Attributes
     ----------
-    team : str
-    src : int
-        0 for the world, the vehicle number for an agent.
     net : Transport
     boot : int
         Incarnation number (nanoseconds at start), written into every message.
@@ -50,15 +49,26 @@ class NodeBase:
         sender they claim to be (a secured team).
     """
 
-    def __init__(
-        self,
-        team: str,
-        src: int,
-        net: Transport,
-        boot: int,
-        log: Callable[[str], None] | None = None,
-        keyring: Keyring | None = None,
-    ) -> None:
+    net: Transport
+    boot: int
+    log: Callable[[str], None] | None = None
+    keyring: Keyring | None = None
+
+
+class NodeBase:
+    """Sequencing, validation, counters and the event log of a node.
+
+    Parameters
+    ----------
+    team : str
+    src : int
+        0 for the world, the vehicle number for an agent.
+    io : NodeIO
+        Its transport, incarnation, log and keys.
+    """
+
+    def __init__(self, team: str, src: int, io: NodeIO) -> None:
+        net, boot, log, keyring = io.net, io.boot, io.log, io.keyring
         self.team = team
         self.src = src
         self.net = net

@@ -41,7 +41,7 @@ from ..plan import check_sampled_stability, make_plan
 from ..results import Result
 from ..scenario import Scenario, load_scenario
 from .agent import Agent, AgentRow, check_supported
-from .clock import run_node, write_json
+from .clock import NodeIO, run_node, write_json
 from .config import DEFAULT_ENDPOINT, DEFAULT_TLS_ENDPOINT, RuntimeConfig, is_loopback
 from .keys import WORLD, Keyring, identity, split_signed, vehicle_of
 from .messages import SECURITY_REASONS, Rejected, decode, key
@@ -185,7 +185,7 @@ def run_agent(
     net = _transport(config, vehicle, _fault_seed(scenario, config), keys, listen)
     agent: Agent | None = None
     try:
-        agent = Agent(scenario, vehicle, config, net, time.time_ns(), keyring=keys)
+        agent = Agent(scenario, vehicle, config, NodeIO(net, time.time_ns(), keyring=keys))
         run_node(agent, net, parent=parent)
         if not agent.started and any(e["event"] == "world_silent" for e in agent.events):
             raise ScenarioError(
@@ -223,7 +223,7 @@ def run_world(
     _terminate_on_signal()
     parent = _bind_to_parent()
     keys = keyring(config, 0)
-    world = World(scenario, config, _NullTransport(), time.time_ns(), keyring=keys)
+    world = World(scenario, config, NodeIO(_NullTransport(), time.time_ns(), keyring=keys))
     try:
         for kind, path in (live or {}).items():
             world.logs.append(open_log(kind, path, scenario, world.n_steps + 1))

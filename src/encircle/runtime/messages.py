@@ -27,12 +27,15 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 __all__ = [
     "AHEAD_TICKS",
     "BOOT_SKEW",
+    "MAX_MEMBERS",
     "MAX_NEARBY",
     "REJECT_REASONS",
     "ROS2_NAMES",
     "SCHEMAS",
     "SCHEMA_VERSION",
     "SECURITY_REASONS",
+    "Change",
+    "Members",
     "Message",
     "Nearby",
     "Proximity",
@@ -145,6 +148,34 @@ class Proximity(BaseModel):
     )
 
 
+#: Most vehicles or membership changes a membership report lists (bounds the message).
+MAX_MEMBERS = 4096
+
+
+class Change(BaseModel):
+    """A loss or a join that has taken effect, as the camera saw it."""
+
+    model_config = _STRICT
+
+    time: float = Field(description="when it happened (the event's time), s")
+    vehicle: int = Field(ge=1, lt=2**31, description="1-based vehicle number")
+    lose: bool = Field(description="true: the vehicle is lost; false: it joined")
+
+
+class Members(BaseModel):
+    """Who is on the field (a changing team): what an agent learns its membership from."""
+
+    model_config = _STRICT
+
+    joining: tuple[int, ...] = Field(
+        max_length=MAX_MEMBERS, description="the vehicles not on the field at t = 0, by number"
+    )
+    changes: tuple[Change, ...] = Field(
+        max_length=MAX_MEMBERS,
+        description="every loss and join that has taken effect so far, in time order",
+    )
+
+
 class Hello(Header):
     """Agent i -> world and out-neighbours, during startup."""
 
@@ -161,6 +192,7 @@ class Observation(Header):
     target: Target | None = _leaders("the target as measured")
     xc: Vec2 | None = _leaders("the filter state last commanded, m")
     proximity: Proximity | None = Field(None, description="safety filter on: the proximity sensor")
+    members: Members | None = Field(None, description="a changing team: who is on the field")
 
 
 class State(Header):
@@ -183,6 +215,11 @@ class Command(Header):
     u: Vec2 = Field(description="virtual-vehicle input u_i^k, m/s")
     R: Vec2 = Field(description="enclosing position R_i, m")
     xc: Vec2 | None = _leaders("filter state, m")
+    meas: Vec2 | None = Field(
+        None,
+        description="leaders: the measurement used (held while the view of the target is "
+        "down), m: what the world records",
+    )
 
 
 class Clock(Header):
@@ -375,6 +412,8 @@ ROS2_NAMES: dict[type[BaseModel], str] = {
     Target: "Target",
     Nearby: "Nearby",
     Proximity: "Proximity",
+    Change: "Change",
+    Members: "Members",
     Hello: "Hello",
     Observation: "Observation",
     State: "State",

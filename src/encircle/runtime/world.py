@@ -48,14 +48,14 @@ import numpy as np
 
 from ..layout import POSE, TARGET_VARS, VEHICLE_VARS
 from ..logs import LogWriter, frame_at
-from ..plan import check_sampled_stability, draw_trials, make_plan, time_grid
+from ..plan import check_sampled_stability, draw_trials, epoch_index, make_plan, time_grid
 from ..results import Result
 from ..safety import neighbour_pairs
 from ..scenario import Scenario
 from ..targets import TargetState, virtual_target
 from ..vehicles import arc_step, virtual_point
 from .agent import check_supported
-from .clock import NodeBase
+from .clock import NodeBase, NodeIO
 from .config import RuntimeConfig
 from .messages import Message, key
 from .transport import Transport
@@ -79,27 +79,17 @@ class World(NodeBase):
     ----------
     scenario : Scenario
     config : RuntimeConfig
-    net : Transport
-    boot : int
-    log : callable, optional
+    io : NodeIO
+        Its transport, incarnation, log and (on a secured team) the world's keys.
     settle : float
         Pause after all agents are ready, s.
-    keyring : Keyring, optional
-        The world's keys on a secured team.
     """
 
     def __init__(
-        self,
-        scenario: Scenario,
-        config: RuntimeConfig,
-        net: Transport,
-        boot: int,
-        log: Callable[[str], None] | None = None,
-        settle: float = SETTLE,
-        keyring: Keyring | None = None,
+        self, scenario: Scenario, config: RuntimeConfig, io: NodeIO, settle: float = SETTLE
     ) -> None:
         check_supported(scenario)
-        super().__init__(config.team, 0, net, boot, log, keyring)
+        super().__init__(config.team, 0, io)
         sc = scenario
         plan = make_plan(sc)
         if not sc.allow_unstable:
@@ -159,6 +149,13 @@ class World(NodeBase):
             config.max_turn_rate, math.inf if vp.omega_max is None else vp.omega_max
         )
         self.clipped = np.zeros(n, dtype=int)
+        self.meas_cmd = np.full((n, 2), np.nan)
+        #: A changing team: the epoch in force at each step, the vehicles absent now (held
+        #: still, whatever they command) and the membership report of the epoch in force.
+        self.epoch_at = epoch_index(sc, grid) if sc.changing else None
+        self.absent = np.zeros(n, dtype=bool)
+        self.members: dict[str, Any] | None = None
+        self.members_epoch = -1
         #: Logs written live, a frame per recorded step (``encircle world --rerun/--mcap``).
         self.logs: list[LogWriter] = []
         if sc.safety.enabled:
@@ -259,6 +256,8 @@ class World(NodeBase):
         self.r[i] = body["R"]
         if "xc" in body:
             self.xc[i] = body["xc"]
+        if "meas" in body:
+            self.meas_cmd[i] = body["meas"]
         if self.stopped[i]:
             self.stopped[i] = False
             self.event("vehicle_resumed", vehicle=msg.src, tick=msg.tick)
@@ -277,11 +276,14 @@ class World(NodeBase):
             "omega": float(self.ts.omega[s]),
         }
         self.obs_wall = now
+        self._membership(s)
         prox = self._proximity(s)
         for i in range(self.n):
             body: dict[str, Any] = {"pose": self.pose[i].tolist()}
             if prox is not None:
                 body["proximity"] = prox[i]
+            if self.members is not None:
+                body["members"] = self.members
             slot = self.leader_slot.get(i)
             if slot is not None:
                 body["meas"] = self.tick_meas[slot].tolist()
@@ -291,6 +293,46 @@ class World(NodeBase):
             self.send("obs", i + 1, k, t, body)
         self.send("clock", 0, k, t, {"done": False})
         self.deadline = now + self.config.deadline
+
+    def _membership(self, s: int) -> None:
+        """A changing team at step ``s``: who is absent, and what the camera reports.
+
+        The report lists the vehicles absent at t = 0 and every loss and join of an
+        epoch that has begun by now (:func:`encircle.plan.epoch_index`: an event takes
+        effect at the first tick at or after its time), in the order
+        :func:`encircle.teams.team_epochs` applies them; each agent rebuilds its
+        membership from it (:class:`~encircle.runtime.team.TeamView`).
+        """
+        if self.epoch_at is None:
+            return
+        k = int(self.epoch_at[s])
+        if k == self.members_epoch:
+            return
+        epochs = self.scenario.epochs
+        self.members_epoch = k
+        self.absent = ~epochs[k].present
+        start = epochs[k].start
+        parts = self.scenario.team_parts
+        assert parts is not None
+        done = sorted((ev.time, j) for j, ev in enumerate(parts.events) if ev.time <= start)
+        changes = [
+            {
+                "time": parts.events[j].time,
+                "vehicle": parts.events[j].vehicle + 1,
+                "lose": parts.events[j].lose,
+            }
+            for _, j in done
+        ]
+        joining = [int(v) + 1 for v in np.flatnonzero(~epochs[0].present)]
+        members = {"joining": joining, "changes": changes}
+        if members != self.members:
+            self.members = members
+            absent = [int(v) + 1 for v in np.flatnonzero(self.absent)]
+            self.event("membership", tick=self.tick, absent=absent)
+
+    def _halted(self) -> np.ndarray:
+        """Vehicles that do not move: stopped by the watchdog, or absent."""
+        return self.stopped | self.absent
 
     def _proximity(self, s: int) -> list[dict[str, Any]] | None:
         r"""The proximity sensor's report to every vehicle at step ``s`` (the safety filter on).
@@ -307,8 +349,9 @@ class World(NodeBase):
         vp = self.plan.vehicle
         vv = virtual_point(self.pose, vp.alpha, vp.beta)
         pi, pj = neighbour_pairs(vv, self.scenario.safety_limits.sensing_radius)
-        v = np.where(self.stopped, 0.0, self.v)
-        om = np.where(self.stopped, 0.0, self.omega)
+        halt = self._halted()
+        v = np.where(halt, 0.0, self.v)
+        om = np.where(halt, 0.0, self.omega)
         c, sn = np.cos(self.pose[:, 2]), np.sin(self.pose[:, 2])
         vel = np.column_stack(
             [
@@ -389,8 +432,9 @@ class World(NodeBase):
         return math.inf
 
     def _arc(self) -> None:
-        v = np.where(self.stopped, 0.0, self.v)
-        omega = np.where(self.stopped, 0.0, self.omega)
+        halt = self._halted()
+        v = np.where(halt, 0.0, self.v)
+        omega = np.where(halt, 0.0, self.omega)
         self.pose = arc_step(self.pose, v, omega, self.dt)
 
     def _record(self, s: int) -> None:
@@ -399,9 +443,10 @@ class World(NodeBase):
         d["x"][0, s] = self.pose[:, 0]
         d["y"][0, s] = self.pose[:, 1]
         d["theta"][0, s] = self.pose[:, 2]
-        d["v"][0, s] = np.where(self.stopped, 0.0, self.v)
-        d["omega"][0, s] = np.where(self.stopped, 0.0, self.omega)
-        u = np.where(self.stopped[:, None], 0.0, self.u)
+        halt = self._halted()
+        d["v"][0, s] = np.where(halt, 0.0, self.v)
+        d["omega"][0, s] = np.where(halt, 0.0, self.omega)
+        u = np.where(halt[:, None], 0.0, self.u)
         d["u_x"][0, s] = u[:, 0]
         d["u_y"][0, s] = u[:, 1]
         vv = virtual_point(self.pose, plan.vehicle.alpha, plan.vehicle.beta)
@@ -410,8 +455,12 @@ class World(NodeBase):
         d["R_x"][0, s] = self.r[:, 0]
         d["R_y"][0, s] = self.r[:, 1]
         lead = self.leaders
-        d["meas_x"][0, s, lead] = self.tick_meas[:, 0]
-        d["meas_y"][0, s, lead] = self.tick_meas[:, 1]
+        # The measurement a leader used this tick (held while its view of the target is
+        # down), from its command; the camera's until that command is here.
+        mine = (self.cmd_tick[lead] == self.tick)[:, None] & np.isfinite(self.meas_cmd[lead])
+        meas = np.where(mine, self.meas_cmd[lead], self.tick_meas)
+        d["meas_x"][0, s, lead] = meas[:, 0]
+        d["meas_y"][0, s, lead] = meas[:, 1]
         if plan.filter_on:
             d["filter_x"][0, s, lead] = self.xc[lead, 0]
             d["filter_y"][0, s, lead] = self.xc[lead, 1]

@@ -28,7 +28,7 @@ from ..graph import TARGET, Graph, edge_arrays
 from ..noise import covariance_matrix
 from ..safety import check_distance, default_distance, formation_feasibility, sampled_form
 from ..targets import CircleTarget, LineTarget, RampTarget, Target, WaypointsTarget
-from ..teams import Epoch, TeamEvent, team_epochs
+from ..teams import Epoch, TeamEvent, TeamParts, team_epochs
 from .messages import scenario_error
 from .paths import set_path
 from .toml import check_nesting, dumps_toml
@@ -371,6 +371,7 @@ class Scenario(_Spec):
 
     _graph: Graph = PrivateAttr()
     _epochs: list[Epoch] = PrivateAttr(default_factory=list)
+    _team_parts: TeamParts | None = PrivateAttr(default=None)
 
     def __init__(self, **data: Any) -> None:
         check_nesting(data, "scenario")
@@ -451,6 +452,13 @@ class Scenario(_Spec):
         empty for a team that does not change."""
         return self._epochs
 
+    @property
+    def team_parts(self) -> TeamParts | None:
+        """What the epochs are made of (:func:`encircle.teams.team_epochs`): the graph of
+        ``[graph] edges``, each schedule entry's (time, graph) and the events, internal
+        indices; ``None`` for a team that does not change."""
+        return self._team_parts
+
     def _changing_team(self, edges: list[list[int | str]], undirected: bool) -> Graph:
         """Check the keys of a changing team; the union of every graph of the run."""
         n = self.vehicles.count
@@ -491,6 +499,7 @@ class Scenario(_Spec):
             schedule.append((entry.time, src, dst))
         events = self._team_events(undirected)
         epochs = team_epochs(n, base, schedule, events)
+        self._team_parts = TeamParts(base, schedule, events)
         if not g.allow_unrooted:
             for ep in epochs:
                 bad = ep.unreachable()
