@@ -569,7 +569,8 @@ def test_launched_changing_team_equals_simulate(tmp_path: Path, sc: Scenario) ->
     assert_same_run(report.result, ref, atol=1e-9)
     np.testing.assert_allclose(report.result.data["R_x"], ref.data["R_x"], rtol=0, atol=1e-9)
     assert sum(a[0]["links_down"] for a in report.agents.values()) > 100
-    assert [e["tick"] for e in report.world["events"] if e["event"] == "membership"][0] == 0
+    ticks = [e["tick"] for e in report.world["events"] if e["event"] == "membership"]
+    assert ticks[0] == 0 and len(ticks) == 1 + len(sc.events)
 
 
 @pytest.mark.slow

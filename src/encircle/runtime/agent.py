@@ -32,7 +32,6 @@ and its enclosing position.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -51,10 +50,10 @@ from .clock import NodeBase, NodeIO
 from .config import RuntimeConfig
 from .messages import AHEAD_TICKS, Message, key
 from .team import TeamView
-from .transport import GONE, Transport
+from .transport import GONE
 
 if TYPE_CHECKING:
-    from .keys import Keyring
+    pass
 
 __all__ = ["Agent", "AgentRow", "check_supported", "check_team_supported"]
 
@@ -398,9 +397,9 @@ class Agent(NodeBase):
             nb = self.neighbours.get(int(j) + 1)
             arrived[lane] = nb is not None and nb.tick == k
         now = team.deliver(k, lanes, self.on_links, arrived)
-        for lane in np.flatnonzero(now):
-            nb = self.neighbours[int(senders[lane]) + 1]
-            self.held[int(lane)] = (nb.r_vv - nb.r, nb.u)
+        for x in np.flatnonzero(now).tolist():
+            nb = self.neighbours[int(senders[x]) + 1]
+            self.held[x] = (nb.r_vv - nb.r, nb.u)
         use = np.flatnonzero(team.weights(lanes))
         rhat_n = np.array([self.held[int(x)][0] for x in use]).reshape(-1, 2)
         u_n = np.array([self.held[int(x)][1] for x in use]).reshape(-1, 2)

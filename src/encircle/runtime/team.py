@@ -128,7 +128,9 @@ class TeamView:
         src = ep.sources[ep.targets == self.i]
         return np.isin(self.senders, src), bool(np.any(src == self.n))
 
-    def deliver(self, tick: int, lanes: np.ndarray | slice, on: np.ndarray, arrived: np.ndarray) -> np.ndarray:
+    def deliver(
+        self, tick: int, lanes: np.ndarray | slice, on: np.ndarray, arrived: np.ndarray
+    ) -> np.ndarray:
         """Age the links ``lanes`` (indices of row i's links) at ``tick``; return which
         of them deliver now (shape like ``on``).
 

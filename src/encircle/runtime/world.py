@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -58,10 +57,9 @@ from .agent import check_supported
 from .clock import NodeBase, NodeIO
 from .config import RuntimeConfig
 from .messages import Message, key
-from .transport import Transport
 
 if TYPE_CHECKING:
-    from .keys import Keyring
+    pass
 
 __all__ = ["RECORD_BOUND", "World", "result_from_log"]
 
