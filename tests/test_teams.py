@@ -563,7 +563,7 @@ def test_sampled_link_loss_0_3_on_the_experiment_converges_within_the_bound() ->
     assert clean["settling_time_radius"].max() < m["settling_time_radius"].max()
 
 
-def test_the_runtime_reads_stale_ticks_from_the_scenario_and_refuses_a_changing_team() -> None:
+def test_the_runtime_reads_stale_ticks_from_the_scenario_and_runs_a_changing_team() -> None:
     from encircle.runtime.agent import check_supported
     from encircle.runtime.config import RuntimeConfig
 
@@ -571,6 +571,5 @@ def test_the_runtime_reads_stale_ticks_from_the_scenario_and_refuses_a_changing_
     assert RuntimeConfig().stale(sc) == 7
     assert RuntimeConfig(stale_ticks=2).stale(sc) == 2
     assert "--stale-ticks" not in RuntimeConfig().to_args()
-    lossy = sc.replace(**{"graph.link_loss": 0.2})
-    with pytest.raises(ScenarioError, match=r"graph\.link_loss: is set, expected a fixed team"):
-        check_supported(lossy)
+    # A changing team runs in the runtime (tests/test_runtime.py equals it to simulate).
+    check_supported(sc.replace(**{"graph.link_loss": 0.2}))
