@@ -137,6 +137,12 @@ JOIN = load_scenario(
     }
 )  # fmt: skip
 
+#: JOIN with the safety filter on, started close together: the filter acts, and the absent
+#: vehicle (waiting to join, then lost) is a body the others avoid.
+SAFE_JOIN = JOIN.replace(
+    **{"safety.enabled": True, "vehicles.initial_region": {"x": [-2.0, 0.0], "y": [-1.5, 1.5]}}
+)
+
 STATE_VARS = ("x", "y", "theta", "v", "omega", "u_x", "u_y", "filter_x", "filter_y", "meas_x")
 
 
@@ -324,7 +330,9 @@ def test_local_lockstep_equals_simulate(sc: Scenario) -> None:
     assert sum(run.world.missed) == 0
 
 
-@pytest.mark.parametrize("sc", [CHANGING, JOIN], ids=["schedule-loss-lost", "join-respace"])
+@pytest.mark.parametrize(
+    "sc", [CHANGING, JOIN, SAFE_JOIN], ids=["schedule-loss-lost", "join-respace", "safe"]
+)
 def test_local_lockstep_of_a_changing_team_equals_simulate_to_the_bit(sc: Scenario) -> None:
     ref = simulate(sc)
     run = LocalRun(sc, RuntimeConfig())
@@ -339,6 +347,8 @@ def test_local_lockstep_of_a_changing_team_equals_simulate_to_the_bit(sc: Scenar
     present = got.present[0]
     assert not present.all()
     assert np.all(got.data["v"][0][~present] == 0.0)
+    if sc.safety.enabled:
+        assert sum(a.summary()["safety_constrained"] for a in run.agents.values()) > 100
 
 
 def test_agents_learn_the_membership_from_the_world_not_from_their_scenario() -> None:
@@ -397,10 +407,9 @@ def test_an_agent_that_starts_late_learns_the_past_membership() -> None:
     [
         ({"mode": "exact", "graph.link_loss": None, "graph.link_up_time": 5.0,
           "graph.link_down_time": 1.0}, "mode"),
-        ({"safety.enabled": True}, "safety.enabled"),
         ({"filter.target_velocity": "estimated"}, "filter.target_velocity"),
     ],
-    ids=["exact", "safety", "estimated"],
+    ids=["exact", "estimated"],
 )  # fmt: skip
 def test_what_the_runtime_does_not_run_of_a_changing_team_is_refused_in_one_line(
     change: dict[str, Any], field: str

@@ -322,10 +322,9 @@ def test_failures_to_bind_connect_or_write_are_one_line(tmp_path: Path, keys: Pa
     [
         ({"mode": "exact", "graph.link_loss": None, "graph.link_up_time": 5.0,
           "graph.link_down_time": 1.0}, "mode"),
-        ({"safety.enabled": True}, "safety.enabled"),
         ({"filter.target_velocity": "estimated"}, "filter.target_velocity"),
     ],
-    ids=["exact", "safety", "estimated"],
+    ids=["exact", "estimated"],
 )  # fmt: skip
 def test_launch_refuses_what_it_does_not_run_of_a_changing_team(
     tmp_path: Path, change: dict[str, Any], field: str

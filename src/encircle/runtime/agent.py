@@ -55,7 +55,7 @@ from .transport import GONE
 if TYPE_CHECKING:
     pass
 
-__all__ = ["Agent", "AgentRow", "check_supported", "check_team_supported"]
+__all__ = ["Agent", "AgentRow", "check_supported"]
 
 HELLO_PERIOD = 0.1
 
@@ -82,21 +82,6 @@ def check_supported(sc: Scenario) -> None:
             "formation.kind",
             f"got {sc.formation.kind!r}, expected 'circle': the runtime implements the fixed "
             "enclosing positions (16) only",
-        )
-    check_team_supported(sc)
-
-
-def check_team_supported(sc: Scenario) -> None:
-    """Refuse what the runtime does not run of a changing team (``docs/changing-teams.md``).
-
-    Sampled mode runs (the mode check comes first); the safety filter with a changing
-    team does not yet.
-    """
-    if sc.changing and sc.safety.enabled:
-        raise ScenarioError(
-            "safety.enabled",
-            "got true with a changing team, expected false: the runtime does not yet run "
-            "the safety filter of a changing team; encircle run simulates it",
         )
 
 
@@ -536,7 +521,7 @@ class Agent(NodeBase):
             self.row.gain, leader, rhat, r_vobj, v_vobj, rhat_n, u_n, r_dot, r_dot_n
         )
         if self.safety is not None:
-            u = self._safe_input(u, pose, body["proximity"])
+            u = self._safe_input(u, pose, body["proximity"], self.here)
         v, omega = inverse_input(u, pose[2], self.alpha, self.beta)
         v, omega = saturate(np.asarray(v), np.asarray(omega), self.v_max, self.omega_max)
         if not self.here:
@@ -570,7 +555,9 @@ class Agent(NodeBase):
         self.infeasible = 0
         self.constrained = 0
 
-    def _safe_input(self, u: np.ndarray, pose: np.ndarray, prox: dict[str, Any]) -> np.ndarray:
+    def _safe_input(
+        self, u: np.ndarray, pose: np.ndarray, prox: dict[str, Any], here: bool = True
+    ) -> np.ndarray:
         r"""Vehicle i's input through the safety filter, from its proximity report.
 
         The same QP as :func:`encircle.simulate` in sampled mode: one pair share per
@@ -578,7 +565,9 @@ class Agent(NodeBase):
         number), the true target, the obstacles and the speed caps, solved by
         :func:`encircle.safety.filter_inputs` (its row of the vehicle itself), a nominal
         turned by the deadlock escape while it lasts; then the escape's update
-        (:func:`encircle.safety.escape_update`), which takes effect at the next tick.
+        (:func:`encircle.safety.escape_update`), which takes effect at the next tick. An
+        absent vehicle (``here`` false, a changing team) holds still, and its escape sees
+        the zero input it applies, as the kernels' does.
         """
         sf = self.safety
         assert sf is not None
@@ -604,7 +593,8 @@ class Agent(NodeBase):
         if sf.escape:
             self.stalls, self.escaping = escape_update(
                 self.stalls, self.escaping, int(status[0]), (own[0], own[1]),
-                (tr[0], tr[1], tv[0], tv[1]), (u[0], u[1]), (out[0, 0], out[0, 1]),
+                (tr[0], tr[1], tv[0], tv[1]), (u[0], u[1]),
+                (out[0, 0], out[0, 1]) if here else (0.0, 0.0),
                 sf.stall_speed, sf.demand, sf.escape_steps,
             )  # fmt: skip
         return np.array(out[0])
