@@ -82,16 +82,12 @@ FIVE_EST = FIVE.replace(**{"filter.target_velocity": "estimated"})
 #: A changing team on six vehicles (leaders 1, 2; filter and noise on): a graph switch at
 #: 4 s (the edge 1-2 replaced by 1-3), every link, the leaders' views of the target
 #: included, down at 30 % of the ticks, and follower 4 lost at 6.05 s (between two ticks).
-CHANGING = load_scenario(
-    {
+CHANGING = FIVE.replace(
+    **{
         "name": "changing",
         "duration": 10.0,
-        "dt": 0.02,
-        "mode": "sampled",
-        "sample_period": 0.1,
         "seed": 5,
-        "vehicles": {"count": 6, "gain": 0.8, "offset": [0.2, 0.05]},
-        "formation": {"radius": 1.5},
+        "vehicles.count": 6,
         "graph": {
             "edges": [["target", 1], ["target", 2], [1, 2], [2, 3], [3, 4], [4, 5], [5, 6],
                       [6, 1]],
@@ -104,38 +100,36 @@ CHANGING = load_scenario(
             "stale_ticks": 3,
         },
         "events": [{"time": 6.05, "kind": "lose", "vehicle": 4}],
-        "filter": {"enabled": True, "gain": 2.0},
-        "sensor": {"covariance": 0.01, "period": 0.2},
     }
 )  # fmt: skip
 
 #: Five vehicles, then a sixth joins at 3 s between 5 and 1, the angles re-spaced (fast, so
 #: that the move ends within the run), every link down at 20 % of the ticks; then vehicle
 #: 3 is lost at 7 s and the five re-space again.
-JOIN = load_scenario(
-    {
+JOIN = FIVE.replace(
+    **{
         "name": "join",
         "duration": 12.0,
-        "dt": 0.02,
-        "mode": "sampled",
-        "sample_period": 0.1,
         "seed": 9,
-        "vehicles": {"count": 6, "gain": 0.8, "offset": [0.2, 0.05]},
-        "formation": {"radius": 1.5, "respace": True, "respace_rate": 0.4},
-        "graph": {
-            "edges": [["target", 1], ["target", 2], [1, 2], [2, 3], [3, 4], [4, 5], [5, 1]],
-            "undirected": True,
-            "link_loss": 0.2,
-        },
+        "vehicles.count": 6,
+        "formation.respace": True,
+        "formation.respace_rate": 0.4,
+        "graph.link_loss": 0.2,
         "events": [
             {"time": 3.0, "kind": "join", "vehicle": 6, "pose": [0.5, -2.0, 1.0],
              "edges": [[5, 6], [6, 1]]},
             {"time": 7.0, "kind": "lose", "vehicle": 3},
         ],
-        "filter": {"enabled": True, "gain": 2.0},
-        "sensor": {"covariance": 0.01, "period": 0.2},
     }
 )  # fmt: skip
+
+#: What the runtime does not run of a changing team (a CHANGING with these changes), and the
+#: key its one-line refusal names.
+UNSUPPORTED: list[tuple[dict[str, Any], str]] = [
+    ({"mode": "exact", "graph.link_loss": None, "graph.link_up_time": 5.0,
+      "graph.link_down_time": 1.0}, "mode"),
+    ({"filter.target_velocity": "estimated"}, "filter.target_velocity"),
+]  # fmt: skip
 
 #: JOIN with the safety filter on, started close together: the filter acts, and the absent
 #: vehicle (waiting to join, then lost) is a body the others avoid.
@@ -402,15 +396,7 @@ def test_an_agent_that_starts_late_learns_the_past_membership() -> None:
     assert len(ticks) == 2 and 30 < state["back"] <= ticks[0] < 70 == ticks[1]
 
 
-@pytest.mark.parametrize(
-    ("change", "field"),
-    [
-        ({"mode": "exact", "graph.link_loss": None, "graph.link_up_time": 5.0,
-          "graph.link_down_time": 1.0}, "mode"),
-        ({"filter.target_velocity": "estimated"}, "filter.target_velocity"),
-    ],
-    ids=["exact", "estimated"],
-)  # fmt: skip
+@pytest.mark.parametrize(("change", "field"), UNSUPPORTED, ids=["exact", "estimated"])
 def test_what_the_runtime_does_not_run_of_a_changing_team_is_refused_in_one_line(
     change: dict[str, Any], field: str
 ) -> None:

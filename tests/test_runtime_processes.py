@@ -31,7 +31,7 @@ from encircle.runtime.keys import init_team, issue
 from encircle.runtime.launch import EXIT_UNHEALTHY, free_port
 from encircle.scenario import Scenario, load_preset
 from encircle.scenario.paths import set_path
-from test_runtime import CHANGING, EXPERIMENT, assert_same_run, needs_zenoh
+from test_runtime import CHANGING, EXPERIMENT, UNSUPPORTED, assert_same_run, needs_zenoh
 
 pytestmark = [pytest.mark.slow, needs_zenoh]
 SRC = str(Path(__file__).resolve().parents[1] / "src")
@@ -317,15 +317,7 @@ def test_failures_to_bind_connect_or_write_are_one_line(tmp_path: Path, keys: Pa
         assert field in lines[0], (field, lines[0])
 
 
-@pytest.mark.parametrize(
-    ("change", "field"),
-    [
-        ({"mode": "exact", "graph.link_loss": None, "graph.link_up_time": 5.0,
-          "graph.link_down_time": 1.0}, "mode"),
-        ({"filter.target_velocity": "estimated"}, "filter.target_velocity"),
-    ],
-    ids=["exact", "estimated"],
-)  # fmt: skip
+@pytest.mark.parametrize(("change", "field"), UNSUPPORTED, ids=["exact", "estimated"])
 def test_launch_refuses_what_it_does_not_run_of_a_changing_team(
     tmp_path: Path, change: dict[str, Any], field: str
 ) -> None:
