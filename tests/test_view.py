@@ -152,6 +152,19 @@ def test_page_holds_every_recorded_pose_of_its_frames(result: Any) -> None:
     assert '<script type="text/javascript" src=' not in html
 
 
+def test_a_script_knows_its_models_by_their_names() -> None:
+    from bokeh.models import Div
+
+    from encircle.view.page import Behaviour
+
+    a, b = Div(name="a"), Div(name="b")
+    js = Behaviour("run_page.js", (a, b), meta={"n": 1})("init", origin=b)
+    assert js.args == {"meta": {"n": 1}, "a": a, "b": b, "action": "init", "origin": b}
+    for models in ((Div(),), (a, Div(name="a")), (Div(name="meta"),)):
+        with pytest.raises(ValueError, match="expected a new name"):
+            Behaviour("run_page.js", models, meta={})
+
+
 def test_cli_view_refuses_a_folder_that_is_neither(tmp_path: Path) -> None:
     got = CliRunner().invoke(app, ["view", str(tmp_path), "--out", str(tmp_path / "v.html")])
     assert got.exit_code == 2

@@ -12,7 +12,7 @@ attempt to reach another host.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -45,13 +45,26 @@ class Behaviour:
     ----------
     script : str
         File name of the JavaScript beside this module (``run_page.js``).
-    args : dict
-        The models and data every callback sees (CustomJS arguments).
+    models : iterable of bokeh.model.Model
+        Models the script knows by their Bokeh ``name``, the name the page finds them
+        by too (``get_model_by_name``): one name for each.
+    **args
+        The other CustomJS arguments every callback sees: lists and mappings of
+        models, and data.
+
+    Raises
+    ------
+    ValueError
+        A model without a name, or a name given twice.
     """
 
-    def __init__(self, script: str, args: dict[str, Any]) -> None:
+    def __init__(self, script: str, models: Iterable[Any] = (), **args: Any) -> None:
         self.code = resources.files(__package__).joinpath(script).read_text(encoding="utf-8")
-        self.args = args
+        self.args = dict(args)
+        for model in models:
+            if model.name is None or model.name in self.args:
+                raise ValueError(f"{script}: got a model named {model.name!r}, expected a new name")
+            self.args[model.name] = model
 
     def __call__(self, action: str, **extra: Any) -> Any:
         """A ``bokeh.models.CustomJS`` running the script with ``action`` and ``extra``."""

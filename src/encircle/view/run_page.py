@@ -248,7 +248,7 @@ def run_document(result: Result, limits: ViewLimits = DEFAULT_LIMITS) -> tuple[A
         name="bodies",
     )
     points = empty("x", "y", "vehicle", "color", name="points")
-    links = empty("x0", "y0", "x1", "y1", name="edges")
+    links = empty("x0", "y0", "x1", "y1", name="links")
     leads = empty("x0", "y0", "x1", "y1", name="leads")
     circle = empty("x", "y", name="circle")
     target = empty("x", "y", name="target")
@@ -432,27 +432,11 @@ def run_document(result: Result, limits: ViewLimits = DEFAULT_LIMITS) -> tuple[A
     notes = Div(text=f"<small>{html.escape(shown)}</small>", width=600, name="notes")
     metrics = Div(text="", width=600, name="metrics")
 
-    args = {
-        "trials": trial_sources,
-        "frames": frame_source,
-        "bodies": bodies,
-        "points": points,
-        "links": links,
-        "leads": leads,
-        "circle": circle,
-        "target": target,
-        "trails": trails,
-        "curves": curve_sources,
-        "spans": spans,
-        "slider": slider,
-        "play": play,
-        "speed": speed,
-        "trial": trial,
-        "clock": clock,
-        "metrics": metrics,
-        "meta": meta,
-    }
-    behaviour = Behaviour("run_page.js", args)
+    widgets = (slider, play, speed, trial, clock, metrics)
+    models = (frame_source, bodies, points, links, leads, circle, target, trails, *widgets)
+    behaviour = Behaviour(
+        "run_page.js", models, trials=trial_sources, curves=curve_sources, spans=spans, meta=meta
+    )
 
     def callback(action: str, origin: Any = None) -> Any:
         return behaviour(action, origin=origin)

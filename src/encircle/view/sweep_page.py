@@ -230,25 +230,11 @@ def sweep_html(ds: xr.Dataset, title: str = "sweep") -> tuple[str, int]:
     legend = Div(text="", width=620, name="legend")
     info = Div(text="<i>click a cell or a point for its numbers</i>", width=520, name="cell")
 
-    args = {
-        "stats": stats,
-        "meta": meta,
-        "metric": metric,
-        "x_axis": x_axis,
-        "y_axis": y_axis,
-        "fixed": fixed,
-        "mapper": mapper,
-        "heat": heat,
-        "heatmap": heatmap,
-        "lines": lines,
-        "bands": bands,
-        "dots": dots,
-        "bandplot": bandplot,
-        "legend": legend,
-        "info": info,
-        "axes_of": {"hx": heatmap.xaxis[0], "hy": heatmap.yaxis[0], "bx": bandplot.xaxis[0]},
-    }
-    callback = Behaviour("sweep_page.js", args)
+    models = (stats, metric, x_axis, y_axis, heat, heatmap, lines, bands, dots, bandplot, legend)
+    axes_of = {"hx": heatmap.xaxis[0], "hy": heatmap.yaxis[0], "bx": bandplot.xaxis[0]}
+    callback = Behaviour(
+        "sweep_page.js", models, meta=meta, fixed=fixed, mapper=mapper, info=info, axes_of=axes_of
+    )
 
     for widget in (metric, x_axis, y_axis, *fixed):
         widget.js_on_change("value", callback("draw"))
