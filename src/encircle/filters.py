@@ -51,11 +51,14 @@ __all__ = [
 
 @dataclass(frozen=True, eq=False)
 class FilterOperators:
-    """The matrices of (35) on the leader subgraph.
+    r"""The matrices of (35) on the leader subgraph, each (m, m) and sparse.
+
+    .. math:: F = I_m + \mathcal{D}_m + \mathcal{L}_m, \qquad G = I_m + \mathcal{A}_m.
 
     Parameters
     ----------
     graph : Graph
+        The team's graph; its edges among the leaders form the subgraph.
     gain : float
         :math:`k_c > 0`, 1/s.
     """
