@@ -31,33 +31,11 @@ and the per-trial fields of :class:`~.structures.Scratch` (``scr``) of one trial
 
 from __future__ import annotations
 
+# The rows through their module: Numba compiles a module's int attribute in as a
+# constant, as it does an imported name.
+from . import structures as ks
 from ._jit import jit
 from .phases import consensus_q
-from .structures import (
-    MX,
-    MY,
-    NTGT,
-    OM,
-    QX,
-    QY,
-    RDX,
-    RDY,
-    RHX,
-    RHY,
-    ROX,
-    ROY,
-    RX,
-    RY,
-    UNX,
-    UNY,
-    UX,
-    UY,
-    VOX,
-    VOY,
-    VVX,
-    VVY,
-    V,
-)
 
 __all__ = [
     "factor",
@@ -207,11 +185,11 @@ def team_measure(lo, hi, lw, law, scr, first):  # type: ignore[no-untyped-def]
     for p in range(lo, hi):
         i = law.lead[p]
         if first or scr.age[ne + i] == 0:
-            scr.lhold[0, p] = lw[MX, p]
-            scr.lhold[1, p] = lw[MY, p]
+            scr.lhold[0, p] = lw[ks.MX, p]
+            scr.lhold[1, p] = lw[ks.MY, p]
         else:
-            lw[MX, p] = scr.lhold[0, p]
-            lw[MY, p] = scr.lhold[1, p]
+            lw[ks.MX, p] = scr.lhold[0, p]
+            lw[ks.MY, p] = scr.lhold[1, p]
 
 
 @jit(forceinline=True)
@@ -226,15 +204,15 @@ def team_estimates(lo, hi, lw, law, scr):  # type: ignore[no-untyped-def]
     for p in range(lo, hi):
         i = law.lead[p]
         if scr.age[ne + i] == 0:
-            scr.lhold[2, p] = lw[ROX, p]
-            scr.lhold[3, p] = lw[ROY, p]
-            scr.lhold[4, p] = lw[VOX, p]
-            scr.lhold[5, p] = lw[VOY, p]
+            scr.lhold[2, p] = lw[ks.ROX, p]
+            scr.lhold[3, p] = lw[ks.ROY, p]
+            scr.lhold[4, p] = lw[ks.VOX, p]
+            scr.lhold[5, p] = lw[ks.VOY, p]
         else:
-            lw[ROX, p] = scr.lhold[2, p]
-            lw[ROY, p] = scr.lhold[3, p]
-            lw[VOX, p] = scr.lhold[4, p]
-            lw[VOY, p] = scr.lhold[5, p]
+            lw[ks.ROX, p] = scr.lhold[2, p]
+            lw[ks.ROY, p] = scr.lhold[3, p]
+            lw[ks.VOX, p] = scr.lhold[4, p]
+            lw[ks.VOY, p] = scr.lhold[5, p]
 
 
 @jit(forceinline=True)
@@ -244,13 +222,13 @@ def team_positions(lo, hi, w, trow):  # type: ignore[no-untyped-def]
     ``trow`` (NTGT + 4 N,): columns ``NTGT + 4 i + (0 .. 3)`` are R_i x, y, R_i' x, y.
     """
     for i in range(lo, hi):
-        c = NTGT + 4 * i
-        w[RX, i] = trow[c]
-        w[RY, i] = trow[c + 1]
-        w[RDX, i] = trow[c + 2]
-        w[RDY, i] = trow[c + 3]
-        w[RHX, i] = w[VVX, i] - w[RX, i]
-        w[RHY, i] = w[VVY, i] - w[RY, i]
+        c = ks.NTGT + 4 * i
+        w[ks.RX, i] = trow[c]
+        w[ks.RY, i] = trow[c + 1]
+        w[ks.RDX, i] = trow[c + 2]
+        w[ks.RDY, i] = trow[c + 3]
+        w[ks.RHX, i] = w[ks.VVX, i] - w[ks.RX, i]
+        w[ks.RHY, i] = w[ks.VVY, i] - w[ks.RY, i]
 
 
 @jit(forceinline=True)
@@ -261,10 +239,10 @@ def team_receive(lo, hi, w, adj, scr):  # type: ignore[no-untyped-def]
         for e in range(adj.ptr[i], adj.ptr[i + 1]):
             if scr.age[e] == 0:
                 j = adj.idx[e]
-                scr.hold[0, e] = w[RHX, j]
-                scr.hold[1, e] = w[RHY, j]
-                scr.hold[2, e] = w[UX, j]
-                scr.hold[3, e] = w[UY, j]
+                scr.hold[0, e] = w[ks.RHX, j]
+                scr.hold[1, e] = w[ks.RHY, j]
+                scr.hold[2, e] = w[ks.UX, j]
+                scr.hold[3, e] = w[ks.UY, j]
 
 
 @jit(forceinline=True)
@@ -288,14 +266,14 @@ def team_law_rhs(lo, hi, w, lw, law, adj, tm, scr, sampled):  # type: ignore[no-
                     nx += scr.hold[0, e]
                     ny += scr.hold[1, e]
                 else:
-                    nx += w[RHX, j]
-                    ny += w[RHY, j]
-                rx += w[RDX, j]
-                ry += w[RDY, j]
+                    nx += w[ks.RHX, j]
+                    ny += w[ks.RHY, j]
+                rx += w[ks.RDX, j]
+                ry += w[ks.RDY, j]
         k = law.gains[i]
         # A leader whose view of the target is down is a follower for now (row -1).
         p = law.lpos[i] if scr.bt[i] != 0.0 else -1
-        w[QX, i], w[QY, i] = consensus_q(
+        w[ks.QX, i], w[ks.QY, i] = consensus_q(
             i, k, scr.bt[i], scr.vd[i], p, w, lw, nx, ny, tm.respace, scr.dg[i], rx, ry
         )
 
@@ -306,8 +284,8 @@ def team_sampled_solve(lo, hi, w, adj, scr):  # type: ignore[no-untyped-def]
     zero for a vehicle with no link in the law."""
     for i in range(lo, hi):
         if scr.dg[i] == 0.0:
-            w[UNX, i] = 0.0
-            w[UNY, i] = 0.0
+            w[ks.UNX, i] = 0.0
+            w[ks.UNY, i] = 0.0
             continue
         ax = 0.0
         ay = 0.0
@@ -315,8 +293,8 @@ def team_sampled_solve(lo, hi, w, adj, scr):  # type: ignore[no-untyped-def]
             if scr.wt[e] != 0.0:
                 ax += scr.hold[2, e]
                 ay += scr.hold[3, e]
-        w[UNX, i] = (w[QX, i] + ax) / scr.dg[i]
-        w[UNY, i] = (w[QY, i] + ay) / scr.dg[i]
+        w[ks.UNX, i] = (w[ks.QX, i] + ax) / scr.dg[i]
+        w[ks.UNY, i] = (w[ks.QY, i] + ay) / scr.dg[i]
 
 
 @jit(forceinline=True)
@@ -329,10 +307,10 @@ def team_exact_solve(lo, hi, w, scr):  # type: ignore[no-untyped-def]
         if scr.reach[i]:
             for j in range(n):
                 if scr.reach[j]:
-                    ax += scr.minv[i, j] * w[QX, j]
-                    ay += scr.minv[i, j] * w[QY, j]
-        w[UX, i] = ax
-        w[UY, i] = ay
+                    ax += scr.minv[i, j] * w[ks.QX, j]
+                    ay += scr.minv[i, j] * w[ks.QY, j]
+        w[ks.UX, i] = ax
+        w[ks.UY, i] = ay
 
 
 @jit(forceinline=True)
@@ -340,7 +318,7 @@ def team_stop(lo, hi, w, scr):  # type: ignore[no-untyped-def]
     """A vehicle absent now (lost, or not yet joined) holds still: u = v = omega = 0."""
     for i in range(lo, hi):
         if scr.here[i] == 0:
-            w[UX, i] = 0.0
-            w[UY, i] = 0.0
-            w[V, i] = 0.0
-            w[OM, i] = 0.0
+            w[ks.UX, i] = 0.0
+            w[ks.UY, i] = 0.0
+            w[ks.V, i] = 0.0
+            w[ks.OM, i] = 0.0
