@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 from typing import Any
 
 import numpy as np
@@ -220,3 +221,181 @@ def test_result_to_xarray() -> None:
     assert ds["target_x"].dims == ("time",)
     single = encircle.simulate({"duration": 1.0, "vehicles": {"count": 3}}).to_xarray()
     assert single["x"].dims == ("time", "vehicle")
+
+
+# ------------------------------------------------------------------ the kept set-up
+def _signals(r: encircle.Result) -> dict[str, np.ndarray]:
+    return {name: np.array(r.data[name]) for name in r.data}
+
+
+def test_the_kept_setup_gives_each_seed_its_own_numbers() -> None:
+    sim_module = importlib.import_module("encircle.simulate")
+
+    sc = encircle.load_scenario("paper-sim-case1").replace(duration=3.0)
+    a = encircle.simulate(sc, seed=1)
+    b = encircle.simulate(sc, seed=2)
+    a2 = encircle.simulate(sc, seed=1)
+    pair = encircle.simulate(sc, seed=2, trials=2)
+    assert b.setup is a.setup and pair.setup is a.setup  # served from the kept set-up
+    for name, values in _signals(a).items():
+        np.testing.assert_array_equal(a2.data[name], values, err_msg=name)
+    assert not np.array_equal(a["x"], b["x"])
+    np.testing.assert_array_equal(pair["x"][0], b["x"][0])
+    assert not np.array_equal(pair["x"][1], b["x"][0])
+    # The same runs with nothing kept: a fresh scenario object and an empty cache.
+    sim_module._CACHE.clear()
+    fresh = encircle.simulate(sc.replace(), seed=2)
+    assert fresh.setup is not a.setup
+    for name, values in _signals(b).items():
+        np.testing.assert_array_equal(fresh.data[name], values, err_msg=name)
+    metrics = encircle.simulate(sc, seed=2, trials=2, record="metrics")
+    sim_module._CACHE.clear()
+    metrics_fresh = encircle.simulate(sc.replace(), seed=2, trials=2, record="metrics")
+    for name, values in metrics.trial_metrics.items():
+        np.testing.assert_array_equal(metrics_fresh.trial_metrics[name], values, err_msg=name)
+
+
+def test_a_scenario_built_for_each_call_is_found_by_its_fields() -> None:
+    by_name = [encircle.simulate("paper-sim-case1", seed=s) for s in (5, 5, 6)]
+    assert by_name[1].setup is by_name[0].setup and by_name[2].setup is by_name[0].setup
+    assert by_name[1].scenario is not by_name[0].scenario  # each result keeps its own
+    np.testing.assert_array_equal(by_name[1]["x"], by_name[0]["x"])
+    assert not np.array_equal(by_name[2]["x"], by_name[0]["x"])
+    mapping = encircle.load_scenario("paper-sim-case1").to_dict()
+    assert encircle.simulate(mapping, seed=5).setup is by_name[0].setup
+    mapping["vehicles"]["gain"] = 2.5
+    other = encircle.simulate(mapping, seed=5)
+    assert other.setup is not by_name[0].setup
+    assert other.setup.plan.scenario.vehicles.gain == 2.5
+
+
+def test_a_replaced_scenario_gets_its_own_setup() -> None:
+    sc = encircle.load_scenario("paper-sim-case1").replace(duration=3.0)
+    base = encircle.simulate(sc, seed=4)
+    faster = sc.replace(**{"vehicles.gain": 3.0})
+    moved = sc.replace(**{"target.speed": 0.2})
+    for other in (faster, moved):
+        r = encircle.simulate(other, seed=4)
+        assert r.setup is not base.setup and r.setup.plan.scenario is other
+        assert not np.array_equal(r["x"], base["x"])
+    np.testing.assert_array_equal(encircle.simulate(moved, seed=4)["target_x"], 0.2 * base.time)
+
+
+def test_results_of_one_scenario_share_no_writable_array() -> None:
+    sc = encircle.load_scenario("paper-sim-case1").replace(duration=2.0)
+    a = encircle.simulate(sc)
+    before = _signals(a)
+    for arr in (*a.data.values(), a.time):
+        arr[...] = 1e9  # a caller's in-place edit of its own result
+    b = encircle.simulate(sc)
+    assert b.setup is a.setup
+    for name, values in before.items():
+        np.testing.assert_array_equal(b.data[name], values, err_msg=name)
+    np.testing.assert_array_equal(b.time, 0.01 * np.arange(201))
+    plan = b.setup.plan
+    for arr in (plan.r_fixed, plan.law.gains, plan.formation.angles, plan.leaders):
+        with pytest.raises(ValueError, match="read-only"):
+            arr[0] = 0.0
+
+
+def test_the_kept_setups_are_bounded() -> None:
+    sim_module = importlib.import_module("encircle.simulate")
+    sim_module._CACHE.clear()
+    scenarios = [
+        encircle.load_scenario("paper-sim-case1").replace(duration=0.5, seed=s)
+        for s in range(sim_module.SETUP_CACHE_SIZE + 2)
+    ]
+    first = [encircle.simulate(sc).setup for sc in scenarios]
+    assert len(sim_module._CACHE) == sim_module.SETUP_CACHE_SIZE
+    # The last ones used are kept, the first two dropped.
+    kept = [sim_module._CACHE.get(sc) for sc in scenarios]
+    assert [k is not None for k in kept] == [False, False] + [True] * (len(scenarios) - 2)
+    assert encircle.simulate(scenarios[-1]).setup is first[-1]
+    assert encircle.simulate(scenarios[0]).setup is not first[0]
+    big = encircle.load_scenario(
+        {"duration": 0.2, "mode": "sampled", "sample_period": 0.1, "allow_unstable": True,
+         "vehicles": {"count": sim_module.SETUP_CACHE_MAX_VEHICLES + 1}}
+    )  # fmt: skip
+    assert encircle.simulate(big, record="metrics").setup is not None
+    assert sim_module._CACHE.get(big) is None
+
+
+def test_a_directed_leader_graph_warns_on_every_call() -> None:
+    sc = encircle.load_scenario(
+        {
+            "duration": 0.5,
+            "vehicles": {"count": 3},
+            "graph": {"edges": [[TARGET, 1], [TARGET, 2], [1, 2], [2, 3]], "undirected": False},
+            "filter": {"enabled": True},
+        }
+    )
+    for _ in range(2):
+        with pytest.warns(encircle.EncircleWarning, match=r"leader edge \[1, 2\]"):
+            encircle.simulate(sc)
+
+
+# ------------------------------------------------------------------ renumbered teams
+def _big(n: int, steps: int, **updates: Any) -> encircle.Scenario:
+    from benchmarks.run import p3_scenario
+
+    return p3_scenario("sampled", n).replace(duration=steps * 0.1, **updates)
+
+
+def _plain(sc: encircle.Scenario, monkeypatch: pytest.MonkeyPatch, **kw: Any) -> encircle.Result:
+    from encircle.kernels import build
+
+    with monkeypatch.context() as m:
+        m.setattr(build, "RENUMBER_MIN", 10**9)
+        r = encircle.simulate(sc.replace(), **kw)  # a fresh object: nothing kept
+    assert r.setup is not None
+    return r
+
+
+def test_a_renumbered_team_gives_the_numbers_of_the_plain_run(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    sim_module = importlib.import_module("encircle.simulate")
+
+    sc = _big(3000, 30)
+    r = encircle.simulate(sc, seed=3)
+    order = sim_module._CACHE.get(sc).order  # type: ignore[union-attr]
+    assert order is not None and not np.array_equal(order, np.arange(3000))
+    plain = _plain(sc, monkeypatch, seed=3)
+    assert sim_module._CACHE.get(sc).order is order  # type: ignore[union-attr]
+    for name, values in _signals(plain).items():
+        np.testing.assert_array_equal(r.data[name], values, err_msg=name)
+    # Scenario numbering: each vehicle starts at the pose drawn for it.
+    from encircle.plan import initial_state, trial_rng
+
+    state = initial_state(plain.setup.plan, [trial_rng(3, 0)])
+    np.testing.assert_array_equal(r["x"][0, 0], state[0, :, 0])
+
+
+def test_a_renumbered_team_gives_the_metrics_of_the_plain_run(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # With the body metrics on, on a circle large enough that few bodies overlap.
+    sc = _big(3000, 60, **{"safety.body_metrics": True, "formation.radius": 300.0})
+    r = encircle.simulate(sc, trials=2, record="metrics")
+    plain = _plain(sc, monkeypatch, trials=2, record="metrics")
+    for name, values in plain.trial_metrics.items():
+        np.testing.assert_array_equal(r.trial_metrics[name], values, err_msg=name)
+    for name, values in plain.error_quantiles.items():
+        np.testing.assert_array_equal(r.error_quantiles[name], values, err_msg=name)
+    assert np.isfinite(r.trial_metrics["final_max_abs_err_spacing"]).all()
+
+
+def test_a_renumbered_team_names_the_failing_vehicle_in_its_numbering() -> None:
+    sim_module = importlib.import_module("encircle.simulate")
+
+    n = 3000
+    rng = np.random.default_rng(0)
+    poses = np.column_stack([rng.uniform(-50, 50, (n, 2)), np.zeros(n)])
+    poses[1233, 0] = 2e8  # vehicle 1234 starts beyond the divergence limit
+    sc = _big(n, 5, **{"vehicles.initial_poses": poses.tolist(), "vehicles.initial_region": None})
+    with pytest.raises(NumericalError, match="vehicle 1234 ") as info:
+        encircle.simulate(sc)
+    assert info.value.vehicle == 1234
+    assert sim_module._CACHE.get(sc).order is not None  # type: ignore[union-attr]
+    partial = info.value.result
+    assert partial["x"][0, 0, 1233] == 2e8

@@ -243,17 +243,28 @@ class TrialDraws:
     links: np.ndarray | None = None
 
 
-def draw_trials(plan: Plan, grid: TimeGrid, seed: int, first_trial: int, count: int) -> TrialDraws:
+def draw_trials(
+    plan: Plan,
+    grid: TimeGrid,
+    seed: int,
+    first_trial: int,
+    count: int,
+    *,
+    sample_r: np.ndarray | None = None,
+) -> TrialDraws:
     """Draw trials ``first_trial .. first_trial + count - 1``: poses, then noise, then links.
 
     A vehicle absent at t = 0 (its first event a join) gets its pose drawn like the
     others (the draws do not depend on the events), then replaced by its join pose.
+    ``sample_r`` (n_samples, 2): the target at the sensor instants, when the caller
+    has it already (else evaluated here), m.
     """
     rngs = [trial_rng(seed, first_trial + k) for k in range(count)]
     redraws = np.zeros(count, dtype=np.int64)
     state = initial_state(plan, rngs, redraws)
     m = int(plan.leaders.size)
-    sample_r = plan.target.evaluate(grid.sample_time).r
+    if sample_r is None:
+        sample_r = plan.target.evaluate(grid.sample_time).r
     noise: np.ndarray | None = None
     if plan.noisy:
         cov = plan.scenario.covariance

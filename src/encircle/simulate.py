@@ -29,13 +29,30 @@ validates the arguments, chooses the schedule (parallel across trials, or
 across vehicles for large teams), processes trials in chunks so that memory
 follows what is recorded, calls the kernels and builds the
 :class:`~encircle.Result`.
+
+What a run computes before its random draws depends on the scenario alone (the
+plan, the stability check, the time grid, the kernels' constants and tables, the
+target's columns of the result), so it is kept for the
+:data:`SETUP_CACHE_SIZE` scenarios used last (teams of at most
+:data:`SETUP_CACHE_MAX_VEHICLES` vehicles), by identity of the (frozen)
+scenario object: a second call with the same scenario only draws, runs and
+wraps. The kept arrays never reach a caller writable: the kernels' own copies
+stay inside, the plan's arrays are read-only, and each result gets fresh copies
+of the target's columns.
+
+Large teams in sampled mode run renumbered for locality
+(:func:`encircle.kernels.build.renumbering`): the kernels see the vehicles in
+reverse Cuthill-McKee order, and the records, the failure report and every
+output come back in the scenario's numbering, with the same numbers.
 """
 
 from __future__ import annotations
 
+import threading
 import warnings
+from collections import OrderedDict
 from collections.abc import Callable
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 
@@ -43,7 +60,9 @@ from .errors import EncircleWarning, NumericalError, ScenarioError
 from .layout import ERROR_VARS, ESTIMATE_TARGET_VARS, ESTIMATE_VARS, TARGET_VARS, VEHICLE_VARS
 from .metrics import QUANTILES
 from .plan import (
+    Plan,
     RunSetup,
+    TimeGrid,
     check_run_size,
     check_sampled_stability,
     draw_trials,
@@ -67,6 +86,12 @@ PARTIAL_NOTE = "the result up to the last good step is kept"
 #: Above this many vehicles the sampled stability check is skipped with a warning
 #: (an Arnoldi iteration on the 2N x 2N tick map takes longer than the run).
 STABILITY_CHECK_LIMIT = 20000
+#: Scenarios whose run set-up (:class:`_Prepared`) is kept between calls, the most
+#: recently used ...
+SETUP_CACHE_SIZE = 4
+#: ... among the teams of at most this many vehicles (a larger team's set-up is a small
+#: part of its run, and would hold its tables in memory).
+SETUP_CACHE_MAX_VEHICLES = 10_000
 
 Record = Literal["full", "metrics"] | int
 
@@ -164,21 +189,131 @@ def simulate(
                 progress=progress, schedule=schedule,
             )  # fmt: skip
             return _metrics_only(full)
+    prep = _prepared(sc, target, built=sc is not scenario)
+    if sc.mode == "sampled" and not sc.allow_unstable and prep.setup.plan.n > STABILITY_CHECK_LIMIT:
+        warnings.warn(
+            f"vehicles.count: got {prep.setup.plan.n} vehicles, above {STABILITY_CHECK_LIMIT}; "
+            "the sampled-mode stability check is skipped (its eigenvalue problem would take "
+            "longer than the run); set allow_unstable = true to silence this warning",
+            EncircleWarning,
+            stacklevel=2,
+        )
+    return _Run(sc, prep, trials, root, first_trial, kind, every, progress, schedule).execute()
+
+
+# ------------------------------------------------------------ the run set-up
+class _Prepared(NamedTuple):
+    """What a run of a scenario computes before its draws: the same on every call.
+
+    ``order``: the kernels' numbering (:func:`encircle.kernels.build.renumbering`),
+    run vehicle i being the scenario's vehicle ``order[i]``, or None (the
+    scenario's). ``columns``: the target's columns of a result, by what it records
+    (filled by the first call that needs them; handed out as copies).
+    """
+
+    setup: RunSetup
+    grid: TimeGrid
+    tl: Any  # kernels.structures.Timeline
+    steps: TargetState
+    md: Any  # kernels.structures.Model
+    order: np.ndarray | None
+    asymmetric: bool  # make_plan warned about the leader graph: warn on every call
+    columns: dict[tuple[str, int, int], dict[str, np.ndarray]]
+
+
+class _SetupCache:
+    """The :class:`_Prepared` of the last :data:`SETUP_CACHE_SIZE` scenarios.
+
+    A scenario is frozen, so its object identifies what was derived from it; a
+    scenario built anew for each call (from a preset name, a file or a mapping) is
+    found by its fields (:meth:`Scenario.to_dict`, what scenario equality compares).
+    An entry holds its scenario (its plan does), so the object cannot be replaced by
+    another with the same id while the entry lives; the entries are bounded by
+    number, and only teams of at most :data:`SETUP_CACHE_MAX_VEHICLES` vehicles are
+    kept, so that what is kept stays small beside what a run allocates.
+    """
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        # id -> [scenario, set-up, its fields (computed when first compared)]
+        self._items: OrderedDict[int, list[Any]] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, sc: Scenario, by_fields: bool = False) -> _Prepared | None:
+        """The kept set-up of ``sc`` itself or, with ``by_fields``, of an equal scenario."""
+        with self._lock:
+            item = self._items.get(id(sc))
+            if item is not None and item[0] is sc:
+                self._items.move_to_end(id(sc))
+                return item[1]
+        if not by_fields or sc.vehicles.count > SETUP_CACHE_MAX_VEHICLES:
+            return None
+        fields = sc.to_dict()
+        with self._lock:
+            for key, item in reversed(self._items.items()):
+                if item[2] is None:
+                    item[2] = item[0].to_dict()
+                if item[2] == fields:
+                    self._items.move_to_end(key)
+                    return item[1]
+        return None
+
+    def put(self, sc: Scenario, prep: _Prepared) -> None:
+        if sc.vehicles.count > SETUP_CACHE_MAX_VEHICLES:
+            return
+        with self._lock:
+            self._items[id(sc)] = [sc, prep, None]
+            self._items.move_to_end(id(sc))
+            while len(self._items) > self.size:
+                self._items.popitem(last=False)
+
+    def clear(self) -> None:
+        with self._lock:
+            self._items.clear()
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+
+_CACHE = _SetupCache(SETUP_CACHE_SIZE)
+
+
+def _prepared(sc: Scenario, target: Target | None, built: bool = False) -> _Prepared:
+    """The run set-up of ``sc``: kept from an earlier call, or built (and kept, unless a
+    ``target`` overrides the scenario's); ``built``: ``sc`` was built for this call (it
+    is looked up by its fields)."""
+    if target is None:
+        prep = _CACHE.get(sc, by_fields=built)
+        if prep is not None:
+            if prep.asymmetric:
+                prep.setup.plan.filt.warn_if_asymmetric()
+            return prep
+    from .kernels import build
+
     plan = make_plan(sc, target)
     stability = None
-    if sc.mode == "sampled" and not sc.allow_unstable:
-        if plan.n > STABILITY_CHECK_LIMIT:
-            warnings.warn(
-                f"vehicles.count: got {plan.n} vehicles, above {STABILITY_CHECK_LIMIT}; the "
-                "sampled-mode stability check is skipped (its eigenvalue problem would take "
-                "longer than the run); set allow_unstable = true to silence this warning",
-                EncircleWarning,
-                stacklevel=2,
-            )
-        else:
-            stability = check_sampled_stability(plan)
-    setup = RunSetup(plan, stability)
-    return _Run(setup, trials, root, first_trial, kind, every, progress, schedule).execute()
+    if sc.mode == "sampled" and not sc.allow_unstable and plan.n <= STABILITY_CHECK_LIMIT:
+        stability = check_sampled_stability(plan)
+    grid = time_grid(sc)
+    exact = sc.mode == "exact"
+    tl, steps = build.timeline(plan, grid, exact)
+    order = build.renumbering(plan, exact)
+    md = build.model(plan, exact, order)
+    asymmetric = sc.filter.enabled and bool(plan.filt.asymmetric_edges())
+    prep = _Prepared(
+        RunSetup(_read_only(plan), stability), grid, tl, steps, md, order, asymmetric, {}
+    )
+    if target is None:
+        _CACHE.put(sc, prep)
+    return prep
+
+
+def _read_only(plan: Plan) -> Plan:
+    """``plan`` with the arrays it made itself read-only: it is shared by every result of
+    its scenario (``Result.setup``) and the next runs draw from it."""
+    for arr in (plan.r_fixed, plan.law.gains, plan.formation.angles, plan.filt.index):
+        arr.setflags(write=False)
+    return plan
 
 
 def _metrics_only(full: Result) -> Result:
@@ -221,7 +356,8 @@ class _Run:
 
     def __init__(
         self,
-        setup: RunSetup,
+        sc: Scenario,
+        prep: _Prepared,
         trials: int,
         root: int,
         first_trial: int,
@@ -230,13 +366,12 @@ class _Run:
         progress: Callable[[float], None] | None,
         schedule: str,
     ) -> None:
-        from .kernels import build
-
-        plan = setup.plan
+        plan = prep.setup.plan
         self.plan = plan
+        self.prep = prep
         #: What the run computed before its first step, kept on the result.
-        self.setup = setup
-        sc = plan.scenario
+        self.setup = prep.setup
+        #: The caller's scenario (the plan's may be an equal one, kept from an earlier call).
         self.sc = sc
         self.trials = trials
         self.root = root
@@ -247,12 +382,11 @@ class _Run:
         if schedule == "auto":
             schedule = "vehicles" if plan.n >= VEHICLE_SCHEDULE_MIN else "trials"
         self.schedule = schedule
-        self.grid = time_grid(sc)
+        self.grid = prep.grid
         self.n_steps = self.grid.n_steps
         self.time = self.grid.time
-        exact = sc.mode == "exact"
-        self.tl, self.steps = build.timeline(plan, self.grid, exact)
-        self.md = build.model(plan, exact)
+        self.tl, self.steps, self.md = prep.tl, prep.steps, prep.md
+        self.order = prep.order
         self.n_tail = int(self.tl.tail.sum())
         self.n_half = int(self.tl.half.sum())
         self.ens_every = max(1, -(-self.n_steps // (ENSEMBLE_POINTS - 1)))
@@ -262,11 +396,15 @@ class _Run:
 
     # ----------------------------------------------------------- chunk inputs
     def _chunk_inputs(self, c0: int, c1: int) -> tuple[np.ndarray, np.ndarray, Any]:
-        draws = draw_trials(self.plan, self.grid, self.root, self.first_trial + c0, c1 - c0)
+        draws = draw_trials(
+            self.plan, self.grid, self.root, self.first_trial + c0, c1 - c0,
+            sample_r=self.tl.sample_r,
+        )  # fmt: skip
         # The kernels add the noise to the target's samples themselves.
         noise = draws.noise if draws.noise is not None else np.zeros((1, 1, 1, 2))
         self.redraws[c0:c1] = draws.redraws
-        return np.ascontiguousarray(draws.state), np.ascontiguousarray(noise), draws.links
+        state = draws.state if self.order is None else draws.state[:, self.order]
+        return np.ascontiguousarray(state), np.ascontiguousarray(noise), draws.links
 
     def execute(self) -> Result:
         from .kernels import build
@@ -307,7 +445,7 @@ class _Run:
             state, noise, links = self._chunk_inputs(c0, c1)
             work, lwork, kwork = build.work_arrays(c1 - c0, n, self.m, self.tl.exact == 1)
             scr = build.scratch(self.plan, self.md, c1 - c0, links)
-            part = build.chunk_outputs(out, c0, c1)
+            part = out if (c0, c1) == (0, trials) else build.chunk_outputs(out, c0, c1)
             for s in range(segments):
                 lo, hi = int(bounds[s]), min(int(bounds[s + 1]), limit)
                 if lo < hi:
@@ -335,9 +473,15 @@ class _Run:
         quant = None
         if self.kind == "metrics":
             quant = self._quantiles(out.ens, n_e)
+        rec = out.rec
+        if self.order is not None:
+            # Back to the scenario's numbering: its vehicle j ran as vehicle inverse[j].
+            inverse = np.argsort(self.order)
+            rec = rec[..., inverse]
+            fail[:, 1] = np.where(fail[:, 1] >= 0, self.order[fail[:, 1]], -1)
         if limit <= self.n_steps:
-            self._fail(fail, limit, out.rec, out.ens, summary)
-        return self._result(out.rec, summary, quant, self.n_steps + 1, counts=counts)
+            self._fail(fail, limit, rec, out.ens, summary)
+        return self._result(rec, summary, quant, self.n_steps + 1, counts=counts)
 
     # --------------------------------------------------------------- outputs
     def _body_metrics(self, out: Any) -> dict[str, np.ndarray]:
@@ -411,14 +555,8 @@ class _Run:
                 data[name] = arr
             for c, name in enumerate(ESTIMATE_TARGET_VARS):
                 data[name] = np.ascontiguousarray(steps.v[idx, c])
-        rv, _ = virtual_target(
-            TargetState(steps.r[idx], steps.v[idx], steps.theta[idx], steps.omega[idx]),
-            self.plan.vehicle.alpha,
-            self.plan.vehicle.beta,
-        )
-        target_cols = (steps.r[idx, 0], steps.r[idx, 1], steps.theta[idx], rv[:, 0], rv[:, 1])
-        for name, col in zip(TARGET_VARS, target_cols, strict=True):
-            data[name] = np.ascontiguousarray(col)
+        for name, col in self._target_columns(idx, upto == self.n_steps + 1).items():
+            data[name] = col.copy()  # the kept columns stay the run set-up's
         if quant is not None:
             quant = {name: q[:, : idx.size] for name, q in quant.items()}
         record: str | int = self.kind if self.kind != "every" else self.every
@@ -437,6 +575,27 @@ class _Run:
             counts=counts,
             setup=self.setup,
         )
+
+    def _target_columns(self, idx: np.ndarray, keep: bool) -> dict[str, np.ndarray]:
+        """The target's columns (:data:`~encircle.layout.TARGET_VARS`) at the steps ``idx``;
+        with ``keep`` (a complete run) kept in the run set-up for the next calls."""
+        key = (self.kind, self.every, int(idx.size))
+        cols = self.prep.columns.get(key) if keep else None
+        if cols is None:
+            steps = self.steps
+            rv, _ = virtual_target(
+                TargetState(steps.r[idx], steps.v[idx], steps.theta[idx], steps.omega[idx]),
+                self.plan.vehicle.alpha,
+                self.plan.vehicle.beta,
+            )
+            values = (steps.r[idx, 0], steps.r[idx, 1], steps.theta[idx], rv[:, 0], rv[:, 1])
+            cols = {
+                name: np.ascontiguousarray(col)
+                for name, col in zip(TARGET_VARS, values, strict=True)
+            }
+            if keep:
+                self.prep.columns[key] = cols
+        return cols
 
     def _fail(
         self,

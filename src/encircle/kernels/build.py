@@ -57,9 +57,12 @@ else:
 
 __all__ = [
     "DENSE_SOLVE_LIMIT",
+    "RENUMBER_MIN",
     "chunk_outputs",
     "model",
     "outputs",
+    "renumbered",
+    "renumbering",
     "safety",
     "scratch",
     "target_table",
@@ -185,8 +188,19 @@ def triangular_factors(graph: Any) -> tuple[Csr, Csr, np.ndarray, np.ndarray]:
     )
 
 
-def model(plan: Plan, exact: bool) -> Model:
-    """The run's constants; exact mode gets M^-1 (dense) or its factors (large teams)."""
+def model(plan: Plan, exact: bool, order: np.ndarray | None = None) -> Model:
+    """The run's constants; exact mode gets M^-1 (dense) or its factors (large teams).
+
+    ``order`` (N,) int64: the kernels' numbering of the vehicles (:func:`renumbering`),
+    run vehicle i being the scenario's vehicle ``order[i]``; None keeps the scenario's.
+    The per-vehicle arrays are the model's own copies (none is a view of the plan).
+    """
+    md = _model(plan, exact)
+    return md if order is None else renumbered(md, order)
+
+
+def _model(plan: Plan, exact: bool) -> Model:
+    """The run's constants in the scenario's numbering."""
     sc = plan.scenario
     graph = sc.network
     n = plan.n
@@ -196,7 +210,7 @@ def model(plan: Plan, exact: bool) -> Model:
     lpos = np.full(n, -1, dtype=np.int64)
     lpos[lead] = np.arange(lead.size)
     v = plan.vehicle
-    angles = np.asarray(fm.angles, dtype=float)
+    angles = np.array(fm.angles, dtype=float)
     no_perm = np.zeros(1, dtype=np.int64)
     solver = Solver(dense=1, minv=np.zeros((0, 0)), perm_r=no_perm, perm_c=no_perm)
     lower = upper = empty_csr()
@@ -213,10 +227,10 @@ def model(plan: Plan, exact: bool) -> Model:
             beta=float(v.beta),
             vmax=math.inf if v.v_max is None else float(v.v_max),
             omax=math.inf if v.omega_max is None else float(v.omega_max),
-            gains=np.ascontiguousarray(law.gains, dtype=float),
-            b=np.ascontiguousarray(law.leader, dtype=float),
-            deg=np.ascontiguousarray(law.degree, dtype=float),
-            vdeg=np.ascontiguousarray(law.vehicle_degree, dtype=float),
+            gains=np.array(law.gains, dtype=float),
+            b=np.array(law.leader, dtype=float),
+            deg=np.array(law.degree, dtype=float),
+            vdeg=np.array(law.vehicle_degree, dtype=float),
             lead=lead,
             lpos=lpos,
         ),
@@ -233,8 +247,9 @@ def model(plan: Plan, exact: bool) -> Model:
             rate_filtered=int(fm.rate == "filtered"),
             angles=angles,
             spacing=np.roll(angles, -1) - angles,
-            rfx=np.ascontiguousarray(plan.r_fixed[:, 0]),
-            rfy=np.ascontiguousarray(plan.r_fixed[:, 1]),
+            succ=np.roll(np.arange(n, dtype=np.int64), -1),
+            rfx=np.array(plan.r_fixed[:, 0]),
+            rfy=np.array(plan.r_fixed[:, 1]),
         ),
         filter=Filter(
             kc=float(sc.filter.gain),
@@ -252,6 +267,99 @@ def model(plan: Plan, exact: bool) -> Model:
         safety=safety(plan, exact),
         teams=teams(plan, time_grid(sc)),
     )
+
+
+# ----------------------------------------------------------- renumbering
+#: Sampled-mode teams at least this large run renumbered for locality (:func:`renumbering`).
+RENUMBER_MIN = 2000
+
+
+def renumbering(plan: Plan, exact: bool) -> np.ndarray | None:
+    r"""A numbering of the vehicles whose neighbours lie close together, or None.
+
+    The reverse Cuthill-McKee order of the symmetrised vehicle graph
+    :math:`\mathcal A_f + \mathcal A_f^T`, for a sampled-mode team of at least
+    :data:`RENUMBER_MIN` vehicles whose graph does not change and which runs without
+    the safety filter; kept only when it brings the neighbours closer than the
+    scenario's numbering does (mean :math:`|i - j|` over the edges). Returns
+    ``order`` (N,) int64: run vehicle i is the scenario's vehicle ``order[i]``.
+
+    Renumbering changes no number: each vehicle's arithmetic keeps its order
+    (:func:`renumbered` keeps each vehicle's neighbours in the scenario's order), the
+    leaders keep theirs, the reductions over vehicles are maxima, and the circle's
+    next vehicle (C2) is the scenario's. Exact mode keeps the scenario's numbering
+    (its solve has its own order), and so does the safety filter (each vehicle's
+    constraints are listed in vehicle order).
+    """
+    sc = plan.scenario
+    if exact or sc.changing or sc.safety.enabled or plan.n < RENUMBER_MIN:
+        return None
+    from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+    adj = sp.csr_matrix(plan.law.adjacency)
+    order = reverse_cuthill_mckee(adj, symmetric_mode=False).astype(np.int64)
+    if _spread(adj, order) >= _spread(adj, None):
+        return None
+    return order
+
+
+def _spread(adj: Any, order: np.ndarray | None) -> float:
+    """Mean distance |i - j| between the two ends of an edge in the numbering ``order``."""
+    coo = adj.tocoo()
+    if coo.nnz == 0:
+        return 0.0
+    rows, cols = coo.row.astype(np.int64), coo.col.astype(np.int64)
+    if order is not None:
+        where = np.empty_like(order)
+        where[order] = np.arange(order.size)
+        rows, cols = where[rows], where[cols]
+    return float(np.abs(rows - cols).mean())
+
+
+def renumbered(md: Model, order: np.ndarray) -> Model:
+    """The constants ``md`` with the scenario's vehicle ``order[i]`` as vehicle i.
+
+    The per-vehicle arrays are taken in the new order; the adjacency's rows too, each
+    row's entries kept in their order (the scenario's numbering of the neighbours), so
+    that every neighbour sum adds the same numbers in the same order. Leader p stays
+    leader p (the filter's matrices and the noise are indexed by it); the next vehicle
+    round the circle is the scenario's (``formation.succ``). For the groups this
+    numbering applies to (:func:`renumbering`): no exact solve, safety filter or
+    changing team.
+    """
+    n = order.size
+    where = np.empty_like(order)
+    where[order] = np.arange(n)
+    law = md.law
+    fm = md.formation
+    return md._replace(
+        law=law._replace(
+            gains=law.gains[order],
+            b=law.b[order],
+            deg=law.deg[order],
+            vdeg=law.vdeg[order],
+            lead=where[law.lead],
+            lpos=law.lpos[order],
+        ),
+        adj=_rows_renumbered(md.adj, order, where),
+        formation=fm._replace(
+            angles=fm.angles[order],
+            spacing=fm.spacing[order],
+            succ=where[fm.succ[order]],
+            rfx=fm.rfx[order],
+            rfy=fm.rfy[order],
+        ),
+    )
+
+
+def _rows_renumbered(a: Csr, order: np.ndarray, where: np.ndarray) -> Csr:
+    """Row i of the result is row ``order[i]`` of ``a``, its columns j renumbered to
+    ``where[j]``, its entries in their stored order."""
+    lengths = np.diff(a.ptr)[order]
+    ptr = np.zeros(order.size + 1, dtype=np.int64)
+    np.cumsum(lengths, out=ptr[1:])
+    take = np.arange(int(ptr[-1]), dtype=np.int64) + np.repeat(a.ptr[order] - ptr[:-1], lengths)
+    return Csr(ptr, np.ascontiguousarray(where[a.idx[take]]), np.ascontiguousarray(a.dat[take]))
 
 
 def teams(plan: Plan, grid: TimeGrid) -> Teams:

@@ -709,12 +709,10 @@ def objective_errors(lo, hi, st, w, fm, grow, full):  # type: ignore[no-untyped-
 
 @jit(forceinline=True)
 def accumulate(lo, hi, tr, k, w, fm, tl, out):  # type: ignore[no-untyped-def]
-    """C2 error into ``w[SPC]`` (needs every bearing) and, in the final window, the
-    sums of |C1|, |C2|, |C3| into ``out.acc``."""
+    """C2 error into ``w[SPC]`` (needs every bearing; ``fm.succ``: the next vehicle round
+    the circle) and, in the final window, the sums of |C1|, |C2|, |C3| into ``out.acc``."""
     for i in range(lo, hi):
-        n = w.shape[1]
-        nxt = i + 1 if i + 1 < n else 0
-        sp = wrap(w[TMP1, nxt] - w[TMP1, i] - fm.spacing[i])
+        sp = wrap(w[TMP1, fm.succ[i]] - w[TMP1, i] - fm.spacing[i])
         w[SPC, i] = sp
         if tl.tail[k]:
             out.acc[tr, 0, i] += abs(w[TMP0, i])

@@ -133,7 +133,8 @@ class Csr(NamedTuple):
     """A sparse matrix by compressed rows: row i's entries are ``e in [ptr[i], ptr[i+1])``."""
 
     ptr: np.ndarray  # (rows + 1,) int64
-    idx: np.ndarray  # (nnz,) int64: column of entry e, increasing within a row
+    idx: np.ndarray  # (nnz,) int64: column of entry e, increasing within a row (in the
+    #                  scenario's numbering: a renumbered run keeps each row's order)
     dat: np.ndarray  # (nnz,) float64: value of entry e
 
 
@@ -166,6 +167,7 @@ class Formation(NamedTuple):
     rate_filtered: int  # R' is the low-pass state's derivative (else R' = 0)
     angles: np.ndarray  # (N,) assigned angles a_i, rad
     spacing: np.ndarray  # (N,) a_{i+1} - a_i (vehicle N+1 is vehicle 1), rad
+    succ: np.ndarray  # (N,) int64: vehicle i+1 (N+1 is 1), the next round the circle (C2)
     rfx: np.ndarray  # (N,) positions (16), m
     rfy: np.ndarray
 
