@@ -364,11 +364,35 @@ def test_a_renumbered_team_gives_the_numbers_of_the_plain_run(
     assert sim_module._CACHE.get(sc).order is order  # type: ignore[union-attr]
     for name, values in _signals(plain).items():
         np.testing.assert_array_equal(r.data[name], values, err_msg=name)
+    every = encircle.simulate(sc, seed=3, trials=2, record=3, schedule="trials")
+    every_plain = _plain(sc, monkeypatch, seed=3, trials=2, record=3, schedule="trials")
+    for name, values in _signals(every_plain).items():
+        np.testing.assert_array_equal(every.data[name], values, err_msg=name)
     # Scenario numbering: each vehicle starts at the pose drawn for it.
     from encircle.plan import initial_state, trial_rng
 
     state = initial_state(plain.setup.plan, [trial_rng(3, 0)])
     np.testing.assert_array_equal(r["x"][0, 0], state[0, :, 0])
+
+
+def test_only_large_sampled_fixed_teams_without_the_safety_filter_are_renumbered() -> None:
+    from encircle.kernels import build
+    from encircle.plan import make_plan
+
+    sc = _big(3000, 2)
+    assert build.renumbering(make_plan(sc), exact=False) is not None
+    assert build.renumbering(make_plan(sc), exact=True) is None
+    for other in (
+        sc.replace(**{"vehicles.count": build.RENUMBER_MIN - 1, "graph.edges": None}),
+        sc.replace(
+            **{"safety.enabled": True, "safety.body_metrics": True, "formation.radius": 2e4}
+        ),
+        sc.replace(**{"graph.link_loss": 0.1}),
+    ):
+        assert build.renumbering(make_plan(other), exact=False) is None
+    # A ring is numbered well already: its order is kept.
+    ring = sc.replace(**{"graph.edges": None})
+    assert build.renumbering(make_plan(ring), exact=False) is None
 
 
 def test_a_renumbered_team_gives_the_metrics_of_the_plain_run(
