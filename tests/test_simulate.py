@@ -258,7 +258,7 @@ def test_the_kept_setup_gives_each_seed_its_own_numbers() -> None:
 def test_a_scenario_built_for_each_call_is_found_by_its_fields() -> None:
     by_name = [encircle.simulate("paper-sim-case1", seed=s) for s in (5, 5, 6)]
     assert by_name[1].setup is by_name[0].setup and by_name[2].setup is by_name[0].setup
-    assert by_name[1].scenario is not by_name[0].scenario  # each result keeps its own
+    assert by_name[1].setup.plan.scenario is by_name[1].scenario  # the analysis reuses it
     np.testing.assert_array_equal(by_name[1]["x"], by_name[0]["x"])
     assert not np.array_equal(by_name[2]["x"], by_name[0]["x"])
     mapping = encircle.load_scenario("paper-sim-case1").to_dict()

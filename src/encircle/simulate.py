@@ -198,6 +198,9 @@ def simulate(
             EncircleWarning,
             stacklevel=2,
         )
+    # A set-up found by fields belongs to an equal scenario: the result names that one,
+    # so that its set-up is the one of its scenario (the analysis reuses it).
+    sc = prep.setup.plan.scenario
     return _Run(sc, prep, trials, root, first_trial, kind, every, progress, schedule).execute()
 
 
@@ -371,7 +374,6 @@ class _Run:
         self.prep = prep
         #: What the run computed before its first step, kept on the result.
         self.setup = prep.setup
-        #: The caller's scenario (the plan's may be an equal one, kept from an earlier call).
         self.sc = sc
         self.trials = trials
         self.root = root
