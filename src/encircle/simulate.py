@@ -34,11 +34,12 @@ What a run computes before its random draws depends on the scenario alone (the
 plan, the stability check, the time grid, the kernels' constants and tables, the
 target's columns of the result), so it is kept for the
 :data:`SETUP_CACHE_SIZE` scenarios used last (teams of at most
-:data:`SETUP_CACHE_MAX_VEHICLES` vehicles), by identity of the (frozen)
-scenario object: a second call with the same scenario only draws, runs and
-wraps. The kept arrays never reach a caller writable: the kernels' own copies
-stay inside, the plan's arrays are read-only, and each result gets fresh copies
-of the target's columns.
+:data:`SETUP_CACHE_MAX_VEHICLES` vehicles), found by the (frozen) scenario
+object, or by its fields for a scenario built anew from a preset name, a file
+or a mapping: a second call with the same scenario only draws, runs and wraps.
+The kept arrays never reach a caller writable: the kernels' own copies stay
+inside, the plan's arrays are read-only, and each result gets fresh copies of
+the target's columns.
 
 Large teams in sampled mode run renumbered for locality
 (:func:`encircle.kernels.build.renumbering`): the kernels see the vehicles in
