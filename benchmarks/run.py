@@ -262,12 +262,20 @@ def case_safety_mc(trials: int, repeat: int = SAFETY_REPEAT) -> dict[str, Any]:
     return {"trials": trials, **_safety_on_off(off, trials, repeat)}
 
 
-def safety_large_scenario(n: int, ticks: int) -> Any:
+def safety_large_scenario(n: int, ticks: int, start: str = "slots") -> Any:
     """The P3 sampled team of ``n`` vehicles on the smallest circle the safety rule takes, x 1.25.
 
-    The starts are spread over a square with room for the safe-start draws
-    (about 9 m^2 per vehicle). Unlike P3 it keeps the body metrics (the filter needs
-    them on, and the filter-off run is timed with them too).
+    ``start="slots"``: both runs keep the same speed limits (1 m/s, 1 rad/s, as a small
+    robot has) and start near their places on the circle (each body within 5 % of the
+    spacing of its slot, heading along the circle), so that with the filter off and on
+    the team does the same work: enclosing, each vehicle among the neighbours it senses.
+    ``start="spread"``: the starts spread over a square with room for the safe-start
+    draws (about 9 m^2 per vehicle) and no speed limit, so the filter-off team reaches
+    its circle in a few ticks while the filter's own caps (``safety.sampled_form``) keep
+    the filtered team travelling for the whole run: the two runs then do different
+    work, and the ratio measures that as much as the filter.
+    Unlike P3 it keeps the body metrics (the filter needs them on, and the filter-off run
+    is timed with them too).
     """
     sc = p3_scenario("sampled", n)
     half = 1.5 * math.sqrt(n)
@@ -278,15 +286,28 @@ def safety_large_scenario(n: int, ticks: int) -> Any:
             "safety.body_metrics": True,
         }
     )
+    if start == "slots":
+        sc = sc.replace(**{"vehicles.v_max": 1.0, "vehicles.omega_max": 1.0})
     rep = sc.safety_feasibility()
     radius = 1.25 * float(rep["distance"]) / (2.0 * math.sin(math.pi / n))
-    return sc.replace(**{"formation.radius": radius})
+    sc = sc.replace(**{"formation.radius": radius})
+    if start == "spread":
+        return sc
+    rng = np.random.default_rng(3)
+    angle = 2.0 * np.pi * np.arange(n) / n
+    spacing = 2.0 * radius * math.sin(math.pi / n)
+    r = radius + 0.05 * spacing * rng.uniform(-1.0, 1.0, n)
+    a = angle + 0.05 * (spacing / radius) * rng.uniform(-1.0, 1.0, n)
+    poses = np.column_stack([r * np.cos(a), r * np.sin(a), a + 0.5 * np.pi])
+    return sc.replace(**{"vehicles.initial_region": None, "vehicles.initial_poses": poses.tolist()})
 
 
-def case_safety_large(n: int, ticks: int, repeat: int = SAFETY_REPEAT) -> dict[str, Any]:
+def case_safety_large(
+    n: int, ticks: int, repeat: int = SAFETY_REPEAT, start: str = "slots"
+) -> dict[str, Any]:
     """A sampled team of ``n`` vehicles, ``ticks`` ticks, record='metrics': safety on and off."""
     _one_thread()
-    off = safety_large_scenario(n, ticks)
+    off = safety_large_scenario(n, ticks, start)
     return {"vehicles": n, "ticks": ticks, "radius": off.formation.radius,
             **_safety_on_off(off, 1, repeat)}  # fmt: skip
 
@@ -364,6 +385,7 @@ CASES = {
     "check-large": case_check_large,
     "safety-P2": lambda: case_safety_mc(10_000),
     "safety-large": lambda: case_safety_large(10_000, 1000),
+    "safety-large-spread": lambda: case_safety_large(10_000, 1000, start="spread"),
 }
 
 
@@ -488,12 +510,18 @@ def _targets(p1: dict[str, Any], p2: dict[str, Any], results: dict[str, Any]) ->
     runs = ", ".join(f"{t:.1f}" for t in p2["runs"])
     runs3 = ", ".join(f"{t:.1f}" for t in ps["runs"])
     lines.append(f"- Every run (s): P2 {runs}; P3 sampled {runs3}; the table keeps the best.")
-    for name, r in (("Case 1 Monte Carlo", sm), ("10,000-vehicle team", sl)):
+    spread = results["safety-large-spread"]
+    for name, r in (
+        ("Case 1 Monte Carlo", sm),
+        ("10,000-vehicle team", sl),
+        ("10,000-vehicle team from spread starts, no speed limit", spread),
+    ):
         lines.append(
             f"- Safety, {name}: every run (process CPU s, interleaved, {r['threads']} Numba "
             f"thread) off {', '.join(f'{t:.1f}' for t in r['runs']['off'])}, on "
             f"{', '.join(f'{t:.1f}' for t in r['runs']['on'])}; best wall time "
-            f"{r['wall_off']:.1f} s off, {r['wall_on']:.1f} s on; colliding pairs (worst "
+            f"{r['wall_off']:.1f} s off, {r['wall_on']:.1f} s on ({r['on'] / r['off']:.2f}x); "
+            "colliding pairs (worst "
             f"trial) {r['collisions_off']:.0f} off, {r['collisions_on']:.0f} on."
         )
     lines.append(
