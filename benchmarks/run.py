@@ -75,7 +75,33 @@ def big_graph(n: int, degree: int = 4, seed: int = 0) -> list[list[Any]]:
     return edges
 
 
-def p3_scenario(mode: str, n: int) -> Any:
+def cyclic_graph(n: int, degree: int = 4, leaders: float = 0.01, seed: int = 0) -> list[list[Any]]:
+    """A random digraph with cycles: each vehicle hears ``degree`` distinct other vehicles
+    drawn uniformly at random, and a random ``leaders`` fraction of them hear the target.
+
+    Its giant strongly connected component holds almost every vehicle, so exact mode
+    cannot factor M without fill (the iterative solve, ``encircle.kernels.iterative``).
+    """
+    rng = np.random.default_rng(seed)
+    picks = rng.integers(0, n - 1, size=(n, degree))
+    while True:
+        s = np.sort(picks, axis=1)
+        dup = (s[:, 1:] == s[:, :-1]).any(axis=1)
+        if not dup.any():
+            break
+        picks[dup] = rng.integers(0, n - 1, size=(int(dup.sum()), degree))
+    # Drawn from the n - 1 others: values at or above the vehicle's own index shift up.
+    me = np.arange(n)[:, None]
+    picks = picks + (picks >= me)
+    heard = rng.choice(n, size=max(1, round(leaders * n)), replace=False)
+    edges: list[list[Any]] = [["target", int(i) + 1] for i in np.sort(heard)]
+    for i, j in zip(np.repeat(np.arange(n), degree).tolist(), picks.ravel().tolist(), strict=True):
+        edges.append([j + 1, i + 1])
+    return edges
+
+
+def p3_scenario(mode: str, n: int, edges: list[list[Any]] | None = None) -> Any:
+    """The P3 team of ``n`` vehicles on ``edges`` (default :func:`big_graph`)."""
     import encircle
 
     dt = 0.1 if mode == "sampled" else 0.01
@@ -91,7 +117,7 @@ def p3_scenario(mode: str, n: int) -> Any:
                 "gain": 0.5,
                 "initial_region": {"x": [-50, 50], "y": [-50, 50]},
             },
-            "graph": {"edges": big_graph(n), "undirected": False},
+            "graph": {"edges": big_graph(n) if edges is None else edges, "undirected": False},
             "formation": {"radius": 20.0},
             "sensor": {"covariance": 0.0, "period": dt},
             # A point-mass workload: 100,000 vehicles on a 20 m circle overlap by the
@@ -177,6 +203,31 @@ def case_p3(mode: str, n: int, steps: int | None) -> dict[str, Any]:
         "runs": runs,
         "setup": setup,
         "agent_steps": k * n,
+        "edges": sc.network.num_edges,
+        "peak_mib": _peak_mib(),
+    }
+
+
+def case_p3_cyclic(n: int, steps: int) -> dict[str, Any]:
+    """Exact mode on :func:`cyclic_graph` (the iterative solve of M U = q), ``steps`` steps."""
+    import encircle
+
+    t0 = time.perf_counter()
+    sc = p3_scenario("exact", n, cyclic_graph(n))
+    sc = sc.replace(duration=steps * sc.dt)
+    setup = time.perf_counter() - t0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        encircle.simulate(sc.replace(duration=2 * sc.dt), record="metrics")
+        t0 = time.perf_counter()
+        encircle.simulate(sc, record="metrics")
+        ours = time.perf_counter() - t0
+    return {
+        "ours": ours,
+        "setup": setup,
+        "vehicles": n,
+        "steps": steps,
+        "agent_steps": steps * n,
         "edges": sc.network.num_edges,
         "peak_mib": _peak_mib(),
     }
@@ -330,6 +381,7 @@ CASES = {
     "P2-numpy": lambda: case_p2_numpy(100),
     "P3-sampled": lambda: case_p3("sampled", 100_000, None),
     "P3-exact": lambda: case_p3("exact", 100_000, None),
+    "P3-exact-cyclic": lambda: case_p3_cyclic(100_000, 1000),
     "P3-sampled-numpy": lambda: case_p3_numpy("sampled", 100_000, 10),
     "P3-exact-numpy": lambda: case_p3_numpy("exact", 100_000, 5),
     "ceiling": case_ceiling,
@@ -425,7 +477,7 @@ def machine() -> str:
 
 def _targets(p1: dict[str, Any], p2: dict[str, Any], results: dict[str, Any]) -> str:
     s = results["startup"]
-    ps, pe = results["P3-sampled"], results["P3-exact"]
+    ps, pe, pc = results["P3-sampled"], results["P3-exact"], results["P3-exact-cyclic"]
     c, sm, sl = results["check-large"], results["safety-P2"], results["safety-large"]
     checks = [
         ("P1 <= 20 ms", p1["ours"] <= 0.02, f"{1e3 * p1['ours']:.1f} ms"),
@@ -437,6 +489,11 @@ def _targets(p1: dict[str, Any], p2: dict[str, Any], results: dict[str, Any]) ->
         ("P2 <= 30 s", p2["ours"] <= 30, f"{p2['ours']:.1f} s, peak {p2['peak_mib']:.0f} MiB"),
         ("P3 sampled <= 10 s", ps["ours"] <= 10, f"{ps['ours']:.1f} s"),
         ("P3 exact <= 60 s", pe["ours"] <= 60, f"{pe['ours']:.1f} s"),
+        (
+            "P3 exact on a graph with cycles <= 120 s",
+            pc["ours"] <= 120,
+            f"{pc['ours']:.1f} s, peak {pc['peak_mib']:.0f} MiB",
+        ),
         ("import <= 0.3 s", s["import"] <= 0.3, f"{s['import']:.3f} s"),
         (
             "check of a 10,000-vehicle sampled ring <= 10 s",
@@ -555,6 +612,19 @@ def main() -> None:
                 r["peak_mib"],
             )
         )
+    pc = results["P3-exact-cyclic"]
+    rows.append(
+        (
+            f"P3 N=100,000, E={pc['edges']:,}, exact, random digraph with cycles (4 random "
+            "in-links, 1 % hear the target), 1,000 RK4 steps, record='metrics'",
+            pc["ours"],
+            math.nan,
+            "",
+            pc["agent_steps"],
+            ceiling("exact", False),
+            pc["peak_mib"],
+        )
+    )
     lines = [
         "| workload | encircle (s) | baseline (s) | ratio | agent-steps/s | ceiling | "
         "% of ceiling | peak MiB |",
@@ -618,8 +688,21 @@ bound applies; P3 takes the smaller of the two bounds.
   digraph with cycles has a giant strongly connected component whose sparse LU fills
   in badly: measured with SciPy's SuperLU at N = 10,000 and mean in-degree 4, the
   factors hold about 12 million nonzeros and factoring takes about 25 s; at
-  N = 100,000 it does not fit. Exact mode on such graphs needs an iterative solver
-  (not implemented).
+  N = 100,000 it does not fit. So beyond 2,000 vehicles (`SPARSE_LU_LIMIT`; up to it
+  SuperLU's factors stay, and so do the numbers of existing runs) exact mode on a graph
+  with cycles solves M U = q iteratively at every RK4 stage
+  (`encircle.kernels.iterative`): restarted GMRES(20) on the planar system
+  M (U_x + i U_y) = q_x + i q_y, preconditioned by ILU(0) of M in a numbering where
+  the strongly connected components come in topological order, warm-started from the
+  previous stage, until the relative residual ||q - M U||_2 <= 1e-10 ||q||_2
+  (`SOLVE_TOLERANCE`; then each input is within ||M^-1||_inf 1e-10 ||q||_2 of the direct
+  solve). Memory is linear in N (24 complex vectors of N per trial, M and its
+  factors). A solve that has not converged after 400 iterations stops the run with a
+  message naming the strongly connected component that receives the fewest links
+  from outside itself per vehicle (what makes M nearly singular). The
+  "random digraph with cycles" row (`cyclic_graph` in `benchmarks/run.py`): each
+  vehicle hears 4 other vehicles drawn uniformly at random and 1 % of them, drawn
+  at random, hear the target.
 - P3 is a point-mass workload: its 100,000 vehicles end on a 20 m circle, a few
   millimetres apart, so it runs with `safety.body_metrics = false` (the body metrics
   would visit every overlapping pair at every step). The safety rows time a team on a

@@ -6,7 +6,8 @@ Two modes (``scenario.mode``):
     The continuous-time controller: (14)-(15) with the algebraic loop
     :math:`MU = q` solved exactly at every Runge-Kutta stage (dense
     :math:`M^{-1}` for small teams, sparse LU factors computed once for large
-    ones), the consensus filter (35) in continuous form, all integrated by
+    ones, an iterative solve to a stated tolerance for large ones whose graph
+    has cycles), the consensus filter (35) in continuous form, all integrated by
     classical fourth-order Runge-Kutta with fixed step ``dt``. Measurements
     are held over each step.
 ``"sampled"``
@@ -270,6 +271,7 @@ class _Run:
 
     def execute(self) -> Result:
         from .kernels import build
+        from .kernels.iterative import NKST
         from .kernels.trials import run_trials
         from .kernels.vehicles import run_vehicles
 
@@ -289,6 +291,8 @@ class _Run:
         fail = out.fail
         self.erec = out.erec
         self.poses = np.full((trials, 3), np.nan)
+        #: The iterative solve's status (kernels.iterative.KST_*) of each failed trial.
+        self.solves = np.zeros((trials, NKST))
         self.redraws = np.zeros(trials, dtype=np.int64)
         chunk = trials if self.kind == "full" and self.schedule == "trials" else CHUNK_TRIALS
         chunk = max(1, min(chunk, trials))
@@ -317,6 +321,7 @@ class _Run:
                     limit = min(limit, int(bad[bad >= 0].min()))
                     for j in np.flatnonzero(bad >= 0):
                         self.poses[c0 + j] = state[j, fail[c0 + j, 1], :3]
+                        self.solves[c0 + j] = scr.kst[j]
                 done += 1
                 if self.progress is not None:
                     self.progress(done / (len(starts) * segments))
@@ -446,6 +451,8 @@ class _Run:
         ens: np.ndarray,
         summary: dict[str, np.ndarray] | None,
     ) -> None:
+        from .kernels import iterative as itr
+
         trial = int(np.flatnonzero(fail[:, 0] == limit)[0])
         vehicle = int(fail[trial, 1])
         t = float(self.time[limit])
@@ -456,6 +463,16 @@ class _Run:
             f"{self.first_trial + trial}) {what}, pose {np.array2string(pose, precision=4)}; "
             f"{PARTIAL_NOTE}"
         )
+        solve = self.solves[trial]
+        if solve[itr.KST_FAILED]:
+            why = itr.failure_message(
+                self.sc.network, vehicle, float(solve[itr.KST_RESIDUAL]),
+                int(solve[itr.KST_ITERATIONS]), self.md.solver.tol,
+            )  # fmt: skip
+            msg = (
+                f"numerical failure at t = {t:.4g} s (trial {self.first_trial + trial}): {why}; "
+                f"{PARTIAL_NOTE}"
+            )
         quant = None
         if self.kind == "metrics":
             quant = self._quantiles(ens, -(-limit // self.ens_every))

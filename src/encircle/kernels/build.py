@@ -15,6 +15,7 @@ from ..safety import sampled_distances, team_deviation_bound
 from ..targets import TargetState, virtual_target
 from ..teams import respace_profile
 from ..tracking import STATE, tracking_gains
+from . import iterative as itr
 from ._jit import jit
 from .rk4 import STAGES
 from .structures import (
@@ -57,6 +58,7 @@ else:
 
 __all__ = [
     "DENSE_SOLVE_LIMIT",
+    "SPARSE_LU_LIMIT",
     "chunk_outputs",
     "model",
     "outputs",
@@ -71,6 +73,9 @@ __all__ = [
 
 #: Exact mode applies a dense M^-1 up to this many vehicles, sparse LU factors beyond.
 DENSE_SOLVE_LIMIT = 300
+#: Beyond this many vehicles exact mode on a graph with cycles solves M U = q
+#: iteratively (.iterative) instead of by SuperLU's factors, which fill in.
+SPARSE_LU_LIMIT = 2000
 #: The safety phases loop over every pair up to this many vehicles, use a cell list beyond.
 PAIR_LOOP_LIMIT = 64
 #: A deadlock: a vehicle held by the filter, away from its circle (|C1| above the settling
@@ -185,8 +190,45 @@ def triangular_factors(graph: Any) -> tuple[Csr, Csr, np.ndarray, np.ndarray]:
     )
 
 
+def iterative_factors(graph: Any) -> tuple[Solver, Csr, Csr]:
+    """The iterative solve's inputs (:mod:`.iterative`): M in the solve's numbering
+    (:func:`.iterative.solve_order`) and its ILU(0) factors (strict parts, inverse pivots).
+    """
+    n = graph.n
+    order = itr.solve_order(graph)
+    inv = np.empty(n, dtype=np.int64)
+    inv[order] = np.arange(n)
+    mat = csr(sp.csr_array(graph.grounded_laplacian)[order][:, order])
+    lu, diag = itr.ilu0(n, mat.ptr, mat.idx, mat.dat)
+    rows = np.repeat(np.arange(n), np.diff(mat.ptr))
+    lower = mat.idx < rows
+    upper = mat.idx > rows
+
+    def part(keep: np.ndarray) -> Csr:
+        return csr(sp.csr_array((lu[keep], (rows[keep], mat.idx[keep])), shape=(n, n)))
+
+    # An M-matrix's ILU(0) pivots are positive (Meijerink and van der Vorst).
+    solver = Solver(
+        dense=0,
+        minv=np.zeros((0, 0)),
+        perm_r=inv,
+        perm_c=inv,
+        iterative=1,
+        tol=float(itr.SOLVE_TOLERANCE),
+        restart=int(itr.SOLVE_RESTART),
+        maxit=int(itr.SOLVE_MAX_ITERATIONS),
+        predict=int(itr.SOLVE_PREDICT),
+        mptr=mat.ptr,
+        midx=mat.idx,
+        mdat=mat.dat,
+        dinv=1.0 / lu[diag],
+    )
+    return solver, part(lower), part(upper)
+
+
 def model(plan: Plan, exact: bool) -> Model:
-    """The run's constants; exact mode gets M^-1 (dense) or its factors (large teams)."""
+    """The run's constants; exact mode gets M^-1 (dense), its factors (large teams), or
+    the iterative solve's inputs (large teams whose graph has cycles)."""
     sc = plan.scenario
     graph = sc.network
     n = plan.n
@@ -198,15 +240,31 @@ def model(plan: Plan, exact: bool) -> Model:
     v = plan.vehicle
     angles = np.asarray(fm.angles, dtype=float)
     no_perm = np.zeros(1, dtype=np.int64)
-    solver = Solver(dense=1, minv=np.zeros((0, 0)), perm_r=no_perm, perm_c=no_perm)
+    solver = Solver(
+        dense=1,
+        minv=np.zeros((0, 0)),
+        perm_r=no_perm,
+        perm_c=no_perm,
+        iterative=0,
+        tol=0.0,
+        restart=0,
+        maxit=0,
+        predict=0,
+        mptr=no_perm,
+        midx=no_perm,
+        mdat=np.zeros(1),
+        dinv=np.zeros(1),
+    )
     lower = upper = empty_csr()
     if exact:
         if n <= DENSE_SOLVE_LIMIT:
             minv = np.ascontiguousarray(np.linalg.inv(graph.grounded_laplacian.toarray()))
             solver = solver._replace(minv=minv)
+        elif n > SPARSE_LU_LIMIT and _topological(graph) is None:
+            solver, lower, upper = iterative_factors(graph)
         else:
             lower, upper, perm_r, perm_c = triangular_factors(graph)
-            solver = Solver(dense=0, minv=np.zeros((0, 0)), perm_r=perm_r, perm_c=perm_c)
+            solver = solver._replace(dense=0, perm_r=perm_r, perm_c=perm_c)
     return Model(
         law=Law(
             alpha=float(v.alpha),
@@ -410,7 +468,20 @@ def scratch(plan: Plan, md: Model, trials: int, links: np.ndarray | None = None)
         fill=np.zeros((trials, h), dtype=np.int64),
         order=ints.copy(),
         **team_scratch(plan, md, trials, links),
+        **solve_scratch(md, trials),
     )
+
+
+def solve_scratch(md: Model, trials: int) -> dict[str, np.ndarray]:
+    """The iterative solve's fields of :class:`Scratch` (zero-size unless it is used)."""
+    on = md.solver.iterative != 0
+    n = md.solver.perm_r.size if on else 0
+    m = md.solver.restart
+    return {
+        "kv": np.zeros((trials, m + 6 if on else 0, n), dtype=complex),
+        "kh": np.zeros((trials, m + 1 if on else 0, m + 3 if on else 0), dtype=complex),
+        "kst": np.zeros((trials, itr.NKST)),
+    }
 
 
 def team_scratch(

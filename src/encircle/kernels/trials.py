@@ -20,6 +20,7 @@ from . import barrier as bar
 from . import phases as ph
 from . import teams as chg
 from ._jit import jit
+from .iterative import KST_FAILED, KST_VEHICLE, iterative_solve
 from .rk4 import combine, rk4_step, stage
 from .structures import NOMX, NOMY, TCS, TSN, TTH, UX, UY, VVX, VVY, Model, Scratch
 
@@ -52,6 +53,8 @@ def command(st, w, lw, md, trow, srow, noise, tr, si, scr, sampled):  # type: ig
             ph.take_sampled(0, n, w)
         elif md.solver.dense:
             ph.dense_solve(0, n, w, md.solver.minv)
+        elif md.solver.iterative:
+            iterative_solve(w, md.solver, md.L, md.U, scr.kv, scr.kh, scr.kst)
         else:
             ph.sparse_solve(w, md.solver, md.L, md.U)
     if md.safety.on:
@@ -196,6 +199,11 @@ def steps_trial(tr, k0, k1, st, w, lw, ks, md, tl, noise, out, scr):  # type: ig
             chg.team_links(k, k if tl.exact else k // tl.sub, md.adj, md.teams, scr, not tl.exact)
         if tl.exact:
             exact_command(st, w, lw, md, tl.tgt[2 * k], srow, noise, tr, si, scr)
+            if md.solver.iterative and scr.kst[KST_FAILED] != 0.0:
+                # The iterative solve did not converge: step k's command is not the law's.
+                out.fail[tr, 0] = k
+                out.fail[tr, 1] = np.int64(scr.kst[KST_VEHICLE])
+                return
             if md.safety.on and bar.escape_step(0, n, w, md.safety, tl.tgt[2 * k]) > 0:
                 # An escape started or ended: the step's command again, with the new state.
                 refilter(st, w, lw, md, tl.tgt[2 * k], scr)
@@ -206,6 +214,8 @@ def steps_trial(tr, k0, k1, st, w, lw, ks, md, tl, noise, out, scr):  # type: ig
                 exact_command, slope, finish, k, st, ks, w, lw, md, tl.tgt, dt, srow, noise, tr,
                 si, scr,
             )  # fmt: skip
+            if md.solver.iterative and scr.kst[KST_FAILED] != 0.0 and bad < 0:
+                bad = np.int64(scr.kst[KST_VEHICLE])  # a stage's solve did not converge
         else:
             tick = k % tl.sub == 0
             if tick:
@@ -236,7 +246,7 @@ def trial_scratch(scr, tr):  # type: ignore[no-untyped-def]
         scr.a[tr], scr.b[tr], scr.cx[tr], scr.cy[tr], scr.start[tr], scr.fill[tr],
         scr.order[tr], scr.up[tr], scr.wt[tr], scr.bt[tr], scr.vd[tr], scr.dg[tr],
         scr.age[tr], scr.hold[tr], scr.lhold[tr], scr.minv[tr], scr.lu[tr], scr.pat[tr],
-        scr.reach[tr], scr.here[tr],
+        scr.reach[tr], scr.here[tr], scr.kv[tr], scr.kh[tr], scr.kst[tr],
     )  # fmt: skip
 
 

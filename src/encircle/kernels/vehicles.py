@@ -35,6 +35,7 @@ from .barrier import (
     filter_inputs,
     separations,
 )
+from .iterative import KST_FAILED, KST_VEHICLE, iterative_solve
 from .phases import (
     accumulate,
     arc,
@@ -362,6 +363,8 @@ def command(st, w, lw, md, trow, srow, noise, tr, si, scr):  # type: ignore[no-u
         sweep_law_rhs(w, lw, law, md.adj, fm)
         if md.solver.dense:
             sweep_dense_solve(w, md.solver.minv)
+        elif md.solver.iterative:
+            iterative_solve(w, md.solver, md.L, md.U, scr.kv, scr.kh, scr.kst)
         else:
             sparse_solve(w, md.solver, md.L, md.U)
     if md.safety.on:
@@ -478,6 +481,11 @@ def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr):  #
                 si = tl.midx[k]
                 srow = tl.sample_r[si]
                 command(st, w, lw, md, tl.tgt[2 * k], srow, noise, tr, si, mine)
+                if md.solver.iterative and mine.kst[KST_FAILED] != 0.0:
+                    # The iterative solve did not converge: step k's command is not the law's.
+                    out.fail[tr, 0] = k
+                    out.fail[tr, 1] = np.int64(mine.kst[KST_VEHICLE])
+                    break
                 if md.safety.on and escape_step(0, st.shape[0], w, md.safety, tl.tgt[2 * k]) > 0:
                     # An escape started or ended: the step's command again, with the new state.
                     refilter(st, w, lw, md, tl.tgt[2 * k], mine)
@@ -488,6 +496,8 @@ def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr):  #
                     command, slope, finish, k, st, ks, w, lw, md, tl.tgt, tl.dt, srow, noise, tr,
                     si, mine,
                 )  # fmt: skip
+                if md.solver.iterative and mine.kst[KST_FAILED] != 0.0 and bad < 0:
+                    bad = np.int64(mine.kst[KST_VEHICLE])  # a stage's solve did not converge
             else:
                 bad = sampled_step(tr, k, st, w, lw, md, tl, noise, out, mine)
                 if k == tl.n_steps:
