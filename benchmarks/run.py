@@ -688,21 +688,26 @@ bound applies; P3 takes the smaller of the two bounds.
   digraph with cycles has a giant strongly connected component whose sparse LU fills
   in badly: measured with SciPy's SuperLU at N = 10,000 and mean in-degree 4, the
   factors hold about 12 million nonzeros and factoring takes about 25 s; at
-  N = 100,000 it does not fit. So beyond 2,000 vehicles (`SPARSE_LU_LIMIT`; up to it
-  SuperLU's factors stay, and so do the numbers of existing runs) exact mode on a graph
-  with cycles solves M U = q iteratively at every RK4 stage
+  N = 100,000 it does not fit. So beyond 2,000 vehicles (`SPARSE_LU_LIMIT`; at 2,000
+  SuperLU's factors of such a graph hold 0.7 million nonzeros, 70 times M's, and grow
+  as N^2; up to it they stay, and so do the numbers of existing runs) exact mode on a
+  graph with cycles solves M U = q iteratively at every RK4 stage
   (`encircle.kernels.iterative`): restarted GMRES(20) on the planar system
-  M (U_x + i U_y) = q_x + i q_y, preconditioned by ILU(0) of M in a numbering where
-  the strongly connected components come in topological order, warm-started from the
-  previous stage, until the relative residual ||q - M U||_2 <= 1e-10 ||q||_2
-  (`SOLVE_TOLERANCE`; then each input is within ||M^-1||_inf 1e-10 ||q||_2 of the direct
-  solve). Memory is linear in N (24 complex vectors of N per trial, M and its
-  factors). A solve that has not converged after 400 iterations stops the run with a
-  message naming the strongly connected component that receives the fewest links
-  from outside itself per vehicle (what makes M nearly singular). The
-  "random digraph with cycles" row (`cyclic_graph` in `benchmarks/run.py`): each
-  vehicle hears 4 other vehicles drawn uniformly at random and 1 % of them, drawn
-  at random, hear the target.
+  M (U_x + i U_y) = q_x + i q_y, preconditioned by symmetric Gauss-Seidel in a
+  numbering where the strongly connected components come in topological order
+  (applied by Eisenstat's trick, one pass over M an iteration), started from a linear
+  extrapolation in time of the earlier stages' solutions, until the relative residual
+  ||q - M U||_2 <= 1e-8 ||q||_2 (`SOLVE_TOLERANCE`; each input is then within
+  ||M^-1||_inf 1e-8 ||q||_2 of the direct solve's). Why 1e-8: on `cyclic_graph` at
+  N = 2,000 (2 s) the positions part from the direct solve's by 9e-5 m, a thousandth
+  of RK4's own error at dt = 0.01 s (0.12 m between dt and dt / 2); at N = 10,000 a
+  solve takes 4 iterations on average (8 at 1e-10). Memory is linear in N (26 complex
+  vectors of N per trial, and M). A solve that has not converged after 400 iterations
+  stops the run with a message naming the strongly connected component that receives
+  the fewest links from outside itself per vehicle (what makes M nearly singular).
+  The "random digraph with cycles" row (`cyclic_graph` in `benchmarks/run.py`): each
+  vehicle hears 4 other vehicles drawn uniformly at random, and 1 % of them, drawn at
+  random, hear the target.
 - P3 is a point-mass workload: its 100,000 vehicles end on a 20 m circle, a few
   millimetres apart, so it runs with `safety.body_metrics = false` (the body metrics
   would visit every overlapping pair at every step). The safety rows time a team on a

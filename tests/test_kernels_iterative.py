@@ -1,7 +1,7 @@
 """Exact mode's iterative solve of M U = q (encircle.kernels.iterative) on graphs with cycles.
 
-Its preconditioner and numbering (ILU(0) on M's pattern, components in topological
-order), its agreement with the direct (SuperLU) solve at N = 2,000 within bounds
+Its preconditioned operator and numbering (symmetric Gauss-Seidel by Eisenstat's trick,
+components in topological order), its agreement with the direct (SuperLU) solve at N = 2,000 within bounds
 derived from the tolerance, its determinism across schedules, segments and runs, and
 the run it stops when it does not converge.
 """
@@ -63,27 +63,34 @@ def _graph(n: int, edges: list[list[Any]]) -> Graph:
 
 
 # ------------------------------------------------------------ the preconditioner
-def test_ilu0_matches_m_on_its_pattern_and_is_exact_without_fill() -> None:
+def _inputs(g: Graph) -> Any:
+    return build.iterative_inputs(g, build.no_solver())
+
+
+def test_operator_is_the_split_symmetric_gauss_seidel_system() -> None:
     g = _graph(N, cyclic_graph(N, seed=5))
-    solver, lower, upper = build.iterative_factors(g)
-    n = g.n
-    m = sp.csr_array((solver.mdat, solver.midx, solver.mptr), shape=(n, n))
-    lo = sp.csr_array((lower.dat, lower.idx, lower.ptr), shape=(n, n))
-    up = sp.csr_array((upper.dat, upper.idx, upper.ptr), shape=(n, n))
-    lu = (sp.eye_array(n) + lo) @ (up + sp.diags_array(1.0 / solver.dinv))
-    pattern = m != 0
-    # ILU(0): L U equals M on M's pattern (what it drops lies outside it) ...
-    np.testing.assert_allclose((lu - m)[pattern], 0.0, atol=1e-12)
-    assert abs(lu - m).sum() > 1.0  # ... and on a random digraph it does drop fill
-    assert (solver.dinv > 0).all()  # the pivots of an M-matrix
-    # On an acyclic graph the components' order is topological: M is lower triangular
-    # there and ILU(0) is its exact factorisation.
+    solver = _inputs(g)
+    m = sp.csr_array((solver.mdat, solver.midx, solver.mptr), shape=(N, N))
+    d = sp.diags_array(m.diagonal())
+    lower = sp.csr_array(sp.tril(m))  # D + E
+    upper = sp.csr_array(sp.triu(m))  # D + F
+    v = np.random.default_rng(1).normal(size=(2, N)) @ np.array([1.0, 1j])
+    t = spla.spsolve_triangular(upper, d @ v, lower=False)
+    want = spla.spsolve_triangular(lower, m @ t, lower=True)
+    out = np.zeros(N, dtype=complex)
+    itr._operator(solver, v, out, np.zeros(N, dtype=complex))
+    np.testing.assert_allclose(out, want, rtol=0, atol=1e-12 * np.abs(want).max())
+    np.testing.assert_array_equal(solver.dinv, 1.0 / m.diagonal())
+    # On an acyclic graph the components' order is topological: M = D + E there, and
+    # the preconditioned operator is the identity.
     dag = _graph(200, big_graph(200, seed=2))
-    solver, lower, upper = build.iterative_factors(dag)
-    dense_m = sp.csr_array((solver.mdat, solver.midx, solver.mptr), shape=(200, 200)).toarray()
-    assert upper.idx.size == 0 or not upper.dat.any()
-    l_f = np.eye(200) + sp.csr_array((lower.dat, lower.idx, lower.ptr), shape=(200, 200)).toarray()
-    np.testing.assert_allclose(l_f @ np.diag(1.0 / solver.dinv), dense_m, atol=1e-12)
+    solver = _inputs(dag)
+    m = sp.csr_array((solver.mdat, solver.midx, solver.mptr), shape=(200, 200))
+    assert sp.triu(m, k=1).nnz == 0
+    v = np.arange(200) * (1 + 2j)
+    out = np.zeros(200, dtype=complex)
+    itr._operator(solver, v, out, np.zeros(200, dtype=complex))
+    np.testing.assert_allclose(out, v, rtol=1e-13)
 
 
 def test_solve_order_puts_every_link_between_components_forward() -> None:

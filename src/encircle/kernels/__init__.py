@@ -23,7 +23,7 @@ Modules
     epoch and the drawn link states, the held values of sampled mode, the law and its
     solves on the links that are up; entered only when the team changes.
 :mod:`.iterative`
-    Exact mode's iterative solve of M U = q (GMRES with ILU(0), warm-started), for
+    Exact mode's iterative solve of M U = q (GMRES with symmetric Gauss-Seidel, warm-started), for
     large teams whose graph has cycles, its tolerance and its failure message.
 :mod:`.rk4`
     The Butcher tableau of classical RK4 and the one step driver of exact mode.
@@ -59,7 +59,7 @@ phase (:mod:`.phases`)          computes
                                 (NOTES section 3)
 ``dense_solve``,                exact mode: :math:`U = M^{-1} q` (dense inverse, or sparse
 ``sparse_solve``,               triangular factors :math:`P_r M P_c = LU`, or GMRES
-``iterative_solve``             preconditioned by ILU(0) to the relative residual
+``iterative_solve``             preconditioned by Gauss-Seidel to the relative residual
                                 :data:`.iterative.SOLVE_TOLERANCE` on large cyclic graphs)
 ``sampled_solve``,              sampled mode: :math:`u^k = D^{-1}[q^k + \mathcal A_f u^{k-1}]`
 ``take_sampled``

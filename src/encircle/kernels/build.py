@@ -190,27 +190,41 @@ def triangular_factors(graph: Any) -> tuple[Csr, Csr, np.ndarray, np.ndarray]:
     )
 
 
-def iterative_factors(graph: Any) -> tuple[Solver, Csr, Csr]:
+def no_solver() -> Solver:
+    """The solver group of a run that solves nothing (sampled mode); the dense kind with
+    every array a placeholder (one compiled type for all runs)."""
+    none = np.zeros(1, dtype=np.int64)
+    return Solver(
+        dense=1,
+        minv=np.zeros((0, 0)),
+        perm_r=none,
+        perm_c=none,
+        iterative=0,
+        tol=0.0,
+        restart=0,
+        maxit=0,
+        predict=0,
+        mptr=none,
+        midx=none,
+        mdat=np.zeros(1),
+        mdiag=none,
+        dinv=np.zeros(1),
+    )
+
+
+def iterative_inputs(graph: Any, solver: Solver) -> Solver:
     """The iterative solve's inputs (:mod:`.iterative`): M in the solve's numbering
-    (:func:`.iterative.solve_order`) and its ILU(0) factors (strict parts, inverse pivots).
-    """
+    (:func:`.iterative.solve_order`), the position of each row's diagonal entry and the
+    inverse diagonal; ``solver``: the placeholder group whose fields it replaces."""
     n = graph.n
     order = itr.solve_order(graph)
     inv = np.empty(n, dtype=np.int64)
     inv[order] = np.arange(n)
     mat = csr(sp.csr_array(graph.grounded_laplacian)[order][:, order])
-    lu, diag = itr.ilu0(n, mat.ptr, mat.idx, mat.dat)
     rows = np.repeat(np.arange(n), np.diff(mat.ptr))
-    lower = mat.idx < rows
-    upper = mat.idx > rows
-
-    def part(keep: np.ndarray) -> Csr:
-        return csr(sp.csr_array((lu[keep], (rows[keep], mat.idx[keep])), shape=(n, n)))
-
-    # An M-matrix's ILU(0) pivots are positive (Meijerink and van der Vorst).
-    solver = Solver(
+    diag = np.flatnonzero(mat.idx == rows)  # one per row (deg_i >= 1), in row order
+    return solver._replace(
         dense=0,
-        minv=np.zeros((0, 0)),
         perm_r=inv,
         perm_c=inv,
         iterative=1,
@@ -221,9 +235,9 @@ def iterative_factors(graph: Any) -> tuple[Solver, Csr, Csr]:
         mptr=mat.ptr,
         midx=mat.idx,
         mdat=mat.dat,
-        dinv=1.0 / lu[diag],
+        mdiag=diag.astype(np.int64),
+        dinv=1.0 / mat.dat[diag],
     )
-    return solver, part(lower), part(upper)
 
 
 def model(plan: Plan, exact: bool) -> Model:
@@ -239,29 +253,14 @@ def model(plan: Plan, exact: bool) -> Model:
     lpos[lead] = np.arange(lead.size)
     v = plan.vehicle
     angles = np.asarray(fm.angles, dtype=float)
-    no_perm = np.zeros(1, dtype=np.int64)
-    solver = Solver(
-        dense=1,
-        minv=np.zeros((0, 0)),
-        perm_r=no_perm,
-        perm_c=no_perm,
-        iterative=0,
-        tol=0.0,
-        restart=0,
-        maxit=0,
-        predict=0,
-        mptr=no_perm,
-        midx=no_perm,
-        mdat=np.zeros(1),
-        dinv=np.zeros(1),
-    )
+    solver = no_solver()
     lower = upper = empty_csr()
     if exact:
         if n <= DENSE_SOLVE_LIMIT:
             minv = np.ascontiguousarray(np.linalg.inv(graph.grounded_laplacian.toarray()))
             solver = solver._replace(minv=minv)
         elif n > SPARSE_LU_LIMIT and _topological(graph) is None:
-            solver, lower, upper = iterative_factors(graph)
+            solver = iterative_inputs(graph, solver)
         else:
             lower, upper, perm_r, perm_c = triangular_factors(graph)
             solver = solver._replace(dense=0, perm_r=perm_r, perm_c=perm_c)

@@ -9,26 +9,32 @@ solves, at every RK4 stage, the planar system
 .. math:: M (U_x + i U_y) = q_x + i q_y
 
 (one real matrix, one complex right-hand side: the x and y columns share one
-Krylov space and one pass over M) by restarted GMRES(m) with the ILU(0)
-preconditioner :math:`P = \tilde L \tilde U` on the right, warm-started from the
-trial's previous solves (the previous RK4 stages, a few milliseconds earlier).
+Krylov space and one pass over M) by restarted GMRES(m), preconditioned by symmetric
+Gauss-Seidel, :math:`P = (D + E) D^{-1} (D + F)` with :math:`M = D + E + F` (diagonal,
+strict lower and strict upper parts), and warm-started from the trial's previous
+solves (the previous RK4 stages, a few milliseconds earlier). GMRES runs on the split
+system :math:`\hat A \hat y = (D + E)^{-1} q`, :math:`\hat A = (D + E)^{-1} M (D + F)^{-1}
+D` (similar to :math:`M P^{-1}`), whose product costs one pass over M's entries by
+Eisenstat's trick (:func:`_operator`): half of what a matrix product and a separate
+preconditioner solve would cost.
 
 Why this converges on every rooted graph
-    ILU(0) of an M-matrix exists with positive pivots and is a regular splitting
-    :math:`M = P - R`, :math:`P^{-1} \ge 0`, :math:`R \ge 0` (Meijerink and van der
-    Vorst, 1977), so the stationary iteration :math:`x \leftarrow x + P^{-1}(q - Mx)`
-    converges, :math:`\rho(P^{-1} R) < 1` (Varga's theorem on regular splittings). Its
-    residuals are :math:`(R P^{-1})^k r_0`, a polynomial of degree k in
-    :math:`M P^{-1}` with value 1 at 0; GMRES minimises the residual over all such
-    polynomials, so within a cycle it is never worse than the stationary iteration,
-    and it also removes the few isolated eigenvalues near 0 that a poorly grounded
-    graph gives :math:`M P^{-1}` in a few iterations. What makes it slow is what makes
-    M nearly singular: a strongly connected component C of the vehicles' graph that
-    receives few links from outside itself. M is block triangular in the order of the
-    components, and the smallest eigenvalue of the block of C is
-    :math:`\sum_i \pi_i g_i / \sum_i \pi_i` (:math:`\pi` its left Perron vector,
-    :math:`g_i` the links vehicle i of C receives from the target or other components),
-    a weighted mean of those links per vehicle.
+    :math:`M = P - R` with :math:`R = E D^{-1} F \ge 0` (E, F <= 0) and
+    :math:`P^{-1} = (D + F)^{-1} D (D + E)^{-1} \ge 0` (triangular M-matrices have
+    nonnegative inverses) is a regular splitting of the nonsingular M-matrix M, so the
+    stationary iteration :math:`x \leftarrow x + P^{-1}(q - Mx)` converges,
+    :math:`\rho(P^{-1} R) < 1` (Varga's theorem on regular splittings). Its residuals
+    are a polynomial of degree k in the preconditioned matrix with value 1 at 0; GMRES
+    minimises the residual over all such polynomials, so within a cycle it is never
+    worse than the stationary iteration (in the norm it minimises), and it removes in a
+    few iterations the isolated eigenvalues near 0 that a poorly grounded graph gives.
+    What makes it slow is what makes M nearly singular: a strongly connected component
+    C of the vehicles' graph that receives few links from outside itself. M is block
+    triangular in the order of the components, and the smallest eigenvalue of the
+    block of C is :math:`\sum_i \pi_i g_i / \sum_i \pi_i` (:math:`\pi` its left Perron
+    vector, :math:`g_i` the links vehicle i of C receives from the target or other
+    components), a weighted mean of those links per vehicle. On a random digraph
+    (few reciprocal links) this preconditioner measured the same iterations as ILU(0).
 
 Tolerance
     Stop when the true residual (recomputed, not GMRES's estimate) satisfies
@@ -38,15 +44,20 @@ Tolerance
     within :math:`\|M^{-1}\|_\infty \varepsilon \|q\|_2` of the exact solve, where
     :math:`\|M^{-1}\|_\infty = \max_i (M^{-1} \mathbf 1)_i` (M^-1 >= 0); with the virtual
     points driven by :math:`\dot r_{vv} = u`, trajectories part by at most the time
-    integral of that. :data:`SOLVE_MAX_ITERATIONS` iterations without reaching it stop
-    the run (:func:`failure_message` names the component).
+    integral of that. Why 1e-8: the solve should not limit the accuracy of the
+    integration, and measured on the benchmark's random digraph with cycles
+    (N = 2,000, 2 s, dt = 0.01 s) the positions part from the direct solve's by
+    9e-5 m, a thousandth of RK4's own error there (0.12 m between dt and dt / 2); at
+    N = 10,000 it takes 4 iterations a solve, and 1e-10 (1e-8 m apart) takes 8.
+    :data:`SOLVE_MAX_ITERATIONS` iterations without reaching it stop the run
+    (:func:`failure_message` names the component).
 
 Ordering
     The vehicles are renumbered (for the solve only) in a topological order of the
     strongly connected components, and within a component by hop distance from the
-    target: every link between components then lies in :math:`\tilde L`, so ILU(0) is
-    exact across components and drops fill only inside cycles (on an acyclic graph it
-    would be the exact triangular factorisation the direct path uses).
+    target: every link between components then lies in E, so P is exact across
+    components and only the links that close cycles are left to the iteration (on an
+    acyclic graph :math:`\hat A = I`).
 
 Warm start
     Each solve starts from the trial's earlier solutions (:func:`_predict`): a stage at
@@ -86,13 +97,12 @@ __all__ = [
     "SOLVE_RESTART",
     "SOLVE_TOLERANCE",
     "failure_message",
-    "ilu0",
     "iterative_solve",
     "solve_order",
 ]
 
 #: Relative planar residual ||q - M U||_2 / ||q||_2 at which the iterative solve stops.
-SOLVE_TOLERANCE = 1e-10
+SOLVE_TOLERANCE = 1e-8
 #: GMRES restart length m (Krylov vectors kept per trial).
 SOLVE_RESTART = 20
 #: Iterations of one solve (over all its restarts) after which the run stops.
@@ -143,39 +153,6 @@ def solve_order(graph: Any) -> np.ndarray:
     return np.lexsort((np.arange(n), depth[:n], rank[label])).astype(np.int64)
 
 
-@jit(_nrt=True)
-def ilu0(n, ptr, idx, dat):  # type: ignore[no-untyped-def]
-    """ILU(0) of a CSR matrix with sorted columns and every diagonal entry stored.
-
-    Returns the factors on the matrix's own pattern, ``lu`` (nnz,) (strictly lower
-    entries: the unit lower factor; the others: the upper factor) and ``diag`` (n,),
-    the position of each row's diagonal entry. IKJ order: row i's entries a_ik, k < i,
-    are divided by the pivot u_kk in increasing k, each then updating the entries
-    a_ij, j > k, of row i's pattern by -l_ik u_kj.
-    """
-    lu = dat.copy()
-    diag = np.full(n, -1, dtype=np.int64)
-    pos = np.full(n, -1, dtype=np.int64)
-    for i in range(n):
-        for e in range(ptr[i], ptr[i + 1]):
-            if idx[e] == i:
-                diag[i] = e
-    for i in range(n):
-        for e in range(ptr[i], ptr[i + 1]):
-            pos[idx[e]] = e
-        for e in range(ptr[i], diag[i]):
-            k = idx[e]
-            lik = lu[e] / lu[diag[k]]
-            lu[e] = lik
-            for f in range(diag[k] + 1, ptr[k + 1]):
-                p = pos[idx[f]]
-                if p >= 0:
-                    lu[p] -= lik * lu[f]
-        for e in range(ptr[i], ptr[i + 1]):
-            pos[idx[e]] = -1
-    return lu, diag
-
-
 # ------------------------------------------------------------------ the kernel
 @jit(forceinline=True)
 def _matvec(solver, x, y):  # type: ignore[no-untyped-def]
@@ -188,20 +165,40 @@ def _matvec(solver, x, y):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def _precondition(solver, L, U, v):  # type: ignore[no-untyped-def]
-    """v <- (L~ U~)^-1 v in place: forward substitution by the unit lower factor, then
-    backward by the upper one (strict parts in ``L``, ``U``; ``solver.dinv`` = 1/u_ii)."""
+def _lower(solver, v):  # type: ignore[no-untyped-def]
+    """v <- (D + E)^-1 v in place (forward substitution; E the strict lower part of M)."""
+    for i in range(v.size):
+        acc = v[i]
+        for e in range(solver.mptr[i], solver.mdiag[i]):
+            acc -= solver.mdat[e] * v[solver.midx[e]]
+        v[i] = acc * solver.dinv[i]
+
+
+@jit(forceinline=True)
+def _upper(solver, v):  # type: ignore[no-untyped-def]
+    """v <- (D + F)^-1 v in place (backward substitution; F the strict upper part of M)."""
+    for i in range(v.size - 1, -1, -1):
+        acc = v[i]
+        for e in range(solver.mdiag[i] + 1, solver.mptr[i + 1]):
+            acc -= solver.mdat[e] * v[solver.midx[e]]
+        v[i] = acc * solver.dinv[i]
+
+
+@jit(forceinline=True)
+def _operator(solver, v, out, tmp):  # type: ignore[no-untyped-def]
+    """out = (D + E)^-1 M (D + F)^-1 D v by Eisenstat's trick, one pass over M's entries.
+
+    With M = (D + E) + (D + F) - D: t = (D + F)^-1 D v, out = t + (D + E)^-1 D (v - t).
+    """
     n = v.size
     for i in range(n):
-        acc = v[i]
-        for e in range(L.ptr[i], L.ptr[i + 1]):
-            acc -= L.dat[e] * v[L.idx[e]]
-        v[i] = acc
-    for i in range(n - 1, -1, -1):
-        acc = v[i]
-        for e in range(U.ptr[i], U.ptr[i + 1]):
-            acc -= U.dat[e] * v[U.idx[e]]
-        v[i] = acc * solver.dinv[i]
+        out[i] = v[i] / solver.dinv[i]
+    _upper(solver, out)
+    for i in range(n):
+        tmp[i] = (v[i] - out[i]) / solver.dinv[i]
+    _lower(solver, tmp)
+    for i in range(n):
+        out[i] = out[i] + tmp[i]
 
 
 @jit(forceinline=True)
@@ -214,8 +211,8 @@ def _norm(v):  # type: ignore[no-untyped-def]
 
 
 @jit()
-def iterative_solve(w, solver, L, U, kv, kh, kst):  # type: ignore[no-untyped-def]
-    """U = M^-1 q into ``w[UX], w[UY]`` by right-preconditioned GMRES(m) (every vehicle).
+def iterative_solve(w, solver, kv, kh, kst):  # type: ignore[no-untyped-def]
+    """U = M^-1 q into ``w[UX], w[UY]`` by GMRES(m) on :func:`_operator` (every vehicle).
 
     Sequential, and its sums in a fixed order, so that both schedules and any thread
     count compute the same numbers. Starts from the trial's previous solutions
@@ -226,7 +223,7 @@ def iterative_solve(w, solver, L, U, kv, kh, kst):  # type: ignore[no-untyped-de
     """
     n = solver.perm_r.size
     m = solver.restart
-    zr = m + 1  # the preconditioned vector z = P^-1 v_j
+    zr = m + 1  # a work vector
     br = m + 2  # the right-hand side q
     xr = m + 3  # the solution
     perm = solver.perm_r
@@ -254,20 +251,22 @@ def iterative_solve(w, solver, L, U, kv, kh, kst):  # type: ignore[no-untyped-de
         beta = _norm(r)
         if beta <= target or it >= solver.maxit:
             break
-        inv = 1.0 / beta
+        # GMRES minimises the preconditioned residual (D + E)^-1 r; the cycle aims at
+        # the target scaled by its ratio to the true residual at the cycle's start, and
+        # the true residual above decides.
+        _lower(solver, r)
+        bhat = _norm(r)
+        aim = target * bhat / beta
+        inv = 1.0 / bhat
         for i in range(n):
             r[i] = r[i] * inv
         for i in range(m + 1):
             kh[i, m] = 0j
-        kh[0, m] = beta
+        kh[0, m] = bhat
         j = 0
         while j < m and it < solver.maxit:
-            vj = kv[j]
-            for i in range(n):
-                z[i] = vj[i]
-            _precondition(solver, L, U, z)
             v = kv[j + 1]
-            _matvec(solver, z, v)
+            _operator(solver, kv[j], v, z)
             for p in range(j + 1):  # modified Gram-Schmidt against v_0 ... v_j
                 vp = kv[p]
                 h = 0j
@@ -308,19 +307,19 @@ def iterative_solve(w, solver, L, U, kv, kh, kst):  # type: ignore[no-untyped-de
             kh[j + 1, m] = -s.conjugate() * g
             it += 1
             j += 1
-            if abs(kh[j, m]) <= target:
+            if abs(kh[j, m]) <= aim:
                 break
         for p in range(j - 1, -1, -1):  # y = H^-1 g (upper triangular), into column m
             acc = kh[p, m]
             for q in range(p + 1, j):
                 acc -= kh[p, q] * kh[q, m]
             kh[p, m] = acc / kh[p, p]
-        for i in range(n):
+        for i in range(n):  # x += (D + F)^-1 D V y
             acc = 0j
             for p in range(j):
                 acc += kh[p, m] * kv[p, i]
-            z[i] = acc
-        _precondition(solver, L, U, z)
+            z[i] = acc / solver.dinv[i]
+        _upper(solver, z)
         for i in range(n):
             x[i] = x[i] + z[i]
     kst[KST_RESIDUAL] = beta / bnorm if bnorm > 0.0 else 0.0

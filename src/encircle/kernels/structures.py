@@ -187,15 +187,14 @@ class Solver(NamedTuple):
 
     Three kinds: dense (``dense``), the exact sparse factors (neither flag), or the
     iterative solve (``iterative``, :mod:`.iterative`): GMRES on M in the solve's
-    numbering (``perm_r``), preconditioned by the ILU(0) factors of that M (the strict
-    parts in ``L`` and ``U``, the inverse pivots in ``dinv``).
+    numbering (``perm_r``), preconditioned by symmetric Gauss-Seidel on that M.
     """
 
     dense: int  # 1: U = minv q; 0: P_r M P_c = L U, forward and backward substitution
     minv: np.ndarray  # (N, N) M^-1, or (0, 0)
     perm_r: np.ndarray  # (N,) int64 row permutation: (P_r q)[perm_r[i]] = q[i]
     perm_c: np.ndarray  # (N,) int64 column permutation: x[i] = z[perm_c[i]]
-    iterative: int  # 1: GMRES with ILU(0) (perm_r = perm_c: vehicle i at position perm_r[i])
+    iterative: int  # 1: GMRES (perm_r = perm_c: vehicle i at position perm_r[i])
     tol: float  # relative residual ||q - M U||_2 / ||q||_2 at which the iteration stops
     restart: int  # GMRES restart length m
     maxit: int  # iterations of one solve after which it has failed
@@ -203,7 +202,8 @@ class Solver(NamedTuple):
     mptr: np.ndarray  # (N + 1,) int64: M in the solve's numbering, by compressed rows
     midx: np.ndarray  # (nnz,) int64
     mdat: np.ndarray  # (nnz,) float64
-    dinv: np.ndarray  # (N,) 1 / u_ii of the ILU(0) factor, or (1,)
+    mdiag: np.ndarray  # (N,) int64 position of row i's diagonal entry in midx, mdat
+    dinv: np.ndarray  # (N,) 1 / M_ii, or (1,)
 
 
 class Safety(NamedTuple):
@@ -295,9 +295,8 @@ class Model(NamedTuple):
     F: Csr  # (m, m) I + D + L of the leader subgraph (35)
     G: Csr  # (m, m) I + A of the leader subgraph (35)
     solver: Solver
-    L: Csr  # (N, N) unit-lower factor of P_r M P_c, or empty (dense solve, sampled mode);
-    #         iterative solve: the strict lower part of the ILU(0) factor
-    U: Csr  # (N, N) upper factor, or empty; iterative solve: the ILU(0) factor's strict upper part
+    L: Csr  # (N, N) unit-lower factor of P_r M P_c, or empty (dense, iterative, sampled)
+    U: Csr  # (N, N) upper factor, or empty
     safety: Safety
     teams: Teams
 

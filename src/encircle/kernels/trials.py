@@ -54,7 +54,7 @@ def command(st, w, lw, md, trow, srow, noise, tr, si, scr, sampled):  # type: ig
         elif md.solver.dense:
             ph.dense_solve(0, n, w, md.solver.minv)
         elif md.solver.iterative:
-            iterative_solve(w, md.solver, md.L, md.U, scr.kv, scr.kh, scr.kst)
+            iterative_solve(w, md.solver, scr.kv, scr.kh, scr.kst)
         else:
             ph.sparse_solve(w, md.solver, md.L, md.U)
     if md.safety.on:

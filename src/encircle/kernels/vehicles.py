@@ -364,7 +364,7 @@ def command(st, w, lw, md, trow, srow, noise, tr, si, scr):  # type: ignore[no-u
         if md.solver.dense:
             sweep_dense_solve(w, md.solver.minv)
         elif md.solver.iterative:
-            iterative_solve(w, md.solver, md.L, md.U, scr.kv, scr.kh, scr.kst)
+            iterative_solve(w, md.solver, scr.kv, scr.kh, scr.kst)
         else:
             sparse_solve(w, md.solver, md.L, md.U)
     if md.safety.on:
