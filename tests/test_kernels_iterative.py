@@ -74,7 +74,7 @@ def test_operator_is_the_split_symmetric_gauss_seidel_system() -> None:
     d = sp.diags_array(m.diagonal())
     lower = sp.csr_array(sp.tril(m))  # D + E
     upper = sp.csr_array(sp.triu(m))  # D + F
-    v = np.random.default_rng(1).normal(size=(2, N)) @ np.array([1.0, 1j])
+    v = np.array([1.0, 1j]) @ np.random.default_rng(1).normal(size=(2, N))
     t = spla.spsolve_triangular(upper, d @ v, lower=False)
     want = spla.spsolve_triangular(lower, m @ t, lower=True)
     out = np.zeros(N, dtype=complex)
