@@ -188,16 +188,23 @@ def _upper(solver, v):  # type: ignore[no-untyped-def]
 def _operator(solver, v, out, tmp):  # type: ignore[no-untyped-def]
     """out = (D + E)^-1 M (D + F)^-1 D v by Eisenstat's trick, one pass over M's entries.
 
-    With M = (D + E) + (D + F) - D: t = (D + F)^-1 D v, out = t + (D + E)^-1 D (v - t).
+    With M = (D + E) + (D + F) - D: t = (D + F)^-1 D v, out = t + (D + E)^-1 D (v - t);
+    the two substitutions carry the diagonal scalings, so ``tmp`` holds D (v - t).
     """
     n = v.size
+    for i in range(n - 1, -1, -1):
+        d = solver.mdat[solver.mdiag[i]]
+        acc = d * v[i]
+        for e in range(solver.mdiag[i] + 1, solver.mptr[i + 1]):
+            acc -= solver.mdat[e] * out[solver.midx[e]]
+        t = acc * solver.dinv[i]
+        out[i] = t
+        tmp[i] = d * (v[i] - t)
     for i in range(n):
-        out[i] = v[i] / solver.dinv[i]
-    _upper(solver, out)
-    for i in range(n):
-        tmp[i] = (v[i] - out[i]) / solver.dinv[i]
-    _lower(solver, tmp)
-    for i in range(n):
+        acc = tmp[i]
+        for e in range(solver.mptr[i], solver.mdiag[i]):
+            acc -= solver.mdat[e] * tmp[solver.midx[e]]
+        tmp[i] = acc * solver.dinv[i]
         out[i] = out[i] + tmp[i]
 
 
@@ -318,7 +325,7 @@ def iterative_solve(w, solver, kv, kh, kst):  # type: ignore[no-untyped-def]
             acc = 0j
             for p in range(j):
                 acc += kh[p, m] * kv[p, i]
-            z[i] = acc / solver.dinv[i]
+            z[i] = acc * solver.mdat[solver.mdiag[i]]
         _upper(solver, z)
         for i in range(n):
             x[i] = x[i] + z[i]
