@@ -99,7 +99,7 @@ def test_solve_order_puts_every_link_between_components_forward() -> None:
     # Two cycles, the second fed by the first, plus a chain out of the second.
     edges = [["target", 3], [1, 2], [2, 3], [3, 1], [3, 4], [4, 5], [5, 4], [5, 6], [6, 7]]
     g = _graph(7, edges)
-    order = itr.solve_order(g)
+    order = build.solve_order(g)
     assert sorted(order.tolist()) == list(range(7))
     pos = np.empty(7, dtype=int)
     pos[order] = np.arange(7)

@@ -156,6 +156,38 @@ def _topological(graph: Any) -> np.ndarray | None:
     return order if order.size == graph.n else None
 
 
+def solve_order(graph: Any) -> np.ndarray:
+    """The solve's numbering: ``order[p]`` is the vehicle at position p.
+
+    Strongly connected components in a topological order of the condensation, and
+    within one by hop distance from the target (then by vehicle), so that every link
+    between components goes from an earlier position to a later one.
+    """
+    from scipy.sparse.csgraph import breadth_first_order, connected_components
+
+    n = graph.n
+    adj = sp.csr_array(graph.vehicle_adjacency)  # row i: i's in-neighbours
+    ncomp, label = connected_components(adj, directed=True, connection="strong")
+    rows = np.repeat(np.arange(n), np.diff(adj.indptr))
+    cols = adj.indices
+    cross = label[rows] != label[cols]
+    # The condensation, row c listing the components that send to c.
+    cond = sp.csr_array(
+        (np.ones(int(cross.sum())), (label[rows[cross]], label[cols[cross]])),
+        shape=(ncomp, ncomp),
+    )
+    cond.sum_duplicates()
+    corder = topological_order(ncomp, cond.indptr.astype(np.int64), cond.indices.astype(np.int64))
+    rank = np.empty(ncomp, dtype=np.int64)
+    rank[corder] = np.arange(ncomp)
+    forward = sp.csr_array(graph.adjacency.T)  # row j: the nodes j sends to
+    bfs, pred = breadth_first_order(forward, n, directed=True, return_predecessors=True)
+    depth = np.zeros(n + 1, dtype=np.int64)
+    for v in bfs[1:]:
+        depth[v] = depth[pred[v]] + 1
+    return np.lexsort((np.arange(n), depth[:n], rank[label])).astype(np.int64)
+
+
 def triangular_factors(graph: Any) -> tuple[Csr, Csr, np.ndarray, np.ndarray]:
     """Factors L (unit lower), U (upper) and permutations with P_r M P_c = L U.
 
@@ -214,10 +246,10 @@ def no_solver() -> Solver:
 
 def iterative_inputs(graph: Any, solver: Solver) -> Solver:
     """The iterative solve's inputs (:mod:`.iterative`): M in the solve's numbering
-    (:func:`.iterative.solve_order`), the position of each row's diagonal entry and the
+    (:func:`solve_order`), the position of each row's diagonal entry and the
     inverse diagonal; ``solver``: the placeholder group whose fields it replaces."""
     n = graph.n
-    order = itr.solve_order(graph)
+    order = solve_order(graph)
     inv = np.empty(n, dtype=np.int64)
     inv[order] = np.arange(n)
     mat = csr(sp.csr_array(graph.grounded_laplacian)[order][:, order])

@@ -53,11 +53,11 @@ Tolerance
     (:func:`failure_message` names the component).
 
 Ordering
-    The vehicles are renumbered (for the solve only) in a topological order of the
-    strongly connected components, and within a component by hop distance from the
-    target: every link between components then lies in E, so P is exact across
-    components and only the links that close cycles are left to the iteration (on an
-    acyclic graph :math:`\hat A = I`).
+    The vehicles are renumbered (for the solve only, :func:`.build.solve_order`) in a
+    topological order of the strongly connected components, and within a component by
+    hop distance from the target: every link between components then lies in E, so P
+    is exact across components and only the links that close cycles are left to the
+    iteration (on an acyclic graph :math:`\hat A = I`).
 
 Warm start
     Each solve starts from the trial's earlier solutions (:func:`_predict`): a stage at
@@ -98,7 +98,6 @@ __all__ = [
     "SOLVE_TOLERANCE",
     "failure_message",
     "iterative_solve",
-    "solve_order",
 ]
 
 #: Relative planar residual ||q - M U||_2 / ||q||_2 at which the iterative solve stops.
@@ -115,42 +114,6 @@ SOLVE_PREDICT = 1
 #: of the failed solve; iterations and solves since the trial's first.
 KST_RESIDUAL, KST_ITERATIONS, KST_FAILED, KST_VEHICLE, KST_TOTAL, KST_SOLVES = range(6)
 NKST = 6
-
-
-# ------------------------------------------------------------------ the inputs
-def solve_order(graph: Any) -> np.ndarray:
-    """The solve's numbering: ``order[p]`` is the vehicle at position p.
-
-    Strongly connected components in a topological order of the condensation, and
-    within one by hop distance from the target (then by vehicle), so that every link
-    between components goes from an earlier position to a later one.
-    """
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import breadth_first_order, connected_components
-
-    from .build import topological_order  # build imports this module
-
-    n = graph.n
-    adj = sp.csr_array(graph.vehicle_adjacency)  # row i: i's in-neighbours
-    ncomp, label = connected_components(adj, directed=True, connection="strong")
-    rows = np.repeat(np.arange(n), np.diff(adj.indptr))
-    cols = adj.indices
-    cross = label[rows] != label[cols]
-    # The condensation, row c listing the components that send to c.
-    cond = sp.csr_array(
-        (np.ones(int(cross.sum())), (label[rows[cross]], label[cols[cross]])),
-        shape=(ncomp, ncomp),
-    )
-    cond.sum_duplicates()
-    corder = topological_order(ncomp, cond.indptr.astype(np.int64), cond.indices.astype(np.int64))
-    rank = np.empty(ncomp, dtype=np.int64)
-    rank[corder] = np.arange(ncomp)
-    forward = sp.csr_array(graph.adjacency.T)  # row j: the nodes j sends to
-    bfs, pred = breadth_first_order(forward, n, directed=True, return_predecessors=True)
-    depth = np.zeros(n + 1, dtype=np.int64)
-    for v in bfs[1:]:
-        depth[v] = depth[pred[v]] + 1
-    return np.lexsort((np.arange(n), depth[:n], rank[label])).astype(np.int64)
 
 
 # ------------------------------------------------------------------ the kernel
