@@ -58,6 +58,7 @@ else:
 
 __all__ = [
     "DENSE_SOLVE_LIMIT",
+    "ENVELOPE_LIMIT",
     "SPARSE_LU_LIMIT",
     "chunk_outputs",
     "model",
@@ -74,8 +75,12 @@ __all__ = [
 #: Exact mode applies a dense M^-1 up to this many vehicles, sparse LU factors beyond.
 DENSE_SOLVE_LIMIT = 300
 #: Beyond this many vehicles exact mode on a graph with cycles solves M U = q
-#: iteratively (.iterative) instead of by SuperLU's factors, which fill in.
+#: iteratively (.iterative) instead of by SuperLU's factors, which fill in ...
 SPARSE_LU_LIMIT = 2000
+#: ... unless M's envelope in reverse Cuthill-McKee order (which holds the factors of
+#: that order, fill included) has at most this many entries per entry of M: a ring or
+#: a chain of clusters keeps its small factors.
+ENVELOPE_LIMIT = 20
 #: The safety phases loop over every pair up to this many vehicles, use a cell list beyond.
 PAIR_LOOP_LIMIT = 64
 #: A deadlock: a vehicle held by the filter, away from its circle (|C1| above the settling
@@ -154,6 +159,22 @@ def _topological(graph: Any) -> np.ndarray | None:
     adj = sp.csr_array(graph.vehicle_adjacency)
     order = topological_order(graph.n, adj.indptr.astype(np.int64), adj.indices.astype(np.int64))
     return order if order.size == graph.n else None
+
+
+def _fills_in(graph: Any) -> bool:
+    """Whether M's envelope in reverse Cuthill-McKee order exceeds :data:`ENVELOPE_LIMIT`
+    entries per entry of M (sum over rows of the distance from the diagonal to the
+    row's first entry, both triangles)."""
+    from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+    m = sp.csr_array(graph.grounded_laplacian)
+    sym = sp.csr_array(abs(m) + abs(m).T)
+    perm = reverse_cuthill_mckee(sym, symmetric_mode=True)
+    p = sp.csr_array(sym[perm][:, perm])
+    p.sort_indices()
+    first = p.indices[p.indptr[:-1]]  # every row holds its diagonal
+    envelope = 2 * int((np.arange(graph.n) - first).sum()) + graph.n
+    return envelope > ENVELOPE_LIMIT * m.nnz
 
 
 def solve_order(graph: Any) -> np.ndarray:
@@ -291,7 +312,7 @@ def model(plan: Plan, exact: bool) -> Model:
         if n <= DENSE_SOLVE_LIMIT:
             minv = np.ascontiguousarray(np.linalg.inv(graph.grounded_laplacian.toarray()))
             solver = solver._replace(minv=minv)
-        elif n > SPARSE_LU_LIMIT and _topological(graph) is None:
+        elif n > SPARSE_LU_LIMIT and _topological(graph) is None and _fills_in(graph):
             solver = iterative_inputs(graph, solver)
         else:
             lower, upper, perm_r, perm_c = triangular_factors(graph)
