@@ -690,8 +690,10 @@ bound applies; P3 takes the smaller of the two bounds.
   factors hold about 12 million nonzeros and factoring takes about 25 s; at
   N = 100,000 it does not fit. So beyond 2,000 vehicles (`SPARSE_LU_LIMIT`; at 2,000
   SuperLU's factors of such a graph hold 0.7 million nonzeros, 70 times M's, and grow
-  as N^2; up to it they stay, and so do the numbers of existing runs) exact mode on a
-  graph with cycles solves M U = q iteratively at every RK4 stage
+  as N^2; up to it they stay, and so do the numbers of existing runs; beyond it too
+  when M's envelope in reverse Cuthill-McKee order holds at most 20 entries per entry of
+  M, `ENVELOPE_LIMIT`, as on a ring) exact mode on a graph with cycles solves M U = q
+  iteratively at every RK4 stage
   (`encircle.kernels.iterative`): restarted GMRES(20) on the planar system
   M (U_x + i U_y) = q_x + i q_y, preconditioned by symmetric Gauss-Seidel in a
   numbering where the strongly connected components come in topological order

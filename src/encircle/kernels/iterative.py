@@ -3,8 +3,9 @@ r"""The iterative solve of :math:`MU = q` (exact mode, large teams whose graph h
 :math:`M = L_f + \operatorname{diag}(b)` (the grounded Laplacian of (14)-(15)) is a
 nonsingular M-matrix on every graph rooted at the target (Assumption 2), but on a
 graph with cycles its sparse LU factors fill in (a random digraph has no small
-separators). Beyond :data:`~.build.SPARSE_LU_LIMIT` vehicles exact mode therefore
-solves, at every RK4 stage, the planar system
+separators). Beyond :data:`~.build.SPARSE_LU_LIMIT` vehicles, on a graph whose
+factors would fill in (:data:`~.build.ENVELOPE_LIMIT`), exact mode therefore solves,
+at every RK4 stage, the planar system
 
 .. math:: M (U_x + i U_y) = q_x + i q_y
 
