@@ -682,3 +682,90 @@ def test_sampled_feasibility_refuses_a_circle_inside_the_tightened_distance() ->
     _sampled_team(3, **on, **{"formation.radius": near * (1 + 1e-9)})
     with pytest.raises(ScenarioError, match=r"the target distance .* \(the sampled form's d_2\)"):
         _sampled_team(3, **on, **{"formation.radius": near * (1 - 1e-9)})
+
+
+# ------------------------------------------------------------------ Case 1, paired
+def test_the_filter_does_not_stop_case1_enclosing_in_paired_trials() -> None:
+    """Case 1 from random starts (seed 11), the filter off and on, trial by trial.
+
+    A trial whose first draw of starts is safe (no redraw) starts from the same poses
+    with the same noise in both runs (the noise is drawn after the poses), so the filter
+    is the only difference. At most 1 % of the paired trials that meet C1-C3 without
+    the filter miss with it (here 1 of 138), and each such miss meets C1 and C2 (the
+    team encloses the target) with a heading error within 0.02 rad of the filter-off
+    one's: a late arrival whose headings are still settling, not a team kept from its
+    circle. Not zero: on 10,000 trials on the same draws 5 of 6723 miss so
+    (docs/safety.md section 11).
+    """
+    from encircle import load_scenario, simulate
+    from encircle.report import HEADING_TOL, RADIUS_TOL, SPACING_TOL
+
+    trials = 500
+    sc = load_scenario("paper-sim-case1")
+    xi, n = sc.formation.radius, sc.vehicles.count
+
+    def met(m: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        c12 = (m["final_max_abs_err_radius"] < RADIUS_TOL * xi) & (
+            m["final_max_abs_err_spacing"] < SPACING_TOL * 2 * math.pi / n
+        )
+        return c12, c12 & (m["final_max_abs_err_heading"] < HEADING_TOL)
+
+    off = simulate(sc, trials=trials, seed=11, record="metrics").trial_metrics
+    on_sc = sc.replace(**{"safety.enabled": True})
+    on = simulate(on_sc, trials=trials, seed=11, record="metrics").trial_metrics
+    same = on["start_redraws"] == 0
+    met_off = met(off)[1] & same
+    c12_on, met_on = met(on)
+    # Enough pairs, and enough of them with the filter at work (a collision without it).
+    assert same.sum() >= trials // 3
+    assert (met_off & (off["collisions"] > 0)).sum() >= trials // 10
+    assert np.all(on["collisions"] == 0)
+    lost = np.flatnonzero(met_off & ~met_on)
+    assert lost.size <= 0.01 * met_off.sum(), f"trials {lost.tolist()}"
+    assert np.all(c12_on[lost])
+    shift = on["final_max_abs_err_heading"][lost] - off["final_max_abs_err_heading"][lost]
+    assert np.all(np.abs(shift) < 0.02)
+
+
+@pytest.mark.parametrize("n", [6, 40])
+def test_safe_starts_are_safe_and_those_of_the_plain_redraw_loop(n: int) -> None:
+    """plan.safe_poses (earlier points looked up by cells) draws the poses and redraws of
+    the loop that compares each draw with every earlier point, and they are safe."""
+    from encircle import load_scenario
+    from encircle.plan import make_plan, safe_poses, trial_rng
+
+    ring = [["target", 1], ["target", 2]] + [[i, i % n + 1] for i in range(1, n + 1)]
+    sc = load_scenario("paper-sim-case1").replace(
+        **{"safety.enabled": True, "vehicles.count": n, "graph.edges": ring,
+           "formation.radius": 5.0, "vehicles.initial_region": {"x": [-4, 4], "y": [-5, 3]}}
+    )  # fmt: skip
+    plan = make_plan(sc)
+    lim = sc.safety_limits
+    alpha, beta = sc.vehicles.offset
+    lo, hi = np.array([-4.0, -5.0, 0.0]), np.array([4.0, 3.0, 2 * math.pi])
+
+    def plain(rng: np.random.Generator) -> tuple[np.ndarray, int]:
+        poses, points, redraws = np.empty((n, 3)), np.empty((n, 2)), 0
+        for i in range(n):
+            while True:
+                pose = lo + (hi - lo) * rng.random(3)
+                c, s = math.cos(pose[2]), math.sin(pose[2])
+                p = pose[:2] + np.array([alpha * c - beta * s, alpha * s + beta * c])
+                near = np.hypot(*(points[:i] - p).T) < lim.distance
+                if not near.any() and math.hypot(*p) >= lim.target_distance:
+                    break
+                redraws += 1
+            poses[i], points[i] = pose, p
+        return poses, redraws
+
+    total = 0
+    for trial in range(20):
+        poses, redraws = safe_poses(plan, trial_rng(3, trial), lo, hi)
+        ref, ref_redraws = plain(trial_rng(3, trial))
+        assert np.array_equal(poses, ref) and redraws == ref_redraws
+        total += redraws
+        p = virtual_point(poses, alpha, beta)
+        gaps = np.linalg.norm(p[:, None] - p[None], axis=2) + np.diag(np.full(n, np.inf))
+        assert gaps.min() >= lim.distance
+        assert np.linalg.norm(p, axis=1).min() >= lim.target_distance
+    assert total > 0  # the redraws were exercised

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -38,7 +39,7 @@ from .layout import ANGLE, CHANNELS, ESTIMATE_VARS, FILT, POSE, VEHICLE_VARS
 from .noise import draw_noise
 from .scenario import Region, Scenario
 from .targets import Target, TargetState
-from .teams import bernoulli_links, markov_links
+from .teams import Epoch, bernoulli_links, markov_links
 from .vehicles import VehicleParams
 
 if TYPE_CHECKING:
@@ -337,14 +338,17 @@ def draw_links(plan: Plan, grid: TimeGrid, rng: np.random.Generator) -> np.ndarr
     return markov_links(rng, instants, grid.dt, up_t, down_t)
 
 
-def epoch_index(scenario: Scenario, grid: TimeGrid) -> np.ndarray:
-    """The epoch (:attr:`Scenario.epochs`) in force at each step, shape (n_steps + 1,) int64.
+def epoch_index(
+    scenario: Scenario, grid: TimeGrid, epochs: Sequence[Epoch] | None = None
+) -> np.ndarray:
+    """The epoch (:attr:`Scenario.epochs`, or ``epochs``) in force at each step, shape
+    (n_steps + 1,) int64.
 
     An epoch starting at t applies from the first step at or after t; in sampled
     mode from the first controller tick at or after t (the controller sees the
     change there).
     """
-    starts = np.array([ep.start for ep in scenario.epochs])
+    starts = np.array([ep.start for ep in (scenario.epochs if epochs is None else epochs)])
     step = np.ceil(starts / grid.tick - 1e-9).astype(np.int64) * grid.sub
     k = np.arange(grid.n_steps + 1)
     return (np.searchsorted(step, k, side="right") - 1).astype(np.int64)
@@ -384,13 +388,25 @@ def safe_poses(
     n = plan.n
     poses = np.empty((n, 3))
     points = np.empty((n, 2))
+    # The earlier points by square cells of side (just over) the distance: a point closer
+    # than it to p lies in p's cell or an adjacent one, so only those are compared (the
+    # same test on fewer points: the same poses, in time linear in N).
+    side = lim.distance * (1.0 + 1e-9)
+    cells: dict[tuple[int, int], list[int]] = {}
     redraws = 0
     for i in range(n):
         while True:
             pose = lo + (hi - lo) * rng.random(3)
             c, s = math.cos(pose[2]), math.sin(pose[2])
             p = pose[:2] + np.array([alpha * c - beta * s, alpha * s + beta * c])
-            near = np.hypot(*(points[:i] - p).T) < lim.distance if i else np.zeros(0, bool)
+            key = (math.floor(p[0] / side), math.floor(p[1] / side))
+            block = [
+                j
+                for ox in (-1, 0, 1)
+                for oy in (-1, 0, 1)
+                for j in cells.get((key[0] + ox, key[1] + oy), ())
+            ]
+            near = np.hypot(*(points[block] - p).T) < lim.distance
             if not near.any() and math.hypot(*(p - r0)) >= lim.target_distance:
                 break
             redraws += 1
@@ -403,6 +419,7 @@ def safe_poses(
                 )
         poses[i] = pose
         points[i] = p
+        cells.setdefault(key, []).append(i)
     return poses, redraws
 
 
