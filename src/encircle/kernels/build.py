@@ -16,6 +16,7 @@ from ..safety import sampled_distances, sampled_form
 from ..targets import TargetState, virtual_target
 from ..teams import Epoch, respace_profile
 from ..tracking import STATE, tracking_gains
+from . import iterative as itr
 from ._jit import jit
 from .rk4 import STAGES
 from .structures import (
@@ -58,7 +59,9 @@ else:
 
 __all__ = [
     "DENSE_SOLVE_LIMIT",
+    "ENVELOPE_LIMIT",
     "RENUMBER_MIN",
+    "SPARSE_LU_LIMIT",
     "chunk_outputs",
     "model",
     "outputs",
@@ -75,6 +78,13 @@ __all__ = [
 
 #: Exact mode applies a dense M^-1 up to this many vehicles, sparse LU factors beyond.
 DENSE_SOLVE_LIMIT = 300
+#: Beyond this many vehicles exact mode on a graph with cycles solves M U = q
+#: iteratively (.iterative) instead of by SuperLU's factors, which fill in ...
+SPARSE_LU_LIMIT = 2000
+#: ... unless M's envelope in reverse Cuthill-McKee order (which holds the factors of
+#: that order, fill included) has at most this many entries per entry of M: a ring or
+#: a chain of clusters keeps its small factors.
+ENVELOPE_LIMIT = 20
 #: The safety phases loop over every pair up to this many vehicles, use a cell list beyond.
 PAIR_LOOP_LIMIT = 64
 #: A deadlock: a vehicle held by the filter, away from its circle (|C1| above the settling
@@ -150,6 +160,54 @@ def _topological(graph: Any) -> np.ndarray | None:
     return order if order.size == graph.n else None
 
 
+def _fills_in(graph: Any) -> bool:
+    """Whether M's envelope in reverse Cuthill-McKee order exceeds :data:`ENVELOPE_LIMIT`
+    entries per entry of M (sum over rows of the distance from the diagonal to the
+    row's first entry, both triangles)."""
+    from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+    m = sp.csr_array(graph.grounded_laplacian)
+    sym = sp.csr_array(abs(m) + abs(m).T)
+    perm = reverse_cuthill_mckee(sym, symmetric_mode=True)
+    p = sp.csr_array(sym[perm][:, perm])
+    p.sort_indices()
+    first = p.indices[p.indptr[:-1]]  # every row holds its diagonal
+    envelope = 2 * int((np.arange(graph.n) - first).sum()) + graph.n
+    return envelope > ENVELOPE_LIMIT * m.nnz
+
+
+def solve_order(graph: Any) -> np.ndarray:
+    """The solve's numbering: ``order[p]`` is the vehicle at position p.
+
+    Strongly connected components in a topological order of the condensation, and
+    within one by hop distance from the target (then by vehicle), so that every link
+    between components goes from an earlier position to a later one.
+    """
+    from scipy.sparse.csgraph import breadth_first_order, connected_components
+
+    n = graph.n
+    adj = sp.csr_array(graph.vehicle_adjacency)  # row i: i's in-neighbours
+    ncomp, label = connected_components(adj, directed=True, connection="strong")
+    rows = np.repeat(np.arange(n), np.diff(adj.indptr))
+    cols = adj.indices
+    cross = label[rows] != label[cols]
+    # The condensation, row c listing the components that send to c.
+    cond = sp.csr_array(
+        (np.ones(int(cross.sum())), (label[rows[cross]], label[cols[cross]])),
+        shape=(ncomp, ncomp),
+    )
+    cond.sum_duplicates()
+    corder = topological_order(ncomp, cond.indptr.astype(np.int64), cond.indices.astype(np.int64))
+    rank = np.empty(ncomp, dtype=np.int64)
+    rank[corder] = np.arange(ncomp)
+    forward = sp.csr_array(graph.adjacency.T)  # row j: the nodes j sends to
+    bfs, pred = breadth_first_order(forward, n, directed=True, return_predecessors=True)
+    depth = np.zeros(n + 1, dtype=np.int64)
+    for v in bfs[1:]:
+        depth[v] = depth[pred[v]] + 1
+    return np.lexsort((np.arange(n), depth[:n], rank[label])).astype(np.int64)
+
+
 def triangular_factors(graph: Any) -> tuple[Csr, Csr, np.ndarray, np.ndarray]:
     """Factors L (unit lower), U (upper) and permutations with P_r M P_c = L U.
 
@@ -184,8 +242,59 @@ def triangular_factors(graph: Any) -> tuple[Csr, Csr, np.ndarray, np.ndarray]:
     )
 
 
+def no_solver() -> Solver:
+    """The solver group of a run that solves nothing (sampled mode); the dense kind with
+    every array a placeholder (one compiled type for all runs)."""
+    none = np.zeros(1, dtype=np.int64)
+    return Solver(
+        dense=1,
+        minv=np.zeros((0, 0)),
+        perm_r=none,
+        perm_c=none,
+        iterative=0,
+        tol=0.0,
+        restart=0,
+        maxit=0,
+        predict=0,
+        mptr=none,
+        midx=none,
+        mdat=np.zeros(1),
+        mdiag=none,
+        dinv=np.zeros(1),
+    )
+
+
+def iterative_inputs(graph: Any, solver: Solver) -> Solver:
+    """The iterative solve's inputs (:mod:`.iterative`): M in the solve's numbering
+    (:func:`solve_order`), the position of each row's diagonal entry and the
+    inverse diagonal; ``solver``: the placeholder group whose fields it replaces."""
+    n = graph.n
+    order = solve_order(graph)
+    inv = np.empty(n, dtype=np.int64)
+    inv[order] = np.arange(n)
+    mat = csr(sp.csr_array(graph.grounded_laplacian)[order][:, order])
+    rows = np.repeat(np.arange(n), np.diff(mat.ptr))
+    diag = np.flatnonzero(mat.idx == rows)  # one per row (deg_i >= 1), in row order
+    return solver._replace(
+        dense=0,
+        perm_r=inv,
+        perm_c=inv,
+        iterative=1,
+        tol=float(itr.SOLVE_TOLERANCE),
+        restart=int(itr.SOLVE_RESTART),
+        maxit=int(itr.SOLVE_MAX_ITERATIONS),
+        predict=int(itr.SOLVE_PREDICT),
+        mptr=mat.ptr,
+        midx=mat.idx,
+        mdat=mat.dat,
+        mdiag=diag.astype(np.int64),
+        dinv=1.0 / mat.dat[diag],
+    )
+
+
 def model(plan: Plan, exact: bool, order: np.ndarray | None = None) -> Model:
-    """The run's constants; exact mode gets M^-1 (dense) or its factors (large teams).
+    """The run's constants; exact mode gets M^-1 (dense), its factors (large teams), or
+    the iterative solve's inputs (large teams whose graph has cycles).
 
     ``order`` (N,) int64: the kernels' numbering of the vehicles (:func:`renumbering`),
     run vehicle i being the scenario's vehicle ``order[i]``; None keeps the scenario's.
@@ -207,16 +316,17 @@ def _model(plan: Plan, exact: bool) -> Model:
     lpos[lead] = np.arange(lead.size)
     v = plan.vehicle
     angles = np.array(fm.angles, dtype=float)
-    no_perm = np.zeros(1, dtype=np.int64)
-    solver = Solver(dense=1, minv=np.zeros((0, 0)), perm_r=no_perm, perm_c=no_perm)
+    solver = no_solver()
     lower = upper = empty_csr()
     if exact:
         if n <= DENSE_SOLVE_LIMIT:
             minv = np.ascontiguousarray(np.linalg.inv(graph.grounded_laplacian.toarray()))
             solver = solver._replace(minv=minv)
+        elif n > SPARSE_LU_LIMIT and _topological(graph) is None and _fills_in(graph):
+            solver = iterative_inputs(graph, solver)
         else:
             lower, upper, perm_r, perm_c = triangular_factors(graph)
-            solver = Solver(dense=0, minv=np.zeros((0, 0)), perm_r=perm_r, perm_c=perm_c)
+            solver = solver._replace(dense=0, perm_r=perm_r, perm_c=perm_c)
     return Model(
         law=Law(
             alpha=float(v.alpha),
@@ -501,7 +611,20 @@ def scratch(plan: Plan, md: Model, trials: int, links: np.ndarray | None = None)
         fill=np.zeros((trials, h), dtype=np.int64),
         order=ints.copy(),
         **team_scratch(plan, md, trials, links),
+        **solve_scratch(md, trials),
     )
+
+
+def solve_scratch(md: Model, trials: int) -> dict[str, np.ndarray]:
+    """The iterative solve's fields of :class:`Scratch` (zero-size unless it is used)."""
+    on = md.solver.iterative != 0
+    n = md.solver.perm_r.size if on else 0
+    m = md.solver.restart
+    return {
+        "kv": np.zeros((trials, m + 6 if on else 0, n), dtype=complex),
+        "kh": np.zeros((trials, m + 1 if on else 0, m + 3 if on else 0), dtype=complex),
+        "kst": np.zeros((trials, itr.NKST)),
+    }
 
 
 def team_scratch(
