@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -184,3 +185,30 @@ def test_safety_refuses_initial_poses_outside_the_safe_set() -> None:
         _case1_without_region(**on, **{"vehicles.initial_poses": [[-0.5, 0, 0], [1, 1, 0], *far]})
     # The same poses are accepted with the filter off.
     _case1_without_region(**{"vehicles.initial_poses": [[-0.5, 0, 0], [1, 1, 0], *far]})
+
+
+def test_sampled_sensing_radius_covers_what_two_vehicles_close_in_one_hold() -> None:
+    """In sampled mode with safety on, no vehicle outside the sensing radius at a tick can
+    come within d_2 of another before the next tick: radius >= d_2 + 2 T_s u_bar."""
+    from encircle.safety import sampled_form
+
+    sc = encircle.load_scenario("paper-experiment").replace(**{"safety.enabled": True})
+    assert sc.mode == "sampled"
+    lim = sc.safety_limits
+    rd = math.hypot(*sc.vehicles.offset)
+    form = sampled_form(lim.distance, lim.target_distance, rd, sc.sample_period, None, None, 0.0)
+    need = form.distance + 2 * sc.sample_period * (form.v_cap + form.omega_cap * rd)
+    # The default is raised to the bound (above 3 d here) ...
+    assert need > 3 * lim.distance
+    assert lim.sensing_radius == pytest.approx(need, rel=1e-12)
+    # ... a smaller explicit value is refused, naming the key, and a larger one kept.
+    with pytest.raises(encircle.ScenarioError, match=r"safety\.sensing_radius"):
+        sc.replace(**{"safety.sensing_radius": 0.99 * need})
+    assert sc.replace(**{"safety.sensing_radius": 1.01 * need}).safety_limits.sensing_radius == (
+        pytest.approx(1.01 * need)
+    )
+    # With the filter off, or in exact mode, the default stays 3 d.
+    off = sc.replace(**{"safety.enabled": False}).safety_limits
+    assert off.sensing_radius == pytest.approx(3 * off.distance)
+    exact = encircle.load_scenario("paper-sim-case1").replace(**{"safety.enabled": True})
+    assert exact.safety_limits.sensing_radius == pytest.approx(3 * exact.safety_limits.distance)

@@ -311,11 +311,27 @@ class SafetyLimits(NamedTuple):
     gamma: float  # 1/s
 
 
-def safety_limits(spec: SafetySpec, offset: list[float]) -> SafetyLimits:
+def safety_limits(
+    spec: SafetySpec,
+    offset: list[float],
+    sampled: tuple[float, float | None, float | None] | None = None,
+) -> SafetyLimits:
     r"""The safety distances with their defaults: :math:`d = 2(\rho + |r_d|)` unless set
     (a smaller value refused by :func:`~encircle.safety.check_distance`), :math:`d_0 = d`
     (the target treated as a body of the vehicles' size), the sensing radius
-    :data:`SENSING_DISTANCES` d, the obstacle margin :math:`\mu = \rho + |r_d|`."""
+    :data:`SENSING_DISTANCES` d, the obstacle margin :math:`\mu = \rho + |r_d|`.
+
+    ``sampled``: :math:`(T_s, v_{max}, \omega_{max})` in sampled mode. A pair first
+    sensed at a tick must still be at least the sampled form's :math:`d_2` apart, and
+    over one hold two unsensed virtual points close by at most
+    :math:`2 T_s \bar u`, :math:`\bar u = v_{cap} + \omega_{cap}|r_d|` the fastest a
+    virtual point moves under the filter's caps (:math:`|u| = |B(\theta)[v, \omega]|
+    \le |v| + |\omega||r_d|`, B of (8))
+    (:func:`~encircle.safety.sampled_form`). So the sensing radius is at least
+    :math:`d_2 + 2 T_s \bar u` while the filter is on: the default is raised to it, and
+    a smaller explicit value is refused (with the filter off the radius only bounds the
+    body metrics' pair search, and keeps its default).
+    """
     rd = (offset[0], offset[1])
     d = check_distance(spec.distance, spec.robot_radius, rd)
     d0 = d if spec.target_distance is None else spec.target_distance
@@ -326,6 +342,23 @@ def safety_limits(spec: SafetySpec, offset: list[float]) -> SafetyLimits:
             f"got {sensing!r}, expected more than the distance {d:g} m (a vehicle must "
             "sense every vehicle it could collide with)",
         )
+    if sampled is not None and spec.enabled:
+        period, v_max, omega_max = sampled
+        rd_norm = math.hypot(*rd)
+        # The pair distance d_2 does not depend on the target's departure.
+        form = sampled_form(d, d0, rd_norm, period, v_max, omega_max, 0.0)
+        closing = 2.0 * period * (form.v_cap + form.omega_cap * rd_norm)
+        need = form.distance + closing
+        if spec.sensing_radius is None:
+            sensing = max(sensing, need)
+        elif sensing < need:
+            raise ScenarioError(
+                "safety.sensing_radius",
+                f"got {sensing!r}, expected at least {need:.4g} m in sampled mode: the "
+                f"sampled distance d_2 = {form.distance:.4g} m plus the {closing:.4g} m two "
+                f"vehicles can close in one hold of {period:g} s (a vehicle must sense "
+                "every vehicle that could reach it before the next tick)",
+            )
     if spec.enabled and not spec.body_metrics:
         raise ScenarioError(
             "safety.body_metrics",
@@ -743,7 +776,10 @@ class Scenario(_Spec):
     @property
     def safety_limits(self) -> SafetyLimits:
         """The resolved safety distances (:func:`safety_limits`)."""
-        return safety_limits(self.safety, self.vehicles.offset)
+        sampled = None
+        if self.mode == "sampled":
+            sampled = (self.sample_period, self.vehicles.v_max, self.vehicles.omega_max)
+        return safety_limits(self.safety, self.vehicles.offset, sampled)
 
     # ------------------------------------------------------------- built objects
     @property
