@@ -127,7 +127,8 @@ def test_iterative_agrees_with_direct_within_the_tolerance_bound(
 ) -> None:
     direct = encircle.simulate(scenario)
     monkeypatch.setattr(build, "SPARSE_LU_LIMIT", N - 1)
-    ours = encircle.simulate(scenario)
+    # A new scenario object: simulate keeps the set-up (the SuperLU factors) of this one.
+    ours = encircle.simulate(scenario.replace())
     m = sp.csc_array(scenario.network.grounded_laplacian)
     eps = itr.SOLVE_TOLERANCE
     # ||M^-1||_inf = max_i (M^-1 1)_i, M^-1 >= 0 (an M-matrix).
