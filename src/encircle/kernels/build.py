@@ -160,6 +160,13 @@ def _topological(graph: Any) -> np.ndarray | None:
     return order if order.size == graph.n else None
 
 
+def _inverse(order: np.ndarray) -> np.ndarray:
+    """The inverse permutation (N,) int64: ``_inverse(order)[order[p]] == p``."""
+    inv = np.empty(order.size, dtype=np.int64)
+    inv[order] = np.arange(order.size)
+    return inv
+
+
 def _fills_in(graph: Any) -> bool:
     """Whether M's envelope in reverse Cuthill-McKee order exceeds :data:`ENVELOPE_LIMIT`
     entries per entry of M (sum over rows of the distance from the diagonal to the
@@ -218,8 +225,7 @@ def triangular_factors(graph: Any) -> tuple[Csr, Csr, np.ndarray, np.ndarray]:
     n = graph.n
     order = _topological(graph)
     if order is not None:
-        inv = np.empty(n, dtype=np.int64)
-        inv[order] = np.arange(n)
+        inv = _inverse(order)
         t = sp.csr_array(m[order][:, order])
         diag = t.diagonal()
         lower = sp.csr_array(sp.tril(t, k=-1) @ sp.diags_array(1.0 / diag))
@@ -270,8 +276,7 @@ def iterative_inputs(graph: Any, solver: Solver) -> Solver:
     inverse diagonal; ``solver``: the placeholder group whose fields it replaces."""
     n = graph.n
     order = solve_order(graph)
-    inv = np.empty(n, dtype=np.int64)
-    inv[order] = np.arange(n)
+    inv = _inverse(order)
     mat = csr(sp.csr_array(graph.grounded_laplacian)[order][:, order])
     rows = np.repeat(np.arange(n), np.diff(mat.ptr))
     diag = np.flatnonzero(mat.idx == rows)  # one per row (deg_i >= 1), in row order
@@ -416,8 +421,7 @@ def _spread(adj: Any, order: np.ndarray | None) -> float:
         return 0.0
     rows, cols = coo.row.astype(np.int64), coo.col.astype(np.int64)
     if order is not None:
-        where = np.empty_like(order)
-        where[order] = np.arange(order.size)
+        where = _inverse(order)
         rows, cols = where[rows], where[cols]
     return float(np.abs(rows - cols).mean())
 
@@ -433,9 +437,7 @@ def renumbered(md: Model, order: np.ndarray) -> Model:
     numbering applies to (:func:`renumbering`): no exact solve, safety filter or
     changing team.
     """
-    n = order.size
-    where = np.empty_like(order)
-    where[order] = np.arange(n)
+    where = _inverse(order)
     law = md.law
     fm = md.formation
     return md._replace(
