@@ -442,7 +442,7 @@ class _Run:
         if self.progress is not None:
             segments = max(1, min(self.n_steps + 1, 100 // len(starts)))
         bounds = np.linspace(0, self.n_steps + 1, segments + 1).round().astype(int)
-        driver = run_trials if self.schedule == "trials" else run_vehicles
+        ft = build.features(self.md, self.tl, out)
         limit = self.n_steps + 1
         done = 0
         if self.progress is not None:
@@ -456,7 +456,11 @@ class _Run:
             for s in range(segments):
                 lo, hi = int(bounds[s]), min(int(bounds[s + 1]), limit)
                 if lo < hi:
-                    driver(lo, hi, state, work, lwork, kwork, self.md, self.tl, noise, part, scr)
+                    args = (lo, hi, state, work, lwork, kwork, self.md, self.tl, noise, part, scr)
+                    if self.schedule == "trials":
+                        run_trials(*args, ft)
+                    else:
+                        run_vehicles(*args)
                 bad = fail[c0:c1, 0]
                 if (bad >= 0).any():
                     limit = min(limit, int(bad[bad >= 0].min()))

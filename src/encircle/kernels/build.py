@@ -40,6 +40,7 @@ from .structures import (
     TVX,
     TVY,
     Csr,
+    Features,
     Filter,
     Formation,
     Law,
@@ -63,6 +64,7 @@ __all__ = [
     "RENUMBER_MIN",
     "SPARSE_LU_LIMIT",
     "chunk_outputs",
+    "features",
     "model",
     "outputs",
     "renumbered",
@@ -512,6 +514,31 @@ def teams(plan: Plan, grid: TimeGrid) -> Teams:
         emask=emask,
         tmask=tmask,
         present=np.array([ep.present for ep in epochs], dtype=np.int8),
+    )
+
+
+def features(md: Model, tl: Timeline, out: Outputs) -> Features:
+    """The groups a run uses (:class:`.structures.Features`), from its constants and outputs."""
+
+    def on(flag: object) -> bool | None:
+        return True if flag else None
+
+    exact = bool(tl.exact)
+    fixed = not md.teams.on
+    dense, iterative = bool(md.solver.dense), bool(md.solver.iterative)
+    return Features(
+        exact=on(exact),
+        sampled=on(not exact),
+        safe=on(md.safety.on),
+        bodies=on(md.safety.bodies and out.metrics),
+        team=on(md.teams.on),
+        fixed=on(fixed),
+        dense=on(exact and fixed and dense),
+        sparse=on(exact and fixed and not dense and not iterative),
+        gmres=on(exact and fixed and iterative),
+        est=on(md.filter.est),
+        record=on(out.rec.shape[2] > 0),
+        metrics=on(out.metrics),
     )
 
 

@@ -33,6 +33,7 @@ __all__ = [
     "NL",
     "NW",
     "Csr",
+    "Features",
     "Filter",
     "Formation",
     "Law",
@@ -345,3 +346,27 @@ class Outputs(NamedTuple):
     dead: np.ndarray  # (T,) int64 vehicles that stalled for stall_steps steps at some time
     erec: np.ndarray  # (T, len(ESTIMATE_VARS), n_rec, m) leaders' estimates; (T, 4, 0, m): none
     vsq: np.ndarray  # (T,) sum of squared velocity-estimate errors over the filter-RMSE window
+
+
+class Features(NamedTuple):
+    """What a run uses, a flag a group (of alternatives, each its own flag): True, or None
+    where the run does not use it.
+
+    The trial schedule takes them as separate arguments (:func:`.trials.steps_trials`):
+    an argument that is None has Numba's none type, and Numba removes a branch on
+    ``flag is None`` before it types the function, so a run compiles only the groups it
+    uses. Each combination is one signature, compiled once and cached.
+    """
+
+    exact: bool | None  # RK4 (exact mode)
+    sampled: bool | None  # the sampled controller with exact arcs (sampled mode)
+    safe: bool | None  # the safety filter (Safety.on)
+    bodies: bool | None  # the body metrics (Safety.bodies, with the summary metrics)
+    team: bool | None  # a changing team (Teams.on)
+    fixed: bool | None  # a fixed team (the law on Model.adj)
+    dense: bool | None  # exact mode, fixed team: U = M^-1 q (Solver.minv)
+    sparse: bool | None  # ... the sparse triangular factors (Model.L, Model.U)
+    gmres: bool | None  # ... the iterative solve (Solver.iterative)
+    est: bool | None  # the leaders' Kalman estimates (Filter.est)
+    record: bool | None  # the record (Outputs.rec has instants)
+    metrics: bool | None  # the summary metrics on the fly (Outputs.metrics)

@@ -1,8 +1,21 @@
 r"""The trial schedule: trials in parallel, each trial's step sequential over its vehicles.
 
 For small teams and Monte Carlo runs. Each phase of :mod:`.phases` runs once over
-every vehicle ``(0, N)``; the exact step is :func:`.rk4.rk4_step` with the
-functions below.
+every vehicle ``(0, N)``; the exact step is classical RK4 (:mod:`.rk4`'s tableau) with
+one copy of the command for its four stages.
+
+What a run uses is compiled, and nothing else: the step functions take the run's
+:class:`.structures.Features` as separate arguments, each True or None, and Numba's
+dead-branch pruning removes the branches of a None flag before the function is typed
+(the sampled or the exact step, the safety filter, the body metrics, a changing team,
+the sparse or iterative solve, the leaders' Kalman estimates). Each combination is a
+signature of :func:`steps_trials`, compiled once and cached. Within the functions a
+flag is tested only as ``if flag is not None:``, with no ``else``: Numba resolves
+``flag is not None`` when the flag is None, not when it is True, so every alternative
+has a flag of its own (``exact`` and ``sampled``, ``team`` and ``fixed``, ``dense``,
+``sparse`` and ``gmres``); and only on the argument itself, passed on unchanged (the
+pruning follows plain assignments and the inlined functions' arguments, never an
+expression).
 
 Arrays of a chunk of T trials, indexed ``[trial, ...]``:
 ``state`` (T, N, NCH), ``work`` (T, NW, N), ``lwork`` (T, NL, m) and ``kwork``
@@ -13,6 +26,9 @@ numbers; ``noise`` (T, S, m, 2) (or (1, 1, 1, 2) when noise-free, never read).
 
 from __future__ import annotations
 
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
 import numba as nb
 import numpy as np
 
@@ -21,20 +37,24 @@ from . import phases as ph
 from . import teams as chg
 from ._jit import jit
 from .iterative import KST_FAILED, KST_VEHICLE, iterative_solve
-from .rk4 import combine, rk4_step, stage
-from .structures import NOMX, NOMY, TCS, TSN, TTH, UX, UY, VVX, VVY, Model, Scratch
+from .rk4 import A_SUB, C_HALF, STAGES, combine, stage
+from .structures import NOMX, NOMY, TCS, TSN, TTH, UX, UY, VVX, VVY, Scratch
 
-__all__ = ["run_trials", "trial_scratch"]
+__all__ = ["run_trials", "steps_trials", "trial_scratch"]
 
 
 @jit(inline="always")
-def command(st, w, lw, md, trow, srow, noise, tr, si, scr, sampled):  # type: ignore[no-untyped-def]
+def command(  # type: ignore[no-untyped-def]
+    st, w, lw, md, trow, srow, noise, tr, si, scr,
+    exact, sampled, safe, team, fixed, dense, sparse, gmres,
+):  # fmt: skip
     """The controller of one trial at one instant: every phase over every vehicle.
 
     Virtual points (6), the leaders' measurements (32) and estimates (35)/(12), the
-    enclosing positions, q, the solve of M U = q (``sampled``: the sampled law,
-    else exact), the safety filter (with ``scr``, the trial's scratch), [v, omega]
-    (10) and the speed statistic of (25).
+    enclosing positions, q, the solve of M U = q (the exact solve in exact mode: the
+    ``dense`` inverse, the ``sparse`` factors or the ``gmres`` iteration; the ``sampled``
+    law), the safety filter (``safe``, with ``scr``, the trial's scratch), [v, omega] (10)
+    and the speed statistic of (25). The flags are :class:`.structures.Features`.
     """
     n = st.shape[0]
     law = md.law
@@ -42,31 +62,31 @@ def command(st, w, lw, md, trow, srow, noise, tr, si, scr, sampled):  # type: ig
     m = law.lead.size
     ph.virtual_points(0, n, st, w, law)
     ph.measure(0, m, lw, md.filter, srow, noise, tr, si)
-    if md.teams.on:
-        changing_command(st, w, lw, md, trow, si, scr, sampled)
-    else:
+    if team is not None:
+        changing_command(st, w, lw, md, trow, si, scr, exact, sampled)
+    if fixed is not None:
         ph.leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
         ph.enclosing_positions(0, n, st, w, law, md.adj, fm, trow[TTH], trow[TCS], trow[TSN])
         ph.law_rhs(0, n, w, lw, law, md.adj, fm)
-        if sampled:
+        if sampled is not None:
             ph.sampled_solve(0, n, w, law, md.adj)
             ph.take_sampled(0, n, w)
-        elif md.solver.dense:
+        if dense is not None:
             ph.dense_solve(0, n, w, md.solver.minv)
-        elif md.solver.iterative:
-            iterative_solve(w, md.solver, scr.kv, scr.kh, scr.kst)
-        else:
+        if sparse is not None:
             ph.sparse_solve(w, md.solver, md.L, md.U)
-    if md.safety.on:
+        if gmres is not None:
+            iterative_solve(w, md.solver, scr.kv, scr.kh, scr.kst)
+    if safe is not None:
         safe_filter(st, w, md, trow, scr)
     ph.unicycle_inputs(0, n, w, law)
-    if md.teams.on:
+    if team is not None:
         chg.team_stop(0, n, w, scr)
     if fm.adaptive:
         ph.speed_statistic(0, n, st, w, lw, law, md.adj, fm)
 
 
-@jit(inline="always")
+@jit(forceinline=True)
 def safe_filter(st, w, md, trow, scr):  # type: ignore[no-untyped-def]
     """The safety filter of every vehicle (the virtual points binned first for the cell
     list), with ``scr``, the trial's scratch."""
@@ -80,7 +100,7 @@ def safe_filter(st, w, md, trow, scr):  # type: ignore[no-untyped-def]
 
 
 @jit()
-def refilter(st, w, lw, md, trow, scr):  # type: ignore[no-untyped-def]
+def refilter(st, w, lw, md, trow, scr, team):  # type: ignore[no-untyped-def]
     """The end of a command again from its nominal inputs (``w[NOMX], w[NOMY]``): the
     safety filter, [v, omega] and the speed statistic, after the escape state changed.
 
@@ -95,14 +115,14 @@ def refilter(st, w, lw, md, trow, scr):  # type: ignore[no-untyped-def]
         w[UY, i] = w[NOMY, i]
     safe_filter(st, w, md, trow, scr)
     ph.unicycle_inputs(0, n, w, law)
-    if md.teams.on:
+    if team is not None:
         chg.team_stop(0, n, w, scr)
     if md.formation.adaptive:
         ph.speed_statistic(0, n, st, w, lw, law, md.adj, md.formation)
 
 
-@jit(inline="always")
-def changing_command(st, w, lw, md, trow, si, scr, sampled):  # type: ignore[no-untyped-def]
+@jit(forceinline=True)
+def changing_command(st, w, lw, md, trow, si, scr, exact, sampled):  # type: ignore[no-untyped-def]
     """The estimates, positions, q and solve of a changing team (:mod:`.teams`), after the
     measurements: the law on the links in the law now (held values in sampled mode)."""
     n = st.shape[0]
@@ -112,131 +132,174 @@ def changing_command(st, w, lw, md, trow, si, scr, sampled):  # type: ignore[no-
     m = law.lead.size
     chg.team_measure(0, m, lw, law, scr, si == 0)
     ph.leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
-    if sampled:
+    if sampled is not None:
         chg.team_estimates(0, m, lw, law, scr)
     if tm.respace:
         chg.team_positions(0, n, w, trow)
     else:
         ph.enclosing_positions(0, n, st, w, law, md.adj, fm, trow[TTH], trow[TCS], trow[TSN])
-    if sampled:
+    if sampled is not None:
         chg.team_receive(0, n, w, md.adj, scr)
-    chg.team_law_rhs(0, n, w, lw, law, md.adj, tm, scr, sampled)
-    if sampled:
+    chg.team_law_rhs(0, n, w, lw, law, md.adj, tm, scr, sampled is not None)
+    if sampled is not None:
         chg.team_sampled_solve(0, n, w, md.adj, scr)
         ph.take_sampled(0, n, w)
-    else:
+    if exact is not None:
         chg.team_exact_solve(0, n, w, scr)
 
 
-# The adaptors below give the phases the signatures of rk4_step; inlined, they
-# cost nothing (a call would pass the constants by value).
 @jit(inline="always")
-def exact_command(st, w, lw, md, trow, srow, noise, tr, si, scr):  # type: ignore[no-untyped-def]
-    """The command of an RK4 stage (the exact solve)."""
-    command(st, w, lw, md, trow, srow, noise, tr, si, scr, False)
-
-
-@jit(inline="always")
-def slope(kout, y, ynext, h, w, lw, md):  # type: ignore[no-untyped-def]
-    """RK4 slope of every vehicle and the next stage state."""
-    stage(0, y.shape[0], w, lw, md.law, md.formation, md.filter.on, kout, y, ynext, h)
-
-
-@jit(inline="always")
-def finish(y, ks, dt, w, lw, md):  # type: ignore[no-untyped-def]
-    """Last RK4 slope, the combination, and the first bad vehicle."""
-    n = y.shape[0]
-    ph.derivative(0, n, w, lw, md.law, md.formation, md.filter.on, ks[3])
-    combine(0, n, y, ks, dt)
-    return ph.first_bad(0, n, y)
-
-
-@jit(inline="always")
-def observe(tr, k, st, w, lw, md, tl, out, scr, tick):  # type: ignore[no-untyped-def]
+def observe(  # type: ignore[no-untyped-def]
+    tr, k, st, w, lw, md, tl, out, scr, tick, safe, bodies, est, record, metrics
+):  # fmt: skip
     """Record and accumulate the metrics of one trial at step k (state and command current);
     ``tick``: the command was computed at this step (its infeasible solves are counted)."""
     n = st.shape[0]
-    if md.safety.on and tick:
+    if safe is not None and tick:
         bar.count_infeasible(tr, w, out)
-    if out.rec.shape[2] > 0 and k % out.every == 0:
+    if record is not None and k % out.every == 0:
         ph.record(0, n, tr, k // out.every, st, w, lw, md.law, md.filter.on, out.rec)
         if out.erec.shape[2] > 0:
             ph.record_estimates(tr, k // out.every, lw, out.erec)
-    if out.metrics:
-        if md.filter.est:
+    if metrics is not None:
+        if est is not None:
             ph.velocity_errors(tr, k, lw, md.law.lead.size, tl, out)
         full = ph.full_metrics_step(k, tl, out)
         ph.objective_errors(0, n, st, w, md.formation, tl.truth[k], full)
         if full:
             ph.accumulate(0, n, tr, k, w, md.formation, tl, out)
         ph.team_metrics(tr, k, st, w, md.law, md.filter.on, tl, out)
-        if md.safety.bodies:
+        if bodies is not None:
             bar.separations(
                 tr, st, tl.truth[k], md.safety, scr.cx, scr.cy, scr.start, scr.fill, scr.order, out
             )
-        if md.safety.on:
+        if safe is not None:
             bar.deadlocks(tr, w, md.safety, tl.tgt[2 * k if tl.exact else k], out)
 
 
-@jit()
-def steps_trial(tr, k0, k1, st, w, lw, ks, md, tl, noise, out, scr):  # type: ignore[no-untyped-def]
-    """Steps k0 <= k < k1 of trial ``tr``; stops at the first bad state.
+@jit(inline="always")
+def exact_step(  # type: ignore[no-untyped-def]
+    tr, k, st, w, lw, ks, md, tl, noise, out, scr, srow, si,
+    exact, sampled, safe, bodies, team, fixed, dense, sparse, gmres, est, record, metrics,
+):  # fmt: skip
+    """Exact-mode step k of trial ``tr``: the command at (t_k, y), the observation, then
+    RK4 (:mod:`.rk4`) to t_k + dt; returns the first bad vehicle, -1, or -2 when the run
+    ends at step k (its last step, or a failed solve, recorded in ``out.fail``).
 
-    ``st`` (N, NCH), ``w`` (NW, N), ``lw`` (NL, m), ``ks`` (STAGES + 1, N, NCH),
-    ``scr`` (:class:`.structures.Scratch`, one trial): the trial's slices of the
-    chunk's arrays.
+    Stage s + 1's command is the same code as the step's first command (one copy of the
+    command in the compiled step): the stage loop runs the commands of stages 1 to 4, the
+    first at y itself, and after each the slope that starts the next stage (the order of
+    :func:`.rk4.rk4_step`).
     """
     n = st.shape[0]
     dt = tl.dt
-    for k in range(k0, k1):
-        if out.fail[tr, 0] >= 0:
-            return
-        if md.filter.est:
-            ph.track_samples(0, md.law.lead.size, k, lw, md.law, md.filter, tl, noise, tr)
-        si = tl.midx[k]
-        srow = tl.sample_r[si]
-        if md.teams.on and (tl.exact or k % tl.sub == 0):
-            chg.team_links(k, k if tl.exact else k // tl.sub, md.adj, md.teams, scr, not tl.exact)
-        if tl.exact:
-            exact_command(st, w, lw, md, tl.tgt[2 * k], srow, noise, tr, si, scr)
-            if md.solver.iterative and scr.kst[KST_FAILED] != 0.0:
+    ystage = ks[STAGES]
+    for s in range(STAGES):
+        y = st if s == 0 else ystage
+        trow = tl.tgt[2 * k + C_HALF[s]]
+        command(
+            y, w, lw, md, trow, srow, noise, tr, si, scr,
+            exact, sampled, safe, team, fixed, dense, sparse, gmres,
+        )  # fmt: skip
+        if s == 0:
+            if gmres is not None and scr.kst[KST_FAILED] != 0.0:
                 # The iterative solve did not converge: step k's command is not the law's.
                 out.fail[tr, 0] = k
                 out.fail[tr, 1] = np.int64(scr.kst[KST_VEHICLE])
-                return
-            if md.safety.on and bar.escape_step(0, n, w, md.safety, tl.tgt[2 * k]) > 0:
+                return -2
+            if safe is not None and bar.escape_step(0, n, w, md.safety, trow) > 0:
                 # An escape started or ended: the step's command again, with the new state.
-                refilter(st, w, lw, md, tl.tgt[2 * k], scr)
-            observe(tr, k, st, w, lw, md, tl, out, scr, True)
+                refilter(st, w, lw, md, trow, scr, team)
+            observe(tr, k, st, w, lw, md, tl, out, scr, True, safe, bodies, est, record, metrics)
             if k == tl.n_steps:
-                return
-            bad = rk4_step(
-                exact_command, slope, finish, k, st, ks, w, lw, md, tl.tgt, dt, srow, noise, tr,
-                si, scr,
-            )  # fmt: skip
-            if md.solver.iterative and scr.kst[KST_FAILED] != 0.0 and bad < 0:
-                bad = np.int64(scr.kst[KST_VEHICLE])  # a stage's solve did not converge
-        else:
-            tick = k % tl.sub == 0
-            if tick:
-                if k > 0:
-                    ph.tick_update(
-                        0, n, st, w, lw, md.law, md.formation, md.filter.on, tl.period, tl.lp_gain
-                    )
-                command(st, w, lw, md, tl.tgt[k], srow, noise, tr, si, scr, True)
-                if md.safety.on:
-                    bar.escape_step(0, n, w, md.safety, tl.tgt[k])
-            else:
-                ph.virtual_points(0, n, st, w, md.law)
-            observe(tr, k, st, w, lw, md, tl, out, scr, tick)
-            if k == tl.n_steps:
-                return
-            ph.arc(0, n, st, w, dt)
-            bad = ph.first_bad(0, n, st)
-        if bad >= 0:
-            out.fail[tr, 0] = k + 1
-            out.fail[tr, 1] = bad
-            return
+                return -2
+        if s < STAGES - 1:
+            stage(0, n, w, lw, md.law, md.formation, md.filter.on, ks[s], st, ystage, A_SUB[s] * dt)
+    ph.derivative(0, n, w, lw, md.law, md.formation, md.filter.on, ks[STAGES - 1])
+    combine(0, n, st, ks, dt)
+    bad = ph.first_bad(0, n, st)
+    if gmres is not None and scr.kst[KST_FAILED] != 0.0 and bad < 0:
+        bad = np.int64(scr.kst[KST_VEHICLE])  # a stage's solve did not converge
+    return bad
+
+
+@jit(inline="always")
+def sampled_step(  # type: ignore[no-untyped-def]
+    tr, k, st, w, lw, md, tl, noise, out, scr, srow, si,
+    exact, sampled, safe, bodies, team, fixed, est, record, metrics,
+):  # fmt: skip
+    """Sampled-mode step k of trial ``tr``: at a tick the new command (the held one
+    otherwise), the observation, then the exact arcs; returns the first bad vehicle, -1,
+    or -2 when step k is the run's last."""
+    n = st.shape[0]
+    tick = k % tl.sub == 0
+    if tick:
+        if k > 0:
+            ph.tick_update(
+                0, n, st, w, lw, md.law, md.formation, md.filter.on, tl.period, tl.lp_gain
+            )
+        command(
+            st, w, lw, md, tl.tgt[k], srow, noise, tr, si, scr,
+            exact, sampled, safe, team, fixed, None, None, None,
+        )  # fmt: skip
+        if safe is not None:
+            bar.escape_step(0, n, w, md.safety, tl.tgt[k])
+    else:
+        ph.virtual_points(0, n, st, w, md.law)
+    observe(tr, k, st, w, lw, md, tl, out, scr, tick, safe, bodies, est, record, metrics)
+    if k == tl.n_steps:
+        return -2
+    ph.arc(0, n, st, w, tl.dt)
+    return ph.first_bad(0, n, st)
+
+
+@jit()
+def steps_trials(  # type: ignore[no-untyped-def]
+    t0, t1, k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr,
+    exact, sampled, safe, bodies, team, fixed, dense, sparse, gmres, est, record, metrics,
+):  # fmt: skip
+    """Steps k0 <= k < k1 of trials t0 <= tr < t1 of the chunk, one after the other; each
+    trial stops at its first bad state.
+
+    ``state`` (T, N, NCH), ``work`` (T, NW, N), ``lwork`` (T, NL, m), ``kwork``
+    (T, STAGES + 1, N, NCH), ``scr`` (:class:`.structures.Scratch`, the chunk's): the
+    chunk's arrays, of which trial tr's slices are its own. The last twelve arguments
+    are the run's :class:`.structures.Features`.
+    """
+    for tr in range(t0, t1):
+        st = state[tr]
+        w = work[tr]
+        lw = lwork[tr]
+        ks = kwork[tr]
+        mine = trial_scratch(scr, tr)
+        for k in range(k0, k1):
+            if out.fail[tr, 0] >= 0:
+                break
+            if est is not None:
+                ph.track_samples(0, md.law.lead.size, k, lw, md.law, md.filter, tl, noise, tr)
+            si = tl.midx[k]
+            srow = tl.sample_r[si]
+            if team is not None and (exact is not None or k % tl.sub == 0):
+                j = k if exact is not None else k // tl.sub
+                chg.team_links(k, j, md.adj, md.teams, mine, exact is None)
+            bad = -1
+            if exact is not None:
+                bad = exact_step(
+                    tr, k, st, w, lw, ks, md, tl, noise, out, mine, srow, si,
+                    exact, sampled, safe, bodies, team, fixed, dense, sparse, gmres, est, record,
+                    metrics,
+                )  # fmt: skip
+            if sampled is not None:
+                bad = sampled_step(
+                    tr, k, st, w, lw, md, tl, noise, out, mine, srow, si,
+                    exact, sampled, safe, bodies, team, fixed, est, record, metrics,
+                )  # fmt: skip
+            if bad == -2:
+                break
+            if bad >= 0:
+                out.fail[tr, 0] = k + 1
+                out.fail[tr, 1] = bad
+                break
 
 
 @jit(inline="always")
@@ -250,27 +313,37 @@ def trial_scratch(scr, tr):  # type: ignore[no-untyped-def]
     )  # fmt: skip
 
 
-@jit(parallel=True, _nrt=True)
-def _across_trials(  # type: ignore[no-untyped-def]
-    k0, k1, state, work, lwork, kwork, law, adj, fm, filt, F, G, solver, L, U, sf, tm, tl, noise,
-    out, scr,
-):  # fmt: skip
-    """The parallel loop over trials; it takes the model's groups one by one (a tuple
-    of tuples cannot enter a parallel loop) and rebuilds the model (and the trial's
-    scratch) in each trial."""
-    for t in nb.prange(state.shape[0]):
-        tr = np.int64(t)
-        md = Model(law, adj, fm, filt, F, G, solver, L, U, sf, tm)
-        mine = trial_scratch(scr, tr)
-        steps_trial(tr, k0, k1, state[tr], work[tr], lwork[tr], kwork[tr], md, tl, noise, out, mine)
-
-
-@jit(_nrt=True)
-def run_trials(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr):  # type: ignore[no-untyped-def]
+def run_trials(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr, ft):  # type: ignore[no-untyped-def]
     """Steps k0 <= k < k1 of every trial of the chunk, in parallel across trials;
-    ``scr``: the chunk's safety scratch (:class:`.structures.Scratch`)."""
-    _across_trials(
-        k0, k1, state, work, lwork, kwork,
-        md.law, md.adj, md.formation, md.filter, md.F, md.G, md.solver, md.L, md.U, md.safety,
-        md.teams, tl, noise, out, scr,
-    )  # fmt: skip
+    ``scr``: the chunk's scratch (:class:`.structures.Scratch`), ``ft`` the run's
+    :class:`.structures.Features`.
+
+    The trials are shared among Numba's threads (``numba.get_num_threads()``) as
+    Python threads, each calling :func:`steps_trials` (which releases the GIL) on the
+    next block of trials: no trial reads another's arrays, so the numbers do not depend
+    on the threads. Threads rather than a compiled parallel loop, because Numba
+    optimises a parallel loop's body again in the loop and in the function that holds
+    it: measured on Case 1, that tripled the compile of the step.
+    """
+    n_trials = state.shape[0]
+    args = (k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr, *ft)
+    threads = min(nb.get_num_threads(), n_trials)
+    if threads <= 1:
+        steps_trials(0, n_trials, *args)
+        return
+    # Blocks of trials taken in turn, so that a thread whose trials fail early takes more.
+    block = max(1, n_trials // (4 * threads))
+    starts = iter(range(0, n_trials, block))
+    lock = threading.Lock()
+
+    def work_on() -> None:
+        while True:
+            with lock:
+                t0 = next(starts, None)
+            if t0 is None:
+                return
+            steps_trials(t0, min(n_trials, t0 + block), *args)
+
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        for job in [pool.submit(work_on) for _ in range(threads)]:
+            job.result()
