@@ -453,14 +453,17 @@ each phase to the paper's equations):
   derivative, the arc, the tick update, the record and the metrics), each for the
   vehicles `lo <= i < hi`. Both schedules call the same phases, so they compute the
   same numbers.
-- `rk4.py`: the Butcher tableau of classical RK4 as data and the one step driver,
-  `rk4_step(command, slope, finish, ...)`, inlined into each schedule with that
-  schedule's three functions.
-- `trials.py`: parallel across trials; a trial's step calls each phase once over
-  all its vehicles (small teams stay in cache). `vehicles.py`: one trial after
-  another, each phase a parallel sweep over blocks of 2048 vehicles, one small
-  parallel function per sweep; a sampled tick fuses the sweeps that read only the
-  vehicle's own values of the sweep before (four sweeps instead of nine).
+- `rk4.py`: the Butcher tableau of classical RK4 as data, the stage update and the
+  combination. Each schedule's exact step runs the tableau as one loop over the four
+  stages with one copy of its command (the first stage's command is also the one the
+  step records), so the compiled step holds the command once.
+- `trials.py`: parallel across trials (Python threads, one per Numba thread, each
+  running a compiled loop over a block of trials with the GIL released); a trial's
+  step calls each phase once over all its vehicles (small teams stay in cache).
+  `vehicles.py`: one trial after another, each phase a parallel sweep over blocks of
+  2048 vehicles, one small parallel function per sweep; a sampled tick fuses the
+  sweeps that read only the vehicle's own values of the sweep before (four sweeps
+  instead of nine).
 - `structures.py`: the constants (one `Model` of flat groups: law, formation,
   filter, solver, and the sparse matrices in compressed rows beside them; a Numba
   parallel loop takes a tuple's fields one by one and refuses a field that is a
@@ -474,9 +477,20 @@ compiled step makes no call to them: with the phases' short argument lists LLVM'
 own cost model left most as calls, 22 % slower on P1 and 40 % on P2);
 `inline="always"` (Numba's IR inlining) only on the phases LLVM had left as calls
 before (the enclosing positions, the leader estimates, the speed statistic, the
-metrics' reductions, the RK4 combination), on the trial schedule's command and
-observation, and on the functions that take functions as arguments or only adapt
-signatures.
+metrics' reductions, the RK4 combination) and on the trial schedule's step, command
+and observation.
+
+What keeps the compile short: a run compiles only what it uses. The schedules take
+the run's `Features` (`structures.py`: exact or sampled, the safety filter, the body
+metrics, a changing or fixed team, the dense, sparse or iterative solve, the Kalman
+estimates, the record, the metrics) as arguments that are True or None; Numba's
+dead-branch pruning removes every branch under a None flag before it types the
+function, so each combination is one signature, compiled once and cached. And no
+compiled parallel loop holds the trial step: Numba optimises a parallel loop's body
+again in the loop's function and in every function above it (its IR is linked into
+each caller and optimised anew), which more than doubled the compile (Case 1: 149 s, of
+which the step itself took 71 s, before the flags), so the trial
+schedule runs its blocks of trials on Python threads instead.
 Every kernel's Numba cache is stamped with all the kernels' sources and
 `encircle/layout.py`, so editing any of them recompiles every kernel.
 """

@@ -61,7 +61,7 @@ from .phases import (
     velocity_errors,
     virtual_points,
 )
-from .rk4 import combine, rk4_step, stage
+from .rk4 import A_SUB, C_HALF, STAGES, combine, stage
 from .structures import BLOCK, NOMX, NOMY, TCS, TSN, TTH, UX, UY, VVX, VVY
 from .trials import trial_scratch
 
@@ -149,7 +149,7 @@ def safe_inputs(st, w, law, sf, scr, trow):  # type: ignore[no-untyped-def]
 
 
 @jit()
-def refilter(st, w, lw, md, trow, scr):  # type: ignore[no-untyped-def]
+def refilter(st, w, lw, md, trow, scr, team):  # type: ignore[no-untyped-def]
     """The end of a command again from its nominal inputs (``w[NOMX], w[NOMY]``): the
     safety filter, [v, omega] and the speed statistic, after the escape state changed
     (the same numbers as the whole command again)."""
@@ -158,7 +158,7 @@ def refilter(st, w, lw, md, trow, scr):  # type: ignore[no-untyped-def]
         w[UY, i] = w[NOMY, i]
     safe_inputs(st, w, md.law, md.safety, scr, trow)
     sweep_unicycle_inputs(w, md.law)
-    if md.teams.on:
+    if team is not None:
         sweep_team_stop(w, scr)
     if md.formation.adaptive:
         sweep_speed_statistic(st, w, lw, md.law, md.adj, md.formation)
@@ -326,60 +326,59 @@ def sweep_team_stop(w, scr):  # type: ignore[no-untyped-def]
 
 
 @jit()
-def changing_sweeps(st, w, lw, md, trow, si, scr, sampled):  # type: ignore[no-untyped-def]
+def changing_sweeps(st, w, lw, md, trow, si, scr, exact, sampled):  # type: ignore[no-untyped-def]
     """A changing team's estimates, positions, q and solve after the measurements, as
     :func:`.trials.changing_command` (sampled mode: u^k left in the UN rows)."""
     law = md.law
     m = law.lead.size
     chg.team_measure(0, m, lw, law, scr, si == 0)
     leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
-    if sampled:
+    if sampled is not None:
         chg.team_estimates(0, m, lw, law, scr)
     if md.teams.respace:
         sweep_team_positions(w, trow)
     else:
         sweep_enclosing_positions(st, w, law, md.adj, md.formation, trow)
-    if sampled:
+    if sampled is not None:
         sweep_team_receive(w, md.adj, scr)
-    sweep_team_law(w, lw, law, md.adj, md.teams, scr, sampled)
-    if not sampled:
+    sweep_team_law(w, lw, law, md.adj, md.teams, scr, sampled is not None)
+    if exact is not None:
         sweep_team_exact_solve(w, scr)
 
 
 # ------------------------------------------------------------ the steps
+# The flags are the run's Features, tested as in the trial schedule (kernels/trials.py):
+# only ``if flag is not None:`` on a flag passed on unchanged, so that a run compiles only
+# the sweeps it uses.
 @jit()
-def command(st, w, lw, md, trow, srow, noise, tr, si, scr):  # type: ignore[no-untyped-def]
+def command(  # type: ignore[no-untyped-def]
+    st, w, lw, md, trow, srow, noise, tr, si, scr, safe, team, fixed, dense, sparse, gmres
+):  # fmt: skip
     """The controller at one instant of an exact-mode stage, sweep after sweep."""
     law = md.law
     fm = md.formation
     m = law.lead.size
     sweep_virtual_points(st, w, law)
     measure(0, m, lw, md.filter, srow, noise, tr, si)
-    if md.teams.on:
-        changing_sweeps(st, w, lw, md, trow, si, scr, False)
-    else:
+    if team is not None:
+        changing_sweeps(st, w, lw, md, trow, si, scr, True, None)
+    if fixed is not None:
         leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
         sweep_enclosing_positions(st, w, law, md.adj, fm, trow)
         sweep_law_rhs(w, lw, law, md.adj, fm)
-        if md.solver.dense:
+        if dense is not None:
             sweep_dense_solve(w, md.solver.minv)
-        elif md.solver.iterative:
-            iterative_solve(w, md.solver, scr.kv, scr.kh, scr.kst)
-        else:
+        if sparse is not None:
             sparse_solve(w, md.solver, md.L, md.U)
-    if md.safety.on:
+        if gmres is not None:
+            iterative_solve(w, md.solver, scr.kv, scr.kh, scr.kst)
+    if safe is not None:
         safe_inputs(st, w, law, md.safety, scr, trow)
     sweep_unicycle_inputs(w, law)
-    if md.teams.on:
+    if team is not None:
         sweep_team_stop(w, scr)
     if fm.adaptive:
         sweep_speed_statistic(st, w, lw, law, md.adj, fm)
-
-
-@jit()
-def slope(kout, y, ynext, h, w, lw, md):  # type: ignore[no-untyped-def]
-    """RK4 slope and next stage state, one sweep."""
-    sweep_stage(kout, y, ynext, h, w, lw, md.law, md.formation, md.filter.on)
 
 
 @jit(_nrt=True)
@@ -391,17 +390,19 @@ def finish(y, ks, dt, w, lw, md):  # type: ignore[no-untyped-def]
 
 
 @jit()
-def observe(tr, k, st, w, lw, md, tl, out, errors_done, scr, tick):  # type: ignore[no-untyped-def]
+def observe(  # type: ignore[no-untyped-def]
+    tr, k, st, w, lw, md, tl, out, errors_done, scr, tick, safe, bodies, est, record, metrics
+):  # fmt: skip
     """Record and metrics at step k; ``errors_done``: a fused sweep wrote the C1-C3 errors;
     ``tick``: the command was computed at this step (its infeasible solves are counted)."""
-    if md.safety.on and tick:
+    if safe is not None and tick:
         count_infeasible(tr, w, out)
-    if out.rec.shape[2] > 0 and k % out.every == 0:
+    if record is not None and k % out.every == 0:
         sweep_record(tr, k // out.every, st, w, lw, md.law, md.filter.on, out.rec)
         if out.erec.shape[2] > 0:
             record_estimates(tr, k // out.every, lw, out.erec)
-    if out.metrics:
-        if md.filter.est:
+    if metrics is not None:
+        if est is not None:
             velocity_errors(tr, k, lw, md.law.lead.size, tl, out)
         full = full_metrics_step(k, tl, out)
         if not errors_done:
@@ -409,17 +410,62 @@ def observe(tr, k, st, w, lw, md, tl, out, errors_done, scr, tick):  # type: ign
         if full:
             sweep_accumulate(tr, k, w, md.formation, tl, out)
         team_metrics(tr, k, st, w, md.law, md.filter.on, tl, out)
-        if md.safety.bodies:
+        if bodies is not None:
             separations(
                 tr, st, tl.truth[k], md.safety, scr.cx, scr.cy, scr.start, scr.fill, scr.order, out
             )
-        if md.safety.on:
+        if safe is not None:
             deadlocks(tr, w, md.safety, tl.tgt[2 * k if tl.exact else k], out)
 
 
+@jit()
+def exact_step(  # type: ignore[no-untyped-def]
+    tr, k, st, w, lw, ks, md, tl, noise, out, scr,
+    safe, bodies, team, fixed, dense, sparse, gmres, est, record, metrics,
+):  # fmt: skip
+    """Exact-mode step k: the command at (t_k, y), the observation, then RK4 to t_k + dt,
+    in the order of :func:`.trials.exact_step` (one command for the four stages); returns
+    the first bad vehicle, -1, or -2 when the run ends at step k (its last step, or a
+    failed solve, recorded in ``out.fail``)."""
+    si = tl.midx[k]
+    srow = tl.sample_r[si]
+    ystage = ks[STAGES]
+    for s in range(STAGES):
+        y = st if s == 0 else ystage
+        trow = tl.tgt[2 * k + C_HALF[s]]
+        command(
+            y, w, lw, md, trow, srow, noise, tr, si, scr, safe, team, fixed, dense, sparse, gmres
+        )
+        if s == 0:
+            if gmres is not None and scr.kst[KST_FAILED] != 0.0:
+                # The iterative solve did not converge: step k's command is not the law's.
+                out.fail[tr, 0] = k
+                out.fail[tr, 1] = np.int64(scr.kst[KST_VEHICLE])
+                return -2
+            if safe is not None and escape_step(0, st.shape[0], w, md.safety, trow) > 0:
+                # An escape started or ended: the step's command again, with the new state.
+                refilter(st, w, lw, md, trow, scr, team)
+            observe(
+                tr, k, st, w, lw, md, tl, out, False, scr, True, safe, bodies, est, record, metrics
+            )
+            if k == tl.n_steps:
+                return -2
+        if s < STAGES - 1:
+            sweep_stage(
+                ks[s], st, ystage, A_SUB[s] * tl.dt, w, lw, md.law, md.formation, md.filter.on
+            )
+    bad = finish(st, ks, tl.dt, w, lw, md)
+    if gmres is not None and scr.kst[KST_FAILED] != 0.0 and bad < 0:
+        bad = np.int64(scr.kst[KST_VEHICLE])  # a stage's solve did not converge
+    return bad
+
+
 @jit(_nrt=True)
-def sampled_step(tr, k, st, w, lw, md, tl, noise, out, scr):  # type: ignore[no-untyped-def]
-    """Step k of the sampled controller; returns the first bad vehicle, or -1."""
+def sampled_step(  # type: ignore[no-untyped-def]
+    tr, k, st, w, lw, md, tl, noise, out, scr, safe, bodies, team, fixed, est, record, metrics
+):  # fmt: skip
+    """Step k of the sampled controller; returns the first bad vehicle, -1, or -2 when
+    step k is the run's last."""
     law = md.law
     fm = md.formation
     si = tl.midx[k]
@@ -431,37 +477,43 @@ def sampled_step(tr, k, st, w, lw, md, tl, noise, out, scr):  # type: ignore[no-
             st, w, lw, law, md.adj, fm, md.filter.on, tl.period, tl.lp_gain, trow, k > 0
         )
         measure(0, m, lw, md.filter, tl.sample_r[si], noise, tr, si)
-        if md.teams.on:
-            changing_sweeps(st, w, lw, md, trow, si, scr, True)
-        else:
+        if team is not None:
+            changing_sweeps(st, w, lw, md, trow, si, scr, None, True)
+        if fixed is not None:
             leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
             if fm.adaptive:
                 sweep_enclosing_positions(st, w, law, md.adj, fm, trow)
             sweep_sampled_solve(w, lw, law, md.adj, fm)
         full = full_metrics_step(k, tl, out)
-        if md.safety.on:
+        taken = False
+        if safe is not None:
             sweep_take_sampled(w)
             safe_inputs(st, w, law, md.safety, scr, trow)
             escape_step(0, st.shape[0], w, md.safety, trow)
-        sweep_sampled_inputs(st, w, law, fm, tl.truth[k], out.metrics != 0, full, md.safety.on != 0)
-        if md.teams.on:
+            taken = True
+        sweep_sampled_inputs(st, w, law, fm, tl.truth[k], metrics is not None, full, taken)
+        if team is not None:
             sweep_team_stop(w, scr)
         if fm.adaptive:
             sweep_speed_statistic(st, w, lw, law, md.adj, fm)
     else:
         sweep_virtual_points(st, w, law)
-    observe(tr, k, st, w, lw, md, tl, out, tick, scr, tick)
+    observe(tr, k, st, w, lw, md, tl, out, tick, scr, tick, safe, bodies, est, record, metrics)
     if k == tl.n_steps:
-        return -1
+        return -2
     flags = np.full(n_blocks(st.shape[0]), -1, dtype=np.int64)
     sweep_arc(st, w, tl.dt, flags)
     return first_flag(flags)
 
 
 @jit(_nrt=True)
-def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr):  # type: ignore[no-untyped-def]
+def run_vehicles(  # type: ignore[no-untyped-def]
+    k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr,
+    exact, sampled, safe, bodies, team, fixed, dense, sparse, gmres, est, record, metrics,
+):  # fmt: skip
     """Steps k0 <= k < k1, trial after trial, each sweep parallel across vehicle blocks;
-    ``scr``: the chunk's safety scratch (:class:`.structures.Scratch`)."""
+    ``scr``: the chunk's scratch (:class:`.structures.Scratch`); the last twelve
+    arguments are the run's :class:`.structures.Features`."""
     for tr in range(state.shape[0]):
         st = state[tr]
         w = work[tr]
@@ -471,37 +523,24 @@ def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr):  #
         for k in range(k0, k1):
             if out.fail[tr, 0] >= 0:
                 break
-            if md.filter.est:
+            if est is not None:
                 track_samples(0, md.law.lead.size, k, lw, md.law, md.filter, tl, noise, tr)
-            if md.teams.on and (tl.exact or k % tl.sub == 0):
-                chg.team_links(
-                    k, k if tl.exact else k // tl.sub, md.adj, md.teams, mine, not tl.exact
-                )
-            if tl.exact:
-                si = tl.midx[k]
-                srow = tl.sample_r[si]
-                command(st, w, lw, md, tl.tgt[2 * k], srow, noise, tr, si, mine)
-                if md.solver.iterative and mine.kst[KST_FAILED] != 0.0:
-                    # The iterative solve did not converge: step k's command is not the law's.
-                    out.fail[tr, 0] = k
-                    out.fail[tr, 1] = np.int64(mine.kst[KST_VEHICLE])
-                    break
-                if md.safety.on and escape_step(0, st.shape[0], w, md.safety, tl.tgt[2 * k]) > 0:
-                    # An escape started or ended: the step's command again, with the new state.
-                    refilter(st, w, lw, md, tl.tgt[2 * k], mine)
-                observe(tr, k, st, w, lw, md, tl, out, False, mine, True)
-                if k == tl.n_steps:
-                    break
-                bad = rk4_step(
-                    command, slope, finish, k, st, ks, w, lw, md, tl.tgt, tl.dt, srow, noise, tr,
-                    si, mine,
+            if team is not None and (exact is not None or k % tl.sub == 0):
+                j = k if exact is not None else k // tl.sub
+                chg.team_links(k, j, md.adj, md.teams, mine, exact is None)
+            bad = -1
+            if exact is not None:
+                bad = exact_step(
+                    tr, k, st, w, lw, ks, md, tl, noise, out, mine,
+                    safe, bodies, team, fixed, dense, sparse, gmres, est, record, metrics,
                 )  # fmt: skip
-                if md.solver.iterative and mine.kst[KST_FAILED] != 0.0 and bad < 0:
-                    bad = np.int64(mine.kst[KST_VEHICLE])  # a stage's solve did not converge
-            else:
-                bad = sampled_step(tr, k, st, w, lw, md, tl, noise, out, mine)
-                if k == tl.n_steps:
-                    break
+            if sampled is not None:
+                bad = sampled_step(
+                    tr, k, st, w, lw, md, tl, noise, out, mine,
+                    safe, bodies, team, fixed, est, record, metrics,
+                )  # fmt: skip
+            if bad == -2:
+                break
             if bad >= 0:
                 out.fail[tr, 0] = k + 1
                 out.fail[tr, 1] = bad
