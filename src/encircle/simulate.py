@@ -460,7 +460,7 @@ class _Run:
                     if self.schedule == "trials":
                         run_trials(*args, ft)
                     else:
-                        run_vehicles(*args, *ft)
+                        run_vehicles(*args, ft)
                 bad = fail[c0:c1, 0]
                 if (bad >= 0).any():
                     limit = min(limit, int(bad[bad >= 0].min()))

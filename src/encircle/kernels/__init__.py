@@ -7,6 +7,10 @@ drivers, which compute the same numbers:
 * :func:`.vehicles.run_vehicles`: parallel across blocks of vehicles within each
   phase (large teams).
 
+Both take the run's :class:`~.structures.Features` (:func:`.build.features`): a flag
+for each group of phases, True or None, so that a run compiles only the phases it
+uses (each combination is one signature, compiled once and cached).
+
 Modules
 -------
 :mod:`.structures`
@@ -26,7 +30,7 @@ Modules
     Exact mode's iterative solve of M U = q (GMRES with symmetric Gauss-Seidel, warm-started), for
     large teams whose graph has cycles, its tolerance and its failure message.
 :mod:`.rk4`
-    The Butcher tableau of classical RK4 and the one step driver of exact mode.
+    The Butcher tableau of classical RK4, its stage update and its combination.
 :mod:`.trials`, :mod:`.vehicles`
     The two schedules.
 :mod:`.build`

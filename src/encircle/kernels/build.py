@@ -527,8 +527,6 @@ def features(md: Model, tl: Timeline, out: Outputs) -> Features:
     fixed = not md.teams.on
     dense, iterative = bool(md.solver.dense), bool(md.solver.iterative)
     return Features(
-        exact=on(exact),
-        sampled=on(not exact),
         safe=on(md.safety.on),
         bodies=on(md.safety.bodies and out.metrics),
         team=on(md.teams.on),

@@ -349,17 +349,17 @@ class Outputs(NamedTuple):
 
 
 class Features(NamedTuple):
-    """What a run uses, a flag a group (of alternatives, each its own flag): True, or None
-    where the run does not use it.
+    """What a run uses besides its mode (``Timeline.exact``, which chooses the kernel), a
+    flag a group (of alternatives, each its own flag): True, or None where the run does
+    not use it.
 
-    The trial schedule takes them as separate arguments (:func:`.trials.steps_trials`):
-    an argument that is None has Numba's none type, and Numba removes a branch on
-    ``flag is None`` before it types the function, so a run compiles only the groups it
-    uses. Each combination is one signature, compiled once and cached.
+    The kernels take them as their last arguments, in this order
+    (:func:`.trials.steps_exact`): an argument that is None has Numba's none type, and
+    Numba's dead-branch pruning removes the code under ``if flag is not None:`` before it
+    types the function, so a run compiles only the groups it uses. Each combination is
+    one signature, compiled once and cached.
     """
 
-    exact: bool | None  # RK4 (exact mode)
-    sampled: bool | None  # the sampled controller with exact arcs (sampled mode)
     safe: bool | None  # the safety filter (Safety.on)
     bodies: bool | None  # the body metrics (Safety.bodies, with the summary metrics)
     team: bool | None  # a changing team (Teams.on)

@@ -40,7 +40,7 @@ from .iterative import KST_FAILED, KST_VEHICLE, iterative_solve
 from .rk4 import A_SUB, C_HALF, STAGES, combine, stage
 from .structures import NOMX, NOMY, TCS, TSN, TTH, UX, UY, VVX, VVY, Scratch
 
-__all__ = ["run_trials", "steps_trials", "trial_scratch"]
+__all__ = ["run_trials", "step_start", "steps_exact", "steps_sampled", "trial_scratch"]
 
 
 @jit(inline="always")
@@ -178,124 +178,141 @@ def observe(  # type: ignore[no-untyped-def]
 
 
 @jit(inline="always")
-def exact_step(  # type: ignore[no-untyped-def]
-    tr, k, st, w, lw, ks, md, tl, noise, out, scr, srow, si,
-    exact, sampled, safe, bodies, team, fixed, dense, sparse, gmres, est, record, metrics,
-):  # fmt: skip
-    """Exact-mode step k of trial ``tr``: the command at (t_k, y), the observation, then
-    RK4 (:mod:`.rk4`) to t_k + dt; returns the first bad vehicle, -1, or -2 when the run
-    ends at step k (its last step, or a failed solve, recorded in ``out.fail``).
-
-    Stage s + 1's command is the same code as the step's first command (one copy of the
-    command in the compiled step): the stage loop runs the commands of stages 1 to 4, the
-    first at y itself, and after each the slope that starts the next stage (the order of
-    :func:`.rk4.rk4_step`).
-    """
-    n = st.shape[0]
-    dt = tl.dt
-    ystage = ks[STAGES]
-    for s in range(STAGES):
-        y = st if s == 0 else ystage
-        trow = tl.tgt[2 * k + C_HALF[s]]
-        command(
-            y, w, lw, md, trow, srow, noise, tr, si, scr,
-            exact, sampled, safe, team, fixed, dense, sparse, gmres,
-        )  # fmt: skip
-        if s == 0:
-            if gmres is not None and scr.kst[KST_FAILED] != 0.0:
-                # The iterative solve did not converge: step k's command is not the law's.
-                out.fail[tr, 0] = k
-                out.fail[tr, 1] = np.int64(scr.kst[KST_VEHICLE])
-                return -2
-            if safe is not None and bar.escape_step(0, n, w, md.safety, trow) > 0:
-                # An escape started or ended: the step's command again, with the new state.
-                refilter(st, w, lw, md, trow, scr, team)
-            observe(tr, k, st, w, lw, md, tl, out, scr, True, safe, bodies, est, record, metrics)
-            if k == tl.n_steps:
-                return -2
-        if s < STAGES - 1:
-            stage(0, n, w, lw, md.law, md.formation, md.filter.on, ks[s], st, ystage, A_SUB[s] * dt)
-    ph.derivative(0, n, w, lw, md.law, md.formation, md.filter.on, ks[STAGES - 1])
-    combine(0, n, st, ks, dt)
-    bad = ph.first_bad(0, n, st)
-    if gmres is not None and scr.kst[KST_FAILED] != 0.0 and bad < 0:
-        bad = np.int64(scr.kst[KST_VEHICLE])  # a stage's solve did not converge
-    return bad
+def step_start(tr, k, lw, md, tl, noise, scr, sampled, team, est):  # type: ignore[no-untyped-def]
+    """What step k of trial ``tr`` does before its command: the leaders' Kalman update at
+    a new sensor sample (``est``) and a changing team's links; returns the sample s."""
+    if est is not None:
+        ph.track_samples(0, md.law.lead.size, k, lw, md.law, md.filter, tl, noise, tr)
+    if team is not None:
+        if sampled is None:
+            chg.team_links(k, k, md.adj, md.teams, scr, False)
+        elif k % tl.sub == 0:
+            chg.team_links(k, k // tl.sub, md.adj, md.teams, scr, True)
+    return tl.midx[k]
 
 
-@jit(inline="always")
-def sampled_step(  # type: ignore[no-untyped-def]
-    tr, k, st, w, lw, md, tl, noise, out, scr, srow, si,
-    exact, sampled, safe, bodies, team, fixed, est, record, metrics,
-):  # fmt: skip
-    """Sampled-mode step k of trial ``tr``: at a tick the new command (the held one
-    otherwise), the observation, then the exact arcs; returns the first bad vehicle, -1,
-    or -2 when step k is the run's last."""
-    n = st.shape[0]
-    tick = k % tl.sub == 0
-    if tick:
-        if k > 0:
-            ph.tick_update(
-                0, n, st, w, lw, md.law, md.formation, md.filter.on, tl.period, tl.lp_gain
-            )
-        command(
-            st, w, lw, md, tl.tgt[k], srow, noise, tr, si, scr,
-            exact, sampled, safe, team, fixed, None, None, None,
-        )  # fmt: skip
-        if safe is not None:
-            bar.escape_step(0, n, w, md.safety, tl.tgt[k])
-    else:
-        ph.virtual_points(0, n, st, w, md.law)
-    observe(tr, k, st, w, lw, md, tl, out, scr, tick, safe, bodies, est, record, metrics)
-    if k == tl.n_steps:
-        return -2
-    ph.arc(0, n, st, w, tl.dt)
-    return ph.first_bad(0, n, st)
-
-
+# The two kernels below hold their step's body themselves rather than calling an
+# inlined step function: Numba's IR inlining of a function that has inlined others
+# (the command, the observation) measured 2 s of Case 1's 7 s compile.
 @jit()
-def steps_trials(  # type: ignore[no-untyped-def]
+def steps_exact(  # type: ignore[no-untyped-def]
     t0, t1, k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr,
-    exact, sampled, safe, bodies, team, fixed, dense, sparse, gmres, est, record, metrics,
+    safe, bodies, team, fixed, dense, sparse, gmres, est, record, metrics,
 ):  # fmt: skip
-    """Steps k0 <= k < k1 of trials t0 <= tr < t1 of the chunk, one after the other; each
-    trial stops at its first bad state.
+    """Exact-mode steps k0 <= k < k1 of trials t0 <= tr < t1 of the chunk, one trial after
+    the other; each trial stops at its first bad state.
+
+    Step k: the command at (t_k, y), the observation, then RK4 (:mod:`.rk4`) to
+    t_k + dt. The stage loop runs the commands of stages 1 to 4 (the first at y itself)
+    and after each the slope that starts the next stage, so the compiled step holds one
+    copy of the command.
 
     ``state`` (T, N, NCH), ``work`` (T, NW, N), ``lwork`` (T, NL, m), ``kwork``
     (T, STAGES + 1, N, NCH), ``scr`` (:class:`.structures.Scratch`, the chunk's): the
-    chunk's arrays, of which trial tr's slices are its own. The last twelve arguments
-    are the run's :class:`.structures.Features`.
+    chunk's arrays, of which trial tr's slices are its own. The last ten arguments are
+    the run's :class:`.structures.Features`.
     """
+    exact = True
+    sampled = None
+    n = state.shape[1]
+    dt = tl.dt
     for tr in range(t0, t1):
         st = state[tr]
         w = work[tr]
         lw = lwork[tr]
         ks = kwork[tr]
         mine = trial_scratch(scr, tr)
+        ystage = ks[STAGES]
         for k in range(k0, k1):
             if out.fail[tr, 0] >= 0:
                 break
-            if est is not None:
-                ph.track_samples(0, md.law.lead.size, k, lw, md.law, md.filter, tl, noise, tr)
-            si = tl.midx[k]
+            si = step_start(tr, k, lw, md, tl, noise, mine, sampled, team, est)
             srow = tl.sample_r[si]
-            if team is not None and (exact is not None or k % tl.sub == 0):
-                j = k if exact is not None else k // tl.sub
-                chg.team_links(k, j, md.adj, md.teams, mine, exact is None)
-            bad = -1
-            if exact is not None:
-                bad = exact_step(
-                    tr, k, st, w, lw, ks, md, tl, noise, out, mine, srow, si,
-                    exact, sampled, safe, bodies, team, fixed, dense, sparse, gmres, est, record,
-                    metrics,
+            over = False
+            for s in range(STAGES):
+                y = st if s == 0 else ystage
+                trow = tl.tgt[2 * k + C_HALF[s]]
+                command(
+                    y, w, lw, md, trow, srow, noise, tr, si, mine,
+                    exact, sampled, safe, team, fixed, dense, sparse, gmres,
                 )  # fmt: skip
-            if sampled is not None:
-                bad = sampled_step(
-                    tr, k, st, w, lw, md, tl, noise, out, mine, srow, si,
-                    exact, sampled, safe, bodies, team, fixed, est, record, metrics,
-                )  # fmt: skip
-            if bad == -2:
+                if s == 0:
+                    if gmres is not None and mine.kst[KST_FAILED] != 0.0:
+                        # The iterative solve did not converge: step k's command is not
+                        # the law's.
+                        out.fail[tr, 0] = k
+                        out.fail[tr, 1] = np.int64(mine.kst[KST_VEHICLE])
+                        over = True
+                        break
+                    if safe is not None and bar.escape_step(0, n, w, md.safety, trow) > 0:
+                        # An escape started or ended: the step's command again, with the
+                        # new state.
+                        refilter(st, w, lw, md, trow, mine, team)
+                    observe(
+                        tr, k, st, w, lw, md, tl, out, mine, True, safe, bodies, est, record,
+                        metrics,
+                    )  # fmt: skip
+                    if k == tl.n_steps:
+                        over = True
+                        break
+                if s < STAGES - 1:
+                    stage(
+                        0, n, w, lw, md.law, md.formation, md.filter.on, ks[s], st, ystage,
+                        A_SUB[s] * dt,
+                    )  # fmt: skip
+            if over:
                 break
+            ph.derivative(0, n, w, lw, md.law, md.formation, md.filter.on, ks[STAGES - 1])
+            combine(0, n, st, ks, dt)
+            bad = ph.first_bad(0, n, st)
+            if gmres is not None and mine.kst[KST_FAILED] != 0.0 and bad < 0:
+                bad = np.int64(mine.kst[KST_VEHICLE])  # a stage's solve did not converge
+            if bad >= 0:
+                out.fail[tr, 0] = k + 1
+                out.fail[tr, 1] = bad
+                break
+
+
+@jit()
+def steps_sampled(  # type: ignore[no-untyped-def]
+    t0, t1, k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr,
+    safe, bodies, team, fixed, dense, sparse, gmres, est, record, metrics,
+):  # fmt: skip
+    """Sampled-mode steps k0 <= k < k1 of trials t0 <= tr < t1, as :func:`steps_exact`:
+    at a tick the new command (the held one otherwise), the observation, then the exact
+    arcs. ``dense``, ``sparse`` and ``gmres`` are None (the sampled law solves nothing)."""
+    exact = None
+    sampled = True
+    n = state.shape[1]
+    for tr in range(t0, t1):
+        st = state[tr]
+        w = work[tr]
+        lw = lwork[tr]
+        mine = trial_scratch(scr, tr)
+        for k in range(k0, k1):
+            if out.fail[tr, 0] >= 0:
+                break
+            si = step_start(tr, k, lw, md, tl, noise, mine, sampled, team, est)
+            tick = k % tl.sub == 0
+            if tick:
+                if k > 0:
+                    ph.tick_update(
+                        0, n, st, w, lw, md.law, md.formation, md.filter.on, tl.period,
+                        tl.lp_gain,
+                    )  # fmt: skip
+                command(
+                    st, w, lw, md, tl.tgt[k], tl.sample_r[si], noise, tr, si, mine,
+                    exact, sampled, safe, team, fixed, dense, sparse, gmres,
+                )  # fmt: skip
+                if safe is not None:
+                    bar.escape_step(0, n, w, md.safety, tl.tgt[k])
+            else:
+                ph.virtual_points(0, n, st, w, md.law)
+            observe(tr, k, st, w, lw, md, tl, out, mine, tick, safe, bodies, est, record, metrics)
+            if k == tl.n_steps:
+                break
+            ph.arc(0, n, st, w, tl.dt)
+            bad = ph.first_bad(0, n, st)
             if bad >= 0:
                 out.fail[tr, 0] = k + 1
                 out.fail[tr, 1] = bad
@@ -319,17 +336,19 @@ def run_trials(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr, ft): 
     :class:`.structures.Features`.
 
     The trials are shared among Numba's threads (``numba.get_num_threads()``) as
-    Python threads, each calling :func:`steps_trials` (which releases the GIL) on the
-    next block of trials: no trial reads another's arrays, so the numbers do not depend
-    on the threads. Threads rather than a compiled parallel loop, because Numba
-    optimises a parallel loop's body again in the loop and in the function that holds
-    it: measured on Case 1, that tripled the compile of the step.
+    Python threads, each calling :func:`steps_exact` or :func:`steps_sampled` (which
+    release the GIL) on the next block of trials: no trial reads another's arrays, so
+    the numbers do not depend on the threads. Threads rather than a compiled parallel
+    loop, because Numba optimises a parallel loop's body again in the loop's function
+    and in each function above it: measured on Case 1, that more than doubled the
+    compile (149 s, of which the step itself took 71 s, before the flags).
     """
+    steps = steps_exact if tl.exact else steps_sampled
     n_trials = state.shape[0]
     args = (k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr, *ft)
     threads = min(nb.get_num_threads(), n_trials)
     if threads <= 1:
-        steps_trials(0, n_trials, *args)
+        steps(0, n_trials, *args)
         return
     # Blocks of trials taken in turn, so that a thread whose trials fail early takes more.
     block = max(1, n_trials // (4 * threads))
@@ -342,7 +361,7 @@ def run_trials(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr, ft): 
                 t0 = next(starts, None)
             if t0 is None:
                 return
-            steps_trials(t0, min(n_trials, t0 + block), *args)
+            steps(t0, min(n_trials, t0 + block), *args)
 
     with ThreadPoolExecutor(max_workers=threads) as pool:
         for job in [pool.submit(work_on) for _ in range(threads)]:

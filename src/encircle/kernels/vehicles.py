@@ -4,8 +4,8 @@ For large teams. A sweep runs one phase of :mod:`.phases` (or a few fused ones) 
 blocks of :data:`~.structures.BLOCK` vehicles in parallel; consecutive sweeps are
 separated by the parallel loop's end, so a phase may read any vehicle's values of
 the sweeps before it. The leaders' phases (measurements, filter) and the sparse
-solve run sequentially between sweeps. The exact step is :func:`.rk4.rk4_step`
-with the sweeps below.
+solve run sequentially between sweeps. The exact step is classical RK4 (:mod:`.rk4`)
+with one copy of the command for its four stages, as in :mod:`.trials`.
 
 A sampled tick fuses its sweeps where each only reads the vehicle's own values of
 the sweep before (so fusing changes no number): four sweeps instead of nine (tick
@@ -56,14 +56,13 @@ from .phases import (
     take_sampled,
     team_metrics,
     tick_update,
-    track_samples,
     unicycle_inputs,
     velocity_errors,
     virtual_points,
 )
 from .rk4 import A_SUB, C_HALF, STAGES, combine, stage
 from .structures import BLOCK, NOMX, NOMY, TCS, TSN, TTH, UX, UY, VVX, VVY
-from .trials import trial_scratch
+from .trials import step_start, trial_scratch
 
 __all__ = ["run_vehicles"]
 
@@ -349,8 +348,10 @@ def changing_sweeps(st, w, lw, md, trow, si, scr, exact, sampled):  # type: igno
 # ------------------------------------------------------------ the steps
 # The flags are the run's Features, tested as in the trial schedule (kernels/trials.py):
 # only ``if flag is not None:`` on a flag passed on unchanged, so that a run compiles only
-# the sweeps it uses.
-@jit()
+# the sweeps it uses. The command and the observation are inlined in Numba's IR into the
+# two kernels, which hold their step's body themselves (each function compiled on its own
+# is optimised again in every caller); the sweeps they call are compiled once each.
+@jit(inline="always")
 def command(  # type: ignore[no-untyped-def]
     st, w, lw, md, trow, srow, noise, tr, si, scr, safe, team, fixed, dense, sparse, gmres
 ):  # fmt: skip
@@ -389,7 +390,7 @@ def finish(y, ks, dt, w, lw, md):  # type: ignore[no-untyped-def]
     return first_flag(flags)
 
 
-@jit()
+@jit(inline="always")
 def observe(  # type: ignore[no-untyped-def]
     tr, k, st, w, lw, md, tl, out, errors_done, scr, tick, safe, bodies, est, record, metrics
 ):  # fmt: skip
@@ -418,130 +419,139 @@ def observe(  # type: ignore[no-untyped-def]
             deadlocks(tr, w, md.safety, tl.tgt[2 * k if tl.exact else k], out)
 
 
-@jit()
-def exact_step(  # type: ignore[no-untyped-def]
-    tr, k, st, w, lw, ks, md, tl, noise, out, scr,
+@jit(_nrt=True)
+def vehicles_exact(  # type: ignore[no-untyped-def]
+    k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr,
     safe, bodies, team, fixed, dense, sparse, gmres, est, record, metrics,
 ):  # fmt: skip
-    """Exact-mode step k: the command at (t_k, y), the observation, then RK4 to t_k + dt,
-    in the order of :func:`.trials.exact_step` (one command for the four stages); returns
-    the first bad vehicle, -1, or -2 when the run ends at step k (its last step, or a
-    failed solve, recorded in ``out.fail``)."""
-    si = tl.midx[k]
-    srow = tl.sample_r[si]
-    ystage = ks[STAGES]
-    for s in range(STAGES):
-        y = st if s == 0 else ystage
-        trow = tl.tgt[2 * k + C_HALF[s]]
-        command(
-            y, w, lw, md, trow, srow, noise, tr, si, scr, safe, team, fixed, dense, sparse, gmres
-        )
-        if s == 0:
-            if gmres is not None and scr.kst[KST_FAILED] != 0.0:
-                # The iterative solve did not converge: step k's command is not the law's.
-                out.fail[tr, 0] = k
-                out.fail[tr, 1] = np.int64(scr.kst[KST_VEHICLE])
-                return -2
-            if safe is not None and escape_step(0, st.shape[0], w, md.safety, trow) > 0:
-                # An escape started or ended: the step's command again, with the new state.
-                refilter(st, w, lw, md, trow, scr, team)
-            observe(
-                tr, k, st, w, lw, md, tl, out, False, scr, True, safe, bodies, est, record, metrics
-            )
-            if k == tl.n_steps:
-                return -2
-        if s < STAGES - 1:
-            sweep_stage(
-                ks[s], st, ystage, A_SUB[s] * tl.dt, w, lw, md.law, md.formation, md.filter.on
-            )
-    bad = finish(st, ks, tl.dt, w, lw, md)
-    if gmres is not None and scr.kst[KST_FAILED] != 0.0 and bad < 0:
-        bad = np.int64(scr.kst[KST_VEHICLE])  # a stage's solve did not converge
-    return bad
-
-
-@jit(_nrt=True)
-def sampled_step(  # type: ignore[no-untyped-def]
-    tr, k, st, w, lw, md, tl, noise, out, scr, safe, bodies, team, fixed, est, record, metrics
-):  # fmt: skip
-    """Step k of the sampled controller; returns the first bad vehicle, -1, or -2 when
-    step k is the run's last."""
-    law = md.law
-    fm = md.formation
-    si = tl.midx[k]
-    trow = tl.tgt[k]
-    tick = k % tl.sub == 0
-    if tick:
-        m = law.lead.size
-        sweep_tick_start(
-            st, w, lw, law, md.adj, fm, md.filter.on, tl.period, tl.lp_gain, trow, k > 0
-        )
-        measure(0, m, lw, md.filter, tl.sample_r[si], noise, tr, si)
-        if team is not None:
-            changing_sweeps(st, w, lw, md, trow, si, scr, None, True)
-        if fixed is not None:
-            leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
-            if fm.adaptive:
-                sweep_enclosing_positions(st, w, law, md.adj, fm, trow)
-            sweep_sampled_solve(w, lw, law, md.adj, fm)
-        full = full_metrics_step(k, tl, out)
-        taken = False
-        if safe is not None:
-            sweep_take_sampled(w)
-            safe_inputs(st, w, law, md.safety, scr, trow)
-            escape_step(0, st.shape[0], w, md.safety, trow)
-            taken = True
-        sweep_sampled_inputs(st, w, law, fm, tl.truth[k], metrics is not None, full, taken)
-        if team is not None:
-            sweep_team_stop(w, scr)
-        if fm.adaptive:
-            sweep_speed_statistic(st, w, lw, law, md.adj, fm)
-    else:
-        sweep_virtual_points(st, w, law)
-    observe(tr, k, st, w, lw, md, tl, out, tick, scr, tick, safe, bodies, est, record, metrics)
-    if k == tl.n_steps:
-        return -2
-    flags = np.full(n_blocks(st.shape[0]), -1, dtype=np.int64)
-    sweep_arc(st, w, tl.dt, flags)
-    return first_flag(flags)
-
-
-@jit(_nrt=True)
-def run_vehicles(  # type: ignore[no-untyped-def]
-    k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr,
-    exact, sampled, safe, bodies, team, fixed, dense, sparse, gmres, est, record, metrics,
-):  # fmt: skip
-    """Steps k0 <= k < k1, trial after trial, each sweep parallel across vehicle blocks;
-    ``scr``: the chunk's scratch (:class:`.structures.Scratch`); the last twelve
-    arguments are the run's :class:`.structures.Features`."""
+    """Exact-mode steps k0 <= k < k1, trial after trial, in the order of
+    :func:`.trials.steps_exact` (one command for the four RK4 stages), each sweep parallel
+    across vehicle blocks; the last ten arguments are the run's
+    :class:`.structures.Features`."""
+    sampled = None
     for tr in range(state.shape[0]):
         st = state[tr]
         w = work[tr]
         lw = lwork[tr]
         ks = kwork[tr]
         mine = trial_scratch(scr, tr)
+        ystage = ks[STAGES]
         for k in range(k0, k1):
             if out.fail[tr, 0] >= 0:
                 break
-            if est is not None:
-                track_samples(0, md.law.lead.size, k, lw, md.law, md.filter, tl, noise, tr)
-            if team is not None and (exact is not None or k % tl.sub == 0):
-                j = k if exact is not None else k // tl.sub
-                chg.team_links(k, j, md.adj, md.teams, mine, exact is None)
-            bad = -1
-            if exact is not None:
-                bad = exact_step(
-                    tr, k, st, w, lw, ks, md, tl, noise, out, mine,
-                    safe, bodies, team, fixed, dense, sparse, gmres, est, record, metrics,
+            si = step_start(tr, k, lw, md, tl, noise, mine, sampled, team, est)
+            srow = tl.sample_r[si]
+            over = False
+            for s in range(STAGES):
+                y = st if s == 0 else ystage
+                trow = tl.tgt[2 * k + C_HALF[s]]
+                command(
+                    y, w, lw, md, trow, srow, noise, tr, si, mine,
+                    safe, team, fixed, dense, sparse, gmres,
                 )  # fmt: skip
-            if sampled is not None:
-                bad = sampled_step(
-                    tr, k, st, w, lw, md, tl, noise, out, mine,
-                    safe, bodies, team, fixed, est, record, metrics,
-                )  # fmt: skip
-            if bad == -2:
+                if s == 0:
+                    if gmres is not None and mine.kst[KST_FAILED] != 0.0:
+                        # The iterative solve did not converge: step k's command is not
+                        # the law's.
+                        out.fail[tr, 0] = k
+                        out.fail[tr, 1] = np.int64(mine.kst[KST_VEHICLE])
+                        over = True
+                        break
+                    if safe is not None and escape_step(0, st.shape[0], w, md.safety, trow) > 0:
+                        # An escape started or ended: the step's command again, with the
+                        # new state.
+                        refilter(st, w, lw, md, trow, mine, team)
+                    observe(
+                        tr, k, st, w, lw, md, tl, out, False, mine, True, safe, bodies, est,
+                        record, metrics,
+                    )  # fmt: skip
+                    if k == tl.n_steps:
+                        over = True
+                        break
+                if s < STAGES - 1:
+                    sweep_stage(
+                        ks[s], st, ystage, A_SUB[s] * tl.dt, w, lw, md.law, md.formation,
+                        md.filter.on,
+                    )  # fmt: skip
+            if over:
                 break
+            bad = finish(st, ks, tl.dt, w, lw, md)
+            if gmres is not None and mine.kst[KST_FAILED] != 0.0 and bad < 0:
+                bad = np.int64(mine.kst[KST_VEHICLE])  # a stage's solve did not converge
             if bad >= 0:
                 out.fail[tr, 0] = k + 1
                 out.fail[tr, 1] = bad
                 break
+
+
+@jit(_nrt=True)
+def vehicles_sampled(  # type: ignore[no-untyped-def]
+    k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr,
+    safe, bodies, team, fixed, dense, sparse, gmres, est, record, metrics,
+):  # fmt: skip
+    """Sampled-mode steps k0 <= k < k1, trial after trial, each sweep parallel across
+    vehicle blocks: at a tick the new command (the held one otherwise), the observation,
+    then the exact arcs; arguments as :func:`vehicles_exact`."""
+    sampled = True
+    law = md.law
+    fm = md.formation
+    m = law.lead.size
+    for tr in range(state.shape[0]):
+        st = state[tr]
+        w = work[tr]
+        lw = lwork[tr]
+        mine = trial_scratch(scr, tr)
+        for k in range(k0, k1):
+            if out.fail[tr, 0] >= 0:
+                break
+            si = step_start(tr, k, lw, md, tl, noise, mine, sampled, team, est)
+            trow = tl.tgt[k]
+            tick = k % tl.sub == 0
+            if tick:
+                sweep_tick_start(
+                    st, w, lw, law, md.adj, fm, md.filter.on, tl.period, tl.lp_gain, trow, k > 0
+                )
+                measure(0, m, lw, md.filter, tl.sample_r[si], noise, tr, si)
+                if team is not None:
+                    changing_sweeps(st, w, lw, md, trow, si, mine, None, True)
+                if fixed is not None:
+                    leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
+                    if fm.adaptive:
+                        sweep_enclosing_positions(st, w, law, md.adj, fm, trow)
+                    sweep_sampled_solve(w, lw, law, md.adj, fm)
+                full = full_metrics_step(k, tl, out)
+                taken = False
+                if safe is not None:
+                    sweep_take_sampled(w)
+                    safe_inputs(st, w, law, md.safety, mine, trow)
+                    escape_step(0, st.shape[0], w, md.safety, trow)
+                    taken = True
+                errors = metrics is not None
+                sweep_sampled_inputs(st, w, law, fm, tl.truth[k], errors, full, taken)
+                if team is not None:
+                    sweep_team_stop(w, mine)
+                if fm.adaptive:
+                    sweep_speed_statistic(st, w, lw, law, md.adj, fm)
+            else:
+                sweep_virtual_points(st, w, law)
+            observe(
+                tr, k, st, w, lw, md, tl, out, tick, mine, tick, safe, bodies, est, record,
+                metrics,
+            )  # fmt: skip
+            if k == tl.n_steps:
+                break
+            flags = np.full(n_blocks(st.shape[0]), -1, dtype=np.int64)
+            sweep_arc(st, w, tl.dt, flags)
+            bad = first_flag(flags)
+            if bad >= 0:
+                out.fail[tr, 0] = k + 1
+                out.fail[tr, 1] = bad
+                break
+
+
+def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr, ft):  # type: ignore[no-untyped-def]
+    """Steps k0 <= k < k1 of every trial of the chunk (:func:`vehicles_exact` or
+    :func:`vehicles_sampled`); ``scr``: the chunk's scratch
+    (:class:`.structures.Scratch`), ``ft`` the run's :class:`.structures.Features`."""
+    steps = vehicles_exact if tl.exact else vehicles_sampled
+    steps(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr, *ft)
