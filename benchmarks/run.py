@@ -409,17 +409,41 @@ def case_startup() -> dict[str, Any]:
     return {"import": import_s, "cold": cold, "warm": warm}
 
 
-def case_compile() -> dict[str, Any]:
-    """Fill Numba's cache (both schedules, both modes) so no timed child compiles."""
-    import encircle
+#: What ``case_compile`` compiles, in a fresh process with an empty Numba cache: every
+#: preset with a full record and with the metrics only (the trial schedule), then both
+#: modes with the metrics on the vehicle schedule.
+_COMPILE_ALL = """
+import sys, time, warnings
+import encircle
+from encircle.scenario.load import preset_names
+warnings.simplefilter("ignore")
+t0 = time.perf_counter()
+for name in preset_names():
+    sc = encircle.load_scenario(name)
+    short = sc.replace(duration=max(2 * sc.dt, sc.sensor.period))
+    for kind in ("full", "metrics"):
+        encircle.simulate(short, record=kind)
+presets = time.perf_counter() - t0
+for name in ("paper-sim-case1", "paper-experiment"):
+    sc = encircle.load_scenario(name)
+    short = sc.replace(duration=max(2 * sc.dt, sc.sensor.period))
+    encircle.simulate(short, record="metrics", schedule="vehicles")
+print(presets, time.perf_counter() - t0)
+"""
 
-    t0 = time.perf_counter()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        for mode, schedule in (("exact", "trials"), ("sampled", "vehicles")):
-            sc = p3_scenario(mode, 100).replace(duration=0.2)
-            encircle.simulate(sc, record="metrics", schedule=schedule)
-    return {"compile": time.perf_counter() - t0}
+
+def case_compile() -> dict[str, Any]:
+    """Compile from an empty Numba cache what the presets and both schedules use
+    (``_COMPILE_ALL``): the wall time of the presets' kernels, and of those with the
+    vehicle schedule's."""
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "PYTHONPATH": str(ROOT / "src"), "NUMBA_CACHE_DIR": cache}
+        out = subprocess.run(
+            [sys.executable, "-c", _COMPILE_ALL], capture_output=True, text=True, env=env,
+            check=True,
+        )  # fmt: skip
+    presets, total = (float(x) for x in out.stdout.split())
+    return {"presets": presets, "compile": total}
 
 
 CASES = {
@@ -542,6 +566,7 @@ def _targets(p1: dict[str, Any], p2: dict[str, Any], results: dict[str, Any]) ->
     s = results["startup"]
     ps, pe, pc = results["P3-sampled"], results["P3-exact"], results["P3-exact-cyclic"]
     c, sm, sl = results["check-large"], results["safety-P2"], results["safety-large"]
+    cm = results["compile"]
     checks = [
         ("P1 <= 20 ms", p1["ours"] <= 0.02, f"{1e3 * p1['ours']:.1f} ms"),
         (
@@ -558,6 +583,23 @@ def _targets(p1: dict[str, Any], p2: dict[str, Any], results: dict[str, Any]) ->
             f"{pc['ours']:.1f} s, peak {pc['peak_mib']:.0f} MiB",
         ),
         ("import <= 0.3 s", s["import"] <= 0.3, f"{s['import']:.3f} s"),
+        (
+            "first run, empty Numba cache (`encircle run paper-sim-case1 --no-plots -q`) <= 10 s",
+            s["cold"] <= 10,
+            f"{s['cold']:.1f} s",
+        ),
+        (
+            "every preset's kernels and both modes' vehicle-schedule kernels, empty cache <= 45 s",
+            cm["compile"] <= 45,
+            f"{cm['compile']:.1f} s (the presets alone {cm['presets']:.1f} s)",
+        ),
+        (
+            "one Case 1 simulate() call, warm <= 3 ms",
+            p1["ours"] <= 0.003,
+            f"{1e3 * p1['ours']:.2f} ms",
+        ),
+        ("P2 <= 15 s (2e7 agent-steps/s)", p2["ours"] <= 15, f"{p2['ours']:.1f} s"),
+        ("P3 sampled <= 5 s", ps["ours"] <= 5, f"{ps['ours']:.1f} s"),
         (
             "check of a 10,000-vehicle sampled ring <= 10 s",
             c["exit_code"] == 0 and c["seconds"] <= 10,
@@ -632,7 +674,7 @@ def main() -> None:
 
     p1, p2 = results["P1"], results["P2"]
     p2n = results["P2-numpy"]["numpy"] * 100  # 100 trials -> 10,000
-    rows = [
+    rows: list[tuple[str, float, float, str, Any, Any, Any]] = [
         (
             "P1 paper-sim-case1, 1 trial, filter + noise, full record",
             p1["ours"],
@@ -700,16 +742,32 @@ def main() -> None:
         "% of ceiling | peak MiB |",
         "|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
+    s = results["startup"]
+    rows.append(
+        (
+            "Cold start: `encircle run paper-sim-case1 --no-plots -q`, empty Numba cache "
+            "(its kernels compile; target 10 s)",
+            s["cold"],
+            math.nan,
+            "",
+            None,
+            None,
+            None,
+        )
+    )
     for name, ours, base, note, steps, cap, peak in rows:
-        rate = steps / ours
         base_s = ("-" if math.isnan(base) else f"{base:.3g}") + (f" ({note})" if note else "")
         ratio = "-" if math.isnan(base) else f"{base / ours:.0f}x"
         peak_s = f"{peak:.0f}" if peak is not None else ""
+        if steps is None or cap is None:  # not a stepping workload: no rate, no ceiling
+            rate_s, cap_s, share = "-", "-", "-"
+        else:
+            rate = steps / ours
+            rate_s, cap_s, share = f"{rate:.3g}", f"{cap:.3g}", f"{100 * rate / cap:.1f}%"
         lines.append(
-            f"| {name} | {ours:.4g} | {base_s} | {ratio} | {rate:.3g} | {cap:.3g} | "
-            f"{100 * rate / cap:.1f}% | {peak_s} |"
+            f"| {name} | {ours:.4g} | {base_s} | {ratio} | {rate_s} | {cap_s} | {share} | "
+            f"{peak_s} |"
         )
-    s = results["startup"]
     table = "\n".join(lines)
     text = f"""# Performance
 
@@ -724,9 +782,12 @@ Numba cache: the kernels compile) and {s["warm"]:.2f} s warm (cached kernels, pl
 netCDF file and the analysis written to metrics.json).
 
 P1 first call in a warm-cache process (includes loading the cached kernels):
-{p1["first_call"]:.3f} s. Filling the cache (both drivers, the first step of `make bench`)
-took {results["compile"]["compile"]:.1f} s, so no timed workload and no peak-memory figure
-includes compilation.
+{p1["first_call"]:.3f} s. A run compiles only the kernels of the features it uses (each
+combination once, then cached): from an empty cache, every preset with a full record and
+with the metrics took {results["compile"]["presets"]:.1f} s, and with both modes on the
+vehicle schedule {results["compile"]["compile"]:.1f} s. Every timed workload runs a short
+warm-up of its own first, so no timed figure and no peak-memory figure includes
+compilation.
 
 ## Ceiling
 

@@ -12,7 +12,11 @@ suite pays Numba's compile time once per schedule.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
+import os
+import subprocess
+import sys
 from typing import Any
 
 import numba
@@ -244,6 +248,49 @@ def test_threads_and_schedules_do_not_change_numbers() -> None:
     for name in VEHICLE_VARS:
         np.testing.assert_array_equal(one.data[name], two.data[name])
         np.testing.assert_array_equal(one.data[name], veh.data[name])
+
+
+#: Run in a fresh process with an empty Numba cache: the presets of both modes, then the
+#: number of compiled signatures of the kernels of each feature and mode.
+_COMPILED = """
+import json, sys, warnings
+import encircle
+from encircle.kernels import barrier, iterative, phases, teams, trials, vehicles
+warnings.simplefilter("ignore")
+kernels = {
+    "steps_exact": trials.steps_exact, "steps_sampled": trials.steps_sampled,
+    "vehicles_exact": vehicles.vehicles_exact, "vehicles_sampled": vehicles.vehicles_sampled,
+    "safety filter": barrier._filter_all, "its usual case": barrier.filter_inputs,
+    "escape": barrier.escape_step, "body metrics": barrier.separations,
+    "team links": teams.team_links, "team solve": teams.team_exact_solve,
+    "iterative solve": iterative.iterative_solve, "sparse solve": phases.sparse_solve,
+    "dense solve": phases.dense_solve, "sampled solve": phases.sampled_solve,
+    "Kalman update": phases.track_samples, "record": phases.record,
+    "metrics": phases.accumulate,
+}
+for name in sys.argv[1:]:
+    sc = encircle.load_scenario(name)
+    encircle.simulate(sc.replace(duration=4 * sc.dt))
+    print(json.dumps({k: len(f.signatures) for k, f in kernels.items()}))
+"""
+
+
+def test_a_run_compiles_only_the_kernels_of_what_it_uses(tmp_path: Any) -> None:
+    # Case 1 (exact, a fixed team on the dense solve, a full record, no safety filter,
+    # no estimates) compiles its one kernel and the phases it calls, and nothing of the
+    # features it does not use; the experiment (sampled) then adds the sampled kernel
+    # and the sampled solve only. Would a flag fail to prune its branch, the kernels
+    # under it would be compiled with the step (Numba types every call it keeps).
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    out = subprocess.run(
+        [sys.executable, "-c", _COMPILED, "paper-sim-case1", "paper-experiment"],
+        capture_output=True, text=True, env=env, check=True, timeout=900,
+    )  # fmt: skip
+    exact, both = (json.loads(line) for line in out.stdout.splitlines()[-2:])
+    used = {"steps_exact", "dense solve", "record"}
+    assert {k for k, v in exact.items() if v} == used
+    assert {k for k, v in both.items() if v} == used | {"steps_sampled", "sampled solve"}
+    assert exact["steps_exact"] == 1 and both["steps_sampled"] == 1
 
 
 def test_sampled_vehicle_schedule_matches_trial_schedule() -> None:
