@@ -43,9 +43,17 @@ def test_notice_on_a_terminal_while_compiling() -> None:
     with compile_notice("exact", Console(file=out, force_terminal=True)):
         _compile_something()
     text = out.getvalue()
-    assert f"{NOTICE}{COMPILE_SECONDS['exact']} s" in text
+    assert f"{NOTICE}{COMPILE_SECONDS['trials', 'exact']} s" in text
     assert "\n" not in text  # one line, redrawn in place
     assert text.endswith("\r\x1b[2K")  # and cleared when the compile ends
+
+
+def test_the_estimate_is_the_schedules() -> None:
+    out = io.StringIO()
+    with compile_notice("sampled", Console(file=out, force_terminal=True), "vehicles"):
+        _compile_something()
+    assert f"{NOTICE}{COMPILE_SECONDS['vehicles', 'sampled']} s" in out.getvalue()
+    assert COMPILE_SECONDS["vehicles", "sampled"] != COMPILE_SECONDS["trials", "sampled"]
 
 
 def test_no_notice_off_a_terminal() -> None:

@@ -270,7 +270,7 @@ kernels = {
 }
 for name in sys.argv[1:]:
     sc = encircle.load_scenario(name)
-    encircle.simulate(sc.replace(duration=4 * sc.dt))
+    encircle.simulate(sc.replace(duration=max(4 * sc.dt, sc.sensor.period)))
     print(json.dumps({k: len(f.signatures) for k, f in kernels.items()}))
 """
 

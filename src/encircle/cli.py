@@ -475,8 +475,10 @@ def _run_into(
         return f"the partial result ({span}) is saved in '{directory}'"
 
     from .compile_notice import compile_notice
+    from .simulate import VEHICLE_SCHEDULE_MIN
 
-    notice = compile_notice(sc.mode, err_console) if not quiet else nullcontext()
+    schedule = "vehicles" if sc.vehicles.count >= VEHICLE_SCHEDULE_MIN else "trials"
+    notice = compile_notice(sc.mode, err_console, schedule) if not quiet else nullcontext()
     with _warnings_as_lines(), _ProgressBar(sc.name, quiet) as bar, notice:
         result = guarded(
             lambda: simulate(sc, trials=trials, progress=bar, record=keep), save_partial

@@ -13,7 +13,8 @@ load, and from the first kernel the run dispatches: no guess about which kernels
 and signatures a run needs, and a refused run (validated before any kernel is
 dispatched) shows nothing. Nested compiles (a kernel's callees) count as one.
 
-The ``~N`` is :data:`COMPILE_SECONDS` of the run's mode, measured (see its comment).
+The ``~N`` is :data:`COMPILE_SECONDS` of the run's schedule and mode, measured (see its
+comment).
 Importing this module imports neither Numba nor rich.
 """
 
@@ -26,14 +27,20 @@ from typing import IO, Any
 
 __all__ = ["COMPILE_SECONDS", "compile_notice"]
 
-#: Seconds a cold run spends compiling, by mode, rounded: the CPU time (user) of
-#: ``encircle run PRESET -q --no-plots`` with ``NUMBA_CACHE_DIR`` an empty folder,
-#: minus that of the same run with the cache filled (paper-sim-case1, exact: 56.1 s
-#: - 2.9 s; paper-experiment, sampled: 58.7 s cold, its warm run taken as the exact
-#: one's, not measured). CPU time, not wall time:
-#: on the shared 2-core machine of the measurement the wall times were 337 s and
-#: 537 s (other jobs running); an unloaded machine compiles in about the CPU time.
-COMPILE_SECONDS = {"exact": 53, "sampled": 56}
+#: Seconds a cold run spends compiling, by schedule and mode, rounded. A run compiles
+#: only the kernels of the features it uses, so these are the presets' (a fixed team,
+#: no safety filter): the CPU time (user) of ``encircle run PRESET -q --no-plots`` with
+#: ``NUMBA_CACHE_DIR`` an empty folder, minus that of the same run with the cache filled
+#: (paper-sim-case1, exact: 7.44 s - 1.94 s; paper-experiment, sampled: 6.80 s -
+#: 1.76 s), and the first ``simulate`` of the same presets on the vehicle schedule
+#: (15.7 s and 16.0 s of CPU time, most of it compiling). With the safety filter, Case
+#: 1's kernel took 14 s.
+COMPILE_SECONDS = {
+    ("trials", "exact"): 6,
+    ("trials", "sampled"): 5,
+    ("vehicles", "exact"): 16,
+    ("vehicles", "sampled"): 16,
+}
 
 #: The spinner's frames and their period, s.
 FRAMES = "⠋⠙⠹⠸⠼⠴⠦⠧⠇⠏"
@@ -87,22 +94,25 @@ class _Spinner:
 
 
 @contextmanager
-def compile_notice(mode: str, console: Any) -> Iterator[None]:
+def compile_notice(mode: str, console: Any, schedule: str = "trials") -> Iterator[None]:
     """Show the compile notice on ``console`` (a rich Console) while the body compiles.
 
     Parameters
     ----------
     mode : {"exact", "sampled"}
-        The run's mode: picks the expected duration of :data:`COMPILE_SECONDS`.
+        The run's mode: with ``schedule``, picks the expected duration of
+        :data:`COMPILE_SECONDS`.
     console : rich.console.Console
         Where the notice goes; nothing is shown unless it is a terminal.
+    schedule : {"trials", "vehicles"}
+        The schedule the run will take (the vehicle schedule for large teams).
     """
     if not console.is_terminal:
         yield
         return
     from numba.core import event
 
-    seconds = COMPILE_SECONDS.get(mode, max(COMPILE_SECONDS.values()))
+    seconds = COMPILE_SECONDS.get((schedule, mode), max(COMPILE_SECONDS.values()))
     spinner = _Spinner(console.file, f"compiling kernels, once: ~{seconds} s")
 
     class Listener(event.Listener):

@@ -15,7 +15,7 @@ Only the subdiagonal of A is non-zero, so stage s + 1 starts from
 :math:`y_{n+1} = y + dt/6\,(k_1 + 2 k_2 + 2 k_3 + k_4)`.
 
 Each schedule's exact step runs this tableau as one loop over the stages
-(:func:`encircle.kernels.trials.exact_step`, :func:`encircle.kernels.vehicles.exact_step`):
+(:func:`encircle.kernels.trials.steps_exact`, :func:`encircle.kernels.vehicles.vehicles_exact`):
 stage s computes the command at its stage state :math:`Y_s` and target row
 ``2k + C_HALF[s]`` of the half-step grid, then (s < 4) the slope
 :math:`k_s = f(Y_s)` and :math:`Y_{s+1}` (:func:`stage`); after the fourth command,

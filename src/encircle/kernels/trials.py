@@ -4,18 +4,19 @@ For small teams and Monte Carlo runs. Each phase of :mod:`.phases` runs once ove
 every vehicle ``(0, N)``; the exact step is classical RK4 (:mod:`.rk4`'s tableau) with
 one copy of the command for its four stages.
 
-What a run uses is compiled, and nothing else: the step functions take the run's
-:class:`.structures.Features` as separate arguments, each True or None, and Numba's
-dead-branch pruning removes the branches of a None flag before the function is typed
-(the sampled or the exact step, the safety filter, the body metrics, a changing team,
-the sparse or iterative solve, the leaders' Kalman estimates). Each combination is a
-signature of :func:`steps_trials`, compiled once and cached. Within the functions a
-flag is tested only as ``if flag is not None:``, with no ``else``: Numba resolves
+What a run uses is compiled, and nothing else. Each mode has its kernel
+(:func:`steps_exact`, :func:`steps_sampled`), and the kernels take the run's
+:class:`.structures.Features` as separate arguments, each True or None: Numba's
+dead-branch pruning removes the code under a None flag before the function is typed
+(the safety filter, the body metrics, a changing or a fixed team, the dense, sparse or
+iterative solve, the leaders' Kalman estimates, the record, the metrics). Each
+combination is one signature, compiled once and cached. Within the functions a flag
+is tested only as ``if flag is not None:``, with no ``else``: Numba resolves
 ``flag is not None`` when the flag is None, not when it is True, so every alternative
-has a flag of its own (``exact`` and ``sampled``, ``team`` and ``fixed``, ``dense``,
-``sparse`` and ``gmres``); and only on the argument itself, passed on unchanged (the
-pruning follows plain assignments and the inlined functions' arguments, never an
-expression).
+has a flag of its own (``team`` and ``fixed``; ``dense``, ``sparse`` and ``gmres``;
+the kernels' own constants ``exact`` and ``sampled``); and only on the argument
+itself, passed on unchanged (the pruning follows plain assignments and the inlined
+functions' arguments, never an expression).
 
 Arrays of a chunk of T trials, indexed ``[trial, ...]``:
 ``state`` (T, N, NCH), ``work`` (T, NW, N), ``lwork`` (T, NL, m) and ``kwork``
