@@ -501,15 +501,17 @@ compiled step makes no call to them: with the phases' short argument lists LLVM'
 own cost model left most as calls, 22 % slower on P1 and 40 % on P2);
 `inline="always"` (Numba's IR inlining) only on the phases LLVM had left as calls
 before (the enclosing positions, the leader estimates, the speed statistic, the
-metrics' reductions, the RK4 combination) and on the trial schedule's step, command
-and observation.
+metrics' reductions, the RK4 combination) and on both schedules' command and
+observation (each mode's kernel holds its step's body itself: Numba's IR inlining of
+a function that has inlined others measured 2 s of Case 1's 7 s compile).
 
-What keeps the compile short: a run compiles only what it uses. The schedules take
-the run's `Features` (`structures.py`: exact or sampled, the safety filter, the body
-metrics, a changing or fixed team, the dense, sparse or iterative solve, the Kalman
-estimates, the record, the metrics) as arguments that are True or None; Numba's
-dead-branch pruning removes every branch under a None flag before it types the
-function, so each combination is one signature, compiled once and cached. And no
+What keeps the compile short: a run compiles only what it uses. Each schedule has one
+kernel per mode, and the kernels take the run's `Features` (`structures.py`: the
+safety filter, the body metrics, a changing or fixed team, the dense, sparse or
+iterative solve, the Kalman estimates, the record, the metrics) as arguments that
+are True or None; Numba's dead-branch pruning removes every branch under a None flag
+before it types the function, so each combination is one signature, compiled once
+and cached. And no
 compiled parallel loop holds the trial step: Numba optimises a parallel loop's body
 again in the loop's function and in every function above it (its IR is linked into
 each caller and optimised anew), which more than doubled the compile (Case 1: 149 s, of

@@ -51,15 +51,14 @@ def jit(**kw: Any) -> Any:
     ``inline="always"`` (Numba's IR inlining, before LLVM) is set where it was
     measured to matter (docs/performance.md): on the phases LLVM had left as calls
     even then (enclosing positions, leader estimates, speed statistic, the metrics'
-    reductions, the RK4 combination) and on the trial schedule's step, command and
-    observation. Those three are inlined in Numba's IR, not by LLVM, for the compile
-    time: a function compiled on its own is optimised again inside every function
-    that calls it (Numba links its LLVM module into the caller's and optimises the
-    whole), so each level of calls above the phases costs the step's optimisation
-    once more. The functions that only run under a feature's flag
-    (:class:`.structures.Features`: the safety filter, a changing team's command) are
-    ``forceinline`` instead: Numba's IR inliner would copy them in before the dead
-    branch that holds them is pruned.
+    reductions, the RK4 combination) and on both schedules' command and observation.
+    Those two are inlined in Numba's IR, not by LLVM, for the compile time: a
+    function compiled on its own is optimised again inside every function that calls
+    it (Numba links its LLVM module into the caller's and optimises the whole), so
+    each level of calls above the phases costs the step's optimisation once more. The
+    functions that only run under a feature's flag (:class:`.structures.Features`: the
+    safety filter, a changing team's command) are ``forceinline`` instead: Numba's IR
+    inliner would copy them in before the dead branch that holds them is pruned.
     """
     kw.setdefault("_nrt", False)
     decorate = nb.njit(cache=True, nogil=True, error_model="numpy", **kw)
