@@ -154,7 +154,8 @@ def case_p2(trials: int) -> dict[str, Any]:
     import encircle
 
     sc = encircle.load_scenario("paper-sim-case1")
-    encircle.simulate(sc.replace(duration=0.1), trials=4, record="metrics")
+    warm = sc.replace(duration=max(0.1, sc.sensor.period))
+    encircle.simulate(warm, trials=4, record="metrics")
     runs = []
     for _ in range(REPEAT):
         t0 = time.perf_counter()
@@ -399,7 +400,7 @@ def case_startup() -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as outdir:
         env["NUMBA_CACHE_DIR"] = cache
         cmd = [exe, "-m", "encircle.cli", "run", "paper-sim-case1", "--out", outdir, "-q",
-               "--no-plots"]  # fmt: skip
+               "--no-plots", "--overwrite"]  # fmt: skip
         t0 = time.perf_counter()
         subprocess.run(cmd, env=env, check=True)
         cold = time.perf_counter() - t0
@@ -443,6 +444,9 @@ def case_compile() -> dict[str, Any]:
             check=True,
         )  # fmt: skip
     presets, total = (float(x) for x in out.stdout.split())
+    # The same into the default cache, so that P1's first call loads cached kernels.
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+    subprocess.run([sys.executable, "-c", _COMPILE_ALL], env=env, check=True, capture_output=True)
     return {"presets": presets, "compile": total}
 
 
