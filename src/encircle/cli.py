@@ -475,9 +475,9 @@ def _run_into(
         return f"the partial result ({span}) is saved in '{directory}'"
 
     from .compile_notice import compile_notice
-    from .simulate import VEHICLE_SCHEDULE_MIN
+    from .simulate import auto_schedule
 
-    schedule = "vehicles" if sc.vehicles.count >= VEHICLE_SCHEDULE_MIN else "trials"
+    schedule = auto_schedule(sc.vehicles.count)
     notice = compile_notice(sc.mode, err_console, schedule) if not quiet else nullcontext()
     with _warnings_as_lines(), _ProgressBar(sc.name, quiet) as bar, notice:
         result = guarded(

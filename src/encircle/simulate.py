@@ -79,6 +79,13 @@ __all__ = ["simulate"]
 
 #: Teams at least this large run parallel across vehicles (else across trials).
 VEHICLE_SCHEDULE_MIN = 1000
+
+
+def auto_schedule(n: int) -> Literal["trials", "vehicles"]:
+    """The schedule ``schedule="auto"`` takes for a team of ``n`` vehicles."""
+    return "vehicles" if n >= VEHICLE_SCHEDULE_MIN else "trials"
+
+
 #: Trials processed together; bounds the memory of noise and work arrays.
 CHUNK_TRIALS = 1024
 #: At most this many instants carry the ensemble percentiles of record="metrics".
@@ -384,7 +391,7 @@ class _Run:
         self.every = every
         self.progress = progress
         if schedule == "auto":
-            schedule = "vehicles" if plan.n >= VEHICLE_SCHEDULE_MIN else "trials"
+            schedule = auto_schedule(plan.n)
         self.schedule = schedule
         self.grid = prep.grid
         self.n_steps = self.grid.n_steps
