@@ -164,6 +164,81 @@ def test_every_kernel_cache_is_stamped_with_all_kernel_sources() -> None:
     assert seen > 30
 
 
+_CACHED_MODULE = """
+from encircle.kernels._jit import jit
+
+
+@jit()
+def twice(x):
+    return x + x
+"""
+
+# One worker: wait until every worker is ready, then compile one signature of ``twice``
+# into the shared cache. Numba's index write is delayed, so that without the cache's
+# lock the workers' read-choose-write of the index would overlap for certain.
+_CACHE_WORKER = """
+import os, sys, time
+from pathlib import Path
+from numba.core import caching
+
+folder, me, count = Path(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+sys.path.insert(0, str(folder))
+save_index = caching.IndexDataCacheFile._save_index
+
+
+def slow_save_index(self, overloads):
+    time.sleep(0.5)
+    save_index(self, overloads)
+
+
+caching.IndexDataCacheFile._save_index = slow_save_index
+import cachedmod
+
+(folder / f"ready-{me}").touch()
+deadline = time.monotonic() + 120
+while sum(1 for _ in folder.glob("ready-*")) < count and time.monotonic() < deadline:
+    time.sleep(0.01)
+cachedmod.twice(ARGS[me])
+"""
+
+_CACHE_ARGS = "ARGS = [3, 1.25, 2j, (1, 2.5)]"
+
+
+def test_processes_that_fill_one_cache_at_once_keep_every_signature(tmp_path: Any) -> None:
+    # Four processes compile four signatures of one cached kernel function at the same
+    # moment. Every signature must then load from the cache in a new process, each with
+    # its own code: the right value, and no compile.
+    (tmp_path / "cachedmod.py").write_text(_CACHED_MODULE)
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    worker = _CACHE_ARGS + "\n" + _CACHE_WORKER
+    command = [sys.executable, "-c", worker, str(tmp_path)]
+    procs = [
+        subprocess.Popen([*command, str(me), "4"], env=env, stderr=subprocess.PIPE, text=True)
+        for me in range(4)
+    ]
+    for proc in procs:
+        _, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, err
+    check = f"""
+import json, sys
+sys.path.insert(0, {str(tmp_path)!r})
+{_CACHE_ARGS}
+import cachedmod
+right = [cachedmod.twice(a) == a + a for a in ARGS]
+print(json.dumps([right, sum(cachedmod.twice.stats.cache_misses.values())]))
+"""
+    out = subprocess.run(
+        [sys.executable, "-c", check], env=env, capture_output=True, text=True, check=True,
+        timeout=300,
+    )  # fmt: skip
+    right, misses = json.loads(out.stdout)
+    assert right == [True] * 4
+    assert misses == 0  # without the lock, three of the four signatures were lost
+    from encircle.kernels._jit import LOCK_NAME
+
+    assert any(tmp_path.joinpath("cache").rglob(LOCK_NAME))
+
+
 def test_rk4_tableau_has_order_four() -> None:
     from encircle.kernels.rk4 import A_SUB, B_DEN, B_NUM, C_HALF, STAGES
 

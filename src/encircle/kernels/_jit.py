@@ -1,12 +1,21 @@
-"""The one Numba decorator of the kernels, and the freshness stamp of their cache."""
+"""The one Numba decorator of the kernels, the freshness stamp of their cache, and the
+lock that lets several processes fill that cache at once."""
 
 from __future__ import annotations
 
 import hashlib
+import os
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import numba as nb
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: the cache is not locked
+    fcntl = None  # type: ignore[assignment]
 
 _HERE = Path(__file__).resolve().parent
 
@@ -32,6 +41,49 @@ def _source_stamp() -> bytes | None:
 #: in the phases, constants and layouts of the other kernels modules: each kernel's
 #: cache is stamped with all of them, so that editing any one recompiles them all.
 SOURCE_STAMP = _source_stamp()
+
+#: The lock file in each cache folder (:func:`cache_lock`).
+LOCK_NAME = "encircle-cache.lock"
+
+
+@contextmanager
+def cache_lock(folder: str, exclusive: bool) -> Iterator[None]:
+    """Hold the lock of the Numba cache in ``folder``: exclusive to write, shared to read.
+
+    Numba saves a compiled signature by reading the function's index, choosing the first
+    free data-file number, and writing the index and then the data file back, with no
+    lock. Two processes that compile different signatures of one function at once (the
+    workers of a sweep, or of ``encircle compile``) can both choose the same number: one
+    signature is lost from the index, and the other's entry may then name the data of
+    the first, which a later process would load and run with the wrong argument types
+    (Numba's issues 4807 and 10128). Under this lock each save is one step, and a load
+    never reads an index whose data file is not written yet. ``flock`` locks are released
+    when their file is closed, so a process that dies holding one frees it.
+
+    No lock where the folder cannot be opened for writing (nothing can write there
+    either) or without ``fcntl`` (not POSIX).
+    """
+    if fcntl is None:
+        yield
+        return
+    try:
+        fd = os.open(os.path.join(folder, LOCK_NAME), os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError:
+        yield
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+        yield
+    finally:
+        os.close(fd)
+
+
+def _locked(method: Callable[..., Any], folder: str, exclusive: bool) -> Callable[..., Any]:
+    def call(*args: Any) -> Any:
+        with cache_lock(folder, exclusive):
+            return method(*args)
+
+    return call
 
 
 def jit(**kw: Any) -> Any:
@@ -65,11 +117,15 @@ def jit(**kw: Any) -> Any:
 
     def apply(fn: Any) -> Any:
         dispatcher = decorate(fn)
-        # The private attribute of Numba's IndexDataCacheFile (checked by the tests);
-        # without it the kernels keep Numba's own per-file stamp.
+        # The private attributes of Numba's IndexDataCacheFile (checked by the tests):
+        # without them the kernels keep Numba's own per-file stamp, and no lock.
         cache_file: Any = getattr(getattr(dispatcher, "_cache", None), "_cache_file", None)
         if SOURCE_STAMP is not None and hasattr(cache_file, "_source_stamp"):
             cache_file._source_stamp = SOURCE_STAMP
+        folder = getattr(cache_file, "_cache_path", None)
+        if isinstance(folder, str) and hasattr(cache_file, "save"):
+            cache_file.save = _locked(cache_file.save, folder, exclusive=True)
+            cache_file.load = _locked(cache_file.load, folder, exclusive=False)
         return dispatcher
 
     return apply
