@@ -410,44 +410,29 @@ def case_startup() -> dict[str, Any]:
     return {"import": import_s, "cold": cold, "warm": warm}
 
 
-#: What ``case_compile`` compiles, in a fresh process with an empty Numba cache: every
-#: preset with a full record and with the metrics only (the trial schedule), then both
-#: modes with the metrics on the vehicle schedule.
-_COMPILE_ALL = """
-import sys, time, warnings
-import encircle
-from encircle.scenario.load import preset_names
-warnings.simplefilter("ignore")
-t0 = time.perf_counter()
-for name in preset_names():
-    sc = encircle.load_scenario(name)
-    short = sc.replace(duration=max(2 * sc.dt, sc.sensor.period))
-    for kind in ("full", "metrics"):
-        encircle.simulate(short, record=kind)
-presets = time.perf_counter() - t0
-for name in ("paper-sim-case1", "paper-experiment"):
-    sc = encircle.load_scenario(name)
-    short = sc.replace(duration=max(2 * sc.dt, sc.sensor.period))
-    encircle.simulate(short, record="metrics", schedule="vehicles")
-print(presets, time.perf_counter() - t0)
-"""
+def _compile_all(jobs: int, cache: str | None) -> float:
+    """Wall time of ``encircle compile --jobs JOBS -q`` (every preset with a full record
+    and with the metrics, and both modes on the vehicle schedule), into ``cache`` (the
+    default cache when None)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+    if cache is not None:
+        env["NUMBA_CACHE_DIR"] = cache
+    cmd = [sys.executable, "-m", "encircle.cli", "compile", "--jobs", str(jobs), "-q"]
+    t0 = time.perf_counter()
+    subprocess.run(cmd, env=env, check=True, capture_output=True)
+    return time.perf_counter() - t0
 
 
 def case_compile() -> dict[str, Any]:
-    """Compile from an empty Numba cache what the presets and both schedules use
-    (``_COMPILE_ALL``): the wall time of the presets' kernels, and of those with the
-    vehicle schedule's."""
+    """``encircle compile`` from an empty Numba cache: in one worker process per core,
+    and in one process (the jobs one after the other)."""
     with tempfile.TemporaryDirectory() as cache:
-        env = {**os.environ, "PYTHONPATH": str(ROOT / "src"), "NUMBA_CACHE_DIR": cache}
-        out = subprocess.run(
-            [sys.executable, "-c", _COMPILE_ALL], capture_output=True, text=True, env=env,
-            check=True,
-        )  # fmt: skip
-    presets, total = (float(x) for x in out.stdout.split())
+        parallel = _compile_all(os.cpu_count() or 1, cache)
+    with tempfile.TemporaryDirectory() as cache:
+        serial = _compile_all(1, cache)
     # The same into the default cache, so that P1's first call loads cached kernels.
-    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
-    subprocess.run([sys.executable, "-c", _COMPILE_ALL], env=env, check=True, capture_output=True)
-    return {"presets": presets, "compile": total}
+    _compile_all(os.cpu_count() or 1, None)
+    return {"compile": parallel, "serial": serial, "processes": os.cpu_count() or 1}
 
 
 CASES = {
@@ -595,9 +580,10 @@ def _targets(p1: dict[str, Any], p2: dict[str, Any], results: dict[str, Any]) ->
             f"{s['cold']:.1f} s",
         ),
         (
-            "every preset's kernels and both modes' vehicle-schedule kernels, empty cache <= 45 s",
+            "every preset's kernels and both modes' vehicle-schedule kernels, empty cache "
+            "(`encircle compile`) <= 45 s",
             cm["compile"] <= 45,
-            f"{cm['compile']:.1f} s (the presets alone {cm['presets']:.1f} s)",
+            f"{cm['compile']:.1f} s with {cm['processes']} processes ({cm['serial']:.1f} s in one)",
         ),
         (
             "one Case 1 simulate() call, warm <= 3 ms",
@@ -789,9 +775,10 @@ netCDF file and the analysis written to metrics.json).
 
 P1 first call in a warm-cache process (includes loading the cached kernels):
 {p1["first_call"]:.3f} s. A run compiles only the kernels of the features it uses (each
-combination once, then cached): from an empty cache, every preset with a full record and
-with the metrics took {results["compile"]["presets"]:.1f} s, and with both modes on the
-vehicle schedule {results["compile"]["compile"]:.1f} s. Every timed workload runs a short
+combination once, then cached). `encircle compile` compiles ahead every preset with a full
+record and with the metrics, and both modes on the vehicle schedule: from an empty cache it
+took {results["compile"]["compile"]:.1f} s with {results["compile"]["processes"]} worker
+processes, and {results["compile"]["serial"]:.1f} s in one. Every timed workload runs a short
 warm-up of its own first, so no timed figure and no peak-memory figure includes
 compilation.
 

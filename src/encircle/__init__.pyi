@@ -44,5 +44,6 @@ from .targets import Target as Target
 from .targets import TargetState as TargetState
 from .targets import WaypointsTarget as WaypointsTarget
 from .version import __version__ as __version__
+from .warmup import compile_kernels as compile_kernels
 
 __all__: list[str]

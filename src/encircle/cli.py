@@ -17,6 +17,7 @@ import json
 import re
 import sys
 import tempfile
+import time
 import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager, nullcontext
@@ -515,6 +516,79 @@ def presets() -> None:
         sc = load_preset(name)
         table.add_row(name, str(sc.vehicles.count), sc.mode, sc.description)
     console.print(table)
+
+
+@app.command("compile")
+def compile_command(
+    scenarios: Annotated[
+        list[str] | None,
+        typer.Argument(
+            help="Scenario TOML files or preset names [default: every preset, and both "
+            "modes on the vehicle schedule].",
+            show_default=False,
+        ),
+    ] = None,
+    set_: SetOpt = None,
+    record: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--record",
+            help="A record kind the runs will use: full, metrics or K. Repeatable "
+            "[default: full and metrics].",
+            show_default=False,
+        ),
+    ] = None,
+    jobs: Annotated[
+        int | None,
+        typer.Option(
+            "--jobs", "-j", help="Worker processes [default: the cores].", show_default=False
+        ),
+    ] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No table.")] = False,
+) -> None:
+    """Compile the kernels that runs of the scenarios will use, into Numba's cache.
+
+    A fresh environment (a new install, a CI machine, a cluster image) otherwise compiles
+    them during its first runs. Each scenario runs for two steps with each record kind,
+    in worker processes at once; later runs, of any length and any number of trials,
+    load what they compiled.
+    """
+    from .warmup import RECORDS, compile_kernels
+
+    if jobs is not None and jobs < 1:
+        raise fail(f"--jobs: got {jobs}, expected a whole number >= 1")
+    if set_ and not scenarios:
+        raise fail(f"--set: got {set_[0]!r} without a scenario, expected a scenario to set it in")
+    overrides = list(set_ or [])
+    loaded = [guarded(functools.partial(_load, source, overrides)) for source in scenarios or []]
+    kinds = [_parse_record(r) for r in record] if record else list(RECORDS)
+    shown = err_console.is_terminal and not quiet
+    status = err_console.status("compiling kernels") if shown else None
+
+    def progress(done: int, total: int) -> None:
+        if status is not None:
+            status.update(f"compiling kernels: {done}/{total} runs")
+
+    t0 = time.perf_counter()
+    with status if status is not None else nullcontext():
+        done = guarded(
+            lambda: compile_kernels(
+                loaded if scenarios else None, records=kinds, processes=jobs, progress=progress
+            )
+        )
+    seconds = time.perf_counter() - t0
+    if quiet:
+        return
+    from rich.table import Table
+
+    table = Table(title="kernels compiled (a run that found them compiled takes milliseconds)")
+    for column in ("scenario", "record", "schedule"):
+        table.add_column(column)
+    table.add_column("s", justify="right")
+    for job in done:
+        table.add_row(job.name, str(job.record), job.schedule, f"{job.seconds:.1f}")
+    console.print(table)
+    console.print(f"{len(done)} runs compiled in {seconds:.1f} s", highlight=False)
 
 
 def scenario_summary(sc: Scenario, analysis: Analysis) -> dict[str, Any]:

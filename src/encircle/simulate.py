@@ -106,7 +106,9 @@ Record = Literal["full", "metrics"] | int
 
 
 # ----------------------------------------------------------------- the run
-def _parse_record(record: Any) -> tuple[str, int]:
+def parse_record(record: Any) -> tuple[str, int]:
+    """A :data:`Record` as (kind, K): ``("full", 1)``, ``("metrics", 1)`` or
+    ``("every", K)``; a ``ScenarioError`` for anything else."""
     if isinstance(record, str) and record in ("full", "metrics"):
         return record, 1
     if isinstance(record, int | np.integer) and not isinstance(record, bool) and record >= 1:
@@ -184,7 +186,7 @@ def simulate(
     root = sc.seed if seed is None else int(seed)
     if root < 0:
         raise ScenarioError("seed", f"got {root}, expected a non-negative integer")
-    kind, every = _parse_record(record)
+    kind, every = parse_record(record)
     check_run_size(sc, trials, record)
     if schedule not in ("auto", "trials", "vehicles"):
         raise ScenarioError(
