@@ -239,6 +239,48 @@ print(json.dumps([right, sum(cachedmod.twice.stats.cache_misses.values())]))
     assert any(tmp_path.joinpath("cache").rglob(LOCK_NAME))
 
 
+_PARALLEL_MODULE = """
+import numba as nb
+from encircle.kernels._jit import jit
+
+
+@jit(parallel=True, _nrt=True)
+def inner(a):
+    for i in nb.prange(a.size):
+        a[i] = a[i] + 1.0
+
+
+@jit(_nrt=True)
+def outer(a):
+    inner(a)
+"""
+
+
+def test_a_cached_caller_of_cached_parallel_code_runs_once_the_vehicle_schedule_is_imported(
+    tmp_path: Any,
+) -> None:
+    # The vehicle schedule's shape: a kernel that calls parallel sweeps. One process
+    # caches the parallel function, a second compiles the caller against that cached
+    # function, a third loads only the caller. Without the threading layer started first
+    # the third process crashed (a segmentation fault, checked by hand: exit -11);
+    # importing the vehicle schedule starts it.
+    (tmp_path / "parmod.py").write_text(_PARALLEL_MODULE)
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    head = f"import sys; sys.path.insert(0, {str(tmp_path)!r}); import numpy as np; import parmod; "
+    steps = [
+        "a = np.ones(4); parmod.inner(a); print(a[0])",
+        "a = np.ones(4); parmod.outer(a); print(a[0])",
+        "import encircle.kernels.vehicles; a = np.ones(4); parmod.outer(a); print(a[0])",
+    ]
+    for step in steps:
+        out = subprocess.run(
+            [sys.executable, "-c", head + step], env=env, capture_output=True, text=True,
+            timeout=300,
+        )  # fmt: skip
+        assert out.returncode == 0, (step, out.returncode, out.stderr[-2000:])
+        assert out.stdout.strip() == "2.0"
+
+
 def test_rk4_tableau_has_order_four() -> None:
     from encircle.kernels.rk4 import A_SUB, B_DEN, B_NUM, C_HALF, STAGES
 

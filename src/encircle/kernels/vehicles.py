@@ -66,6 +66,13 @@ from .trials import step_start, trial_scratch
 
 __all__ = ["run_vehicles"]
 
+# Numba's threading layer must be up before a kernel of this module is loaded from the
+# cache. A kernel compiled in a process that loaded its parallel sweeps from the cache
+# (a new feature combination, compiled after an earlier run) is cached without the hook
+# that starts the layer (a Numba bug), so a later process that loaded only that kernel
+# would call the layer's entry points at address 0 and crash. get_num_threads starts it.
+nb.get_num_threads()
+
 
 @jit()
 def n_blocks(n):  # type: ignore[no-untyped-def]
