@@ -29,6 +29,7 @@ from .structures import (
     NTGT,
     NTRUTH,
     NW,
+    PACK,
     TCS,
     TOM,
     TOX,
@@ -639,6 +640,7 @@ def scratch(plan: Plan, md: Model, trials: int, links: np.ndarray | None = None)
         order=ints.copy(),
         **team_scratch(plan, md, trials, links),
         **solve_scratch(md, trials),
+        pk=np.zeros((trials, n, PACK)),
     )
 
 

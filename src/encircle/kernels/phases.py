@@ -61,6 +61,10 @@ from .structures import (
     MX,
     MY,
     OM,
+    PK_RHX,
+    PK_RHY,
+    PK_UX,
+    PK_UY,
     PX,
     PY,
     QX,
@@ -129,6 +133,8 @@ __all__ = [
     "measure",
     "neighbour_sums",
     "objective_errors",
+    "pack_neighbour_values",
+    "packed_sampled_law",
     "record",
     "record_estimates",
     "sampled_solve",
@@ -448,6 +454,46 @@ def sampled_solve(lo, hi, w, law, adj):  # type: ignore[no-untyped-def]
         ax, ay = neighbour_sums(i, w, adj, UX, UY)
         w[UNX, i] = (w[QX, i] + ax) / law.deg[i]
         w[UNY, i] = (w[QY, i] + ay) / law.deg[i]
+
+
+@jit(forceinline=True)
+def pack_neighbour_values(lo, hi, w, pk):
+    """r_hat_i and u_i^(k-1) of vehicles lo..hi into their row of ``pk`` (N, PACK)."""
+    for i in range(lo, hi):
+        pk[i, PK_RHX] = w[RHX, i]
+        pk[i, PK_RHY] = w[RHY, i]
+        pk[i, PK_UX] = w[UX, i]
+        pk[i, PK_UY] = w[UY, i]
+
+
+@jit(forceinline=True)
+def packed_sampled_law(lo, hi, w, lw, law, adj, pk):
+    """q_i (:func:`law_rhs`) and the sampled law u_i^k (:func:`sampled_solve`) of a fixed
+    circle (no rates), with the neighbour sums read from ``pk``
+    (:func:`pack_neighbour_values`): one row per link instead of four.
+
+    The same sums, in the same order, so the same numbers as :func:`law_rhs` then
+    :func:`sampled_solve`. Writes ``w[QX], w[QY], w[UNX], w[UNY]``.
+    """
+    for i in range(lo, hi):
+        nx = 0.0
+        ny = 0.0
+        ax = 0.0
+        ay = 0.0
+        for e in range(adj.ptr[i], adj.ptr[i + 1]):
+            j = adj.idx[e]
+            nx += pk[j, PK_RHX]
+            ny += pk[j, PK_RHY]
+            ax += pk[j, PK_UX]
+            ay += pk[j, PK_UY]
+        qx, qy = consensus_q(
+            i, law.gains[i], law.b[i], law.vdeg[i], law.lpos[i], w, lw, nx, ny, False,
+            law.deg[i], 0.0, 0.0,
+        )  # fmt: skip
+        w[QX, i] = qx
+        w[QY, i] = qy
+        w[UNX, i] = (qx + ax) / law.deg[i]
+        w[UNY, i] = (qy + ay) / law.deg[i]
 
 
 @jit(forceinline=True)

@@ -286,6 +286,13 @@ class Scratch(NamedTuple):
     kv: np.ndarray  # (T, m + 6, N) complex128 the iterative solve's vectors (.iterative)
     kh: np.ndarray  # (T, m + 1, m + 3) complex128 its Hessenberg matrix and rotations
     kst: np.ndarray  # (T, NKST) its status (.iterative.KST_*)
+    pk: np.ndarray  # (T, N, PACK) the vehicle schedule's packed neighbour values (PK_*)
+
+
+#: Columns of :attr:`Scratch.pk`: vehicle j's r_hat_j and u_j^(k-1) side by side, so that
+#: the sampled law's sums over in-neighbours read one cache line per link, not four rows.
+PK_RHX, PK_RHY, PK_UX, PK_UY = range(4)
+PACK = 4
 
 
 class Model(NamedTuple):

@@ -327,7 +327,7 @@ def trial_scratch(scr, tr):  # type: ignore[no-untyped-def]
         scr.a[tr], scr.b[tr], scr.cx[tr], scr.cy[tr], scr.start[tr], scr.fill[tr],
         scr.order[tr], scr.up[tr], scr.wt[tr], scr.bt[tr], scr.vd[tr], scr.dg[tr],
         scr.age[tr], scr.hold[tr], scr.lhold[tr], scr.minv[tr], scr.lu[tr], scr.pat[tr],
-        scr.reach[tr], scr.here[tr], scr.kv[tr], scr.kh[tr], scr.kst[tr],
+        scr.reach[tr], scr.here[tr], scr.kv[tr], scr.kh[tr], scr.kst[tr], scr.pk[tr],
     )  # fmt: skip
 
 

@@ -48,6 +48,8 @@ from .phases import (
     leader_estimates,
     measure,
     objective_errors,
+    pack_neighbour_values,
+    packed_sampled_law,
     record,
     record_estimates,
     sampled_solve,
@@ -237,9 +239,10 @@ def sweep_accumulate(tr, k, w, fm, tl, out):  # type: ignore[no-untyped-def]
 
 # Fused sweeps of a sampled tick.
 @jit(parallel=True, _nrt=True)
-def sweep_tick_start(st, w, lw, law, adj, fm, filter_on, period, lp_gain, trow, update):  # type: ignore[no-untyped-def]
+def sweep_tick_start(st, w, lw, law, adj, fm, filter_on, period, lp_gain, trow, update, pk):  # type: ignore[no-untyped-def]
     """The tick update (``update``: not at the first tick), the virtual points and,
-    for the fixed circle (own values only), the enclosing positions."""
+    for the fixed circle (own values only), the enclosing positions and the values the
+    sampled law sums over in-neighbours, packed (``pk``)."""
     n = st.shape[0]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -249,17 +252,22 @@ def sweep_tick_start(st, w, lw, law, adj, fm, filter_on, period, lp_gain, trow, 
         virtual_points(lo, hi, st, w, law)
         if not fm.adaptive:
             enclosing_positions(lo, hi, st, w, law, adj, fm, trow[TTH], trow[TCS], trow[TSN])
+            pack_neighbour_values(lo, hi, w, pk)
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_sampled_solve(w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
-    """q and the sampled law u^k (into the UN rows)."""
+def sweep_sampled_solve(w, lw, law, adj, fm, pk):  # type: ignore[no-untyped-def]
+    """q and the sampled law u^k (into the UN rows); for the fixed circle from the
+    packed neighbour values (:func:`sweep_tick_start`), one cache line per link."""
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
         hi = min(n, lo + BLOCK)
-        law_rhs(lo, hi, w, lw, law, adj, fm)
-        sampled_solve(lo, hi, w, law, adj)
+        if fm.adaptive:
+            law_rhs(lo, hi, w, lw, law, adj, fm)
+            sampled_solve(lo, hi, w, law, adj)
+        else:
+            packed_sampled_law(lo, hi, w, lw, law, adj, pk)
 
 
 @jit(parallel=True, _nrt=True)
@@ -516,8 +524,9 @@ def vehicles_sampled(  # type: ignore[no-untyped-def]
             tick = k % tl.sub == 0
             if tick:
                 sweep_tick_start(
-                    st, w, lw, law, md.adj, fm, md.filter.on, tl.period, tl.lp_gain, trow, k > 0
-                )
+                    st, w, lw, law, md.adj, fm, md.filter.on, tl.period, tl.lp_gain, trow,
+                    k > 0, mine.pk,
+                )  # fmt: skip
                 measure(0, m, lw, md.filter, tl.sample_r[si], noise, tr, si)
                 if team is not None:
                     changing_sweeps(st, w, lw, md, trow, si, mine, None, True)
@@ -525,7 +534,7 @@ def vehicles_sampled(  # type: ignore[no-untyped-def]
                     leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
                     if fm.adaptive:
                         sweep_enclosing_positions(st, w, law, md.adj, fm, trow)
-                    sweep_sampled_solve(w, lw, law, md.adj, fm)
+                    sweep_sampled_solve(w, lw, law, md.adj, fm, mine.pk)
                 full = full_metrics_step(k, tl, out)
                 taken = False
                 if safe is not None:
