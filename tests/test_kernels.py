@@ -418,6 +418,19 @@ def test_sampled_vehicle_schedule_matches_trial_schedule() -> None:
         np.testing.assert_array_equal(values, b.trial_metrics[name])
 
 
+def test_the_vehicle_schedule_in_segments_gives_the_trial_schedules_numbers() -> None:
+    # The experiment (a fixed circle, nine steps between ticks) on the vehicle schedule,
+    # run in segments (progress reports), whose sampled law sums packed neighbour values:
+    # not a number may differ from the trial schedule's.
+    sc = encircle.load_scenario("paper-experiment").replace(duration=4.0)
+    seen: list[float] = []
+    a = encircle.simulate(sc, trials=2, record="metrics")
+    b = encircle.simulate(sc, trials=2, record="metrics", schedule="vehicles", progress=seen.append)
+    assert len(seen) > 10
+    for name, values in a.trial_metrics.items():
+        np.testing.assert_array_equal(values, b.trial_metrics[name])
+
+
 def test_fused_sampled_ticks_match_the_trial_schedule() -> None:
     # The vehicle schedule fuses the independent sweeps of a sampled tick; with the
     # speed-adaptive formation (its extra sweeps), steps between ticks (sample period
