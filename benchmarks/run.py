@@ -639,8 +639,11 @@ def _targets(p1: dict[str, Any], p2: dict[str, Any], results: dict[str, Any]) ->
         "compiler speculated them) moved to a pass that runs only when a limit is set, "
         "the target's heading cosine/sine and the virtual-target offset are computed once"
         " per time point, the metrics' bearings only where they are used, the sampled "
-        "arc takes one sine-cosine pair, and a sampled tick of the vehicle schedule "
-        "fuses its independent sweeps (four instead of nine)."
+        "arc takes one sine-cosine pair, a sampled tick of the vehicle schedule "
+        "fuses its independent sweeps (four instead of nine), and the fixed circle's "
+        "sampled law reads each in-neighbour's r_hat and held input from one packed row "
+        "(one cache line per link instead of four rows: the sums had been a third of "
+        "P3's sampled tick, stalled on those loads)."
     )
     return "\n".join(lines)
 

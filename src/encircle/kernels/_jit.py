@@ -56,7 +56,7 @@ def cache_lock(folder: str, exclusive: bool) -> Iterator[None]:
     workers of a sweep, or of ``encircle compile``) can both choose the same number: one
     signature is lost from the index, and the other's entry may then name the data of
     the first, which a later process would load and run with the wrong argument types
-    (Numba's issues 4807 and 10128). Under this lock each save is one step, and a load
+    (known Numba bugs). Under this lock each save is one step, and a load
     never reads an index whose data file is not written yet. ``flock`` locks are released
     when their file is closed, so a process that dies holding one frees it.
 
