@@ -457,7 +457,7 @@ def sampled_solve(lo, hi, w, law, adj):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def pack_neighbour_values(lo, hi, w, pk):
+def pack_neighbour_values(lo, hi, w, pk):  # type: ignore[no-untyped-def]
     """r_hat_i and u_i^(k-1) of vehicles lo..hi into their row of ``pk`` (N, PACK)."""
     for i in range(lo, hi):
         pk[i, PK_RHX] = w[RHX, i]
@@ -467,7 +467,7 @@ def pack_neighbour_values(lo, hi, w, pk):
 
 
 @jit(forceinline=True)
-def packed_sampled_law(lo, hi, w, lw, law, adj, pk):
+def packed_sampled_law(lo, hi, w, lw, law, adj, pk):  # type: ignore[no-untyped-def]
     """q_i (:func:`law_rhs`) and the sampled law u_i^k (:func:`sampled_solve`) of a fixed
     circle (no rates), with the neighbour sums read from ``pk``
     (:func:`pack_neighbour_values`): one row per link instead of four.
