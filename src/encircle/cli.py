@@ -350,7 +350,7 @@ def run(
         typer.Option(
             "--out",
             "-o",
-            help="Output directory [default: runs/<scenario name>].",
+            help="Output directory (default: runs/<scenario name>).",
             show_default=False,
         ),
     ] = None,
@@ -523,8 +523,8 @@ def compile_command(
     scenarios: Annotated[
         list[str] | None,
         typer.Argument(
-            help="Scenario TOML files or preset names [default: every preset, and both "
-            "modes on the vehicle schedule].",
+            help="Scenario TOML files or preset names (default: every preset, and both "
+            "modes on the vehicle schedule).",
             show_default=False,
         ),
     ] = None,
@@ -534,24 +534,24 @@ def compile_command(
         typer.Option(
             "--record",
             help="A record kind the runs will use: full, metrics or K. Repeatable "
-            "[default: full and metrics].",
+            "(default: full and metrics).",
             show_default=False,
         ),
     ] = None,
     jobs: Annotated[
         int | None,
         typer.Option(
-            "--jobs", "-j", help="Worker processes [default: the cores].", show_default=False
+            "--jobs", "-j", help="Worker processes (default: the cores).", show_default=False
         ),
     ] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No table.")] = False,
 ) -> None:
     """Compile the kernels that runs of the scenarios will use, into Numba's cache.
 
-    A fresh environment (a new install, a CI machine, a cluster image) otherwise compiles
-    them during its first runs. Each scenario runs for two steps with each record kind,
-    in worker processes at once; later runs, of any length and any number of trials,
-    load what they compiled.
+    A fresh environment (a new install, a CI machine, a cluster image)
+    otherwise compiles them during its first runs. Each scenario runs for two
+    steps with each record kind, in worker processes at once; later runs, of
+    any length and any number of trials, load what they compiled.
     """
     from .warmup import RECORDS, compile_kernels
 
@@ -588,7 +588,8 @@ def compile_command(
     for job in done:
         table.add_row(job.name, str(job.record), job.schedule, f"{job.seconds:.1f}")
     console.print(table)
-    console.print(f"{len(done)} runs compiled in {seconds:.1f} s", highlight=False)
+    runs = f"{len(done)} run" + ("" if len(done) == 1 else "s")
+    console.print(f"{runs} compiled in {seconds:.1f} s", highlight=False)
 
 
 def scenario_summary(sc: Scenario, analysis: Analysis) -> dict[str, Any]:
