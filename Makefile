@@ -3,6 +3,8 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 EXTRAS ?= test,dev
+# Test processes: one per logical core (pytest-xdist); TEST_WORKERS=0 runs them in one.
+TEST_WORKERS ?= logical
 STAMP := $(VENV)/.installed
 
 .PHONY: demo test lint bench install clean
@@ -26,7 +28,7 @@ lint: $(STAMP)
 	$(BIN)/mypy src/encircle
 
 test: lint
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_WORKERS)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py
