@@ -25,7 +25,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import IO, Any
 
-__all__ = ["COMPILE_SECONDS", "compile_notice"]
+__all__ = ["COMPILE_SECONDS", "compile_notice", "expected_compile_seconds"]
 
 #: Seconds a cold run spends compiling, by schedule and mode, rounded. A run compiles
 #: only the kernels of the features it uses, so these are the presets' (a fixed team,
@@ -41,6 +41,12 @@ COMPILE_SECONDS = {
     ("vehicles", "exact"): 16,
     ("vehicles", "sampled"): 16,
 }
+
+
+def expected_compile_seconds(schedule: str, mode: str) -> int:
+    """:data:`COMPILE_SECONDS` of a schedule and mode (the largest for any other pair)."""
+    return COMPILE_SECONDS.get((schedule, mode), max(COMPILE_SECONDS.values()))
+
 
 #: The spinner's frames and their period, s.
 FRAMES = "⠋⠙⠹⠸⠼⠴⠦⠧⠇⠏"
@@ -112,7 +118,7 @@ def compile_notice(mode: str, console: Any, schedule: str = "trials") -> Iterato
         return
     from numba.core import event
 
-    seconds = COMPILE_SECONDS.get((schedule, mode), max(COMPILE_SECONDS.values()))
+    seconds = expected_compile_seconds(schedule, mode)
     spinner = _Spinner(console.file, f"compiling kernels, once: ~{seconds} s")
 
     class Listener(event.Listener):

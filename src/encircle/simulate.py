@@ -460,7 +460,8 @@ class _Run:
             c1 = min(trials, c0 + chunk)
             state, noise, links = self._chunk_inputs(c0, c1)
             work, lwork, kwork = build.work_arrays(c1 - c0, n, self.m, self.tl.exact == 1)
-            scr = build.scratch(self.plan, self.md, c1 - c0, links)
+            packed = self.schedule == "vehicles" and self.tl.exact == 0
+            scr = build.scratch(self.plan, self.md, c1 - c0, links, packed=packed)
             part = out if (c0, c1) == (0, trials) else build.chunk_outputs(out, c0, c1)
             for s in range(segments):
                 lo, hi = int(bounds[s]), min(int(bounds[s + 1]), limit)

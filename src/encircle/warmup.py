@@ -26,14 +26,22 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
-from .compile_notice import COMPILE_SECONDS
+from .compile_notice import expected_compile_seconds
 from .errors import InputError, NumericalError, ScenarioError
 
 if TYPE_CHECKING:
     from .scenario import Scenario
     from .simulate import Record
 
-__all__ = ["CompileJob", "CompiledJob", "compile_kernels", "default_jobs", "short_run"]
+__all__ = [
+    "RECORDS",
+    "CompileJob",
+    "CompiledJob",
+    "compile_kernels",
+    "default_jobs",
+    "scenario_jobs",
+    "short_run",
+]
 
 Schedule = Literal["trials", "vehicles"]
 
@@ -104,7 +112,7 @@ def _group_key(job: CompileJob) -> tuple[str, str]:
 
 
 def _expected_seconds(job: CompileJob) -> int:
-    return COMPILE_SECONDS.get((job.schedule, job.scenario.mode), max(COMPILE_SECONDS.values()))
+    return expected_compile_seconds(job.schedule, job.scenario.mode)
 
 
 def compile_one(job: CompileJob) -> CompiledJob:
@@ -196,7 +204,8 @@ def compile_kernels(
 
 
 def _groups(jobs: list[CompileJob]) -> list[list[CompileJob]]:
-    """The jobs by schedule and mode, the longest group (by :data:`COMPILE_SECONDS`) first.
+    """The jobs by schedule and mode, the longest group first (by
+    :func:`~encircle.compile_notice.expected_compile_seconds`).
 
     Each group runs in one worker, one job after the other: the jobs of a group share
     most of their compiled functions (the phases, the sweeps), which the later ones

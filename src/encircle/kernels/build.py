@@ -609,11 +609,14 @@ def _buckets(n: int) -> int:
     return 1 << max(1, (2 * n - 1).bit_length())
 
 
-def scratch(plan: Plan, md: Model, trials: int, links: np.ndarray | None = None) -> Scratch:
+def scratch(
+    plan: Plan, md: Model, trials: int, links: np.ndarray | None = None, *, packed: bool = False
+) -> Scratch:
     """Zeroed scratch of a chunk of ``trials`` trials (sized to what the run uses).
 
     ``links`` (T, n_li, L): the chunk's drawn link states (:func:`encircle.plan.draw_links`),
-    or None. The team's fields are empty unless the team changes.
+    or None. The team's fields are empty unless the team changes; the packed neighbour
+    values (``pk``) unless ``packed`` (a sampled run on the vehicle schedule).
 
     A vehicle's QP holds at most its sensed vehicles (every other vehicle for a small
     team; for a large one, the most points at least d apart within the sensing
@@ -625,8 +628,8 @@ def scratch(plan: Plan, md: Model, trials: int, links: np.ndarray | None = None)
     m_max = 0
     if sf.on:
         d = plan.scenario.safety_limits.distance
-        packed = (2.0 * math.sqrt(sf.sensing2) / d + 1.0) ** 2
-        m_max = min(n - 1, int(packed)) + 1 + sf.obs.shape[0] + 4
+        bound = (2.0 * math.sqrt(sf.sensing2) / d + 1.0) ** 2
+        m_max = min(n - 1, int(bound)) + 1 + sf.obs.shape[0] + 4
     grid = n if sf.grid else 0
     h = _buckets(n) if sf.grid else 1
     ints = np.zeros((trials, grid), dtype=np.int64)
@@ -640,7 +643,7 @@ def scratch(plan: Plan, md: Model, trials: int, links: np.ndarray | None = None)
         order=ints.copy(),
         **team_scratch(plan, md, trials, links),
         **solve_scratch(md, trials),
-        pk=np.zeros((trials, n, PACK)),
+        pk=np.zeros((trials, n if packed else 0, PACK)),
     )
 
 

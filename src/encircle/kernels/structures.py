@@ -257,10 +257,12 @@ class Teams(NamedTuple):
 
 
 class Scratch(NamedTuple):
-    """Preallocated per-trial scratch of the safety phases and of a changing team.
+    """Preallocated per-trial scratch of the safety phases, of a changing team, of the
+    iterative solve and of the vehicle schedule's sampled law.
 
     The safety fields are never read back; the team's (``up`` ... ``here``) carry a
-    trial's link state from tick to tick (zero-size unless :attr:`Teams.on`).
+    trial's link state from tick to tick (zero-size unless :attr:`Teams.on`); ``pk`` is
+    zero-size except for a sampled run on the vehicle schedule.
     """
 
     a: np.ndarray  # (T, N, m_max, 2) half-plane normals of each vehicle's QP
@@ -286,7 +288,7 @@ class Scratch(NamedTuple):
     kv: np.ndarray  # (T, m + 6, N) complex128 the iterative solve's vectors (.iterative)
     kh: np.ndarray  # (T, m + 1, m + 3) complex128 its Hessenberg matrix and rotations
     kst: np.ndarray  # (T, NKST) its status (.iterative.KST_*)
-    pk: np.ndarray  # (T, N, PACK) the vehicle schedule's packed neighbour values (PK_*)
+    pk: np.ndarray  # (T, N or 0, PACK) the vehicle schedule's packed neighbour values (PK_*)
 
 
 #: Columns of :attr:`Scratch.pk`: vehicle j's r_hat_j and u_j^(k-1) side by side, so that
