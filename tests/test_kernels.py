@@ -336,6 +336,110 @@ def test_closed_form_input() -> None:
     np.testing.assert_allclose(r["u_y"][0], uy, rtol=0, atol=1e-12)
 
 
+@st.composite
+def rooted_digraphs(draw: st.DrawFn) -> tuple[int, list[list[Any]]]:
+    """A random digraph rooted at the target: vehicles in a random order, each hearing the
+    target or one before it, then random extra links (cycles among them)."""
+    n = draw(st.integers(2, 9))
+    order = draw(st.permutations(list(range(1, n + 1))))
+    edges: set[tuple[Any, int]] = {("target", order[0])}
+    for k in range(1, n):
+        src = draw(st.sampled_from(["target", *order[:k]]))
+        edges.add((src, order[k]))
+    for src, dst in draw(st.lists(st.tuples(st.integers(1, n), st.integers(1, n)), max_size=2 * n)):
+        if src != dst:
+            edges.add((src, dst))
+    return n, [list(e) for e in sorted(edges, key=str)]
+
+
+@settings(max_examples=30, deadline=None)
+@given(graph=rooted_digraphs(), data=st.data())
+def test_the_dense_solve_in_closed_form_is_the_solve_of_m_u_equal_q(
+    graph: tuple[int, list[list[Any]]], data: st.DataObject
+) -> None:
+    """dense_solve's U = R' - (M^-1 K M) r_hat + (M^-1 B) c equals np.linalg.solve(M, q) with
+    q of (14)-(15) written out, for common and per-vehicle gains; on a fixed circle with a
+    common gain, fixed_circle_inputs gives the three phases' numbers bit for bit."""
+    from encircle.kernels import build
+    from encircle.kernels import phases as ph
+    from encircle.kernels.structures import (
+        NL,
+        NW,
+        PX,
+        PY,
+        RDX,
+        RDY,
+        RHX,
+        RHY,
+        ROX,
+        ROY,
+        TCS,
+        TH,
+        TRX,
+        TSN,
+        TTH,
+        UX,
+        UY,
+        VOX,
+        VOY,
+    )  # fmt: skip
+    from encircle.layout import CHANNELS
+    from encircle.plan import make_plan
+
+    n, edges = graph
+    common = data.draw(st.booleans())
+    gains = 1.5 if common else [data.draw(st.floats(0.3, 3.0)) for _ in range(n)]
+    sc = encircle.load_scenario(
+        {"vehicles": {"count": n, "gain": gains}, "graph": {"edges": edges, "undirected": False}}
+    )
+    plan = make_plan(sc)
+    md = build.model(plan, True)
+    assert md.solver.dense == 1
+    assert md.solver.common == int(len(set(np.atleast_1d(gains))) == 1)
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    law = md.law
+    m = law.lead.size
+    w = np.zeros((NW, n))
+    lw = np.zeros((NL, m))
+    w[RHX], w[RHY], w[RDX], w[RDY] = rng.normal(0.0, 2.0, (4, n))
+    lw[ROX], lw[ROY], lw[VOX], lw[VOY] = rng.normal(0.0, 2.0, (4, m))
+    adaptive = data.draw(st.booleans())
+    fm = md.formation._replace(adaptive=int(adaptive))
+    ph.dense_solve(0, n, w, lw, law, fm, md.solver)
+
+    mat = plan.scenario.network.grounded_laplacian.toarray()
+    adj = plan.law.adjacency.toarray()
+    k = np.asarray(law.gains)
+    rhat = np.stack([w[RHX], w[RHY]], axis=1)
+    rates = np.stack([w[RDX], w[RDY]], axis=1) if adaptive else np.zeros((n, 2))
+    q = -k[:, None] * (law.vdeg[:, None] * rhat - adj @ rhat) + mat @ rates
+    for p, i in enumerate(law.lead):
+        obj = np.array([lw[ROX, p], lw[ROY, p]])
+        vel = np.array([lw[VOX, p], lw[VOY, p]])
+        q[i] += law.b[i] * (vel - k[i] * (rhat[i] - obj))
+    want = np.linalg.solve(mat, q)
+    scale = 1.0 + np.abs(want).max()
+    np.testing.assert_allclose(w[UX], want[:, 0], rtol=0, atol=1e-10 * scale)
+    np.testing.assert_allclose(w[UY], want[:, 1], rtol=0, atol=1e-10 * scale)
+
+    if common:
+        state = np.zeros((n, CHANNELS))
+        state[:, PX], state[:, PY] = rng.normal(0.0, 3.0, (2, n))
+        state[:, TH] = rng.uniform(-10.0, 10.0, n)
+        fixed = md.formation
+        trow = np.zeros(10)
+        trow[[TRX, TTH, TCS, TSN]] = [0.5, 0.0, 1.0, 0.0]
+        one = np.zeros((NW, n))
+        ph.fixed_circle_inputs(0, n, state, one, lw, law, fixed, md.solver)
+        three = np.zeros((NW, n))
+        ph.virtual_points(0, n, state, three, law)
+        ph.enclosing_positions(
+            0, n, state, three, law, md.adj, fixed, trow[TTH], trow[TCS], trow[TSN]
+        )
+        ph.dense_solve(0, n, three, lw, law, fixed, md.solver)
+        np.testing.assert_array_equal(one, three)
+
+
 def test_sampled_mode_stability() -> None:
     """Ring of 6, leaders {1, 2}, k = 1.5: unstable from T_s ~ 0.066 s (NOTES section 3)."""
     base = {"mode": "sampled", "dt": 0.01, "duration": 20.0, "sensor": {"covariance": 0.0}}

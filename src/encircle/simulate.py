@@ -4,8 +4,8 @@ Two modes (``scenario.mode``):
 
 ``"exact"``
     The continuous-time controller: (14)-(15) with the algebraic loop
-    :math:`MU = q` solved exactly at every Runge-Kutta stage (dense
-    :math:`M^{-1}` for small teams, sparse LU factors computed once for large
+    :math:`MU = q` solved exactly at every Runge-Kutta stage (in closed form
+    through dense :math:`M^{-1}` for small teams, sparse LU factors computed once for large
     ones, an iterative solve to a stated tolerance for large ones whose graph
     has cycles), the consensus filter (35) in continuous form, all integrated by
     classical fourth-order Runge-Kutta with fixed step ``dt``. Measurements

@@ -61,10 +61,15 @@ phase (:mod:`.phases`)          computes
                                 states; :math:`\hat r_i = r_{vv,i} - R_i`
 ``law_rhs``                     :math:`q_i` of :math:`MU = q`, the stacked laws (14)-(15)
                                 (NOTES section 3)
-``dense_solve``,                exact mode: :math:`U = M^{-1} q` (dense inverse, or sparse
-``sparse_solve``,               triangular factors :math:`P_r M P_c = LU`, or GMRES
-``iterative_solve``             preconditioned by Gauss-Seidel to the relative residual
-                                :data:`.iterative.SOLVE_TOLERANCE` on large cyclic graphs)
+``dense_solve``                 exact mode, small teams: :math:`U = M^{-1} q` in closed
+                                form, :math:`U = \dot R - (M^{-1} K M)\hat r + (M^{-1}
+                                B) c` (:math:`-k\hat r` for a common gain), no
+                                :math:`q` and no neighbour sums; ``fixed_circle_inputs``
+                                fuses it with the two phases above on a fixed circle
+``sparse_solve``,               exact mode, large teams: :math:`U = M^{-1} q` by sparse
+``iterative_solve``             triangular factors :math:`P_r M P_c = LU`, or GMRES
+                                preconditioned by Gauss-Seidel to the relative residual
+                                :data:`.iterative.SOLVE_TOLERANCE` on large cyclic graphs
 ``sampled_solve``,              sampled mode: :math:`u^k = D^{-1}[q^k + \mathcal A_f u^{k-1}]`
 ``take_sampled``
 ``filter_inputs``               with ``[safety] enabled`` (:mod:`.barrier`):

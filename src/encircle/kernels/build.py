@@ -257,7 +257,10 @@ def no_solver() -> Solver:
     none = np.zeros(1, dtype=np.int64)
     return Solver(
         dense=1,
-        minv=np.zeros((0, 0)),
+        common=1,
+        k=0.0,
+        mkm=np.zeros((0, 0)),
+        lead_w=np.zeros((0, 0)),
         perm_r=none,
         perm_c=none,
         iterative=0,
@@ -271,6 +274,25 @@ def no_solver() -> Solver:
         mdiag=none,
         dinv=np.zeros(1),
     )
+
+
+def closed_form_inputs(graph: Any, law: Any, lead: np.ndarray, solver: Solver) -> Solver:
+    r"""The dense exact solve's operators: U = M^-1 q in closed form.
+
+    With q = -K M r_hat + B c + M R' (NOTES section 3), c_p = r_vobj,p' + k_i r_vobj,p on
+    leader p = vehicle i, the solve is U = R' - (M^-1 K M) r_hat + (M^-1 B) c: with a
+    common gain k, M^-1 K M = k I. ``lead_w`` holds M^-1 B on the leaders' columns (N, m),
+    ``mkm`` M^-1 K M when the gains differ; ``solver`` the placeholder group.
+    """
+    m = graph.grounded_laplacian.toarray()
+    minv = np.linalg.inv(m)
+    gains = np.asarray(law.gains, dtype=float)
+    b = np.asarray(law.leader, dtype=float)
+    lead_w = np.ascontiguousarray(minv[:, lead] * b[lead])
+    if np.all(gains == gains[0]):
+        return solver._replace(common=1, k=float(gains[0]), lead_w=lead_w)
+    mkm = np.ascontiguousarray(minv @ (gains[:, None] * m))
+    return solver._replace(common=0, k=0.0, mkm=mkm, lead_w=lead_w)
 
 
 def iterative_inputs(graph: Any, solver: Solver) -> Solver:
@@ -328,8 +350,7 @@ def _model(plan: Plan, exact: bool) -> Model:
     lower = upper = empty_csr()
     if exact:
         if n <= DENSE_SOLVE_LIMIT:
-            minv = np.ascontiguousarray(np.linalg.inv(graph.grounded_laplacian.toarray()))
-            solver = solver._replace(minv=minv)
+            solver = closed_form_inputs(graph, law, lead, solver)
         elif n > SPARSE_LU_LIMIT and _topological(graph) is None and _fills_in(graph):
             solver = iterative_inputs(graph, solver)
         else:

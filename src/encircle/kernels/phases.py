@@ -127,9 +127,11 @@ __all__ = [
     "derivative",
     "enclosing_positions",
     "first_bad",
+    "fixed_circle_inputs",
     "full_metrics_step",
     "law_rhs",
     "leader_estimates",
+    "leader_terms",
     "measure",
     "neighbour_sums",
     "objective_errors",
@@ -505,17 +507,77 @@ def take_sampled(lo, hi, w):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def dense_solve(lo, hi, w, minv):  # type: ignore[no-untyped-def]
-    """Rows lo..hi of U = M^-1 q into ``w[UX], w[UY]``; ``minv`` (N, N) is M^-1."""
+def leader_terms(i, ux, uy, lw, law, solver):  # type: ignore[no-untyped-def]
+    """(ux, uy) + (M^-1 B c)_i, c_p = r_vobj,p' + k r_vobj,p of leader p (gain k, its own)."""
+    for p in range(law.lead.size):
+        kp = law.gains[law.lead[p]]
+        ux += solver.lead_w[i, p] * (lw[VOX, p] + kp * lw[ROX, p])
+        uy += solver.lead_w[i, p] * (lw[VOY, p] + kp * lw[ROY, p])
+    return ux, uy
+
+
+@jit(forceinline=True)
+def dense_solve(lo, hi, w, lw, law, fm, solver):  # type: ignore[no-untyped-def]
+    r"""Rows lo..hi of U = M^-1 q (14)-(15) in closed form into ``w[UX], w[UY]``.
+
+    q = -K M r_hat + B c + M R' with c_p = r_vobj,p' + k_i r_vobj,p on leader p (vehicle
+    i), so U = R' - (M^-1 K M) r_hat + (M^-1 B) c, and M^-1 K M = k I for a common gain k
+    (:func:`.build.closed_form_inputs`): no neighbour sums and no N x N product. Reads
+    ``w[RHX], w[RHY]`` (and ``w[RDX], w[RDY]`` of a moving formation) and the leaders'
+    ``lw[ROX] ... lw[VOY]``.
+    """
+    n = w.shape[1]
     for i in range(lo, hi):
-        n = minv.shape[0]
-        ax = 0.0
-        ay = 0.0
-        for j in range(n):
-            ax += minv[i, j] * w[QX, j]
-            ay += minv[i, j] * w[QY, j]
-        w[UX, i] = ax
-        w[UY, i] = ay
+        if solver.common:
+            ux = -solver.k * w[RHX, i]
+            uy = -solver.k * w[RHY, i]
+        else:
+            ux = 0.0
+            uy = 0.0
+            for j in range(n):
+                ux -= solver.mkm[i, j] * w[RHX, j]
+                uy -= solver.mkm[i, j] * w[RHY, j]
+        ux, uy = leader_terms(i, ux, uy, lw, law, solver)
+        if fm.adaptive:
+            ux += w[RDX, i]
+            uy += w[RDY, i]
+        w[UX, i] = ux
+        w[UY, i] = uy
+
+
+@jit(forceinline=True)
+def fixed_circle_inputs(lo, hi, st, w, lw, law, fm, solver):  # type: ignore[no-untyped-def]
+    r"""The command of a fixed circle (16) with a common gain k, vehicle by vehicle.
+
+    :func:`virtual_points`, :func:`enclosing_positions` and :func:`dense_solve` in one
+    loop: with R_i fixed and M^-1 K M = k I, vehicle i's input U_i = -k r_hat_i +
+    (M^-1 B c)_i needs no other vehicle's state. The same expressions in the same order,
+    so the same numbers. Needs the leaders' estimates (:func:`leader_estimates`) first.
+    """
+    k = solver.k
+    for i in range(lo, hi):
+        th = st[i, TH]
+        c = math.cos(th)
+        s = math.sin(th)
+        vx = st[i, PX] + law.alpha * c - law.beta * s
+        vy = st[i, PY] + law.alpha * s + law.beta * c
+        rx = fm.rfx[i]
+        ry = fm.rfy[i]
+        hx = vx - rx
+        hy = vy - ry
+        w[C, i] = c
+        w[S, i] = s
+        w[VVX, i] = vx
+        w[VVY, i] = vy
+        w[RX, i] = rx
+        w[RY, i] = ry
+        w[RHX, i] = hx
+        w[RHY, i] = hy
+        ux = -k * hx
+        uy = -k * hy
+        ux, uy = leader_terms(i, ux, uy, lw, law, solver)
+        w[UX, i] = ux
+        w[UY, i] = uy
 
 
 @jit(forceinline=True)

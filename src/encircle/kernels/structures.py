@@ -188,13 +188,17 @@ class Filter(NamedTuple):
 class Solver(NamedTuple):
     """The exact solve of M U = q; the sparse factors are :attr:`Model.L` and :attr:`Model.U`.
 
-    Three kinds: dense (``dense``), the exact sparse factors (neither flag), or the
+    Three kinds: dense (``dense``: the closed form of M^-1 q, :func:`.phases.dense_solve`),
+    the exact sparse factors (neither flag), or the
     iterative solve (``iterative``, :mod:`.iterative`): GMRES on M in the solve's
     numbering (``perm_r``), preconditioned by symmetric Gauss-Seidel on that M.
     """
 
-    dense: int  # 1: U = minv q; 0: P_r M P_c = L U, forward and backward substitution
-    minv: np.ndarray  # (N, N) M^-1, or (0, 0)
+    dense: int  # 1: U in closed form (common, mkm, lead_w); 0: P_r M P_c = L U, substitution
+    common: int  # 1: every vehicle has the same gain (M^-1 K M = k I)
+    k: float  # the common gain, 1/s (0 when the gains differ)
+    mkm: np.ndarray  # (N, N) M^-1 K M when the gains differ, or (0, 0)
+    lead_w: np.ndarray  # (N, m) M^-1 B on the leaders' columns: b_j (M^-1)_(i, lead_p), or (0, 0)
     perm_r: np.ndarray  # (N,) int64 row permutation: (P_r q)[perm_r[i]] = q[i]
     perm_c: np.ndarray  # (N,) int64 column permutation: x[i] = z[perm_c[i]]
     iterative: int  # 1: GMRES (perm_r = perm_c: vehicle i at position perm_r[i])
@@ -373,7 +377,7 @@ class Features(NamedTuple):
     bodies: bool | None  # the body metrics (Safety.bodies, with the summary metrics)
     team: bool | None  # a changing team (Teams.on)
     fixed: bool | None  # a fixed team (the law on Model.adj)
-    dense: bool | None  # exact mode, fixed team: U = M^-1 q (Solver.minv)
+    dense: bool | None  # exact mode, fixed team: U = M^-1 q in closed form (Solver.lead_w)
     sparse: bool | None  # ... the sparse triangular factors (Model.L, Model.U)
     gmres: bool | None  # ... the iterative solve (Solver.iterative)
     est: bool | None  # the leaders' Kalman estimates (Filter.est)

@@ -61,22 +61,37 @@ def command(  # type: ignore[no-untyped-def]
     law = md.law
     fm = md.formation
     m = law.lead.size
-    ph.virtual_points(0, n, st, w, law)
     ph.measure(0, m, lw, md.filter, srow, noise, tr, si)
     if team is not None:
+        ph.virtual_points(0, n, st, w, law)
         changing_command(st, w, lw, md, trow, si, scr, exact, sampled)
     if fixed is not None:
         ph.leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
-        ph.enclosing_positions(0, n, st, w, law, md.adj, fm, trow[TTH], trow[TCS], trow[TSN])
-        ph.law_rhs(0, n, w, lw, law, md.adj, fm)
+        if dense is not None:
+            if md.solver.common and not fm.adaptive:
+                ph.fixed_circle_inputs(0, n, st, w, lw, law, fm, md.solver)
+            else:
+                ph.virtual_points(0, n, st, w, law)
+                ph.enclosing_positions(
+                    0, n, st, w, law, md.adj, fm, trow[TTH], trow[TCS], trow[TSN]
+                )
+                ph.dense_solve(0, n, w, lw, law, fm, md.solver)
         if sampled is not None:
+            ph.virtual_points(0, n, st, w, law)
+            ph.enclosing_positions(0, n, st, w, law, md.adj, fm, trow[TTH], trow[TCS], trow[TSN])
+        if sampled is not None:
+            ph.law_rhs(0, n, w, lw, law, md.adj, fm)
             ph.sampled_solve(0, n, w, law, md.adj)
             ph.take_sampled(0, n, w)
-        if dense is not None:
-            ph.dense_solve(0, n, w, md.solver.minv)
         if sparse is not None:
+            ph.virtual_points(0, n, st, w, law)
+            ph.enclosing_positions(0, n, st, w, law, md.adj, fm, trow[TTH], trow[TCS], trow[TSN])
+            ph.law_rhs(0, n, w, lw, law, md.adj, fm)
             ph.sparse_solve(w, md.solver, md.L, md.U)
         if gmres is not None:
+            ph.virtual_points(0, n, st, w, law)
+            ph.enclosing_positions(0, n, st, w, law, md.adj, fm, trow[TTH], trow[TCS], trow[TSN])
+            ph.law_rhs(0, n, w, lw, law, md.adj, fm)
             iterative_solve(w, md.solver, scr.kv, scr.kh, scr.kst)
     if safe is not None:
         safe_filter(st, w, md, trow, scr)

@@ -121,11 +121,11 @@ def sweep_law_rhs(w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_dense_solve(w, minv):  # type: ignore[no-untyped-def]
+def sweep_dense_solve(w, lw, law, fm, solver):  # type: ignore[no-untyped-def]
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
-        dense_solve(lo, min(n, lo + BLOCK), w, minv)
+        dense_solve(lo, min(n, lo + BLOCK), w, lw, law, fm, solver)
 
 
 @jit(parallel=True, _nrt=True)
@@ -381,12 +381,13 @@ def command(  # type: ignore[no-untyped-def]
     if fixed is not None:
         leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
         sweep_enclosing_positions(st, w, law, md.adj, fm, trow)
-        sweep_law_rhs(w, lw, law, md.adj, fm)
         if dense is not None:
-            sweep_dense_solve(w, md.solver.minv)
+            sweep_dense_solve(w, lw, law, fm, md.solver)
         if sparse is not None:
+            sweep_law_rhs(w, lw, law, md.adj, fm)
             sparse_solve(w, md.solver, md.L, md.U)
         if gmres is not None:
+            sweep_law_rhs(w, lw, law, md.adj, fm)
             iterative_solve(w, md.solver, scr.kv, scr.kh, scr.kst)
     if safe is not None:
         safe_inputs(st, w, law, md.safety, scr, trow)
