@@ -273,7 +273,11 @@ def test_named_zip_groups_are_crossed(tmp_path: Path) -> None:
     assert ds["sensor.period"].dims == ("zip.period",)
     assert ds["filter.gain"].dims == ("zip",)
     cell = 17
-    direct = encircle.simulate(spec.cell_scenario(cell), trials=2, seed=spec.cell_seed(cell))
+    # The cell's run as the sweep makes it (the metrics on the fly; a full record's metrics,
+    # computed from the signals, agree with them to rounding only).
+    direct = encircle.simulate(
+        spec.cell_scenario(cell), trials=2, seed=spec.cell_seed(cell), record="metrics"
+    )
     got = ds["final_max_abs_err_radius"].values.reshape(-1, 2)[cell]
     np.testing.assert_array_equal(got, direct.trial_metrics["final_max_abs_err_radius"])
     xr.testing.assert_identical(results(load_sweep(tmp_path / "out")), results(ds))
