@@ -359,10 +359,13 @@ def test_the_dense_solve_in_closed_form_is_the_solve_of_m_u_equal_q(
 ) -> None:
     """dense_solve's U = R' - (M^-1 K M) r_hat + (M^-1 B) c equals np.linalg.solve(M, q) with
     q of (14)-(15) written out, for common and per-vehicle gains; on a fixed circle with a
-    common gain, fixed_circle_inputs gives the three phases' numbers bit for bit."""
+    common gain, fixed_circle_inputs gives the four phases' numbers bit for bit."""
     from encircle.kernels import build
     from encircle.kernels import phases as ph
     from encircle.kernels.structures import (
+        HEAD_PLAIN,
+        MX,
+        MY,
         NL,
         NW,
         PX,
@@ -375,13 +378,14 @@ def test_the_dense_solve_in_closed_form_is_the_solve_of_m_u_equal_q(
         ROY,
         TCS,
         TH,
-        TRX,
         TSN,
         TTH,
         UX,
         UY,
         VOX,
         VOY,
+        XCX,
+        XCY,
     )  # fmt: skip
     from encircle.layout import CHANNELS
     from encircle.plan import make_plan
@@ -402,7 +406,14 @@ def test_the_dense_solve_in_closed_form_is_the_solve_of_m_u_equal_q(
     w = np.zeros((NW, n))
     lw = np.zeros((NL, m))
     w[RHX], w[RHY], w[RDX], w[RDY] = rng.normal(0.0, 2.0, (4, n))
-    lw[ROX], lw[ROY], lw[VOX], lw[VOY] = rng.normal(0.0, 2.0, (4, m))
+    # The leaders' estimates as a command forms them, from random measurements, filter
+    # states and target row.
+    state = np.zeros((n, CHANNELS))
+    state[:, PX], state[:, PY], state[:, XCX], state[:, XCY] = rng.normal(0.0, 3.0, (4, n))
+    state[:, TH] = rng.uniform(-10.0, 10.0, n)
+    lw[MX], lw[MY] = rng.normal(0.0, 2.0, (2, m))
+    trow = rng.normal(0.0, 1.0, 10)
+    ph.leader_estimates(0, m, state, lw, law, md.filter, md.F, md.G, trow, True)
     adaptive = data.draw(st.booleans())
     fm = md.formation._replace(adaptive=int(adaptive))
     ph.dense_solve(0, n, w, lw, law, fm, md.solver)
@@ -423,21 +434,63 @@ def test_the_dense_solve_in_closed_form_is_the_solve_of_m_u_equal_q(
     np.testing.assert_allclose(w[UY], want[:, 1], rtol=0, atol=1e-10 * scale)
 
     if common:
-        state = np.zeros((n, CHANNELS))
-        state[:, PX], state[:, PY] = rng.normal(0.0, 3.0, (2, n))
-        state[:, TH] = rng.uniform(-10.0, 10.0, n)
         fixed = md.formation
-        trow = np.zeros(10)
-        trow[[TRX, TTH, TCS, TSN]] = [0.5, 0.0, 1.0, 0.0]
         one = np.zeros((NW, n))
-        ph.fixed_circle_inputs(0, n, state, one, lw, law, fixed, md.solver)
+        ph.fixed_circle_inputs(0, n, state, one, lw, law, fixed, md.solver, HEAD_PLAIN)
         three = np.zeros((NW, n))
-        ph.virtual_points(0, n, state, three, law)
+        ph.virtual_points(0, n, state, three, law, HEAD_PLAIN)
         ph.enclosing_positions(
             0, n, state, three, law, md.adj, fixed, trow[TTH], trow[TCS], trow[TSN]
         )
         ph.dense_solve(0, n, three, lw, law, fixed, md.solver)
+        ph.unicycle_inputs(0, n, three, law)
         np.testing.assert_array_equal(one, three)
+
+
+@settings(max_examples=200, deadline=None)
+@given(x=st.floats(-math.pi / 4, math.pi / 4))
+def test_the_small_angle_polynomials_are_within_one_ulp_of_the_library(x: float) -> None:
+    from encircle.kernels.trig import small_sincos
+
+    s, c = small_sincos(x)
+    assert abs(s - math.sin(x)) <= math.ulp(math.sin(x))
+    assert abs(c - math.cos(x)) <= math.ulp(math.cos(x))
+
+
+def test_the_small_angle_polynomials_on_a_dense_grid() -> None:
+    from encircle.kernels.trig import SMALL_ANGLE, small_sincos
+
+    xs = np.concatenate([np.linspace(-SMALL_ANGLE, SMALL_ANGLE, 20001), [0.0, 1e-300, -5e-8]])
+    got = np.array([small_sincos(float(x)) for x in xs])
+    assert np.all(np.abs(got[:, 0] - np.sin(xs)) <= np.spacing(np.abs(np.sin(xs))))
+    assert np.all(np.abs(got[:, 1] - np.cos(xs)) <= np.spacing(np.abs(np.cos(xs))))
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    theta=st.floats(-1e4, 1e4),
+    delta=st.floats(-1.0, 1.0),
+)
+def test_a_later_stage_turns_the_steps_heading(theta: float, delta: float) -> None:
+    """HEAD_TURN: cos and sin of theta + delta from the step's by the small turn delta
+    (sincos past pi/4), within a few ulp of the library's at the rounded stage heading."""
+    from encircle.kernels import phases as ph
+    from encircle.kernels.structures import C0, DTH, HEAD_FIRST, HEAD_TURN, NW, S0, TH
+    from encircle.layout import CHANNELS
+
+    st_ = np.zeros((1, CHANNELS))
+    w = np.zeros((NW, 1))
+    st_[0, TH] = theta
+    first = ph.heading(0, st_, w, HEAD_FIRST)
+    assert first == (math.cos(theta), math.sin(theta))
+    assert (w[C0, 0], w[S0, 0]) == first
+    w[DTH, 0] = delta
+    st_[0, TH] = theta + delta
+    c, s = ph.heading(0, st_, w, HEAD_TURN)
+    tol = 4e-16 + math.ulp(theta)  # the stage heading theta + delta is itself rounded
+    assert abs(c - math.cos(theta + delta)) <= tol
+    assert abs(s - math.sin(theta + delta)) <= tol
+    assert abs(c * c + s * s - 1.0) <= 4e-16
 
 
 def test_sampled_mode_stability() -> None:

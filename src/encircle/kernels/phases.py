@@ -34,11 +34,15 @@ import math
 from ._jit import jit
 from .structures import (
     ABAR,
+    C0,
+    CX,
+    CY,
     DANG,
     DFX,
     DFY,
     DIVERGENCE_LIMIT,
     DSPD,
+    DTH,
     EAX,
     EAY,
     EOM,
@@ -53,11 +57,15 @@ from .structures import (
     ETH,
     EVX,
     EVY,
+    GMX,
+    GMY,
     GRX,
     GRY,
     GTH,
     GVX,
     GVY,
+    HEAD_FIRST,
+    HEAD_TURN,
     MX,
     MY,
     OM,
@@ -92,6 +100,7 @@ from .structures import (
     ROY,
     RX,
     RY,
+    S0,
     SBAR,
     SPC,
     TH,
@@ -119,6 +128,7 @@ from .structures import (
     S,
     V,
 )
+from .trig import SMALL_ANGLE, small_sincos
 
 __all__ = [
     "accumulate",
@@ -129,6 +139,7 @@ __all__ = [
     "first_bad",
     "fixed_circle_inputs",
     "full_metrics_step",
+    "heading",
     "law_rhs",
     "leader_estimates",
     "leader_terms",
@@ -140,6 +151,7 @@ __all__ = [
     "record",
     "record_estimates",
     "sampled_solve",
+    "saturate",
     "sparse_solve",
     "speed_statistic",
     "take_sampled",
@@ -147,6 +159,7 @@ __all__ = [
     "tick_update",
     "track_samples",
     "track_target",
+    "unicycle",
     "unicycle_inputs",
     "velocity_errors",
     "virtual_points",
@@ -185,15 +198,36 @@ def neighbour_sums(i, w, adj, rx, ry):  # type: ignore[no-untyped-def]
 
 # --------------------------------------------------------------- the command
 @jit(forceinline=True)
-def virtual_points(lo, hi, st, w, law):  # type: ignore[no-untyped-def]
-    """Heading cosine and sine, and the virtual point r_vv,i = r_i + Rot(theta_i) r_d (6).
+def heading(i, st, w, turn):  # type: ignore[no-untyped-def]
+    """(cos theta_i, sin theta_i) of vehicle i's heading in ``st``, as ``turn`` says
+    (:data:`.structures.HEAD_PLAIN` ...): sincos; sincos kept in ``w[C0], w[S0]``; or
+    those turned by the stage's increment ``w[DTH]`` (:mod:`.trig`), or sincos when it is
+    not small."""
+    if turn == HEAD_TURN:
+        d = w[DTH, i]
+        if abs(d) <= SMALL_ANGLE:
+            sd, cd = small_sincos(d)
+            c0 = w[C0, i]
+            s0 = w[S0, i]
+            return c0 * cd - s0 * sd, s0 * cd + c0 * sd
+    th = st[i, TH]
+    c = math.cos(th)
+    s = math.sin(th)
+    if turn == HEAD_FIRST:
+        w[C0, i] = c
+        w[S0, i] = s
+    return c, s
+
+
+@jit(forceinline=True)
+def virtual_points(lo, hi, st, w, law, turn):  # type: ignore[no-untyped-def]
+    """Heading cosine and sine (:func:`heading`, ``turn``), and the virtual point
+    r_vv,i = r_i + Rot(theta_i) r_d (6).
 
     Writes ``w[C], w[S], w[VVX], w[VVY]``.
     """
     for i in range(lo, hi):
-        th = st[i, TH]
-        c = math.cos(th)
-        s = math.sin(th)
+        c, s = heading(i, st, w, turn)
         w[C, i] = c
         w[S, i] = s
         w[VVX, i] = st[i, PX] + law.alpha * c - law.beta * s
@@ -272,26 +306,34 @@ def measure(lo, hi, lw, filt, srow, noise, tr, si):  # type: ignore[no-untyped-d
 
 
 @jit(inline="always")
-def leader_estimates(lo, hi, st, lw, law, filt, F, G, trow):  # type: ignore[no-untyped-def]
+def leader_estimates(lo, hi, st, lw, law, filt, F, G, trow, fresh):  # type: ignore[no-untyped-def]
     """Leader p's filter derivative (35) and its estimate of the virtual target (12).
 
     (35): x_p' = k_c (G r_tilde - F x)_p, from the measurements ``lw[MX], lw[MY]`` and
-    the leaders' filter states. The estimate of the target (the filter state, the
-    measurement, or the true target for an ideal sensor) and of its velocity (the
-    filter derivative or the measured velocity) give r_vobj and r_vobj' by (12); in the
-    estimated mode (``filt.est``) the velocity, the heading (through the offset
+    the leaders' filter states; ``fresh``: the measurements changed since the last call
+    (G r_tilde is formed into ``lw[GMX], lw[GMY]``, else read from there: the exact
+    step's later stages hold its measurements). The estimate of the target (the filter
+    state, the measurement, or the true target for an ideal sensor) and of its velocity
+    (the filter derivative or the measured velocity) give r_vobj and r_vobj' by (12); in
+    the estimated mode (``filt.est``) the velocity, the heading (through the offset
     Rot(theta) r_d) and the turn rate are the leader's Kalman estimates
-    (:func:`track_target`). Writes ``lw[DFX] ... lw[VOY]``.
+    (:func:`track_target`). Writes ``lw[DFX] ... lw[VOY]`` and the leader's term
+    ``lw[CX], lw[CY]`` of :func:`dense_solve`.
     """
     for p in range(lo, hi):
         i = law.lead[p]
         if filt.on:
-            gx = 0.0
-            gy = 0.0
-            for e in range(G.ptr[p], G.ptr[p + 1]):
-                q = G.idx[e]
-                gx += G.dat[e] * lw[MX, q]
-                gy += G.dat[e] * lw[MY, q]
+            if fresh:
+                gx = 0.0
+                gy = 0.0
+                for e in range(G.ptr[p], G.ptr[p + 1]):
+                    q = G.idx[e]
+                    gx += G.dat[e] * lw[MX, q]
+                    gy += G.dat[e] * lw[MY, q]
+                lw[GMX, p] = gx
+                lw[GMY, p] = gy
+            gx = lw[GMX, p]
+            gy = lw[GMY, p]
             fx = 0.0
             fy = 0.0
             for e in range(F.ptr[p], F.ptr[p + 1]):
@@ -336,6 +378,8 @@ def leader_estimates(lo, hi, st, lw, law, filt, F, G, trow):  # type: ignore[no-
         lw[ROY, p] = ey + oy
         lw[VOX, p] = evx + om * -oy
         lw[VOY, p] = evy + om * ox
+        lw[CX, p] = lw[VOX, p] + law.gains[i] * lw[ROX, p]
+        lw[CY, p] = lw[VOY, p] + law.gains[i] * lw[ROY, p]
 
 
 @jit(forceinline=True)
@@ -508,11 +552,11 @@ def take_sampled(lo, hi, w):  # type: ignore[no-untyped-def]
 
 @jit(forceinline=True)
 def leader_terms(i, ux, uy, lw, law, solver):  # type: ignore[no-untyped-def]
-    """(ux, uy) + (M^-1 B c)_i, c_p = r_vobj,p' + k r_vobj,p of leader p (gain k, its own)."""
+    """(ux, uy) + (M^-1 B c)_i, with c_p = r_vobj,p' + k r_vobj,p of leader p (its gain k)
+    in ``lw[CX], lw[CY]`` (:func:`leader_estimates`)."""
     for p in range(law.lead.size):
-        kp = law.gains[law.lead[p]]
-        ux += solver.lead_w[i, p] * (lw[VOX, p] + kp * lw[ROX, p])
-        uy += solver.lead_w[i, p] * (lw[VOY, p] + kp * lw[ROY, p])
+        ux += solver.lead_w[i, p] * lw[CX, p]
+        uy += solver.lead_w[i, p] * lw[CY, p]
     return ux, uy
 
 
@@ -546,19 +590,18 @@ def dense_solve(lo, hi, w, lw, law, fm, solver):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def fixed_circle_inputs(lo, hi, st, w, lw, law, fm, solver):  # type: ignore[no-untyped-def]
+def fixed_circle_inputs(lo, hi, st, w, lw, law, fm, solver, turn):  # type: ignore[no-untyped-def]
     r"""The command of a fixed circle (16) with a common gain k, vehicle by vehicle.
 
-    :func:`virtual_points`, :func:`enclosing_positions` and :func:`dense_solve` in one
-    loop: with R_i fixed and M^-1 K M = k I, vehicle i's input U_i = -k r_hat_i +
-    (M^-1 B c)_i needs no other vehicle's state. The same expressions in the same order,
-    so the same numbers. Needs the leaders' estimates (:func:`leader_estimates`) first.
+    :func:`virtual_points`, :func:`enclosing_positions`, :func:`dense_solve` and
+    :func:`unicycle_inputs` in one loop: with R_i fixed and M^-1 K M = k I, vehicle i's
+    input U_i = -k r_hat_i + (M^-1 B c)_i needs no other vehicle's state. The same
+    expressions in the same order, so the same numbers. Needs the leaders' estimates
+    (:func:`leader_estimates`) first.
     """
     k = solver.k
     for i in range(lo, hi):
-        th = st[i, TH]
-        c = math.cos(th)
-        s = math.sin(th)
+        c, s = heading(i, st, w, turn)
         vx = st[i, PX] + law.alpha * c - law.beta * s
         vy = st[i, PY] + law.alpha * s + law.beta * c
         rx = fm.rfx[i]
@@ -578,6 +621,8 @@ def fixed_circle_inputs(lo, hi, st, w, lw, law, fm, solver):  # type: ignore[no-
         ux, uy = leader_terms(i, ux, uy, lw, law, solver)
         w[UX, i] = ux
         w[UY, i] = uy
+        w[V, i], w[OM, i] = unicycle(c, s, ux, uy, law)
+    saturate(lo, hi, w, law)
 
 
 @jit(forceinline=True)
@@ -624,15 +669,22 @@ def sparse_solve(w, solver, L, U):  # type: ignore[no-untyped-def]
 def unicycle_inputs(lo, hi, w, law):  # type: ignore[no-untyped-def]
     """[v, omega] = B^-1 u (10), then the common saturation scale, into ``w[V], w[OM]``."""
     for i in range(lo, hi):
-        c = w[C, i]
-        s = w[S, i]
-        ux = w[UX, i]
-        uy = w[UY, i]
-        om = (c * uy - s * ux) / law.alpha
-        w[V, i] = c * ux + s * uy + law.beta * om
-        w[OM, i] = om
-    # A separate pass: inside the loop above the compiler computes both quotients
-    # of the saturation on every vehicle, saturated or not.
+        w[V, i], w[OM, i] = unicycle(w[C, i], w[S, i], w[UX, i], w[UY, i], law)
+    saturate(lo, hi, w, law)
+
+
+@jit(forceinline=True)
+def unicycle(c, s, ux, uy, law):  # type: ignore[no-untyped-def]
+    """[v, omega] = B^-1 u (10) of one vehicle, from cos and sin of its heading."""
+    om = (c * uy - s * ux) / law.alpha
+    return c * ux + s * uy + law.beta * om, om
+
+
+@jit(forceinline=True)
+def saturate(lo, hi, w, law):  # type: ignore[no-untyped-def]
+    """The common saturation scale of [v, omega] (``w[V], w[OM]``) under the limits."""
+    # A pass of its own: inside the loop of [v, omega] the compiler computes both
+    # quotients of the saturation on every vehicle, saturated or not.
     if law.vmax < math.inf or law.omax < math.inf:
         for i in range(lo, hi):
             v = w[V, i]

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 from ._jit import jit
 from .phases import derivative
-from .structures import NCH
+from .structures import DTH, NCH, TH
 
 __all__ = ["A_SUB", "B_DEN", "B_NUM", "C_HALF", "STAGES", "combine", "stage"]
 
@@ -46,7 +46,8 @@ B_DEN = 6.0
 
 @jit(forceinline=True)
 def stage(lo, hi, w, lw, law, fm, filter_on, kout, y, ynext, h):  # type: ignore[no-untyped-def]
-    """``kout`` = f(stage) from the command in ``w``; ``ynext`` = ``y`` + ``h`` ``kout``.
+    """``kout`` = f(stage) from the command in ``w``; ``ynext`` = ``y`` + ``h`` ``kout``,
+    and the heading's increment h omega into ``w[DTH]``.
 
     ``kout``, ``y``, ``ynext``: (N, NCH).
     """
@@ -54,6 +55,8 @@ def stage(lo, hi, w, lw, law, fm, filter_on, kout, y, ynext, h):  # type: ignore
     for i in range(lo, hi):
         for c in range(NCH):
             ynext[i, c] = y[i, c] + h * kout[i, c]
+        # The heading increment, by which the next stage turns cos and sin (phases.heading).
+        w[DTH, i] = h * kout[i, TH]
 
 
 @jit(inline="always")

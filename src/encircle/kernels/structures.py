@@ -100,7 +100,15 @@ SST = 24
 #: the safety filter: the nominal input before it (and before a deadlock escape), the
 #: escape state (1 while escaping) and the consecutive stalls (encircle.safety.escape_update)
 NOMX, NOMY, ESC, STL = range(25, 29)
-NW = 29
+#: cos and sin of the heading at the exact step's start, and the heading increment
+#: a dt omega of the stage state from it (kernels/trig.py)
+C0, S0, DTH = range(29, 32)
+NW = 32
+
+#: How a command finds cos and sin of the headings (:func:`.phases.heading`): by sincos
+#: (sampled mode), by sincos kept for the later stages (an exact step's first stage), or
+#: by turning those by the stage's increment (its later stages).
+HEAD_PLAIN, HEAD_FIRST, HEAD_TURN = range(3)
 
 # -------------------------------------------------------------- leader work rows
 # Rows of the leader work array lw (NL, m) of one trial:
@@ -109,7 +117,10 @@ DFX, DFY, ROX, ROY, VOX, VOY, MX, MY = range(8)
 #: the leader's Kalman state [p, v, a] of the target (encircle.tracking), persisting
 #: between steps; the heading, turn rate and offset Rot(theta) r_d derived from it
 EPX, EPY, EVX, EVY, EAX, EAY, ETH, EOM, EOX, EOY = range(8, 18)
-NL = 18
+#: the measurement term (G r_tilde)_p of (35), the same at every stage of a step; the
+#: leader's term c_p = r_vobj,p' + k_i r_vobj,p of the dense solve's closed form
+GMX, GMY, CX, CY = range(18, 22)
+NL = 22
 
 #: Rows of the estimate record (T, len(ESTIMATE_VARS), n_rec, m) (encircle.layout).
 EREC_VX = ESTIMATE_VARS.index("est_vx")

@@ -39,23 +39,40 @@ from . import teams as chg
 from ._jit import jit
 from .iterative import KST_FAILED, KST_VEHICLE, iterative_solve
 from .rk4 import A_SUB, C_HALF, STAGES, combine, stage
-from .structures import NOMX, NOMY, TCS, TSN, TTH, UX, UY, VVX, VVY, Scratch
+from .structures import (
+    HEAD_FIRST,
+    HEAD_PLAIN,
+    HEAD_TURN,
+    NOMX,
+    NOMY,
+    TCS,
+    TSN,
+    TTH,
+    UX,
+    UY,
+    VVX,
+    VVY,
+    Scratch,
+)
 
 __all__ = ["run_trials", "step_start", "steps_exact", "steps_sampled", "trial_scratch"]
 
 
 @jit(inline="always")
 def command(  # type: ignore[no-untyped-def]
-    st, w, lw, md, trow, srow, noise, tr, si, scr,
+    st, w, lw, md, trow, srow, noise, tr, si, scr, turn,
     exact, sampled, safe, team, fixed, dense, sparse, gmres,
 ):  # fmt: skip
     """The controller of one trial at one instant: every phase over every vehicle.
 
     Virtual points (6), the leaders' measurements (32) and estimates (35)/(12), the
     enclosing positions, q, the solve of M U = q (the exact solve in exact mode: the
-    ``dense`` inverse, the ``sparse`` factors or the ``gmres`` iteration; the ``sampled``
+    ``dense`` closed form, on a fixed circle with a common gain in one loop with the
+    positions, or the ``sparse`` factors or the ``gmres`` iteration; the ``sampled``
     law), the safety filter (``safe``, with ``scr``, the trial's scratch), [v, omega] (10)
-    and the speed statistic of (25). The flags are :class:`.structures.Features`.
+    and the speed statistic of (25). ``turn``: how the headings' cos and sin are found
+    (:func:`.phases.heading`); the measurements are new unless it is ``HEAD_TURN`` (an
+    exact step's later stages). The flags are :class:`.structures.Features`.
     """
     n = st.shape[0]
     law = md.law
@@ -63,43 +80,53 @@ def command(  # type: ignore[no-untyped-def]
     m = law.lead.size
     ph.measure(0, m, lw, md.filter, srow, noise, tr, si)
     if team is not None:
-        ph.virtual_points(0, n, st, w, law)
+        ph.virtual_points(0, n, st, w, law, turn)
         changing_command(st, w, lw, md, trow, si, scr, exact, sampled)
+        ph.unicycle_inputs(0, n, w, law)
     if fixed is not None:
-        ph.leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
+        fresh = turn != HEAD_TURN
+        ph.leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow, fresh)
         if dense is not None:
             if md.solver.common and not fm.adaptive:
-                ph.fixed_circle_inputs(0, n, st, w, lw, law, fm, md.solver)
+                ph.fixed_circle_inputs(0, n, st, w, lw, law, fm, md.solver, turn)
             else:
-                ph.virtual_points(0, n, st, w, law)
-                ph.enclosing_positions(
-                    0, n, st, w, law, md.adj, fm, trow[TTH], trow[TCS], trow[TSN]
-                )
+                positions(st, w, md, trow, turn)
                 ph.dense_solve(0, n, w, lw, law, fm, md.solver)
+                ph.unicycle_inputs(0, n, w, law)
         if sampled is not None:
-            ph.virtual_points(0, n, st, w, law)
-            ph.enclosing_positions(0, n, st, w, law, md.adj, fm, trow[TTH], trow[TCS], trow[TSN])
-        if sampled is not None:
+            positions(st, w, md, trow, turn)
             ph.law_rhs(0, n, w, lw, law, md.adj, fm)
             ph.sampled_solve(0, n, w, law, md.adj)
             ph.take_sampled(0, n, w)
+            ph.unicycle_inputs(0, n, w, law)
         if sparse is not None:
-            ph.virtual_points(0, n, st, w, law)
-            ph.enclosing_positions(0, n, st, w, law, md.adj, fm, trow[TTH], trow[TCS], trow[TSN])
+            positions(st, w, md, trow, turn)
             ph.law_rhs(0, n, w, lw, law, md.adj, fm)
             ph.sparse_solve(w, md.solver, md.L, md.U)
+            ph.unicycle_inputs(0, n, w, law)
         if gmres is not None:
-            ph.virtual_points(0, n, st, w, law)
-            ph.enclosing_positions(0, n, st, w, law, md.adj, fm, trow[TTH], trow[TCS], trow[TSN])
+            positions(st, w, md, trow, turn)
             ph.law_rhs(0, n, w, lw, law, md.adj, fm)
             iterative_solve(w, md.solver, scr.kv, scr.kh, scr.kst)
+            ph.unicycle_inputs(0, n, w, law)
     if safe is not None:
         safe_filter(st, w, md, trow, scr)
-    ph.unicycle_inputs(0, n, w, law)
+        ph.unicycle_inputs(0, n, w, law)
     if team is not None:
         chg.team_stop(0, n, w, scr)
     if fm.adaptive:
         ph.speed_statistic(0, n, st, w, lw, law, md.adj, fm)
+
+
+@jit(forceinline=True)
+def positions(st, w, md, trow, turn):  # type: ignore[no-untyped-def]
+    """The virtual points (``turn`` as in :func:`command`) and the enclosing positions of
+    every vehicle (r_hat)."""
+    n = st.shape[0]
+    ph.virtual_points(0, n, st, w, md.law, turn)
+    ph.enclosing_positions(
+        0, n, st, w, md.law, md.adj, md.formation, trow[TTH], trow[TCS], trow[TSN]
+    )  # fmt: skip
 
 
 @jit(forceinline=True)
@@ -147,7 +174,7 @@ def changing_command(st, w, lw, md, trow, si, scr, exact, sampled):  # type: ign
     tm = md.teams
     m = law.lead.size
     chg.team_measure(0, m, lw, law, scr, si == 0)
-    ph.leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
+    ph.leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow, True)
     if sampled is not None:
         chg.team_estimates(0, m, lw, law, scr)
     if tm.respace:
@@ -248,8 +275,9 @@ def steps_exact(  # type: ignore[no-untyped-def]
             for s in range(STAGES):
                 y = st if s == 0 else ystage
                 trow = tl.tgt[2 * k + C_HALF[s]]
+                turn = HEAD_FIRST if s == 0 else HEAD_TURN
                 command(
-                    y, w, lw, md, trow, srow, noise, tr, si, mine,
+                    y, w, lw, md, trow, srow, noise, tr, si, mine, turn,
                     exact, sampled, safe, team, fixed, dense, sparse, gmres,
                 )  # fmt: skip
                 if s == 0:
@@ -317,13 +345,13 @@ def steps_sampled(  # type: ignore[no-untyped-def]
                         tl.lp_gain,
                     )  # fmt: skip
                 command(
-                    st, w, lw, md, tl.tgt[k], tl.sample_r[si], noise, tr, si, mine,
+                    st, w, lw, md, tl.tgt[k], tl.sample_r[si], noise, tr, si, mine, HEAD_PLAIN,
                     exact, sampled, safe, team, fixed, dense, sparse, gmres,
                 )  # fmt: skip
                 if safe is not None:
                     bar.escape_step(0, n, w, md.safety, tl.tgt[k])
             else:
-                ph.virtual_points(0, n, st, w, md.law)
+                ph.virtual_points(0, n, st, w, md.law, HEAD_PLAIN)
             observe(tr, k, st, w, lw, md, tl, out, mine, tick, safe, bodies, est, record, metrics)
             if k == tl.n_steps:
                 break

@@ -63,7 +63,21 @@ from .phases import (
     virtual_points,
 )
 from .rk4 import A_SUB, C_HALF, STAGES, combine, stage
-from .structures import BLOCK, NOMX, NOMY, TCS, TSN, TTH, UX, UY, VVX, VVY
+from .structures import (
+    BLOCK,
+    HEAD_FIRST,
+    HEAD_PLAIN,
+    HEAD_TURN,
+    NOMX,
+    NOMY,
+    TCS,
+    TSN,
+    TTH,
+    UX,
+    UY,
+    VVX,
+    VVY,
+)
 from .trials import step_start, trial_scratch
 
 __all__ = ["run_vehicles"]
@@ -95,11 +109,11 @@ def first_flag(flags):  # type: ignore[no-untyped-def]
 # Each sweep: for every block [lo, hi) in parallel, the phases named. The prange
 # index is unsigned; it is cast so that block bounds stay integers.
 @jit(parallel=True, _nrt=True)
-def sweep_virtual_points(st, w, law):  # type: ignore[no-untyped-def]
+def sweep_virtual_points(st, w, law, turn):  # type: ignore[no-untyped-def]
     n = st.shape[0]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
-        virtual_points(lo, min(n, lo + BLOCK), st, w, law)
+        virtual_points(lo, min(n, lo + BLOCK), st, w, law, turn)
 
 
 @jit(parallel=True, _nrt=True)
@@ -249,7 +263,7 @@ def sweep_tick_start(st, w, lw, law, adj, fm, filter_on, period, lp_gain, trow, 
         hi = min(n, lo + BLOCK)
         if update:
             tick_update(lo, hi, st, w, lw, law, fm, filter_on, period, lp_gain)
-        virtual_points(lo, hi, st, w, law)
+        virtual_points(lo, hi, st, w, law, HEAD_PLAIN)
         if not fm.adaptive:
             enclosing_positions(lo, hi, st, w, law, adj, fm, trow[TTH], trow[TCS], trow[TSN])
             pack_neighbour_values(lo, hi, w, pk)
@@ -346,7 +360,7 @@ def changing_sweeps(st, w, lw, md, trow, si, scr, exact, sampled):  # type: igno
     law = md.law
     m = law.lead.size
     chg.team_measure(0, m, lw, law, scr, si == 0)
-    leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
+    leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow, True)
     if sampled is not None:
         chg.team_estimates(0, m, lw, law, scr)
     if md.teams.respace:
@@ -368,18 +382,19 @@ def changing_sweeps(st, w, lw, md, trow, si, scr, exact, sampled):  # type: igno
 # is optimised again in every caller); the sweeps they call are compiled once each.
 @jit(inline="always")
 def command(  # type: ignore[no-untyped-def]
-    st, w, lw, md, trow, srow, noise, tr, si, scr, safe, team, fixed, dense, sparse, gmres
+    st, w, lw, md, trow, srow, noise, tr, si, scr, turn, safe, team, fixed, dense, sparse, gmres
 ):  # fmt: skip
-    """The controller at one instant of an exact-mode stage, sweep after sweep."""
+    """The controller at one instant of an exact-mode stage, sweep after sweep; ``turn``
+    as in :func:`.trials.command`."""
     law = md.law
     fm = md.formation
     m = law.lead.size
-    sweep_virtual_points(st, w, law)
+    sweep_virtual_points(st, w, law, turn)
     measure(0, m, lw, md.filter, srow, noise, tr, si)
     if team is not None:
         changing_sweeps(st, w, lw, md, trow, si, scr, True, None)
     if fixed is not None:
-        leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
+        leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow, True)
         sweep_enclosing_positions(st, w, law, md.adj, fm, trow)
         if dense is not None:
             sweep_dense_solve(w, lw, law, fm, md.solver)
@@ -463,7 +478,7 @@ def vehicles_exact(  # type: ignore[no-untyped-def]
                 trow = tl.tgt[2 * k + C_HALF[s]]
                 command(
                     y, w, lw, md, trow, srow, noise, tr, si, mine,
-                    safe, team, fixed, dense, sparse, gmres,
+                    HEAD_FIRST if s == 0 else HEAD_TURN, safe, team, fixed, dense, sparse, gmres,
                 )  # fmt: skip
                 if s == 0:
                     if gmres is not None and mine.kst[KST_FAILED] != 0.0:
@@ -532,7 +547,7 @@ def vehicles_sampled(  # type: ignore[no-untyped-def]
                 if team is not None:
                     changing_sweeps(st, w, lw, md, trow, si, mine, None, True)
                 if fixed is not None:
-                    leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow)
+                    leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow, True)
                     if fm.adaptive:
                         sweep_enclosing_positions(st, w, law, md.adj, fm, trow)
                     sweep_sampled_solve(w, lw, law, md.adj, fm, mine.pk)
@@ -550,7 +565,7 @@ def vehicles_sampled(  # type: ignore[no-untyped-def]
                 if fm.adaptive:
                     sweep_speed_statistic(st, w, lw, law, md.adj, fm)
             else:
-                sweep_virtual_points(st, w, law)
+                sweep_virtual_points(st, w, law, HEAD_PLAIN)
             observe(
                 tr, k, st, w, lw, md, tl, out, tick, mine, tick, safe, bodies, est, record,
                 metrics,
