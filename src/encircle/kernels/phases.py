@@ -676,7 +676,9 @@ def unicycle_inputs(lo, hi, w, law):  # type: ignore[no-untyped-def]
 @jit(forceinline=True)
 def unicycle(c, s, ux, uy, law):  # type: ignore[no-untyped-def]
     """[v, omega] = B^-1 u (10) of one vehicle, from cos and sin of its heading."""
-    om = (c * uy - s * ux) / law.alpha
+    # Times 1 / alpha (hoisted out of the loops) rather than over alpha: the division's
+    # latency sat on the path of every command.
+    om = (c * uy - s * ux) * (1.0 / law.alpha)
     return c * ux + s * uy + law.beta * om, om
 
 
