@@ -133,7 +133,9 @@ def inverse_input(
     """
     c = np.cos(theta)
     s = np.sin(theta)
-    omega = (c * u[..., 1] - s * u[..., 0]) / alpha
+    # Times 1 / alpha, as the compiled kernels take it (the same rounding: a run on robots
+    # gives a simulation's numbers to the bit).
+    omega = (c * u[..., 1] - s * u[..., 0]) * (1.0 / alpha)
     v = c * u[..., 0] + s * u[..., 1] + beta * omega
     return v, omega
 
