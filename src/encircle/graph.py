@@ -262,7 +262,7 @@ class Graph:
         b.setflags(write=False)
         return b
 
-    @property
+    @cached_property
     def leaders(self) -> tuple[int, ...]:
         """1-based numbers of the vehicles that see the target."""
         return tuple(int(i) + 1 for i in np.flatnonzero(self.leader_mask))

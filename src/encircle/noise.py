@@ -42,7 +42,14 @@ def noise_factor(cov: np.ndarray) -> np.ndarray:
     return vecs * np.sqrt(np.clip(vals, 0.0, None))
 
 
-def draw_noise(rng: np.random.Generator, samples: int, leaders: int, cov: np.ndarray) -> np.ndarray:
-    """Noise for one trial, shape (samples, leaders, 2), m."""
+def draw_noise(
+    rng: np.random.Generator,
+    samples: int,
+    leaders: int,
+    cov: np.ndarray,
+    factor: np.ndarray | None = None,
+) -> np.ndarray:
+    """Noise for one trial, shape (samples, leaders, 2), m; ``factor``:
+    :func:`noise_factor` of ``cov`` when the caller has it (a run's trials share it)."""
     z = rng.standard_normal((samples, leaders, 2))
-    return z @ noise_factor(cov).T
+    return z @ (noise_factor(cov) if factor is None else factor).T

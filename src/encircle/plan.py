@@ -26,6 +26,7 @@ import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property, lru_cache
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
@@ -36,7 +37,7 @@ from .errors import InputError, ScenarioError, UnstableSettingError
 from .filters import FilterOperators
 from .formation import FormationParams, adaptive_angle, circle_positions, heading_statistic
 from .layout import ANGLE, CHANNELS, ESTIMATE_VARS, FILT, POSE, VEHICLE_VARS
-from .noise import draw_noise
+from .noise import draw_noise, noise_factor
 from .scenario import Region, Scenario
 from .targets import Target, TargetState
 from .teams import Epoch, bernoulli_links, markov_links
@@ -112,6 +113,13 @@ class Plan:
     @property
     def noisy(self) -> bool:
         return bool(np.any(self.scenario.covariance != 0))
+
+    @cached_property
+    def noise_factor(self) -> np.ndarray:
+        """:func:`~encircle.noise.noise_factor` of W, shape (2, 2) (read-only)."""
+        factor = noise_factor(self.scenario.covariance)
+        factor.setflags(write=False)
+        return factor
 
 
 def make_plan(scenario: Scenario, target: Target | None = None) -> Plan:
@@ -269,7 +277,8 @@ def draw_trials(
     noise: np.ndarray | None = None
     if plan.noisy:
         cov = plan.scenario.covariance
-        noise = np.stack([draw_noise(rng, grid.n_samples, m, cov) for rng in rngs])
+        factor = plan.noise_factor
+        noise = np.stack([draw_noise(rng, grid.n_samples, m, cov, factor) for rng in rngs])
         meas = sample_r[None, :, None, :] + noise
     else:
         meas = np.broadcast_to(sample_r[None, :, None, :], (count, grid.n_samples, m, 2))
@@ -607,11 +616,17 @@ def memory_limit() -> int:
                 "(a number, optionally with K, M, G or T)",
             )
         return int(min(value, 2.0**62))
-    try:
-        total = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (AttributeError, OSError, ValueError):
-        total = 2 * FALLBACK_MEMORY
+    total = _physical_memory()
     return int(MEMORY_SHARE * total) if total > 0 else FALLBACK_MEMORY
+
+
+@lru_cache(maxsize=1)
+def _physical_memory() -> int:
+    """The machine's physical memory, bytes (asked once)."""
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, OSError, ValueError):
+        return 2 * FALLBACK_MEMORY
 
 
 @dataclass(frozen=True)

@@ -826,10 +826,15 @@ def outputs(
     metrics: bool,
     ens_every: int,
 ) -> Outputs:
-    """The outputs of a run of ``trials`` trials: records (NaN where unwritten) and sums."""
+    """The outputs of a run of ``trials`` trials: records and sums.
+
+    The records are not filled: the kernels write every entry of each instant a trial
+    reaches (:func:`.phases.record`, NaN where a vehicle has no value), and a result keeps
+    only the instants before the first failure, which every trial of the run reached.
+    """
     n = plan.n
     return Outputs(
-        rec=np.full((trials, len(VEHICLE_VARS), n_rec, n), np.nan),
+        rec=np.empty((trials, len(VEHICLE_VARS), n_rec, n)),
         every=int(every),
         metrics=int(metrics),
         settle=SETTLE_FRACTION * float(plan.formation.radius),
@@ -846,9 +851,8 @@ def outputs(
         infeas=np.zeros(trials, dtype=np.int64),
         stall=np.zeros((trials, n if metrics else 0), dtype=np.int64),
         dead=np.zeros(trials, dtype=np.int64),
-        erec=np.full(
-            (trials, len(ESTIMATE_VARS), n_rec if estimated(plan) else 0, plan.leaders.size),
-            np.nan,
+        erec=np.empty(
+            (trials, len(ESTIMATE_VARS), n_rec if estimated(plan) else 0, plan.leaders.size)
         ),
         vsq=np.zeros(trials),
     )

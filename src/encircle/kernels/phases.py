@@ -807,7 +807,11 @@ def first_bad(lo, hi, st):  # type: ignore[no-untyped-def]
 # ------------------------------------------------------- records and metrics
 @jit(forceinline=True)
 def record(lo, hi, tr, j, st, w, lw, law, filter_on, rec):  # type: ignore[no-untyped-def]
-    """Record the vehicles at record index j: ``rec`` (T, len(VEHICLE_VARS), n_rec, N)."""
+    """Record the vehicles at record index j: ``rec`` (T, len(VEHICLE_VARS), n_rec, N).
+
+    Every entry of the instant, NaN where a vehicle has no value (a follower's
+    measurement, the filter state without the filter): the record is allocated unfilled.
+    """
     for i in range(lo, hi):
         rec[tr, REC_X, j, i] = st[i, PX]
         rec[tr, REC_Y, j, i] = st[i, PY]
@@ -821,12 +825,20 @@ def record(lo, hi, tr, j, st, w, lw, law, filter_on, rec):  # type: ignore[no-un
         rec[tr, REC_RX, j, i] = w[RX, i]
         rec[tr, REC_RY, j, i] = w[RY, i]
         p = law.lpos[i]
+        mx = math.nan
+        my = math.nan
+        fx = math.nan
+        fy = math.nan
         if p >= 0:
-            rec[tr, REC_MEAS_X, j, i] = lw[MX, p]
-            rec[tr, REC_MEAS_Y, j, i] = lw[MY, p]
+            mx = lw[MX, p]
+            my = lw[MY, p]
             if filter_on:
-                rec[tr, REC_FILTER_X, j, i] = st[i, XCX]
-                rec[tr, REC_FILTER_Y, j, i] = st[i, XCY]
+                fx = st[i, XCX]
+                fy = st[i, XCY]
+        rec[tr, REC_MEAS_X, j, i] = mx
+        rec[tr, REC_MEAS_Y, j, i] = my
+        rec[tr, REC_FILTER_X, j, i] = fx
+        rec[tr, REC_FILTER_Y, j, i] = fy
 
 
 @jit(forceinline=True)

@@ -403,6 +403,7 @@ class Scenario(_Spec):
     events: list[EventSpec] = []
 
     _graph: Graph = PrivateAttr()
+    _cov: np.ndarray = PrivateAttr()
     _epochs: list[Epoch] = PrivateAttr(default_factory=list)
     _team_parts: TeamParts | None = PrivateAttr(default=None)
 
@@ -447,6 +448,9 @@ class Scenario(_Spec):
                 f"got 'estimated' with formation.kind = {self.formation.kind!r}, expected "
                 "formation.kind = 'circle' (the estimated heading is not used in (25)-(26))",
             )
+        cov = covariance_matrix(self.sensor.covariance, "sensor.covariance")
+        cov.setflags(write=False)
+        self._cov = cov
         sensing = self.filter.enabled or np.any(self.covariance != 0)
         if sensing and self.sensor.period > self.duration:
             # One sample for the whole run: the filter and the noise would see no update.
@@ -796,8 +800,9 @@ class Scenario(_Spec):
 
     @property
     def covariance(self) -> np.ndarray:
-        """Measurement covariance W, m^2, shape (2, 2)."""
-        return covariance_matrix(self.sensor.covariance, "sensor.covariance")
+        """Measurement covariance W, m^2, shape (2, 2) (read-only: made once, when the
+        scenario is validated)."""
+        return self._cov
 
     def build_target(self) -> Target:
         """The target motion model described by ``[target]``."""
