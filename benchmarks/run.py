@@ -643,7 +643,15 @@ def _targets(p1: dict[str, Any], p2: dict[str, Any], results: dict[str, Any]) ->
         "fuses its independent sweeps (four instead of nine), and the fixed circle's "
         "sampled law reads each in-neighbour's r_hat and held input from one packed row "
         "(one cache line per link instead of four rows: the sums had been a third of "
-        "P3's sampled tick, stalled on those loads)."
+        "P3's sampled tick, stalled on those loads). For small teams in exact mode: "
+        "M U = q solved in closed form, U = R' - (M^-1 K M) r_hat + (M^-1 B) c (-k r_hat "
+        "plus the leaders' terms for a common gain: no q, no neighbour sums, no N x N "
+        "product), so that a fixed circle's command is one loop over the vehicles; the "
+        "later RK4 stages turn the step's heading cosine and sine by the stage's small "
+        "increment (fdlibm's polynomials) instead of calling sincos, which had been a "
+        "fifth of Case 1's time; the filter's measurement term once per step; omega of "
+        "(10) times 1 / alpha (the division's latency was on every command's path); the "
+        "record allocated unfilled (the kernel writes every entry)."
     )
     return "\n".join(lines)
 

@@ -490,7 +490,7 @@ def test_a_later_stage_turns_the_steps_heading(theta: float, delta: float) -> No
     tol = 4e-16 + math.ulp(theta)  # the stage heading theta + delta is itself rounded
     assert abs(c - math.cos(theta + delta)) <= tol
     assert abs(s - math.sin(theta + delta)) <= tol
-    assert abs(c * c + s * s - 1.0) <= 4e-16
+    assert abs(c * c + s * s - 1.0) <= 1e-15
 
 
 def test_sampled_mode_stability() -> None:

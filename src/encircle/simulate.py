@@ -62,6 +62,8 @@ from .errors import EncircleWarning, NumericalError, ScenarioError
 from .layout import ERROR_VARS, ESTIMATE_TARGET_VARS, ESTIMATE_VARS, TARGET_VARS, VEHICLE_VARS
 from .metrics import QUANTILES
 from .plan import (
+    CHUNK_TRIALS,
+    ENSEMBLE_POINTS,
     Plan,
     RunSetup,
     TimeGrid,
@@ -86,10 +88,6 @@ def auto_schedule(n: int) -> Literal["trials", "vehicles"]:
     return "vehicles" if n >= VEHICLE_SCHEDULE_MIN else "trials"
 
 
-#: Trials processed together; bounds the memory of noise and work arrays.
-CHUNK_TRIALS = 1024
-#: At most this many instants carry the ensemble percentiles of record="metrics".
-ENSEMBLE_POINTS = 201
 #: The end of a numerical failure's message: what the error's ``result`` holds.
 PARTIAL_NOTE = "the result up to the last good step is kept"
 #: Above this many vehicles the sampled stability check is skipped with a warning
