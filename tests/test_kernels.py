@@ -538,7 +538,8 @@ kernels = {
     "escape": barrier.escape_step, "body metrics": barrier.separations,
     "team links": teams.team_links, "team solve": teams.team_exact_solve,
     "iterative solve": iterative.iterative_solve, "sparse solve": phases.sparse_solve,
-    "dense solve": phases.dense_solve, "sampled solve": phases.sampled_solve,
+    "dense solve": phases.dense_solve, "fixed circle": phases.fixed_circle_inputs,
+    "sampled solve": phases.sampled_solve,
     "Kalman update": phases.track_samples, "record": phases.record,
     "metrics": phases.accumulate,
 }
@@ -550,7 +551,7 @@ for name in sys.argv[1:]:
 
 
 def test_a_run_compiles_only_the_kernels_of_what_it_uses(tmp_path: Any) -> None:
-    # Case 1 (exact, a fixed team on the dense solve, a full record, no safety filter,
+    # Case 1 (exact, a fixed circle on the dense solve, a full record, no safety filter,
     # no estimates) compiles its one kernel and the phases it calls, and nothing of the
     # features it does not use; the experiment (sampled) then adds the sampled kernel
     # and the sampled solve only. Would a flag fail to prune its branch, the kernels
@@ -561,7 +562,7 @@ def test_a_run_compiles_only_the_kernels_of_what_it_uses(tmp_path: Any) -> None:
         capture_output=True, text=True, env=env, check=True, timeout=900,
     )  # fmt: skip
     exact, both = (json.loads(line) for line in out.stdout.splitlines()[-2:])
-    used = {"steps_exact", "dense solve", "record"}
+    used = {"steps_exact", "fixed circle", "record"}
     assert {k for k, v in exact.items() if v} == used
     assert {k for k, v in both.items() if v} == used | {"steps_sampled", "sampled solve"}
     assert exact["steps_exact"] == 1 and both["steps_sampled"] == 1

@@ -548,12 +548,15 @@ def features(md: Model, tl: Timeline, out: Outputs) -> Features:
     exact = bool(tl.exact)
     fixed = not md.teams.on
     dense, iterative = bool(md.solver.dense), bool(md.solver.iterative)
+    # The dense solve of a fixed circle with a common gain needs no other vehicle's state.
+    circle = exact and fixed and dense and bool(md.solver.common) and not md.formation.adaptive
     return Features(
         safe=on(md.safety.on),
         bodies=on(md.safety.bodies and out.metrics),
         team=on(md.teams.on),
         fixed=on(fixed),
-        dense=on(exact and fixed and dense),
+        dense=on(exact and fixed and dense and not circle),
+        circle=on(circle),
         sparse=on(exact and fixed and not dense and not iterative),
         gmres=on(exact and fixed and iterative),
         est=on(md.filter.est),

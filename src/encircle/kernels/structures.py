@@ -389,6 +389,7 @@ class Features(NamedTuple):
     team: bool | None  # a changing team (Teams.on)
     fixed: bool | None  # a fixed team (the law on Model.adj)
     dense: bool | None  # exact mode, fixed team: U = M^-1 q in closed form (Solver.lead_w)
+    circle: bool | None  # ... of a fixed circle with a common gain: the one-loop command
     sparse: bool | None  # ... the sparse triangular factors (Model.L, Model.U)
     gmres: bool | None  # ... the iterative solve (Solver.iterative)
     est: bool | None  # the leaders' Kalman estimates (Filter.est)

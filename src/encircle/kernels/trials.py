@@ -13,7 +13,8 @@ iterative solve, the leaders' Kalman estimates, the record, the metrics). Each
 combination is one signature, compiled once and cached. Within the functions a flag
 is tested only as ``if flag is not None:``, with no ``else``: Numba resolves
 ``flag is not None`` when the flag is None, not when it is True, so every alternative
-has a flag of its own (``team`` and ``fixed``; ``dense``, ``sparse`` and ``gmres``;
+has a flag of its own (``team`` and ``fixed``; ``dense``, ``circle``, ``sparse`` and
+``gmres``;
 the kernels' own constants ``exact`` and ``sampled``); and only on the argument
 itself, passed on unchanged (the pruning follows plain assignments and the inlined
 functions' arguments, never an expression).
@@ -61,14 +62,15 @@ __all__ = ["run_trials", "step_start", "steps_exact", "steps_sampled", "trial_sc
 @jit(inline="always")
 def command(  # type: ignore[no-untyped-def]
     st, w, lw, md, trow, srow, noise, tr, si, scr, turn,
-    exact, sampled, safe, team, fixed, dense, sparse, gmres,
+    exact, sampled, safe, team, fixed, dense, circle, sparse, gmres,
 ):  # fmt: skip
     """The controller of one trial at one instant: every phase over every vehicle.
 
     Virtual points (6), the leaders' measurements (32) and estimates (35)/(12), the
     enclosing positions, q, the solve of M U = q (the exact solve in exact mode: the
-    ``dense`` closed form, on a fixed circle with a common gain in one loop with the
-    positions, or the ``sparse`` factors or the ``gmres`` iteration; the ``sampled``
+    ``dense`` closed form, or the ``circle``'s (a fixed circle with a common gain) in one
+    loop with the positions, or the ``sparse`` factors or the ``gmres`` iteration; the
+    ``sampled``
     law), the safety filter (``safe``, with ``scr``, the trial's scratch), [v, omega] (10)
     and the speed statistic of (25). ``turn``: how the headings' cos and sin are found
     (:func:`.phases.heading`); the measurements are new unless it is ``HEAD_TURN`` (an
@@ -87,12 +89,11 @@ def command(  # type: ignore[no-untyped-def]
         fresh = turn != HEAD_TURN
         ph.leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow, fresh)
         if dense is not None:
-            if md.solver.common and not fm.adaptive:
-                ph.fixed_circle_inputs(0, n, st, w, lw, law, fm, md.solver, turn)
-            else:
-                positions(st, w, md, trow, turn)
-                ph.dense_solve(0, n, w, lw, law, fm, md.solver)
-                ph.unicycle_inputs(0, n, w, law)
+            positions(st, w, md, trow, turn)
+            ph.dense_solve(0, n, w, lw, law, fm, md.solver)
+            ph.unicycle_inputs(0, n, w, law)
+        if circle is not None:
+            ph.fixed_circle_inputs(0, n, st, w, lw, law, fm, md.solver, turn)
         if sampled is not None:
             positions(st, w, md, trow, turn)
             ph.law_rhs(0, n, w, lw, law, md.adj, fm)
@@ -240,7 +241,7 @@ def step_start(tr, k, lw, md, tl, noise, scr, sampled, team, est):  # type: igno
 @jit()
 def steps_exact(  # type: ignore[no-untyped-def]
     t0, t1, k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr,
-    safe, bodies, team, fixed, dense, sparse, gmres, est, record, metrics,
+    safe, bodies, team, fixed, dense, circle, sparse, gmres, est, record, metrics,
 ):  # fmt: skip
     """Exact-mode steps k0 <= k < k1 of trials t0 <= tr < t1 of the chunk, one trial after
     the other; each trial stops at its first bad state.
@@ -252,7 +253,7 @@ def steps_exact(  # type: ignore[no-untyped-def]
 
     ``state`` (T, N, NCH), ``work`` (T, NW, N), ``lwork`` (T, NL, m), ``kwork``
     (T, STAGES + 1, N, NCH), ``scr`` (:class:`.structures.Scratch`, the chunk's): the
-    chunk's arrays, of which trial tr's slices are its own. The last ten arguments are
+    chunk's arrays, of which trial tr's slices are its own. The last eleven arguments are
     the run's :class:`.structures.Features`.
     """
     exact = True
@@ -278,7 +279,7 @@ def steps_exact(  # type: ignore[no-untyped-def]
                 turn = HEAD_FIRST if s == 0 else HEAD_TURN
                 command(
                     y, w, lw, md, trow, srow, noise, tr, si, mine, turn,
-                    exact, sampled, safe, team, fixed, dense, sparse, gmres,
+                    exact, sampled, safe, team, fixed, dense, circle, sparse, gmres,
                 )  # fmt: skip
                 if s == 0:
                     if gmres is not None and mine.kst[KST_FAILED] != 0.0:
@@ -320,11 +321,12 @@ def steps_exact(  # type: ignore[no-untyped-def]
 @jit()
 def steps_sampled(  # type: ignore[no-untyped-def]
     t0, t1, k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr,
-    safe, bodies, team, fixed, dense, sparse, gmres, est, record, metrics,
+    safe, bodies, team, fixed, dense, circle, sparse, gmres, est, record, metrics,
 ):  # fmt: skip
     """Sampled-mode steps k0 <= k < k1 of trials t0 <= tr < t1, as :func:`steps_exact`:
     at a tick the new command (the held one otherwise), the observation, then the exact
-    arcs. ``dense``, ``sparse`` and ``gmres`` are None (the sampled law solves nothing)."""
+    arcs. ``dense``, ``circle``, ``sparse`` and ``gmres`` are None (the sampled law solves
+    nothing)."""
     exact = None
     sampled = True
     n = state.shape[1]
@@ -346,7 +348,7 @@ def steps_sampled(  # type: ignore[no-untyped-def]
                     )  # fmt: skip
                 command(
                     st, w, lw, md, tl.tgt[k], tl.sample_r[si], noise, tr, si, mine, HEAD_PLAIN,
-                    exact, sampled, safe, team, fixed, dense, sparse, gmres,
+                    exact, sampled, safe, team, fixed, dense, circle, sparse, gmres,
                 )  # fmt: skip
                 if safe is not None:
                     bar.escape_step(0, n, w, md.safety, tl.tgt[k])

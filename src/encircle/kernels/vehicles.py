@@ -382,7 +382,8 @@ def changing_sweeps(st, w, lw, md, trow, si, scr, exact, sampled):  # type: igno
 # is optimised again in every caller); the sweeps they call are compiled once each.
 @jit(inline="always")
 def command(  # type: ignore[no-untyped-def]
-    st, w, lw, md, trow, srow, noise, tr, si, scr, turn, safe, team, fixed, dense, sparse, gmres
+    st, w, lw, md, trow, srow, noise, tr, si, scr, turn,
+    safe, team, fixed, dense, circle, sparse, gmres,
 ):  # fmt: skip
     """The controller at one instant of an exact-mode stage, sweep after sweep; ``turn``
     as in :func:`.trials.command`."""
@@ -397,6 +398,10 @@ def command(  # type: ignore[no-untyped-def]
         leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow, True)
         sweep_enclosing_positions(st, w, law, md.adj, fm, trow)
         if dense is not None:
+            sweep_dense_solve(w, lw, law, fm, md.solver)
+        if circle is not None:
+            # The sweeps of the general dense solve: the trial schedule's one loop gives
+            # their numbers.
             sweep_dense_solve(w, lw, law, fm, md.solver)
         if sparse is not None:
             sweep_law_rhs(w, lw, law, md.adj, fm)
@@ -453,11 +458,11 @@ def observe(  # type: ignore[no-untyped-def]
 @jit(_nrt=True)
 def vehicles_exact(  # type: ignore[no-untyped-def]
     k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr,
-    safe, bodies, team, fixed, dense, sparse, gmres, est, record, metrics,
+    safe, bodies, team, fixed, dense, circle, sparse, gmres, est, record, metrics,
 ):  # fmt: skip
     """Exact-mode steps k0 <= k < k1, trial after trial, in the order of
     :func:`.trials.steps_exact` (one command for the four RK4 stages), each sweep parallel
-    across vehicle blocks; the last ten arguments are the run's
+    across vehicle blocks; the last eleven arguments are the run's
     :class:`.structures.Features`."""
     sampled = None
     for tr in range(state.shape[0]):
@@ -478,7 +483,8 @@ def vehicles_exact(  # type: ignore[no-untyped-def]
                 trow = tl.tgt[2 * k + C_HALF[s]]
                 command(
                     y, w, lw, md, trow, srow, noise, tr, si, mine,
-                    HEAD_FIRST if s == 0 else HEAD_TURN, safe, team, fixed, dense, sparse, gmres,
+                    HEAD_FIRST if s == 0 else HEAD_TURN,
+                    safe, team, fixed, dense, circle, sparse, gmres,
                 )  # fmt: skip
                 if s == 0:
                     if gmres is not None and mine.kst[KST_FAILED] != 0.0:
@@ -518,7 +524,7 @@ def vehicles_exact(  # type: ignore[no-untyped-def]
 @jit(_nrt=True)
 def vehicles_sampled(  # type: ignore[no-untyped-def]
     k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr,
-    safe, bodies, team, fixed, dense, sparse, gmres, est, record, metrics,
+    safe, bodies, team, fixed, dense, circle, sparse, gmres, est, record, metrics,
 ):  # fmt: skip
     """Sampled-mode steps k0 <= k < k1, trial after trial, each sweep parallel across
     vehicle blocks: at a tick the new command (the held one otherwise), the observation,
