@@ -801,7 +801,10 @@ The ceiling column divides these by a lower bound of the work per agent-step: ex
 sin/cos pairs (the heading at four RK4 stages) and {bytes_per["exact"]} bytes of state and
 neighbour traffic; sampled mode 2 pairs (the command's heading, the arc's half-angle) and
 {bytes_per["sampled"]} bytes. Small teams (P1, P2) live in cache, so only the transcendental
-bound applies; P3 takes the smaller of the two bounds.
+bound applies; P3 takes the smaller of the two bounds. The exact-mode bound counts a library
+pair per RK4 stage, as a straightforward RK4 takes; the kernels take one at a step's first
+stage and turn it by two short polynomials at the three others (`kernels/trig.py`), so the
+exact rows' share of the ceiling overstates how close they are to what this machine could do.
 
 ## Speed targets
 
