@@ -472,25 +472,53 @@ def test_the_small_angle_polynomials_on_a_dense_grid() -> None:
     delta=st.floats(-1.0, 1.0),
 )
 def test_a_later_stage_turns_the_steps_heading(theta: float, delta: float) -> None:
-    """HEAD_TURN: cos and sin of theta + delta from the step's by the small turn delta
-    (sincos past pi/4), within a few ulp of the library's at the rounded stage heading."""
+    """HEAD_TURN and HEAD_FIRST: cos and sin of theta + delta from the kept ones by the
+    small turn delta (sincos past pi/4), within a few ulp of the library's at the rounded
+    heading."""
     from encircle.kernels import phases as ph
-    from encircle.kernels.structures import C0, DTH, HEAD_FIRST, HEAD_TURN, NW, S0, TH
+    from encircle.kernels.structures import (
+        C0,
+        DSTEP,
+        DTH,
+        HEAD_ANCHOR,
+        HEAD_FIRST,
+        HEAD_TURN,
+        NW,
+        S0,
+        TH,
+    )  # fmt: skip
     from encircle.layout import CHANNELS
 
     st_ = np.zeros((1, CHANNELS))
     w = np.zeros((NW, 1))
     st_[0, TH] = theta
-    first = ph.heading(0, st_, w, HEAD_FIRST)
+    first = ph.heading(0, st_, w, HEAD_ANCHOR)
     assert first == (math.cos(theta), math.sin(theta))
     assert (w[C0, 0], w[S0, 0]) == first
-    w[DTH, 0] = delta
-    st_[0, TH] = theta + delta
-    c, s = ph.heading(0, st_, w, HEAD_TURN)
     tol = 4e-16 + math.ulp(theta)  # the stage heading theta + delta is itself rounded
-    assert abs(c - math.cos(theta + delta)) <= tol
-    assert abs(s - math.sin(theta + delta)) <= tol
-    assert abs(c * c + s * s - 1.0) <= 1e-15
+    for turn, row in ((HEAD_TURN, DTH), (HEAD_FIRST, DSTEP)):
+        w[C0, 0], w[S0, 0] = first
+        w[row, 0] = delta
+        st_[0, TH] = theta + delta
+        c, s = ph.heading(0, st_, w, turn)
+        assert abs(c - math.cos(theta + delta)) <= tol
+        assert abs(s - math.sin(theta + delta)) <= tol
+        assert abs(c * c + s * s - 1.0) <= 1e-15
+        # A step's first stage keeps its own for the later stages; a later stage does not.
+        kept = (c, s) if turn == HEAD_FIRST else first
+        assert (w[C0, 0], w[S0, 0]) == kept
+
+
+def test_the_turned_headings_stay_those_of_the_recorded_headings() -> None:
+    """Over Case 1's 5,000 steps (a sincos every ANCHOR_STEPS steps, turns in between),
+    the virtual points r + Rot(theta) r_d agree with the recorded headings to 1e-13 m."""
+    r = encircle.simulate("paper-sim-case1")
+    alpha, beta = r.scenario.vehicles.offset
+    th = r["theta"][0]
+    x_vv = r["x"][0] + alpha * np.cos(th) - beta * np.sin(th)
+    y_vv = r["y"][0] + alpha * np.sin(th) + beta * np.cos(th)
+    assert np.abs(x_vv - r["x_vv"][0]).max() <= 1e-13
+    assert np.abs(y_vv - r["y_vv"][0]).max() <= 1e-13
 
 
 def test_sampled_mode_stability() -> None:

@@ -42,6 +42,7 @@ from .structures import (
     DFY,
     DIVERGENCE_LIMIT,
     DSPD,
+    DSTEP,
     DTH,
     EAX,
     EAY,
@@ -64,6 +65,7 @@ from .structures import (
     GTH,
     GVX,
     GVY,
+    HEAD_ANCHOR,
     HEAD_FIRST,
     HEAD_TURN,
     MX,
@@ -200,20 +202,27 @@ def neighbour_sums(i, w, adj, rx, ry):  # type: ignore[no-untyped-def]
 @jit(forceinline=True)
 def heading(i, st, w, turn):  # type: ignore[no-untyped-def]
     """(cos theta_i, sin theta_i) of vehicle i's heading in ``st``, as ``turn`` says
-    (:data:`.structures.HEAD_PLAIN` ...): sincos; sincos kept in ``w[C0], w[S0]``; or
-    those turned by the stage's increment ``w[DTH]`` (:mod:`.trig`), or sincos when it is
-    not small."""
-    if turn == HEAD_TURN:
-        d = w[DTH, i]
+    (:data:`.structures.HEAD_PLAIN` ...): sincos (sampled mode); at an exact step's first
+    stage, sincos (``HEAD_ANCHOR``) or the last step's ``w[C0], w[S0]`` turned by its
+    increment ``w[DSTEP]`` (``HEAD_FIRST``), kept in ``w[C0], w[S0]``; at its later stages
+    those turned by the stage's increment ``w[DTH]`` (:mod:`.trig`). A turn that is not
+    small takes sincos."""
+    if turn == HEAD_TURN or turn == HEAD_FIRST:
+        d = w[DTH, i] if turn == HEAD_TURN else w[DSTEP, i]
         if abs(d) <= SMALL_ANGLE:
             sd, cd = small_sincos(d)
             c0 = w[C0, i]
             s0 = w[S0, i]
-            return c0 * cd - s0 * sd, s0 * cd + c0 * sd
+            c = c0 * cd - s0 * sd
+            s = s0 * cd + c0 * sd
+            if turn == HEAD_FIRST:
+                w[C0, i] = c
+                w[S0, i] = s
+            return c, s
     th = st[i, TH]
     c = math.cos(th)
     s = math.sin(th)
-    if turn == HEAD_FIRST:
+    if turn == HEAD_ANCHOR or turn == HEAD_FIRST:  # the step's own, for its later stages
         w[C0, i] = c
         w[S0, i] = s
     return c, s

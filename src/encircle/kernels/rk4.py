@@ -28,7 +28,7 @@ from __future__ import annotations
 
 from ._jit import jit
 from .phases import derivative
-from .structures import DTH, NCH, TH
+from .structures import DSTEP, DTH, NCH, TH
 
 __all__ = ["A_SUB", "B_DEN", "B_NUM", "C_HALF", "STAGES", "combine", "stage"]
 
@@ -60,10 +60,14 @@ def stage(lo, hi, w, lw, law, fm, filter_on, kout, y, ynext, h):  # type: ignore
 
 
 @jit(inline="always")
-def combine(lo, hi, y, ks, dt):  # type: ignore[no-untyped-def]
-    """y += dt / 6 (k1 + 2 k2 + 2 k3 + k4); ``y`` (N, NCH), ``ks`` (>= 4, N, NCH)."""
+def combine(lo, hi, y, ks, dt, w):  # type: ignore[no-untyped-def]
+    """y += dt / 6 (k1 + 2 k2 + 2 k3 + k4), and the heading's increment into ``w[DSTEP]``;
+    ``y`` (N, NCH), ``ks`` (>= 4, N, NCH)."""
     for i in range(lo, hi):
         for c in range(NCH):
             acc = B_NUM[0] * ks[0, i, c] + B_NUM[1] * ks[1, i, c]
             acc = acc + B_NUM[2] * ks[2, i, c] + B_NUM[3] * ks[3, i, c]
             y[i, c] = y[i, c] + (dt / B_DEN) * acc
+        acc = B_NUM[0] * ks[0, i, TH] + B_NUM[1] * ks[1, i, TH]
+        acc = acc + B_NUM[2] * ks[2, i, TH] + B_NUM[3] * ks[3, i, TH]
+        w[DSTEP, i] = (dt / B_DEN) * acc

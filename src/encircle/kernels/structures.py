@@ -100,15 +100,19 @@ SST = 24
 #: the safety filter: the nominal input before it (and before a deadlock escape), the
 #: escape state (1 while escaping) and the consecutive stalls (encircle.safety.escape_update)
 NOMX, NOMY, ESC, STL = range(25, 29)
-#: cos and sin of the heading at the exact step's start, and the heading increment
-#: a dt omega of the stage state from it (kernels/trig.py)
-C0, S0, DTH = range(29, 32)
-NW = 32
+#: cos and sin of the heading at the exact step's start, the heading increment a dt omega
+#: of the stage state from it, and the increment of the last step (kernels/trig.py)
+C0, S0, DTH, DSTEP = range(29, 33)
+NW = 33
 
 #: How a command finds cos and sin of the headings (:func:`.phases.heading`): by sincos
-#: (sampled mode), by sincos kept for the later stages (an exact step's first stage), or
-#: by turning those by the stage's increment (its later stages).
-HEAD_PLAIN, HEAD_FIRST, HEAD_TURN = range(3)
+#: (sampled mode); an exact step's first stage by sincos (every ANCHOR_STEPS-th step) or
+#: by turning the last step's by its increment, kept for the later stages; those by
+#: turning the step's by the stage's increment.
+HEAD_PLAIN, HEAD_ANCHOR, HEAD_FIRST, HEAD_TURN = range(4)
+#: An exact step whose index is a multiple of this takes its headings' cos and sin from
+#: sincos, which bounds the rounding the turns of the steps between accumulate.
+ANCHOR_STEPS = 16
 
 # -------------------------------------------------------------- leader work rows
 # Rows of the leader work array lw (NL, m) of one trial:

@@ -41,6 +41,8 @@ from ._jit import jit
 from .iterative import KST_FAILED, KST_VEHICLE, iterative_solve
 from .rk4 import A_SUB, C_HALF, STAGES, combine, stage
 from .structures import (
+    ANCHOR_STEPS,
+    HEAD_ANCHOR,
     HEAD_FIRST,
     HEAD_PLAIN,
     HEAD_TURN,
@@ -276,7 +278,7 @@ def steps_exact(  # type: ignore[no-untyped-def]
             for s in range(STAGES):
                 y = st if s == 0 else ystage
                 trow = tl.tgt[2 * k + C_HALF[s]]
-                turn = HEAD_FIRST if s == 0 else HEAD_TURN
+                turn = HEAD_TURN if s > 0 else first_turn(k)
                 command(
                     y, w, lw, md, trow, srow, noise, tr, si, mine, turn,
                     exact, sampled, safe, team, fixed, dense, circle, sparse, gmres,
@@ -308,7 +310,7 @@ def steps_exact(  # type: ignore[no-untyped-def]
             if over:
                 break
             ph.derivative(0, n, w, lw, md.law, md.formation, md.filter.on, ks[STAGES - 1])
-            combine(0, n, st, ks, dt)
+            combine(0, n, st, ks, dt, w)
             bad = ph.first_bad(0, n, st)
             if gmres is not None and mine.kst[KST_FAILED] != 0.0 and bad < 0:
                 bad = np.int64(mine.kst[KST_VEHICLE])  # a stage's solve did not converge
@@ -363,6 +365,12 @@ def steps_sampled(  # type: ignore[no-untyped-def]
                 out.fail[tr, 0] = k + 1
                 out.fail[tr, 1] = bad
                 break
+
+
+@jit(forceinline=True)
+def first_turn(k):  # type: ignore[no-untyped-def]
+    """How exact step k's first stage finds its headings' cos and sin (:func:`.phases.heading`)."""
+    return HEAD_ANCHOR if k % ANCHOR_STEPS == 0 else HEAD_FIRST
 
 
 @jit(inline="always")

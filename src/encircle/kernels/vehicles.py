@@ -65,7 +65,6 @@ from .phases import (
 from .rk4 import A_SUB, C_HALF, STAGES, combine, stage
 from .structures import (
     BLOCK,
-    HEAD_FIRST,
     HEAD_PLAIN,
     HEAD_TURN,
     NOMX,
@@ -78,7 +77,7 @@ from .structures import (
     VVX,
     VVY,
 )
-from .trials import step_start, trial_scratch
+from .trials import first_turn, step_start, trial_scratch
 
 __all__ = ["run_vehicles"]
 
@@ -211,7 +210,7 @@ def sweep_finish(y, ks, dt, w, lw, law, fm, filter_on, flags):  # type: ignore[n
         lo = c * BLOCK
         hi = min(n, lo + BLOCK)
         derivative(lo, hi, w, lw, law, fm, filter_on, ks[3])
-        combine(lo, hi, y, ks, dt)
+        combine(lo, hi, y, ks, dt, w)
         flags[c] = first_bad(lo, hi, y)
 
 
@@ -483,7 +482,7 @@ def vehicles_exact(  # type: ignore[no-untyped-def]
                 trow = tl.tgt[2 * k + C_HALF[s]]
                 command(
                     y, w, lw, md, trow, srow, noise, tr, si, mine,
-                    HEAD_FIRST if s == 0 else HEAD_TURN,
+                    HEAD_TURN if s > 0 else first_turn(k),
                     safe, team, fixed, dense, circle, sparse, gmres,
                 )  # fmt: skip
                 if s == 0:
