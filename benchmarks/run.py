@@ -649,7 +649,8 @@ def _targets(p1: dict[str, Any], p2: dict[str, Any], results: dict[str, Any]) ->
         "product), so that a fixed circle's command is one loop over the vehicles; the "
         "later RK4 stages turn the step's heading cosine and sine by the stage's small "
         "increment (fdlibm's polynomials) instead of calling sincos, which had been a "
-        "fifth of Case 1's time; the filter's measurement term once per step; omega of "
+        "fifth of Case 1's time, and a step's first stage turns the last step's (sincos "
+        "every 16th step); the filter's measurement term once per step; omega of "
         "(10) times 1 / alpha (the division's latency was on every command's path); the "
         "record allocated unfilled (the kernel writes every entry)."
     )
@@ -802,9 +803,10 @@ sin/cos pairs (the heading at four RK4 stages) and {bytes_per["exact"]} bytes of
 neighbour traffic; sampled mode 2 pairs (the command's heading, the arc's half-angle) and
 {bytes_per["sampled"]} bytes. Small teams (P1, P2) live in cache, so only the transcendental
 bound applies; P3 takes the smaller of the two bounds. The exact-mode bound counts a library
-pair per RK4 stage, as a straightforward RK4 takes; the kernels take one at a step's first
-stage and turn it by two short polynomials at the three others (`kernels/trig.py`), so the
-exact rows' share of the ceiling overstates how close they are to what this machine could do.
+pair per RK4 stage, as a straightforward RK4 takes; the kernels take one every 16th step and
+turn the cosine and sine by two short polynomials at every other stage (`kernels/trig.py`), so
+the exact rows' share of the ceiling overstates how close they are to what this machine could
+do.
 
 ## Speed targets
 

@@ -10,7 +10,10 @@ turned by :math:`\delta_s`:
 
 with :math:`\cos\delta, \sin\delta` from two short polynomials instead of the library's
 ``sincos`` (a call, its argument reduction, and registers saved around it in the hot
-loop). The polynomials are fdlibm's kernels (``__kernel_sin``, ``__kernel_cos`` of
+loop). A step's first stage turns the last step's by that step's increment in the same
+way, except every :data:`.structures.ANCHOR_STEPS`-th step, which takes the library's
+pair: the few units in the last place each turn may add do not accumulate over more
+steps than that. The polynomials are fdlibm's kernels (``__kernel_sin``, ``__kernel_cos`` of
 FreeBSD's msun, the minimax fits on :math:`|\delta| \le \pi/4` that its ``sin`` and
 ``cos`` use after reduction): within one unit in the last place of the rounded values
 on that interval (``tests/test_kernels.py`` checks them against :func:`math.sin` and
