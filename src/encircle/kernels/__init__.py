@@ -44,7 +44,9 @@ only what the phases before it wrote (for the in-neighbours too):
 =============================  ==============================================================
 phase (:mod:`.phases`)          computes
 =============================  ==============================================================
-``virtual_points``              :math:`r_{vv,i} = r_i + \mathrm{Rot}(\theta_i) r_d` (6)
+``virtual_points``              :math:`r_{vv,i} = r_i + \mathrm{Rot}(\theta_i) r_d` (6),
+                                cos and sin of the heading (``heading``: turned by
+                                the RK4 stage's or step's increment, :mod:`.trig`)
 ``measure``                     the leaders' held measurements
                                 :math:`\tilde r_i = r_{obj}(t_s) + w_i` (32)
 ``track_samples``               estimated mode, at each new sensor sample: each leader's
@@ -64,8 +66,10 @@ phase (:mod:`.phases`)          computes
 ``dense_solve``                 exact mode, small teams: :math:`U = M^{-1} q` in closed
                                 form, :math:`U = \dot R - (M^{-1} K M)\hat r + (M^{-1}
                                 B) c` (:math:`-k\hat r` for a common gain), no
-                                :math:`q` and no neighbour sums; ``fixed_circle_inputs``
-                                fuses it with the two phases above on a fixed circle
+                                :math:`q` and no neighbour sums; on a fixed circle
+                                with a common gain ``fixed_circle_inputs`` does it
+                                with ``virtual_points``, ``enclosing_positions`` and
+                                ``unicycle_inputs`` in one loop
 ``sparse_solve``,               exact mode, large teams: :math:`U = M^{-1} q` by sparse
 ``iterative_solve``             triangular factors :math:`P_r M P_c = LU`, or GMRES
                                 preconditioned by Gauss-Seidel to the relative residual

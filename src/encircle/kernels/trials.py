@@ -8,14 +8,14 @@ What a run uses is compiled, and nothing else. Each mode has its kernel
 (:func:`steps_exact`, :func:`steps_sampled`), and the kernels take the run's
 :class:`.structures.Features` as separate arguments, each True or None: Numba's
 dead-branch pruning removes the code under a None flag before the function is typed
-(the safety filter, the body metrics, a changing or a fixed team, the dense, sparse or
-iterative solve, the leaders' Kalman estimates, the record, the metrics). Each
-combination is one signature, compiled once and cached. Within the functions a flag
-is tested only as ``if flag is not None:``, with no ``else``: Numba resolves
-``flag is not None`` when the flag is None, not when it is True, so every alternative
-has a flag of its own (``team`` and ``fixed``; ``dense``, ``circle``, ``sparse`` and
-``gmres``;
-the kernels' own constants ``exact`` and ``sampled``); and only on the argument
+(the safety filter, the body metrics, a changing or a fixed team, the dense solve (a
+fixed circle's in one loop), the sparse or the iterative solve, the leaders' Kalman
+estimates, the record, the metrics). Each combination is one signature, compiled once
+and cached. Within the functions a flag is tested only as ``if flag is not None:``,
+with no ``else``: Numba resolves ``flag is not None`` when the flag is None, not when it
+is True, so every alternative has a flag of its own (``team`` and ``fixed``; ``dense``,
+``circle``, ``sparse`` and ``gmres``; the kernels' own constants ``exact`` and
+``sampled``); and only on the argument
 itself, passed on unchanged (the pruning follows plain assignments and the inlined
 functions' arguments, never an expression).
 
