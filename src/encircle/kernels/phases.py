@@ -577,7 +577,7 @@ def dense_solve(lo, hi, w, lw, law, fm, solver):  # type: ignore[no-untyped-def]
     i), so U = R' - (M^-1 K M) r_hat + (M^-1 B) c, and M^-1 K M = k I for a common gain k
     (:func:`.build.closed_form_inputs`): no neighbour sums and no N x N product. Reads
     ``w[RHX], w[RHY]`` (and ``w[RDX], w[RDY]`` of a moving formation) and the leaders'
-    ``lw[ROX] ... lw[VOY]``.
+    terms ``lw[CX], lw[CY]`` (:func:`leader_terms`).
     """
     n = w.shape[1]
     for i in range(lo, hi):

@@ -54,9 +54,12 @@ def stage(lo, hi, w, lw, law, fm, filter_on, kout, y, ynext, h):  # type: ignore
     derivative(lo, hi, w, lw, law, fm, filter_on, kout)
     for i in range(lo, hi):
         for c in range(NCH):
-            ynext[i, c] = y[i, c] + h * kout[i, c]
-        # The heading increment, by which the next stage turns cos and sin (phases.heading).
-        w[DTH, i] = h * kout[i, TH]
+            inc = h * kout[i, c]
+            ynext[i, c] = y[i, c] + inc
+            if c == TH:
+                # The heading's increment, by which the next stage turns cos and sin
+                # (phases.heading).
+                w[DTH, i] = inc
 
 
 @jit(inline="always")
@@ -67,7 +70,7 @@ def combine(lo, hi, y, ks, dt, w):  # type: ignore[no-untyped-def]
         for c in range(NCH):
             acc = B_NUM[0] * ks[0, i, c] + B_NUM[1] * ks[1, i, c]
             acc = acc + B_NUM[2] * ks[2, i, c] + B_NUM[3] * ks[3, i, c]
-            y[i, c] = y[i, c] + (dt / B_DEN) * acc
-        acc = B_NUM[0] * ks[0, i, TH] + B_NUM[1] * ks[1, i, TH]
-        acc = acc + B_NUM[2] * ks[2, i, TH] + B_NUM[3] * ks[3, i, TH]
-        w[DSTEP, i] = (dt / B_DEN) * acc
+            inc = (dt / B_DEN) * acc
+            y[i, c] = y[i, c] + inc
+            if c == TH:
+                w[DSTEP, i] = inc  # by which the next step's first stage turns (phases.heading)

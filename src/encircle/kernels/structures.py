@@ -213,7 +213,7 @@ class Solver(NamedTuple):
     common: int  # 1: every vehicle has the same gain (M^-1 K M = k I)
     k: float  # the common gain, 1/s (0 when the gains differ)
     mkm: np.ndarray  # (N, N) M^-1 K M when the gains differ, or (0, 0)
-    lead_w: np.ndarray  # (N, m) M^-1 B on the leaders' columns: b_j (M^-1)_(i, lead_p), or (0, 0)
+    lead_w: np.ndarray  # (N, m) M^-1 B on the leaders' columns: b_j (M^-1)_ij, j = lead[p]
     perm_r: np.ndarray  # (N,) int64 row permutation: (P_r q)[perm_r[i]] = q[i]
     perm_c: np.ndarray  # (N,) int64 column permutation: x[i] = z[perm_c[i]]
     iterative: int  # 1: GMRES (perm_r = perm_c: vehicle i at position perm_r[i])

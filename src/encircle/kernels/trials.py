@@ -72,11 +72,11 @@ def command(  # type: ignore[no-untyped-def]
     enclosing positions, q, the solve of M U = q (the exact solve in exact mode: the
     ``dense`` closed form, or the ``circle``'s (a fixed circle with a common gain) in one
     loop with the positions, or the ``sparse`` factors or the ``gmres`` iteration; the
-    ``sampled``
-    law), the safety filter (``safe``, with ``scr``, the trial's scratch), [v, omega] (10)
-    and the speed statistic of (25). ``turn``: how the headings' cos and sin are found
-    (:func:`.phases.heading`); the measurements are new unless it is ``HEAD_TURN`` (an
-    exact step's later stages). The flags are :class:`.structures.Features`.
+    ``sampled`` law), the safety filter (``safe``, with ``scr``, the trial's scratch),
+    [v, omega] (10) and the speed statistic of (25). ``turn``: how the headings' cos and
+    sin are found (:func:`.phases.heading`); the measurements are new unless it is
+    ``HEAD_TURN`` (an exact step's later stages). The flags are
+    :class:`.structures.Features`.
     """
     n = st.shape[0]
     law = md.law

@@ -399,8 +399,8 @@ def command(  # type: ignore[no-untyped-def]
         if dense is not None:
             sweep_dense_solve(w, lw, law, fm, md.solver)
         if circle is not None:
-            # The sweeps of the general dense solve: the trial schedule's one loop gives
-            # their numbers.
+            # The general dense solve's sweeps: the trial schedule's one loop computes the
+            # same expressions, so the schedules give the same numbers.
             sweep_dense_solve(w, lw, law, fm, md.solver)
         if sparse is not None:
             sweep_law_rhs(w, lw, law, md.adj, fm)
