@@ -466,6 +466,86 @@ def test_the_small_angle_polynomials_on_a_dense_grid() -> None:
     assert np.all(np.abs(got[:, 1] - np.cos(xs)) <= np.spacing(np.abs(np.cos(xs))))
 
 
+def _headings_with_rare_ones(seed: int, n: int) -> np.ndarray:
+    """Headings over every range :func:`encircle.trig.sincos` treats apart: small, large,
+    near multiples of pi/2, past the reduction's limit, and not finite."""
+    from encircle.trig import REDUCE_LIMIT
+
+    rng = np.random.default_rng(seed)
+    k = rng.integers(-(2**20) + 1, 2**20, n)
+    th = np.concatenate(
+        [
+            rng.uniform(-4.0, 4.0, n),
+            rng.uniform(-REDUCE_LIMIT, REDUCE_LIMIT, n),
+            k * (math.pi / 2),  # the remainder cancels here
+            rng.uniform(REDUCE_LIMIT, 1e12, 8) * rng.choice([-1.0, 1.0], 8),
+            [0.0, -0.0, 1e-300, np.nan, np.inf, -np.inf, REDUCE_LIMIT, -REDUCE_LIMIT],
+        ]
+    )
+    return th[rng.permutation(th.size)]
+
+
+def test_the_compiled_sincos_gives_numpys_to_the_bit() -> None:
+    """:func:`.trig.sincos` (scalar, compiled) and :func:`encircle.trig.sincos` (NumPy)
+    are one arithmetic: the same bits on every range, the library's where either says."""
+    import numba
+
+    from encircle.kernels.trig import fast_sincos, sincos
+    from encircle.trig import library, reduce_half_pi
+    from encircle.trig import sincos as np_sincos
+
+    @numba.njit
+    def both(xs, out, ok):  # type: ignore[no-untyped-def]
+        for i in range(xs.size):
+            out[i, 0], out[i, 1] = sincos(xs[i])
+            ok[i] = fast_sincos(xs[i])[2]
+
+    th = _headings_with_rare_ones(0, 20_000)
+    out = np.empty((th.size, 2))
+    ok = np.empty(th.size, dtype=np.bool_)
+    both(th, out, ok)
+    s, c = np_sincos(th)
+    np.testing.assert_array_equal(out[:, 0], s)
+    np.testing.assert_array_equal(out[:, 1], c)
+    with np.errstate(invalid="ignore"):
+        y0 = reduce_half_pi(th)[1]
+    np.testing.assert_array_equal(ok, ~library(th, y0))
+    assert (~ok).sum() > 20  # the rare cases were exercised
+
+
+def test_the_sampled_phases_give_the_vehicle_models_numbers_to_the_bit() -> None:
+    """The sampled tick's headings (:func:`.phases.virtual_points`, its second loop for the
+    rare headings included) and arcs (:func:`.phases.arc`, likewise for the half-angles)
+    are :func:`encircle.vehicles.virtual_point` and :func:`encircle.vehicles.arc_step`."""
+    from encircle.kernels import build
+    from encircle.kernels import phases as ph
+    from encircle.kernels.structures import HEAD_PLAIN, NW, OM, VVX, VVY, C, S, V
+    from encircle.layout import CHANNELS, POSE
+    from encircle.plan import make_plan
+    from encircle.vehicles import arc_step, virtual_point
+
+    law = build.model(make_plan(encircle.load_scenario("paper-sim-case1")), True).law
+    rng = np.random.default_rng(3)
+    for rare in (False, True):
+        th = _headings_with_rare_ones(1, 500) if rare else rng.uniform(-1e3, 1e3, 1500)
+        n = th.size
+        st_ = np.zeros((n, CHANNELS))
+        st_[:, POSE] = np.column_stack([rng.uniform(-5, 5, (n, 2)), th])
+        w = np.zeros((NW, n))
+        ph.virtual_points(0, n, st_, w, law, HEAD_PLAIN)
+        vv = virtual_point(st_[:, POSE], law.alpha, law.beta)
+        np.testing.assert_array_equal(w[VVX], vv[:, 0])
+        np.testing.assert_array_equal(w[VVY], vv[:, 1])
+        dt = 0.1
+        w[V] = rng.uniform(-2, 2, n)
+        # Half-angles past the reduction's limit and near multiples of pi/2 when rare.
+        w[OM] = np.where(rng.random(n) < 0.5, rng.uniform(-80, 80, n), 2 * th / dt)
+        want = arc_step(st_[:, POSE].copy(), w[V].copy(), w[OM].copy(), dt)
+        ph.arc(0, n, st_, w, dt)
+        np.testing.assert_array_equal(st_[:, POSE], want)
+        assert np.array_equal(np.isfinite(w[C]), np.isfinite(th)) and np.isfinite(w[S]).sum() > 0
+
+
 @settings(max_examples=50, deadline=None)
 @given(
     theta=st.floats(-1e4, 1e4),
@@ -474,7 +554,7 @@ def test_the_small_angle_polynomials_on_a_dense_grid() -> None:
 def test_a_later_stage_turns_the_steps_heading(theta: float, delta: float) -> None:
     """HEAD_TURN and HEAD_FIRST: cos and sin of theta + delta from the kept ones by the
     small turn delta (sincos past pi/4), within a few ulp of the library's at the rounded
-    heading."""
+    heading; the anchor is :func:`encircle.trig.sincos`'s pair."""
     from encircle.kernels import phases as ph
     from encircle.kernels.structures import (
         C0,
@@ -488,14 +568,18 @@ def test_a_later_stage_turns_the_steps_heading(theta: float, delta: float) -> No
         TH,
     )  # fmt: skip
     from encircle.layout import CHANNELS
+    from encircle.trig import sincos
 
     st_ = np.zeros((1, CHANNELS))
     w = np.zeros((NW, 1))
     st_[0, TH] = theta
     first = ph.heading(0, st_, w, HEAD_ANCHOR)
-    assert first == (math.cos(theta), math.sin(theta))
+    s0, c0 = sincos(theta)
+    assert first == (c0, s0)
     assert (w[C0, 0], w[S0, 0]) == first
-    tol = 4e-16 + math.ulp(theta)  # the stage heading theta + delta is itself rounded
+    # The stage heading theta + delta is itself rounded, and the anchor is within an ulp
+    # (at most 1.1e-16) of the library's.
+    tol = 5.2e-16 + math.ulp(theta)
     for turn, row in ((HEAD_TURN, DTH), (HEAD_FIRST, DSTEP)):
         w[C0, 0], w[S0, 0] = first
         w[row, 0] = delta

@@ -16,7 +16,10 @@ closed form
 after which the virtual point is a single integrator :math:`\dot r_{vv} = u`.
 
 All functions are pure and broadcast over leading axes: a pose array has
-shape ``(..., 3)`` holding ``[x, y, theta]`` (m, m, rad).
+shape ``(..., 3)`` holding ``[x, y, theta]`` (m, m, rad). A heading's cosine and sine
+come from :func:`encircle.trig.sincos`, the compiled kernels' arithmetic, so that
+these functions give the kernels' numbers to the bit (a run on robots, through the
+runtime, gives a simulation's).
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ScenarioError
+from .trig import sincos
 
 __all__ = [
     "VehicleParams",
@@ -91,8 +95,7 @@ def virtual_point(pose: np.ndarray, alpha: float, beta: float) -> np.ndarray:
     -------
     numpy.ndarray, shape (..., 2)
     """
-    c = np.cos(pose[..., 2])
-    s = np.sin(pose[..., 2])
+    s, c = sincos(pose[..., 2])
     out = np.empty((*pose.shape[:-1], 2), dtype=pose.dtype)
     out[..., 0] = pose[..., 0] + alpha * c - beta * s
     out[..., 1] = pose[..., 1] + alpha * s + beta * c
@@ -102,8 +105,7 @@ def virtual_point(pose: np.ndarray, alpha: float, beta: float) -> np.ndarray:
 def input_matrix(theta: np.ndarray, alpha: float, beta: float) -> np.ndarray:
     """The matrix :math:`B(\\theta)` of (8), shape ``theta.shape + (2, 2)``."""
     theta = np.asarray(theta, dtype=float)
-    c = np.cos(theta)
-    s = np.sin(theta)
+    s, c = sincos(theta)
     out = np.empty((*theta.shape, 2, 2))
     out[..., 0, 0] = c
     out[..., 0, 1] = -alpha * s - beta * c
@@ -131,8 +133,7 @@ def inverse_input(
     omega : numpy.ndarray, shape (...)
         Angular speed, rad/s.
     """
-    c = np.cos(theta)
-    s = np.sin(theta)
+    s, c = sincos(theta)
     # Times 1 / alpha, as the compiled kernels take it (the same rounding: a run on robots
     # gives a simulation's numbers to the bit).
     omega = (c * u[..., 1] - s * u[..., 0]) * (1.0 / alpha)
@@ -165,9 +166,10 @@ def saturate(
 
 def unicycle_rhs(theta: np.ndarray, v: np.ndarray, omega: np.ndarray) -> np.ndarray:
     """Right-hand side of the unicycle (4), shape ``theta.shape + (3,)``."""
+    s, c = sincos(theta)
     out = np.empty((*np.shape(theta), 3))
-    out[..., 0] = v * np.cos(theta)
-    out[..., 1] = v * np.sin(theta)
+    out[..., 0] = v * c
+    out[..., 1] = v * s
     out[..., 2] = omega
     return out
 
@@ -186,10 +188,10 @@ def arc_step(pose: np.ndarray, v: np.ndarray, omega: np.ndarray, h: float) -> np
     """
     theta = pose[..., 2]
     half = np.asarray(0.5 * omega * h, dtype=float)
-    ch, sh = np.cos(half), np.sin(half)
+    sh, ch = sincos(half)
     sinc = np.divide(sh, half, out=np.ones_like(half), where=half != 0.0)
     dist = v * h * sinc
-    c, s = np.cos(theta), np.sin(theta)
+    s, c = sincos(theta)
     out = np.empty_like(pose)
     out[..., 0] = pose[..., 0] + dist * (c * ch - s * sh)
     out[..., 1] = pose[..., 1] + dist * (s * ch + c * sh)

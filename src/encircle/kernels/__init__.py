@@ -45,8 +45,8 @@ only what the phases before it wrote (for the in-neighbours too):
 phase (:mod:`.phases`)          computes
 =============================  ==============================================================
 ``virtual_points``              :math:`r_{vv,i} = r_i + \mathrm{Rot}(\theta_i) r_d` (6),
-                                cos and sin of the heading (``heading``: turned by
-                                the RK4 stage's or step's increment, :mod:`.trig`)
+                                cos and sin of the heading (:mod:`.trig`; or turned by
+                                the RK4 stage's or step's increment, ``heading``)
 ``measure``                     the leaders' held measurements
                                 :math:`\tilde r_i = r_{obj}(t_s) + w_i` (32)
 ``track_samples``               estimated mode, at each new sensor sample: each leader's

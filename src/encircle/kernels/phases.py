@@ -67,6 +67,7 @@ from .structures import (
     GVY,
     HEAD_ANCHOR,
     HEAD_FIRST,
+    HEAD_PLAIN,
     HEAD_TURN,
     MX,
     MY,
@@ -130,7 +131,7 @@ from .structures import (
     S,
     V,
 )
-from .trig import SMALL_ANGLE, small_sincos
+from .trig import SMALL_ANGLE, fast_sincos, library_sincos, sincos, small_sincos
 
 __all__ = [
     "accumulate",
@@ -202,8 +203,8 @@ def neighbour_sums(i, w, adj, rx, ry):  # type: ignore[no-untyped-def]
 @jit(forceinline=True)
 def heading(i, st, w, turn):  # type: ignore[no-untyped-def]
     """(cos theta_i, sin theta_i) of vehicle i's heading in ``st``, as ``turn`` says
-    (:data:`.structures.HEAD_PLAIN` ...): sincos (sampled mode); at an exact step's first
-    stage, sincos (``HEAD_ANCHOR``) or the last step's ``w[C0], w[S0]`` turned by its
+    (:data:`.structures.HEAD_PLAIN` ...): :func:`.trig.sincos` (sampled mode); at an exact
+    step's first stage, sincos (``HEAD_ANCHOR``) or the last step's ``w[C0], w[S0]`` turned by its
     increment ``w[DSTEP]`` (``HEAD_FIRST``), kept in ``w[C0], w[S0]``; at its later stages
     those turned by the stage's increment ``w[DTH]`` (:mod:`.trig`). A turn that is not
     small takes sincos."""
@@ -219,9 +220,7 @@ def heading(i, st, w, turn):  # type: ignore[no-untyped-def]
                 w[C0, i] = c
                 w[S0, i] = s
             return c, s
-    th = st[i, TH]
-    c = math.cos(th)
-    s = math.sin(th)
+    s, c = sincos(st[i, TH])
     if turn == HEAD_ANCHOR or turn == HEAD_FIRST:  # the step's own, for its later stages
         w[C0, i] = c
         w[S0, i] = s
@@ -235,10 +234,28 @@ def virtual_points(lo, hi, st, w, law, turn):  # type: ignore[no-untyped-def]
 
     Writes ``w[C], w[S], w[VVX], w[VVY]``.
     """
+    if turn == HEAD_PLAIN or turn == HEAD_ANCHOR:
+        # Every heading's pair in a loop with no call (it vectorises), then the rare
+        # headings that need the library's.
+        rare = False
+        for i in range(lo, hi):
+            s, c, ok = fast_sincos(st[i, TH])
+            w[C, i] = c
+            w[S, i] = s
+            rare |= not ok
+        if rare:
+            for i in range(lo, hi):
+                w[S, i], w[C, i] = sincos(st[i, TH])
+        if turn == HEAD_ANCHOR:  # the step's own, for its later stages
+            for i in range(lo, hi):
+                w[C0, i] = w[C, i]
+                w[S0, i] = w[S, i]
+    else:
+        for i in range(lo, hi):
+            w[C, i], w[S, i] = heading(i, st, w, turn)
     for i in range(lo, hi):
-        c, s = heading(i, st, w, turn)
-        w[C, i] = c
-        w[S, i] = s
+        c = w[C, i]
+        s = w[S, i]
         w[VVX, i] = st[i, PX] + law.alpha * c - law.beta * s
         w[VVY, i] = st[i, PY] + law.alpha * s + law.beta * c
 
@@ -767,18 +784,34 @@ def arc(lo, hi, st, w, dt):  # type: ignore[no-untyped-def]
     h = omega dt / 2; its direction comes from cos/sin theta (``w[C], w[S]``, current)
     by the angle-sum formulas, so one sine-cosine pair per vehicle is enough.
     """
+    # The half-angles' pairs with no call (the loop vectorises); the rare arcs whose
+    # half-angle needs the library's pair (:func:`.trig.sincos`) in a second loop.
+    rare = False
     for i in range(lo, hi):
-        om = w[OM, i]
-        half = 0.5 * om * dt
-        ch = math.cos(half)
-        sh = math.sin(half)
-        sinc = sh / half if half != 0.0 else 1.0
-        dist = w[V, i] * dt * sinc
-        c = w[C, i]
-        s = w[S, i]
-        st[i, PX] = st[i, PX] + dist * (c * ch - s * sh)
-        st[i, PY] = st[i, PY] + dist * (s * ch + c * sh)
-        st[i, TH] = st[i, TH] + om * dt
+        half = 0.5 * w[OM, i] * dt
+        sh, ch, ok = fast_sincos(half)
+        if ok:
+            arc_move(i, st, w, dt, half, sh, ch)
+        rare |= not ok
+    if rare:
+        for i in range(lo, hi):
+            half = 0.5 * w[OM, i] * dt
+            sh, ch, ok = fast_sincos(half)
+            if not ok:
+                sh, ch = library_sincos(half)
+                arc_move(i, st, w, dt, half, sh, ch)
+
+
+@jit(forceinline=True)
+def arc_move(i, st, w, dt, half, sh, ch):  # type: ignore[no-untyped-def]
+    """Vehicle i's arc of :func:`arc`, from its half-angle and that angle's sine and cosine."""
+    sinc = sh / half if half != 0.0 else 1.0
+    dist = w[V, i] * dt * sinc
+    c = w[C, i]
+    s = w[S, i]
+    st[i, PX] = st[i, PX] + dist * (c * ch - s * sh)
+    st[i, PY] = st[i, PY] + dist * (s * ch + c * sh)
+    st[i, TH] = st[i, TH] + w[OM, i] * dt
 
 
 @jit(forceinline=True)

@@ -52,6 +52,7 @@ from ..results import Result
 from ..safety import neighbour_pairs
 from ..scenario import Scenario
 from ..targets import TargetState, virtual_target
+from ..trig import sincos
 from ..vehicles import arc_step, virtual_point
 from .agent import check_supported
 from .clock import NodeBase, NodeIO
@@ -350,7 +351,7 @@ class World(NodeBase):
         halt = self._halted()
         v = np.where(halt, 0.0, self.v)
         om = np.where(halt, 0.0, self.omega)
-        c, sn = np.cos(self.pose[:, 2]), np.sin(self.pose[:, 2])
+        sn, c = sincos(self.pose[:, 2])
         vel = np.column_stack(
             [
                 v * c - om * (vp.alpha * sn + vp.beta * c),
