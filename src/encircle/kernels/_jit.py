@@ -21,14 +21,15 @@ _HERE = Path(__file__).resolve().parent
 
 
 def _source_stamp() -> bytes | None:
-    """A hash of every kernels module and of the layouts and safety blocks they compile in
-    (None: no sources)."""
+    """A hash of every kernels module and of the layouts, safety blocks and sine-cosine
+    arithmetic they compile in (None: no sources)."""
     h = hashlib.sha256()
     try:
         for path in (
             *sorted(_HERE.glob("*.py")),
             _HERE.parent / "layout.py",
             _HERE.parent / "safety.py",
+            _HERE.parent / "trig.py",
         ):
             h.update(path.name.encode())
             h.update(path.read_bytes())
