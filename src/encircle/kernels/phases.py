@@ -203,11 +203,11 @@ def neighbour_sums(i, w, adj, rx, ry):  # type: ignore[no-untyped-def]
 @jit(forceinline=True)
 def heading(i, st, w, turn):  # type: ignore[no-untyped-def]
     """(cos theta_i, sin theta_i) of vehicle i's heading in ``st``, as ``turn`` says
-    (:data:`.structures.HEAD_PLAIN` ...): :func:`.trig.sincos` (sampled mode); at an exact
-    step's first stage, sincos (``HEAD_ANCHOR``) or the last step's ``w[C0], w[S0]`` turned by its
-    increment ``w[DSTEP]`` (``HEAD_FIRST``), kept in ``w[C0], w[S0]``; at its later stages
-    those turned by the stage's increment ``w[DTH]`` (:mod:`.trig`). A turn that is not
-    small takes sincos."""
+    (:data:`.structures.HEAD_PLAIN` ...): :func:`.trig.sincos` (``HEAD_PLAIN``); at an
+    exact step's first stage, sincos (``HEAD_ANCHOR``) or the last step's ``w[C0], w[S0]``
+    turned by its increment ``w[DSTEP]`` (``HEAD_FIRST``), kept in ``w[C0], w[S0]``; at its
+    later stages those turned by the stage's increment ``w[DTH]`` (:mod:`.trig`). A turn
+    that is not small takes sincos."""
     if turn == HEAD_TURN or turn == HEAD_FIRST:
         d = w[DTH, i] if turn == HEAD_TURN else w[DSTEP, i]
         if abs(d) <= SMALL_ANGLE:
@@ -229,10 +229,11 @@ def heading(i, st, w, turn):  # type: ignore[no-untyped-def]
 
 @jit(forceinline=True)
 def virtual_points(lo, hi, st, w, law, turn):  # type: ignore[no-untyped-def]
-    """Heading cosine and sine (:func:`heading`, ``turn``), and the virtual point
-    r_vv,i = r_i + Rot(theta_i) r_d (6).
+    """Heading cosine and sine, and the virtual point r_vv,i = r_i + Rot(theta_i) r_d (6).
 
-    Writes ``w[C], w[S], w[VVX], w[VVY]``.
+    With ``HEAD_PLAIN`` or ``HEAD_ANCHOR``, every heading's :func:`.trig.sincos` pair (a
+    vectorised loop, then the rare headings again; the anchor also into ``w[C0], w[S0]``);
+    with a turn, :func:`heading`. Writes ``w[C], w[S], w[VVX], w[VVY]``.
     """
     if turn == HEAD_PLAIN or turn == HEAD_ANCHOR:
         # Every heading's pair in a loop with no call (it vectorises), then the rare
