@@ -593,6 +593,78 @@ def test_a_later_stage_turns_the_steps_heading(theta: float, delta: float) -> No
         assert (w[C0, 0], w[S0, 0]) == kept
 
 
+@pytest.mark.parametrize("turn", ["HEAD_PLAIN", "HEAD_ANCHOR", "HEAD_FIRST", "HEAD_TURN"])
+def test_the_headings_pass_gives_every_vehicles_heading_to_the_bit(turn: str) -> None:
+    """phases.headings (a call-free first pass, then the rare vehicles again) writes each
+    vehicle's phases.heading, kept pair included, bit for bit, over small, large,
+    cancelling and non-finite turns and headings, and touches no vehicle outside lo..hi."""
+    from encircle.kernels import phases as ph
+    from encircle.kernels import structures as ks
+    from encircle.kernels.structures import C0, DSTEP, DTH, NW, S0, TH, C, S
+    from encircle.layout import CHANNELS
+
+    mode = getattr(ks, turn)
+    rng = np.random.default_rng(7)
+    theta = _headings_with_rare_ones(11, 300)
+    n = theta.size
+    st_ = np.zeros((n, CHANNELS))
+    st_[:, TH] = theta
+    w = np.zeros((NW, n))
+    w[C0], w[S0] = rng.normal(0.0, 1.0, (2, n))
+    turns = rng.uniform(-0.5, 0.5, n)
+    odd = rng.random(n) < 0.1  # turns past pi/4, and not finite
+    turns[odd] = rng.choice([0.79, -3.0, 40.0, np.inf, -np.inf, np.nan], odd.sum())
+    w[DTH] = turns
+    w[DSTEP] = rng.permutation(turns)
+    lo, hi = 3, n - 5
+    got = w.copy()
+    ph.headings(lo, hi, st_, got, mode)
+    want = w.copy()
+    for i in range(lo, hi):
+        want[C, i], want[S, i] = ph.heading(i, st_, want, mode)
+    np.testing.assert_array_equal(got, want)
+    assert mode in (ks.HEAD_PLAIN, ks.HEAD_TURN) or not np.array_equal(got[C0], w[C0])
+
+
+def test_the_stage_and_the_combination_are_the_tableaus_sums_elementwise() -> None:
+    """rk4.stage's Y + h k and rk4.combine's y + dt/6 (k1 + 2 k2 + 2 k3 + k4), in their flat
+    loops, are NumPy's same sums bit for bit on vehicles lo..hi (and the heading's
+    increments into w[DTH], w[DSTEP]); the other vehicles are not touched."""
+    from encircle.kernels import build, rk4
+    from encircle.kernels.structures import DSTEP, DTH, NL, NW, OM, TH
+    from encircle.layout import CHANNELS
+    from encircle.plan import make_plan
+
+    rng = np.random.default_rng(3)
+    n, lo, hi = 11, 2, 9
+    md = build.model(make_plan(encircle.load_scenario({"vehicles": {"count": n}})), True)
+    w = rng.normal(0.0, 1.0, (NW, n))
+    lw = rng.normal(0.0, 1.0, (NL, md.law.lead.size))
+    y = rng.normal(0.0, 5.0, (n, CHANNELS))
+    kout = np.zeros((n, CHANNELS))
+    ynext = np.full((n, CHANNELS), 7.0)
+    h = 0.005
+    w0 = w.copy()
+    rk4.stage(lo, hi, w, lw, md.law, md.formation, md.filter.on, kout, y, ynext, h)
+    part = slice(lo, hi)
+    np.testing.assert_array_equal(ynext[part], y[part] + h * kout[part])
+    assert (ynext[:lo] == 7.0).all() and (ynext[hi:] == 7.0).all()
+    np.testing.assert_array_equal(kout[part, TH], w0[OM, part])
+    np.testing.assert_array_equal(w[DTH, part], h * kout[part, TH])
+    np.testing.assert_array_equal(np.delete(w, DTH, axis=0), np.delete(w0, DTH, axis=0))
+
+    slopes = rng.normal(0.0, 1.0, (rk4.STAGES + 1, n, CHANNELS))
+    before = y.copy()
+    dt = 0.01
+    rk4.combine(lo, hi, y, slopes, dt, w)
+    k1, k2, k3, k4 = slopes[:4, part]
+    acc = rk4.B_NUM[0] * k1 + rk4.B_NUM[1] * k2
+    inc = (dt / rk4.B_DEN) * (acc + rk4.B_NUM[2] * k3 + rk4.B_NUM[3] * k4)
+    np.testing.assert_array_equal(y[part], before[part] + inc)
+    np.testing.assert_array_equal(w[DSTEP, part], inc[:, TH])
+    np.testing.assert_array_equal(np.delete(y, part, axis=0), np.delete(before, part, axis=0))
+
+
 def test_the_turned_headings_stay_those_of_the_recorded_headings() -> None:
     """Over Case 1's 5,000 steps (a sincos every ANCHOR_STEPS steps, turns in between),
     the virtual points r + Rot(theta) r_d agree with the recorded headings to 1e-13 m."""

@@ -143,6 +143,7 @@ __all__ = [
     "fixed_circle_inputs",
     "full_metrics_step",
     "heading",
+    "headings",
     "law_rhs",
     "leader_estimates",
     "leader_terms",
@@ -228,16 +229,18 @@ def heading(i, st, w, turn):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def virtual_points(lo, hi, st, w, law, turn):  # type: ignore[no-untyped-def]
-    """Heading cosine and sine, and the virtual point r_vv,i = r_i + Rot(theta_i) r_d (6).
+def headings(lo, hi, st, w, turn):  # type: ignore[no-untyped-def]
+    """Every vehicle's :func:`heading` into ``w[C], w[S]`` (and ``w[C0], w[S0]`` where it
+    keeps them), to the bit, in two passes.
 
-    With ``HEAD_PLAIN`` or ``HEAD_ANCHOR``, every heading's :func:`.trig.sincos` pair (a
-    vectorised loop, then the rare headings again; the anchor also into ``w[C0], w[S0]``);
-    with a turn, :func:`heading`. Writes ``w[C], w[S], w[VVX], w[VVY]``.
+    The first pass has no call and no branch per vehicle, so that it vectorises: every
+    heading's :func:`.trig.fast_sincos` pair (``HEAD_PLAIN``, ``HEAD_ANCHOR``), or every
+    turn by :func:`.trig.small_sincos` (``HEAD_TURN``, ``HEAD_FIRST``). It also notes
+    whether any vehicle needs the library's pair (a rare heading) or a sincos (a turn
+    that is not small, or not finite); only then does a second pass redo those vehicles
+    as :func:`heading` does.
     """
     if turn == HEAD_PLAIN or turn == HEAD_ANCHOR:
-        # Every heading's pair in a loop with no call (it vectorises), then the rare
-        # headings that need the library's.
         rare = False
         for i in range(lo, hi):
             s, c, ok = fast_sincos(st[i, TH])
@@ -252,8 +255,37 @@ def virtual_points(lo, hi, st, w, law, turn):  # type: ignore[no-untyped-def]
                 w[C0, i] = w[C, i]
                 w[S0, i] = w[S, i]
     else:
+        row = DTH if turn == HEAD_TURN else DSTEP
+        big = False
         for i in range(lo, hi):
-            w[C, i], w[S, i] = heading(i, st, w, turn)
+            d = w[row, i]
+            sd, cd = small_sincos(d)
+            c0 = w[C0, i]
+            s0 = w[S0, i]
+            c = c0 * cd - s0 * sd
+            s = s0 * cd + c0 * sd
+            w[C, i] = c
+            w[S, i] = s
+            if turn == HEAD_FIRST:
+                w[C0, i] = c
+                w[S0, i] = s
+            big |= not abs(d) <= SMALL_ANGLE
+        if big:
+            for i in range(lo, hi):
+                if not abs(w[row, i]) <= SMALL_ANGLE:
+                    s, c = sincos(st[i, TH])
+                    w[C, i] = c
+                    w[S, i] = s
+                    if turn == HEAD_FIRST:
+                        w[C0, i] = c
+                        w[S0, i] = s
+
+
+@jit(forceinline=True)
+def virtual_points(lo, hi, st, w, law, turn):  # type: ignore[no-untyped-def]
+    """Heading cosine and sine (:func:`headings`, ``turn`` as there), and the virtual point
+    r_vv,i = r_i + Rot(theta_i) r_d (6). Writes ``w[C], w[S], w[VVX], w[VVY]``."""
+    headings(lo, hi, st, w, turn)
     for i in range(lo, hi):
         c = w[C, i]
         s = w[S, i]
@@ -621,22 +653,23 @@ def fixed_circle_inputs(lo, hi, st, w, lw, law, fm, solver, turn):  # type: igno
     r"""The command of a fixed circle (16) with a common gain k, vehicle by vehicle.
 
     :func:`virtual_points`, :func:`enclosing_positions`, :func:`dense_solve` and
-    :func:`unicycle_inputs` in one loop: with R_i fixed and M^-1 K M = k I, vehicle i's
+    :func:`unicycle_inputs` in one loop after the headings (:func:`headings`, ``turn`` as
+    there): with R_i fixed and M^-1 K M = k I, vehicle i's
     input U_i = -k r_hat_i + (M^-1 B c)_i needs no other vehicle's state. The same
     expressions in the same order, so the same numbers. Needs the leaders' estimates
     (:func:`leader_estimates`) first.
     """
     k = solver.k
+    headings(lo, hi, st, w, turn)
     for i in range(lo, hi):
-        c, s = heading(i, st, w, turn)
+        c = w[C, i]
+        s = w[S, i]
         vx = st[i, PX] + law.alpha * c - law.beta * s
         vy = st[i, PY] + law.alpha * s + law.beta * c
         rx = fm.rfx[i]
         ry = fm.rfy[i]
         hx = vx - rx
         hy = vy - ry
-        w[C, i] = c
-        w[S, i] = s
         w[VVX, i] = vx
         w[VVY, i] = vy
         w[RX, i] = rx

@@ -26,6 +26,14 @@ step k records.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any, cast
+
+from numba import types
+from numba.core.extending import intrinsic
+from numba.core.imputils import impl_ret_borrowed
+from numba.np.arrayobj import make_array, populate_array
+
 from ._jit import jit
 from .phases import derivative
 from .structures import DSTEP, DTH, NCH, TH
@@ -44,33 +52,79 @@ B_NUM = (1.0, 2.0, 2.0, 1.0)
 B_DEN = 6.0
 
 
+@intrinsic
+def _flat_view(typingctx, a):  # type: ignore[no-untyped-def]
+    """A C-contiguous array's 1-D view of all its elements, in memory order.
+
+    ``reshape`` gives the same view through a call to Numba's C helper, at every stage of
+    every step; this only relabels the array's data pointer, size and meminfo.
+    """
+    if not isinstance(a, types.Array) or a.layout != "C":
+        return None
+    flat = types.Array(a.dtype, 1, "C")
+
+    def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
+        src = make_array(sig.args[0])(context, builder, args[0])
+        dst = make_array(flat)(context, builder)
+        populate_array(
+            dst,
+            data=src.data,
+            shape=[src.nitems],
+            strides=[src.itemsize],
+            itemsize=src.itemsize,
+            meminfo=src.meminfo,
+            parent=src.parent,
+        )
+        return impl_ret_borrowed(context, builder, flat, dst._getvalue())
+
+    return flat(a), codegen
+
+
+#: :func:`_flat_view` as the kernels call it, with the one argument (Numba passes the
+#: typing context).
+_flat = cast(Callable[[Any], Any], _flat_view)
+
+
 @jit(forceinline=True)
 def stage(lo, hi, w, lw, law, fm, filter_on, kout, y, ynext, h):  # type: ignore[no-untyped-def]
     """``kout`` = f(stage) from the command in ``w``; ``ynext`` = ``y`` + ``h`` ``kout``,
     and the heading's increment h omega into ``w[DTH]``.
 
-    ``kout``, ``y``, ``ynext``: (N, NCH).
+    ``kout``, ``y``, ``ynext``: (N, NCH), C-contiguous.
     """
     derivative(lo, hi, w, lw, law, fm, filter_on, kout)
+    # Vehicles lo..hi are one run of the arrays' memory: a flat loop over it vectorises,
+    # where a loop over the vehicles' seven channels did not.
+    kf = _flat(kout)
+    yf = _flat(y)
+    nf = _flat(ynext)
+    for e in range(lo * NCH, hi * NCH):
+        nf[e] = yf[e] + h * kf[e]
     for i in range(lo, hi):
-        for c in range(NCH):
-            inc = h * kout[i, c]
-            ynext[i, c] = y[i, c] + inc
-            if c == TH:
-                # The heading's increment, by which the next stage turns cos and sin
-                # (phases.heading).
-                w[DTH, i] = inc
+        # The heading's increment, by which the next stage turns cos and sin
+        # (phases.headings).
+        w[DTH, i] = h * kout[i, TH]
 
 
 @jit(inline="always")
 def combine(lo, hi, y, ks, dt, w):  # type: ignore[no-untyped-def]
     """y += dt / 6 (k1 + 2 k2 + 2 k3 + k4), and the heading's increment into ``w[DSTEP]``;
-    ``y`` (N, NCH), ``ks`` (>= 4, N, NCH)."""
+    ``y`` (N, NCH), ``ks`` (>= 4, N, NCH), both C-contiguous."""
+    yf = _flat(y)
+    k1 = _flat(ks[0])
+    k2 = _flat(ks[1])
+    k3 = _flat(ks[2])
+    k4 = _flat(ks[3])
+    for e in range(lo * NCH, hi * NCH):  # a flat loop, as in stage
+        yf[e] = yf[e] + _increment(k1[e], k2[e], k3[e], k4[e], dt)
     for i in range(lo, hi):
-        for c in range(NCH):
-            acc = B_NUM[0] * ks[0, i, c] + B_NUM[1] * ks[1, i, c]
-            acc = acc + B_NUM[2] * ks[2, i, c] + B_NUM[3] * ks[3, i, c]
-            inc = (dt / B_DEN) * acc
-            y[i, c] = y[i, c] + inc
-            if c == TH:
-                w[DSTEP, i] = inc  # by which the next step's first stage turns (phases.heading)
+        # By which the next step's first stage turns (phases.headings).
+        w[DSTEP, i] = _increment(ks[0, i, TH], ks[1, i, TH], ks[2, i, TH], ks[3, i, TH], dt)
+
+
+@jit(forceinline=True)
+def _increment(k1, k2, k3, k4, dt):  # type: ignore[no-untyped-def]
+    """dt / 6 (k1 + 2 k2 + 2 k3 + k4), with the weights B_NUM / B_DEN, in one order."""
+    acc = B_NUM[0] * k1 + B_NUM[1] * k2
+    acc = acc + B_NUM[2] * k3 + B_NUM[3] * k4
+    return (dt / B_DEN) * acc
