@@ -627,8 +627,8 @@ def test_the_headings_pass_gives_every_vehicles_heading_to_the_bit(turn: str) ->
 
 
 def test_the_stage_and_the_combination_are_the_tableaus_sums_elementwise() -> None:
-    """rk4.stage's Y + h k and rk4.combine's y + dt/6 (k1 + 2 k2 + 2 k3 + k4), in their flat
-    loops, are NumPy's same sums bit for bit on vehicles lo..hi (and the heading's
+    """rk4.stage's Y + h k and rk4.combine's y + dt/6 (k1 + 2 k2 + 2 k3 + k4) (a flat loop)
+    are NumPy's same sums bit for bit on vehicles lo..hi (and the heading's
     increments into w[DTH], w[DSTEP]); the other vehicles are not touched."""
     from encircle.kernels import build, rk4
     from encircle.kernels.structures import DSTEP, DTH, NL, NW, OM, TH

@@ -56,8 +56,8 @@ B_DEN = 6.0
 def _flat_view(typingctx, a):  # type: ignore[no-untyped-def]
     """A C-contiguous array's 1-D view of all its elements, in memory order.
 
-    ``reshape`` gives the same view through a call to Numba's C helper, at every stage of
-    every step; this only relabels the array's data pointer, size and meminfo.
+    ``reshape`` gives the same view through a call to Numba's C helper, at every step;
+    this only relabels the array's data pointer, size and meminfo.
     """
     if not isinstance(a, types.Array) or a.layout != "C":
         return None
@@ -90,20 +90,19 @@ def stage(lo, hi, w, lw, law, fm, filter_on, kout, y, ynext, h):  # type: ignore
     """``kout`` = f(stage) from the command in ``w``; ``ynext`` = ``y`` + ``h`` ``kout``,
     and the heading's increment h omega into ``w[DTH]``.
 
-    ``kout``, ``y``, ``ynext``: (N, NCH), C-contiguous.
+    ``kout``, ``y``, ``ynext``: (N, NCH). Vehicle by vehicle rather than as
+    :func:`combine`'s flat loop, which measured slower here on Case 1: its vector loads
+    read ``kout`` right after the derivative's element-by-element stores.
     """
     derivative(lo, hi, w, lw, law, fm, filter_on, kout)
-    # Vehicles lo..hi are one run of the arrays' memory: a flat loop over it vectorises,
-    # where a loop over the vehicles' seven channels did not.
-    kf = _flat(kout)
-    yf = _flat(y)
-    nf = _flat(ynext)
-    for e in range(lo * NCH, hi * NCH):
-        nf[e] = yf[e] + h * kf[e]
     for i in range(lo, hi):
-        # The heading's increment, by which the next stage turns cos and sin
-        # (phases.headings).
-        w[DTH, i] = h * kout[i, TH]
+        for c in range(NCH):
+            inc = h * kout[i, c]
+            ynext[i, c] = y[i, c] + inc
+            if c == TH:
+                # The heading's increment, by which the next stage turns cos and sin
+                # (phases.headings).
+                w[DTH, i] = inc
 
 
 @jit(inline="always")
@@ -115,7 +114,9 @@ def combine(lo, hi, y, ks, dt, w):  # type: ignore[no-untyped-def]
     k2 = _flat(ks[1])
     k3 = _flat(ks[2])
     k4 = _flat(ks[3])
-    for e in range(lo * NCH, hi * NCH):  # a flat loop, as in stage
+    # Vehicles lo..hi are one run of the arrays' memory: a flat loop over it vectorises,
+    # where a loop over the vehicles' seven channels did not.
+    for e in range(lo * NCH, hi * NCH):
         yf[e] = yf[e] + _increment(k1[e], k2[e], k3[e], k4[e], dt)
     for i in range(lo, hi):
         # By which the next step's first stage turns (phases.headings).
