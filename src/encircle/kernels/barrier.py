@@ -307,14 +307,14 @@ def _merge_sensed(i, n, w, sf, a, b, cx, cy, start, order, mask, cap):  # type: 
 
 
 @jit()
-def _filter_all(lo, hi, st, w, alpha, beta, sf, a, b, cx, cy, start, order, trow):  # type: ignore[no-untyped-def]
-    """:func:`filter_inputs` of the vehicles lo <= i < hi, every half-plane assembled."""
+def _filter_all(lo, hi, st, w, alpha, beta, sf, a, b, cx, cy, start, order, trow, apart):  # type: ignore[no-untyped-def]
+    """:func:`filter_inputs` of the vehicles lo <= i < hi, every half-plane assembled;
+    ``apart``: :func:`_apart` of the virtual points (False with the cell list)."""
     n = st.shape[0]
     mask = start.size - 2
     # Rows left for the sensed vehicles after the target, obstacles and speed limits
     # (build.scratch sizes them by a packing bound that a safe team never exceeds).
     cap = a.shape[1] - 5 - sf.obs.shape[0]
-    apart = False if sf.grid else _apart(w, n, sf.sensing2)
     for i in range(lo, hi):
         ai = a[i]
         bi = b[i]
@@ -403,12 +403,12 @@ def filter_inputs(lo, hi, st, w, alpha, beta, sf, a, b, cx, cy, start, order, tr
     exactly what :func:`_filter_all` returns; from the first vehicle that does not,
     :func:`_filter_all` (a call) filters the rest.
     """
+    # Once per call: it is every vehicle's test, and _filter_all's.
+    apart = False
+    if not sf.grid:
+        apart = _apart(w, st.shape[0], sf.sensing2)
     first = lo
-    if (
-        not sf.grid
-        and not (sf.vcap < math.inf or sf.wcap < math.inf)
-        and _apart(w, st.shape[0], sf.sensing2)
-    ):
+    if apart and not (sf.vcap < math.inf or sf.wcap < math.inf):
         while first < hi:
             if (sf.escape and w[ESC, first] != 0.0) or not _kept(first, w, sf, trow):
                 break
@@ -417,7 +417,7 @@ def filter_inputs(lo, hi, st, w, alpha, beta, sf, a, b, cx, cy, start, order, tr
             w[SST, first] = UNCHANGED
             first += 1
     if first < hi:
-        _filter_all(first, hi, st, w, alpha, beta, sf, a, b, cx, cy, start, order, trow)
+        _filter_all(first, hi, st, w, alpha, beta, sf, a, b, cx, cy, start, order, trow, apart)
 
 
 @jit(forceinline=True)
