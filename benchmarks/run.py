@@ -643,7 +643,12 @@ def _targets(p1: dict[str, Any], p2: dict[str, Any], results: dict[str, Any]) ->
         "fuses its independent sweeps (four instead of nine), and the fixed circle's "
         "sampled law reads each in-neighbour's r_hat and held input from one packed row "
         "(one cache line per link instead of four rows: the sums had been a third of "
-        "P3's sampled tick, stalled on those loads). For small teams in exact mode: "
+        "P3's sampled tick, stalled on those loads), and every heading's and half-angle's "
+        "sine and cosine come from `encircle.trig` (a reduction by pi/2 and fdlibm's "
+        "polynomials, the same bits in NumPy and in the kernels) in a loop with no call, "
+        "which vectorises, the rare headings that need the C library's redone in a second "
+        "loop (the library's `sincos` per vehicle had been 34 % of P3's sampled tick). "
+        "For small teams in exact mode: "
         "M U = q solved in closed form, U = R' - (M^-1 K M) r_hat + (M^-1 B) c (-k r_hat "
         "plus the leaders' terms for a common gain: no q, no neighbour sums, no N x N "
         "product), so that a fixed circle's command is one loop over the vehicles; the "
@@ -652,7 +657,11 @@ def _targets(p1: dict[str, Any], p2: dict[str, Any], results: dict[str, Any]) ->
         "fifth of Case 1's time, and a step's first stage turns the last step's (sincos "
         "every 16th step); the filter's measurement term once per step; omega of "
         "(10) times 1 / alpha (the division's latency was on every command's path); the "
-        "record allocated unfilled (the kernel writes every entry)."
+        "record allocated unfilled (the kernel writes every entry); every vehicle's "
+        "heading in a pass of its own before the fixed circle's command (no branch per "
+        "vehicle: the turns that are not small are redone after it), and RK4's "
+        "combination as one flat loop over the vehicles' state (about 5 % of Case 1 "
+        "together)."
     )
     return "\n".join(lines)
 
