@@ -45,8 +45,8 @@ only what the phases before it wrote (for the in-neighbours too):
 phase (:mod:`.phases`)          computes
 =============================  ==============================================================
 ``virtual_points``              :math:`r_{vv,i} = r_i + \mathrm{Rot}(\theta_i) r_d` (6),
-                                cos and sin of the heading (:mod:`.trig`; or turned by
-                                the RK4 stage's or step's increment, ``heading``)
+                                cos and sin of the heading (``headings``: :mod:`.trig`,
+                                or turned by the RK4 stage's or step's increment)
 ``measure``                     the leaders' held measurements
                                 :math:`\tilde r_i = r_{obj}(t_s) + w_i` (32)
 ``track_samples``               estimated mode, at each new sensor sample: each leader's
@@ -69,7 +69,7 @@ phase (:mod:`.phases`)          computes
                                 :math:`q` and no neighbour sums; on a fixed circle
                                 with a common gain ``fixed_circle_inputs`` does it
                                 with ``virtual_points``, ``enclosing_positions`` and
-                                ``unicycle_inputs`` in one loop
+                                ``unicycle_inputs`` in one loop after ``headings``
 ``sparse_solve``,               exact mode, large teams: :math:`U = M^{-1} q` by sparse
 ``iterative_solve``             triangular factors :math:`P_r M P_c = LU`, or GMRES
                                 preconditioned by Gauss-Seidel to the relative residual
