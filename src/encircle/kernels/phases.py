@@ -238,7 +238,7 @@ def headings(lo, hi, st, w, turn):  # type: ignore[no-untyped-def]
     turn by :func:`.trig.small_sincos` (``HEAD_TURN``, ``HEAD_FIRST``). It also notes
     whether any vehicle needs the library's pair (a rare heading) or a sincos (a turn
     that is not small, or not finite); only then does a second pass redo those vehicles
-    as :func:`heading` does.
+    by :func:`heading` itself.
     """
     if turn == HEAD_PLAIN or turn == HEAD_ANCHOR:
         rare = False
@@ -249,7 +249,7 @@ def headings(lo, hi, st, w, turn):  # type: ignore[no-untyped-def]
             rare |= not ok
         if rare:
             for i in range(lo, hi):
-                w[S, i], w[C, i] = sincos(st[i, TH])
+                w[C, i], w[S, i] = heading(i, st, w, turn)
         if turn == HEAD_ANCHOR:  # the step's own, for its later stages
             for i in range(lo, hi):
                 w[C0, i] = w[C, i]
@@ -271,14 +271,11 @@ def headings(lo, hi, st, w, turn):  # type: ignore[no-untyped-def]
                 w[S0, i] = s
             big |= not abs(d) <= SMALL_ANGLE
         if big:
+            # Only the vehicles whose turn is not small: the others' kept pair is already
+            # turned (HEAD_FIRST), and heading would turn it again.
             for i in range(lo, hi):
                 if not abs(w[row, i]) <= SMALL_ANGLE:
-                    s, c = sincos(st[i, TH])
-                    w[C, i] = c
-                    w[S, i] = s
-                    if turn == HEAD_FIRST:
-                        w[C0, i] = c
-                        w[S0, i] = s
+                    w[C, i], w[S, i] = heading(i, st, w, turn)
 
 
 @jit(forceinline=True)
