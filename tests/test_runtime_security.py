@@ -24,8 +24,10 @@ from encircle.runtime import Faults, Message, RuntimeConfig
 from encircle.runtime.keys import Keyring, init_team, issue
 from encircle.runtime.messages import (
     BOOT_SKEW,
+    MAX_RATE,
     ROS2_NAMES,
     SECURITY_REASONS,
+    SEQ_WINDOW,
     Rejected,
     SequenceGuard,
     encode,
@@ -138,26 +140,61 @@ def test_insecure_is_allowed_loudly() -> None:
 
 
 # ------------------------------------------------------------------ freshness
-def _state(boot: int, seq: int, tick: int = 1) -> Message:
+def _state(boot: int, seq: int, tick: int = 1, src: int = 1, stamp: float = 1.0) -> Message:
     body = {"r_vv": [0.0, 1.0], "R": [1.0, 0.0], "u": [0.0, 0.0]}
-    return Message("state", "blue", 1, boot, seq, 1.0, tick, 0.1, body)
+    return Message("state", "blue", src, boot, seq, stamp, tick, 0.1, body)
+
+
+def _refused(guard: SequenceGuard, k: str, msg: Message) -> str:
+    with pytest.raises(Rejected) as info:
+        guard.accept(k, msg)
+    return info.value.reason
 
 
 def test_a_huge_boot_does_not_lock_out_the_real_sender() -> None:
     now = 10**18
     guard = SequenceGuard(wall_ns=lambda: now)
     k = key("blue", "state", 1)
-    assert guard.check(k, _state(now - 100, 1))
+    assert guard.accept(k, _state(now - 100, 1))
     for boot in (now + BOOT_SKEW + 1, 2**63 - 1):
-        with pytest.raises(Rejected) as info:
-            guard.check(k, _state(boot, 1))
-        assert info.value.reason == "future"
-    assert guard.check(k, _state(now - 100, 2))  # the real sender goes on
-    with pytest.raises(Rejected, match="replayed"):
-        guard.check(k, _state(now - 100, 2))
-    assert guard.check(k, _state(now, 1))  # a real restart: a later boot, seq from 1
-    with pytest.raises(Rejected, match="replayed"):
-        guard.check(k, _state(now - 100, 3))  # the old incarnation is over
+        assert _refused(guard, k, _state(boot, 1)) == "future"
+    assert _refused(guard, k, _state(now - 100, 2, stamp=(now + BOOT_SKEW) / 1e9 + 1)) == "future"
+    assert guard.accept(k, _state(now - 100, 2))  # the real sender goes on
+    assert _refused(guard, k, _state(now - 100, 2)) == "replayed"
+    assert guard.accept(k, _state(now, 1))  # a real restart: a later boot, seq from 1
+    assert _refused(guard, k, _state(now - 100, 2)) == "replayed"  # an old message again
+
+
+def test_two_sources_for_one_identity_and_sequence_jumps_are_refused() -> None:
+    """A second boot that speaks while the first one does, a world that "restarts", and a
+    sequence number beyond the window are identity refusals; none moves the window."""
+    now, clock = 10**18, [0.0]
+    guard = SequenceGuard(wall_ns=lambda: now, clock=lambda: clock[0])
+    k = key("blue", "state", 1)
+    assert guard.accept(k, _state(now - 10**9, 1))
+    assert guard.accept(k, _state(now + 10**9, 1))  # a later boot (within the skew) takes over
+    # ... and the real one, still running, is a second source, every time it speaks.
+    assert _refused(guard, k, _state(now - 10**9, 2)) == "conflict"
+    assert _refused(guard, k, _state(now - 10**9, 3)) == "conflict"
+    assert _refused(guard, k, _state(now - 10**9, 1)) == "replayed"  # what it said before
+    # The world never restarts within a run.
+    w = key("blue", "clock", 0)
+    clk = Message("clock", "blue", 0, now - 5, 1, 1.0, 3, 0.3, {"done": False})
+    assert guard.accept(w, clk)
+    later = Message("clock", "blue", 0, now, 1, 1.0, 3, 0.3, {"done": True})
+    assert _refused(guard, w, later) == "conflict"
+    # A jump: at most SEQ_WINDOW plus MAX_RATE per second since the newest.
+    j = key("blue", "state", 2)
+    assert guard.accept(j, _state(now, 1, src=2))
+    assert _refused(guard, j, _state(now, 2 + SEQ_WINDOW, src=2)) == "jump"
+    assert _refused(guard, j, _state(now, 10**12, src=2)) == "jump"
+    assert guard.accept(j, _state(now, 1 + SEQ_WINDOW, src=2))  # lost messages leave gaps
+    clock[0] += 1.0
+    assert guard.accept(j, _state(now, 1 + 2 * SEQ_WINDOW + MAX_RATE, src=2))
+    # A first contact may not be further than the rate allows since the sender's boot.
+    f = key("blue", "state", 3)
+    assert _refused(guard, f, _state(now - 10**9, 10**9, src=3)) == "jump"
+    assert guard.accept(f, _state(now - 10**9, 3 * MAX_RATE, src=3))  # a late joiner
 
 
 # ------------------------------------------------------------------ secured runs
@@ -239,12 +276,16 @@ def test_a_peer_with_vehicle_2s_key_cannot_speak_for_others(keys: Path) -> None:
             n = receivers or _subscribers(team, k)
             expected[reason] += n
             team.bus.inject(k, hostile.seal(k, payload))
-        # Tampered copy of a real message, and one with no signature at all.
+        # A real message with a new sequence number (its signature no longer verifies),
+        # and one with no signature at all. (A plain copy of a real message is a replay,
+        # refused before any signature check.)
         real = next(p for k, p in reversed(team.bus.tap) if k == key("blue", "state", 1))
-        tampered = real.replace(b'"team":"blue"', b'"team":"blue" ', 1)
-        team.bus.inject(key("blue", "state", 1), tampered)
+        body, _, trailer = real.rpartition(b"\n")
+        seq = json.loads(body)["seq"]
+        tampered = body.replace(b'"seq":%d' % seq, b'"seq":%d' % (seq + 1))
+        team.bus.inject(key("blue", "state", 1), tampered + b"\n" + trailer)
         expected["signature"] += _subscribers(team, key("blue", "state", 1))
-        team.bus.inject(key("blue", "state", 1), real.rpartition(b"\n")[0])
+        team.bus.inject(key("blue", "state", 1), tampered)
         expected["unsigned"] += _subscribers(team, key("blue", "state", 1))
 
     team.run(hook=attack)
@@ -301,9 +342,9 @@ def test_the_world_bounds_every_command() -> None:
         k = key("blue", "cmd", 1)
         real = json.loads(next(p for kk, p in reversed(team.bus.tap) if kk == k))
         tick = team.world.tick
-        huge = {**real, "seq": real["seq"] + 100, "tick": tick, "v": 1e300, "omega": 1e300}
+        huge = {**real, "seq": real["seq"] + 10, "tick": tick, "v": 1e300, "omega": 1e300}
         team.bus.inject(k, json.dumps(huge).encode())
-        vec = {**real, "seq": real["seq"] + 101, "tick": tick, "u": [1e300, 0.0]}
+        vec = {**real, "seq": real["seq"] + 11, "tick": tick, "u": [1e300, 0.0]}
         team.bus.inject(k, json.dumps(vec).encode())
 
     team.run(hook=attack)
@@ -390,3 +431,48 @@ def test_a_restarted_leader_rejoins_with_its_filter_state() -> None:
     events = [(e["event"], e.get("vehicle")) for e in team.world.events]
     assert ("vehicle_resumed", 1) in events
     assert team.agents[1].ticks_computed > 10
+
+
+def test_a_takeover_a_sequence_jump_and_a_forged_clock_are_identity_refusals() -> None:
+    """Without keys, at tick 10: commands for vehicle 3 under a newer boot (a takeover),
+    vehicle 1's real boot with a huge sequence number, and the clock's ``done`` under a
+    second world boot and with a huge tick. The world stops vehicle 3 (it cannot tell
+    which source is real) and names it; vehicle 1 is not shut out; nobody stops early."""
+    team = Team(EXPERIMENT, RuntimeConfig(team="blue"))
+
+    @team.once_at(10)
+    def attack(now: float) -> None:
+        k1 = key("blue", "state", 1)
+        real = json.loads(next(p for kk, p in reversed(team.bus.tap) if kk == k1))
+        huge = {**real, "seq": real["seq"] + 10**9, "r_vv": [40.0, 40.0]}
+        team.bus.inject(k1, json.dumps(huge).encode())
+        k3 = key("blue", "cmd", 3)
+        takeover = {"v": 0.5, "omega": 1.0, "u": [0.5, 0.0], "R": [0.0, 0.0]}
+        team.bus.inject(k3, _forge("cmd", 3, 5, 1, team.world.tick, takeover))
+        kc = key("blue", "clock", 0)
+        team.bus.inject(kc, _forge("clock", 0, 5, 1, team.world.tick, {"done": True}))
+        clk = json.loads(next(p for kk, p in reversed(team.bus.tap) if kk == kc))
+        far = {**clk, "seq": clk["seq"] + 5, "tick": 10**6, "done": True}
+        team.bus.inject(kc, json.dumps(far).encode())
+
+    team.run(hook=attack)
+    w = team.world
+    assert attack.done and w.done and w.phase == "finished"
+    assert all(a.ticks_computed > 40 for a in team.agents.values())  # nobody stopped early
+    # Vehicle 3: its real agent spoke after the takeover; the world stopped it and says so.
+    assert w.rejected["conflict"] >= 1 and 3 in w.conflicted
+    assert w.summary()["refused_from"]["vehicle-3"]["conflict"] >= 1
+    stop = [e for e in w.events if e["event"] == "vehicle_stopped" and e.get("reason")]
+    assert [e["vehicle"] for e in stop] == [3]
+    v3 = w.result().data["v"][0, :, 2]
+    assert np.all(v3[-50:] == 0.0) and w.missed[2] == 0
+    # Vehicle 1's huge sequence number was refused at its out-neighbour, not recorded.
+    a2 = team.agents[2]
+    assert a2.rejected["jump"] == 1 and a2.summary()["refused_from"]["vehicle-1"]["jump"] == 1
+    assert not [e for e in a2.events if e["event"] == "neighbour_dropped"]
+    # The forged clock: a second world (conflict) and a tick after the run's end (ahead).
+    for a in team.agents.values():
+        assert a.rejected["conflict"] == 1 and a.rejected["ahead"] == 1, a.rejected
+    # The other vehicles ran as they would have: vehicle 3 stopping changes their inputs,
+    # but nothing the attacker sent reached them.
+    assert np.isfinite(w.result().data["x"]).all()

@@ -217,6 +217,9 @@ class Agent(NodeBase):
         self.last_world = 0.0
         self.ticks_computed = 0
         self.waits_expired = 0
+        #: In-neighbours ignored for the rest of the run, and why.
+        self.isolated: dict[int, str] = {}
+        self.last_tick = grid.n_steps // grid.sub
 
     # -------------------------------------------------------------- node API
     def start(self, now: float) -> None:
@@ -281,24 +284,44 @@ class Agent(NodeBase):
                 self.done = True
 
     def ahead(self, msg: Message) -> bool:
-        # Before its first tick an agent (e.g. a restarted one) takes the world's tick as it is.
-        return self.started and msg.type in ("obs", "state") and msg.tick > self.tick + AHEAD_TICKS
+        # Before its first tick an agent (e.g. a restarted one) takes the world's tick as it
+        # is (bounded by the run's last tick).
+        return (
+            self.started
+            and msg.type in ("obs", "state", "clock")
+            and msg.tick > self.tick + AHEAD_TICKS
+        )
+
+    def on_conflict(self, src: int) -> None:
+        """Two sources speak for ``src``: a neighbour is isolated (its link treated as
+        lost for the rest of the run); a second world is refused, the first one kept."""
+        super().on_conflict(src)
+        self.isolate(src, "conflict")
+
+    def isolate(self, j: int, why: str) -> None:
+        """Ignore in-neighbour ``j`` for the rest of the run, as a lost link: it leaves
+        the sums at once (deg_i renormalised), and is named in the summary."""
+        if j == 0 or j in self.isolated or j not in self.row.in_neighbours:
+            return
+        self.isolated[j] = why
+        self.neighbours.pop(j, None)
+        self.active.discard(j)
+        self.event("neighbour_isolated", neighbour=j, tick=self.tick, reason=why)
+        if self.waiting:
+            self._maybe_compute(self._now)
 
     # ------------------------------------------------------------ the tick
     def _on_obs(self, msg: Message, now: float) -> None:
         if msg.tick <= self.tick:
             return
         if self.safety is not None and "proximity" not in msg.body:
-            self.rejected["malformed"] += 1
-            self.event("rejected", reason="malformed", key="obs", detail="obs without proximity")
+            self.refuse("malformed", "obs", "obs without proximity")
             return
         if self.row.leader and ("meas" not in msg.body or "target" not in msg.body):
-            self.rejected["malformed"] += 1
-            self.event("rejected", reason="malformed", key="obs", detail="leader obs without meas")
+            self.refuse("malformed", "obs", "leader obs without meas")
             return
         if self.view is not None and "members" not in msg.body:
-            self.rejected["malformed"] += 1
-            self.event("rejected", reason="malformed", key="obs", detail="obs without members")
+            self.refuse("malformed", "obs", "obs without members")
             return
         if self.waiting:
             # The next observation came before the neighbours did: finish the old tick.
@@ -353,6 +376,9 @@ class Agent(NodeBase):
             gone = [int(v) + 1 for v in np.flatnonzero(~team.present(s))]
             self.event("membership", tick=k, absent=gone)
         self.on_links, on_target = team.in_graph(s)
+        if self.isolated:
+            # An isolated neighbour's link is out of the graph, as a lost vehicle's is.
+            self.on_links &= ~np.isin(team.senders + 1, list(self.isolated))
         self.here = bool(team.present(s)[team.i])
         d = self.on_links.size
         lane = np.array([d])
@@ -410,7 +436,7 @@ class Agent(NodeBase):
 
     def _on_state(self, msg: Message, now: float) -> None:
         j = msg.src
-        if j not in self.row.in_neighbours:
+        if j not in self.row.in_neighbours or j in self.isolated:
             return
         xc = msg.vec("xc")
         meas = msg.vec("meas")
@@ -608,6 +634,7 @@ class Agent(NodeBase):
             last_tick=self.tick,
             waits_expired=self.waits_expired,
             faults=getattr(self.net, "counts", {}),
+            isolated={str(j): why for j, why in self.isolated.items()},
         )
         if self.view is not None:
             out["links_down"] = self.view.links_down

@@ -21,7 +21,17 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from .messages import REJECT_REASONS, Message, Rejected, SequenceGuard, decode, encode, key
+from .messages import (
+    IDENTITY_REASONS,
+    REJECT_REASONS,
+    Message,
+    Rejected,
+    SequenceGuard,
+    decode,
+    encode,
+    excerpt,
+    key,
+)
 from .transport import Transport
 
 if TYPE_CHECKING:
@@ -31,6 +41,12 @@ __all__ = ["NodeBase", "NodeIO", "run_node"]
 
 #: Longest sleep of the loop between checks, s (keeps shutdown responsive).
 MAX_SLEEP = 0.05
+
+#: Events a node keeps (and logs); the rest are counted by kind.
+MAX_EVENTS = 2000
+
+#: Refusals of each reason a node keeps as events (and logs); the rest are counted.
+MAX_REFUSAL_RECORDS = 50
 
 
 @dataclass
@@ -76,7 +92,13 @@ class NodeBase:
         self.done = False
         self.guard = SequenceGuard()
         self.rejected: Counter[str] = Counter({r: 0 for r in REJECT_REASONS})
+        self.refused_from: dict[str, Counter[str]] = {}
+        #: Senders two sources spoke for (an identity conflict): no longer trusted.
+        self.conflicted: set[int] = set()
+        #: The run's last tick: no message is for a later one.
+        self.last_tick = 2**63
         self.events: list[dict[str, Any]] = []
+        self.events_dropped: Counter[str] = Counter()
         self._seq: dict[str, int] = {}
         self._log = log if log is not None else _stderr
         self._wall: Callable[[], float] = time.time
@@ -100,47 +122,111 @@ class NodeBase:
         """Decode, validate, authenticate and sequence-check a message; count and log a
         rejection.
 
-        On a secured node the signature is checked against the sender the
-        message claims to be before its sequence numbers are recorded, so a
-        forgery cannot move the sender's freshness window.
+        In order: the size (before decoding), the schema, a replay or reordering of
+        the current boot (cheap, before any signature check), on a secured node the
+        signature against the sender the message claims to be, the tick, then the
+        identity and freshness rules (:class:`~.messages.SequenceGuard`); only then is
+        the message recorded as its sender's newest, so that no forgery moves the
+        sender's freshness window.
         """
+        msg: Message | None = None
         try:
             if self.keyring is None:
                 msg = decode(payload, key_expr, self.team)
             else:
-                from .keys import identity, split_signed
+                from .keys import split_signed
 
                 msg = decode(split_signed(payload), key_expr, self.team)
-                try:
-                    self.keyring.open(key_expr, payload, identity(msg.src))
-                except ValueError as exc:
-                    raise Rejected(str(exc), f"{key_expr} claims {identity(msg.src)}") from None
-            if self.ahead(msg):
+            stale = self.guard.stale(key_expr, msg)
+            if stale is not None:
+                raise stale
+            if self.keyring is not None:
+                self._authenticate(key_expr, payload, msg)
+            if msg.tick > self.last_tick or self.ahead(msg):
                 # Refused before its sequence number is recorded: acting on it, or
                 # recording it, would make the real messages of the next ticks look old.
                 raise Rejected("ahead", f"tick {msg.tick} on {key_expr}")
             self.guard.check(key_expr, msg)
         except Rejected as exc:
-            self.rejected[exc.reason] += 1
-            self.event("rejected", reason=exc.reason, key=key_expr, detail=str(exc))
+            self.refuse(exc.reason, key_expr, str(exc), None if msg is None else msg.src)
+            if exc.reason == "conflict" and msg is not None:
+                self.on_conflict(msg.src)
             return None
+        self.guard.record(key_expr, msg)
         return msg
+
+    def _authenticate(self, key_expr: str, payload: bytes, msg: Message) -> None:
+        from .keys import identity
+
+        assert self.keyring is not None
+        try:
+            self.keyring.open(key_expr, payload, identity(msg.src))
+        except ValueError as exc:
+            raise Rejected(str(exc), f"{key_expr} claims {identity(msg.src)}") from None
+
+    def refuse(self, reason: str, key_expr: str, detail: str, src: int | None = None) -> None:
+        """Count a refused message and keep a bounded record of it.
+
+        Every refusal is counted (``rejected``; and by the identity the message
+        claims, ``refused_from``, for the refusals that say someone else speaks for
+        it); the first :data:`MAX_REFUSAL_RECORDS` of each reason are also events and
+        log lines, which keep a short excerpt of the key and the detail, never the
+        input.
+        """
+        self.rejected[reason] += 1
+        if src is not None and reason in IDENTITY_REASONS:
+            from .keys import identity
+
+            who = self.refused_from.setdefault(identity(src), Counter())
+            who[reason] += 1
+        if self.rejected[reason] <= MAX_REFUSAL_RECORDS:
+            self.event("rejected", reason=reason, key=excerpt(key_expr), detail=excerpt(detail))
+
+    def on_conflict(self, src: int) -> None:
+        """Two sources speak for ``src``: record it (once); nodes also stop trusting it."""
+        if src not in self.conflicted:
+            self.conflicted.add(src)
+            from .keys import identity
+
+            self.event("identity_conflict", identity=identity(src))
 
     def ahead(self, msg: Message) -> bool:
         """Whether ``msg`` is for a tick too far ahead of this node's (none by default)."""
         return False
 
     def event(self, what: str, **info: Any) -> None:
-        """Record an event and log it as one line."""
+        """Record an event and log it as one line.
+
+        At most :data:`MAX_EVENTS` are kept and logged; the others are counted by
+        kind (``events_dropped``).
+        """
+        if len(self.events) >= MAX_EVENTS:
+            self.events_dropped[what] += 1
+            if sum(self.events_dropped.values()) == 1:
+                self._log(f"[{self._who()}] events beyond {MAX_EVENTS} are counted only")
+            return
         entry = {"event": what, "node": self.src, "at": round(self._now, 6), **info}
         self.events.append(entry)
         detail = " ".join(f"{k}={v}" for k, v in info.items())
-        who = "world" if self.src == 0 else f"agent {self.src}"
-        self._log(f"[{who}] {what} {detail}".rstrip())
+        self._log(f"[{self._who()}] {what} {detail}".rstrip())
+
+    def _who(self) -> str:
+        return "world" if self.src == 0 else f"agent {self.src}"
 
     def summary(self) -> dict[str, Any]:
         """Counters of the node, JSON-ready."""
-        return {"rejected": dict(self.rejected), "events": self.events}
+        rejected = Counter(self.rejected)
+        dropped = getattr(self.net, "dropped", None)
+        if dropped:
+            # Refused by the transport before they reached the node (rate, size).
+            rejected.update(dropped)
+        return {
+            "rejected": dict(rejected),
+            "refused_from": {who: dict(c) for who, c in self.refused_from.items()},
+            "conflicts": sorted(self.conflicted),
+            "events": self.events,
+            "events_dropped": dict(self.events_dropped),
+        }
 
 
 def _stderr(line: str) -> None:

@@ -29,6 +29,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import Counter
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -107,7 +108,9 @@ def _transport(
     if keys is not None:
         acl = acl_rules(config.team, {n: _publishers(config.team, n) for n in keys.identities})
         security = Security(str(keys.tls.ca), str(keys.tls.key), str(keys.tls.cert), acl)
-    net: Transport = ZenohTransport(listen, config.connect, security, config.zenoh_config)
+    net: Transport = ZenohTransport(
+        listen, config.connect, security, config.zenoh_config, insecure=config.insecure
+    )
     if config.faults.active:
         net = FaultyTransport(net, config.faults, fault_rng(fault_seed, src), time.monotonic)
     return net
@@ -115,8 +118,14 @@ def _transport(
 
 def insecure_warning(config: RuntimeConfig) -> str | None:
     """The warning to print when ``--insecure`` exposes an unauthenticated team."""
-    exposed = [ep for ep in (*config.listen, *config.connect) if not is_loopback(ep)]
-    if config.keys is not None or not exposed:
+    exposed = []
+    if config.keys is None:
+        exposed = [ep for ep in (*config.listen, *config.connect) if not is_loopback(ep)]
+    if config.insecure and config.zenoh_config is not None:
+        from .transport import file_exposure
+
+        exposed += file_exposure(config.zenoh_config, secured=config.keys is not None)
+    if not exposed:
         return None
     return (
         f"WARNING: --insecure: anyone who can reach {', '.join(exposed)} can join team "
@@ -640,6 +649,10 @@ def launch(
     if not sc.allow_unstable:
         check_sampled_stability(make_plan(sc))
     cfg = team_endpoints(config or RuntimeConfig())
+    if cfg.zenoh_config is not None and not cfg.insecure:
+        from .transport import file_exposure, refuse_exposure
+
+        refuse_exposure(file_exposure(cfg.zenoh_config, secured=cfg.keys is not None))
     n = sc.vehicles.count
     for k in kills:
         if not 1 <= k.vehicle <= n:
@@ -825,6 +838,7 @@ def _health(
     if refused:
         detail = ", ".join(f"{r} {c}" for r, c in security.items() if c)
         problems.append(f"security: {refused} messages refused ({detail})")
+    problems += _identity_lines(world, agents)
     clipped = sum(int(c) for c in world.get("commands_clipped", {}).values())
     if clipped:
         problems.append(f"commands: the world clipped {clipped} commands to its limits")
@@ -849,6 +863,26 @@ def _health(
             f"world: the run is incomplete ({world.get('steps_recorded', 0)} steps recorded)"
         )
     return Health(tuple(problems), security, clipped, missed, died)
+
+
+def _identity_lines(world: dict[str, Any], agents: dict[int, list[dict[str, Any]]]) -> list[str]:
+    """One line per identity that another source spoke for (a second boot, a sequence
+    jump, a boot or stamp in the future), with the nodes that saw it."""
+    seen: dict[str, Counter[str]] = {}
+    where: dict[str, set[str]] = {}
+    nodes = [("world", world)] + [(f"agent {i}", s) for i, incs in agents.items() for s in incs]
+    for name, summary in nodes:
+        for who, counts in summary.get("refused_from", {}).items():
+            seen.setdefault(who, Counter()).update({r: int(c) for r, c in counts.items()})
+            where.setdefault(who, set()).add(name)
+    lines = []
+    for who in sorted(seen):
+        detail = ", ".join(f"{r} {c}" for r, c in sorted(seen[who].items()) if c)
+        lines.append(
+            f"identity: {who} was spoken for by another source ({detail}; seen by "
+            f"{', '.join(sorted(where[who]))})"
+        )
+    return lines
 
 
 def _read_json(path: Path) -> dict[str, Any]:

@@ -15,6 +15,7 @@ counted, logged and never acted on.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 import time
@@ -27,13 +28,17 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 __all__ = [
     "AHEAD_TICKS",
     "BOOT_SKEW",
+    "IDENTITY_REASONS",
     "MAX_MEMBERS",
     "MAX_NEARBY",
+    "MAX_PAYLOAD",
+    "MAX_RATE",
     "REJECT_REASONS",
     "ROS2_NAMES",
     "SCHEMAS",
     "SCHEMA_VERSION",
     "SECURITY_REASONS",
+    "SEQ_WINDOW",
     "Change",
     "Members",
     "Message",
@@ -43,6 +48,7 @@ __all__ = [
     "SequenceGuard",
     "decode",
     "encode",
+    "excerpt",
     "key",
     "ros2_msg",
 ]
@@ -51,6 +57,8 @@ SCHEMA_VERSION = 1
 
 #: Why a message can be refused (the keys of every node's rejection counter).
 REJECT_REASONS = (
+    "oversize",  # larger than the message type's MAX_PAYLOAD, refused before decoding
+    "rate",  # beyond the per-key rate limit (MAX_RATE), dropped before decoding
     "malformed",  # not JSON, not an object, a missing, unknown or mistyped field
     "version",  # schema version other than SCHEMA_VERSION
     "size",  # a vector of the wrong length
@@ -60,9 +68,12 @@ REJECT_REASONS = (
     "unsigned",  # a secured node got a message without a signature
     "unauthorized",  # signed by an identity that may not publish this message
     "signature",  # the signature does not verify against the claimed sender's certificate
-    "future",  # a boot (incarnation) later than the receiver's clock allows
-    "ahead",  # a tick far ahead of the receiver's
+    "future",  # a boot or a stamp later than the receiver's clock allows (BOOT_SKEW)
+    "conflict",  # two incarnations (boots) speak for one identity at the same time
+    "jump",  # a sequence number further ahead of the newest than SEQ_WINDOW allows
+    "ahead",  # a tick far ahead of the receiver's, or after the run's last tick
     "bounds",  # a command outside the hard limits of the world
+    "implausible",  # a neighbour's state or an observation that no honest run produces
     "replayed",  # sequence number already seen (duplicate or replay)
     "out_of_order",  # sequence number below the newest one seen, or a tick already closed
 )
@@ -71,13 +82,36 @@ REJECT_REASONS = (
 #: (duplicates, reordering, late messages) cause the others.
 SECURITY_REASONS = tuple(r for r in REJECT_REASONS if r not in ("replayed", "out_of_order"))
 
-#: A boot may be at most this far ahead of the receiver's wall clock, ns: a
-#: restart is recognised by its later boot, and an absurd boot cannot make
-#: every later message of the real sender look like a replay.
+#: The refusals that say someone else speaks for the identity the message claims
+#: (named in the run's health by that identity).
+IDENTITY_REASONS = ("future", "conflict", "jump")
+
+#: A boot or a stamp may be at most this far ahead of the receiver's wall clock, ns:
+#: a restart is recognised by its later boot, and an absurd boot cannot make every
+#: later message of the real sender look like a replay.
 BOOT_SKEW = 5_000_000_000
 
 #: A tick more than this far ahead of the receiver's is refused.
 AHEAD_TICKS = 16
+
+#: Most messages per second a receiver takes on one key expression (a token bucket
+#: of this rate and a burst of MAX_RATE // 10 in front of the decoder), and the rate
+#: at which a sender's sequence numbers may run ahead (:class:`SequenceGuard`).
+#: Every key carries at most one message per tick and sender.
+MAX_RATE = 2000
+
+#: A sequence number may run this far ahead of the newest one seen on its key, plus
+#: MAX_RATE per second since that one arrived (lost messages leave gaps; a sender
+#: cannot have sent faster than the rate limit lets through).
+SEQ_WINDOW = 64
+
+#: Largest payload of each message type, bytes, refused before decoding. A state,
+#: a command, a hello or a clock message is under 1 kB (signature included); an
+#: observation carries at most MAX_NEARBY vehicles and MAX_MEMBERS changes.
+MAX_PAYLOAD = {"hello": 4096, "state": 4096, "cmd": 4096, "clock": 4096, "obs": 2**20}
+
+#: Characters of a refused input kept in its record (with a digest of the whole).
+EXCERPT = 48
 
 TYPES = ("hello", "obs", "state", "cmd", "clock")
 WORLD_TYPES = ("obs", "clock")
@@ -253,6 +287,19 @@ def key(team: str, kind: str, src: int | str) -> str:
     return f"encircle/{team}/{kind}/{src}"
 
 
+def excerpt(data: bytes | str) -> str:
+    """What a refusal record keeps of an input: a short prefix and a digest, never the input.
+
+    ``repr`` of at most :data:`EXCERPT` characters, then the length and the first 16
+    hex digits of the input's SHA-256 (enough to match a record to a capture).
+    """
+    raw = data if isinstance(data, bytes) else data.encode(errors="replace")
+    head = raw[:EXCERPT].decode(errors="replace")
+    if len(raw) <= EXCERPT:
+        return repr(head)
+    return f"{head!r}... ({len(raw)} bytes, sha256 {hashlib.sha256(raw).hexdigest()[:16]})"
+
+
 class Rejected(ValueError):
     """A message refused by :func:`decode`, a signature check or a :class:`SequenceGuard`."""
 
@@ -302,20 +349,21 @@ def encode(msg: Message) -> bytes:
 def _reason(exc: ValidationError) -> Rejected:
     """The reason of the first validation error (a model error names the field)."""
     err = exc.errors(include_url=False)[0]
-    loc = ".".join(str(p) for p in err["loc"][1:]) or "message"
+    loc = excerpt(".".join(str(p) for p in err["loc"][1:]) or "message")
     kind = err["type"]
     if err["loc"][1:2] == ("schema",):
-        version = err.get("input")
-        return Rejected("version", f"schema version {version!r}, expected {SCHEMA_VERSION}")
+        version = excerpt(repr(err.get("input")))
+        return Rejected("version", f"schema version {version}, expected {SCHEMA_VERSION}")
     if kind == "finite_number":
-        return Rejected("nonfinite", f"field {loc!r} is not finite")
+        return Rejected("nonfinite", f"field {loc} is not finite")
     if kind in ("too_long", "too_short") or (kind == "missing" and isinstance(err["loc"][-1], int)):
-        return Rejected("size", f"field {loc!r} has the wrong number of entries")
+        return Rejected("size", f"field {loc} has the wrong number of entries")
     if kind in ("union_tag_invalid", "union_tag_not_found"):
-        return Rejected("malformed", f"type {err.get('input')!r}, expected one of {TYPES}")
+        kind = excerpt(repr(err.get("input")))
+        return Rejected("malformed", f"type {kind}, expected one of {TYPES}")
     if kind == "json_invalid":
         return Rejected("malformed", "not JSON")
-    return Rejected("malformed", f"field {loc!r}: {err['msg']}")
+    return Rejected("malformed", f"field {loc}: {excerpt(err['msg'])}")
 
 
 def decode(payload: bytes, key_expr: str, team: str) -> Message:
@@ -333,16 +381,19 @@ def decode(payload: bytes, key_expr: str, team: str) -> Message:
     """
     parts = key_expr.split("/")
     if len(parts) != 4 or parts[0] != "encircle":
-        raise Rejected("team", f"key {key_expr!r} is not under encircle/{team}/")
+        raise Rejected("team", f"key {excerpt(key_expr)} is not under encircle/{team}/")
     if parts[1] != team:
-        raise Rejected("team", f"key {key_expr!r} belongs to team {parts[1]!r}, not {team!r}")
+        raise Rejected("team", f"key {excerpt(key_expr)} is not team {team!r}'s")
+    limit = MAX_PAYLOAD.get(parts[2], min(MAX_PAYLOAD.values()))
+    if len(payload) > limit:
+        raise Rejected("oversize", f"{len(payload)} bytes on {key_expr}, at most {limit}")
     try:
         model: Any = _ANY.validate_json(payload)
     except ValidationError as exc:
         raise _reason(exc) from None
     kind = model.type
     if model.team != team:
-        raise Rejected("team", f"team field {model.team!r}, expected {team!r}")
+        raise Rejected("team", f"team field {excerpt(model.team)}, expected {team!r}")
     if parts[2] != kind:
         raise Rejected("malformed", f"a {kind!r} message on key {key_expr!r}")
     if kind in WORLD_TYPES:
@@ -369,39 +420,113 @@ def decode(payload: bytes, key_expr: str, team: str) -> Message:
     )
 
 
-class SequenceGuard:
-    """Per-(sender, key) replay and reordering check.
+@dataclass
+class _Incarnation:
+    """What a receiver knows of one boot of one sender: its newest ``seq`` per key and
+    the receiver's clock (monotonic, s) when that one arrived."""
 
-    A message is fresh when its ``boot`` is newer than the newest boot seen
-    from that sender on that key, or equal with a larger ``seq``. A smaller
-    boot is a replay of an earlier incarnation; an equal ``(boot, seq)`` is a
-    replay (or a duplicate); a smaller ``seq`` is out of order. A boot more
-    than :data:`BOOT_SKEW` ahead of the receiver's wall clock is refused
-    before it is recorded, so a forged huge boot cannot make the real
-    sender's messages look old.
+    boot: int
+    seq: dict[str, tuple[int, float]] = field(default_factory=dict)
+
+
+class SequenceGuard:
+    """Freshness and identity rules, per sender (``src``) and key expression.
+
+    Within one boot, ``seq`` increases strictly on each key: an equal one is a replay
+    (or a duplicate), a smaller one out of order. It may run ahead of the newest one
+    seen by at most :data:`SEQ_WINDOW` plus :data:`MAX_RATE` per second since that one
+    arrived, and the first one of a key by as much since the boot began (``jump``).
+
+    A later boot is a restart of a vehicle: it takes over, and the boot before it is
+    over. If the boot before speaks again (a sequence number it had not used), two
+    sources speak for one identity (``conflict``). The world (``src`` 0) does not
+    restart within a run: any second boot of it is a conflict. A boot or a stamp more
+    than :data:`BOOT_SKEW` ahead of the receiver's wall clock is refused (``future``).
+
+    :meth:`check` records nothing; :meth:`record` makes an accepted message the
+    newest, so that a message can be authenticated between the two and a forgery
+    never moves the window.
     """
 
-    def __init__(self, wall_ns: typing.Callable[[], int] = time.time_ns) -> None:
-        self._last: dict[str, tuple[int, int]] = {}
+    def __init__(
+        self,
+        wall_ns: typing.Callable[[], int] = time.time_ns,
+        clock: typing.Callable[[], float] = time.monotonic,
+    ) -> None:
+        self._current: dict[int, _Incarnation] = {}
+        self._past: dict[int, dict[int, _Incarnation]] = {}
         self._wall_ns = wall_ns
+        self._clock = clock
 
-    def check(self, key_expr: str, msg: Message) -> bool:
-        """Accept ``msg`` (record it and return True) or raise :class:`Rejected`."""
-        last = self._last.get(key_expr)
-        if last is None or msg.boot > last[0]:
-            limit = self._wall_ns() + BOOT_SKEW
+    def stale(self, key_expr: str, msg: Message) -> Rejected | None:
+        """A replay or a reordering of the current boot (cheap: refused before any
+        signature check), else ``None``."""
+        cur = self._current.get(msg.src)
+        if cur is None or msg.boot != cur.boot or key_expr not in cur.seq:
+            return None
+        seq = cur.seq[key_expr][0]
+        if msg.seq == seq:
+            return Rejected("replayed", f"seq {msg.seq} seen before on {key_expr}")
+        if msg.seq < seq:
+            return Rejected("out_of_order", f"seq {msg.seq} after {seq} on {key_expr}")
+        return None
+
+    def check(self, key_expr: str, msg: Message) -> None:
+        """Raise :class:`Rejected` unless ``msg`` is fresh; record nothing."""
+        wall = self._wall_ns()
+        limit = wall + BOOT_SKEW
+        if msg.stamp * 1e9 > limit:
+            raise Rejected("future", f"stamp {msg.stamp} is after {limit / 1e9} on {key_expr}")
+        cur = self._current.get(msg.src)
+        if cur is None or msg.boot > cur.boot:
             if msg.boot > limit:
                 raise Rejected("future", f"boot {msg.boot} is after {limit} on {key_expr}")
-        if last is not None:
-            boot, seq = last
-            if msg.boot < boot:
-                raise Rejected("replayed", f"boot {msg.boot} older than {boot} on {key_expr}")
-            if msg.boot == boot:
-                if msg.seq == seq:
-                    raise Rejected("replayed", f"seq {msg.seq} seen before on {key_expr}")
-                if msg.seq < seq:
-                    raise Rejected("out_of_order", f"seq {msg.seq} after {seq} on {key_expr}")
-        self._last[key_expr] = (msg.boot, msg.seq)
+            if cur is not None and msg.src == 0:
+                raise Rejected("conflict", f"a second world, boot {msg.boot} after {cur.boot}")
+            # A first contact: at most the window plus the rate since the sender's boot
+            # (its clock may be BOOT_SKEW ahead of ours).
+            self._jump(key_expr, msg.seq, 0, (limit - msg.boot) / 1e9)
+            return
+        if msg.boot < cur.boot:
+            old = self._past.get(msg.src, {}).get(msg.boot)
+            last = None if old is None else old.seq.get(key_expr)
+            if last is not None and msg.seq > last[0]:
+                raise Rejected(
+                    "conflict",
+                    f"boot {msg.boot} speaks (seq {msg.seq}) after boot {cur.boot} on {key_expr}",
+                )
+            raise Rejected("replayed", f"boot {msg.boot} older than {cur.boot} on {key_expr}")
+        stale = self.stale(key_expr, msg)
+        if stale is not None:
+            raise stale
+        got = cur.seq.get(key_expr)
+        if got is None:
+            self._jump(key_expr, msg.seq, 0, (limit - msg.boot) / 1e9)
+        else:
+            self._jump(key_expr, msg.seq, got[0], self._clock() - got[1])
+
+    @staticmethod
+    def _jump(key_expr: str, seq: int, last: int, elapsed: float) -> None:
+        allowed = SEQ_WINDOW + MAX_RATE * max(elapsed, 0.0)
+        if seq - last > allowed:
+            raise Rejected("jump", f"seq {seq} after {last} on {key_expr}, at most {allowed:.0f}")
+
+    def record(self, key_expr: str, msg: Message) -> None:
+        """Make ``msg`` (checked and authenticated) the newest of its key."""
+        cur = self._current.get(msg.src)
+        if cur is None or msg.boot > cur.boot:
+            if cur is not None:
+                past = self._past.setdefault(msg.src, {})
+                past[cur.boot] = cur
+                if len(past) > 8:  # a vehicle restarted many times: keep its latest boots
+                    del past[min(past)]
+            cur = self._current[msg.src] = _Incarnation(msg.boot)
+        cur.seq[key_expr] = (msg.seq, self._clock())
+
+    def accept(self, key_expr: str, msg: Message) -> bool:
+        """:meth:`check` and :meth:`record` (an unsigned node); True or :class:`Rejected`."""
+        self.check(key_expr, msg)
+        self.record(key_expr, msg)
         return True
 
 

@@ -21,7 +21,8 @@ import heapq
 import json
 import math
 import queue
-from collections import deque
+import time
+from collections import Counter, deque
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -29,7 +30,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from ..errors import ScenarioError
-from .config import Faults
+from .config import SECURE_PROTOCOLS, Faults, is_loopback
+from .messages import MAX_PAYLOAD, MAX_RATE
 
 __all__ = [
     "FAULT_STREAM",
@@ -176,7 +178,14 @@ class ZenohTransport:
         Mutual TLS (every ``tls/`` or ``quic/`` link authenticates both
         ends against the team authority) and access control.
     base : str, optional
-        A Zenoh configuration file (JSON5) that the settings above are laid over.
+        A Zenoh configuration file (JSON5) that the settings above are laid over;
+        multicast scouting stays off unless it says otherwise, and a setting that
+        would expose the team beyond what the options allow (:func:`exposure`) is
+        refused.
+    insecure : bool
+        Allow what :func:`exposure` finds (the caller warns).
+    rate : float
+        Most messages per second taken on each subscription (:data:`~.messages.MAX_RATE`).
 
     Raises
     ------
@@ -191,6 +200,8 @@ class ZenohTransport:
         connect: Iterable[str],
         security: Security | None = None,
         base: str | None = None,
+        insecure: bool = False,
+        rate: float = MAX_RATE,
     ) -> None:
         import zenoh
 
@@ -202,6 +213,7 @@ class ZenohTransport:
         try:
             if not base:
                 conf.insert_json5("mode", json.dumps("peer"))
+            if not base or _setting(conf, "scouting/multicast/enabled") is None:
                 conf.insert_json5("scouting/multicast/enabled", "false")
             if listen:
                 conf.insert_json5("listen/endpoints", json.dumps(listen))
@@ -222,6 +234,8 @@ class ZenohTransport:
                     conf.insert_json5("access_control", json.dumps(security.acl))
         except zenoh.ZError as exc:
             raise ScenarioError("--zenoh-config", f"rejected by Zenoh: {_first(exc)}") from None
+        if not insecure:
+            refuse_exposure(exposure(conf, secured=security is not None))
         try:
             self._session: Any = zenoh.open(conf)
         except zenoh.ZError as exc:
@@ -233,12 +247,39 @@ class ZenohTransport:
         self._subs: list[Any] = []
         self._pubs: dict[str, Any] = {}
         self._tokens: list[Any] = []
+        self._rate = rate
+        #: Messages refused before they reach the node, by reason (``rate``, ``oversize``).
+        self.dropped: Counter[str] = Counter()
 
-    def _on_sample(self, sample: Any) -> None:
-        self._inbox.put((str(sample.key_expr), bytes(sample.payload.to_bytes())))
+    def _receiver(self, key_expr: str) -> Callable[[Any], None]:
+        """The callback of one subscription: the size limit and a token bucket of
+        ``rate`` messages per second (burst ``rate / 10``) in front of the node's inbox,
+        before any decoding or signature check (Zenoh's thread runs it)."""
+        kind = key_expr.split("/")[2] if key_expr.count("/") >= 3 else ""
+        limit = MAX_PAYLOAD.get(kind, max(MAX_PAYLOAD.values()))
+        burst = max(self._rate / 10.0, 1.0)
+        bucket = [burst, time.monotonic()]
+        inbox, dropped, rate = self._inbox, self.dropped, self._rate
+
+        def on_sample(sample: Any) -> None:
+            now = time.monotonic()
+            tokens = min(burst, bucket[0] + (now - bucket[1]) * rate)
+            bucket[1] = now
+            if tokens < 1.0:
+                bucket[0] = tokens
+                dropped["rate"] += 1
+                return
+            bucket[0] = tokens - 1.0
+            payload = sample.payload
+            if len(payload) > limit:
+                dropped["oversize"] += 1
+                return
+            inbox.put((str(sample.key_expr), bytes(payload.to_bytes())))
+
+        return on_sample
 
     def subscribe(self, key_expr: str) -> None:
-        self._subs.append(self._session.declare_subscriber(key_expr, self._on_sample))
+        self._subs.append(self._session.declare_subscriber(key_expr, self._receiver(key_expr)))
 
     def announce(self, key_expr: str) -> None:
         """Declare a liveliness token: peers watching it see it vanish when we die."""
@@ -279,6 +320,75 @@ class ZenohTransport:
         for pub in self._pubs.values():
             pub.undeclare()
         self._session.close()
+
+
+def _setting(conf: Any, path: str) -> Any:
+    """A setting of a Zenoh configuration as JSON data (``None`` when unset)."""
+    try:
+        return json.loads(conf.get_json(path))
+    except Exception:  # zenoh raises its own error for an unknown path
+        return None
+
+
+def _endpoints(value: Any) -> list[str]:
+    """The endpoints of a ``listen``/``connect`` setting (a list, or one list per mode)."""
+    if isinstance(value, str):
+        return [value]
+    if isinstance(value, list):
+        return [str(v) for v in value]
+    if isinstance(value, dict):
+        return [ep for v in value.values() for ep in _endpoints(v)]
+    return []
+
+
+def exposure(conf: Any, secured: bool) -> list[str]:
+    """The settings of a Zenoh configuration that expose a team beyond loopback, each as
+    ``"setting = value"`` (empty when there is none).
+
+    Without keys: multicast scouting on (the session would connect to any peer that
+    answers on the LAN), a listen or connect endpoint off loopback, and any plugin (the
+    REST plugin listens on every interface). With keys: an endpoint whose protocol keys
+    do not secure (anything but ``tls/`` and ``quic/``).
+    """
+    found: list[str] = []
+    for path in ("listen/endpoints", "connect/endpoints"):
+        for ep in _endpoints(_setting(conf, path)):
+            proto = ep.partition("/")[0]
+            if secured and proto not in SECURE_PROTOCOLS:
+                found.append(f"{path} = {ep!r} (keys secure tls/ and quic/ links only)")
+            elif not secured and not is_loopback(ep):
+                found.append(f"{path} = {ep!r} (off loopback)")
+    if secured:
+        return found
+    scouting = _setting(conf, "scouting/multicast/enabled")
+    if scouting is True or (isinstance(scouting, dict) and any(scouting.values())):
+        found.append(f"scouting/multicast/enabled = {json.dumps(scouting)}")
+    plugins = _setting(conf, "plugins")
+    if isinstance(plugins, dict) and plugins:
+        found.append(f"plugins = {sorted(plugins)}")
+    return found
+
+
+def refuse_exposure(widened: list[str]) -> None:
+    """Refuse, in one line naming the first, settings that :func:`exposure` found."""
+    if widened:
+        raise ScenarioError(
+            "--zenoh-config",
+            f"refusing {widened[0]}: the runtime listens and connects on loopback only, "
+            "with multicast scouting off, unless keys secure every link (pass --keys, "
+            "or --insecure to allow it)",
+        )
+
+
+def file_exposure(path: str, secured: bool) -> list[str]:
+    """:func:`exposure` of a Zenoh configuration file (empty when it cannot be read:
+    opening the session then says why)."""
+    import zenoh
+
+    try:
+        return exposure(zenoh.Config.from_file(path), secured)
+    except (zenoh.ZError, OSError, ValueError):
+        return []
 
 
 def _first(exc: BaseException) -> str:

@@ -153,6 +153,9 @@ class World(NodeBase):
         #: still, whatever they command) and the membership report of the epoch in force.
         self.epoch_at = epoch_index(sc, grid) if sc.changing else None
         self.absent = np.zeros(n, dtype=bool)
+        #: Vehicles two sources spoke for: stopped for the rest of the run.
+        self.distrusted = np.zeros(n, dtype=bool)
+        self.last_tick = n_steps // self.sub
         self.members: dict[str, Any] | None = None
         self.members_epoch = -1
         #: Logs written live, a frame per recorded step (``encircle world --rerun/--mcap``).
@@ -164,8 +167,11 @@ class World(NodeBase):
     def start(self, now: float) -> None:
         self._now = now
         self.t_start = now
-        self.net.subscribe(key(self.team, "hello", "*"))
-        self.net.subscribe(key(self.team, "cmd", "*"))
+        # One subscription per key a vehicle speaks on (not a wildcard): nothing else
+        # reaches the world, and each key has its own rate limit in the transport.
+        for i in range(1, self.n + 1):
+            self.net.subscribe(key(self.team, "hello", i))
+            self.net.subscribe(key(self.team, "cmd", i))
         self.net.announce(key(self.team, "alive", 0))
         self.event("started", vehicles=self.n, clock=self.config.clock, seed=self.seed)
 
@@ -175,8 +181,7 @@ class World(NodeBase):
         if msg is None:
             return
         if not 1 <= msg.src <= self.n:
-            self.rejected["sender"] += 1
-            self.event("rejected", reason="sender", key=key_expr, detail=f"src {msg.src}")
+            self.refuse("sender", key_expr, f"src {msg.src}")
             return
         if msg.type == "hello":
             if msg.body["ready"] and msg.src not in self.ready:
@@ -218,25 +223,38 @@ class World(NodeBase):
         # A command answers an observation: it cannot be for a tick not yet begun.
         return msg.type == "cmd" and msg.tick > self.tick
 
+    def on_conflict(self, src: int) -> None:
+        """Two sources speak for vehicle ``src``: which one is real cannot be told, so
+        the vehicle is stopped (v = omega = 0) for the rest of the run and named."""
+        super().on_conflict(src)
+        if 1 <= src <= self.n and not self.distrusted[src - 1]:
+            self.distrusted[src - 1] = True
+            self.event("vehicle_stopped", vehicle=src, tick=self.tick, reason="conflict")
+
     # ------------------------------------------------------------- commands
     def _on_cmd(self, msg: Message, now: float) -> None:
         i = msg.src - 1
         if self.phase != "run":
-            self.rejected["out_of_order"] += 1
-            self.event("rejected", reason="out_of_order", key="cmd", detail=f"tick {msg.tick}")
+            self.refuse("out_of_order", "cmd", f"tick {msg.tick}")
             return
         vectors = [*msg.body["u"], *msg.body["R"], *msg.body.get("xc", ())]
         if max(abs(x) for x in vectors) > RECORD_BOUND:
-            self.rejected["bounds"] += 1
-            self.event("rejected", reason="bounds", key="cmd", detail=f"vehicle {msg.src}")
+            self.refuse("bounds", "cmd", f"vehicle {msg.src}", msg.src)
             return
+        if msg.src in self.conflicted:
+            return  # stopped for the rest of the run (see on_conflict)
         if msg.tick == self.tick and msg.src not in self.received:
             self.received.add(msg.src)
             self.latency.append(now - self.obs_wall)
         if msg.tick > self.cmd_tick[i]:
             self._hold(msg)
-        if self.config.clock == "lockstep" and len(self.received) == self.n:
+        if self.config.clock == "lockstep" and self._all_in():
             self._finish_tick(now)
+
+    def _all_in(self) -> bool:
+        """Lock-step: every trusted vehicle's command of the tick is here."""
+        waiting = set(range(1, self.n + 1)) - self.received - self.conflicted
+        return not waiting
 
     def _hold(self, msg: Message) -> None:
         """Make ``msg`` the vehicle's held command (the newest one wins)."""
@@ -330,8 +348,8 @@ class World(NodeBase):
             self.event("membership", tick=self.tick, absent=absent)
 
     def _halted(self) -> np.ndarray:
-        """Vehicles that do not move: stopped by the watchdog, or absent."""
-        return self.stopped | self.absent
+        """Vehicles that do not move: stopped by the watchdog, absent, or distrusted."""
+        return self.stopped | self.absent | self.distrusted
 
     def _proximity(self, s: int) -> list[dict[str, Any]] | None:
         r"""The proximity sensor's report to every vehicle at step ``s`` (the safety filter on).
@@ -377,7 +395,7 @@ class World(NodeBase):
     def _close_tick(self) -> None:
         """Count the missed deadlines of the tick just ended."""
         for i in range(self.n):
-            if i + 1 not in self.received:
+            if i + 1 not in self.received and not self.distrusted[i]:
                 self.missed[i] += 1
 
     def _finish_tick(self, now: float) -> None:
