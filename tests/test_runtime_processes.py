@@ -288,6 +288,11 @@ def test_failures_to_bind_connect_or_write_are_one_line(tmp_path: Path, keys: Pa
         results = [(_cli(*args, timeout=60), field) for args, field in cases]
     afile = tmp_path / "a-file"
     afile.write_text("x")
+    # Zenoh configurations that would widen an unkeyed team's exposure.
+    scouting = tmp_path / "scouting.json5"
+    scouting.write_text("{scouting: {multicast: {enabled: true}}}")
+    wide = tmp_path / "wide.json5"
+    wide.write_text("{plugins: {rest: {http_port: 8000}}}")
     more = [
         (("launch", case, "--out", str(afile)), "--out"),
         (("launch", case, "--out", str(tmp_path / "o2"), "--listen", "tcp/0.0.0.0:7447"),
@@ -304,6 +309,9 @@ def test_failures_to_bind_connect_or_write_are_one_line(tmp_path: Path, keys: Pa
           "tcp/127.0.0.1:7997"), "tls/"),
         (("keys", "issue", str(tmp_path / "nokeys"), "--world"), "keys init"),
         (("world", case, "--zenoh-config", str(afile)), "--zenoh-config"),
+        (("launch", case, "--out", str(tmp_path / "o7"), "--zenoh-config", str(scouting)),
+         "scouting/multicast/enabled"),
+        (("agent", case, "--vehicle", "1", "--zenoh-config", str(wide)), "plugins"),
         (("keys", "issue", str(keys), "--world", "--vehicle", "2"), "exactly one"),
     ]  # fmt: skip
     # Independent commands, mostly start-up time: run three at a time.
@@ -462,3 +470,88 @@ def test_an_unhealthy_run_exits_with_its_own_status(tmp_path: Path) -> None:
     health = json.loads((out / "runtime.json").read_text())["health"]
     assert health["commands_clipped"] > 0 and not health["ok"]
     assert np.abs(load_result(out).data["v"]).max() <= 0.05
+
+
+# ----------------------------------------------------------------- an outsider without keys
+OUTSIDER = textwrap.dedent(
+    """
+    import json, sys, time
+    import zenoh
+
+    spec = json.loads(sys.argv[1])
+    team, ep = spec["team"], spec["endpoint"]
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
+    conf.insert_json5("connect/endpoints", json.dumps([ep]))
+    session = zenoh.open(conf)
+    last = {}
+    session.declare_subscriber(f"encircle/{team}/**",
+                               lambda s: last.__setitem__(str(s.key_expr),
+                                                          json.loads(s.payload.to_bytes())))
+    k = lambda kind, who: f"encircle/{team}/{kind}/{who}"
+    end = time.monotonic() + 60
+    while time.monotonic() < end and (last.get(k("clock", 0), {}).get("tick", -1) < 5
+                                      or k("state", 1) not in last):
+        time.sleep(0.01)
+    tick = last[k("clock", 0)]["tick"]
+    put = lambda key, obj: session.put(key, json.dumps(obj).encode())
+    head = {"schema": 1, "team": team, "stamp": time.time(), "t": 0.2 * tick}
+    # A takeover of vehicle 3: well-formed commands under a newer boot.
+    for n in range(3):
+        put(k("cmd", 3), {**head, "type": "cmd", "src": 3, "boot": time.time_ns(), "seq": 1,
+                          "tick": tick + n, "v": 0.3, "omega": 1.0, "u": [0.3, 0.0],
+                          "R": [0.0, 0.0]})
+        time.sleep(0.2)
+    # Vehicle 1's real boot with a huge sequence number.
+    real = last[k("state", 1)]
+    put(k("state", 1), {**real, "seq": real["seq"] + 10**9, "r_vv": [40.0, 40.0]})
+    # The clock's "done" from a second world.
+    put(k("clock", 0), {**head, "type": "clock", "src": 0, "boot": time.time_ns(), "seq": 1,
+                        "tick": tick, "done": True})
+    # A 1 MB field, and a burst of small garbage on one key.
+    session.put(k("state", 1), b'{"type":"state","team":"' + b"x" * 2**20 + b'"}')
+    for n in range(5000):
+        session.put(k("hello", 2), b"garbage %d" % n)
+    time.sleep(0.5)
+    session.close()
+    print(json.dumps({"tick": tick}))
+    """
+)
+
+
+def test_an_outsider_without_keys_is_seen_and_named(tmp_path: Path) -> None:
+    """Without keys, an outsider on loopback takes over vehicle 3 with a newer boot,
+    sends vehicle 1's boot with a huge sequence number, a second world's ``done``, a
+    1 MB field and a burst of garbage. The world stops vehicle 3 and the health names
+    the identities; nobody stops early; the records stay small."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    sc = load_preset("paper-experiment").replace(duration=5.0)
+    cfg = RuntimeConfig(team="out", clock="realtime", listen=(ep,), connect=(ep,))
+    worker, box = _launch_in_thread(_case(tmp_path, sc), tmp_path / "out", cfg)
+    script = tmp_path / "outsider.py"
+    script.write_text(OUTSIDER, encoding="utf-8")
+    peer = subprocess.run(
+        [sys.executable, str(script), json.dumps({"team": "out", "endpoint": ep})],
+        capture_output=True, text=True, timeout=90, env={**os.environ, "PYTHONPATH": SRC},
+    )  # fmt: skip
+    worker.join(timeout=90)
+    assert peer.returncode == 0, peer.stderr
+    report = box["report"]
+    health = report.health
+    assert report.world["complete"] and not health.ok
+    lines = "\n".join(health.problems)
+    assert "identity: vehicle-3" in lines and "conflict" in lines, lines
+    assert "identity: vehicle-1" in lines and "jump" in lines, lines
+    assert health.security["rate"] > 0 and health.security["oversize"] > 0, health.security
+    assert 3 in report.world["conflicts"]
+    # Vehicle 3 is stopped from its conflict on; the others ran to the end.
+    v3 = report.result.data["v"][0, -20:, 2]
+    assert np.all(v3 == 0.0)
+    for i in (1, 2):
+        assert report.agents[i][0]["ticks_computed"] >= report.world["ticks"] - 3
+        assert report.world["missed_deadlines"][str(i)] <= 2
+        assert report.agents[i][0]["rejected"]["conflict"] >= 1  # the second world
+    size = (tmp_path / "out" / "runtime.json").stat().st_size
+    assert size < 200_000, size

@@ -35,7 +35,7 @@ from encircle.runtime.messages import (
     ros2_msg,
 )
 from encircle.scenario import Scenario, load_preset
-from test_runtime import EXPERIMENT, FIVE, LocalRun, assert_same_run
+from test_runtime import EXPERIMENT, FIVE, LocalRun, assert_same_run, needs_zenoh
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "ros2"
 
@@ -137,6 +137,41 @@ def test_insecure_is_allowed_loudly() -> None:
     assert warning is not None and "192.0.2.1" in warning and "forge" in warning
     assert insecure_warning(RuntimeConfig()) is None
     assert insecure_warning(RuntimeConfig(keys="k", connect=("tls/192.0.2.1:7447",))) is None
+
+
+@needs_zenoh
+def test_a_zenoh_configuration_cannot_widen_exposure(tmp_path: Path) -> None:
+    """Every setting of a Zenoh file that would reach beyond loopback without keys (or
+    over links keys do not secure) is found; --insecure allows them, with the warning."""
+    from encircle.runtime.launch import insecure_warning
+    from encircle.runtime.transport import file_exposure
+
+    def found(text: str, secured: bool = False, listen: tuple[str, ...] = ()) -> list[str]:
+        path = tmp_path / "z.json5"
+        path.write_text(text, encoding="utf-8")
+        return file_exposure(str(path), listen or ["tcp/127.0.0.1:0"], [], secured)
+
+    lo = '{connect: {endpoints: ["tcp/[::1]:7"]}}'
+    assert found(lo) == [] and found("{mode: 'router'}") == []
+    assert found("{scouting: {multicast: {enabled: false}}, " + lo[1:]) == []
+    # Zenoh's own default listens on every interface: the runtime always gives endpoints.
+    assert "[::]" in found("{}", listen=("tcp/[::]:0",))[0]
+    assert "scouting/multicast/enabled" in found("{scouting: {multicast: {enabled: true}}}")[0]
+    assert "0.0.0.0" in found('{connect: {endpoints: ["tcp/0.0.0.0:7447"]}}')[0]
+    assert "10.0.0.2" in found('{connect: {endpoints: {peer: ["tcp/10.0.0.2:7447"]}}}')[0]
+    assert "plugins" in found("{plugins: {rest: {http_port: 8000}}}")[0]
+    # With keys every link must be one they secure; off loopback is then fine.
+    tls = ("tls/127.0.0.1:0",)
+    assert found('{connect: {endpoints: ["tls/10.0.0.2:7447"]}}', True, tls) == []
+    assert "tls/" in found('{connect: {endpoints: ["tcp/127.0.0.1:7447"]}}', True, tls)[0]
+    conf = tmp_path / "scout.json5"
+    conf.write_text("{scouting: {multicast: {enabled: true}}}", encoding="utf-8")
+    warning = insecure_warning(RuntimeConfig(zenoh_config=str(conf), insecure=True))
+    assert warning is not None and "scouting/multicast/enabled" in warning
+    with pytest.raises(ScenarioError, match=r"^--zenoh-config: refusing scouting"):
+        from encircle.runtime.launch import launch
+
+        launch(EXPERIMENT, tmp_path / "out", RuntimeConfig(zenoh_config=str(conf)))
 
 
 # ------------------------------------------------------------------ freshness

@@ -124,7 +124,9 @@ def insecure_warning(config: RuntimeConfig) -> str | None:
     if config.insecure and config.zenoh_config is not None:
         from .transport import file_exposure
 
-        exposed += file_exposure(config.zenoh_config, secured=config.keys is not None)
+        exposed += file_exposure(
+            config.zenoh_config, config.listen, config.connect, secured=config.keys is not None
+        )
     if not exposed:
         return None
     return (
@@ -652,7 +654,10 @@ def launch(
     if cfg.zenoh_config is not None and not cfg.insecure:
         from .transport import file_exposure, refuse_exposure
 
-        refuse_exposure(file_exposure(cfg.zenoh_config, secured=cfg.keys is not None))
+        for listen in (cfg.listen, (cfg.agent_listen,)):  # the world's, the agents'
+            refuse_exposure(
+                file_exposure(cfg.zenoh_config, listen, cfg.connect, secured=cfg.keys is not None)
+            )
     n = sc.vehicles.count
     for k in kills:
         if not 1 <= k.vehicle <= n:

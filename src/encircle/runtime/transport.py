@@ -206,34 +206,7 @@ class ZenohTransport:
         import zenoh
 
         listen, connect = list(listen), list(connect)
-        try:
-            conf = zenoh.Config.from_file(base) if base else zenoh.Config()
-        except (zenoh.ZError, OSError, ValueError) as exc:
-            raise ScenarioError("--zenoh-config", f"cannot use {base!r}: {_first(exc)}") from None
-        try:
-            if not base:
-                conf.insert_json5("mode", json.dumps("peer"))
-            if not base or _setting(conf, "scouting/multicast/enabled") is None:
-                conf.insert_json5("scouting/multicast/enabled", "false")
-            if listen:
-                conf.insert_json5("listen/endpoints", json.dumps(listen))
-            if connect:
-                conf.insert_json5("connect/endpoints", json.dumps(connect))
-            if security is not None:
-                tls = {
-                    "root_ca_certificate": security.ca,
-                    "listen_private_key": security.key,
-                    "listen_certificate": security.cert,
-                    "connect_private_key": security.key,
-                    "connect_certificate": security.cert,
-                    "enable_mtls": True,
-                    "verify_name_on_connect": True,
-                }
-                conf.insert_json5("transport/link/tls", json.dumps(tls))
-                if security.acl is not None:
-                    conf.insert_json5("access_control", json.dumps(security.acl))
-        except zenoh.ZError as exc:
-            raise ScenarioError("--zenoh-config", f"rejected by Zenoh: {_first(exc)}") from None
+        conf = zenoh_config(listen, connect, security, base)
         if not insecure:
             refuse_exposure(exposure(conf, secured=security is not None))
         try:
@@ -369,6 +342,51 @@ def exposure(conf: Any, secured: bool) -> list[str]:
     return found
 
 
+def zenoh_config(
+    listen: list[str], connect: list[str], security: Security | None, base: str | None
+) -> Any:
+    """The Zenoh configuration of a session: ``base`` (a file) or peer mode, multicast
+    scouting off unless the file sets it, the endpoints given, and TLS and access
+    control when ``security`` is given.
+
+    Raises
+    ------
+    ScenarioError
+        When the file cannot be read or Zenoh refuses a setting, in one line.
+    """
+    import zenoh
+
+    try:
+        conf = zenoh.Config.from_file(base) if base else zenoh.Config()
+    except (zenoh.ZError, OSError, ValueError) as exc:
+        raise ScenarioError("--zenoh-config", f"cannot use {base!r}: {_first(exc)}") from None
+    try:
+        if not base:
+            conf.insert_json5("mode", json.dumps("peer"))
+        if not base or _setting(conf, "scouting/multicast/enabled") is None:
+            conf.insert_json5("scouting/multicast/enabled", "false")
+        if listen:
+            conf.insert_json5("listen/endpoints", json.dumps(listen))
+        if connect:
+            conf.insert_json5("connect/endpoints", json.dumps(connect))
+        if security is not None:
+            tls = {
+                "root_ca_certificate": security.ca,
+                "listen_private_key": security.key,
+                "listen_certificate": security.cert,
+                "connect_private_key": security.key,
+                "connect_certificate": security.cert,
+                "enable_mtls": True,
+                "verify_name_on_connect": True,
+            }
+            conf.insert_json5("transport/link/tls", json.dumps(tls))
+            if security.acl is not None:
+                conf.insert_json5("access_control", json.dumps(security.acl))
+    except zenoh.ZError as exc:
+        raise ScenarioError("--zenoh-config", f"rejected by Zenoh: {_first(exc)}") from None
+    return conf
+
+
 def refuse_exposure(widened: list[str]) -> None:
     """Refuse, in one line naming the first, settings that :func:`exposure` found."""
     if widened:
@@ -380,14 +398,14 @@ def refuse_exposure(widened: list[str]) -> None:
         )
 
 
-def file_exposure(path: str, secured: bool) -> list[str]:
-    """:func:`exposure` of a Zenoh configuration file (empty when it cannot be read:
-    opening the session then says why)."""
-    import zenoh
-
+def file_exposure(
+    path: str, listen: Iterable[str], connect: Iterable[str], secured: bool
+) -> list[str]:
+    """:func:`exposure` of a session on a Zenoh configuration file with the endpoints
+    given (empty when the file cannot be used: opening the session then says why)."""
     try:
-        return exposure(zenoh.Config.from_file(path), secured)
-    except (zenoh.ZError, OSError, ValueError):
+        return exposure(zenoh_config(list(listen), list(connect), None, path), secured)
+    except ScenarioError:
         return []
 
 
