@@ -322,6 +322,7 @@ def test_local_lockstep_equals_simulate(sc: Scenario) -> None:
     assert run.world.done
     assert_same_run(run.world.result(), simulate(sc), atol=1e-12)
     assert sum(run.world.missed) == 0
+    assert not any(a.rejected["implausible"] for a in run.agents.values())  # no false positive
 
 
 @pytest.mark.parametrize(
@@ -332,6 +333,7 @@ def test_local_lockstep_of_a_changing_team_equals_simulate_to_the_bit(sc: Scenar
     run = LocalRun(sc, RuntimeConfig())
     run.run()
     assert run.world.done and sum(run.world.missed) == 0
+    assert not any(a.rejected["implausible"] for a in run.agents.values())  # no false positive
     got = run.world.result()
     np.testing.assert_array_equal(got.time, ref.time)
     for name in (*STATE_VARS, "R_x", "R_y"):

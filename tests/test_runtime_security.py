@@ -20,7 +20,7 @@ import pytest
 from cases import team_keys
 from encircle import simulate
 from encircle.errors import ScenarioError
-from encircle.runtime import Faults, Message, RuntimeConfig
+from encircle.runtime import Agent, Faults, Message, NodeIO, RuntimeConfig
 from encircle.runtime.keys import Keyring, init_team, issue
 from encircle.runtime.messages import (
     BOOT_SKEW,
@@ -511,3 +511,61 @@ def test_a_takeover_a_sequence_jump_and_a_forged_clock_are_identity_refusals() -
     # The other vehicles ran as they would have: vehicle 3 stopping changes their inputs,
     # but nothing the attacker sent reached them.
     assert np.isfinite(w.result().data["x"]).all()
+
+
+# ------------------------------------------------------------------ a compromised vehicle
+class Compromised(Agent):
+    """Vehicle ``i``'s own agent, taken over from ``start`` on: every state it sends
+    carries ``lie`` (over the real values), through its own transport (and keys)."""
+
+    def __init__(self, *args: Any, start: int, lie: dict[str, Any], **kw: Any) -> None:
+        super().__init__(*args, **kw)
+        self.start_tick, self.lie = start, lie
+
+    def send(self, kind: str, dest: int | str, tick: int, t: float, body: dict[str, Any]) -> None:
+        if kind == "state" and tick >= self.start_tick:
+            body = {**body, **{k: v for k, v in self.lie.items() if k in body or k == "r_vv"}}
+        super().send(kind, dest, tick, t, body)
+
+
+def test_a_compromised_vehicle_is_refused_isolated_and_named() -> None:
+    """Vehicle 2 of the paper's team (the middle of the path 1-2-3) sends, from tick 10,
+    r_vv, the filter state and the measurement at 1e5 m. Vehicles 1 and 3 refuse every
+    such state (``implausible``), isolate vehicle 2 after ISOLATE_AFTER of them, and keep
+    enclosing the target: their C1 error over the last quarter stays under 0.1 m = 0.1 xi
+    (the bound of a lossy run; unchecked, this attack moved them 10-54 m away). Their
+    filters now fuse one measurement instead of two, so the noise floor rises (0.042 m
+    against 0.019 m attack-free, seed 0): the price of losing the link."""
+    from encircle.runtime.launch import _identity_lines
+    from encircle.runtime.plausible import ISOLATE_AFTER
+
+    sc = load_preset("paper-experiment").replace(duration=30.0)
+    clean = Team(sc, RuntimeConfig())
+    clean.run()
+    team = Team(sc, RuntimeConfig())
+    team.bus.detach(team.agents[2])
+    lie = {"r_vv": [1e5, 1e5], "xc": [1e5, 1e5], "meas": [1e5, 1e5]}
+    io = NodeIO(team.net(2), boot=2, log=team.lines.append)
+    team.agents[2] = Compromised(sc, 2, team.cfg, io, start=10, lie=lie)
+    team.bus.attach(team.agents[2])
+    team.run()
+    assert team.world.done
+    for j in (1, 3):
+        a = team.agents[j]
+        assert a.rejected["implausible"] == ISOLATE_AFTER, a.rejected
+        assert a.isolated == {2: "implausible"}
+        ev = next(e for e in a.events if e["event"] == "neighbour_isolated")
+        assert ev["neighbour"] == 2 and ev["tick"] == 10 + ISOLATE_AFTER - 1
+    lines = _identity_lines(
+        team.world.summary(), {i: [a.summary()] for i, a in team.agents.items()}
+    )
+    assert lines == [
+        f"implausible: vehicle-2 sent {2 * ISOLATE_AFTER} messages no honest run produces; "
+        "isolated by agent 1, agent 3"
+    ]
+    got, ref = (r.world.result().errors["err_radius"][0] for r in (team, clean))
+    tail = slice(-got.shape[0] // 4, None)
+    for j in (0, 2):
+        worst, base = np.abs(got[tail, j]).max(), np.abs(ref[tail, j]).max()
+        assert worst < 0.1 and base < 0.1, (j, worst, base)
+    assert int(team.world.clipped.sum()) == 0

@@ -49,6 +49,7 @@ from ..vehicles import inverse_input, saturate, virtual_point
 from .clock import NodeBase, NodeIO
 from .config import RuntimeConfig
 from .messages import AHEAD_TICKS, Message, key
+from .plausible import ISOLATE_AFTER, Bounds, Plausibility
 from .team import TeamView
 from .transport import GONE
 
@@ -219,6 +220,11 @@ class Agent(NodeBase):
         self.waits_expired = 0
         #: In-neighbours ignored for the rest of the run, and why.
         self.isolated: dict[int, str] = {}
+        #: The plausibility checks of what the agent is told, and each sender's failures.
+        self.plausible = Plausibility(
+            Bounds.from_plan(plan, config.max_speed, config.max_turn_rate)
+        )
+        self.implausible: dict[int, int] = {}
         self.last_tick = grid.n_steps // grid.sub
 
     # -------------------------------------------------------------- node API
@@ -298,6 +304,20 @@ class Agent(NodeBase):
         super().on_conflict(src)
         self.isolate(src, "conflict")
 
+    def _plausible_state(self, msg: Message) -> bool:
+        """Whether neighbour ``msg.src``'s state passes the plausibility checks
+        (:mod:`~encircle.runtime.plausible`); a neighbour that fails
+        :data:`~encircle.runtime.plausible.ISOLATE_AFTER` times is isolated."""
+        j = msg.src
+        why = self.plausible.state(j, msg.tick, msg.body)
+        if why is None:
+            return True
+        self.refuse("implausible", key(self.team, "state", j), why, j)
+        self.implausible[j] = self.implausible.get(j, 0) + 1
+        if self.implausible[j] >= ISOLATE_AFTER:
+            self.isolate(j, "implausible")
+        return False
+
     def isolate(self, j: int, why: str) -> None:
         """Ignore in-neighbour ``j`` for the rest of the run, as a lost link: it leaves
         the sums at once (deg_i renormalised), and is named in the summary."""
@@ -313,6 +333,12 @@ class Agent(NodeBase):
     # ------------------------------------------------------------ the tick
     def _on_obs(self, msg: Message, now: float) -> None:
         if msg.tick <= self.tick:
+            return
+        why = self.plausible.obs(msg.tick, msg.body)
+        if why is not None:
+            # Not acted on: no command this tick (the world's watchdog stops the vehicle
+            # if this goes on).
+            self.refuse("implausible", "obs", why, 0)
             return
         if self.safety is not None and "proximity" not in msg.body:
             self.refuse("malformed", "obs", "obs without proximity")
@@ -437,6 +463,8 @@ class Agent(NodeBase):
     def _on_state(self, msg: Message, now: float) -> None:
         j = msg.src
         if j not in self.row.in_neighbours or j in self.isolated:
+            return
+        if not self._plausible_state(msg):
             return
         xc = msg.vec("xc")
         meas = msg.vec("meas")

@@ -174,7 +174,7 @@ class NodeBase:
         input.
         """
         self.rejected[reason] += 1
-        if src is not None and reason in IDENTITY_REASONS:
+        if src is not None and reason in (*IDENTITY_REASONS, "implausible"):
             from .keys import identity
 
             who = self.refused_from.setdefault(identity(src), Counter())

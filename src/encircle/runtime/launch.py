@@ -45,7 +45,7 @@ from .agent import Agent, AgentRow, check_supported
 from .clock import NodeIO, run_node, write_json
 from .config import DEFAULT_ENDPOINT, DEFAULT_TLS_ENDPOINT, RuntimeConfig, is_loopback
 from .keys import WORLD, Keyring, identity, split_signed, vehicle_of
-from .messages import SECURITY_REASONS, Rejected, decode, key
+from .messages import IDENTITY_REASONS, SECURITY_REASONS, Rejected, decode, key
 from .transport import FaultyTransport, Security, Transport, ZenohTransport, acl_rules, fault_rng
 from .world import World, load_log
 
@@ -876,17 +876,30 @@ def _identity_lines(world: dict[str, Any], agents: dict[int, list[dict[str, Any]
     seen: dict[str, Counter[str]] = {}
     where: dict[str, set[str]] = {}
     nodes = [("world", world)] + [(f"agent {i}", s) for i, incs in agents.items() for s in incs]
+    isolated: dict[str, set[str]] = {}
     for name, summary in nodes:
         for who, counts in summary.get("refused_from", {}).items():
             seen.setdefault(who, Counter()).update({r: int(c) for r, c in counts.items()})
             where.setdefault(who, set()).add(name)
+        for j in summary.get("isolated", {}):
+            isolated.setdefault(identity(int(j)), set()).add(name)
     lines = []
     for who in sorted(seen):
-        detail = ", ".join(f"{r} {c}" for r, c in sorted(seen[who].items()) if c)
-        lines.append(
-            f"identity: {who} was spoken for by another source ({detail}; seen by "
-            f"{', '.join(sorted(where[who]))})"
+        detail = ", ".join(
+            f"{r} {c}" for r, c in sorted(seen[who].items()) if c and r in IDENTITY_REASONS
         )
+        if detail:
+            lines.append(
+                f"identity: {who} was spoken for by another source ({detail}; seen by "
+                f"{', '.join(sorted(where[who]))})"
+            )
+        count = seen[who].get("implausible", 0)
+        if count:
+            by = isolated.get(who)
+            lines.append(
+                f"implausible: {who} sent {count} messages no honest run produces"
+                + (f"; isolated by {', '.join(sorted(by))}" if by else "")
+            )
     return lines
 
 

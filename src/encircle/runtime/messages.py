@@ -462,7 +462,16 @@ class SequenceGuard:
         """A replay or a reordering of the current boot (cheap: refused before any
         signature check), else ``None``."""
         cur = self._current.get(msg.src)
-        if cur is None or msg.boot != cur.boot or key_expr not in cur.seq:
+        if cur is None or msg.boot > cur.boot:
+            return None
+        if msg.boot < cur.boot:
+            old = self._past.get(msg.src, {}).get(msg.boot)
+            last = None if old is None else old.seq.get(key_expr)
+            if last is None or msg.seq <= last[0]:
+                # A boot that is over: only a new word of it (a conflict) needs its signature.
+                return Rejected("replayed", f"boot {msg.boot} older than {cur.boot} on {key_expr}")
+            return None
+        if key_expr not in cur.seq:
             return None
         seq = cur.seq[key_expr][0]
         if msg.seq == seq:
