@@ -586,23 +586,47 @@ def test_launched_with_loss_encloses(tmp_path: Path) -> None:
 @pytest.mark.slow
 @needs_zenoh
 def test_launched_kill_and_restart_follower(tmp_path: Path) -> None:
-    cfg = RuntimeConfig(team="t3", deadline=0.25, stale_ticks=3)
-    report = launch(_case_path(tmp_path, FIVE), tmp_path / "out", cfg, kills=[Kill(4, 3.0, 3.3)])
+    # Real time, 16 s: a lock-step run no longer waits for a killed agent (below), so it
+    # would end before the restarted process is up (which takes seconds on a loaded machine).
+    cfg = RuntimeConfig(team="t3", clock="realtime", stale_ticks=3)
+    sc = FIVE.replace(duration=16.0)
+    report = launch(_case_path(tmp_path, sc), tmp_path / "out", cfg, kills=[Kill(4, 3.0, 3.3)])
     w = report.world
     assert w["complete"], w
     res = report.result
     assert res.complete and np.isfinite(res.data["x"]).all()
-    # No gap for the others: every tick has their command.
+    # The others keep their deadlines (within the health's 5 %: a restarting process
+    # loads a busy machine).
     for i in (1, 2, 3, 5):
-        assert w["missed_deadlines"][str(i)] == 0
+        assert w["missed_deadlines"][str(i)] <= 0.05 * w["ticks"], w["missed_deadlines"]
     assert w["missed_deadlines"]["4"] > 0
     names = [(e["event"], e.get("vehicle")) for e in w["events"]]
     assert ("vehicle_stopped", 4) in names and ("vehicle_resumed", 4) in names
+    assert ("agent_gone", 4) in names
     second = report.agents[4][1]
     assert second["ticks_computed"] > 5
     for j in (3, 5):
         ev = [(e["event"], e.get("neighbour")) for e in report.agents[j][0]["events"]]
         assert ("neighbour_dropped", 4) in ev and ("neighbour_rejoined", 4) in ev
+        assert ("neighbour_gone", 4) in ev
+
+
+@pytest.mark.slow
+@needs_zenoh
+def test_a_killed_lockstep_agent_is_noticed_at_once(tmp_path: Path) -> None:
+    """Lock-step with a 5 s deadline: agent 3 killed at 2 s (of 10). The world and agent
+    2 notice when its session goes (its liveliness token), so no later tick waits for its
+    command or its state (before, each of the 40 ticks would have waited the deadline)."""
+    cfg = RuntimeConfig(team="t7", deadline=5.0)
+    report = launch(_case_path(tmp_path, EXPERIMENT), tmp_path / "out", cfg, kills=[Kill(3, 2.0)])
+    w = report.world
+    assert w["complete"] and w["deadline_waits"] <= 1, w["deadline_waits"]
+    names = [(e["event"], e.get("vehicle")) for e in w["events"]]
+    assert names.index(("agent_gone", 3)) < names.index(("vehicle_stopped", 3))
+    ev = report.agents[2][0]
+    assert ("neighbour_gone", 3) in [(e["event"], e.get("neighbour")) for e in ev["events"]]
+    assert ev["waits_expired"] <= 1
+    assert report.health.ok, report.health.problems  # a vehicle killed on purpose
 
 
 @pytest.mark.slow

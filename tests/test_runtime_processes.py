@@ -457,6 +457,8 @@ def test_agents_leave_within_a_second_of_the_worlds_death(tmp_path: Path) -> Non
     assert "world exit -9" in err
     partial = load_result(out)
     assert not partial.complete and partial.time.size > 10
+    # The health line counts what was saved (the world left no summary).
+    assert f"({partial.time.size} steps recorded; the world left no summary)" in err, err
 
 
 def test_an_unhealthy_run_exits_with_its_own_status(tmp_path: Path) -> None:

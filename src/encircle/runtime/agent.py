@@ -220,6 +220,8 @@ class Agent(NodeBase):
         self.waits_expired = 0
         #: In-neighbours ignored for the rest of the run, and why.
         self.isolated: dict[int, str] = {}
+        #: In-neighbours whose session is gone (killed): not waited for.
+        self.gone: set[int] = set()
         #: The plausibility checks of what the agent is told, and each sender's failures.
         self.plausible = Plausibility(
             Bounds.from_plan(plan, config.max_speed, config.max_turn_rate)
@@ -241,6 +243,7 @@ class Agent(NodeBase):
         for j in self.row.in_neighbours:
             self.net.subscribe(key(t, "hello", j))
         self.net.watch(key(t, "alive", 0))
+        self._watch_neighbours()
         self.last_world = now
         self.event("started", in_neighbours=list(self.row.in_neighbours), leader=self.row.leader)
 
@@ -269,9 +272,7 @@ class Agent(NodeBase):
     def handle(self, key_expr: str, payload: bytes, now: float) -> None:
         self._now = now
         if key_expr.startswith(GONE):
-            # The world's session is gone (it died or closed): nobody will end the run.
-            self.event("world_gone", tick=self.tick)
-            self.done = True
+            self._on_gone(key_expr[len(GONE) :])
             return
         msg = self.accept(key_expr, payload)
         if msg is None:
@@ -303,6 +304,32 @@ class Agent(NodeBase):
         lost for the rest of the run); a second world is refused, the first one kept."""
         super().on_conflict(src)
         self.isolate(src, "conflict")
+
+    def _watch_neighbours(self) -> None:
+        """Announce this agent's liveliness token and watch its in-neighbours': a killed
+        neighbour is noticed when its session goes, not after a wait for its state."""
+        t = self.team
+        self.net.announce(key(t, "alive", self.row.vehicle))
+        for j in self.row.in_neighbours:
+            self.net.watch(key(t, "alive", j))
+
+    def _on_gone(self, token: str) -> None:
+        """A watched liveliness token vanished: the world's (nobody will end the run) or a
+        neighbour's (not waited for until it speaks again)."""
+        who = int(token.rsplit("/", 1)[1])
+        if who == 0:
+            self.event("world_gone", tick=self.tick)
+            self.done = True
+            return
+        if who in self.row.in_neighbours and who not in self.gone:
+            self.gone.add(who)
+            self.event("neighbour_gone", neighbour=who, tick=self.tick)
+            if self.waiting:
+                self._maybe_compute(self._now)
+
+    def ignores(self, src: int) -> bool:
+        # An isolated neighbour's messages are not read (nor their signatures checked).
+        return src in self.isolated
 
     def _plausible_state(self, msg: Message) -> bool:
         """Whether neighbour ``msg.src``'s state passes the plausibility checks
@@ -466,6 +493,7 @@ class Agent(NodeBase):
             return
         if not self._plausible_state(msg):
             return
+        self.gone.discard(j)  # a restarted neighbour speaks again
         xc = msg.vec("xc")
         meas = msg.vec("meas")
         self.neighbours[j] = _Neighbour(
@@ -486,7 +514,7 @@ class Agent(NodeBase):
     def _maybe_compute(self, now: float) -> None:
         # Wait for every in-neighbour not yet dropped; a dropped one is not waited for.
         for j in self.row.in_neighbours:
-            if j not in self.active:
+            if j not in self.active or j in self.gone:
                 continue
             nb = self.neighbours.get(j)
             if nb is None or nb.tick < self.tick:

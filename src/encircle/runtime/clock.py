@@ -99,6 +99,8 @@ class NodeBase:
         self.last_tick = 2**63
         self.events: list[dict[str, Any]] = []
         self.events_dropped: Counter[str] = Counter()
+        #: Messages of distrusted senders dropped unread (:meth:`ignores`).
+        self.ignored = 0
         self._seq: dict[str, int] = {}
         self._log = log if log is not None else _stderr
         self._wall: Callable[[], float] = time.time
@@ -137,6 +139,10 @@ class NodeBase:
                 from .keys import split_signed
 
                 msg = decode(split_signed(payload), key_expr, self.team)
+            if self.ignores(msg.src):
+                # A sender no longer trusted: dropped before its signature costs a check.
+                self.ignored += 1
+                return None
             stale = self.guard.stale(key_expr, msg)
             if stale is not None:
                 raise stale
@@ -190,6 +196,11 @@ class NodeBase:
 
             self.event("identity_conflict", identity=identity(src))
 
+    def ignores(self, src: int) -> bool:
+        """Whether messages claiming ``src`` are dropped unread (a node's distrusted
+        senders; none by default)."""
+        return False
+
     def ahead(self, msg: Message) -> bool:
         """Whether ``msg`` is for a tick too far ahead of this node's (none by default)."""
         return False
@@ -224,6 +235,7 @@ class NodeBase:
             "rejected": dict(rejected),
             "refused_from": {who: dict(c) for who, c in self.refused_from.items()},
             "conflicts": sorted(self.conflicted),
+            "ignored": self.ignored,
             "events": self.events,
             "events_dropped": dict(self.events_dropped),
         }

@@ -740,7 +740,9 @@ def launch(
         agents[i] = [
             _read_json(logs / f"{tag_of(i, inc)}.json") for inc in range(incarnations[i] + 1)
         ]
-    health = _health(world_summary, agents, codes, killed, {k.vehicle for k in kills}, cfg)
+    health = _health(
+        world_summary, agents, codes, killed, {k.vehicle for k in kills}, cfg, result.time.size
+    )
     if interrupted is not None:
         health = replace(
             health,
@@ -831,8 +833,10 @@ def _health(
     killed: set[str],
     killed_vehicles: set[int],
     cfg: RuntimeConfig,
+    recorded: int,
 ) -> Health:
-    """The run's health from the nodes' summaries and exit statuses."""
+    """The run's health from the nodes' summaries and exit statuses; ``recorded``: the
+    steps of the record that was saved (what the result holds)."""
     security = dict.fromkeys(SECURITY_REASONS, 0)
     for summary in [world, *(s for inc in agents.values() for s in inc)]:
         for reason, count in summary.get("rejected", {}).items():
@@ -864,9 +868,8 @@ def _health(
         detail = ", ".join(f"{tag} exit {code}" for tag, code in died.items())
         problems.append(f"processes: unexpected exit ({detail})")
     if not world.get("complete", False):
-        problems.append(
-            f"world: the run is incomplete ({world.get('steps_recorded', 0)} steps recorded)"
-        )
+        why = "" if "missing" not in world else "; the world left no summary"
+        problems.append(f"world: the run is incomplete ({recorded} steps recorded{why})")
     return Health(tuple(problems), security, clipped, missed, died)
 
 

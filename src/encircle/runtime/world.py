@@ -58,6 +58,7 @@ from .agent import check_supported
 from .clock import NodeBase, NodeIO
 from .config import RuntimeConfig
 from .messages import Message, key
+from .transport import GONE
 
 if TYPE_CHECKING:
     pass
@@ -155,6 +156,10 @@ class World(NodeBase):
         self.absent = np.zeros(n, dtype=bool)
         #: Vehicles two sources spoke for: stopped for the rest of the run.
         self.distrusted = np.zeros(n, dtype=bool)
+        #: Vehicles whose agent's session is gone: not waited for.
+        self.gone: set[int] = set()
+        #: Lock-step ticks that ended at the deadline rather than with every command.
+        self.deadline_waits = 0
         self.last_tick = n_steps // self.sub
         self.members: dict[str, Any] | None = None
         self.members_epoch = -1
@@ -173,10 +178,16 @@ class World(NodeBase):
             self.net.subscribe(key(self.team, "hello", i))
             self.net.subscribe(key(self.team, "cmd", i))
         self.net.announce(key(self.team, "alive", 0))
+        for i in range(1, self.n + 1):
+            # A killed agent is noticed when its session goes, not at the deadline.
+            self.net.watch(key(self.team, "alive", i))
         self.event("started", vehicles=self.n, clock=self.config.clock, seed=self.seed)
 
     def handle(self, key_expr: str, payload: bytes, now: float) -> None:
         self._now = now
+        if key_expr.startswith(GONE):
+            self._on_gone(int(key_expr.rsplit("/", 1)[1]), now)
+            return
         msg = self.accept(key_expr, payload)
         if msg is None:
             return
@@ -213,6 +224,7 @@ class World(NodeBase):
         if self.phase == "run":
             if self.config.clock == "lockstep":
                 if now >= self.deadline:
+                    self.deadline_waits += 1
                     self._finish_tick(now)
                 wake = min(wake, self.deadline)
             else:
@@ -222,6 +234,10 @@ class World(NodeBase):
     def ahead(self, msg: Message) -> bool:
         # A command answers an observation: it cannot be for a tick not yet begun.
         return msg.type == "cmd" and msg.tick > self.tick
+
+    def ignores(self, src: int) -> bool:
+        # A vehicle stopped for a conflict: its commands are not read.
+        return src in self.conflicted
 
     def on_conflict(self, src: int) -> None:
         """Two sources speak for vehicle ``src``: which one is real cannot be told, so
@@ -243,6 +259,7 @@ class World(NodeBase):
             return
         if msg.src in self.conflicted:
             return  # stopped for the rest of the run (see on_conflict)
+        self.gone.discard(msg.src)  # a restarted agent commands again
         if msg.tick == self.tick and msg.src not in self.received:
             self.received.add(msg.src)
             self.latency.append(now - self.obs_wall)
@@ -252,9 +269,19 @@ class World(NodeBase):
             self._finish_tick(now)
 
     def _all_in(self) -> bool:
-        """Lock-step: every trusted vehicle's command of the tick is here."""
-        waiting = set(range(1, self.n + 1)) - self.received - self.conflicted
+        """Lock-step: every command of the tick is here, but those of the vehicles
+        distrusted or whose agent is gone."""
+        waiting = set(range(1, self.n + 1)) - self.received - self.conflicted - self.gone
         return not waiting
+
+    def _on_gone(self, vehicle: int, now: float) -> None:
+        """Agent ``vehicle``'s session is gone (killed): the tick does not wait for it
+        (its vehicle is held, then stopped by the watchdog) until it commands again."""
+        if 1 <= vehicle <= self.n and vehicle not in self.gone:
+            self.gone.add(vehicle)
+            self.event("agent_gone", vehicle=vehicle, tick=self.tick)
+            if self.phase == "run" and self.config.clock == "lockstep" and self._all_in():
+                self._finish_tick(now)
 
     def _hold(self, msg: Message) -> None:
         """Make ``msg`` the vehicle's held command (the newest one wins)."""
@@ -527,6 +554,7 @@ class World(NodeBase):
             wall_elapsed=self.wall_elapsed,
             missed_deadlines={str(i + 1): int(c) for i, c in enumerate(self.missed)},
             overruns=self.overruns,
+            deadline_waits=self.deadline_waits,
             commands_clipped={str(i + 1): int(c) for i, c in enumerate(self.clipped)},
             latency_count=int(lat.size),
             latency_p50=float(np.percentile(lat, 50)) if lat.size else None,
