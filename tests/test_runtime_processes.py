@@ -421,6 +421,18 @@ def test_a_signalled_launcher_leaves_no_process_behind(tmp_path: Path, sig: sign
         if proc.poll() is None:
             proc.kill()
     if sig == signal.SIGKILL:
+        # The launcher saved nothing; `encircle recover` builds the result from the record
+        # the world saved (when the kill came before the first checkpoint: one line, exit 2).
+        done = _cli("recover", str(out), "--no-plots", timeout=60)
+        if not (out / "logs" / "world.npz").exists():
+            assert done.returncode == 2 and "no launched run" in done.stderr, done.stderr
+            return
+        assert done.returncode == EXIT_UNHEALTHY, done.stderr
+        assert "unhealthy: launcher: it ended without saving" in done.stderr
+        recovered = load_result(out)
+        assert 0 < recovered.time.size and np.isfinite(recovered.data["x"]).all()
+        health = json.loads((out / "runtime.json").read_text())["health"]
+        assert not health["ok"]
         return
     assert proc.returncode == 128 + int(sig), err
     assert "Traceback" not in err and "interrupted" in err

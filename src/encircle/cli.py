@@ -1225,6 +1225,29 @@ def launch_cmd(
         raise typer.Exit(EXIT_UNHEALTHY)
 
 
+@app.command("recover")
+def recover_cmd(
+    directory: Annotated[str, typer.Argument(metavar="DIR", help="A launch's --out.")],
+    no_plots: Annotated[bool, typer.Option("--no-plots", help="Do not draw figures.")] = False,
+) -> None:
+    """Save a launched run whose launcher died (SIGKILL) from its processes' records.
+
+    Writes result.nc, metrics.json, runtime.json (and figures/) from logs/world.npz;
+    exit status 4 (the run is reported unhealthy: it was recovered).
+    """
+    from .runtime.launch import EXIT_UNHEALTHY, recover
+
+    report = guarded(lambda: recover(directory))
+    console.print(_metrics_table(report.result))
+    if not no_plots:
+        from .plotting import plot_result
+
+        plot_result(report.result, Path(directory) / "figures")
+    for problem in report.health.problems:
+        err_console.print(f"unhealthy: {problem}", highlight=False, soft_wrap=True)
+    raise typer.Exit(EXIT_UNHEALTHY)
+
+
 # ---------------------------------------------------------------- keys
 keys_app = typer.Typer(
     help="A team's keys: a certificate authority and one certificate per process.",

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import ipaddress
 import math
-from dataclasses import asdict, dataclass, field
-from typing import TYPE_CHECKING, Literal
+from dataclasses import asdict, dataclass, field, fields
+from typing import TYPE_CHECKING, Any, Literal
 
 from ..errors import ScenarioError
 from .messages import valid_team
@@ -270,3 +270,14 @@ class RuntimeConfig:
 
     def as_dict(self) -> dict[str, object]:
         return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RuntimeConfig:
+        """The configuration :meth:`as_dict` wrote (JSON: lists for tuples)."""
+        given = {k: v for k, v in data.items() if k in {f.name for f in fields(cls)}}
+        for name in ("listen", "connect"):
+            if name in given:
+                given[name] = tuple(given[name])
+        if isinstance(given.get("faults"), dict):
+            given["faults"] = Faults(**given["faults"])
+        return cls(**given)

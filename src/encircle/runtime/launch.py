@@ -57,6 +57,7 @@ __all__ = [
     "LaunchReport",
     "launch",
     "read_scenario",
+    "recover",
     "run_agent",
     "run_world",
 ]
@@ -671,6 +672,8 @@ def launch(
     logs = _prepare_out(out)
     scen_path = logs / "scenario.json"
     scen_path.write_text(json.dumps(sc.to_dict(), indent=1), encoding="utf-8")
+    # What `encircle recover` needs if the launcher dies before saving the result.
+    write_json(str(logs / "launch.json"), {"config": cfg.as_dict()})
     agent_cfg = replace(cfg, listen=(cfg.agent_listen,))
 
     team = _Team(logs)
@@ -904,6 +907,57 @@ def _identity_lines(world: dict[str, Any], agents: dict[int, list[dict[str, Any]
                 + (f"; isolated by {', '.join(sorted(by))}" if by else "")
             )
     return lines
+
+
+def recover(out: str | Path) -> LaunchReport:
+    """Build a launched run's outputs from what its processes saved, after the launcher
+    died before saving them (SIGKILL): ``result.nc`` and the rest from the world's
+    record (``logs/world.npz``, its last checkpoint if the world was killed too), and
+    ``runtime.json`` from the nodes' summaries. The health says it was recovered.
+
+    Raises
+    ------
+    ScenarioError
+        When ``out`` holds no launched run's record.
+    """
+    out = Path(out)
+    logs = out / "logs"
+    if not (logs / "world.npz").exists() or not (logs / "scenario.json").exists():
+        raise ScenarioError(
+            "DIR", f"no launched run's record in {str(out)!r} (expected logs/world.npz)"
+        )
+    sc = read_scenario(logs / "scenario.json")
+    saved = _read_json(logs / "launch.json").get("config")
+    cfg = RuntimeConfig.from_dict(saved) if isinstance(saved, dict) else RuntimeConfig()
+    result = load_log(sc, str(logs / "world.npz"))
+    world = _read_json(logs / "world.json")
+    agents: dict[int, list[dict[str, Any]]] = {}
+    for i in range(1, sc.vehicles.count + 1):
+        tags = sorted(
+            (p.stem for p in logs.glob(f"agent-{i}*.json")),
+            key=lambda t: int(t.partition(".")[2] or 0),
+        )
+        agents[i] = [
+            _read_json(logs / f"{t}.json") for t in tags if t.split(".")[0] == f"agent-{i}"
+        ]
+    health = _health(world, agents, {}, set(), set(), cfg, result.time.size)
+    health = replace(
+        health,
+        problems=(
+            "launcher: it ended without saving the run; recovered from the saved record",
+            *health.problems,
+        ),
+    )
+    try:
+        write_json(
+            str(out / "runtime.json"),
+            {"config": cfg.as_dict(), "returncodes": {}, "health": health.as_dict(),
+             "world": world, "agents": agents, "recovered": True},
+        )  # fmt: skip
+        save_result(result, out)
+    except OSError as exc:
+        raise ScenarioError("DIR", f"cannot write the results to {str(out)!r}: {exc}") from None
+    return LaunchReport(result, world, agents, {}, out, health)
 
 
 def _read_json(path: Path) -> dict[str, Any]:
