@@ -14,6 +14,7 @@ import os
 import re
 import subprocess
 import sys
+import time
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -645,6 +646,11 @@ HOSTILE_CHECKS = [
     ("gain-1e308", ["--set", "filter.gain=1e308"], "filter.gain"),
     ("long-string", ["--set", "mode=" + "x" * 1_000_000], "mode"),
     ("trials-abc", ["--trials", "abc"], "--trials"),
+    ("dt-subnormal", ["--set", "dt=5e-324"], "dt: got 5e-324 s, expected a larger dt"),
+    ("dt-1e-310", ["--set", "dt=1e-310"], "dt: got 1e-310 s"),
+    ("int-5000-digits", ["--set", "seed=" + "7" * 5000], "integer of more than 4,300 digits"),
+    ("int-50-digits", ["--set", "vehicles.count=" + "7" * 50], "7777777777...(50 digits)"),
+    ("seed-beyond-128-bits", ["--set", f"seed={2**128}"], "seed: got"),
 ]
 
 
@@ -696,6 +702,51 @@ def test_a_long_list_is_summarised() -> None:
     res = invoke("check", "paper-sim-case1", "--set", "vehicles.count=20000")
     _refused(res, "graph.edges")
     assert "vehicle(s) 7, 8, 9, ... 20000 (19,994 in all)" in res.stderr
+
+
+def test_a_long_number_is_shortened_in_linear_time() -> None:
+    from encircle.cli import one_line
+
+    def seconds(text: str) -> float:
+        t0 = time.perf_counter()
+        one_line(text)
+        return time.perf_counter() - t0
+
+    # The reference: text of the same length with no digit at all.
+    reference = min(seconds("got '" + "x" * 1_000_000 + "'") for _ in range(3))
+    digits = "got '" + "1" * 1_000_000 + "', expected a number"
+    # A quadratic pattern takes minutes here (10^12 steps); linear, a few references.
+    assert min(seconds(digits) for _ in range(3)) < 50 * reference + 0.05
+    line = one_line(digits)
+    assert "1111111111...(1,000,000 digits)" in line and len(line) <= 500
+    listed = ", ".join(["12"] * 100_000) + " and " + "9" * 500_000
+    assert seconds(listed) < 50 * reference + 0.05
+    assert "(100,000 in all)" in one_line(listed)
+
+
+def test_a_scenario_file_with_a_huge_integer_is_one_line(tmp_path: Path) -> None:
+    path = tmp_path / "huge.toml"
+    path.write_text("seed = " + "3" * 5000 + "\n", encoding="utf-8")
+    _refused(invoke("check", path), "integer of more than 4,300 digits")
+
+
+@pytest.mark.parametrize(
+    ("text", "field"),
+    [
+        ("[[obstacles]]\ncenter = [1.0, 2.0]\nradius = 0.5\ncolour = 1\n", "center, radius"),
+        ('[[events]]\ntime = 1.0\nkind = "lose"\nvehicle = 3\nwhen = 2\n', "edges, kind, pose"),
+        ("[[graph.schedule]]\ntime = 1.0\nedges = [[0, 1]]\nedgs = 2\n", "'edges'? valid keys"),
+    ],
+    ids=["obstacles", "events", "schedule"],
+)
+def test_an_unknown_key_of_an_item_table_lists_its_keys(
+    tmp_path: Path, text: str, field: str
+) -> None:
+    path = tmp_path / "item.toml"
+    path.write_text(text, encoding="utf-8")
+    res = invoke("check", path)
+    _refused(res, field)
+    assert not res.stderr.rstrip().endswith("valid keys:")
 
 
 @pytest.mark.parametrize("kind", ["nested", "device"])

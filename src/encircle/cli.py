@@ -30,7 +30,7 @@ from rich.console import Console
 from rich.text import Text
 from typer.core import TyperGroup
 
-from .errors import EncircleError, InputError, NumericalError
+from .errors import EncircleError, InputError, NumericalError, shorten_numbers
 from .progress import ProgressBar
 from .version import __version__
 
@@ -56,11 +56,14 @@ def _summarise_list(match: re.Match[str]) -> str:
 def one_line(message: str, limit: int = MAX_ERROR_CHARS) -> str:
     """``message`` as one line of at most ``limit`` characters.
 
-    Line breaks become spaces, a long list of numbers (vehicles, edges) is
-    shown as its first three and its last with the count, and what is still
-    too long is cut with an ellipsis, so an error never floods the terminal.
+    Line breaks become spaces, every number of more than
+    :data:`~encircle.errors.MAX_SHOWN_DIGITS` digits is shortened first (so the
+    pattern that follows runs on bounded runs of digits, in linear time), a long
+    list of numbers (vehicles, edges) is shown as its first three and its last
+    with the count, and what is still too long is cut with an ellipsis, so an
+    error never floods the terminal.
     """
-    text = " ".join(message.split())
+    text = shorten_numbers(" ".join(message.split()))
     text = _NUMBER_LIST.sub(_summarise_list, text)
     return text if len(text) <= limit else text[: limit - 3] + "..."
 

@@ -17,9 +17,12 @@ bad input is a :class:`ValueError`, a run that goes numerically wrong is an
 
 from __future__ import annotations
 
+import re
+import reprlib
 from typing import Any
 
 __all__ = [
+    "MAX_SHOWN_DIGITS",
     "EncircleError",
     "EncircleWarning",
     "GraphError",
@@ -30,7 +33,62 @@ __all__ = [
     "ScenarioError",
     "SchedulerError",
     "UnstableSettingError",
+    "shorten_numbers",
+    "shown",
 ]
+
+#: Most digits of one number an error shows; a longer run of digits is shown as its
+#: first and last digits and its length (:func:`shorten_numbers`).
+MAX_SHOWN_DIGITS = 40
+#: A run of more digits than that. ``\d{41,}`` matches in linear time: it never
+#: backtracks into a run it has started, so any text is shortened in one pass.
+_DIGIT_RUN = re.compile(rf"\d{{{MAX_SHOWN_DIGITS + 1},}}")
+#: Longest text of one value an error shows, characters.
+_SHOWN_CHARS = 60
+
+
+def shorten_numbers(text: str) -> str:
+    """``text`` with every run of more than :data:`MAX_SHOWN_DIGITS` digits shortened.
+
+    ``"1234567890...(5,000 digits)"`` in place of the run, so that a number echoed
+    in an error stays short and every pattern run on the message afterwards
+    (the command's list summary) sees runs of bounded length: one pass, linear
+    in the length of ``text``.
+    """
+    return _DIGIT_RUN.sub(lambda m: f"{m[0][:10]}...({len(m[0]):,} digits)", text)
+
+
+class _Shown(reprlib.Repr):
+    """``repr`` cut to a short text, and safe for an integer of any size."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.maxlevel, self.maxlist, self.maxtuple, self.maxdict = 3, 8, 8, 6
+        self.maxstring = self.maxother = _SHOWN_CHARS
+
+    def repr_int(self, x: int, level: int) -> str:
+        # str() of an int beyond Python's digit limit (4,300 digits, some 14,000 bits)
+        # raises ValueError; its size is known without the text, to a digit.
+        if x.bit_length() > 14_000:
+            sign = "-" if x < 0 else ""
+            return f"{sign}<an integer of about {int(x.bit_length() * 0.30103):,} digits>"
+        return shorten_numbers(repr(x))
+
+
+_SHOWN = _Shown()
+
+
+def shown(value: Any) -> str:
+    """``repr(value)`` as an error shows it: short, and never raising.
+
+    Strings, lists and mappings are cut (:mod:`reprlib`), an integer of more
+    than :data:`MAX_SHOWN_DIGITS` digits is named by its length (an integer of
+    over 4,300 digits has no ``repr`` at all under Python's default limit).
+    """
+    try:
+        return _SHOWN.repr(value)
+    except Exception:  # a foreign object whose repr fails: name its type
+        return f"<{type(value).__name__}>"
 
 
 class EncircleError(Exception):

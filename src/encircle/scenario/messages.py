@@ -14,7 +14,7 @@ from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
-from ..errors import ScenarioError
+from ..errors import ScenarioError, shown
 from .paths import format_path, spec_at, tagged_members
 
 __all__ = ["closest", "did_you_mean", "scenario_error", "table_name"]
@@ -108,4 +108,4 @@ def scenario_error(
     msg = err["msg"].removeprefix("Value error, ")
     expected = msg[0].lower() + msg[1:] if msg else "a valid value"
     expected = expected.replace("input should be", "expected")
-    return ScenarioError(path, f"got {err.get('input')!r}, {expected}")
+    return ScenarioError(path, f"got {shown(err.get('input'))}, {expected}")

@@ -18,7 +18,7 @@ from ..errors import ScenarioError
 from .load import load_scenario
 from .paths import KeyPath, field_at, parse_path, set_path
 from .schema import Scenario
-from .toml import check_nesting, nesting_error
+from .toml import check_nesting, long_integer_error, nesting_error
 
 __all__ = ["apply_overrides", "parse_override"]
 
@@ -48,6 +48,8 @@ def parse_override(item: str, data: Mapping[str, Any] | None = None) -> tuple[st
         value = text
     except RecursionError:
         raise nesting_error(f"--set {key}") from None
+    except ValueError:  # an integer beyond Python's int-string limit
+        raise long_integer_error(f"--set {key}") from None
     check_nesting(value, f"--set {key}")
     if data is not None and not isinstance(value, str):
         info = field_at(Scenario, parse_path(key, "--set"), data)

@@ -156,23 +156,42 @@ def table_spec(info: FieldInfo, value: Any) -> type[BaseModel] | None:
     return models[0] if models else None
 
 
+def _item_spec(info: FieldInfo) -> type[BaseModel] | None:
+    """The spec class of each item of a field that holds a list of tables
+    (``[[obstacles]]``, ``[[events]]``, ``[[graph.schedule]]``), or ``None``."""
+    if typing.get_origin(info.annotation) is not list:
+        return None
+    models = _models_in(typing.get_args(info.annotation)[0])
+    return models[0] if models else None
+
+
 def spec_at(root: type[BaseModel], path: Sequence[Any], data: Any) -> type[BaseModel] | None:
     """The spec class of the table at ``path`` of ``data`` (plain data of ``root``).
 
-    ``None`` when the path names a value (a number, a list, a list item)
-    or no field at all. ``spec_at(Scenario, ("target",), data)`` is the
-    class of the motion model that ``data`` describes.
+    ``None`` when the path names a value (a number, a list, an item of a list
+    of values) or no field at all; an item of a list of tables
+    (``("obstacles", 0)``) is a table. ``spec_at(Scenario, ("target",), data)``
+    is the class of the motion model that ``data`` describes.
     """
     model: type[BaseModel] | None = root
+    items: type[BaseModel] | None = None
     node = data
     for part in path:
-        if model is None or isinstance(part, int):
+        if isinstance(part, int):
+            if items is None:
+                return None
+            model, items = items, None
+            ok = isinstance(node, list) and 0 <= part < len(node)
+            node = node[part] if ok else None
+            continue
+        if model is None:
             return None
         info = model.model_fields.get(str(part))
         if info is None:
             return None
         node = node.get(part) if isinstance(node, Mapping) else None
         model = table_spec(info, node)
+        items = _item_spec(info)
     return model
 
 

@@ -46,6 +46,8 @@ Pair = Annotated[list[float], Field(min_length=2, max_length=2)]
 
 #: Largest team: beyond it no run, analysis or graph fits in a machine's memory.
 MAX_VEHICLES = 1_000_000
+#: Largest root seed: 128 bits, the entropy NumPy's SeedSequence keeps by default.
+MAX_SEED = 2**128 - 1
 #: Largest gain k_i or k_c, 1/s: a larger one makes every step map overflow to inf.
 MAX_GAIN = 1e6
 #: Most epochs x (union edges + vehicles) of a changing team (its masks are int8 tables).
@@ -54,9 +56,19 @@ MAX_EPOCH_CELLS = 100_000_000
 MAX_CHANGING_EXACT = 300
 
 
+#: Most steps of a run, duration / dt: beyond 2^53 the step numbers k of t_k = k dt
+#: are no longer exact in double precision (and duration / dt may overflow to inf).
+MAX_STEPS = 2.0**53
+
+
 def is_multiple(a: float, b: float) -> bool:
-    """Whether ``a = m b`` for a whole number ``m >= 1``, up to a relative round-off of 1e-9."""
+    """Whether ``a = m b`` for a whole number ``m >= 1``, up to a relative round-off of 1e-9.
+
+    False when ``a / b`` overflows (a subnormal ``b``).
+    """
     ratio = a / b
+    if not math.isfinite(ratio):
+        return False
     return abs(ratio - round(ratio)) <= 1e-9 * max(1.0, ratio) and round(ratio) >= 1
 
 
@@ -391,7 +403,7 @@ class Scenario(_Spec):
     mode: Literal["exact", "sampled"] = "exact"
     sample_period: float = Field(0.2, gt=0)
     allow_unstable: bool = False
-    seed: int = Field(0, ge=0)
+    seed: int = Field(0, ge=0, le=MAX_SEED)
     vehicles: VehiclesSpec = VehiclesSpec()
     formation: FormationSpec = FormationSpec()
     target: TargetSpec = LineSpec()
@@ -429,6 +441,13 @@ class Scenario(_Spec):
         if self.dt > self.duration:
             raise ScenarioError(
                 "dt", f"got {self.dt} s, expected at most duration = {self.duration} s"
+            )
+        if not self.duration / self.dt <= MAX_STEPS:
+            raise ScenarioError(
+                "dt",
+                f"got {self.dt!r} s, expected a larger dt, at least duration / 2^53 = "
+                f"{self.duration / MAX_STEPS:.3g} s (the steps of a run are counted exactly "
+                "in double precision)",
             )
         if self.mode == "sampled":
             if self.sample_period > self.duration:

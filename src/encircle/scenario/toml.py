@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import sys
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
@@ -24,7 +25,9 @@ __all__ = [
     "check_nesting",
     "dumps_toml",
     "loads_toml",
+    "long_integer_error",
     "nesting_error",
+    "parse_toml",
     "read_toml",
 ]
 
@@ -63,14 +66,33 @@ def check_nesting(data: Any, where: str) -> None:
         todo.extend((child, depth + 1) for child in children)
 
 
-def loads_toml(text: str, where: str) -> dict[str, Any]:
-    """Parse TOML text; a syntax error or a too deep nesting becomes one ScenarioError line."""
+def long_integer_error(where: str) -> ScenarioError:
+    """The refusal of an integer literal beyond Python's int-string limit (4,300 digits)."""
+    limit = sys.get_int_max_str_digits() or 4300
+    return ScenarioError(
+        where, f"got an integer of more than {limit:,} digits, expected a number of a sensible size"
+    )
+
+
+def parse_toml(text: str, where: str) -> dict[str, Any]:
+    """``tomllib.loads`` with its failures as one ScenarioError line each.
+
+    A syntax error, a value nested too deep for the interpreter's stack, or an
+    integer of more digits than Python converts (its ``ValueError``).
+    """
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError("", f"{where}: invalid TOML: {exc}") from None
     except RecursionError:
         raise nesting_error(where) from None
+    except ValueError:  # int() of a literal beyond sys.get_int_max_str_digits()
+        raise long_integer_error(where) from None
+
+
+def loads_toml(text: str, where: str) -> dict[str, Any]:
+    """Parse TOML text; a syntax error or a too deep nesting becomes one ScenarioError line."""
+    data = parse_toml(text, where)
     check_nesting(data, where)
     return data
 

@@ -49,13 +49,14 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import InputError, ScenarioError
+from ..errors import InputError, ScenarioError, shown
 from ..jsondata import to_json_data
 from ..plan import check_run_size, check_sampled_stability, make_plan
 from ..scenario import Scenario, load_scenario, read_toml
 from ..scenario.load import packaged_file, packaged_names
 from ..scenario.messages import closest, did_you_mean, table_name
 from ..scenario.paths import format_path, key_paths, parse_path, spec_at
+from ..scenario.schema import MAX_SEED
 from .axes import RANGE_KEYS, Axis, axis_values
 from .cluster import ClusterProfile, cluster_profile
 
@@ -293,7 +294,7 @@ def _parse(data: dict[str, Any], folder: Path, source: str) -> SweepSpec:
         raise ScenarioError("base", "missing, expected a preset name or a scenario file path")
     base, label = _load_base(data["base"], folder)
     trials = _whole(data.get("trials", 1), "trials", 1)
-    seed = _whole(data.get("seed", 0), "seed", 0)
+    seed = _whole(data.get("seed", 0), "seed", 0, MAX_SEED)
     per_task = _whole(data.get("trials_per_task", trials), "trials_per_task", 1)
     per_task = min(per_task, trials)
 
@@ -449,9 +450,16 @@ def _load_base(value: Any, folder: Path) -> tuple[Scenario, str]:
         raise ScenarioError("base", f"{text}: {exc}") from None
 
 
-def _whole(value: Any, path: str, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
-        raise ScenarioError(path, f"got {value!r}, expected a whole number >= {low}")
+#: Most trials of a cell (beyond, the tasks could not even be listed; see MAX_TASKS).
+MAX_TRIALS = 10_000_000
+
+
+def _whole(value: Any, path: str, low: int, high: int = MAX_TRIALS) -> int:
+    whole = not isinstance(value, bool) and isinstance(value, int | np.integer)
+    if not whole or value < low:
+        raise ScenarioError(path, f"got {shown(value)}, expected a whole number >= {low}")
+    if value > high:
+        raise ScenarioError(path, f"got {shown(value)}, expected at most {high:.4g}")
     return int(value)
 
 
