@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import re
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -15,6 +17,7 @@ import xarray as xr
 import encircle
 from cases import small
 from encircle.io import load_result, save_result
+from encircle.io.run_folder import result_of_dataset
 from encircle.layout import UNITS, VEHICLE_VARS
 from encircle.metrics import METRICS
 
@@ -275,3 +278,101 @@ def test_saving_reuses_what_the_run_computed(
     assert doc["analysis"] == json.loads(json.dumps(fresh, allow_nan=False))
     # A result read back has no setup: its analysis is computed again, and agrees.
     assert load_result(tmp_path).setup is None
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory: pytest.TempPathFactory, multi: encircle.Result) -> xr.Dataset:
+    """The dataset of ``multi``'s result.nc, as load_result reads it."""
+    folder = tmp_path_factory.mktemp("saved")
+    save_result(multi, folder)
+    return xr.load_dataset(folder / "result.nc", engine="h5netcdf")
+
+
+def _edited(src: xr.Dataset, edit: Any, *, scenario: dict[str, Any] | None = None) -> xr.Dataset:
+    """A copy of the dataset ``src`` with ``edit(ds)`` applied."""
+    ds = src.copy(deep=True)
+    if scenario is not None:
+        data = tomllib.loads(ds.attrs["scenario"])
+        for table, values in scenario.items():
+            data[table] = {**data.get(table, {}), **values} if isinstance(values, dict) else values
+        ds.attrs["scenario"] = encircle.scenario.dumps_toml(data)
+    return edit(ds) or ds
+
+
+def _reversed_time(ds: xr.Dataset) -> xr.Dataset:
+    return ds.assign_coords(time=ds["time"].values[::-1].copy())
+
+
+def _nan_time(ds: xr.Dataset) -> xr.Dataset:
+    t = ds["time"].values.copy()
+    t[3] = np.nan
+    return ds.assign_coords(time=t)
+
+
+#: (id, scenario change, dataset change, text of the refusal): each contradicts the arrays.
+MISMATCHES: list[tuple[str, dict[str, Any] | None, Any, str]] = [
+    ("vehicle-count", {"vehicles": {"count": 5}}, None, "expected (3, 31, 5)"),
+    ("longer-dt", {"dt": 0.1}, None, "times off the run's grid"),
+    ("shorter-dt", {"dt": 0.025}, None, "2 step(s) of dt = 0.025 s apart"),
+    ("shorter-duration", {"duration": 0.5}, None, "after the duration"),
+    ("longer-duration", {"duration": 4.0}, None, "a complete run that ends at 1.5 s of 4 s"),
+    ("record-kind", None, lambda ds: ds.attrs.update(record="3"), "with record = 3, expected 3"),
+    ("reversed-time", None, _reversed_time, "times that do not increase"),
+    ("nan-time", None, _nan_time, "non-finite time"),
+    ("string-array", None, lambda ds: ds.assign(x=ds["x"].astype(str)), "type <U"),
+]
+
+
+@pytest.mark.parametrize(
+    ("scenario", "edit", "text"),
+    [m[1:] for m in MISMATCHES],
+    ids=[m[0] for m in MISMATCHES],
+)
+def test_a_stored_scenario_that_contradicts_the_arrays_is_refused(
+    tmp_path: Path, saved: xr.Dataset, scenario: Any, edit: Any, text: str
+) -> None:
+    ds = _edited(saved, edit or (lambda ds: None), scenario=scenario)
+    with pytest.raises(encircle.ResultFileError, match=re.escape(text)) as info:
+        result_of_dataset(ds, "bad/result.nc")
+    assert info.value.path == "bad/result.nc"
+    if scenario is not None and "vehicles" in scenario:
+        # The same through the file that `plot` and `view` read.
+        (tmp_path / "bad").mkdir()
+        ds.to_netcdf(tmp_path / "bad" / "result.nc", engine="h5netcdf")
+        with pytest.raises(encircle.ResultFileError, match=re.escape(text)):
+            load_result(tmp_path / "bad")
+
+
+@pytest.mark.parametrize("kind", ["fifo", "device", "folder"])
+def test_a_result_that_is_not_a_regular_file_is_refused_unopened(tmp_path: Path, kind: str) -> None:
+    file = tmp_path / "result.nc"
+    if kind == "fifo":
+        os.mkfifo(file)
+    elif kind == "device":
+        if not Path("/dev/zero").exists():
+            pytest.skip("no /dev/zero here")
+        file.symlink_to("/dev/zero")
+    else:
+        (file / "result.nc").mkdir(parents=True)  # load_result(file) reads file/result.nc
+    expected = {"fifo": "a FIFO", "device": "a character device", "folder": "a folder"}[kind]
+    with pytest.raises(encircle.ResultFileError, match=expected):
+        load_result(file)
+
+
+def test_a_damaged_result_leaves_no_noise_behind(
+    tmp_path: Path, saved: xr.Dataset, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import gc
+    import sys
+
+    saved.to_netcdf(tmp_path / "result.nc", engine="h5netcdf")
+    raw = bytearray((tmp_path / "result.nc").read_bytes())
+    raw[100:4000] = bytes(3900)  # the superblock survives, the object headers do not
+    (tmp_path / "result.nc").write_bytes(bytes(raw))
+    heard: list[Any] = []
+    monkeypatch.setattr(sys, "unraisablehook", heard.append)
+    with pytest.raises(encircle.ResultFileError, match="damaged or foreign"):
+        load_result(tmp_path)
+    gc.collect()
+    # h5netcdf's half-opened file raised from its __del__ ("Exception ignored in ...").
+    assert heard == []

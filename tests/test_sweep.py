@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -640,3 +641,104 @@ def test_huge_sweeps_refused_before_they_are_built(tmp_path: Path) -> None:
         assert res.exit_code == 2, (name, res.output)
         assert len(lines) == 1 and lines[0].startswith("error: "), res.stderr
         assert "Traceback" not in res.output
+
+
+# ------------------------------------------------------- stores damaged by type, not just bytes
+ONE_CELL: dict[str, Any] = {**TINY, "axes": {"filter.gain": [1.0]}, "zip": {}}
+
+
+@pytest.fixture(scope="module")
+def one_cell(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, xr.Dataset]:
+    """A finished one-cell sweep (two tasks) to copy and damage, and its dataset."""
+    out = tmp_path_factory.mktemp("one") / "out"
+    return out, encircle.sweep(ONE_CELL, out, workers=0)
+
+
+def _copy_store(src: Path, dst: Path) -> Path:
+    import shutil
+
+    shutil.copytree(src, dst)
+    (dst / "sweep.nc").unlink()  # so that the manifest and the cells are read
+    return dst
+
+
+def _forge(out: Path, task_file: Path, arrays: dict[str, Any]) -> None:
+    """Write ``arrays`` as ``task_file`` and record its SHA-256, as the sweep would."""
+    import hashlib
+    import io
+
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    task_file.write_bytes(buf.getvalue())
+    manifest = json.loads((out / "manifest.json").read_text(encoding="utf-8"))
+    manifest["cells"][task_file.name] = hashlib.sha256(buf.getvalue()).hexdigest()
+    (out / "manifest.json").write_text(json.dumps(manifest), encoding="utf-8")
+
+
+@pytest.mark.parametrize("damage", ["fifo", "dev-zero", "strings", "folder"])
+def test_a_cell_that_is_not_a_task_file_is_refused_then_recomputed(
+    tmp_path: Path, one_cell: tuple[Path, xr.Dataset], damage: str
+) -> None:
+    import os
+
+    out = _copy_store(one_cell[0], tmp_path / "out")
+    task_file = sorted((out / "cells").glob("*.npz"))[0]
+    if damage == "strings":
+        # The right keys and shapes, and a digest that matches: strings, not numbers.
+        with np.load(task_file) as data:
+            arrays = {name: data[name].astype(str) for name in data.files}
+        _forge(out, task_file, arrays)
+    else:
+        task_file.unlink()
+        if damage == "fifo":
+            os.mkfifo(task_file)
+        elif damage == "folder":
+            task_file.mkdir()
+        else:
+            if not Path("/dev/zero").exists():
+                pytest.skip("no /dev/zero here")
+            task_file.symlink_to("/dev/zero")
+    # What `view` reads: refused at once (a FIFO is never opened, /dev/zero never read).
+    with pytest.raises(ResultFileError, match=r"cannot read this stored task|of numbers") as info:
+        load_sweep(out)
+    assert task_file.name in str(info.value)
+    if damage == "folder":
+        # Not a file the store wrote: named, and left for the user to remove.
+        with pytest.raises(ResultFileError, match="a folder in the place of a task file"):
+            encircle.sweep(ONE_CELL, out, workers=0)
+        return
+    again = encircle.sweep(ONE_CELL, out, workers=0)
+    xr.testing.assert_identical(results(again), results(one_cell[1]))
+
+
+@pytest.mark.parametrize(
+    ("edit", "text"),
+    [
+        (lambda m: m.update(cells="x"), "its 'cells' is str, expected dict"),
+        (lambda m: m.update(tasks="2"), "its 'tasks' is str, expected int"),
+        (lambda m: m.update(fingerprint=[1]), "its 'fingerprint' is list"),
+        (lambda m: m["cells"].update({"c0000000-t000000-000002.npz": 7}), "SHA-256 as text"),
+        (lambda m: m.update(deep=[[[[[[[[[[[[[[[[[[[[0]]]]]]]]]]]]]]]]]]]]), "nested too deep"),
+        (lambda m: m.update(digest=1), "its 'digest' is int"),
+    ],
+    ids=["cells", "tasks", "fingerprint", "digest-of-a-cell", "nested", "digest"],
+)
+def test_a_manifest_of_the_wrong_types_is_one_error(
+    tmp_path: Path, one_cell: tuple[Path, xr.Dataset], edit: Any, text: str
+) -> None:
+    out = _copy_store(one_cell[0], tmp_path / "out")
+    manifest = json.loads((out / "manifest.json").read_text(encoding="utf-8"))
+    edit(manifest)
+    (out / "manifest.json").write_text(json.dumps(manifest), encoding="utf-8")
+    for attempt in (lambda: load_sweep(out), lambda: encircle.sweep(ONE_CELL, out, workers=0)):
+        with pytest.raises(ResultFileError, match=re.escape(text)):
+            attempt()
+
+
+def test_a_manifest_nested_past_the_stack_is_one_error(
+    tmp_path: Path, one_cell: tuple[Path, xr.Dataset]
+) -> None:
+    out = _copy_store(one_cell[0], tmp_path / "out")
+    (out / "manifest.json").write_text("[" * 100_000 + "]" * 100_000, encoding="utf-8")
+    with pytest.raises(ResultFileError, match="nested too deep"):
+        load_sweep(out)

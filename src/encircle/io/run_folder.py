@@ -33,22 +33,26 @@ first, so two runs' files are never mixed.
 
 from __future__ import annotations
 
+import gc
 import json
 import shutil
+import sys
 import tempfile
-import tomllib
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..analysis import Analysis, analyze
-from ..errors import InputError, ResultFileError, ScenarioError
+from ..errors import InputError, ResultFileError, ScenarioError, shown
+from ..files import check_regular
 from ..jsondata import to_json_data
 from ..layout import ERROR_VARS, ESTIMATE_TARGET_VARS, ESTIMATE_VARS, TARGET_VARS, VEHICLE_VARS
 from ..metrics import METRICS, SUMMARY_METRICS
+from ..plan import memory_limit, time_grid
 from ..results import COUNT_NAMES, Result
 from ..scenario import load_scenario
+from ..scenario.toml import parse_toml
 from ..version import __version__
 
 if TYPE_CHECKING:
@@ -315,37 +319,148 @@ def load_result(directory: str | Path) -> Result:
         by encircle) or whose stored scenario is not valid; the message names
         the file.
     """
-    import xarray as xr
-
     path = Path(directory)
     file = path / NETCDF_FILE if path.is_dir() or path.suffix != ".nc" else path
     where = str(file)
-    if not file.is_file():
+    if not file.exists():
         raise ResultFileError(
             where, f"no such file; expected a run folder with {NETCDF_FILE} written by encircle"
         )
-    try:
-        with xr.open_dataset(file, engine="h5netcdf") as opened:
-            ds = opened.load()
-    except Exception as exc:  # HDF5 and its decoders raise many types on damage
-        reason = " ".join(str(exc).split())[:200] or type(exc).__name__
-        raise ResultFileError(
-            where, f"cannot read it as netCDF, damaged or foreign ({reason})"
-        ) from None
+    return result_of_dataset(read_netcdf(file), where)
+
+
+def result_of_dataset(ds: xr.Dataset, where: str) -> Result:
+    """The :class:`Result` that the dataset of a ``result.nc`` describes, checked.
+
+    The scenario is rebuilt from the TOML in ``ds.attrs["scenario"]`` and the
+    arrays are checked against it (:func:`check_result`).
+
+    Raises
+    ------
+    ResultFileError
+        Naming ``where``: no stored scenario, an invalid one, a missing or
+        malformed variable, or arrays that contradict the scenario.
+    """
     if "scenario" not in ds.attrs:
         raise ResultFileError(where, "no stored scenario; expected a result written by encircle")
     try:
-        scenario = load_scenario(tomllib.loads(str(ds.attrs["scenario"])))
-    except (tomllib.TOMLDecodeError, RecursionError) as exc:
-        raise ResultFileError(where, f"the stored scenario is not TOML ({exc})") from None
+        scenario = load_scenario(parse_toml(str(ds.attrs["scenario"]), where))
     except ScenarioError as exc:
         raise ResultFileError(where, f"the stored scenario is not valid ({exc})") from None
     try:
-        return _result_of(ds, scenario)
+        result = _result_of(ds, scenario)
     except (KeyError, ValueError, TypeError, IndexError) as exc:
         raise ResultFileError(
-            where, f"missing or malformed {exc}; expected a result written by encircle"
+            where, f"missing or malformed {shown(exc)}; expected a result written by encircle"
         ) from None
+    check_result(result, where)
+    return result
+
+
+def read_netcdf(file: str | Path) -> xr.Dataset:
+    """The netCDF file ``file`` read whole into memory (h5netcdf).
+
+    Only a regular file of at most :func:`~encircle.plan.memory_limit` bytes is
+    opened (:func:`encircle.files.check_regular`: never a FIFO, which HDF5 would
+    wait on, nor a device). A damaged or foreign file is refused in one line; the
+    half-opened file that h5netcdf leaves behind then is closed here, so its failing
+    ``close`` prints nothing ("Exception ignored ...") when it is collected.
+
+    Raises
+    ------
+    ResultFileError
+        Naming the file: not a regular file, too large, damaged or foreign.
+    """
+    import xarray as xr
+
+    where = str(file)
+    try:
+        check_regular(file, memory_limit())
+    except OSError as exc:
+        raise ResultFileError(where, f"cannot read it: {exc.strerror or exc}") from None
+    hook = sys.unraisablehook
+    # A file h5netcdf failed to open raises again from its __del__ (its close finds
+    # attributes that were never set): that noise is dropped while the half-opened
+    # file is collected, here, instead of printed at some later point.
+    sys.unraisablehook = lambda _: None
+    try:
+        try:
+            with xr.open_dataset(file, engine="h5netcdf") as opened:
+                return opened.load()
+        except Exception as exc:  # HDF5 and its decoders raise many types on damage
+            reason = " ".join(str(exc).split())[:200] or type(exc).__name__
+        gc.collect()  # only after a failure: the exception and its frames are gone
+    finally:
+        sys.unraisablehook = hook
+    raise ResultFileError(where, f"cannot read it as netCDF, damaged or foreign ({reason})")
+
+
+#: Round-off allowed between a stored time and the run's grid, relative.
+_TIME_TOLERANCE = 1e-9
+
+
+def check_result(result: Result, where: str) -> None:
+    """Refuse a result whose arrays contradict its stored scenario and record kind.
+
+    What :func:`load_result` read is drawn and analysed with the scenario's
+    numbers (its vehicle count, time step, duration, changing team), so they must
+    agree with the arrays: every vehicle array of shape (trials, n_t, N) with the
+    scenario's N, every target array (n_t,), all of them numbers; the times finite,
+    starting at 0 and increasing on the scenario's step grid, every step for
+    ``record = "full"``, every K-th for ``K``, evenly for ``"metrics"``; none
+    after the duration, and a result marked complete reaching its end.
+
+    Raises
+    ------
+    ResultFileError
+        Naming ``where`` and the first disagreement found.
+    """
+    sc = result.scenario
+    time = np.asarray(result.time)
+
+    def bad(what: str) -> ResultFileError:
+        return ResultFileError(where, f"{what}; expected a result written by encircle")
+
+    if time.ndim != 1 or time.size == 0 or time.dtype.kind != "f":
+        raise bad(f"got a time of shape {time.shape} and type {time.dtype}")
+    if not np.isfinite(time).all():
+        raise bad("got a non-finite time")
+    if time.size > 1 and not (np.diff(time) > 0).all():
+        raise bad("got times that do not increase")
+    grid = time_grid(sc)
+    dt, n_steps = grid.dt, grid.n_steps
+    steps = time / dt
+    if time[0] != 0 or not np.allclose(steps, np.rint(steps), rtol=0, atol=_TIME_TOLERANCE * 1e3):
+        raise bad(f"got times off the run's grid of dt = {dt:g} s from 0")
+    stride = int(np.rint(steps[1])) if time.size > 1 else 1
+    expected_stride = {"full": 1, "metrics": stride}.get(str(result.record), result.record)
+    if stride != expected_stride:
+        raise bad(
+            f"got times {stride} step(s) of dt = {dt:g} s apart with record = "
+            f"{result.record!r}, expected {expected_stride}"
+        )
+    if not np.allclose(time, stride * dt * np.arange(time.size), rtol=_TIME_TOLERANCE, atol=0):
+        raise bad(f"got times unevenly spaced on the run's grid of dt = {dt:g} s")
+    last = (time.size - 1) * stride
+    if last > n_steps:
+        raise bad(f"got times up to {time[-1]:g} s, after the duration {sc.duration:g} s")
+    if result.complete and last + stride <= n_steps:
+        raise bad(f"got a complete run that ends at {time[-1]:g} s of {sc.duration:g} s")
+    n_t, n = time.size, sc.vehicles.count
+    shapes: dict[str, tuple[int, ...]] = {name: (n_t,) for name in TARGET_VARS}
+    if result.has_signals:
+        shape = (result.trials, n_t, n)
+        shapes.update({name: shape for name in (*VEHICLE_VARS, *result.estimate_vars)})
+    for name, want in shapes.items():
+        arr = np.asarray(result.data[name])
+        if arr.shape != want or arr.dtype.kind not in "fiu":
+            raise bad(
+                f"got {name} of shape {arr.shape} and type {arr.dtype}, expected {want} of "
+                f"numbers ({n} vehicles, {n_t} times, as the stored scenario says)"
+            )
+    for name, values in (result.quantiles or {}).items():
+        if np.shape(values)[1:] != (n_t,):
+            raise bad(f"got quantile_{name} of shape {np.shape(values)}, expected (..., {n_t})")
 
 
 def _result_of(ds: xr.Dataset, scenario: Any) -> Result:

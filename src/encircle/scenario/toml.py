@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ScenarioError
+from ..files import read_regular
 
 __all__ = [
     "MAX_FILE_BYTES",
@@ -100,20 +101,16 @@ def loads_toml(text: str, where: str) -> dict[str, Any]:
 def read_toml(path: str | Path, *, label: str | None = None) -> dict[str, Any]:
     """Parse a TOML file; a syntax error becomes a ScenarioError with line and column.
 
-    At most :data:`MAX_FILE_BYTES` are read, so a huge file or a device
-    (``/dev/zero``) is refused rather than read into memory.
+    Only a regular file of at most :data:`MAX_FILE_BYTES` is read
+    (:func:`encircle.files.read_regular`), so a huge file, a FIFO or a device
+    (``/dev/zero``) is refused rather than waited on or read into memory.
     """
     where = label or str(path)
     try:
-        with Path(path).open("rb") as stream:
-            raw = stream.read(MAX_FILE_BYTES + 1)
+        raw = read_regular(path, MAX_FILE_BYTES)
     except OSError as exc:
         reason = exc.strerror or type(exc).__name__
         raise ScenarioError("", f"cannot read scenario file {where}: {reason}") from None
-    if len(raw) > MAX_FILE_BYTES:
-        raise ScenarioError(
-            "", f"cannot read scenario file {where}: larger than {MAX_FILE_BYTES} bytes"
-        )
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:

@@ -136,16 +136,12 @@ def load_sweep(out: str | Path) -> xr.Dataset:
     ResultFileError
         ``out`` holds no sweep, or a damaged manifest, task file or ``sweep.nc``.
     """
-    import xarray as xr
+    from ..io.run_folder import read_netcdf
 
     folder = Path(out)
     final = folder / RESULT
     if final.exists():
-        try:
-            return xr.load_dataset(final, engine="h5netcdf")
-        except Exception as exc:  # HDF5 and its decoders raise many types on damage
-            reason = " ".join(str(exc).split())[:200] or type(exc).__name__
-            raise ResultFileError(str(final), f"cannot read the sweep result: {reason}") from None
+        return read_netcdf(final)
     manifest = read_manifest(folder)
     where = str(folder / MANIFEST)
     try:

@@ -33,10 +33,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..errors import ResultFileError, ScenarioError
-from ..files import atomic_write, new_file_mode
+from ..errors import ResultFileError, ScenarioError, shown
+from ..files import atomic_write, new_file_mode, read_regular
 from ..jsondata import to_json_data
 from ..metrics import SUMMARY_METRICS
+from ..scenario.toml import check_nesting
 from .spec import SweepSpec, Task, digest, is_zip_dim
 
 if TYPE_CHECKING:
@@ -54,6 +55,20 @@ CELLS = "cells"
 _TASK_FILE = re.compile(r"^c(\d+)-t(\d+)-(\d+)\.npz$")
 #: Arrays every task file holds: each summary metric, ``diverged``, ``divergence_time``.
 TASK_KEYS = (*sorted(m.name for m in SUMMARY_METRICS), "diverged", "divergence_time")
+
+
+#: The array kinds (``numpy.dtype.kind``) each task array may have: numbers, and
+#: booleans for ``diverged``; a string array of the right shape is refused too.
+_TASK_KINDS = {name: ("b" if name == "diverged" else "fiub") for name in TASK_KEYS}
+_KIND_NAMES = {"b": "booleans", "fiub": "numbers"}
+#: Largest manifest read, bytes (a SHA-256 line per task of MAX_TASKS tasks).
+MAX_MANIFEST_BYTES = 2**30
+
+
+def task_file_limit(task: Task) -> int:
+    """Largest task file read, bytes: twice its arrays as float64, plus room for the
+    ``.npz`` headers."""
+    return 2 * 8 * task.trials * len(TASK_KEYS) + 2**16
 
 
 class Store:
@@ -74,10 +89,20 @@ class Store:
             raise ResultFileError(str(self.manifest_path), "its 'cells' is not a mapping")
         return cells
 
-    def _intact(self, path: Path) -> bool:
-        """Whether ``path`` is the task file the manifest recorded (same SHA-256)."""
+    def _payload(self, task: Task) -> bytes | None:
+        """The bytes of ``task``'s file when it is the file the manifest recorded (same
+        SHA-256), else ``None``: damaged, edited, unrecorded, or not a regular file of
+        at most :func:`task_file_limit` bytes (a FIFO or a link to a device is never
+        opened for reading, so it can neither block nor be read without end)."""
+        path = self.task_path(task)
         recorded = self._digests().get(path.name)
-        return recorded is not None and _sha256(path.read_bytes()) == recorded
+        if recorded is None:
+            return None
+        try:
+            payload = read_regular(path, task_file_limit(task))
+        except OSError:
+            return None
+        return payload if _sha256(payload) == recorded else None
 
     @property
     def manifest_path(self) -> Path:
@@ -175,9 +200,20 @@ class Store:
         list of pathlib.Path
             The files deleted.
         """
-        dropped = [self.task_path(t) for t in self.done() if not self._intact(self.task_path(t))]
-        for path in dropped:
+        dropped = []
+        for task in sorted(self.done()):
+            path = self.task_path(task)
+            try:
+                self.read(task)
+                continue
+            except ResultFileError:
+                pass
+            if path.is_dir() and not path.is_symlink():
+                raise ResultFileError(
+                    str(path), "a folder in the place of a task file; expected it removed"
+                )
             path.unlink()
+            dropped.append(path)
         return dropped
 
     def write(self, task: Task, arrays: Mapping[str, np.ndarray]) -> None:
@@ -201,14 +237,16 @@ class Store:
             The file is damaged or not a task file.
         """
         path = self.task_path(task)
-        if path.is_file() and not self._intact(path):
+        payload = self._payload(task)
+        if payload is None:
             raise ResultFileError(
                 str(path),
-                "cannot read this stored task (its SHA-256 is not the one in the manifest: "
-                "damaged or edited); run the sweep again to recompute it",
+                "cannot read this stored task (missing, not a regular file of its size, or "
+                "its SHA-256 is not the one in the manifest: damaged or edited); run the "
+                "sweep again to recompute it",
             )
         try:
-            with np.load(path, allow_pickle=False) as data:
+            with np.load(io.BytesIO(payload), allow_pickle=False) as data:
                 arrays = {name: data[name] for name in data.files}
         except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
             raise ResultFileError(
@@ -219,12 +257,14 @@ class Store:
             raise ResultFileError(
                 str(path), f"missing {', '.join(missing)}; run the sweep again to recompute it"
             )
+        arrays = {name: arrays[name] for name in TASK_KEYS}
         for name, values in arrays.items():
-            if values.shape != (task.trials,):
+            if values.shape != (task.trials,) or values.dtype.kind not in _TASK_KINDS[name]:
                 raise ResultFileError(
                     str(path),
-                    f"got {name} of shape {values.shape}, expected ({task.trials},); "
-                    "delete the file to recompute it",
+                    f"got {name} of shape {values.shape} and type {values.dtype}, expected "
+                    f"({task.trials},) of {_KIND_NAMES[_TASK_KINDS[name]]}; delete the file "
+                    "to recompute it",
                 )
         return arrays
 
@@ -257,14 +297,67 @@ def read_manifest(folder: str | Path) -> dict[str, Any]:
     """
     path = Path(folder) / MANIFEST
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        data = json.loads(read_regular(path, MAX_MANIFEST_BYTES).decode("utf-8"))
     except FileNotFoundError:
         raise ResultFileError(str(folder), f"no sweep {MANIFEST} there") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise ResultFileError(str(path), f"cannot read the sweep manifest: {reason}") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ResultFileError(str(path), f"cannot read the sweep manifest: {exc}") from None
+    except RecursionError:
+        raise ResultFileError(
+            str(path), "cannot read the sweep manifest: JSON nested too deep"
+        ) from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise ResultFileError(str(path), f"not an encircle sweep manifest ({FORMAT})")
+    try:
+        check_nesting(data, str(path))
+    except ScenarioError:
+        raise ResultFileError(
+            str(path), "cannot read the sweep manifest: JSON nested too deep"
+        ) from None
+    _check_manifest(data, str(path))
     return data
+
+
+#: The manifest's fields and the JSON types each may have (``cells`` is checked apart).
+_MANIFEST_TYPES: dict[str, tuple[type, ...]] = {
+    "digest": (str,),
+    "name": (str,),
+    "source": (str,),
+    "base": (str,),
+    "shape": (list,),
+    "tasks": (int,),
+    "encircle_version": (str,),
+    "fingerprint": (dict,),
+    "cells": (dict,),
+}
+
+
+def _check_manifest(data: dict[str, Any], where: str) -> None:
+    """Refuse a manifest whose fields are not of their types (a JSON file edited or
+    damaged into something else), so that nothing later compares a string with a number.
+
+    Raises
+    ------
+    ResultFileError
+        Naming the field, its type and the type expected.
+    """
+    for key, types in _MANIFEST_TYPES.items():
+        if key in data and (not isinstance(data[key], types) or isinstance(data[key], bool)):
+            raise ResultFileError(
+                where,
+                f"its {key!r} is {type(data[key]).__name__}, expected "
+                f"{' or '.join(t.__name__ for t in types)} (a damaged or edited manifest)",
+            )
+    for name, value in data.get("cells", {}).items():
+        if not (isinstance(value, str) and _TASK_FILE.match(name)):
+            raise ResultFileError(
+                where,
+                f"its 'cells' holds {shown(name)}: {shown(value)}, expected task file names "
+                "and their SHA-256 as text (a damaged or edited manifest)",
+            )
 
 
 def _differing(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
@@ -272,8 +365,16 @@ def _differing(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
     return [k for k in sorted(set(old) | set(new)) if digest(old.get(k)) != digest(new.get(k))]
 
 
-def _changes(old: Mapping[str, Any], new: Mapping[str, Any]) -> str:
-    """The parts of a fingerprint that differ, e.g. ``"trials, axes.filter.gain"``."""
+def _changes(old: Any, new: Mapping[str, Any]) -> str:
+    """The parts of a fingerprint that differ, e.g. ``"trials, axes.filter.gain"``;
+    ``"unknown"`` for a stored fingerprint that is not one."""
+    try:
+        return _listed_changes(old, new)
+    except (TypeError, KeyError, AttributeError, ValueError):
+        return "unknown"
+
+
+def _listed_changes(old: Mapping[str, Any], new: Mapping[str, Any]) -> str:
     diff = _differing(old, new)
     if "base" in diff:
         sub = [f"base.{k}" for k in _differing(old.get("base") or {}, new.get("base") or {})]
