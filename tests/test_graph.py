@@ -5,7 +5,8 @@ from __future__ import annotations
 import networkx as nx
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from encircle import TARGET, Graph, GraphError
 from strategies import rooted_edges
@@ -105,3 +106,49 @@ def test_large_sparse_graph_fits() -> None:
     g = Graph.from_edges(n, edges)
     assert g.grounded_laplacian.nnz <= 2 * n
     assert not g.unreachable()
+
+
+# ------------------------------------------------------------------ r-robustness
+def _robust_by_definition(n: int, edges: list[tuple[int, int]], r: int) -> bool:
+    """LeBlanc et al.'s definition, by brute force over every pair of disjoint sets."""
+    import itertools
+
+    inn = {v: {u for u, w in edges if w == v} for v in range(n)}
+
+    def reachable(s: frozenset[int]) -> bool:
+        return any(len(inn[v] - s) >= r for v in s)
+
+    subsets = [frozenset(c) for k in range(1, n + 1) for c in itertools.combinations(range(n), k)]
+    return all(
+        reachable(a) or reachable(b) for a, b in itertools.product(subsets, subsets) if not a & b
+    )
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    n=st.integers(2, 6),
+    data=st.data(),
+)
+def test_robustness_is_the_definitions(n: int, data: st.DataObject) -> None:
+    from encircle.graph import robustness
+
+    pairs = [(u, v) for u in range(n) for v in range(n) if u != v]
+    edges = data.draw(st.lists(st.sampled_from(pairs), unique=True))
+    src = np.array([u for u, _ in edges], dtype=np.int64)
+    dst = np.array([v for _, v in edges], dtype=np.int64)
+    got = robustness(n, src, dst)
+    for r in range(1, (n + 1) // 2 + 2):
+        assert _robust_by_definition(n, edges, r) == (r <= got), (r, got, edges)
+
+
+def test_robustness_of_known_graphs() -> None:
+    from encircle.graph import robustness
+
+    def complete(n: int) -> int:
+        e = [(u, v) for u in range(n) for v in range(n) if u != v]
+        return robustness(n, np.array([u for u, _ in e]), np.array([v for _, v in e]))
+
+    assert [complete(n) for n in (2, 3, 4, 5, 6, 7)] == [1, 2, 2, 3, 3, 4]  # ceil(n / 2)
+    ring = Graph.from_edges(6, [("target", 1), *[(i, i % 6 + 1) for i in range(1, 7)]],
+                            undirected=True)  # fmt: skip
+    assert ring.robustness() == 1

@@ -20,7 +20,7 @@ import pytest
 from cases import team_keys
 from encircle import simulate
 from encircle.errors import ScenarioError
-from encircle.runtime import Agent, Faults, Message, NodeIO, RuntimeConfig
+from encircle.runtime import Agent, Faults, LocalBus, Message, NodeIO, RuntimeConfig
 from encircle.runtime.keys import Keyring, init_team, issue
 from encircle.runtime.messages import (
     BOOT_SKEW,
@@ -569,3 +569,63 @@ def test_a_compromised_vehicle_is_refused_isolated_and_named() -> None:
         worst, base = np.abs(got[tail, j]).max(), np.abs(ref[tail, j]).max()
         assert worst < 0.1 and base < 0.1, (j, worst, base)
     assert int(team.world.clipped.sum()) == 0
+
+
+# ------------------------------------------------------------------ W-MSR
+#: Six vehicles on the complete graph (3-robust), leaders 1-3, speed limits that make
+#: the plausibility bounds tight.
+ROBUST = FIVE.replace(
+    **{
+        "name": "robust", "duration": 8.0, "vehicles.count": 6,
+        "vehicles.v_max": 1.0, "vehicles.omega_max": 3.0,
+        "graph": {"edges": [["target", 1], ["target", 2], ["target", 3]]
+                  + [[i, j] for i in range(1, 7) for j in range(i + 1, 7)],
+                  "undirected": True},
+    }
+)  # fmt: skip
+
+
+class Liar(Agent):
+    """A compromised follower whose states pass every plausibility check: from tick 5 its
+    claimed r_vv runs away diagonally at 0.9 of the speed bound, its u is a steady 3 m/s."""
+
+    origin: list[float] | None = None
+
+    def send(self, kind: str, dest: int | str, tick: int, t: float, body: dict[str, Any]) -> None:
+        if kind == "state" and tick >= 5:
+            if self.origin is None:
+                self.origin = list(body["r_vv"])
+            run = 0.9 * self.plausible.bounds.speed * self.period * (tick - 5) / math.sqrt(2)
+            body = {**body, "r_vv": [self.origin[0] + run, self.origin[1] + run],
+                    "u": [3.0, 3.0]}  # fmt: skip
+        super().send(kind, dest, tick, t, body)
+
+
+def _c1(sc: Scenario, cfg: RuntimeConfig, liar: int | None) -> tuple[float, Team]:
+    team = Team(sc, cfg)
+    if liar is not None:
+        team.bus.detach(team.agents[liar])
+        io = NodeIO(team.net(liar), boot=2, log=team.lines.append)
+        team.agents[liar] = Liar(sc, liar, cfg, io)
+        team.bus.attach(team.agents[liar])
+    team.run()
+    err = np.abs(team.world.result().errors["err_radius"][0])
+    honest = [i - 1 for i in team.agents if i != liar]
+    return float(err[-err.shape[0] // 4 :, honest].max()), team
+
+
+def test_w_msr_keeps_a_robust_team_enclosing_under_a_plausible_liar() -> None:
+    """F = 1 on a 3-robust graph: a compromised follower (6) whose lies pass every check
+    moves the plain law's honest vehicles far off the circle; with W-MSR their C1 error
+    stays within 2x of the attack-free run. W-MSR on a graph that is not robust enough is
+    refused in one line."""
+    assert ROBUST.network.robustness() == 3
+    clean, _ = _c1(ROBUST, RuntimeConfig(), None)
+    plain, team = _c1(ROBUST, RuntimeConfig(), 6)
+    assert sum(a.rejected["implausible"] for a in team.agents.values()) == 0  # plausible lies
+    resilient, team = _c1(ROBUST, RuntimeConfig(resilient=1), 6)
+    assert sum(a.rejected["implausible"] for a in team.agents.values()) == 0
+    assert resilient <= 2 * clean, (resilient, clean, plain)
+    assert plain > 5 * clean, (resilient, clean, plain)
+    with pytest.raises(ScenarioError, match=r"^--resilient: got F = 1, expected .* 3-robust"):
+        Agent(EXPERIMENT, 1, RuntimeConfig(resilient=1), NodeIO(LocalBus().transport(), boot=1))

@@ -600,6 +600,8 @@ def scenario_summary(sc: Scenario, analysis: Analysis) -> dict[str, Any]:
 
     The stability margin of a sampled scenario is read from ``analysis``.
     """
+    from .graph import ROBUSTNESS_LIMIT
+
     g = sc.network
     summary: dict[str, Any] = {
         "name": sc.name,
@@ -612,6 +614,8 @@ def scenario_summary(sc: Scenario, analysis: Analysis) -> dict[str, Any]:
         "followers": list(g.followers),
         "edges": [list(e) for e in g.edges],
         "reachable": not g.unreachable(),
+        # W-MSR (`--resilient F` of the runtime) needs (2F + 1)-robustness.
+        "robustness": g.robustness() if g.n <= ROBUSTNESS_LIMIT else None,
         "formation": sc.formation.kind,
         "radius_m": sc.formation.radius,
         "angles_rad": sc.angles.tolist(),
@@ -1040,6 +1044,7 @@ class _RuntimeOptions:
     max_missed: float = _option(0.05, "Fraction of ticks a vehicle may miss.")
     max_speed: float = _option(100.0, "Hard limit on commanded speed, m/s.")
     max_turn_rate: float = _option(100.0, "Hard limit on commanded turn rate, rad/s.")
+    resilient: int = _option(0, "W-MSR: drop the F most extreme neighbour terms (F).")
 
     def config(self, default_listen: str) -> RuntimeConfig:
         """The :class:`~encircle.runtime.config.RuntimeConfig` these options describe.

@@ -27,7 +27,14 @@ if TYPE_CHECKING:
 else:
     sp = LazyModule("scipy.sparse")
 
-__all__ = ["TARGET", "Graph", "edge_arrays", "reached_from_target"]
+__all__ = [
+    "ROBUSTNESS_LIMIT",
+    "TARGET",
+    "Graph",
+    "edge_arrays",
+    "reached_from_target",
+    "robustness",
+]
 
 TARGET = "target"
 
@@ -118,6 +125,59 @@ def reached_from_target(n: int, sources: np.ndarray, targets: np.ndarray) -> np.
     reached = np.zeros(m, dtype=bool)
     reached[order] = True
     return reached[:n]
+
+
+#: Most nodes whose robustness :func:`robustness` computes exactly (it enumerates the
+#: 2^n subsets: 2^16 of them, a fraction of a second).
+ROBUSTNESS_LIMIT = 16
+
+
+def robustness(n: int, sources: np.ndarray, targets: np.ndarray) -> int:
+    r"""The largest r for which the digraph on nodes ``0..n-1`` is r-robust.
+
+    LeBlanc et al. (2013): a nonempty set S is *r-reachable* when some node of S
+    has at least r in-neighbours outside S; the graph is **r-robust** when of any
+    two nonempty disjoint sets S_1, S_2, at least one is r-reachable. With F
+    faulty neighbours per node (F-local), W-MSR (each node drops the F largest
+    and the F smallest neighbour values beyond its own) brings the normal nodes
+    to agreement when the graph is (2F + 1)-robust.
+
+    Exact, over the 2^n subsets: the sets that are not r-reachable, U, and by a
+    sum over subsets (zeta transform) whether the complement of each holds one
+    of them; the graph is r-robust when no set of U has another of U in its
+    complement. Every graph is 0-robust; none of n >= 2 nodes is more than
+    ceil(n / 2)-robust (the complete graph is exactly that).
+
+    Parameters
+    ----------
+    n : int
+        Nodes, at most :data:`ROBUSTNESS_LIMIT`.
+    sources, targets : numpy.ndarray of int, shape (E,)
+        The edges ``sources[e] -> targets[e]``.
+    """
+    if n > ROBUSTNESS_LIMIT:
+        raise GraphError("graph", f"robustness of {n} nodes: at most {ROBUSTNESS_LIMIT}")
+    full = (1 << n) - 1
+    sets = np.arange(1 << n, dtype=np.int64)
+    in_mask = np.zeros(n, dtype=np.int64)
+    for u, v in zip(np.asarray(sources).tolist(), np.asarray(targets).tolist(), strict=True):
+        in_mask[v] |= 1 << u
+    # outside[v, S]: in-neighbours of v outside S (only read where v is in S).
+    outside = np.stack([np.bitwise_count(in_mask[v] & (full & ~sets)) for v in range(n)])
+    member = ((sets[None, :] >> np.arange(n)[:, None]) & 1).astype(bool)
+    best = 0
+    for r in range(1, (n + 1) // 2 + 1):
+        reach = np.any(member & (outside >= r), axis=0)
+        unreach = ~reach
+        unreach[0] = False  # the empty set is not a candidate
+        holds = unreach.copy()
+        for bit in range(n):  # holds[C]: some subset of C is not r-reachable
+            has = (sets >> bit) & 1 == 1
+            holds[has] |= holds[sets[has] ^ (1 << bit)]
+        if np.any(unreach & holds[full & ~sets]):
+            break
+        best = r
+    return best
 
 
 @dataclass(frozen=True, eq=False)
@@ -317,6 +377,14 @@ class Graph:
         return index, sp.csr_array(sub)
 
     # -------------------------------------------------------------- reachability
+    def robustness(self) -> int:
+        """The largest r for which the vehicle graph (the vehicles and the edges between
+        them; the target's edges are the trusted camera, which W-MSR does not filter)
+        is r-robust (:func:`robustness`): W-MSR tolerates F faulty vehicles per
+        neighbourhood when it is at least 2F + 1."""
+        keep = self.sources < self.n
+        return robustness(self.n, self.sources[keep], self.targets[keep])
+
     def unreachable(self) -> list[int]:
         """Vehicles (1-based) with no directed path from the target (Assumption 2)."""
         reached = reached_from_target(self.n, self.sources, self.targets)

@@ -40,6 +40,7 @@ import numpy as np
 from ..control import vehicle_sampled_input
 from ..errors import ScenarioError
 from ..filters import leader_filter_rhs
+from ..graph import ROBUSTNESS_LIMIT
 from ..kernels.build import safety as safety_group
 from ..plan import Plan, make_plan, time_grid
 from ..safety import INFEASIBLE, UNCHANGED, escape_update, filter_inputs
@@ -84,6 +85,40 @@ def check_supported(sc: Scenario) -> None:
             f"got {sc.formation.kind!r}, expected 'circle': the runtime implements the fixed "
             "enclosing positions (16) only",
         )
+
+
+def check_resilient(sc: Scenario, f: int) -> None:
+    """Refuse the resilient law (W-MSR, ``f`` > 0) on a graph that is not (2f + 1)-robust,
+    or on a changing team, naming the option."""
+    if f <= 0:
+        return
+    if sc.changing:
+        raise ScenarioError("--resilient", f"got {f}, expected 0 on a changing team")
+    g = sc.network
+    if g.n > ROBUSTNESS_LIMIT:
+        raise ScenarioError(
+            "--resilient", f"got {f} on {g.n} vehicles: robustness is checked up to "
+            f"{ROBUSTNESS_LIMIT}",
+        )  # fmt: skip
+    r = g.robustness()
+    if r < 2 * f + 1:
+        raise ScenarioError(
+            "--resilient",
+            f"got F = {f}, expected a vehicle graph that is {2 * f + 1}-robust; this one is "
+            f"{r}-robust (see `encircle check`)",
+        )
+
+
+def msr_keep(values: np.ndarray, own: float, f: int) -> np.ndarray:
+    """W-MSR's selection (LeBlanc et al. 2013): which of ``values`` (shape (d,)) are kept
+    when the ``f`` largest above ``own`` and the ``f`` smallest below it are dropped
+    (all of those above, or below, when there are fewer than ``f``)."""
+    keep = np.ones(values.size, dtype=bool)
+    order = np.argsort(values, kind="stable")
+    above = [int(x) for x in order[::-1] if values[x] > own][:f]
+    below = [int(x) for x in order if values[x] < own][:f]
+    keep[above + below] = False
+    return keep
 
 
 @dataclass(frozen=True)
@@ -158,6 +193,7 @@ class Agent(NodeBase):
 
     def __init__(self, scenario: Scenario, vehicle: int, config: RuntimeConfig, io: NodeIO) -> None:
         check_supported(scenario)
+        check_resilient(scenario, config.resilient)
         super().__init__(config.team, vehicle, io)
         plan = make_plan(scenario)
         self.row = AgentRow.from_plan(plan, vehicle)
@@ -599,9 +635,12 @@ class Agent(NodeBase):
                 self.est_held = (r_vobj, v_vobj)
             else:
                 r_vobj, v_vobj = self.est_held
-        u = vehicle_sampled_input(
-            self.row.gain, leader, rhat, r_vobj, v_vobj, rhat_n, u_n, r_dot, r_dot_n
-        )
+        if self.config.resilient and rhat_n.shape[0]:
+            u = self._resilient_input(leader, rhat, r_vobj, v_vobj, rhat_n, u_n)
+        else:
+            u = vehicle_sampled_input(
+                self.row.gain, leader, rhat, r_vobj, v_vobj, rhat_n, u_n, r_dot, r_dot_n
+            )
         if self.safety is not None:
             u = self._safe_input(u, pose, body["proximity"], self.here)
         v, omega = inverse_input(u, pose[2], self.alpha, self.beta)
@@ -622,6 +661,29 @@ class Agent(NodeBase):
             cmd["meas"] = self.meas_now.tolist()
         self.send("cmd", self.row.vehicle, k, self.obs.t, cmd)
         self.ticks_computed += 1
+
+    def _resilient_input(
+        self,
+        leader: float,
+        rhat: np.ndarray,
+        r_vobj: np.ndarray,
+        v_vobj: np.ndarray,
+        rhat_n: np.ndarray,
+        u_n: np.ndarray,
+    ) -> np.ndarray:
+        r"""The sampled law with W-MSR: per coordinate c, neighbour j enters (14)-(15)
+        through :math:`z_j = k_i \hat r_{j,c} + u^{k-1}_{j,c}`; the F largest of them
+        above the agent's own :math:`k_i \hat r_{i,c} + u^{k-1}_{i,c}` and the F smallest
+        below it are dropped (:func:`msr_keep`), and the law is
+        :func:`encircle.control.vehicle_sampled_input` over the others."""
+        k, f = self.row.gain, self.config.resilient
+        u = np.zeros(2)
+        for c in range(2):
+            z = k * rhat_n[:, c] + u_n[:, c]
+            keep = msr_keep(z, k * rhat[c] + self.u_last[c], f)
+            row = vehicle_sampled_input(k, leader, rhat, r_vobj, v_vobj, rhat_n[keep], u_n[keep])
+            u[c] = row[c]
+        return u
 
     # ------------------------------------------------------- the safety filter
     def _safety_setup(self, plan: Plan) -> None:

@@ -142,6 +142,10 @@ class RuntimeConfig:
     max_speed, max_turn_rate : float
         Hard limits of the world on commands, m/s and rad/s, on top of the
         vehicles' own (a command beyond them is clipped and counted).
+    resilient : int
+        F of the resilient law (W-MSR): each agent drops, per coordinate, the F
+        largest and the F smallest neighbour terms beyond its own before the
+        consensus sum; the vehicle graph must be (2F + 1)-robust. 0: off.
     """
 
     team: str = "default"
@@ -161,6 +165,7 @@ class RuntimeConfig:
     max_missed: float = 0.05
     max_speed: float = 100.0
     max_turn_rate: float = 100.0
+    resilient: int = 0
 
     def __post_init__(self) -> None:
         if self.keys is not None:
@@ -215,6 +220,10 @@ class RuntimeConfig:
             raise ScenarioError(
                 "runtime.max_missed", f"got {self.max_missed!r}, expected a fraction in [0, 1]"
             )
+        if not (isinstance(self.resilient, int) and self.resilient >= 0):
+            raise ScenarioError(
+                "--resilient", f"got {self.resilient!r}, expected a whole number F >= 0"
+            )
         for name in ("max_speed", "max_turn_rate"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -266,6 +275,8 @@ class RuntimeConfig:
             args += ["--insecure"]
         args += ["--max-missed", repr(self.max_missed), "--max-speed", repr(self.max_speed)]
         args += ["--max-turn-rate", repr(self.max_turn_rate)]
+        if self.resilient:
+            args += ["--resilient", str(self.resilient)]
         return args
 
     def as_dict(self) -> dict[str, object]:

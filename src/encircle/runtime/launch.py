@@ -41,7 +41,7 @@ from ..logs import LOG_FILES, LogKind, open_log
 from ..plan import check_sampled_stability, make_plan
 from ..results import Result
 from ..scenario import Scenario, load_scenario
-from .agent import Agent, AgentRow, check_supported
+from .agent import Agent, AgentRow, check_resilient, check_supported
 from .clock import NodeIO, run_node, write_json
 from .config import DEFAULT_ENDPOINT, DEFAULT_TLS_ENDPOINT, RuntimeConfig, is_loopback
 from .keys import WORLD, Keyring, identity, split_signed, vehicle_of
@@ -652,6 +652,7 @@ def launch(
     if not sc.allow_unstable:
         check_sampled_stability(make_plan(sc))
     cfg = team_endpoints(config or RuntimeConfig())
+    check_resilient(sc, cfg.resilient)
     if cfg.zenoh_config is not None and not cfg.insecure:
         from .transport import file_exposure, refuse_exposure
 
