@@ -95,3 +95,47 @@ def test_tick_map_matches_direct_iteration() -> None:
         z = phi @ z
         np.testing.assert_allclose(z[:6], e[0, :, 0], atol=1e-10)
         np.testing.assert_allclose(z[6:], u[0, :, 0] - v[0], atol=1e-10)
+
+
+def _kinds(n: int) -> dict[str, list[list[object]]]:
+    """Undirected vehicle graphs of n vehicles of several kinds, each rooted at the target."""
+    side = int(np.sqrt(n))
+    grid = [[i, i + 1] for i in range(1, n) if i % side] + [
+        [i, i + side] for i in range(1, n - side + 1)
+    ]
+    return {
+        "ring, two leaders": [[TARGET, 1], [TARGET, 2]] + [[i, i % n + 1] for i in range(1, n + 1)],
+        "path, one leader": [[TARGET, 1]] + [[i, i + 1] for i in range(1, n)],
+        "star, the hub leads": [[TARGET, 1]] + [[1, i] for i in range(2, n + 1)],
+        "complete, all lead": [[TARGET, i] for i in range(1, n + 1)]
+        + [[i, j] for i in range(1, n + 1) for j in range(i + 1, n + 1)],
+        "grid, a corner leads": [[TARGET, 1], *grid],
+    }
+
+
+@pytest.mark.parametrize("n", [5, 12, 40])
+def test_the_closed_form_margin_equals_the_dense_eigenvalues(
+    n: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The closed form of the sampled loop (equal gains, undirected vehicle graph) against
+    the eigenvalues of the dense tick map, on small teams of several kinds (the closed
+    form's size threshold lowered to reach them)."""
+    from encircle import control
+
+    k = 0.8
+    for kind, edges in _kinds(n).items():
+        g = Graph.from_edges(n, edges, undirected=True)
+        monkeypatch.setattr(control, "CLOSED_FORM_MIN", 2)
+        best = max_stable_sample_period(g, k)
+        closed = [sampled_spectral_radius(g, k, t) for t in (0.01, 0.3, 1.0, 3.0)]
+        monkeypatch.setattr(control, "CLOSED_FORM_MIN", 10**9)
+        dense = [float(np.max(np.abs(np.linalg.eigvals(tick_map(g, np.full(n, k), t)))))
+                 for t in (0.01, 0.3, 1.0, 3.0)]  # fmt: skip
+        np.testing.assert_allclose(closed, dense, rtol=1e-9, err_msg=kind)
+        # The largest stable period: the scan-and-bisect on the dense map finds it too.
+        scanned = max_stable_sample_period(g, k)
+        assert best is not None and scanned is not None, kind
+        assert best == pytest.approx(scanned, rel=1e-5), kind
+        for t, stable in ((0.999 * best, True), (1.001 * best, False)):
+            rho = np.max(np.abs(np.linalg.eigvals(tick_map(g, np.full(n, k), t))))
+            assert (rho < 1.0) == stable, (kind, t, rho)

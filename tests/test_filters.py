@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import numpy as np
@@ -10,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import encircle
-from encircle import Graph
+from encircle import TARGET, Graph
 from encircle.filters import (
     FilterOperators,
     epsilon_bound,
@@ -272,3 +273,25 @@ def test_filter_velocity_option_runs_and_differs() -> None:
     filt = encircle.simulate(sc.replace(**{"filter.target_velocity": "filter"}))
     assert not np.allclose(measured["u_x"], filt["u_x"])
     np.testing.assert_allclose(measured["filter_x"], filt["filter_x"], equal_nan=True)
+
+
+def test_epsilon_bound_by_hand_on_three_leaders() -> None:
+    """(38) worked by hand: three leaders on a path, undirected, F = I + D + L =
+    [[3, -1, 0], [-1, 5, -1], [0, -1, 3]], whose eigenvalues are 3 (on [1, 0, -1]) and
+    the roots of l^2 - 8 l + 13 (on [a, b, a]), 4 -+ sqrt(3): lambda_min = 4 - sqrt(3);
+    directed 1 -> 2 -> 3, F = [[1, 0, 0], [-1, 3, 0], [0, -1, 3]]: lambda_min = 1."""
+    path = [[TARGET, 1], [TARGET, 2], [TARGET, 3], [1, 2], [2, 3]]
+    nu, kc = 0.06, 5.0
+    undirected = FilterOperators(Graph.from_edges(3, path, undirected=True), kc)
+    np.testing.assert_array_equal(
+        undirected.F.toarray(), [[3.0, -1.0, 0.0], [-1.0, 5.0, -1.0], [0.0, -1.0, 3.0]]
+    )
+    hand = nu * math.sqrt(3.0) / (kc * (4.0 - math.sqrt(3.0)))
+    assert epsilon_bound(undirected, nu) == pytest.approx(hand, rel=1e-12)
+    assert epsilon_bound(undirected, nu) == pytest.approx(0.0091645, rel=1e-4)
+    directed = FilterOperators(Graph.from_edges(3, path), kc)
+    assert epsilon_bound(directed, nu) == pytest.approx(nu * math.sqrt(3.0) / kc, rel=1e-12)
+    # Linear in the noise bound, inverse in the gain.
+    assert epsilon_bound(undirected, 2 * nu) == pytest.approx(2 * hand, rel=1e-12)
+    doubled = FilterOperators(Graph.from_edges(3, path, undirected=True), 2 * kc)
+    assert epsilon_bound(doubled, nu) == pytest.approx(hand / 2, rel=1e-12)

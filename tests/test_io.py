@@ -275,3 +275,30 @@ def test_saving_reuses_what_the_run_computed(
     assert doc["analysis"] == json.loads(json.dumps(fresh, allow_nan=False))
     # A result read back has no setup: its analysis is computed again, and agrees.
     assert load_result(tmp_path).setup is None
+
+
+def test_a_flipped_data_byte_inside_a_chunk_is_refused_by_its_checksum(
+    tmp_path: Path, multi: encircle.Result
+) -> None:
+    """A result.nc that HDF5 still reads (its structure and its compressed stream intact)
+    but one of whose data bytes changed: only the chunk's fletcher32 checksum tells, and
+    load_result refuses it. (Without the checksums the same file loads, with a wrong x.)"""
+    import zlib
+
+    import h5py
+
+    save_result(multi, tmp_path)
+    file = tmp_path / "result.nc"
+    with h5py.File(file, "r+") as h5:
+        for name in multi.data:
+            assert h5[name].fletcher32, name  # every variable is checksummed
+        ds = h5["x"]
+        assert ds.compression == "gzip" and not ds.shuffle
+        mask, raw = ds.id.read_direct_chunk((0,) * ds.ndim)
+        # The chunk is the deflate stream, then its 4-byte checksum (the last filter).
+        data = bytearray(zlib.decompress(raw[:-4]))
+        data[len(data) // 2] ^= 0x10
+        ds.id.write_direct_chunk((0,) * ds.ndim, zlib.compress(bytes(data), 4) + raw[-4:], mask)
+    with pytest.raises(encircle.ResultFileError, match="cannot read") as info:
+        load_result(tmp_path)
+    assert str(file) in str(info.value)

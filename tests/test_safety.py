@@ -769,3 +769,26 @@ def test_safe_starts_are_safe_and_those_of_the_plain_redraw_loop(n: int) -> None
         assert gaps.min() >= lim.distance
         assert np.linalg.norm(p, axis=1).min() >= lim.target_distance
     assert total > 0  # the redraws were exercised
+
+
+def test_the_arc_bound_by_hand() -> None:
+    # eps = (|v| + |omega| |r_d|) T_s min(|omega| T_s / 2, 2): v = 0.5 m/s, omega = 1.2 rad/s,
+    # |r_d| = 0.2 m, T_s = 0.2 s: (0.5 + 0.24) 0.2 min(0.12, 2) = 0.01776 m.
+    assert safety.arc_deviation_bound(0.5, -1.2, 0.2, 0.2) == pytest.approx(0.01776, rel=1e-12)
+    assert safety.arc_deviation_bound(-0.5, 1.2, 0.2, 0.2) == pytest.approx(0.01776, rel=1e-12)
+    # A turn of more than 4 rad in a hold: the factor is 2 (|R - I| <= 2), (0.5 + 6) 0.2 2.
+    assert safety.arc_deviation_bound(0.5, 30.0, 0.2, 0.2) == pytest.approx(2.6, rel=1e-12)
+    assert safety.team_deviation_bound(0.5, 1.2, 0.2, 0.2) == pytest.approx(0.01776, rel=1e-12)
+    assert safety.team_deviation_bound(0.5, math.inf, 0.2, 0.2) == math.inf
+    assert safety.team_deviation_bound(math.inf, 1.2, 0.2, 0.2) == math.inf
+    # The sampled form at d = d_0 = 0.4 m, |r_d| = 0.1 m, T_s = 0.2 s, no limits: caps
+    # 1 d / T_s = 2 m/s and 0.5 / T_s = 2.5 rad/s, eps = (2 + 0.25) 0.2 min(0.25, 2) = 0.1125;
+    # d_1 = 0.4 + 2 eps = 0.625, d_2^2 = d_1^2 + 2 eps (2 d_1 + 2 eps).
+    form = safety.sampled_form(0.4, 0.4, 0.1, 0.2, None, None, 0.01)
+    assert (form.v_cap, form.omega_cap, form.gamma) == pytest.approx((2.0, 2.5, 5.0))
+    assert form.deviation == pytest.approx(0.1125, rel=1e-12)
+    assert form.distance == pytest.approx(math.sqrt(0.625**2 + 0.225 * 1.475), rel=1e-12)
+    e0 = 0.1125 + 0.01
+    assert form.target_distance == pytest.approx(
+        math.sqrt((0.4 + e0) ** 2 + e0 * (2 * (0.4 + e0) + e0)), rel=1e-12
+    )

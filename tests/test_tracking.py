@@ -214,3 +214,31 @@ def test_a_saved_run_keeps_the_estimates(tmp_path: Any) -> None:
     for name in ("est_vx", "est_vy", "est_theta", "est_omega", "target_vx", "target_vy"):
         np.testing.assert_array_equal(back[name], res[name])
     assert back.metrics["target_velocity_rmse"] == res.metrics["target_velocity_rmse"]
+
+
+def test_the_estimated_turn_rate_keeps_a_circling_target_enclosed() -> None:
+    """A target on a tight circle (0.3 m/s on 1.5 m: 0.2 rad/s), noise-free measurements:
+    the leaders' Kalman turn rate converges on the true one, and the run with the
+    estimates stays with the run on the true velocity and turn rate (measured mode).
+
+    The turn rate enters the virtual target's velocity (12) as omega J R(theta) r_d:
+    a leader without it drives the circle with a velocity error omega |r_d| = 0.04 m/s,
+    which the law (gain k) turns into a lag of omega |r_d| / k = 0.027 m. The runs must
+    stay within half of that, and C1 within a quarter of it of the measured run's.
+    """
+    sc = encircle.load_scenario("paper-sim-case1").replace(
+        **{"sensor.covariance": 0.0, "filter.jerk_density": 1e-4, "duration": 16.0,
+           "target": {"motion": "circle", "speed": 0.3, "radius": 1.5}}
+    )  # fmt: skip
+    rate = 0.3 / 1.5
+    lag = rate * math.hypot(*sc.vehicles.offset) / float(np.min(sc.vehicles.gains))
+    true = encircle.simulate(sc)
+    est = encircle.simulate(sc.replace(**{"filter.target_velocity": "estimated"}))
+    lead = make_plan(sc).leaders
+    tail = est["est_omega"][0, -200:][:, lead]
+    np.testing.assert_allclose(tail, rate, rtol=1e-3)
+    gap = np.hypot(est["x"] - true["x"], est["y"] - true["y"]).max(axis=(0, 2))
+    assert gap[-1] < 0.5 * lag, (gap[-1], lag)
+    c1_est = est.metrics["final_max_abs_err_radius"]
+    c1_true = true.metrics["final_max_abs_err_radius"]
+    assert abs(c1_est - c1_true) < 0.25 * lag, (c1_est, c1_true, lag)
