@@ -43,6 +43,8 @@ from .targets import RampTarget as RampTarget
 from .targets import Target as Target
 from .targets import TargetState as TargetState
 from .targets import WaypointsTarget as WaypointsTarget
+from .tune import load_study as load_study
+from .tune import tune as tune
 from .version import __version__ as __version__
 from .warmup import compile_kernels as compile_kernels
 

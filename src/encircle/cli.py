@@ -953,6 +953,186 @@ def _sweep_dry_run(
         console.print(guarded(lambda: job_script(profile)), highlight=False, soft_wrap=True)
 
 
+# ---------------------------------------------------------------- tune
+def _tune_table(result: Any) -> Any:
+    """The validation of a tune: best and original side by side, with 95 % intervals."""
+    from rich.table import Table
+
+    v = result.validation
+    best = result.best
+    title = Text(
+        f"{result.settings.scenario.name}: candidate {best.number} ("
+        + ", ".join(f"{k} = {x:.4g}" for k, x in best.params.items())
+        + f") on {v['trials']} fresh trials"
+    )
+    table = Table(title=title, title_justify="left")
+    for column in ("objective", "tuned", "original", "tuned - original (mean)", "unit"):
+        table.add_column(column, justify="left" if column == "objective" else "right")
+
+    def ci(value: float, lo_hi: list[float]) -> str:
+        lo, hi = lo_hi
+        return f"{value:.4g} [{lo:.4g}, {hi:.4g}]"
+
+    for row in v["objectives"]:
+        b, o, d = row["best"], row["original"], row["paired_difference"]
+        table.add_row(
+            row["objective"],
+            ci(b["value"], b["value_ci95"]),
+            ci(o["value"], o["value_ci95"]),
+            ci(d["mean"], d["ci95"]),
+            row["unit"],
+        )
+    return table
+
+
+@app.command("tune")
+def tune_command(
+    scenario: ScenarioArg = None,
+    out: Annotated[
+        str | None, typer.Option("--out", "-o", help="Study folder (resumable).")
+    ] = None,
+    params: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--params",
+            "-p",
+            help="Parameters to tune, comma-separated key paths, each optionally KEY=LOW:HIGH "
+            "(default: vehicles.gain, and filter.gain with the filter on). Repeatable.",
+            show_default=False,
+        ),
+    ] = None,
+    objective: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--objective",
+            help="METRIC[:AGG], AGG worst (default), mean, median or qP; several give a "
+            "Pareto front. Comma-separated or repeated (default settling_time_radius).",
+            show_default=False,
+        ),
+    ] = None,
+    trials: Annotated[
+        int | None, typer.Option("--trials", "-n", help="Monte Carlo trials per candidate [20].")
+    ] = None,
+    budget: Annotated[int | None, typer.Option("--budget", help="Candidates in all [50].")] = None,
+    seed: Annotated[int | None, typer.Option("--seed", help="Root seed of the study [0].")] = None,
+    margin: Annotated[
+        float | None, typer.Option("--margin", help="Spectral radii at most 1 - margin [0.05].")
+    ] = None,
+    sampler: Annotated[
+        str | None, typer.Option("--sampler", help="auto, tpe, gp, nsga2 or random [auto].")
+    ] = None,
+    batch: Annotated[
+        int | None, typer.Option("--batch", help="Candidates proposed and run together.")
+    ] = None,
+    validation_trials: Annotated[
+        int | None, typer.Option("--validation-trials", help="Fresh trials [--trials].")
+    ] = None,
+    config: Annotated[
+        str | None, typer.Option("--config", help="A TOML file with a [tune] table.")
+    ] = None,
+    set_: SetOpt = None,
+    workers: Annotated[
+        int | None,
+        typer.Option("--workers", "-w", min=0, help="Local worker processes (0: no Dask)."),
+    ] = None,
+    scheduler: Annotated[
+        str | None, typer.Option("--scheduler", help="Address of an existing Dask scheduler.")
+    ] = None,
+    slurm: Annotated[
+        bool, typer.Option("--slurm", help="Run the workers as SLURM batch jobs (dask-jobqueue).")
+    ] = False,
+    pbs: Annotated[bool, typer.Option("--pbs", help="Run the workers as PBS batch jobs.")] = False,
+    jobs: Annotated[int | None, _batch("how many.")] = None,
+    partition: Annotated[str | None, _batch("partition (PBS: queue).")] = None,
+    walltime: Annotated[str | None, _batch("time limit, [D-]HH:MM:SS.")] = None,
+    figures: Annotated[
+        bool, typer.Option("--figures/--no-figures", help="Write figures to OUT/figures.")
+    ] = True,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or table.")] = False,
+) -> None:
+    """Tune gains from the stability analysis and Monte Carlo (Optuna; resumable).
+
+    Candidates the analysis finds infeasible are never simulated. Writes
+    OUT/best.toml, OUT/study.nc, OUT/study.csv, OUT/validation.json and
+    OUT/figures/; the same command again resumes an interrupted study.
+    """
+    from .tune import require_optuna
+    from .tune import tune as run_tune
+    from .tune.search import read_tune_table
+
+    guarded(require_optuna)
+    if out is None:
+        raise fail("--out: missing, expected a folder for the study")
+    options: dict[str, Any] = guarded(lambda: read_tune_table(config)) if config else {}
+    given = {
+        "params": [p for text in params for p in text.split(",") if p.strip()] if params else None,
+        "objectives": [o for text in objective for o in text.split(",")] if objective else None,
+        "trials": trials,
+        "budget": budget,
+        "seed": seed,
+        "margin": margin,
+        "sampler": sampler,
+        "batch": batch,
+        "validation_trials": validation_trials,
+    }
+    options.update({k: v for k, v in given.items() if v is not None})
+    places = (
+        ("--workers", workers is not None),
+        ("--scheduler", scheduler is not None),
+        ("--slurm", slurm),
+        ("--pbs", pbs),
+    )
+    where = [name for name, on in places if on]
+    if len(where) > 1:
+        raise fail(f"{where[0]}: got {' and '.join(where)}, expected at most one")
+    job_options = {
+        k: v for k, v in (("jobs", jobs), ("partition", partition), ("walltime", walltime)) if v
+    }
+    cluster: dict[str, Any] | None = None
+    if slurm or pbs:
+        cluster = {"system": "slurm" if slurm else "pbs", **job_options}
+    elif job_options:
+        raise fail(
+            f"--{next(iter(job_options))}: a batch-job option, expected with --slurm or --pbs"
+        )
+    sc = guarded(lambda: _load(scenario or DEFAULT_SCENARIO, list(set_ or [])))
+    try:
+        with _warnings_as_lines():
+            result = guarded(
+                lambda: run_tune(
+                    sc,
+                    out,
+                    workers=workers,
+                    scheduler=scheduler,
+                    cluster=cluster,
+                    progress=False if quiet else None,
+                    figures=figures,
+                    **options,
+                )
+            )
+    except KeyboardInterrupt:
+        raise fail(
+            f"interrupted: the candidates finished are stored in {out}; run the same command "
+            "again to go on",
+            EXIT_INTERRUPTED,
+        ) from None
+    if quiet:
+        return
+    states = [c.state for c in result.candidates]
+    console.print(
+        f"{len(states)} candidates: {states.count('feasible')} feasible, "
+        f"{states.count('infeasible')} infeasible (not simulated), "
+        f"{states.count('diverged')} with a diverged trial",
+        highlight=False,
+    )
+    console.print(_tune_table(result))
+    console.print(
+        f"best scenario: {Path(out) / 'best.toml'}; study: {Path(out) / 'study.nc'}",
+        highlight=False,
+        soft_wrap=True,
+    )
+
+
 # ---------------------------------------------------------------- view
 @app.command("view")
 def view_command(

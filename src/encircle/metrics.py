@@ -22,6 +22,7 @@ import numpy as np
 from .formation import wrap_angle
 
 __all__ = [
+    "EFFORT_METRICS",
     "ENSEMBLE_METRICS",
     "FILTER_WINDOW",
     "FINAL_WINDOW",
@@ -34,6 +35,7 @@ __all__ = [
     "TEAM_METRICS",
     "Metric",
     "body_metrics",
+    "control_effort",
     "filter_window",
     "final_window",
     "objective_errors",
@@ -251,9 +253,22 @@ ENSEMBLE_METRICS: tuple[Metric, ...] = tuple(
     )
 )
 
+#: Metrics computed from a run's recorded inputs (a run that keeps signals, every K-th
+#: step at least): not part of the kernels' summary.
+EFFORT_METRICS: tuple[Metric, ...] = (
+    Metric(
+        "control_effort",
+        "m/s",
+        "RMS over vehicles and recorded instants of the virtual input |u_i| of (14)-(15)",
+        "effort",
+        "whole run (recorded instants)",
+        "control effort RMS |u_i|",
+    ),
+)
+
 #: Every metric by name.
 METRICS: dict[str, Metric] = {
-    m.name: m for m in (*SUMMARY_METRICS, *RUN_METRICS, *ENSEMBLE_METRICS)
+    m.name: m for m in (*SUMMARY_METRICS, *RUN_METRICS, *ENSEMBLE_METRICS, *EFFORT_METRICS)
 }
 
 
@@ -356,6 +371,24 @@ def summary_metrics(
             settle[k] = time[idx[-1] + 1]
     out["settling_time_radius"] = settle
     return out
+
+
+def control_effort(u_x: np.ndarray, u_y: np.ndarray) -> np.ndarray:
+    r"""The ``control_effort`` metric, :math:`\sqrt{\langle \|u_i(t_k)\|^2\rangle_{i,k}}`, m/s.
+
+    Parameters
+    ----------
+    u_x, u_y : numpy.ndarray, shape (T, n_t, N)
+        The virtual inputs of (14)-(15) at the recorded instants, m/s (NaN for a
+        vehicle absent, left out).
+
+    Returns
+    -------
+    numpy.ndarray, shape (T,)
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a trial with no value gives NaN
+        return np.sqrt(np.nanmean(u_x * u_x + u_y * u_y, axis=(1, 2)))
 
 
 def body_metrics(

@@ -7,14 +7,16 @@ from pathlib import Path
 from ..errors import InputError
 from ..io import NETCDF_FILE, load_result
 from .run_page import run_html
+from .sweep_page import sweep_html
 
 __all__ = ["page_of"]
 
 
 def page_of(path: str | Path) -> tuple[str, str]:
-    """The HTML page of the run or sweep folder ``path``, and one line saying what it shows.
+    """The HTML page of the run, sweep or tune folder ``path``, and one line saying what it shows.
 
-    A folder holding ``result.nc`` is a run; one holding a sweep's
+    A folder holding ``result.nc`` is a run; one holding a tune's ``study.nc``
+    a tune, shown as a sweep over its candidates; one holding a sweep's
     ``manifest.json`` or ``sweep.nc`` is a sweep.
 
     Raises
@@ -35,9 +37,17 @@ def page_of(path: str | Path) -> tuple[str, str]:
             f"{info.trials} of {result.trials} trial(s)"
         )
         return html, note
+    from ..tune.outcome import STUDY_NC
+
+    if (folder / STUDY_NC).is_file():
+        from ..tune import load_study
+
+        # A tune's study has the layout of a sweep with one axis, its candidates.
+        ds = load_study(folder)
+        html, cells = sweep_html(ds, title=f"tune {folder.name or folder}")
+        return html, f"view: tune study of {cells} candidates"
     if (folder / MANIFEST).is_file() or (folder / RESULT).is_file():
         from ..sweep import load_sweep
-        from .sweep_page import sweep_html
 
         ds = load_sweep(folder)
         html, cells = sweep_html(ds, title=folder.name or str(folder))
