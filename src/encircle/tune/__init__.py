@@ -27,8 +27,17 @@ from typing import TYPE_CHECKING, Any
 from ..errors import InputError
 from ..progress import ProgressArg
 from .outcome import best_candidate, load_study, validation, write_outputs
-from .search import Candidate, TuneSettings, prepare, run_study, runner, settings_of, where_to_run
-from .space import DEFAULT_MARGIN, TUNABLE
+from .search import (
+    Candidate,
+    TuneSettings,
+    prepare,
+    run_study,
+    runner,
+    settings_of,
+    where_to_run,
+    with_analysis,
+)
+from .space import DEFAULT_MARGIN, TUNABLE, judge
 
 if TYPE_CHECKING:
     import xarray as xr
@@ -100,6 +109,7 @@ def tune(
     sampler: str = "auto",
     batch: int | None = None,
     validation_trials: int | None = None,
+    seeds: bool = True,
     workers: int | None = None,
     scheduler: Any = None,
     cluster: ClusterProfile | Mapping[str, Any] | str | bool | None = None,
@@ -137,6 +147,9 @@ def tune(
         The study depends on it, not on the number of workers.
     validation_trials : int, optional
         Fresh trials of the validation (default ``trials``).
+    seeds : bool
+        Evaluate the analytic seed point and the scenario's own values first
+        (:func:`~encircle.tune.space.seed_points`).
     workers, scheduler, cluster
         Where the candidates run, as for :func:`encircle.sweep`: a local Dask
         cluster (default; ``workers=0`` runs in this process), a scheduler, or
@@ -160,7 +173,7 @@ def tune(
     settings = settings_of(
         scenario, params=params, objectives=objectives, trials=trials, budget=budget,
         seed=seed, margin=margin, sampler=sampler, batch=batch,
-        validation_trials=validation_trials,
+        validation_trials=validation_trials, seeds=seeds,
     )  # fmt: skip
     folder = Path(out)
     profile = where_to_run(workers, scheduler, cluster)
@@ -175,9 +188,15 @@ def tune(
             )  # fmt: skip
         assert best.verdict.scenario is not None
         jobs = [(0, best.verdict.scenario.to_dict()), (1, settings.scenario.to_dict())]
-        fresh = run(jobs, settings.validation_seed, settings.validation_trials)
+        n = settings.validation_trials
+        fresh = run(jobs, settings.validation_seed, n) if settings.simulated else {0: None, 1: None}
+    own = judge(settings.scenario, settings.margin)
+    checked = validation(
+        settings,
+        with_analysis(settings, best.verdict, fresh[0], n),
+        with_analysis(settings, own, fresh[1], n),
+    )
     original = next((c for c in candidates if c.label == "original"), None)
-    checked = validation(settings, fresh[0], fresh[1])
     files = write_outputs(settings, candidates, best, checked, folder)
     ds = load_study(folder)
     if figures:

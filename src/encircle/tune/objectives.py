@@ -13,7 +13,9 @@ or ``control_effort``) and an aggregation over the N trials, written
 ``qP`` (``q0.9``)
     The P-quantile of the bad side: P of the trials are at least this good.
 
-A trial whose C1 error never settles counts as the run's duration for
+``loop_radius`` and ``filter_radius`` are the analysis' spectral radii
+(:data:`ANALYSIS_METRICS`), the same for every trial: a tune of them alone runs no
+simulation. A trial whose C1 error never settles counts as the run's duration for
 ``settling_time_radius``; a diverged trial makes the candidate's objective the
 worst possible (infinite). Every candidate runs the same trials (trial i of the
 root seed, :func:`encircle.plan.trial_rng`): common random numbers, so the
@@ -36,10 +38,14 @@ from ..scenario.messages import did_you_mean
 from ..simulate import simulate
 from ..sweep.execute import run_task
 
-__all__ = ["OBJECTIVE_METRICS", "Objective", "evaluate", "parse_objectives"]
+__all__ = ["ANALYSIS_METRICS", "OBJECTIVE_METRICS", "Objective", "evaluate", "parse_objectives"]
 
+#: Objectives the analysis gives without simulating: the spectral radius of the sampled
+#: loop or filter (sampled mode; the step's fraction of the RK4 limit in exact mode), the
+#: per-tick contraction of the slowest mode (:mod:`encircle.tune.space`).
+ANALYSIS_METRICS = ("loop_radius", "filter_radius")
 #: The metrics an objective may name.
-OBJECTIVE_METRICS = tuple(m.name for m in (*SUMMARY_METRICS, *EFFORT_METRICS))
+OBJECTIVE_METRICS = (*(m.name for m in (*SUMMARY_METRICS, *EFFORT_METRICS)), *ANALYSIS_METRICS)
 #: Recorded instants a run keeps to compute the control effort (at most).
 EFFORT_SAMPLES = 500
 _AGGREGATIONS = ("worst", "mean", "median")
@@ -67,11 +73,16 @@ class Objective:
     @property
     def maximize(self) -> bool:
         """Whether larger is better (a metric whose worst end is its minimum)."""
-        return METRICS[self.metric].worst == "min"
+        return self.metric in METRICS and METRICS[self.metric].worst == "min"
 
     @property
     def unit(self) -> str:
-        return METRICS[self.metric].unit
+        return METRICS[self.metric].unit if self.metric in METRICS else "1"
+
+    @property
+    def simulated(self) -> bool:
+        """Whether the objective needs the candidate's Monte Carlo trials."""
+        return self.metric not in ANALYSIS_METRICS
 
     def per_trial(self, values: np.ndarray, duration: float) -> np.ndarray:
         """The trials' values as the objective reads them (a never-settled trial: duration)."""

@@ -184,9 +184,9 @@ def study_dataset(settings: TuneSettings, candidates: Sequence[Candidate]) -> xr
     for i, c in enumerate(candidates):
         if c.metrics is not None:
             for name in names:
-                arrays[name][i] = c.metrics[name]
+                arrays[name][i] = c.metrics.get(name, np.nan)
             diverged[i] = c.metrics["diverged"]
-            done[i] = True
+            done[i] = settings.simulated
     data: dict[str, Any] = {
         name: (
             ("candidate", "trial"),

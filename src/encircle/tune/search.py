@@ -47,7 +47,7 @@ from ..scenario import Scenario, load_scenario
 from ..sweep.cluster import ClusterProfile, connect, resolve_profile
 from ..sweep.spec import cell_seed
 from ..version import __version__
-from .objectives import Objective, evaluate, parse_objectives
+from .objectives import ANALYSIS_METRICS, Objective, evaluate, parse_objectives
 from .space import (
     DEFAULT_MARGIN,
     Space,
@@ -70,6 +70,7 @@ __all__ = [
     "runner",
     "settings_of",
     "where_to_run",
+    "with_analysis",
 ]
 
 STUDY_NAME = "encircle-tune"
@@ -99,6 +100,7 @@ class TuneSettings:
     sampler: str
     batch: int
     validation_trials: int
+    seeds: bool = True
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -115,6 +117,7 @@ class TuneSettings:
             "sampler": self.sampler,
             "batch": self.batch,
             "validation_trials": self.validation_trials,
+            "seeds": self.seeds,
         }
 
     @property
@@ -136,6 +139,11 @@ class TuneSettings:
         """The sampler's seed when it proposes candidate ``number`` (32 bits, Optuna's)."""
         state = np.random.SeedSequence(self.seed, spawn_key=(2, number)).generate_state(1)
         return int(state[0])
+
+    @property
+    def simulated(self) -> bool:
+        """Whether candidates run Monte Carlo trials (an objective needs them)."""
+        return any(o.simulated for o in self.objectives)
 
     @property
     def effort(self) -> bool:
@@ -164,6 +172,7 @@ def settings_of(
     sampler: str = "auto",
     batch: int | None = None,
     validation_trials: int | None = None,
+    seeds: bool = True,
 ) -> TuneSettings:
     """The validated settings of a tune (every argument as :func:`encircle.tune`).
 
@@ -201,7 +210,7 @@ def settings_of(
     vtrials = trials if validation_trials is None else validation_trials
     vtrials = _whole(vtrials, "validation_trials", 1, MAX_TRIALS)
     return TuneSettings(
-        sc, space, objs, trials, budget, seed, float(margin), sampler, batch, vtrials
+        sc, space, objs, trials, budget, seed, float(margin), sampler, batch, vtrials, bool(seeds)
     )
 
 
@@ -325,6 +334,10 @@ def _quiet_optuna() -> Any:
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        # Optuna 5 deprecates the samplers' constraints_func (kept until 7) for
+        # Trial.set_constraint, which a resumed study cannot call on the trials an
+        # interrupted run asked.
+        warnings.filterwarnings("ignore", "`constraints_func`", FutureWarning)
         try:
             yield
         finally:
@@ -492,6 +505,16 @@ def _tell(study: Any, cand: Candidate, settings: TuneSettings) -> None:
     study.tell(cand.number, list(values), state=TrialState.COMPLETE)
 
 
+def with_analysis(
+    settings: TuneSettings, verdict: Verdict, metrics: Mapping[str, np.ndarray] | None, trials: int
+) -> dict[str, np.ndarray]:
+    """``metrics`` with the analysis' radii of :data:`ANALYSIS_METRICS`, one value a trial."""
+    out = dict(metrics) if metrics is not None else {"diverged": np.zeros(trials, dtype=bool)}
+    for name in ANALYSIS_METRICS:
+        out[name] = np.full(trials, verdict.constraints[name] + 1.0 - settings.margin)
+    return out
+
+
 def _values(settings: TuneSettings, metrics: Mapping[str, np.ndarray]) -> tuple[float, ...]:
     duration = settings.scenario.duration
     return tuple(o.value(metrics[o.metric], duration) for o in settings.objectives)
@@ -513,7 +536,7 @@ def run_study(
     with _quiet_optuna():
         study = open_study(settings, folder)
         labels = {t.user_attrs.get("label") for t in study.get_trials(deepcopy=False)}
-        if not study.get_trials(deepcopy=False):
+        if settings.seeds and not study.get_trials(deepcopy=False):
             for label, point in seed_points(settings.scenario, space):
                 if label not in labels:
                     study.enqueue_trial(point, user_attrs={"label": label})
@@ -521,7 +544,10 @@ def run_study(
         for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,)):
             params = _trial_params(t, space)
             verdict = judge_values(settings.scenario, space, params, settings.margin)
-            metrics = _read_metrics(folder, t.number, params) if verdict.feasible else None
+            metrics = None
+            if verdict.feasible:
+                stored = _read_metrics(folder, t.number, params) if settings.simulated else None
+                metrics = with_analysis(settings, verdict, stored, settings.trials)
             values = None if not verdict.feasible else tuple(t.values)
             candidates[t.number] = Candidate(
                 t.number, t.user_attrs.get("label", "sampled"), params, verdict, metrics, values
@@ -560,10 +586,12 @@ def run_study(
                         t.number, t.user_attrs.get("label", "sampled"), params, verdict
                     )
                     pending.append(cand)
-                    if verdict.feasible:
+                    if verdict.feasible and not settings.simulated:
+                        cand.metrics = with_analysis(settings, verdict, None, settings.trials)
+                    elif verdict.feasible:
                         stored = _read_metrics(folder, t.number, params)
                         if stored is not None:
-                            cand.metrics = stored
+                            cand.metrics = with_analysis(settings, verdict, stored, settings.trials)
                         else:
                             assert verdict.scenario is not None
                             jobs.append((t.number, verdict.scenario.to_dict()))
@@ -573,7 +601,8 @@ def run_study(
                     _write_metrics(folder, n, params, m)
                 for cand in pending:
                     if cand.number in results:
-                        cand.metrics = results[cand.number]
+                        m = results[cand.number]
+                        cand.metrics = with_analysis(settings, cand.verdict, m, settings.trials)
                     cand.values = (
                         _values(settings, cand.metrics)
                         if cand.metrics is not None
@@ -598,6 +627,7 @@ TABLE_KEYS = (
     "sampler",
     "batch",
     "validation_trials",
+    "seeds",
 )
 
 
