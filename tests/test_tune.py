@@ -232,3 +232,12 @@ def test_bad_input_is_one_line_and_exit_2(args: list[str], words: str, tmp_path:
 def test_settings_are_checked_before_anything_runs() -> None:
     with pytest.raises(InputError, match="sample_period"):
         settings_of("paper-sim-case1", params=["sample_period"])
+
+
+def test_view_shows_the_study_as_a_sweep_of_candidates(reference: Any) -> None:
+    pytest.importorskip("bokeh")
+    from encircle.view.pages import page_of
+
+    html, note = page_of(reference.folder)
+    assert note == "view: tune study of 6 candidates"
+    assert "<html" in html.lower() and "filter.gain=" in html

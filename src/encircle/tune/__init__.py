@@ -201,8 +201,10 @@ def tune(
     ds = load_study(folder)
     if figures:
         from .plots import tune_figures
-        from .search import open_study
+        from .search import open_study, quiet_optuna
 
         position = [c.number for c in candidates].index(best.number)
-        files += tune_figures(ds, folder / "figures", position, open_study(settings, folder))
+        with quiet_optuna():
+            study = open_study(settings, folder)
+            files += tune_figures(ds, folder / "figures", position, study)
     return TuneResult(settings, candidates, best, original, checked, ds, folder, files)

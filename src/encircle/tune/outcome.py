@@ -3,7 +3,9 @@ r"""What a tune gives back: the best candidate, its validation, the study's file
 The best candidate (:func:`best_candidate`): with one objective, the best value
 among the feasible candidates; with several, the point of the Pareto front (the
 feasible candidates no other feasible candidate dominates) nearest the utopia
-point after scaling each objective to [0, 1] over the front (the "knee").
+point after scaling each objective to [0, 1] over the front (the "knee"); when
+some points of the front dominate the original (the scenario's own values, better
+on every objective), the knee of those.
 
 Validation (:func:`validation`): the best candidate and the scenario's original
 values run again on fresh trials (another root seed than the search's) and
@@ -79,6 +81,10 @@ def pareto_front(
     return front
 
 
+def _dominates(a: np.ndarray, b: np.ndarray) -> bool:
+    return bool(np.all(a <= b) and np.any(a < b))
+
+
 def best_candidate(
     candidates: Sequence[Candidate], objectives: Sequence[Objective]
 ) -> Candidate | None:
@@ -86,6 +92,11 @@ def best_candidate(
     front = pareto_front(candidates, objectives)
     if not front:
         return None
+    original = next((c for c in candidates if c.label == "original" and _usable(c)), None)
+    if original is not None and len(objectives) > 1:
+        mine = _signed(original.values or (), objectives)
+        better = [c for c in front if _dominates(_signed(c.values or (), objectives), mine)]
+        front = better or front
     pts = np.array([_signed(c.values or (), objectives) for c in front])
     low, high = pts.min(axis=0), pts.max(axis=0)
     span = np.where(high > low, high - low, 1.0)
@@ -169,7 +180,8 @@ def study_dataset(settings: TuneSettings, candidates: Sequence[Candidate]) -> xr
     Per candidate and trial, the summary metrics (and ``control_effort`` when an
     objective needs it), ``diverged`` and ``done`` (NaN and false where not run);
     per candidate, the parameters (coordinates named by their key paths),
-    ``label``, ``state``, ``reason``, every constraint ``constraint_NAME`` and every
+    ``cell_seed`` (the trials' root seed, the same for every candidate), ``label``,
+    ``state``, ``reason``, every constraint ``constraint_NAME`` and every
     objective ``objective_METRIC`` (its aggregation in the attributes; NaN when
     infeasible). Laid out like a sweep's dataset with one axis, so ``encircle view``
     shows it.
@@ -197,6 +209,12 @@ def study_dataset(settings: TuneSettings, candidates: Sequence[Candidate]) -> xr
     }
     data["diverged"] = (("candidate", "trial"), diverged, {"units": "1"})
     data["done"] = (("candidate", "trial"), done, {"units": "1"})
+    # Every candidate runs the same trials (common random numbers): one root seed.
+    data["cell_seed"] = (
+        ("candidate",),
+        np.full(n, settings.search_seed, dtype=np.int64),
+        {"units": "1", "long_name": "root seed of the candidate's trials, the same for all"},
+    )
     data["label"] = (("candidate",), np.array([c.label for c in candidates], dtype=str))
     data["state"] = (("candidate",), np.array([c.state for c in candidates], dtype=str))
     data["reason"] = (

@@ -45,8 +45,9 @@ def _dominated(i: int, idx: np.ndarray, sx: np.ndarray, sy: np.ndarray) -> bool:
     return any(sx[j] <= sx[i] and sy[j] <= sy[i] and (sx[j] < sx[i] or sy[j] < sy[i]) for j in idx)
 
 
-def _value_of(k: int, trial: Any) -> float:
-    return float(trial.values[k])
+def _value_of(k: int, sign: float, trial: Any) -> float:
+    """Objective k of a trial, as one to minimise (PED-ANOVA looks at low values)."""
+    return sign * float(trial.values[k])
 
 
 def _save(fig: Any, path: Path) -> Path:
@@ -157,11 +158,12 @@ def tune_figures(
         ax = fig.add_subplot()
         rows, vals = [], []
         for k, var in enumerate(objs):
+            sign = -1.0 if ds[var].attrs.get("direction") == "maximize" else 1.0
             try:
                 imp = optuna.importance.get_param_importances(
                     study,
                     evaluator=optuna.importance.PedAnovaImportanceEvaluator(),
-                    target=functools.partial(_value_of, k),
+                    target=functools.partial(_value_of, k, sign),
                 )
             except (ValueError, RuntimeError):
                 continue

@@ -66,6 +66,7 @@ __all__ = [
     "TuneSettings",
     "open_study",
     "prepare",
+    "quiet_optuna",
     "run_study",
     "runner",
     "settings_of",
@@ -327,7 +328,7 @@ def _sampler(settings: TuneSettings, number: int) -> Any:
 
 
 @contextmanager
-def _quiet_optuna() -> Any:
+def quiet_optuna() -> Any:
     import optuna
 
     level = optuna.logging.get_verbosity()
@@ -338,6 +339,8 @@ def _quiet_optuna() -> Any:
         # Trial.set_constraint, which a resumed study cannot call on the trials an
         # interrupted run asked.
         warnings.filterwarnings("ignore", "`constraints_func`", FutureWarning)
+        # Every objective is told as one to minimise or maximise by its direction.
+        warnings.filterwarnings("ignore", "PedAnovaImportanceEvaluator", UserWarning)
         try:
             yield
         finally:
@@ -505,6 +508,11 @@ def _tell(study: Any, cand: Candidate, settings: TuneSettings) -> None:
     study.tell(cand.number, list(values), state=TrialState.COMPLETE)
 
 
+def _job_params(pending: list[Candidate], number: int, space: Space) -> list[float]:
+    params = next(c.params for c in pending if c.number == number)
+    return [params[k] for k in space.keys]
+
+
 def with_analysis(
     settings: TuneSettings, verdict: Verdict, metrics: Mapping[str, np.ndarray] | None, trials: int
 ) -> dict[str, np.ndarray]:
@@ -533,7 +541,7 @@ def run_study(
 
     space = settings.space
     dists = _distributions(space)
-    with _quiet_optuna():
+    with quiet_optuna():
         study = open_study(settings, folder)
         labels = {t.user_attrs.get("label") for t in study.get_trials(deepcopy=False)}
         if settings.seeds and not study.get_trials(deepcopy=False):
@@ -553,6 +561,13 @@ def run_study(
                 t.number, t.user_attrs.get("label", "sampled"), params, verdict, metrics, values
             )
         done = len(candidates)
+        # Samplers propose a point again (NSGA-II's offspring, TPE near an edge): its
+        # trials are the same (common random numbers), so its metrics are too.
+        known = {
+            tuple(c.params[k] for k in space.keys): c.metrics
+            for c in candidates.values()
+            if c.metrics is not None and settings.simulated
+        }
         with progress_reporter(
             progress, "tune", total=settings.budget, completed=done, unit="candidates"
         ) as report:
@@ -589,13 +604,21 @@ def run_study(
                     if verdict.feasible and not settings.simulated:
                         cand.metrics = with_analysis(settings, verdict, None, settings.trials)
                     elif verdict.feasible:
-                        stored = _read_metrics(folder, t.number, params)
+                        again = known.get(tuple(params[k] for k in space.keys))
+                        if again is not None:
+                            _write_metrics(folder, t.number, params, again)
+                        stored = again or _read_metrics(folder, t.number, params)
                         if stored is not None:
                             cand.metrics = with_analysis(settings, verdict, stored, settings.trials)
                         else:
                             assert verdict.scenario is not None
                             jobs.append((t.number, verdict.scenario.to_dict()))
-                results = run(jobs, settings.search_seed, settings.trials) if jobs else {}
+                unique: dict[tuple[float, ...], int] = {}
+                for n, _ in jobs:
+                    unique.setdefault(tuple(_job_params(pending, n, space)), n)
+                todo = [(n, d) for n, d in jobs if n in unique.values()]
+                ran = run(todo, settings.search_seed, settings.trials) if todo else {}
+                results = {n: ran[unique[tuple(_job_params(pending, n, space))]] for n, _ in jobs}
                 for n, m in results.items():
                     params = next(c.params for c in pending if c.number == n)
                     _write_metrics(folder, n, params, m)
@@ -603,6 +626,7 @@ def run_study(
                     if cand.number in results:
                         m = results[cand.number]
                         cand.metrics = with_analysis(settings, cand.verdict, m, settings.trials)
+                        known[tuple(cand.params[k] for k in space.keys)] = cand.metrics
                     cand.values = (
                         _values(settings, cand.metrics)
                         if cand.metrics is not None
