@@ -263,18 +263,17 @@ def study_dataset(settings: TuneSettings, candidates: Sequence[Candidate]) -> xr
 
 
 def load_study(folder: str | Path) -> xr.Dataset:
-    """The ``study.nc`` of a tune folder (or the file itself)."""
-    import xarray as xr
+    """The ``study.nc`` of a tune folder (or the file itself), read whole.
 
-    from ..errors import ResultFileError
+    Raises
+    ------
+    ResultFileError
+        Naming the file: missing, damaged or not a netCDF file.
+    """
+    from ..io.run_folder import read_netcdf
 
     path = Path(folder)
-    path = path if path.suffix == ".nc" else path / STUDY_NC
-    try:
-        with xr.open_dataset(path, engine="h5netcdf") as ds:
-            return ds.load()
-    except (OSError, ValueError) as exc:
-        raise ResultFileError("study", f"cannot read '{path}' ({exc})") from None
+    return read_netcdf(path if path.suffix == ".nc" else path / STUDY_NC)
 
 
 def _csv(settings: TuneSettings, candidates: Sequence[Candidate]) -> str:
