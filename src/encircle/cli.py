@@ -1118,6 +1118,26 @@ def agent_cmd(
     vehicle: Annotated[int, typer.Option("--vehicle", help="This agent's vehicle, 1..N.")],
     runtime: _RuntimeOptions,
     summary: _RtSummary = None,
+    ros2: Annotated[
+        bool,
+        typer.Option(
+            "--ros2",
+            help="Drive a ROS 2 robot (docs/ros2.md); any ROS "
+            "arguments follow --ros-args at the end.",
+        ),
+    ] = False,
+    namespace: Annotated[str, typer.Option(help="--ros2: the node's namespace, e.g. /r1.")] = "",
+    pose_type: Annotated[str, typer.Option(help="--ros2: own pose from odom or pose.")] = "odom",
+    target_type: Annotated[str, typer.Option(help="--ros2: the target as pose or point.")] = "pose",
+    stamped: Annotated[bool, typer.Option(help="--ros2: send TwistStamped.")] = False,
+    frame: Annotated[str, typer.Option(help="--ros2: the own pose's frame_id.")] = "odom",
+    team_frame: Annotated[str, typer.Option(help="--ros2: the team's frame_id.")] = "map",
+    transform: Annotated[
+        str, typer.Option(help="--ros2: X,Y,YAW of the robot frame in the team frame.")
+    ] = "0,0,0",
+    stale: Annotated[
+        float | None, typer.Option(help="--ros2: s after which a pose is stale (2 T_s).")
+    ] = None,
 ) -> None:
     """Run one vehicle's sampled controller (and, on a leader, its filter) over Zenoh."""
     from .runtime.config import DEFAULT_ENDPOINT
@@ -1128,7 +1148,30 @@ def agent_cmd(
         if not runtime.listen:
             cfg = replace(cfg, listen=(cfg.agent_listen,))
         _warn_insecure(cfg)
-        run_agent(read_scenario(scenario), vehicle, cfg, summary)
+        if not ros2:
+            if _ROS_ARGS:
+                raise fail("--ros-args: only with --ros2")
+            run_agent(read_scenario(scenario), vehicle, cfg, summary)
+            return
+        from .runtime.ros2.frames import Frame, Ros2Options
+
+        opts = Ros2Options(
+            namespace, pose_type, target_type, stamped, frame, team_frame,  # type: ignore[arg-type]
+            Frame.parse(transform), stale, ros_args=tuple(_ROS_ARGS),
+        )  # fmt: skip
+        sc = read_scenario(scenario)
+        try:
+            from .runtime.ros2.agent import EXIT_LOST, run_ros2_agent
+        except ImportError as exc:
+            raise fail(
+                f"--ros2: needs the ros2 extra (pip install 'encircle[ros2]'): {exc}"
+            ) from None
+        out = run_ros2_agent(sc, vehicle, cfg, opts, summary)
+        stopped = out["ros2"]["stopped"]
+        if stopped and stopped.startswith("signal-"):
+            raise typer.Exit(128 + int(stopped.partition("-")[2]))
+        if stopped != "done":
+            raise fail(f"agent {vehicle} stopped the robot: {stopped} (see its log)", EXIT_LOST)
 
     guarded(go)
 
@@ -1271,9 +1314,18 @@ def keys_issue(
     console.print(f"wrote {path} and {path.with_suffix('.key')} for {name}", highlight=False)
 
 
+#: What follows ``--ros-args`` on the command line: ROS's own arguments (remapping).
+_ROS_ARGS: list[str] = []
+
+
 def entry(argv: list[str] | None = None) -> Any:
-    """Console-script entry point."""
-    return app(args=argv if argv is not None else sys.argv[1:], prog_name="encircle")
+    """Console-script entry point (``--ros-args ...`` at the end is handed to ROS)."""
+    args = list(argv if argv is not None else sys.argv[1:])
+    if "--ros-args" in args:
+        at = args.index("--ros-args")
+        _ROS_ARGS[:] = args[at + 1 :]
+        del args[at:]
+    return app(args=args, prog_name="encircle")
 
 
 if __name__ == "__main__":

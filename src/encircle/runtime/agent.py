@@ -280,6 +280,13 @@ class Agent(NodeBase):
                 self.event("stop", tick=msg.tick)
                 self.done = True
 
+    def observe(self, msg: Message, now: float) -> None:
+        """Start tick ``msg.tick`` from an observation checked by its source (not the
+        Zenoh world's: a ROS 2 robot's, :mod:`encircle.runtime.ros2.agent`)."""
+        self._now = now
+        self.last_world = now
+        self._on_obs(msg, now)
+
     def ahead(self, msg: Message) -> bool:
         # Before its first tick an agent (e.g. a restarted one) takes the world's tick as it is.
         return self.started and msg.type in ("obs", "state") and msg.tick > self.tick + AHEAD_TICKS

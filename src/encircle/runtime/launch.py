@@ -200,6 +200,20 @@ def run_agent(
         _close(net)
 
 
+def agent_session(
+    scenario: Scenario, vehicle: int, config: RuntimeConfig
+) -> tuple[Transport, Keyring | None]:
+    """Vehicle ``vehicle``'s session on its team and, on a secured team, its keys (the
+    session :func:`run_agent` opens; close it with :func:`close_session`)."""
+    keys = keyring(config, vehicle)
+    return _transport(config, vehicle, _fault_seed(scenario, config), keys, config.listen), keys
+
+
+def close_session(net: Transport) -> None:
+    """Close a session opened by :func:`agent_session`, never hanging in it."""
+    _close(net)
+
+
 def world_time_limit(scenario: Scenario, config: RuntimeConfig) -> float:
     """Wall-clock bound on a world's run, s: startup plus the worst case of every tick."""
     ticks = math.ceil(scenario.duration / scenario.sample_period) + 1
