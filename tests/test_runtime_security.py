@@ -20,12 +20,14 @@ import pytest
 from cases import team_keys
 from encircle import simulate
 from encircle.errors import ScenarioError
-from encircle.runtime import Faults, Message, RuntimeConfig
+from encircle.runtime import Agent, Faults, Message, NodeIO, RuntimeConfig
 from encircle.runtime.keys import Keyring, init_team, issue
 from encircle.runtime.messages import (
     BOOT_SKEW,
+    MAX_RATE,
     ROS2_NAMES,
     SECURITY_REASONS,
+    SEQ_WINDOW,
     Rejected,
     SequenceGuard,
     encode,
@@ -33,7 +35,7 @@ from encircle.runtime.messages import (
     ros2_msg,
 )
 from encircle.scenario import Scenario, load_preset
-from test_runtime import EXPERIMENT, FIVE, LocalRun, assert_same_run
+from test_runtime import EXPERIMENT, FIVE, LocalRun, assert_same_run, needs_zenoh
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "ros2"
 
@@ -137,27 +139,97 @@ def test_insecure_is_allowed_loudly() -> None:
     assert insecure_warning(RuntimeConfig(keys="k", connect=("tls/192.0.2.1:7447",))) is None
 
 
+@needs_zenoh
+def test_a_zenoh_configuration_cannot_widen_exposure(tmp_path: Path) -> None:
+    """Every setting of a Zenoh file that would reach beyond loopback without keys (or
+    over links keys do not secure) is found; --insecure allows them, with the warning."""
+    from encircle.runtime.launch import insecure_warning
+    from encircle.runtime.transport import file_exposure
+
+    def found(text: str, secured: bool = False, listen: tuple[str, ...] = ()) -> list[str]:
+        path = tmp_path / "z.json5"
+        path.write_text(text, encoding="utf-8")
+        return file_exposure(str(path), listen or ["tcp/127.0.0.1:0"], [], secured)
+
+    lo = '{connect: {endpoints: ["tcp/[::1]:7"]}}'
+    assert found(lo) == [] and found("{mode: 'router'}") == []
+    assert found("{scouting: {multicast: {enabled: false}}, " + lo[1:]) == []
+    # Zenoh's own default listens on every interface: the runtime always gives endpoints.
+    assert "[::]" in found("{}", listen=("tcp/[::]:0",))[0]
+    assert "scouting/multicast/enabled" in found("{scouting: {multicast: {enabled: true}}}")[0]
+    assert "0.0.0.0" in found('{connect: {endpoints: ["tcp/0.0.0.0:7447"]}}')[0]
+    assert "10.0.0.2" in found('{connect: {endpoints: {peer: ["tcp/10.0.0.2:7447"]}}}')[0]
+    assert "plugins" in found("{plugins: {rest: {http_port: 8000}}}")[0]
+    # With keys every link must be one they secure; off loopback is then fine.
+    tls = ("tls/127.0.0.1:0",)
+    assert found('{connect: {endpoints: ["tls/10.0.0.2:7447"]}}', True, tls) == []
+    assert "tls/" in found('{connect: {endpoints: ["tcp/127.0.0.1:7447"]}}', True, tls)[0]
+    conf = tmp_path / "scout.json5"
+    conf.write_text("{scouting: {multicast: {enabled: true}}}", encoding="utf-8")
+    warning = insecure_warning(RuntimeConfig(zenoh_config=str(conf), insecure=True))
+    assert warning is not None and "scouting/multicast/enabled" in warning
+    with pytest.raises(ScenarioError, match=r"^--zenoh-config: refusing scouting"):
+        from encircle.runtime.launch import launch
+
+        launch(EXPERIMENT, tmp_path / "out", RuntimeConfig(zenoh_config=str(conf)))
+
+
 # ------------------------------------------------------------------ freshness
-def _state(boot: int, seq: int, tick: int = 1) -> Message:
+def _state(boot: int, seq: int, tick: int = 1, src: int = 1, stamp: float = 1.0) -> Message:
     body = {"r_vv": [0.0, 1.0], "R": [1.0, 0.0], "u": [0.0, 0.0]}
-    return Message("state", "blue", 1, boot, seq, 1.0, tick, 0.1, body)
+    return Message("state", "blue", src, boot, seq, stamp, tick, 0.1, body)
+
+
+def _refused(guard: SequenceGuard, k: str, msg: Message) -> str:
+    with pytest.raises(Rejected) as info:
+        guard.accept(k, msg)
+    return info.value.reason
 
 
 def test_a_huge_boot_does_not_lock_out_the_real_sender() -> None:
     now = 10**18
     guard = SequenceGuard(wall_ns=lambda: now)
     k = key("blue", "state", 1)
-    assert guard.check(k, _state(now - 100, 1))
+    assert guard.accept(k, _state(now - 100, 1))
     for boot in (now + BOOT_SKEW + 1, 2**63 - 1):
-        with pytest.raises(Rejected) as info:
-            guard.check(k, _state(boot, 1))
-        assert info.value.reason == "future"
-    assert guard.check(k, _state(now - 100, 2))  # the real sender goes on
-    with pytest.raises(Rejected, match="replayed"):
-        guard.check(k, _state(now - 100, 2))
-    assert guard.check(k, _state(now, 1))  # a real restart: a later boot, seq from 1
-    with pytest.raises(Rejected, match="replayed"):
-        guard.check(k, _state(now - 100, 3))  # the old incarnation is over
+        assert _refused(guard, k, _state(boot, 1)) == "future"
+    assert _refused(guard, k, _state(now - 100, 2, stamp=(now + BOOT_SKEW) / 1e9 + 1)) == "future"
+    assert guard.accept(k, _state(now - 100, 2))  # the real sender goes on
+    assert _refused(guard, k, _state(now - 100, 2)) == "replayed"
+    assert guard.accept(k, _state(now, 1))  # a real restart: a later boot, seq from 1
+    assert _refused(guard, k, _state(now - 100, 2)) == "replayed"  # an old message again
+
+
+def test_two_sources_for_one_identity_and_sequence_jumps_are_refused() -> None:
+    """A second boot that speaks while the first one does, a world that "restarts", and a
+    sequence number beyond the window are identity refusals; none moves the window."""
+    now, clock = 10**18, [0.0]
+    guard = SequenceGuard(wall_ns=lambda: now, clock=lambda: clock[0])
+    k = key("blue", "state", 1)
+    assert guard.accept(k, _state(now - 10**9, 1))
+    assert guard.accept(k, _state(now + 10**9, 1))  # a later boot (within the skew) takes over
+    # ... and the real one, still running, is a second source, every time it speaks.
+    assert _refused(guard, k, _state(now - 10**9, 2)) == "conflict"
+    assert _refused(guard, k, _state(now - 10**9, 3)) == "conflict"
+    assert _refused(guard, k, _state(now - 10**9, 1)) == "replayed"  # what it said before
+    # The world never restarts within a run.
+    w = key("blue", "clock", 0)
+    clk = Message("clock", "blue", 0, now - 5, 1, 1.0, 3, 0.3, {"done": False})
+    assert guard.accept(w, clk)
+    later = Message("clock", "blue", 0, now, 1, 1.0, 3, 0.3, {"done": True})
+    assert _refused(guard, w, later) == "conflict"
+    # A jump: at most SEQ_WINDOW plus MAX_RATE per second since the newest.
+    j = key("blue", "state", 2)
+    assert guard.accept(j, _state(now, 1, src=2))
+    assert _refused(guard, j, _state(now, 2 + SEQ_WINDOW, src=2)) == "jump"
+    assert _refused(guard, j, _state(now, 10**12, src=2)) == "jump"
+    assert guard.accept(j, _state(now, 1 + SEQ_WINDOW, src=2))  # lost messages leave gaps
+    clock[0] += 1.0
+    assert guard.accept(j, _state(now, 1 + 2 * SEQ_WINDOW + MAX_RATE, src=2))
+    # A first contact may not be further than the rate allows since the sender's boot.
+    f = key("blue", "state", 3)
+    assert _refused(guard, f, _state(now - 10**9, 10**9, src=3)) == "jump"
+    assert guard.accept(f, _state(now - 10**9, 3 * MAX_RATE, src=3))  # a late joiner
 
 
 # ------------------------------------------------------------------ secured runs
@@ -239,12 +311,16 @@ def test_a_peer_with_vehicle_2s_key_cannot_speak_for_others(keys: Path) -> None:
             n = receivers or _subscribers(team, k)
             expected[reason] += n
             team.bus.inject(k, hostile.seal(k, payload))
-        # Tampered copy of a real message, and one with no signature at all.
+        # A real message with a new sequence number (its signature no longer verifies),
+        # and one with no signature at all. (A plain copy of a real message is a replay,
+        # refused before any signature check.)
         real = next(p for k, p in reversed(team.bus.tap) if k == key("blue", "state", 1))
-        tampered = real.replace(b'"team":"blue"', b'"team":"blue" ', 1)
-        team.bus.inject(key("blue", "state", 1), tampered)
+        body, _, trailer = real.rpartition(b"\n")
+        seq = json.loads(body)["seq"]
+        tampered = body.replace(b'"seq":%d' % seq, b'"seq":%d' % (seq + 1))
+        team.bus.inject(key("blue", "state", 1), tampered + b"\n" + trailer)
         expected["signature"] += _subscribers(team, key("blue", "state", 1))
-        team.bus.inject(key("blue", "state", 1), real.rpartition(b"\n")[0])
+        team.bus.inject(key("blue", "state", 1), tampered)
         expected["unsigned"] += _subscribers(team, key("blue", "state", 1))
 
     team.run(hook=attack)
@@ -301,9 +377,9 @@ def test_the_world_bounds_every_command() -> None:
         k = key("blue", "cmd", 1)
         real = json.loads(next(p for kk, p in reversed(team.bus.tap) if kk == k))
         tick = team.world.tick
-        huge = {**real, "seq": real["seq"] + 100, "tick": tick, "v": 1e300, "omega": 1e300}
+        huge = {**real, "seq": real["seq"] + 10, "tick": tick, "v": 1e300, "omega": 1e300}
         team.bus.inject(k, json.dumps(huge).encode())
-        vec = {**real, "seq": real["seq"] + 101, "tick": tick, "u": [1e300, 0.0]}
+        vec = {**real, "seq": real["seq"] + 11, "tick": tick, "u": [1e300, 0.0]}
         team.bus.inject(k, json.dumps(vec).encode())
 
     team.run(hook=attack)
@@ -390,3 +466,106 @@ def test_a_restarted_leader_rejoins_with_its_filter_state() -> None:
     events = [(e["event"], e.get("vehicle")) for e in team.world.events]
     assert ("vehicle_resumed", 1) in events
     assert team.agents[1].ticks_computed > 10
+
+
+def test_a_takeover_a_sequence_jump_and_a_forged_clock_are_identity_refusals() -> None:
+    """Without keys, at tick 10: commands for vehicle 3 under a newer boot (a takeover),
+    vehicle 1's real boot with a huge sequence number, and the clock's ``done`` under a
+    second world boot and with a huge tick. The world stops vehicle 3 (it cannot tell
+    which source is real) and names it; vehicle 1 is not shut out; nobody stops early."""
+    team = Team(EXPERIMENT, RuntimeConfig(team="blue"))
+
+    @team.once_at(10)
+    def attack(now: float) -> None:
+        k1 = key("blue", "state", 1)
+        real = json.loads(next(p for kk, p in reversed(team.bus.tap) if kk == k1))
+        huge = {**real, "seq": real["seq"] + 10**9, "r_vv": [40.0, 40.0]}
+        team.bus.inject(k1, json.dumps(huge).encode())
+        k3 = key("blue", "cmd", 3)
+        takeover = {"v": 0.5, "omega": 1.0, "u": [0.5, 0.0], "R": [0.0, 0.0]}
+        team.bus.inject(k3, _forge("cmd", 3, 5, 1, team.world.tick, takeover))
+        kc = key("blue", "clock", 0)
+        team.bus.inject(kc, _forge("clock", 0, 5, 1, team.world.tick, {"done": True}))
+        clk = json.loads(next(p for kk, p in reversed(team.bus.tap) if kk == kc))
+        far = {**clk, "seq": clk["seq"] + 5, "tick": 10**6, "done": True}
+        team.bus.inject(kc, json.dumps(far).encode())
+
+    team.run(hook=attack)
+    w = team.world
+    assert attack.done and w.done and w.phase == "finished"
+    assert all(a.ticks_computed > 40 for a in team.agents.values())  # nobody stopped early
+    # Vehicle 3: its real agent spoke after the takeover; the world stopped it and says so.
+    assert w.rejected["conflict"] >= 1 and 3 in w.conflicted
+    assert w.summary()["refused_from"]["vehicle-3"]["conflict"] >= 1
+    stop = [e for e in w.events if e["event"] == "vehicle_stopped" and e.get("reason")]
+    assert [e["vehicle"] for e in stop] == [3]
+    v3 = w.result().data["v"][0, :, 2]
+    assert np.all(v3[-50:] == 0.0) and w.missed[2] == 0
+    # Vehicle 1's huge sequence number was refused at its out-neighbour, not recorded.
+    a2 = team.agents[2]
+    assert a2.rejected["jump"] == 1 and a2.summary()["refused_from"]["vehicle-1"]["jump"] == 1
+    assert not [e for e in a2.events if e["event"] == "neighbour_dropped"]
+    # The forged clock: a second world (conflict) and a tick after the run's end (ahead).
+    for a in team.agents.values():
+        assert a.rejected["conflict"] == 1 and a.rejected["ahead"] == 1, a.rejected
+    # The other vehicles ran as they would have: vehicle 3 stopping changes their inputs,
+    # but nothing the attacker sent reached them.
+    assert np.isfinite(w.result().data["x"]).all()
+
+
+# ------------------------------------------------------------------ a compromised vehicle
+class Compromised(Agent):
+    """Vehicle ``i``'s own agent, taken over from ``start`` on: every state it sends
+    carries ``lie`` (over the real values), through its own transport (and keys)."""
+
+    def __init__(self, *args: Any, start: int, lie: dict[str, Any], **kw: Any) -> None:
+        super().__init__(*args, **kw)
+        self.start_tick, self.lie = start, lie
+
+    def send(self, kind: str, dest: int | str, tick: int, t: float, body: dict[str, Any]) -> None:
+        if kind == "state" and tick >= self.start_tick:
+            body = {**body, **{k: v for k, v in self.lie.items() if k in body or k == "r_vv"}}
+        super().send(kind, dest, tick, t, body)
+
+
+def test_a_compromised_vehicle_is_refused_isolated_and_named() -> None:
+    """Vehicle 2 of the paper's team (the middle of the path 1-2-3) sends, from tick 10,
+    r_vv, the filter state and the measurement at 1e5 m. Vehicles 1 and 3 refuse every
+    such state (``implausible``), isolate vehicle 2 after ISOLATE_AFTER of them, and keep
+    enclosing the target: their C1 error over the last quarter stays under 0.1 m = 0.1 xi
+    (the bound of a lossy run; unchecked, this attack moved them 10-54 m away). Their
+    filters now fuse one measurement instead of two, so the noise floor rises (0.042 m
+    against 0.019 m attack-free, seed 0): the price of losing the link."""
+    from encircle.runtime.launch import _identity_lines
+    from encircle.runtime.plausible import ISOLATE_AFTER
+
+    sc = load_preset("paper-experiment").replace(duration=30.0)
+    clean = Team(sc, RuntimeConfig())
+    clean.run()
+    team = Team(sc, RuntimeConfig())
+    team.bus.detach(team.agents[2])
+    lie = {"r_vv": [1e5, 1e5], "xc": [1e5, 1e5], "meas": [1e5, 1e5]}
+    io = NodeIO(team.net(2), boot=2, log=team.lines.append)
+    team.agents[2] = Compromised(sc, 2, team.cfg, io, start=10, lie=lie)
+    team.bus.attach(team.agents[2])
+    team.run()
+    assert team.world.done
+    for j in (1, 3):
+        a = team.agents[j]
+        assert a.rejected["implausible"] == ISOLATE_AFTER, a.rejected
+        assert a.isolated == {2: "implausible"}
+        ev = next(e for e in a.events if e["event"] == "neighbour_isolated")
+        assert ev["neighbour"] == 2 and ev["tick"] == 10 + ISOLATE_AFTER - 1
+    lines = _identity_lines(
+        team.world.summary(), {i: [a.summary()] for i, a in team.agents.items()}
+    )
+    assert lines == [
+        f"implausible: vehicle-2 sent {2 * ISOLATE_AFTER} messages no honest run produces; "
+        "isolated by agent 1, agent 3"
+    ]
+    got, ref = (r.world.result().errors["err_radius"][0] for r in (team, clean))
+    tail = slice(-got.shape[0] // 4, None)
+    for j in (0, 2):
+        worst, base = np.abs(got[tail, j]).max(), np.abs(ref[tail, j]).max()
+        assert worst < 0.1 and base < 0.1, (j, worst, base)
+    assert int(team.world.clipped.sum()) == 0

@@ -11,12 +11,14 @@ from __future__ import annotations
 import json
 import math
 import re
+import sys
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from ..errors import ScenarioError
+from ..files import read_regular
 
 __all__ = [
     "MAX_FILE_BYTES",
@@ -24,7 +26,9 @@ __all__ = [
     "check_nesting",
     "dumps_toml",
     "loads_toml",
+    "long_integer_error",
     "nesting_error",
+    "parse_toml",
     "read_toml",
 ]
 
@@ -63,14 +67,33 @@ def check_nesting(data: Any, where: str) -> None:
         todo.extend((child, depth + 1) for child in children)
 
 
-def loads_toml(text: str, where: str) -> dict[str, Any]:
-    """Parse TOML text; a syntax error or a too deep nesting becomes one ScenarioError line."""
+def long_integer_error(where: str) -> ScenarioError:
+    """The refusal of an integer literal beyond Python's int-string limit (4,300 digits)."""
+    limit = sys.get_int_max_str_digits() or 4300
+    return ScenarioError(
+        where, f"got an integer of more than {limit:,} digits, expected a number of a sensible size"
+    )
+
+
+def parse_toml(text: str, where: str) -> dict[str, Any]:
+    """``tomllib.loads`` with its failures as one ScenarioError line each.
+
+    A syntax error, a value nested too deep for the interpreter's stack, or an
+    integer of more digits than Python converts (its ``ValueError``).
+    """
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError("", f"{where}: invalid TOML: {exc}") from None
     except RecursionError:
         raise nesting_error(where) from None
+    except ValueError:  # int() of a literal beyond sys.get_int_max_str_digits()
+        raise long_integer_error(where) from None
+
+
+def loads_toml(text: str, where: str) -> dict[str, Any]:
+    """Parse TOML text; a syntax error or a too deep nesting becomes one ScenarioError line."""
+    data = parse_toml(text, where)
     check_nesting(data, where)
     return data
 
@@ -78,20 +101,16 @@ def loads_toml(text: str, where: str) -> dict[str, Any]:
 def read_toml(path: str | Path, *, label: str | None = None) -> dict[str, Any]:
     """Parse a TOML file; a syntax error becomes a ScenarioError with line and column.
 
-    At most :data:`MAX_FILE_BYTES` are read, so a huge file or a device
-    (``/dev/zero``) is refused rather than read into memory.
+    Only a regular file of at most :data:`MAX_FILE_BYTES` is read
+    (:func:`encircle.files.read_regular`), so a huge file, a FIFO or a device
+    (``/dev/zero``) is refused rather than waited on or read into memory.
     """
     where = label or str(path)
     try:
-        with Path(path).open("rb") as stream:
-            raw = stream.read(MAX_FILE_BYTES + 1)
+        raw = read_regular(path, MAX_FILE_BYTES)
     except OSError as exc:
         reason = exc.strerror or type(exc).__name__
         raise ScenarioError("", f"cannot read scenario file {where}: {reason}") from None
-    if len(raw) > MAX_FILE_BYTES:
-        raise ScenarioError(
-            "", f"cannot read scenario file {where}: larger than {MAX_FILE_BYTES} bytes"
-        )
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:
