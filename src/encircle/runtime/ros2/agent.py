@@ -28,7 +28,9 @@ within the staleness bound (``pose_stale``), on a leader no target
 when none of them is fresh any more (``team_lost``). A hold that lasts
 ``idle_timeout`` s (``startup_timeout`` s before the first tick) ends the run;
 so do the scenario's duration (``done``), SIGINT and SIGTERM, each after a zero
-command.
+command. An agent whose run is done says goodbye to its out-neighbours (a
+``hello`` with ``ready = false``); one whose in-neighbours have all said it is done
+too (agents started a little apart end a little apart, without a false alarm).
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
+import numpy as np
 import rclpy
 from geometry_msgs.msg import PointStamped, PoseStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry
@@ -59,7 +62,9 @@ from ..clock import MAX_SLEEP, NodeIO, write_json
 from ..config import RuntimeConfig
 from ..launch import agent_session, close_session
 from ..messages import Message, Rejected, decode, key
+from ..plausible import Plausibility
 from .frames import (
+    POSITION_BOUND,
     Refusals,
     Ros2Options,
     TargetTrack,
@@ -79,6 +84,10 @@ STOP_GRACE = 0.2
 SPIN_TIMEOUT = 0.05
 #: Wall s between checks of the types published on the agent's topics.
 GRAPH_CHECK = 1.0
+
+#: How much faster than the virtual point's speed bound a neighbour's virtual point may
+#: seem to move between two ticks (their poses' stamps are not the ticks' instants).
+JITTER = 1.5
 
 #: Exit status of an agent that stopped on a hold (its world or its team lost).
 EXIT_LOST = 3
@@ -168,6 +177,7 @@ class RosAgent:
         self.keyring = keyring
         boot = time.time_ns()
         self.agent = Agent(scenario, vehicle, config, NodeIO(self.tap, boot, log, keyring))
+        self._ros_ticks(self.agent)
         self.leader = self.agent.row.leader
         self.log = log
         self.node = node
@@ -196,6 +206,9 @@ class RosAgent:
         self.start_wall = time.time()
         self.next_graph_check = 0.0
         self._types_said: set[tuple[str, str]] = set()
+        #: In-neighbours that said their run is done.
+        self.finished: set[int] = set()
+        self.hello_keys = {key(config.team, "hello", j) for j in self.agent.row.in_neighbours}
 
         sensor = qos_profile_sensor_data
         if opts.pose_type == "odom":
@@ -219,6 +232,26 @@ class RosAgent:
         msg_type = TwistStamped if opts.stamped else Twist
         self.cmd_topic = node.resolve_topic_name("cmd_vel")
         self.cmd_pub = node.create_publisher(msg_type, "cmd_vel", COMMAND_QOS)
+
+    @staticmethod
+    def _ros_ticks(agent: Agent) -> None:
+        """Fit the agent's checks to a ROS team: ticks are wall-clock ``floor(time / T_s)``
+        (no run's last tick), positions are in the team's own frame (the arena is that of
+        :data:`~encircle.runtime.ros2.frames.POSITION_BOUND`) and the target is the real
+        one (not the scenario's path). A robot's own pose is checked by its stamps on the
+        ROS side, not against the world's exact integration (odometry noise and the
+        ticks' jitter would fail a robot driving at its limits); a neighbour's virtual
+        point may move :data:`JITTER` times the virtual point's speed bound per tick
+        (its poses are stamped up to a tick's jitter apart). The circle and the input
+        bound stay as they are."""
+        agent.last_tick = 2**63 - 1
+        b = agent.plausible.bounds
+        anywhere = np.array([[[-np.inf, -np.inf], [np.inf, np.inf]]])
+        ros = replace(
+            b, start=POSITION_BOUND, box=anywhere, v=math.inf, omega=math.inf,
+            speed=JITTER * b.speed,
+        )  # fmt: skip
+        agent.plausible = Plausibility(ros)
 
     # ------------------------------------------------------------- ROS side
     def _clock(self) -> float:
@@ -410,10 +443,34 @@ class RosAgent:
             self.send_twist(v, omega)
             self.commands_sent += 1
 
+    def receive(self, key_expr: str, payload: bytes, mono: float) -> None:
+        """A message from the team. An in-neighbour's ``hello`` with ``ready = false``
+        after its states is its goodbye (its run is done); once every in-neighbour has
+        said it, this agent's run is done too (not its team lost)."""
+        row = self.agent.row
+        if key_expr not in self.hello_keys or not self.agent.started:
+            self.agent.handle(key_expr, payload, mono)
+            return
+        msg = self.agent.accept(key_expr, payload)
+        if msg is None:
+            return
+        if msg.body["ready"] or msg.src not in self.agent.neighbours:
+            # Not a goodbye: a neighbour that has not begun yet says whether it is ready.
+            self.agent.heard_hello.add(msg.src)
+            return
+        if msg.src not in self.finished:
+            self.finished.add(msg.src)
+            self.agent.event("neighbour_done", neighbour=msg.src, tick=self.tick)
+        if self.finished >= set(row.in_neighbours) and self.stopped is None:
+            self.stopped = "done"
+
     def stop(self) -> None:
-        """The zero command, repeated (it must reach the robot whatever was queued)."""
+        """The zero command, repeated (it must reach the robot whatever was queued); after
+        the run's end, the goodbye to the out-neighbours."""
         for _ in range(STOP_REPEATS):
             self.send_twist(0.0, 0.0)
+            if self.stopped == "done":
+                self.agent.send("hello", self.vehicle, -1, 0.0, {"ready": False})
         time.sleep(STOP_GRACE)
 
     def summary(self) -> dict[str, Any]:
@@ -543,9 +600,12 @@ def _loop(ros: RosAgent, net: Any, stop_signal: list[int]) -> None:
         timeout = min(max(min(wake - mono(), until_tick), 0.0), MAX_SLEEP)
         item = net.receive(timeout)
         if item is not None:
-            agent.handle(item[0], item[1], mono())
+            ros.receive(item[0], item[1], mono())
             ros.forward(mono())
-        if agent.done and ros.stopped is None:
+        if ros.stopped is not None:
+            agent.event("stop", reason=ros.stopped, tick=ros.tick)
+            return
+        if agent.done:
             # The agent's own end (its world silent for idle_timeout: no pose).
             ros.stopped = ros.hold or "world_silent"
             agent.event("stop", reason=ros.stopped, tick=ros.tick)
