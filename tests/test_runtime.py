@@ -595,10 +595,11 @@ def test_launched_kill_and_restart_follower(tmp_path: Path) -> None:
     assert w["complete"], w
     res = report.result
     assert res.complete and np.isfinite(res.data["x"]).all()
-    # The others keep their deadlines (within the health's 5 %: a restarting process
-    # loads a busy machine).
+    # The others keep their deadlines: within the health's 5 %, plus the world's own
+    # overruns (steps it ran a dt late: what a loaded machine costs in real time).
     for i in (1, 2, 3, 5):
-        assert w["missed_deadlines"][str(i)] <= 0.05 * w["ticks"], w["missed_deadlines"]
+        allowed = 0.05 * w["ticks"] + w["overruns"]
+        assert w["missed_deadlines"][str(i)] <= allowed, (w["missed_deadlines"], w["overruns"])
     assert w["missed_deadlines"]["4"] > 0
     names = [(e["event"], e.get("vehicle")) for e in w["events"]]
     assert ("vehicle_stopped", 4) in names and ("vehicle_resumed", 4) in names

@@ -207,7 +207,8 @@ class Plausibility:
         if self._pose is not None and tick > self._pose[0]:
             span = (tick - self._pose[0]) * b.period
             moved = float(np.hypot(*(pose[:2] - self._pose[1][:2])))
-            turned = abs(float(pose[2] - self._pose[1][2]))
+            # Headings may be wrapped (a robot's odometry) or not (the world's).
+            turned = abs(math.remainder(float(pose[2] - self._pose[1][2]), 2 * math.pi))
             if not _within(moved, b.v * span) or not _within(turned, b.omega * span):
                 return f"pose moved {moved:.4g} m and turned {turned:.4g} rad in {span:.4g} s"
         if self._pose is None or tick > self._pose[0]:
