@@ -296,7 +296,7 @@ def test_runtime_commands_share_the_runtime_options() -> None:
         for cmd in ("agent", "world", "launch")
     }
     shared = {f.name for f in dataclasses.fields(cli._RuntimeOptions)}
-    assert len(shared) == 21
+    assert len(shared) == 22
     for cmd, params in names.items():
         assert shared <= params, cmd
     assert names["agent"] - shared == {"scenario", "vehicle", "summary"}
