@@ -569,3 +569,77 @@ def test_an_outsider_without_keys_is_seen_and_named(tmp_path: Path) -> None:
         assert report.agents[i][0]["rejected"]["conflict"] >= 1  # the second world
     size = (tmp_path / "out" / "runtime.json").stat().st_size
     assert size < 200_000, size
+
+
+# ----------------------------------------------------------------- a stolen vehicle key
+LIAR = textwrap.dedent(
+    """
+    import json, sys, time
+    import zenoh
+    from encircle.runtime.keys import Keyring
+    from encircle.runtime.messages import Message, encode
+
+    spec = json.loads(sys.argv[1])
+    team, ep, d = spec["team"], spec["endpoint"], spec["keys"]
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", '["tls/127.0.0.1:0"]')
+    conf.insert_json5("connect/endpoints", json.dumps([ep]))
+    conf.insert_json5("transport/link/tls", json.dumps({
+        "root_ca_certificate": d + "/ca.pem", "enable_mtls": True,
+        "connect_private_key": d + "/vehicle-2.key", "connect_certificate": d + "/vehicle-2.pem",
+        "listen_private_key": d + "/vehicle-2.key", "listen_certificate": d + "/vehicle-2.pem"}))
+    session = zenoh.open(conf)
+    ring = Keyring(d, "vehicle-2")
+    heard = []
+    session.declare_subscriber(f"encircle/{team}/**", lambda s: heard.append(time.monotonic()))
+    key = f"encircle/{team}/state/2"
+    boot, seq, sent = time.time_ns(), 0, 0
+    lie = {"r_vv": [1e5, 1e5], "R": [1.0, 0.0], "u": [0.0, 0.0], "xc": [1e5, 1e5],
+           "meas": [1e5, 1e5]}
+    end = time.monotonic() + spec["duration"]
+    while time.monotonic() < end:
+        time.sleep(0.02)
+        if not heard:
+            continue
+        if time.monotonic() - heard[-1] > 3.0:
+            break  # the run is over
+        seq += 1
+        msg = Message("state", team, 2, boot, seq, time.time(), 0, 0.0, lie)
+        session.put(key, ring.seal(key, encode(msg)))
+        sent += 1
+    session.close()
+    print(json.dumps({"sent": sent}))
+    """
+)
+
+
+def test_a_stolen_vehicle_key_is_isolated_and_named(tmp_path: Path, keys: Path) -> None:
+    """The holder of vehicle 2's key signs states of vehicle 2 at 1e5 m (r_vv, the filter
+    state, the measurement) under a new boot. Vehicles 1 and 3 refuse them (implausible)
+    or see two sources for vehicle 2 (its real agent speaks too), and isolate it; nothing
+    absurd reaches the plant; the health names vehicle 2."""
+    sc = EXPERIMENT.replace(duration=10.0)
+    ep = f"tls/127.0.0.1:{free_port()}"
+    cfg = RuntimeConfig(team="sec", clock="realtime", listen=(ep,), connect=(ep,), keys=str(keys))
+    script = tmp_path / "liar.py"
+    script.write_text(LIAR, encoding="utf-8")
+    spec = {"team": "sec", "endpoint": ep, "keys": str(keys), "duration": 80.0}
+    # Started first, like the agents will be: Zenoh's gossip then links it to them.
+    peer = subprocess.Popen(
+        [sys.executable, str(script), json.dumps(spec)],
+        stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": SRC},
+    )  # fmt: skip
+    worker, box = _launch_in_thread(_case(tmp_path, sc), tmp_path / "out", cfg)
+    out, _ = peer.communicate(timeout=120)
+    worker.join(timeout=90)
+    report = box["report"]
+    assert report.world["complete"] and not report.health.ok, out
+    for j in (1, 3):
+        assert report.agents[j][0]["isolated"].keys() == {"2"}, report.agents[j][0]
+    lines = "\n".join(report.health.problems)
+    assert "vehicle-2" in lines and "agent 1, agent 3" in lines, lines
+    data = report.result.data
+    assert np.isfinite(data["x"]).all() and np.abs(data["x"]).max() < 20.0
+    assert int(sum(report.world["commands_clipped"].values())) == 0
