@@ -8,6 +8,8 @@ localhost-only discovery, so tests in parallel never hear each other.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import math
 import os
@@ -15,6 +17,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -91,12 +94,25 @@ PAIR = SOLO.replace("undirected = false", "undirected = true")
 
 START = [[-1.5, -1.0, 0.3], [-1.0, 1.2, -0.5], [0.5, -1.5, 1.0], [-2.0, 0.3, 0.0]]
 
-_domains = iter(range(1 + (os.getpid() * 7) % 60, 102))
 
-
-def _domain() -> int:
-    """A ROS domain of this test alone (and localhost-only discovery, below)."""
-    return next(_domains)
+@contextlib.contextmanager
+def _domain():
+    """A ROS domain of this test alone while it runs (and localhost-only discovery,
+    below): each domain is held by a lock file, so tests in other processes (the
+    workers of ``make test``) never take the same one."""
+    for d in range(1, 102):
+        fh = open(Path(tempfile.gettempdir()) / f"encircle-ros-domain-{d}.lock", "w")
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            fh.close()
+            continue
+        try:
+            yield d
+        finally:
+            fh.close()
+        return
+    pytest.fail("no free ROS domain")
 
 
 def _env(domain: int) -> dict[str, str]:
@@ -152,9 +168,10 @@ class Procs:
 
 @pytest.fixture
 def procs(tmp_path: Path):
-    ps = Procs(tmp_path, _domain())
-    yield ps
-    ps.close()
+    with _domain() as domain:
+        ps = Procs(tmp_path, domain)
+        yield ps
+        ps.close()
 
 
 def _scenario(tmp: Path, text: str) -> Path:
@@ -469,3 +486,42 @@ def test_a_ros2_agent_stops_its_robot_when_its_team_is_lost(procs, tmp_path):
     # Zero once its neighbour's last state is more than stale_ticks + 1 ticks old.
     assert moving[:, 0].max() < killed + (stale + 3) * 0.1 + 0.3
     assert (c[-1, 2:] == 0).all()
+
+
+def test_the_ros2_world_refuses_bad_commands_floods_and_a_second_publisher(procs, tmp_path):
+    """``encircle world --ros2``: a NaN command, a flood and two publishers on one
+    vehicle's cmd_vel are refused and counted; only the flooded vehicle, whose
+    commands are valid, moves (at most FLOOD of them a period taken)."""
+    path = _scenario(tmp_path, TEAM.replace("duration = 12.0", "duration = 5.0"))
+    twist = {"type": "twist", "values": [0.2, 0.1]}
+    procs.node(
+        "nan",
+        "publish",
+        {
+            "publishers": [{**twist, "topic": "/r1/cmd_vel", "values": [math.nan, 0.0]}],
+            "duration": 120,
+        },
+    )
+    procs.node(
+        "flood",
+        "publish",
+        {"publishers": [{**twist, "topic": "/r2/cmd_vel"}], "rate": 400.0, "duration": 120},
+    )
+    procs.node(
+        "two", "publish", {"publishers": [{**twist, "topic": "/r3/cmd_vel"}] * 2, "duration": 120}
+    )
+    # The world after its hostile publishers, so that they meet its whole run.
+    world = procs.start(
+        "world",
+        [sys.executable, "-m", "encircle.cli", "world", str(path), "--ros2",
+         "--summary", str(tmp_path / "world.json")],
+    )  # fmt: skip
+    assert _wait(world, 60) == 0, procs.log("world")
+    s = json.loads((tmp_path / "world.json").read_text())
+    rej = s["ros2"]["rejected"]
+    assert rej["nonfinite"] > 0 and rej["flood"] > 0 and rej["publisher"] > 0, rej
+    start, end = np.array(s["initial_pose"]), np.array(s["final_pose"])
+    moved = np.hypot(*(end - start)[:, :2].T)
+    assert moved[0] == 0 and moved[2] == 0 and moved[3] == 0, moved
+    assert 0 < moved[1] <= 0.2 * 5.0 + 1e-9
+    assert "Traceback" not in procs.log("world")

@@ -1187,12 +1187,38 @@ def world_cmd(
     summary: _RtSummary = None,
     rerun: Annotated[str | None, typer.Option("--rerun", help="Write a Rerun .rrd live.")] = None,
     mcap: Annotated[str | None, typer.Option("--mcap", help="Write an MCAP file live.")] = None,
+    ros2: Annotated[
+        bool, typer.Option("--ros2", help="Simulate the team as ROS 2 robots (docs/ros2.md).")
+    ] = False,
 ) -> None:
     """Emulate the plant and the camera, run the clock and log the run."""
     from .runtime.config import DEFAULT_ENDPOINT
     from .runtime.launch import read_scenario, run_world
 
     live: dict[Any, str] = {k: p for k, p in (("rerun", rerun), ("mcap", mcap)) if p is not None}
+    if ros2:
+        if live or log:
+            raise fail(
+                "--ros2: the ROS 2 world writes its --summary only (no --log/--rerun/--mcap)"
+            )
+        from .runtime.ros2.frames import Ros2Options
+
+        sc = guarded(lambda: read_scenario(scenario))
+        try:
+            from .runtime.ros2.world import run_ros2_world
+        except ImportError as exc:
+            raise fail(
+                f"--ros2: needs the ros2 extra (pip install 'encircle[ros2]'): {exc}"
+            ) from None
+        cfg = guarded(lambda: runtime.config(DEFAULT_ENDPOINT))
+        out = guarded(
+            lambda: run_ros2_world(sc, cfg, Ros2Options(ros_args=tuple(_ROS_ARGS)), summary)
+        )
+        if out["stopped"].startswith("signal-"):
+            raise typer.Exit(128 + int(out["stopped"].partition("-")[2]))
+        return
+    if _ROS_ARGS:
+        raise fail("--ros-args: only with --ros2")
 
     def go() -> World:
         cfg = runtime.config(DEFAULT_ENDPOINT)

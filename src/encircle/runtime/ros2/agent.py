@@ -73,7 +73,7 @@ from .frames import (
     planar_yaw,
 )
 
-__all__ = ["COMMAND_QOS", "RosAgent", "check_ros2_supported", "run_ros2_agent"]
+__all__ = ["COMMAND_QOS", "RosAgent", "check_ros2_supported", "ros_init", "run_ros2_agent"]
 
 #: Commands: reliable, the last ten kept (what base drivers subscribe with).
 COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -489,7 +489,7 @@ class RosAgent:
         return out
 
 
-def _ros_init(opts: Ros2Options) -> Any:
+def ros_init(opts: Ros2Options) -> Any:
     """A ROS context of our own (no signal handlers: the agent stops the robot first)."""
     from rclpy.context import Context
 
@@ -531,7 +531,7 @@ def run_ros2_agent(
     ctx = node = executor = ros = spin = None
     spinning = threading.Event()
     try:
-        ctx = _ros_init(opts)
+        ctx = ros_init(opts)
         node = rclpy.create_node(
             f"encircle_agent_{vehicle}", namespace=opts.namespace or None, context=ctx
         )
