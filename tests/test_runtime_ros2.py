@@ -525,3 +525,42 @@ def test_the_ros2_world_refuses_bad_commands_floods_and_a_second_publisher(procs
     assert moved[0] == 0 and moved[2] == 0 and moved[3] == 0, moved
     assert 0 < moved[1] <= 0.2 * 5.0 + 1e-9
     assert "Traceback" not in procs.log("world")
+
+
+def test_ros2_agents_drive_the_ros2_world_as_they_drive_robots(procs, tmp_path):
+    """Two ``encircle agent --ros2`` against ``encircle world --ros2`` (default frames:
+    the world's odometry is in the team frame) bring its vehicles onto the circle."""
+    still = PAIR.replace("speed = 0.2", "speed = 0.0")
+    world_sc = tmp_path / "world.toml"
+    world_sc.write_text(still)
+    agents_sc = tmp_path / "agents.toml"
+    agents_sc.write_text(still.replace("duration = 60.0", "duration = 10.0"))
+    world = procs.start(
+        "world",
+        [sys.executable, "-m", "encircle.cli", "world", str(world_sc), "--ros2",
+         "--summary", str(tmp_path / "world.json")],
+    )  # fmt: skip
+    port, team = _port(), f"sim{os.getpid()}"
+    net = ["--connect", f"tcp/127.0.0.1:{port}"]
+    procs.agent("agent1", agents_sc, 1, "--team", team, "--namespace", "/r1", *net,
+                "--listen", f"tcp/127.0.0.1:{port}")  # fmt: skip
+    procs.agent("agent2", agents_sc, 2, "--team", team, "--namespace", "/r2", *net)
+    for name in ("agent1", "agent2"):
+        assert _wait(procs.procs[name], 90) == 0, procs.log(name)
+    world.send_signal(signal.SIGTERM)
+    assert _wait(world, 20) == 128 + signal.SIGTERM
+    s = json.loads((tmp_path / "world.json").read_text())
+    sc = load_scenario(agents_sc)
+    pose, target = np.array(s["final_pose"]), np.array(s["final_target"])
+    al, be = sc.vehicles.offset
+    c, sn = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+    vv = pose[:, :2] + np.column_stack([al * c - be * sn, al * sn + be * c])
+    # The target stands still, heading 0: the virtual target is the target plus (al, be).
+    rel = vv - (target + np.array([al, be]))
+    assert np.abs(np.hypot(*rel.T) - sc.formation.radius).max() < RADIUS_TOL * sc.formation.radius
+    spacing = abs(
+        math.remainder(
+            math.atan2(rel[1, 1], rel[1, 0]) - math.atan2(rel[0, 1], rel[0, 0]), 2 * math.pi
+        )
+    )
+    assert abs(spacing - math.pi) < SPACING_TOL * math.pi

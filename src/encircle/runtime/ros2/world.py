@@ -73,6 +73,7 @@ class RosWorld:
         seed = sc.seed if config.seed is None else int(config.seed)
         self.pose = draw_trials(plan, grid, seed, 0, 1).state[0, :, POSE].copy()
         self.initial = self.pose.copy()
+        self.steps_done = 0
         self.ts = plan.target.evaluate(grid.time)
         vp = plan.vehicle
         self.v_limit = min(config.max_speed, math.inf if vp.v_max is None else vp.v_max)
@@ -187,8 +188,10 @@ class RosWorld:
             self.stopped = stale
             held = np.where(stale[:, None] | self.crowded[:, None], 0.0, self.cmd)
         self.pose = arc_step(self.pose, held[:, 0], held[:, 1], self.dt)
+        self.steps_done = s + 1
 
     def summary(self) -> dict[str, Any]:
+        last = min(self.steps_done, self.n_steps)  # the state's step: final_pose is at it
         return {
             "ros2": {
                 "rejected": self.refusals.as_dict(),
@@ -196,6 +199,8 @@ class RosWorld:
             },
             "events": self.events,
             "initial_pose": self.initial.tolist(),
+            "final_time": float(self.time[last]),
+            "final_target": [float(x) for x in self.ts.r[last]],
             "final_pose": self.pose.tolist(),
         }
 
