@@ -1,4 +1,4 @@
-"""ROS 2 for the runtime: agents that drive ROS 2 robots.
+"""ROS 2 for the runtime: agents that drive ROS 2 robots, and a ROS 2 simulator.
 
 * :mod:`~encircle.runtime.ros2.frames`: what the agent makes of ROS messages
   without ROS: the robot-frame to team-frame transform, planar poses from
@@ -6,9 +6,12 @@
   (no ``rclpy`` needed);
 * :mod:`~encircle.runtime.ros2.agent`: ``encircle agent --ros2``: the agent's
   world is ROS 2 (its pose from ``odom`` or a pose topic, a leader's target from a
-  topic, its command on ``cmd_vel``), its team stays on Zenoh.
+  topic, its command on ``cmd_vel``), its team stays on Zenoh;
+* :mod:`~encircle.runtime.ros2.world`: ``encircle world --ros2``: the team simulated
+  in real time as ROS 2 robots (``cmd_vel`` in; ``odom``, ``/target/pose``, ``/clock`` out).
 
 Importing this package imports neither ``rclpy`` nor any ROS message package;
-:mod:`~encircle.runtime.ros2.agent` does (install the ``ros2`` extra). See
+:mod:`~encircle.runtime.ros2.agent` and :mod:`~encircle.runtime.ros2.world` do
+(install the ``ros2`` extra). See
 ``docs/ros2.md``.
 """
