@@ -299,8 +299,10 @@ def test_runtime_commands_share_the_runtime_options() -> None:
     assert len(shared) == 21
     for cmd, params in names.items():
         assert shared <= params, cmd
-    assert names["agent"] - shared == {"scenario", "vehicle", "summary"}
-    assert names["world"] - shared == {"scenario", "log", "summary", "rerun", "mcap"}
+    ros2 = {"ros2", "namespace", "pose_type", "target_type", "stamped", "frame", "team_frame"}
+    ros2 |= {"transform", "stale"}
+    assert names["agent"] - shared == {"scenario", "vehicle", "summary", *ros2}
+    assert names["world"] - shared == {"scenario", "log", "summary", "rerun", "mcap", "ros2"}
     assert names["launch"] - shared == {"scenario", "out", "kill", "no_plots", "rerun", "mcap"}
     # The options a launcher passes to its children give back the same configuration.
     cfg = cli._RuntimeOptions(team="t", loss=0.2, wait=0.1, seed=4).config("tcp/127.0.0.1:0")

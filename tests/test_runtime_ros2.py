@@ -564,3 +564,22 @@ def test_ros2_agents_drive_the_ros2_world_as_they_drive_robots(procs, tmp_path):
         )
     )
     assert abs(spacing - math.pi) < SPACING_TOL * math.pi
+
+
+@pytest.mark.parametrize(
+    ("args", "field"),
+    [
+        (["--ros2", "--transform", "1,2"], "--transform"),
+        (["--ros2", "--pose-type", "gps"], "--pose-type"),
+        (["--ros2", "--namespace", "r1"], "--namespace"),
+        (["--ros-args", "-r", "odom:=x"], "--ros-args"),
+    ],
+)
+def test_bad_ros2_options_exit_2_in_one_line(args, field, capsys):
+    from encircle.cli import entry
+
+    with pytest.raises(SystemExit) as exc:
+        entry(["agent", "paper-experiment", "--vehicle", "1", *args])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and field in err and "Traceback" not in err

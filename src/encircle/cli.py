@@ -1350,6 +1350,7 @@ _ROS_ARGS: list[str] = []
 def entry(argv: list[str] | None = None) -> Any:
     """Console-script entry point (``--ros-args ...`` at the end is handed to ROS)."""
     args = list(argv if argv is not None else sys.argv[1:])
+    _ROS_ARGS[:] = []
     if "--ros-args" in args:
         at = args.index("--ros-args")
         _ROS_ARGS[:] = args[at + 1 :]
