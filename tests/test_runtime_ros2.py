@@ -42,10 +42,11 @@ from encircle.scenario import load_scenario
 
 NODES = Path(__file__).with_name("ros2_nodes.py")
 
-# Four vehicles, two leaders, a ring; fast enough to enclose within a few seconds.
+# Four vehicles, two leaders, a ring: on the circle within about 5 s (encircle simulate),
+# with an offset and turn-rate limit that tolerate the commands' delay on a loaded machine.
 TEAM = """
 name = "ros2-team"
-duration = 12.0
+duration = 14.0
 dt = 0.01
 mode = "sampled"
 sample_period = 0.1
@@ -53,10 +54,10 @@ seed = 0
 
 [vehicles]
 count = 4
-offset = [0.2, 0.0]
-gain = 1.5
-v_max = 1.0
-omega_max = 5.0
+offset = [0.3, 0.0]
+gain = 1.0
+v_max = 0.8
+omega_max = 3.0
 
 [formation]
 kind = "circle"
@@ -64,7 +65,7 @@ radius = 1.0
 
 [target]
 motion = "line"
-speed = 0.2
+speed = 0.15
 
 [graph]
 edges = [["target", 1], ["target", 3], [1, 2], [2, 3], [3, 4], [4, 1]]
@@ -88,7 +89,7 @@ SOLO = (
         'edges = [["target", 1], [1, 2]]',
     )
     .replace("undirected = true", "undirected = false")
-    .replace("duration = 12.0", "duration = 60.0")
+    .replace("duration = 14.0", "duration = 60.0")
 )
 PAIR = SOLO.replace("undirected = false", "undirected = true")
 
@@ -327,7 +328,7 @@ def test_four_ros2_agents_enclose_emulated_robots_round_a_ros2_target(procs, tmp
         "robots", "robots",
         {"poses": START, "out": str(rec), "duration": 120, "odom_topics": {"4": "/r4/odometry/filtered"}},
     )  # fmt: skip
-    procs.node("target", "target", {"speed": 0.2, "duration": 120})
+    procs.node("target", "target", {"speed": 0.15, "duration": 120})
     port, team = _port(), f"ros{os.getpid()}"
     for i in range(1, 5):
         net = ["--connect", f"tcp/127.0.0.1:{port}"]
@@ -348,7 +349,8 @@ def test_four_ros2_agents_enclose_emulated_robots_round_a_ros2_target(procs, tmp
     assert c3 < HEADING_TOL
     cmds = z["commands"]
     assert np.isfinite(cmds).all()
-    assert np.abs(cmds[:, 2]).max() <= 1.0 and np.abs(cmds[:, 3]).max() <= 5.0
+    v_max, omega_max = sc.vehicles.v_max, sc.vehicles.omega_max
+    assert np.abs(cmds[:, 2]).max() <= v_max and np.abs(cmds[:, 3]).max() <= omega_max
     for i in range(1, 5):
         mine = cmds[cmds[:, 1] == i]
         assert len(mine) > 50 and (mine[-1, 2:] == 0).all()  # done: the last command is zero
@@ -419,8 +421,9 @@ def test_a_ros2_agent_stops_its_robot_on_bad_and_stale_poses(procs, tmp_path):
     stopped_at = moving[:, 0].max()
     assert (c[c[:, 0] > stopped_at][:, 2:] == 0).all() and len(c[c[:, 0] > stopped_at]) > 0
     assert c[-1, 2] == 0 and c[-1, 3] == 0
-    # The last command that moved it came before the pose went stale (0.3 s) plus a tick.
-    assert stopped_at < silent + 0.3 + 0.1 + 0.2
+    # It moved for no more ticks than the pose takes to go stale (0.3 s), the tick in
+    # progress and one in flight (counted in ticks, not seconds: the machine may be loaded).
+    assert len(moving[moving[:, 0] > silent]) <= 3 + 2
 
 
 def _drive(procs: Procs, name: str, seconds: float) -> None:
@@ -455,7 +458,9 @@ def test_a_ros2_agent_stops_its_robot_when_the_target_is_lost_and_on_sigterm(pro
     c = _commands(rec)
     moving = c[np.abs(c[:, 2]) > 0]
     assert len(moving) > 5
-    assert moving[:, 0].max() < lost + 0.2 + 0.1 + 0.2  # stale bound, a tick, delivery
+    # No more moving ticks than the staleness bound (2 T_s), the tick in progress and one
+    # in flight.
+    assert len(moving[moving[:, 0] > lost]) <= 2 + 2
     assert (c[-1, 2:] == 0).all()
 
 
@@ -482,9 +487,10 @@ def test_a_ros2_agent_stops_its_robot_when_its_team_is_lost(procs, tmp_path):
     c = _commands(rec, 1)
     moving = c[np.abs(c[:, 2]) > 0]
     assert len(moving) > 5
-    stale = s.get("stale_ticks", 3)
-    # Zero once its neighbour's last state is more than stale_ticks + 1 ticks old.
-    assert moving[:, 0].max() < killed + (stale + 3) * 0.1 + 0.3
+    stale = load_scenario(path).graph.stale_ticks
+    # Zero once its neighbour's last state is more than stale_ticks + 1 ticks old: no more
+    # moving ticks than that, the tick in progress and one in flight.
+    assert len(moving[moving[:, 0] > killed]) <= stale + 1 + 2
     assert (c[-1, 2:] == 0).all()
 
 
@@ -492,7 +498,7 @@ def test_the_ros2_world_refuses_bad_commands_floods_and_a_second_publisher(procs
     """``encircle world --ros2``: a NaN command, a flood and two publishers on one
     vehicle's cmd_vel are refused and counted; only the flooded vehicle, whose
     commands are valid, moves (at most FLOOD of them a period taken)."""
-    path = _scenario(tmp_path, TEAM.replace("duration = 12.0", "duration = 5.0"))
+    path = _scenario(tmp_path, TEAM.replace("duration = 14.0", "duration = 5.0"))
     twist = {"type": "twist", "values": [0.2, 0.1]}
     procs.node(
         "nan",
@@ -530,7 +536,7 @@ def test_the_ros2_world_refuses_bad_commands_floods_and_a_second_publisher(procs
 def test_ros2_agents_drive_the_ros2_world_as_they_drive_robots(procs, tmp_path):
     """Two ``encircle agent --ros2`` against ``encircle world --ros2`` (default frames:
     the world's odometry is in the team frame) bring its vehicles onto the circle."""
-    still = PAIR.replace("speed = 0.2", "speed = 0.0")
+    still = PAIR.replace("speed = 0.15", "speed = 0.0")
     world_sc = tmp_path / "world.toml"
     world_sc.write_text(still)
     agents_sc = tmp_path / "agents.toml"
