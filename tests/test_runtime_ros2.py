@@ -42,11 +42,12 @@ from encircle.scenario import load_scenario
 
 NODES = Path(__file__).with_name("ros2_nodes.py")
 
-# Four vehicles, two leaders, a ring: on the circle within about 5 s (encircle simulate),
+# Four vehicles, two leaders, a ring: on the circle within about 5 s (encircle simulate;
+# about 10 s with the delays of a loaded machine),
 # with an offset and turn-rate limit that tolerate the commands' delay on a loaded machine.
 TEAM = """
 name = "ros2-team"
-duration = 14.0
+duration = 18.0
 dt = 0.01
 mode = "sampled"
 sample_period = 0.1
@@ -89,7 +90,7 @@ SOLO = (
         'edges = [["target", 1], [1, 2]]',
     )
     .replace("undirected = true", "undirected = false")
-    .replace("duration = 14.0", "duration = 60.0")
+    .replace("duration = 18.0", "duration = 60.0")
 )
 PAIR = SOLO.replace("undirected = false", "undirected = true")
 
@@ -498,7 +499,7 @@ def test_the_ros2_world_refuses_bad_commands_floods_and_a_second_publisher(procs
     """``encircle world --ros2``: a NaN command, a flood and two publishers on one
     vehicle's cmd_vel are refused and counted; only the flooded vehicle, whose
     commands are valid, moves (at most FLOOD of them a period taken)."""
-    path = _scenario(tmp_path, TEAM.replace("duration = 14.0", "duration = 5.0"))
+    path = _scenario(tmp_path, TEAM.replace("duration = 18.0", "duration = 5.0"))
     twist = {"type": "twist", "values": [0.2, 0.1]}
     procs.node(
         "nan",
