@@ -8,6 +8,7 @@ localhost-only discovery, so tests in parallel never hear each other.
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import fcntl
 import json
@@ -370,7 +371,7 @@ def _commands(rec: Path, vehicle: int = 1) -> np.ndarray:
     return c[c[:, 1] == vehicle]
 
 
-def test_a_ros2_agent_stops_its_robot_on_bad_and_stale_poses(procs, tmp_path):
+def _bad_and_stale_poses(procs: Procs, tmp_path: Path) -> None:
     """Pose checks and the stale-pose stop: wrong frame, NaN, old stamps and a wrong
     type on the agent's odom are refused and counted; when the odometry stops, the
     robot gets zero commands, and after --idle-timeout the agent exits (3)."""
@@ -422,9 +423,10 @@ def test_a_ros2_agent_stops_its_robot_on_bad_and_stale_poses(procs, tmp_path):
     stopped_at = moving[:, 0].max()
     assert (c[c[:, 0] > stopped_at][:, 2:] == 0).all() and len(c[c[:, 0] > stopped_at]) > 0
     assert c[-1, 2] == 0 and c[-1, 3] == 0
-    # It moved for no more ticks than the pose takes to go stale (0.3 s), the tick in
-    # progress and one in flight (counted in ticks, not seconds: the machine may be loaded).
-    assert len(moving[moving[:, 0] > silent]) <= 3 + 2
+    # It moved for no more ticks than the pose takes to go stale (0.3 s) and the tick in
+    # progress (the agent's ticks are wall-clock instants: a loaded machine cannot stretch
+    # them, and the robot's receipt times are not used).
+    assert s["last_moving_tick"] <= math.floor(silent / 0.1) + 3 + 1
 
 
 def _drive(procs: Procs, name: str, seconds: float) -> None:
@@ -436,7 +438,8 @@ def _drive(procs: Procs, name: str, seconds: float) -> None:
     time.sleep(seconds)
 
 
-def test_a_ros2_agent_stops_its_robot_when_the_target_is_lost_and_on_sigterm(procs, tmp_path):
+def _target_lost_and_sigterm(procs: Procs, tmp_path: Path) -> None:
+    """Zero commands once the target is lost, and exit 143 with a zero command on SIGTERM."""
     path = _scenario(tmp_path, SOLO)
     rec = tmp_path / "robots.npz"
     procs.node("robots", "robots", {"poses": [[0.5, -0.5, 0.0]], "out": str(rec)})
@@ -459,13 +462,13 @@ def test_a_ros2_agent_stops_its_robot_when_the_target_is_lost_and_on_sigterm(pro
     c = _commands(rec)
     moving = c[np.abs(c[:, 2]) > 0]
     assert len(moving) > 5
-    # No more moving ticks than the staleness bound (2 T_s), the tick in progress and one
-    # in flight.
-    assert len(moving[moving[:, 0] > lost]) <= 2 + 2
+    # No more moving ticks than the staleness bound (2 T_s) and the tick in progress.
+    assert s["last_moving_tick"] <= math.floor(lost / 0.1) + 2 + 1
     assert (c[-1, 2:] == 0).all()
 
 
-def test_a_ros2_agent_stops_its_robot_when_its_team_is_lost(procs, tmp_path):
+def _team_lost(procs: Procs, tmp_path: Path) -> None:
+    """Zero commands once the only neighbour's states stop, and exit 3 after --idle-timeout."""
     path = _scenario(tmp_path, PAIR)
     rec = tmp_path / "robots.npz"
     procs.node("robots", "robots", {"poses": [[0.5, -0.5, 0.0], [-0.5, 0.5, 1.0]], "out": str(rec)})
@@ -490,9 +493,28 @@ def test_a_ros2_agent_stops_its_robot_when_its_team_is_lost(procs, tmp_path):
     assert len(moving) > 5
     stale = load_scenario(path).graph.stale_ticks
     # Zero once its neighbour's last state is more than stale_ticks + 1 ticks old: no more
-    # moving ticks than that, the tick in progress and one in flight.
-    assert len(moving[moving[:, 0] > killed]) <= stale + 1 + 2
+    # moving ticks than that and the tick in progress.
+    assert s["ros2"]["last_moving_tick"] <= math.floor(killed / 0.1) + stale + 1 + 1
     assert (c[-1, 2:] == 0).all()
+
+
+@pytest.mark.parametrize("runs", [(_bad_and_stale_poses, _target_lost_and_sigterm, _team_lost)])
+def test_a_ros2_agent_stops_its_robot_whenever_it_cannot_act(runs, tmp_path):
+    """The stop cases, each with its processes on a ROS domain of its own, run side by
+    side (they mostly wait): bad and stale poses, the target lost and SIGTERM, the team
+    lost."""
+    with contextlib.ExitStack() as stack:
+        cases = []
+        for run in runs:
+            tmp = tmp_path / run.__name__.strip("_")
+            tmp.mkdir()
+            procs = Procs(tmp, stack.enter_context(_domain()))
+            stack.callback(procs.close)
+            cases.append((run, procs, tmp))
+        with concurrent.futures.ThreadPoolExecutor(len(cases)) as pool:
+            futures = [pool.submit(run, procs, tmp) for run, procs, tmp in cases]
+            for f in futures:
+                f.result()
 
 
 def test_the_ros2_world_refuses_bad_commands_floods_and_a_second_publisher(procs, tmp_path):

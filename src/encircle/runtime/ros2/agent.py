@@ -200,6 +200,8 @@ class RosAgent:
         self.hold_since = math.inf
         self.holds: Counter[str] = Counter()
         self.commands_sent = 0
+        #: The tick of the last command that was not zero (-1: none).
+        self.last_moving_tick = -1
         self.commands_clipped = 0
         self.commands_nonfinite = 0
         self.stopped: str | None = None
@@ -442,6 +444,8 @@ class RosAgent:
                 self.commands_clipped += 1
             self.send_twist(v, omega)
             self.commands_sent += 1
+            if (v, omega) != (0.0, 0.0):
+                self.last_moving_tick = self.tick
 
     def receive(self, key_expr: str, payload: bytes, mono: float) -> None:
         """A message from the team. An in-neighbour's ``hello`` with ``ready = false``
@@ -481,6 +485,7 @@ class RosAgent:
             "commands_sent": self.commands_sent,
             "commands_clipped": self.commands_clipped,
             "commands_nonfinite": self.commands_nonfinite,
+            "last_moving_tick": self.last_moving_tick,
             "stopped": self.stopped,
             "first_tick": self.first_tick,
             "topics": {"pose": self.pose_topic, "cmd_vel": self.cmd_topic}
