@@ -29,13 +29,16 @@ import math
 import os
 import signal
 import sys
+import threading
 import time
 
 import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, PoseStamped, Twist
 from nav_msgs.msg import Odometry
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from visualization_msgs.msg import MarkerArray
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 STOP = []
@@ -84,12 +87,50 @@ def robots(cfg: dict) -> None:
         )
 
     node.create_subscription(PoseStamped, "/target/pose", on_target, qos_profile_sensor_data)
+    # What the agents show (diagnostics and markers), as a viewer would see it.
+    views: dict = {"diagnostics": {}, "markers": {}, "marked_at": {}}
+
+    def on_diag(msg):
+        for st in msg.status:
+            views["diagnostics"][st.name] = {
+                "level": int.from_bytes(st.level, "little")
+                if isinstance(st.level, bytes)
+                else int(st.level),
+                "message": st.message,
+                "values": {kv.key: kv.value for kv in st.values},
+            }
+
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
+    for i in range(n):
+
+        def on_markers(msg, i=i):
+            views["marked_at"][str(i + 1)] = time.time()
+            views["markers"][str(i + 1)] = [
+                {"ns": m.ns, "id": m.id, "type": m.type, "frame": m.header.frame_id,
+                 "x": m.pose.position.x, "y": m.pose.position.y,
+                 "points": [[p.x, p.y] for p in m.points]}
+                for m in msg.markers
+            ]  # fmt: skip
+
+        node.create_subscription(MarkerArray, f"/r{i + 1}/markers", on_markers, 10)
     dt = 1.0 / cfg.get("rate", 100.0)
     t0 = time.time()
     t_prev = t0
     k = 0
+    # The callbacks in a thread of their own, so that commands never queue behind the
+    # integration (nor the integration behind the agents' diagnostics and markers).
+    executor = rclpy.executors.SingleThreadedExecutor()
+    executor.add_node(node)
+    running = threading.Event()
+    running.set()
+
+    def spin():
+        while running.is_set():
+            executor.spin_once(timeout_sec=0.05)
+
+    thread = threading.Thread(target=spin, daemon=True)
+    thread.start()
     while not STOP and time.time() - t0 < cfg.get("duration", 60.0):
-        rclpy.spin_once(node, timeout_sec=0.0)
         now = time.time()
         h = now - t_prev
         t_prev = now
@@ -123,12 +164,15 @@ def robots(cfg: dict) -> None:
                 pubs[i].publish(m)
         k += 1
         time.sleep(max(0.0, t0 + k * dt - time.time()))
+    running.clear()
+    thread.join()
     np.savez(
         cfg["out"],
         time=np.array(rec_t),
         poses=np.array(rec_p).reshape(-1, n, 3),
         target=np.array(tgt).reshape(-1, 4),
         commands=np.array(cmds).reshape(-1, 4),
+        views=np.array(json.dumps(views)),
     )
 
 

@@ -349,6 +349,20 @@ def test_four_ros2_agents_enclose_emulated_robots_round_a_ros2_target(procs, tmp
     assert c1 < RADIUS_TOL * sc.formation.radius
     assert c2 < SPACING_TOL * 2 * math.pi / 4
     assert c3 < HEADING_TOL
+    # What RViz would show: every agent's health, and each leader's circle of radius xi
+    # round the virtual target it estimates, near the true one at the end.
+    views = json.loads(str(z["views"]))
+    assert set(views["diagnostics"]) == {f"encircle/agent {i}" for i in range(1, 5)}
+    assert all(d["level"] == 0 for d in views["diagnostics"].values()), views["diagnostics"]
+    al = sc.vehicles.offset[0]
+    tgt = z["target"]
+    for leader in ("1", "3"):
+        ring = next(m for m in views["markers"][leader] if m["type"] == 4)
+        assert ring["frame"] == "map"
+        assert np.hypot(*np.array(ring["points"]).T) == pytest.approx(sc.formation.radius)
+        at = views["marked_at"][leader]
+        vobj = (np.interp(at, tgt[:, 0], tgt[:, 1]) + al, np.interp(at, tgt[:, 0], tgt[:, 2]))
+        assert np.hypot(ring["x"] - vobj[0], ring["y"] - vobj[1]) < 0.1
     cmds = z["commands"]
     assert np.isfinite(cmds).all()
     v_max, omega_max = sc.vehicles.v_max, sc.vehicles.omega_max

@@ -48,15 +48,18 @@ from typing import Any
 
 import numpy as np
 import rclpy
-from geometry_msgs.msg import PointStamped, PoseStamped, Twist, TwistStamped
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Point, PointStamped, PoseStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.signals import SignalHandlerOptions
+from visualization_msgs.msg import Marker, MarkerArray
 
 from ...errors import ScenarioError
 from ...plan import make_plan
 from ...scenario import Scenario
+from ...vehicles import virtual_point
 from ..agent import Agent, check_supported
 from ..clock import MAX_SLEEP, NodeIO, write_json
 from ..config import RuntimeConfig
@@ -80,6 +83,8 @@ COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 #: Zero commands sent when the agent stops, and the wall s it then lets them go out.
 STOP_REPEATS = 3
 STOP_GRACE = 0.2
+#: Wall s between the agent's diagnostics and markers (and once more when it stops).
+VIEW_PERIOD = 1.0
 #: Longest wait of the callbacks' thread for a message, s (bounds its shutdown).
 SPIN_TIMEOUT = 0.05
 #: Wall s between checks of the types published on the agent's topics.
@@ -207,6 +212,7 @@ class RosAgent:
         self.stopped: str | None = None
         self.start_wall = time.time()
         self.next_graph_check = 0.0
+        self.next_view = 0.0
         self._types_said: set[tuple[str, str]] = set()
         #: In-neighbours that said their run is done.
         self.finished: set[int] = set()
@@ -234,6 +240,11 @@ class RosAgent:
         msg_type = TwistStamped if opts.stamped else Twist
         self.cmd_topic = node.resolve_topic_name("cmd_vel")
         self.cmd_pub = node.create_publisher(msg_type, "cmd_vel", COMMAND_QOS)
+        # What RViz and Foxglove show: the agent's health, and its view of the circle.
+        self.diag_pub = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.marker_pub = node.create_publisher(MarkerArray, "markers", 10)
+        self.radius = float(scenario.formation.radius)
+        self.offset = (float(scenario.vehicles.offset[0]), float(scenario.vehicles.offset[1]))
 
     @staticmethod
     def _ros_ticks(agent: Agent) -> None:
@@ -417,6 +428,70 @@ class RosAgent:
         ):
             self.stopped = "done"
         self.forward(mono)
+        if wall >= self.next_view or self.stopped is not None:
+            self.next_view = wall + VIEW_PERIOD
+            self.publish_views(pose)
+
+    def publish_views(self, pose: tuple[float, float, float, float] | None) -> None:
+        r"""The agent's health as ``diagnostic_msgs/DiagnosticArray`` on ``/diagnostics``
+        and, once it has a pose, its view as ``visualization_msgs/MarkerArray`` on
+        ``markers`` (team frame): its virtual point and, on a leader, the virtual target it
+        estimates (its filter state :math:`x_i^c` plus the offset) with its enclosing
+        position :math:`R_i` and the circle of radius :math:`\xi` round it."""
+        stamp = self.node.get_clock().now().to_msg()
+        st = DiagnosticStatus()
+        st.name = f"encircle/agent {self.vehicle}"
+        st.hardware_id = self.opts.namespace or "/"
+        st.level = DiagnosticStatus.OK if self.hold is None else DiagnosticStatus.WARN
+        st.message = "driving" if self.hold is None else self.hold
+        values: dict[str, Any] = {
+            "tick": self.tick,
+            "leader": self.leader,
+            "commands_sent": self.commands_sent,
+            "commands_clipped": self.commands_clipped,
+            "ros2_rejected": sum(self.refusals.counts.values()),
+            "team_rejected": sum(self.agent.rejected.values()),
+        }
+        xc = self.agent.xc
+        vobj: tuple[float, float] | None = None
+        if xc is not None:
+            vobj = (float(xc[0]) + self.offset[0], float(xc[1]) + self.offset[1])
+            values["filter_x"], values["filter_y"] = float(xc[0]), float(xc[1])
+        vv = None if pose is None else virtual_point(np.array(pose[1:]), *self.offset)
+        if vv is not None and vobj is not None:
+            # C1 as this leader sees it: its virtual point's distance to the virtual target
+            # it estimates, less xi (the offset taken at the target's heading 0).
+            values["radius_error"] = math.hypot(vv[0] - vobj[0], vv[1] - vobj[1]) - self.radius
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+        diag = DiagnosticArray()
+        diag.header.stamp = stamp
+        diag.status = [st]
+        self.diag_pub.publish(diag)
+        if vv is None:
+            return
+        markers = MarkerArray()
+
+        def marker(ident: int, kind: int, x: float, y: float, size: float) -> Any:
+            m = Marker()
+            m.header.stamp, m.header.frame_id = stamp, self.opts.team_frame
+            m.ns, m.id, m.type, m.action = f"encircle/{self.vehicle}", ident, kind, Marker.ADD
+            m.pose.position.x, m.pose.position.y = x, y
+            m.pose.orientation.w = 1.0
+            m.scale.x = m.scale.y = m.scale.z = size
+            m.color.r, m.color.g, m.color.b, m.color.a = 0.1, 0.5, 0.9, 1.0
+            markers.markers.append(m)
+            return m
+
+        marker(0, Marker.SPHERE, float(vv[0]), float(vv[1]), 0.08)
+        if vobj is not None:
+            rx, ry = float(self.agent.r_now[0]), float(self.agent.r_now[1])
+            marker(1, Marker.SPHERE, vobj[0] + rx, vobj[1] + ry, 0.05)
+            ring = marker(2, Marker.LINE_STRIP, vobj[0], vobj[1], 0.02)
+            ring.points = [
+                Point(x=self.radius * math.cos(a), y=self.radius * math.sin(a), z=0.0)
+                for a in np.linspace(0.0, 2.0 * math.pi, 65)
+            ]
+        self.marker_pub.publish(markers)
 
     def forward(self, mono: float) -> None:
         """Send the agent's command of the current tick to the robot (bounded); drop
