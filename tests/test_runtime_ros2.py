@@ -581,7 +581,7 @@ def test_ros2_agents_drive_the_ros2_world_as_they_drive_robots(procs, tmp_path):
     world = procs.start(
         "world",
         [sys.executable, "-m", "encircle.cli", "world", str(world_sc), "--ros2",
-         "--summary", str(tmp_path / "world.json")],
+         "--summary", str(tmp_path / "world.json"), "--mcap", str(tmp_path / "world.mcap")],
     )  # fmt: skip
     port, team = _port(), f"sim{os.getpid()}"
     net = ["--connect", f"tcp/127.0.0.1:{port}"]
@@ -601,6 +601,7 @@ def test_ros2_agents_drive_the_ros2_world_as_they_drive_robots(procs, tmp_path):
     # The target stands still, heading 0: the virtual target is the target plus (al, be).
     rel = vv - (target + np.array([al, be]))
     assert np.abs(np.hypot(*rel.T) - sc.formation.radius).max() < RADIUS_TOL * sc.formation.radius
+    _check_bag(tmp_path / "world.mcap", load_scenario(world_sc), s)
     spacing = abs(
         math.remainder(
             math.atan2(rel[1, 1], rel[1, 0]) - math.atan2(rel[0, 1], rel[0, 0]), 2 * math.pi
@@ -626,3 +627,40 @@ def test_bad_ros2_options_exit_2_in_one_line(args, field, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and field in err and "Traceback" not in err
+
+
+def _check_bag(path: Path, sc, summary: dict) -> None:
+    """The world's ``--mcap`` read back with rosbags as a ROS 2 bag: its topics and types,
+    the clock on the run's grid, the target on the scenario's path and the odometry
+    starting at the world's initial poses."""
+    from rosbags.highlevel import AnyReader
+
+    from encircle.plan import time_grid
+
+    got: dict[str, list] = {}
+    types = {}
+    with AnyReader([path]) as reader:
+        for conn, t_ns, raw in reader.messages():
+            types[conn.topic] = conn.msgtype
+            got.setdefault(conn.topic, []).append((t_ns, reader.deserialize(raw, conn.msgtype)))
+    assert types == {
+        "/clock": "rosgraph_msgs/msg/Clock", "/target/pose": "geometry_msgs/msg/PoseStamped",
+        "/r1/odom": "nav_msgs/msg/Odometry", "/r2/odom": "nav_msgs/msg/Odometry",
+    }  # fmt: skip
+    n = len(got["/clock"])
+    assert n > 100 and all(len(v) == n for v in got.values())
+    grid = time_grid(sc)
+    clock = np.array([m.clock.sec + m.clock.nanosec * 1e-9 for _, m in got["/clock"]])
+    assert clock == pytest.approx(grid.time[:n], abs=1e-9)
+    assert [t for t, _ in got["/clock"]] == [round(x * 1e9) for x in grid.time[:n]]
+    r = make_plan(sc).target.evaluate(grid.time).r[:n]
+    tgt = np.array([[m.pose.position.x, m.pose.position.y] for _, m in got["/target/pose"]])
+    np.testing.assert_allclose(tgt, r, atol=1e-12)
+    for i in (1, 2):
+        first = got[f"/r{i}/odom"][0][1].pose.pose
+        yaw = planar_yaw(
+            first.orientation.x, first.orientation.y, first.orientation.z, first.orientation.w
+        )
+        start = summary["initial_pose"][i - 1]
+        assert (first.position.x, first.position.y) == (start[0], start[1])
+        assert yaw == pytest.approx(math.remainder(start[2], 2 * math.pi), abs=1e-12)

@@ -1377,10 +1377,8 @@ def world_cmd(
 
     live: dict[Any, str] = {k: p for k, p in (("rerun", rerun), ("mcap", mcap)) if p is not None}
     if ros2:
-        if live or log:
-            raise fail(
-                "--ros2: the ROS 2 world writes its --summary only (no --log/--rerun/--mcap)"
-            )
+        if rerun or log:
+            raise fail("--ros2: the ROS 2 world writes --summary and --mcap (no --log/--rerun)")
         from .runtime.ros2.frames import Ros2Options
 
         sc = guarded(lambda: read_scenario(scenario))
@@ -1391,9 +1389,8 @@ def world_cmd(
                 f"--ros2: needs the ros2 extra (pip install 'encircle[ros2]'): {exc}"
             ) from None
         cfg = guarded(lambda: runtime.config(DEFAULT_ENDPOINT))
-        out = guarded(
-            lambda: run_ros2_world(sc, cfg, Ros2Options(ros_args=tuple(_ROS_ARGS)), summary)
-        )
+        opts = Ros2Options(ros_args=tuple(_ROS_ARGS))
+        out = guarded(lambda: run_ros2_world(sc, cfg, opts, summary, mcap))
         if out["stopped"].startswith("signal-"):
             raise typer.Exit(128 + int(out["stopped"].partition("-")[2]))
         return

@@ -38,6 +38,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
 
+from ...errors import ScenarioError
 from ...layout import POSE
 from ...plan import draw_trials, make_plan, time_grid
 from ...scenario import Scenario
@@ -55,8 +56,8 @@ FLOOD = 10
 
 
 def _stamp(msg: Any, t: float) -> None:
-    msg.sec = math.floor(t)
-    msg.nanosec = min(int((t - math.floor(t)) * 1e9), 999_999_999)
+    """A ``builtin_interfaces/Time`` of ``t`` s, to the nearest ns (the bag's log time)."""
+    msg.sec, msg.nanosec = divmod(round(t * 1e9), 1_000_000_000)
 
 
 class RosWorld:
@@ -105,6 +106,8 @@ class RosWorld:
         self.clock = node.create_publisher(Clock, "/clock", 10)
         self.next_graph = 0.0
         self._types_said: set[str] = set()
+        #: The run as a ROS 2 bag (``--mcap``), or None.
+        self.bag: Any = None
 
     def event(self, what: str, **info: Any) -> None:
         self.events.append({"event": what, **info})
@@ -161,6 +164,9 @@ class RosWorld:
         clock = Clock()
         _stamp(clock.clock, t)
         self.clock.publish(clock)
+        t_ns = round(t * 1e9)
+        if self.bag is not None:
+            self.bag.write("/clock", clock, t_ns)
         stamp = self.node.get_clock().now().to_msg()
         for i in range(self.n):
             m = Odometry()
@@ -173,6 +179,8 @@ class RosWorld:
             o.x, o.y, o.z, o.w = q
             m.twist.twist.linear.x, m.twist.twist.angular.z = map(float, self.cmd[i])
             self.odom[i].publish(m)
+            if self.bag is not None:
+                self.bag.write(f"/r{i + 1}/odom", m, t_ns)
         tgt = PoseStamped()
         tgt.header.stamp = stamp
         tgt.header.frame_id = "map"
@@ -181,6 +189,8 @@ class RosWorld:
         tgt.pose.orientation.x, tgt.pose.orientation.y = q[0], q[1]
         tgt.pose.orientation.z, tgt.pose.orientation.w = q[2], q[3]
         self.target.publish(tgt)
+        if self.bag is not None:
+            self.bag.write("/target/pose", tgt, t_ns)
         with self.lock:
             stale = wall - self.cmd_wall > self.stale
             for j in np.flatnonzero(stale != self.stopped).tolist():
@@ -210,9 +220,12 @@ def run_ros2_world(
     config: RuntimeConfig,
     opts: Ros2Options,
     summary: str | None = None,
+    mcap: str | None = None,
 ) -> dict[str, Any]:
     """Simulate the team on ROS 2 in real time for the scenario's duration (module
-    docstring); returns the summary (also written to ``summary``)."""
+    docstring); returns the summary (also written to ``summary``). ``mcap``: also write
+    every published odometry, target and clock message there as a ROS 2 bag
+    (:class:`~encircle.runtime.ros2.bag.RosBag`)."""
     check_supported(scenario)
     check_ros2_supported(scenario)
     stop: list[int] = []
@@ -237,6 +250,13 @@ def run_ros2_world(
     thread = threading.Thread(target=spin, daemon=True)
     thread.start()
     try:
+        if mcap is not None:
+            from .bag import RosBag
+
+            try:
+                world.bag = RosBag(mcap)
+            except OSError as exc:
+                raise ScenarioError("--mcap", f"cannot write {mcap!r} ({exc.strerror})") from None
         world.start_wall = start = time.time()
         world.cmd_wall[:] = start  # the watchdog counts from the start
         world.event("started", vehicles=world.n)
@@ -258,6 +278,8 @@ def run_ros2_world(
             write_json(summary, out)
         return out
     finally:
+        if world.bag is not None:
+            world.bag.close()
         spinning.clear()
         thread.join(timeout=2.0)
         executor.shutdown(timeout_sec=1.0)
