@@ -8,7 +8,8 @@
   world is ROS 2 (its pose from ``odom`` or a pose topic, a leader's target from a
   topic, its command on ``cmd_vel``), its team stays on Zenoh;
 * :mod:`~encircle.runtime.ros2.world`: ``encircle world --ros2``: the team simulated
-  in real time as ROS 2 robots (``cmd_vel`` in; ``odom``, ``/target/pose``, ``/clock`` out).
+  in real time as ROS 2 robots (``cmd_vel`` in; ``odom``, ``/target/pose``, ``/clock`` out);
+* :mod:`~encircle.runtime.ros2.bag`: a run as a ROS 2 bag (MCAP, ``ros2msg`` schemas, CDR).
 
 Importing this package imports neither ``rclpy`` nor any ROS message package;
 :mod:`~encircle.runtime.ros2.agent` and :mod:`~encircle.runtime.ros2.world` do
