@@ -18,7 +18,8 @@ the world's bounds (counted), at most :data:`FLOOD` per sample period
 publisher: with two or more (someone else speaks for the vehicle) the vehicle is
 stopped and the commands refused (``publisher``) until one is left. Messages of
 another type on a ``cmd_vel`` are found in the ROS graph (``type``). ``/tf`` is not
-published: ``tf2_msgs`` is not available as a wheel.
+published: ``tf2_msgs`` is not available as a wheel. With ``--mcap`` every message
+it publishes is also written to a ROS 2 bag (:mod:`~encircle.runtime.ros2.bag`).
 """
 
 from __future__ import annotations
