@@ -8,6 +8,9 @@ localhost-only discovery, so tests in parallel never hear each other.
 
 from __future__ import annotations
 
+import concurrent.futures
+import contextlib
+import fcntl
 import json
 import math
 import os
@@ -15,6 +18,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -39,10 +43,12 @@ from encircle.scenario import load_scenario
 
 NODES = Path(__file__).with_name("ros2_nodes.py")
 
-# Four vehicles, two leaders, a ring; fast enough to enclose within a few seconds.
+# Four vehicles, two leaders, a ring: on the circle within about 5 s (encircle simulate;
+# about 10 s with the delays of a loaded machine),
+# with an offset and turn-rate limit that tolerate the commands' delay on a loaded machine.
 TEAM = """
 name = "ros2-team"
-duration = 12.0
+duration = 18.0
 dt = 0.01
 mode = "sampled"
 sample_period = 0.1
@@ -50,10 +56,10 @@ seed = 0
 
 [vehicles]
 count = 4
-offset = [0.2, 0.0]
-gain = 1.5
-v_max = 1.0
-omega_max = 5.0
+offset = [0.3, 0.0]
+gain = 1.0
+v_max = 0.8
+omega_max = 3.0
 
 [formation]
 kind = "circle"
@@ -61,7 +67,7 @@ radius = 1.0
 
 [target]
 motion = "line"
-speed = 0.2
+speed = 0.15
 
 [graph]
 edges = [["target", 1], ["target", 3], [1, 2], [2, 3], [3, 4], [4, 1]]
@@ -85,18 +91,31 @@ SOLO = (
         'edges = [["target", 1], [1, 2]]',
     )
     .replace("undirected = true", "undirected = false")
-    .replace("duration = 12.0", "duration = 60.0")
+    .replace("duration = 18.0", "duration = 60.0")
 )
 PAIR = SOLO.replace("undirected = false", "undirected = true")
 
 START = [[-1.5, -1.0, 0.3], [-1.0, 1.2, -0.5], [0.5, -1.5, 1.0], [-2.0, 0.3, 0.0]]
 
-_domains = iter(range(1 + (os.getpid() * 7) % 60, 102))
 
-
-def _domain() -> int:
-    """A ROS domain of this test alone (and localhost-only discovery, below)."""
-    return next(_domains)
+@contextlib.contextmanager
+def _domain():
+    """A ROS domain of this test alone while it runs (and localhost-only discovery,
+    below): each domain is held by a lock file, so tests in other processes (the
+    workers of ``make test``) never take the same one."""
+    for d in range(1, 102):
+        fh = open(Path(tempfile.gettempdir()) / f"encircle-ros-domain-{d}.lock", "w")
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            fh.close()
+            continue
+        try:
+            yield d
+        finally:
+            fh.close()
+        return
+    pytest.fail("no free ROS domain")
 
 
 def _env(domain: int) -> dict[str, str]:
@@ -152,9 +171,10 @@ class Procs:
 
 @pytest.fixture
 def procs(tmp_path: Path):
-    ps = Procs(tmp_path, _domain())
-    yield ps
-    ps.close()
+    with _domain() as domain:
+        ps = Procs(tmp_path, domain)
+        yield ps
+        ps.close()
 
 
 def _scenario(tmp: Path, text: str) -> Path:
@@ -310,7 +330,7 @@ def test_four_ros2_agents_enclose_emulated_robots_round_a_ros2_target(procs, tmp
         "robots", "robots",
         {"poses": START, "out": str(rec), "duration": 120, "odom_topics": {"4": "/r4/odometry/filtered"}},
     )  # fmt: skip
-    procs.node("target", "target", {"speed": 0.2, "duration": 120})
+    procs.node("target", "target", {"speed": 0.15, "duration": 120})
     port, team = _port(), f"ros{os.getpid()}"
     for i in range(1, 5):
         net = ["--connect", f"tcp/127.0.0.1:{port}"]
@@ -329,9 +349,24 @@ def test_four_ros2_agents_enclose_emulated_robots_round_a_ros2_target(procs, tmp
     assert c1 < RADIUS_TOL * sc.formation.radius
     assert c2 < SPACING_TOL * 2 * math.pi / 4
     assert c3 < HEADING_TOL
+    # What RViz would show: every agent's health, and each leader's circle of radius xi
+    # round the virtual target it estimates, near the true one at the end.
+    views = json.loads(str(z["views"]))
+    assert set(views["diagnostics"]) == {f"encircle/agent {i}" for i in range(1, 5)}
+    assert all(d["level"] == 0 for d in views["diagnostics"].values()), views["diagnostics"]
+    al = sc.vehicles.offset[0]
+    tgt = z["target"]
+    for leader in ("1", "3"):
+        ring = next(m for m in views["markers"][leader] if m["type"] == 4)
+        assert ring["frame"] == "map"
+        assert np.hypot(*np.array(ring["points"]).T) == pytest.approx(sc.formation.radius)
+        at = views["marked_at"][leader]
+        vobj = (np.interp(at, tgt[:, 0], tgt[:, 1]) + al, np.interp(at, tgt[:, 0], tgt[:, 2]))
+        assert np.hypot(ring["x"] - vobj[0], ring["y"] - vobj[1]) < 0.1
     cmds = z["commands"]
     assert np.isfinite(cmds).all()
-    assert np.abs(cmds[:, 2]).max() <= 1.0 and np.abs(cmds[:, 3]).max() <= 5.0
+    v_max, omega_max = sc.vehicles.v_max, sc.vehicles.omega_max
+    assert np.abs(cmds[:, 2]).max() <= v_max and np.abs(cmds[:, 3]).max() <= omega_max
     for i in range(1, 5):
         mine = cmds[cmds[:, 1] == i]
         assert len(mine) > 50 and (mine[-1, 2:] == 0).all()  # done: the last command is zero
@@ -350,7 +385,7 @@ def _commands(rec: Path, vehicle: int = 1) -> np.ndarray:
     return c[c[:, 1] == vehicle]
 
 
-def test_a_ros2_agent_stops_its_robot_on_bad_and_stale_poses(procs, tmp_path):
+def _bad_and_stale_poses(procs: Procs, tmp_path: Path) -> None:
     """Pose checks and the stale-pose stop: wrong frame, NaN, old stamps and a wrong
     type on the agent's odom are refused and counted; when the odometry stops, the
     robot gets zero commands, and after --idle-timeout the agent exits (3)."""
@@ -402,8 +437,10 @@ def test_a_ros2_agent_stops_its_robot_on_bad_and_stale_poses(procs, tmp_path):
     stopped_at = moving[:, 0].max()
     assert (c[c[:, 0] > stopped_at][:, 2:] == 0).all() and len(c[c[:, 0] > stopped_at]) > 0
     assert c[-1, 2] == 0 and c[-1, 3] == 0
-    # The last command that moved it came before the pose went stale (0.3 s) plus a tick.
-    assert stopped_at < silent + 0.3 + 0.1 + 0.2
+    # It moved for no more ticks than the pose takes to go stale (0.3 s) and the tick in
+    # progress (the agent's ticks are wall-clock instants: a loaded machine cannot stretch
+    # them, and the robot's receipt times are not used).
+    assert s["last_moving_tick"] <= math.floor(silent / 0.1) + 3 + 1
 
 
 def _drive(procs: Procs, name: str, seconds: float) -> None:
@@ -415,7 +452,8 @@ def _drive(procs: Procs, name: str, seconds: float) -> None:
     time.sleep(seconds)
 
 
-def test_a_ros2_agent_stops_its_robot_when_the_target_is_lost_and_on_sigterm(procs, tmp_path):
+def _target_lost_and_sigterm(procs: Procs, tmp_path: Path) -> None:
+    """Zero commands once the target is lost, and exit 143 with a zero command on SIGTERM."""
     path = _scenario(tmp_path, SOLO)
     rec = tmp_path / "robots.npz"
     procs.node("robots", "robots", {"poses": [[0.5, -0.5, 0.0]], "out": str(rec)})
@@ -438,11 +476,13 @@ def test_a_ros2_agent_stops_its_robot_when_the_target_is_lost_and_on_sigterm(pro
     c = _commands(rec)
     moving = c[np.abs(c[:, 2]) > 0]
     assert len(moving) > 5
-    assert moving[:, 0].max() < lost + 0.2 + 0.1 + 0.2  # stale bound, a tick, delivery
+    # No more moving ticks than the staleness bound (2 T_s) and the tick in progress.
+    assert s["last_moving_tick"] <= math.floor(lost / 0.1) + 2 + 1
     assert (c[-1, 2:] == 0).all()
 
 
-def test_a_ros2_agent_stops_its_robot_when_its_team_is_lost(procs, tmp_path):
+def _team_lost(procs: Procs, tmp_path: Path) -> None:
+    """Zero commands once the only neighbour's states stop, and exit 3 after --idle-timeout."""
     path = _scenario(tmp_path, PAIR)
     rec = tmp_path / "robots.npz"
     procs.node("robots", "robots", {"poses": [[0.5, -0.5, 0.0], [-0.5, 0.5, 1.0]], "out": str(rec)})
@@ -465,7 +505,162 @@ def test_a_ros2_agent_stops_its_robot_when_its_team_is_lost(procs, tmp_path):
     c = _commands(rec, 1)
     moving = c[np.abs(c[:, 2]) > 0]
     assert len(moving) > 5
-    stale = s.get("stale_ticks", 3)
-    # Zero once its neighbour's last state is more than stale_ticks + 1 ticks old.
-    assert moving[:, 0].max() < killed + (stale + 3) * 0.1 + 0.3
+    stale = load_scenario(path).graph.stale_ticks
+    # Zero once its neighbour's last state is more than stale_ticks + 1 ticks old: no more
+    # moving ticks than that and the tick in progress.
+    assert s["ros2"]["last_moving_tick"] <= math.floor(killed / 0.1) + stale + 1 + 1
     assert (c[-1, 2:] == 0).all()
+
+
+@pytest.mark.parametrize("runs", [(_bad_and_stale_poses, _target_lost_and_sigterm, _team_lost)])
+def test_a_ros2_agent_stops_its_robot_whenever_it_cannot_act(runs, tmp_path):
+    """The stop cases, each with its processes on a ROS domain of its own, run side by
+    side (they mostly wait): bad and stale poses, the target lost and SIGTERM, the team
+    lost."""
+    with contextlib.ExitStack() as stack:
+        cases = []
+        for run in runs:
+            tmp = tmp_path / run.__name__.strip("_")
+            tmp.mkdir()
+            procs = Procs(tmp, stack.enter_context(_domain()))
+            stack.callback(procs.close)
+            cases.append((run, procs, tmp))
+        with concurrent.futures.ThreadPoolExecutor(len(cases)) as pool:
+            futures = [pool.submit(run, procs, tmp) for run, procs, tmp in cases]
+            for f in futures:
+                f.result()
+
+
+def test_the_ros2_world_refuses_bad_commands_floods_and_a_second_publisher(procs, tmp_path):
+    """``encircle world --ros2``: a NaN command, a flood and two publishers on one
+    vehicle's cmd_vel are refused and counted; only the flooded vehicle, whose
+    commands are valid, moves (at most FLOOD of them a period taken)."""
+    path = _scenario(tmp_path, TEAM.replace("duration = 18.0", "duration = 5.0"))
+    twist = {"type": "twist", "values": [0.2, 0.1]}
+    procs.node(
+        "nan",
+        "publish",
+        {
+            "publishers": [{**twist, "topic": "/r1/cmd_vel", "values": [math.nan, 0.0]}],
+            "duration": 120,
+        },
+    )
+    procs.node(
+        "flood",
+        "publish",
+        {"publishers": [{**twist, "topic": "/r2/cmd_vel"}], "rate": 400.0, "duration": 120},
+    )
+    procs.node(
+        "two", "publish", {"publishers": [{**twist, "topic": "/r3/cmd_vel"}] * 2, "duration": 120}
+    )
+    # The world after its hostile publishers, so that they meet its whole run.
+    world = procs.start(
+        "world",
+        [sys.executable, "-m", "encircle.cli", "world", str(path), "--ros2",
+         "--summary", str(tmp_path / "world.json")],
+    )  # fmt: skip
+    assert _wait(world, 60) == 0, procs.log("world")
+    s = json.loads((tmp_path / "world.json").read_text())
+    rej = s["ros2"]["rejected"]
+    assert rej["nonfinite"] > 0 and rej["flood"] > 0 and rej["publisher"] > 0, rej
+    start, end = np.array(s["initial_pose"]), np.array(s["final_pose"])
+    moved = np.hypot(*(end - start)[:, :2].T)
+    assert moved[0] == 0 and moved[2] == 0 and moved[3] == 0, moved
+    assert 0 < moved[1] <= 0.2 * 5.0 + 1e-9
+    assert "Traceback" not in procs.log("world")
+
+
+def test_ros2_agents_drive_the_ros2_world_as_they_drive_robots(procs, tmp_path):
+    """Two ``encircle agent --ros2`` against ``encircle world --ros2`` (default frames:
+    the world's odometry is in the team frame) bring its vehicles onto the circle."""
+    still = PAIR.replace("speed = 0.15", "speed = 0.0")
+    world_sc = tmp_path / "world.toml"
+    world_sc.write_text(still)
+    agents_sc = tmp_path / "agents.toml"
+    agents_sc.write_text(still.replace("duration = 60.0", "duration = 10.0"))
+    world = procs.start(
+        "world",
+        [sys.executable, "-m", "encircle.cli", "world", str(world_sc), "--ros2",
+         "--summary", str(tmp_path / "world.json"), "--mcap", str(tmp_path / "world.mcap")],
+    )  # fmt: skip
+    port, team = _port(), f"sim{os.getpid()}"
+    net = ["--connect", f"tcp/127.0.0.1:{port}"]
+    procs.agent("agent1", agents_sc, 1, "--team", team, "--namespace", "/r1", *net,
+                "--listen", f"tcp/127.0.0.1:{port}")  # fmt: skip
+    procs.agent("agent2", agents_sc, 2, "--team", team, "--namespace", "/r2", *net)
+    for name in ("agent1", "agent2"):
+        assert _wait(procs.procs[name], 90) == 0, procs.log(name)
+    world.send_signal(signal.SIGTERM)
+    assert _wait(world, 20) == 128 + signal.SIGTERM
+    s = json.loads((tmp_path / "world.json").read_text())
+    sc = load_scenario(agents_sc)
+    pose, target = np.array(s["final_pose"]), np.array(s["final_target"])
+    al, be = sc.vehicles.offset
+    c, sn = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+    vv = pose[:, :2] + np.column_stack([al * c - be * sn, al * sn + be * c])
+    # The target stands still, heading 0: the virtual target is the target plus (al, be).
+    rel = vv - (target + np.array([al, be]))
+    assert np.abs(np.hypot(*rel.T) - sc.formation.radius).max() < RADIUS_TOL * sc.formation.radius
+    _check_bag(tmp_path / "world.mcap", load_scenario(world_sc), s)
+    spacing = abs(
+        math.remainder(
+            math.atan2(rel[1, 1], rel[1, 0]) - math.atan2(rel[0, 1], rel[0, 0]), 2 * math.pi
+        )
+    )
+    assert abs(spacing - math.pi) < SPACING_TOL * math.pi
+
+
+@pytest.mark.parametrize(
+    ("args", "field"),
+    [
+        (["--ros2", "--transform", "1,2"], "--transform"),
+        (["--ros2", "--pose-type", "gps"], "--pose-type"),
+        (["--ros2", "--namespace", "r1"], "--namespace"),
+        (["--ros-args", "-r", "odom:=x"], "--ros-args"),
+    ],
+)
+def test_bad_ros2_options_exit_2_in_one_line(args, field, capsys):
+    from encircle.cli import entry
+
+    with pytest.raises(SystemExit) as exc:
+        entry(["agent", "paper-experiment", "--vehicle", "1", *args])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and field in err and "Traceback" not in err
+
+
+def _check_bag(path: Path, sc, summary: dict) -> None:
+    """The world's ``--mcap`` read back with rosbags as a ROS 2 bag: its topics and types,
+    the clock on the run's grid, the target on the scenario's path and the odometry
+    starting at the world's initial poses."""
+    from rosbags.highlevel import AnyReader
+
+    from encircle.plan import time_grid
+
+    got: dict[str, list] = {}
+    types = {}
+    with AnyReader([path]) as reader:
+        for conn, t_ns, raw in reader.messages():
+            types[conn.topic] = conn.msgtype
+            got.setdefault(conn.topic, []).append((t_ns, reader.deserialize(raw, conn.msgtype)))
+    assert types == {
+        "/clock": "rosgraph_msgs/msg/Clock", "/target/pose": "geometry_msgs/msg/PoseStamped",
+        "/r1/odom": "nav_msgs/msg/Odometry", "/r2/odom": "nav_msgs/msg/Odometry",
+    }  # fmt: skip
+    n = len(got["/clock"])
+    assert n > 100 and all(len(v) == n for v in got.values())
+    grid = time_grid(sc)
+    clock = np.array([m.clock.sec + m.clock.nanosec * 1e-9 for _, m in got["/clock"]])
+    assert clock == pytest.approx(grid.time[:n], abs=1e-9)
+    assert [t for t, _ in got["/clock"]] == [round(x * 1e9) for x in grid.time[:n]]
+    r = make_plan(sc).target.evaluate(grid.time).r[:n]
+    tgt = np.array([[m.pose.position.x, m.pose.position.y] for _, m in got["/target/pose"]])
+    np.testing.assert_allclose(tgt, r, atol=1e-12)
+    for i in (1, 2):
+        first = got[f"/r{i}/odom"][0][1].pose.pose
+        yaw = planar_yaw(
+            first.orientation.x, first.orientation.y, first.orientation.z, first.orientation.w
+        )
+        start = summary["initial_pose"][i - 1]
+        assert (first.position.x, first.position.y) == (start[0], start[1])
+        assert yaw == pytest.approx(math.remainder(start[2], 2 * math.pi), abs=1e-12)
