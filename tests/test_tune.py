@@ -98,7 +98,7 @@ def scenarios(draw: Any) -> tuple[Any, float]:
     period = draw(st.sampled_from([0.05, 0.1, 0.2, 0.3, 0.5]))
     sc = load_scenario(
         {
-            "mode": "sampled",
+            "mode": draw(st.sampled_from(["sampled", "sampled", "exact"])),
             "sample_period": period,
             "dt": 0.05,
             "duration": 20.0,
@@ -114,7 +114,8 @@ def scenarios(draw: Any) -> tuple[Any, float]:
 @given(case=scenarios(), data=st.data())
 def test_no_candidate_reported_feasible_breaks_the_margin(case: Any, data: Any) -> None:
     sc, margin = case
-    sp = space.parse_params(sc, ["vehicles.gain", "filter.gain", "sample_period"], margin)
+    keys = ["vehicles.gain", "filter.gain"] + (["sample_period"] if sc.mode == "sampled" else [])
+    sp = space.parse_params(sc, keys, margin)
     leaders = sc.network.leader_subgraph()[1].toarray()
     fmat = np.eye(leaders.shape[0]) + 2 * np.diag(leaders.sum(axis=1)) - leaders
     lam = np.linalg.eigvalsh(fmat)
@@ -129,6 +130,11 @@ def test_no_candidate_reported_feasible_breaks_the_margin(case: Any, data: Any) 
             continue
         cand = verdict.scenario
         assert cand is not None
+        if cand.mode == "exact":
+            # The RK4 step's real stability limit, with the margin.
+            assert cand.vehicles.gain * cand.dt <= (1 - margin) * 2.785293563405282 + 1e-9
+            assert cand.filter.gain * lam[-1] * cand.dt <= (1 - margin) * 2.785293563405282 + 1e-9
+            continue
         # The margin, checked against spectra computed here.
         rho = np.max(
             np.abs(
@@ -241,3 +247,54 @@ def test_view_shows_the_study_as_a_sweep_of_candidates(reference: Any) -> None:
     html, note = page_of(reference.folder)
     assert note == "view: tune study of 6 candidates"
     assert "<html" in html.lower() and "filter.gain=" in html
+
+
+def test_a_tune_table_is_checked_key_by_key(tmp_path: Path) -> None:
+    config = tmp_path / "tune.toml"
+    config.write_text("[tune]\nbudgte = 4\n")
+    got = CliRunner().invoke(
+        app, ["tune", "paper-experiment", "--out", str(tmp_path / "o"), "--config", str(config)]
+    )
+    assert got.exit_code == 2
+    assert "tune.budgte: unknown key; did you mean 'budget'" in got.output
+    from encircle.tune.search import read_tune_table
+
+    config.write_text(
+        '[tune]\nbudget = 4\nparams = { "filter.gain" = [0.1, 1.0], "vehicles.gain" = {} }\n'
+    )
+    table = read_tune_table(config)
+    assert table == {"budget": 4, "params": {"filter.gain": [0.1, 1.0], "vehicles.gain": None}}
+    sp = space.parse_params(load_scenario("paper-experiment"), table["params"])
+    assert (sp.parameters[0].low, sp.parameters[0].high) == (0.1, 1.0)
+
+
+def test_aggregations_take_the_bad_side() -> None:
+    from encircle.tune.objectives import Objective, parse_objectives
+
+    v = np.array([1.0, 2.0, 3.0, 4.0, 5.0])
+    assert Objective("filter_rmse").value(v, 50.0) == 5.0
+    assert Objective("min_separation").value(v, 50.0) == 1.0  # its worst end is the minimum
+    assert Objective("min_separation").maximize and not Objective("filter_rmse").maximize
+    assert Objective("filter_rmse", "q0.75").value(v, 50.0) == 4.0
+    assert Objective("min_separation", "q0.75").value(v, 50.0) == 2.0
+    # A never-settled trial counts as the run's duration; a diverged one (NaN) is the worst.
+    assert Objective("settling_time_radius").value(np.array([1.0, np.nan]), 50.0) == 50.0
+    assert Objective("filter_rmse", "mean").value(np.array([1.0, np.nan]), 50.0) == math.inf
+    assert [o.name for o in parse_objectives("filter_rmse:mean, control_effort")] == [
+        "filter_rmse:mean",
+        "control_effort:worst",
+    ]
+
+
+def test_control_effort_is_the_rms_of_the_virtual_input() -> None:
+    from encircle.metrics import METRICS, control_effort
+
+    rng = np.random.default_rng(1)
+    ux, uy = rng.normal(size=(2, 3, 50, 4))
+    ux[1, :, 2] = np.nan  # a vehicle absent is left out
+    uy[1, :, 2] = np.nan
+    got = control_effort(ux, uy)
+    for t in range(3):
+        keep = ~np.isnan(ux[t])
+        assert got[t] == pytest.approx(np.sqrt(np.mean(ux[t][keep] ** 2 + uy[t][keep] ** 2)))
+    assert METRICS["control_effort"].unit == "m/s"
