@@ -968,22 +968,22 @@ def _tune_table(result: Any) -> Any:
         + ", ".join(f"{k} = {x:.4g}" for k, x in best.params.items())
         + f") on {v['trials']} fresh trials"
     )
-    table = Table(title=title, title_justify="left")
-    for column in ("objective", "tuned", "original", "tuned - original (mean)", "unit"):
-        table.add_column(column, justify="left" if column == "objective" else "right")
+    table = Table(title=title, title_justify="left", caption="[95 % intervals]")
+    table.add_column("objective (unit)", no_wrap=True)
+    for column in ("tuned", "original", "tuned - original, mean"):
+        table.add_column(column, justify="right")
 
     def ci(value: float, lo_hi: list[float]) -> str:
         lo, hi = lo_hi
-        return f"{value:.4g} [{lo:.4g}, {hi:.4g}]"
+        return f"{value:.4g} [{lo:.3g}, {hi:.3g}]"
 
     for row in v["objectives"]:
         b, o, d = row["best"], row["original"], row["paired_difference"]
         table.add_row(
-            row["objective"],
+            f"{row['objective']} ({row['unit']})",
             ci(b["value"], b["value_ci95"]),
             ci(o["value"], o["value_ci95"]),
             ci(d["mean"], d["ci95"]),
-            row["unit"],
         )
     return table
 
