@@ -224,11 +224,13 @@ def test_an_interrupted_study_resumes_to_the_same_result(reference: Any, tmp_pat
         (["--params", "filter.gain=50:80"], "every candidate of filter.gain 50:80 is infeasible"),
         (["--budget", "0"], "budget: got 0, expected a whole number from 1"),
         (["--objective", "filter_rmse:q2"], "expected worst, mean, median or qP"),
+        (["--scheduler", "tcp://127.0.0.1:1"], "no Dask scheduler answered there"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args: list[str], words: str, tmp_path: Path) -> None:
     out = tmp_path / "out"
-    got = CliRunner().invoke(app, ["tune", "paper-experiment", "--out", str(out), "-w", "0", *args])
+    where = [] if "--scheduler" in args else ["-w", "0"]
+    got = CliRunner().invoke(app, ["tune", "paper-experiment", "--out", str(out), *where, *args])
     assert got.exit_code == 2, got.output
     lines = [ln for ln in got.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and words in lines[0], got.output

@@ -1045,9 +1045,15 @@ def tune_command(
         bool, typer.Option("--slurm", help="Run the workers as SLURM batch jobs (dask-jobqueue).")
     ] = False,
     pbs: Annotated[bool, typer.Option("--pbs", help="Run the workers as PBS batch jobs.")] = False,
-    jobs: Annotated[int | None, _batch("how many.")] = None,
     partition: Annotated[str | None, _batch("partition (PBS: queue).")] = None,
+    account: Annotated[str | None, _batch("account to charge.")] = None,
     walltime: Annotated[str | None, _batch("time limit, [D-]HH:MM:SS.")] = None,
+    job_cores: Annotated[int | None, _batch("cores (workers) per job.")] = None,
+    job_memory: Annotated[str | None, _batch("memory per job, e.g. 4GB.")] = None,
+    jobs: Annotated[int | None, _batch("how many.")] = None,
+    job_extra: Annotated[
+        list[str] | None, _batch("one more #SBATCH/#PBS directive (repeat).")
+    ] = None,
     figures: Annotated[
         bool, typer.Option("--figures/--no-figures", help="Write figures to OUT/figures.")
     ] = True,
@@ -1088,15 +1094,24 @@ def tune_command(
     where = [name for name, on in places if on]
     if len(where) > 1:
         raise fail(f"{where[0]}: got {' and '.join(where)}, expected at most one")
-    job_options = {
-        k: v for k, v in (("jobs", jobs), ("partition", partition), ("walltime", walltime)) if v
-    }
+    given_jobs = (
+        ("partition", partition),
+        ("account", account),
+        ("walltime", walltime),
+        ("cores", job_cores),
+        ("memory", job_memory),
+        ("jobs", jobs),
+        ("extra", job_extra or None),
+    )
+    job_options = {key: value for key, value in given_jobs if value is not None}
     cluster: dict[str, Any] | None = None
     if slurm or pbs:
         cluster = {"system": "slurm" if slurm else "pbs", **job_options}
     elif job_options:
+        option = {"cores": "job-cores", "memory": "job-memory", "extra": "job-extra"}
+        first = next(iter(job_options))
         raise fail(
-            f"--{next(iter(job_options))}: a batch-job option, expected with --slurm or --pbs"
+            f"--{option.get(first, first)}: a batch-job option, expected with --slurm or --pbs"
         )
     sc = guarded(lambda: _load(scenario or DEFAULT_SCENARIO, list(set_ or [])))
     try:

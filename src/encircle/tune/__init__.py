@@ -178,6 +178,8 @@ def tune(
     folder = Path(out)
     profile = where_to_run(workers, scheduler, cluster)
     prepare(settings, folder)
+    # The cluster is reached before the folder is written: a wrong address or a
+    # refused batch job leaves nothing behind.
     with runner(settings, workers, scheduler, profile) as run:
         candidates = run_study(settings, folder, run, progress)
         best = best_candidate(candidates, settings.objectives)

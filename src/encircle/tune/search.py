@@ -365,8 +365,8 @@ def open_study(settings: TuneSettings, folder: Path) -> optuna.Study:
     )
 
 
-def _check_folder(settings: TuneSettings, folder: Path) -> None:
-    """Create ``folder`` for this tune, or refuse one that holds another tune's study."""
+def _check_folder(settings: TuneSettings, folder: Path, create: bool) -> None:
+    """Refuse a ``folder`` that holds another tune's study; with ``create``, make it ours."""
     path = folder / SETTINGS
     if path.is_file():
         try:
@@ -383,6 +383,8 @@ def _check_folder(settings: TuneSettings, folder: Path) -> None:
     if folder.exists() and any(folder.iterdir()):
         if (folder / JOURNAL).exists():
             raise InputError("out", f"got '{folder}', which holds a study without its {SETTINGS}")
+    if not create:
+        return
     (folder / CANDIDATES).mkdir(parents=True, exist_ok=True)
     doc = {"encircle": __version__, "digest": settings.digest, "settings": settings.to_dict()}
     atomic_write(path, json.dumps(to_json_data(doc), indent=2).encode())
@@ -494,10 +496,10 @@ def runner(
 
 
 def prepare(settings: TuneSettings, folder: Path) -> None:
-    """Before anything runs: refuse a space with no feasible candidate, and a folder
-    holding another tune; create the folder."""
+    """Before anything starts: refuse a space with no feasible candidate, and a folder
+    holding another tune (nothing is written)."""
     check_feasible(settings)
-    _check_folder(settings, folder)
+    _check_folder(settings, folder, create=False)
 
 
 def _tell(study: Any, cand: Candidate, settings: TuneSettings) -> None:
@@ -539,6 +541,7 @@ def run_study(
     every candidate, by number."""
     import optuna
 
+    _check_folder(settings, folder, create=True)
     space = settings.space
     dists = _distributions(space)
     with quiet_optuna():
