@@ -57,6 +57,7 @@ __all__ = [
     "LaunchReport",
     "launch",
     "read_scenario",
+    "recover",
     "run_agent",
     "run_world",
 ]
@@ -209,6 +210,20 @@ def run_agent(
         if agent is not None and summary is not None:
             write_json(str(summary), agent.summary())
         _close(net)
+
+
+def agent_session(
+    scenario: Scenario, vehicle: int, config: RuntimeConfig
+) -> tuple[Transport, Keyring | None]:
+    """Vehicle ``vehicle``'s session on its team and, on a secured team, its keys (the
+    session :func:`run_agent` opens; close it with :func:`close_session`)."""
+    keys = keyring(config, vehicle)
+    return _transport(config, vehicle, _fault_seed(scenario, config), keys, config.listen), keys
+
+
+def close_session(net: Transport) -> None:
+    """Close a session opened by :func:`agent_session`, never hanging in it."""
+    _close(net)
 
 
 def world_time_limit(scenario: Scenario, config: RuntimeConfig) -> float:
@@ -671,6 +686,8 @@ def launch(
     logs = _prepare_out(out)
     scen_path = logs / "scenario.json"
     scen_path.write_text(json.dumps(sc.to_dict(), indent=1), encoding="utf-8")
+    # What `encircle recover` needs if the launcher dies before saving the result.
+    write_json(str(logs / "launch.json"), {"config": cfg.as_dict()})
     agent_cfg = replace(cfg, listen=(cfg.agent_listen,))
 
     team = _Team(logs)
@@ -740,7 +757,9 @@ def launch(
         agents[i] = [
             _read_json(logs / f"{tag_of(i, inc)}.json") for inc in range(incarnations[i] + 1)
         ]
-    health = _health(world_summary, agents, codes, killed, {k.vehicle for k in kills}, cfg)
+    health = _health(
+        world_summary, agents, codes, killed, {k.vehicle for k in kills}, cfg, result.time.size
+    )
     if interrupted is not None:
         health = replace(
             health,
@@ -831,8 +850,10 @@ def _health(
     killed: set[str],
     killed_vehicles: set[int],
     cfg: RuntimeConfig,
+    recorded: int,
 ) -> Health:
-    """The run's health from the nodes' summaries and exit statuses."""
+    """The run's health from the nodes' summaries and exit statuses; ``recorded``: the
+    steps of the record that was saved (what the result holds)."""
     security = dict.fromkeys(SECURITY_REASONS, 0)
     for summary in [world, *(s for inc in agents.values() for s in inc)]:
         for reason, count in summary.get("rejected", {}).items():
@@ -864,9 +885,8 @@ def _health(
         detail = ", ".join(f"{tag} exit {code}" for tag, code in died.items())
         problems.append(f"processes: unexpected exit ({detail})")
     if not world.get("complete", False):
-        problems.append(
-            f"world: the run is incomplete ({world.get('steps_recorded', 0)} steps recorded)"
-        )
+        why = "" if "missing" not in world else "; the world left no summary"
+        problems.append(f"world: the run is incomplete ({recorded} steps recorded{why})")
     return Health(tuple(problems), security, clipped, missed, died)
 
 
@@ -901,6 +921,57 @@ def _identity_lines(world: dict[str, Any], agents: dict[int, list[dict[str, Any]
                 + (f"; isolated by {', '.join(sorted(by))}" if by else "")
             )
     return lines
+
+
+def recover(out: str | Path) -> LaunchReport:
+    """Build a launched run's outputs from what its processes saved, after the launcher
+    died before saving them (SIGKILL): ``result.nc`` and the rest from the world's
+    record (``logs/world.npz``, its last checkpoint if the world was killed too), and
+    ``runtime.json`` from the nodes' summaries. The health says it was recovered.
+
+    Raises
+    ------
+    ScenarioError
+        When ``out`` holds no launched run's record.
+    """
+    out = Path(out)
+    logs = out / "logs"
+    if not (logs / "world.npz").exists() or not (logs / "scenario.json").exists():
+        raise ScenarioError(
+            "DIR", f"no launched run's record in {str(out)!r} (expected logs/world.npz)"
+        )
+    sc = read_scenario(logs / "scenario.json")
+    saved = _read_json(logs / "launch.json").get("config")
+    cfg = RuntimeConfig.from_dict(saved) if isinstance(saved, dict) else RuntimeConfig()
+    result = load_log(sc, str(logs / "world.npz"))
+    world = _read_json(logs / "world.json")
+    agents: dict[int, list[dict[str, Any]]] = {}
+    for i in range(1, sc.vehicles.count + 1):
+        tags = sorted(
+            (p.stem for p in logs.glob(f"agent-{i}*.json")),
+            key=lambda t: int(t.partition(".")[2] or 0),
+        )
+        agents[i] = [
+            _read_json(logs / f"{t}.json") for t in tags if t.split(".")[0] == f"agent-{i}"
+        ]
+    health = _health(world, agents, {}, set(), set(), cfg, result.time.size)
+    health = replace(
+        health,
+        problems=(
+            "launcher: it ended without saving the run; recovered from the saved record",
+            *health.problems,
+        ),
+    )
+    try:
+        write_json(
+            str(out / "runtime.json"),
+            {"config": cfg.as_dict(), "returncodes": {}, "health": health.as_dict(),
+             "world": world, "agents": agents, "recovered": True},
+        )  # fmt: skip
+        save_result(result, out)
+    except OSError as exc:
+        raise ScenarioError("DIR", f"cannot write the results to {str(out)!r}: {exc}") from None
+    return LaunchReport(result, world, agents, {}, out, health)
 
 
 def _read_json(path: Path) -> dict[str, Any]:
