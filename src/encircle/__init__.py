@@ -7,7 +7,7 @@ and their other names are private.
 Every name is loaded on first use, so that ``import encircle`` stays light:
 a run imports the compiled kernels, figures and the report matplotlib, the
 analysis scipy.linalg and python-control, results on disk xarray.
-``dir(encircle)`` lists them all. ``encircle.simulate`` and ``encircle.sweep``
+``dir(encircle)`` lists them all. ``encircle.simulate``, ``encircle.sweep`` and ``encircle.tune``
 are the functions, not their modules, whatever has been imported before.
 """
 
