@@ -173,6 +173,21 @@ def test_numerical_failure_exits_3_and_keeps_partial(tmp_path: Path) -> None:
     assert doc["complete"] is False and "numerical failure" in doc["message"]
 
 
+def test_a_failure_with_an_infinite_metric_keeps_its_partial_result(tmp_path: Path) -> None:
+    out = tmp_path / "inf"
+    args = ["--set", "filter.gain=1e6", "--set", "vehicles.v_max=1.0", "--set", "duration=2"]
+    res = invoke("run", "paper-sim-case1", "-o", out, "--no-plots", *args)
+    assert res.exit_code == 3, res.output
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "is saved in" in lines[0], res.stderr
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["complete"] is False
+    # JSON has no infinity: the metric is null, and named as infinite.
+    assert doc["non_finite"] == {"filter_rmse": "inf"}
+    assert doc["metrics"]["filter_rmse"] is None
+    assert math.isinf(encircle.load_result(out).metrics["filter_rmse"])
+
+
 # ------------------------------------------------------------------ other commands
 def test_presets_lists_every_preset() -> None:
     res = invoke("presets")
@@ -805,3 +820,57 @@ def test_initial_poses_override_a_preset_region() -> None:
     poses = "[" + ", ".join(f"[{i}.0, 0.0, 0.0]" for i in range(6)) + "]"
     res = invoke("check", "paper-sim-case1", "--set", f"vehicles.initial_poses={poses}")
     assert res.exit_code == 0, res.output
+
+
+def test_a_full_disk_is_one_line_for_run_view_and_sweep(tmp_path: Path, full_disk: Path) -> None:
+    quick = ["--set", "duration=1", "--no-plots", "-q"]
+    res = invoke("run", "--out", full_disk / "r", *quick)
+    _refused(res, "No space left on device")
+    assert "result.nc" in res.stderr and ".encircle-partial" not in res.stderr
+    assert not (full_disk / "r").exists()  # nothing half-written, no empty folder
+    assert invoke("run", "--out", tmp_path / "ok", *quick).exit_code == 0
+    pytest.importorskip("bokeh")
+    res = invoke("view", tmp_path / "ok", "--out", full_disk / "v.html")
+    assert res.exit_code == 2, res.output
+    # The page's note, then the error: one line, no traceback.
+    assert res.stderr.strip().splitlines()[-1].startswith("error: ")
+    assert res.stderr.strip().endswith("v.html: No space left on device")
+    assert "Traceback" not in res.output
+    sweep = tmp_path / "s.toml"
+    sweep.write_text(
+        'base = "paper-sim-case1"\n[set]\nduration = 1.0\n[axes]\n"filter.gain" = [1.0]\n',
+        encoding="utf-8",
+    )
+    res = invoke("sweep", sweep, "--out", full_disk / "s", "-w", "0", "-q", "--no-figures")
+    _refused(res, "No space left on device")
+    leftovers = [p.name for p in full_disk.rglob("*") if p.name.endswith(".tmp")]
+    assert leftovers == []
+
+
+def test_a_run_killed_while_drawing_leaves_no_run_marked_complete(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import encircle.plotting
+
+    out = tmp_path / "r"
+
+    def killed(*args: Any, **kwargs: Any) -> list[Path]:
+        raise KeyboardInterrupt  # as Ctrl-C (or SIGTERM) would, half-way through the figures
+
+    monkeypatch.setattr(encircle.plotting, "plot_result", killed)
+    res = invoke("run", "--out", out, "--set", "duration=1", "-q")
+    assert res.exit_code != 0
+    assert not (out / "result.nc").exists() and not (out / "metrics.json").exists()
+    monkeypatch.undo()
+    # A process killed outright leaves its staging folder (here a copy of a whole run);
+    # --overwrite removes it with the run it replaces.
+    assert invoke("run", "--out", out, "--set", "duration=1", "-q").exit_code == 0
+    stale = out / ".encircle-partial-killed"
+    stale.mkdir()
+    for name in ("result.nc", "metrics.json"):
+        (stale / name).write_bytes((out / name).read_bytes())
+    assert (out / "figures").is_dir()
+    _refused(invoke("run", "--out", out, "--set", "duration=1", "-q"), "--overwrite")
+    res = invoke("run", "--out", out, "--set", "duration=1", "--no-plots", "-q", "--overwrite")
+    assert res.exit_code == 0, res.output
+    assert sorted(p.name for p in out.iterdir()) == ["metrics.json", "result.nc", "scenario.toml"]

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import networkx as nx
 import numpy as np
 import pytest
 from hypothesis import given
+from hypothesis import strategies as st
 
 from encircle import TARGET, Graph, GraphError
+from encircle.graph import edge_arrays
 from strategies import rooted_edges
 
 RING6 = [[TARGET, 1], [TARGET, 2]] + [[i, i % 6 + 1] for i in range(1, 7)]
@@ -105,3 +109,36 @@ def test_large_sparse_graph_fits() -> None:
     g = Graph.from_edges(n, edges)
     assert g.grounded_laplacian.nnz <= 2 * n
     assert not g.unreachable()
+
+
+_LABELS = st.one_of(st.integers(-1, 7), st.just(TARGET), st.just("3"), st.just(True))
+
+
+@given(
+    n=st.integers(2, 6),
+    edges=st.lists(st.lists(_LABELS, min_size=1, max_size=3), min_size=1, max_size=10),
+    undirected=st.booleans(),
+)
+def test_whole_array_edge_check_agrees_with_the_edge_by_edge_walk(
+    n: int, edges: list[list[Any]], undirected: bool
+) -> None:
+    import encircle.graph as graph
+
+    def outcome() -> Any:
+        try:
+            return graph.edge_arrays(n, edges, undirected=undirected)
+        except GraphError as exc:
+            return str(exc)
+
+    fast = outcome()
+    whole = graph._valid_edge_arrays
+    try:
+        graph._valid_edge_arrays = lambda *args: None  # the walk alone
+        walked = outcome()
+    finally:
+        graph._valid_edge_arrays = whole
+    if isinstance(walked, str):
+        assert fast == walked  # the same error, naming the same edge
+    else:
+        np.testing.assert_array_equal(fast[0], walked[0])
+        np.testing.assert_array_equal(fast[1], walked[1])

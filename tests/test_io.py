@@ -376,3 +376,18 @@ def test_a_damaged_result_leaves_no_noise_behind(
     gc.collect()
     # h5netcdf's half-opened file raised from its __del__ ("Exception ignored in ...").
     assert heard == []
+
+
+def test_save_result_replaces_a_run_only_when_asked(tmp_path: Path, multi: encircle.Result) -> None:
+    save_result(multi, tmp_path, csv=True)
+    (tmp_path / "notes.txt").write_text("mine", encoding="utf-8")
+    with pytest.raises(encircle.InputError, match="holds another run"):
+        save_result(multi, tmp_path)
+    assert (tmp_path / "result.csv").is_file()  # nothing was cleared
+    save_result(multi, tmp_path, overwrite=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "metrics.json",
+        "notes.txt",
+        "result.nc",
+        "scenario.toml",
+    ]

@@ -212,3 +212,30 @@ def test_sampled_sensing_radius_covers_what_two_vehicles_close_in_one_hold() -> 
     assert off.sensing_radius == pytest.approx(3 * off.distance)
     exact = encircle.load_scenario("paper-sim-case1").replace(**{"safety.enabled": True})
     assert exact.safety_limits.sensing_radius == pytest.approx(3 * exact.safety_limits.distance)
+
+
+@pytest.mark.parametrize(
+    ("data", "text"),
+    [
+        ({"obstacles": [{"center": [9.0, 9.0], "radius": 0.1}] * 200_000}, "200,000 obstacles"),
+        ({"events": [{"time": 1.0, "kind": "lose", "vehicle": 1}] * 1_000_000}, "1,000,000 ev"),
+        ({"events": [{"time": 1.0, "kind": "lose", "vehicle": 1}] * 13}, "two per vehicle"),
+        ({"graph": {"schedule": [{"time": 1.0, "edges": []}] * 100_000}}, "100,000 schedule"),
+        ({"target": {"motion": "waypoints", "points": [[0.0, 0.0]] * 200_000}}, "200,000 way"),
+    ],
+    ids=["obstacles", "events", "events-per-vehicle", "schedule", "waypoints"],
+)
+def test_every_list_is_capped_before_it_is_read(data: dict[str, Any], text: str) -> None:
+    import time
+
+    t0 = time.perf_counter()
+    with pytest.raises(ScenarioError, match=text):
+        load_scenario(data)
+    refused = time.perf_counter() - t0
+    # Refused from the length alone: quicker than validating a thousand items (the
+    # reference: a list of 1,000 obstacles, refused at its first bad radius).
+    t0 = time.perf_counter()
+    with pytest.raises(ScenarioError):
+        load_scenario({"obstacles": [{"center": [9.0, 9.0], "radius": -1.0}] * 1000})
+    reference = time.perf_counter() - t0
+    assert refused < reference + 0.01, (refused, reference)

@@ -742,3 +742,43 @@ def test_a_manifest_nested_past_the_stack_is_one_error(
     (out / "manifest.json").write_text("[" * 100_000 + "]" * 100_000, encoding="utf-8")
     with pytest.raises(ResultFileError, match="nested too deep"):
         load_sweep(out)
+
+
+def test_cells_of_another_version_are_refused_or_recomputed(
+    tmp_path: Path, one_cell: tuple[Path, xr.Dataset]
+) -> None:
+    from encircle.version import numbers_digest
+
+    out = _copy_store(one_cell[0], tmp_path / "out")
+    manifest = json.loads((out / "manifest.json").read_text(encoding="utf-8"))
+    assert manifest["numbers"] == numbers_digest()
+    # Cells stored by other code: its numbers may differ, so one study cannot mix them.
+    task_file = sorted((out / "cells").glob("*.npz"))[0]
+    with np.load(task_file) as data:
+        arrays = {name: data[name] for name in data.files}
+    arrays["final_max_abs_err_radius"] = arrays["final_max_abs_err_radius"] + 1.0
+    _forge(out, task_file, arrays)
+    manifest = json.loads((out / "manifest.json").read_text(encoding="utf-8"))
+    manifest.update(encircle_version="0.0.9", numbers="0" * 64)
+    (out / "manifest.json").write_text(json.dumps(manifest), encoding="utf-8")
+    with pytest.raises(ScenarioError, match=r"cells computed by encircle 0\.0\.9.*--recompute"):
+        encircle.sweep(ONE_CELL, out, workers=0)
+    res = runner.invoke(
+        app,
+        [
+            "sweep",
+            str(write_sweep(tmp_path / "s.toml", ONE_CELL)),
+            "-o",
+            str(out),
+            "-q",
+            "-w",
+            "0",
+            "--no-figures",
+        ],
+    )
+    assert res.exit_code == 2 and "--recompute" in res.stderr
+    again = encircle.sweep(ONE_CELL, out, workers=0, recompute=True)
+    xr.testing.assert_identical(results(again), results(one_cell[1]))
+    assert json.loads((out / "manifest.json").read_text(encoding="utf-8"))["numbers"] == (
+        numbers_digest()
+    )

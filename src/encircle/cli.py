@@ -11,6 +11,7 @@ reports.
 
 from __future__ import annotations
 
+import errno
 import functools
 import inspect
 import json
@@ -135,6 +136,12 @@ def fail(message: str, code: int = EXIT_BAD_INPUT) -> typer.Exit:
     return typer.Exit(code)
 
 
+#: Errors of a file system that cannot take what is written: one line even unnamed.
+_DISK_ERRORS = frozenset(
+    {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EIO, errno.EACCES}
+)
+
+
 def guarded(fn: Callable[[], T], on_numerical: Callable[[NumericalError], str] | None = None) -> T:
     """Run ``fn``, mapping library errors to the CLI's exit codes.
 
@@ -157,9 +164,11 @@ def guarded(fn: Callable[[], T], on_numerical: Callable[[NumericalError], str] |
     except EncircleError as exc:
         raise fail(str(exc)) from None
     except OSError as exc:
-        if exc.filename is None:
-            raise
-        raise fail(f"{exc.filename}: {exc.strerror or exc}") from None
+        if exc.filename is not None:
+            raise fail(f"{exc.filename}: {exc.strerror or exc}") from None
+        if exc.errno in _DISK_ERRORS:
+            raise fail(exc.strerror or str(exc)) from None
+        raise
 
 
 def _version(value: bool) -> None:
@@ -307,14 +316,22 @@ def _metrics_table(result: Result) -> Any:
     return table
 
 
-def _save(result: Result, directory: Path, csv: bool, mat: bool) -> list[Path]:
+def _save(
+    result: Result,
+    directory: Path,
+    csv: bool,
+    mat: bool,
+    extras: Callable[[Path], list[str]] | None = None,
+) -> list[Path]:
+    """Save the run (``run`` checked the folder already: it overwrites what it may)."""
     from .io import save_result
 
     try:
-        return save_result(result, directory, csv=csv, mat=mat)
+        return save_result(result, directory, csv=csv, mat=mat, overwrite=True, extras=extras)
     except OSError as exc:
         reason = exc.strerror or str(exc)
-        raise fail(f"--out: cannot write the result to '{directory}' ({reason})") from None
+        where = f" ({exc.filename})" if exc.filename else ""
+        raise fail(f"--out: cannot write the result to '{directory}': {reason}{where}") from None
 
 
 def _note(message: str, quiet: bool) -> None:
@@ -322,17 +339,58 @@ def _note(message: str, quiet: bool) -> None:
         err_console.print(message, highlight=False, soft_wrap=True)
 
 
-def _figures(result: Result, directory: Path, *, plots: bool, animate: bool, quiet: bool) -> None:
-    if not (plots or animate):
-        return
-    from . import plotting
+@dataclass
+class _Drawings:
+    """The figures, animation and logs of a run, drawn into its staging folder
+    (:func:`encircle.io.save_result`'s ``extras``), so that they are moved into place
+    with the result: a run killed while it draws leaves no run that looks complete.
 
-    if plots:
-        files = guarded(lambda: plotting.plot_result(result, directory / "figures"))
-        _note(f"figures: {len(files)} PNG file(s) in {directory / 'figures'}", quiet)
-    if animate:
-        files = guarded(lambda: plotting.animate(result, directory))
-        _note(f"animation: {', '.join(str(f) for f in files)}", quiet)
+    A drawing that fails (a full disk, a missing encoder) keeps the result: what was
+    drawn whole is kept, and the failure is reported once the result is saved.
+    """
+
+    result: Result
+    plots: bool
+    animate: bool
+    logs: list[Any]
+    failure: str | None = None
+    notes: list[Callable[[Path], str]] = field(default_factory=list)
+
+    def __call__(self, staging: Path) -> list[str]:
+        from . import plotting
+
+        names: list[str] = []
+        steps: list[tuple[str, Callable[[], list[Path]]]] = []
+        if self.plots:
+            steps.append(
+                ("figures", lambda: plotting.plot_result(self.result, staging / "figures"))
+            )
+        if self.animate:
+            steps.append(("animation", lambda: plotting.animate(self.result, staging)))
+        if self.logs:
+            from .logs import write_logs
+
+            steps.append(("logs", lambda: write_logs(self.result, staging, self.logs)))
+        with _warnings_as_lines():
+            for what, draw in steps:
+                try:
+                    files = draw()
+                except (EncircleError, OSError, RuntimeError, ValueError) as exc:
+                    reason = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
+                    self.failure = f"{what}: could not be written ({reason})"
+                    break
+                top = sorted({f.relative_to(staging).parts[0] for f in files})
+                names += top
+                self.notes.append(_drawn_note(what, files, staging))
+        return names
+
+
+def _drawn_note(what: str, files: list[Path], staging: Path) -> Callable[[Path], str]:
+    """The line that says where the drawings went, once moved from ``staging`` to a folder."""
+    relative = [f.relative_to(staging) for f in files]
+    if what == "figures":
+        return lambda folder: f"figures: {len(files)} PNG file(s) in {folder / 'figures'}"
+    return lambda folder: f"{what}: {', '.join(str(folder / r) for r in relative)}"
 
 
 def _parse_record(value: str) -> Literal["full", "metrics"] | int:
@@ -468,11 +526,15 @@ def _run_into(
 
     def save_partial(exc: NumericalError) -> str:
         """Save the partial result; where it is, for the error's one line."""
+        import numpy as np
+
         from .io import save_result
 
         partial = exc.result
         try:
-            save_result(partial, directory, csv=csv, mat=mat)
+            # The metrics of a diverged run overflow on purpose: no warning lines.
+            with np.errstate(all="ignore"):
+                save_result(partial, directory, csv=csv, mat=mat, overwrite=True)
         except Exception as save_exc:  # the numerical error is the one to report
             return f"the partial result could not be saved in '{directory}' ({save_exc})"
         span = f"0..{partial.time[-1]:g} s" if partial.time.size else "no steps"
@@ -487,17 +549,17 @@ def _run_into(
         result = guarded(
             lambda: simulate(sc, trials=trials, progress=bar, record=keep), save_partial
         )
-    _save(result, directory, csv, mat)
+    drawings = None
+    if keep != "metrics":
+        drawings = _Drawings(result, plots=not no_plots, animate=animate, logs=list(logs or []))
+    _save(result, directory, csv, mat, drawings)
     if keep == "metrics":
         _note("figures: none (--record metrics keeps no signals to draw)", quiet or no_plots)
-    else:
-        with _warnings_as_lines():
-            _figures(result, directory, plots=not no_plots, animate=animate, quiet=quiet)
-        if logs:
-            from .logs import write_logs
-
-            files = guarded(lambda: write_logs(result, directory, logs))
-            _note(f"logs: {', '.join(str(f) for f in files)}", quiet)
+    elif drawings is not None:
+        for note in drawings.notes:
+            _note(note(directory), quiet)
+        if drawings.failure is not None:
+            raise fail(f"{drawings.failure}; the result is saved in '{directory}'")
     if not quiet:
         console.print(_metrics_table(result))
         console.print(f"result written to {directory}", highlight=False, soft_wrap=True)
@@ -804,6 +866,13 @@ def sweep_command(
         bool, typer.Option("--list-studies", help="List the built-in studies.")
     ] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    recompute: Annotated[
+        bool,
+        typer.Option(
+            "--recompute",
+            help="Compute every cell again if OUT holds cells of another encircle version.",
+        ),
+    ] = False,
 ) -> None:
     """Run a parameter sweep / Monte Carlo study locally or on a Dask cluster (resumable)."""
     from pathlib import Path
@@ -874,6 +943,7 @@ def sweep_command(
                 scheduler=scheduler,
                 cluster=profile,
                 progress=False if quiet else None,
+                recompute=recompute,
             )
         )
     except KeyboardInterrupt:
@@ -898,7 +968,7 @@ def sweep_command(
     if figures:
         from .sweep.plots import summary_figures
 
-        paths = summary_figures(ds, folder / "figures")
+        paths = guarded(lambda: summary_figures(ds, folder / "figures"))
         console.print(f"{len(paths)} figures in {folder / 'figures'}", highlight=False)
 
 

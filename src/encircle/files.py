@@ -20,7 +20,9 @@ import errno
 import os
 import stat
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import BinaryIO
 
 __all__ = [
     "atomic_write",
@@ -103,25 +105,54 @@ def new_file_mode() -> int:
     return 0o666 & ~mask
 
 
-def atomic_write(path: str | Path, payload: bytes) -> Path:
-    """Write ``payload`` to ``path`` whole or not at all: a temporary file in the same
-    folder, fsync, the mode of :func:`new_file_mode`, then a rename over ``path``.
+def atomic_write(path: str | Path, payload: bytes | Callable[[BinaryIO], object]) -> Path:
+    """Write ``path`` whole or not at all: the one way the package writes a file.
+
+    ``payload`` is the bytes, or a function that writes them to the binary stream
+    it is given (a CSV or MATLAB writer). They go to a temporary file in the same
+    folder, are flushed and fsynced, given the mode of :func:`new_file_mode`, and
+    the file is renamed over ``path``. On any failure the temporary file is
+    removed and ``path`` is as it was; an :class:`OSError` (a full disk, a
+    read-only or vanished folder) is raised again as one ``OSError`` that names
+    ``path``, so the command prints it as one line.
+
+    A file written by a library that does its own I/O (HDF5's netCDF) is made in
+    memory first and handed over as bytes: HDF5 writing to a full disk fails in
+    its own layers, and its clean-up then reports errors at every object it
+    frees, and can crash the interpreter.
 
     Raises
     ------
     OSError
-        The folder does not exist or cannot be written.
+        ``filename`` is ``path``; ``strerror`` says why (e.g. "No space left on
+        device").
     """
     out = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
+    tmp: str | None = None
     try:
+        fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
         with os.fdopen(fd, "wb") as f:
-            f.write(payload)
+            if isinstance(payload, bytes | bytearray | memoryview):
+                f.write(payload)
+            else:
+                payload(f)
             f.flush()
             os.fsync(f.fileno())
         os.chmod(tmp, new_file_mode())
         os.replace(tmp, out)
+    except OSError as exc:
+        _discard(tmp)
+        reason = exc.strerror or str(exc) or type(exc).__name__
+        raise OSError(exc.errno, reason, str(out)) from None
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        _discard(tmp)
         raise
     return out
+
+
+def _discard(tmp: str | None) -> None:
+    if tmp is not None:
+        try:
+            Path(tmp).unlink(missing_ok=True)
+        except OSError:
+            pass

@@ -71,6 +71,10 @@ def edge_arrays(
     """
     if n < 2:
         raise GraphError("vehicles.count", f"got {n}, expected at least 2 vehicles")
+    fast = _valid_edge_arrays(n, edges, undirected)
+    if fast is not None:
+        return fast
+    # The edge-by-edge walk: slower, and names the first bad edge.
     seen: dict[tuple[int, int], int] = {}
     src: list[int] = []
     dst: list[int] = []
@@ -104,6 +108,43 @@ def edge_arrays(
             src.append(p[0])
             dst.append(p[1])
     return np.array(src, dtype=np.int64), np.array(dst, dtype=np.int64)
+
+
+def _valid_edge_arrays(
+    n: int, edges: Iterable[Sequence[Node]], undirected: bool
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """:func:`edge_arrays` of a list of valid edges, checked as whole arrays (a million
+    edges in a fraction of a second); ``None`` for anything else (a bad edge, a label
+    given as text other than ``"target"``), which the edge-by-edge walk then names."""
+    if not isinstance(edges, list) or not edges:
+        return None
+    if not all(type(e) is list and len(e) == 2 for e in edges):
+        return None
+    flat = [node for e in edges for node in e]
+    if not all(type(v) is int or v == TARGET for v in flat):
+        return None
+    is_target = np.array([v == TARGET for v in flat], dtype=bool)
+    number = np.array([0 if v == TARGET else v for v in flat], dtype=np.int64)
+    if ((number[~is_target] < 1) | (number[~is_target] > n)).any():
+        return None
+    index = np.where(is_target, n, number - 1)
+    a, b = index[0::2], index[1::2]
+    if (b == n).any() or (a == b).any():
+        return None
+    if undirected:
+        # Each edge, then its reverse unless it leaves the target: the walk's order.
+        both = np.empty((a.size, 2, 2), dtype=np.int64)
+        both[:, 0, 0], both[:, 0, 1], both[:, 1, 0], both[:, 1, 1] = a, b, b, a
+        keep = np.ones((a.size, 2), dtype=bool)
+        keep[:, 1] = a != n
+        pairs = both[keep]
+        src, dst = pairs[:, 0], pairs[:, 1]
+    else:
+        src, dst = a, b
+    codes = src * (n + 1) + dst
+    if np.unique(codes).size != codes.size:
+        return None
+    return src.copy(), dst.copy()
 
 
 def reached_from_target(n: int, sources: np.ndarray, targets: np.ndarray) -> np.ndarray:

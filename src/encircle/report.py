@@ -850,7 +850,7 @@ def reproduce(
         theory = analyze(sc)
         run = _Run(name, sc, result, directory, theory)
         say(f"{name}: saving and drawing figures")
-        save_result(result, directory, analysis=theory)
+        save_result(result, directory, analysis=theory, overwrite=True)
         run.figures = plot_result(result, directory / "figures")
         run.verdicts = objective_verdicts(result, name)
         if analysis:

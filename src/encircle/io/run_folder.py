@@ -34,18 +34,22 @@ first, so two runs' files are never mixed.
 from __future__ import annotations
 
 import gc
+import io
 import json
+import math
 import shutil
 import sys
 import tempfile
+from collections.abc import Callable, Sequence
+from contextlib import nullcontext
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, BinaryIO
 
 import numpy as np
 
 from ..analysis import Analysis, analyze
 from ..errors import InputError, ResultFileError, ScenarioError, shown
-from ..files import check_regular
+from ..files import atomic_write, check_regular
 from ..jsondata import to_json_data
 from ..layout import ERROR_VARS, ESTIMATE_TARGET_VARS, ESTIMATE_VARS, TARGET_VARS, VEHICLE_VARS
 from ..metrics import METRICS, SUMMARY_METRICS
@@ -100,8 +104,17 @@ def save_result(
     csv: bool = False,
     mat: bool = False,
     analysis: Analysis | None = None,
+    overwrite: bool = False,
+    extras: Callable[[Path], Sequence[str]] | None = None,
 ) -> list[Path]:
     """Write ``result`` to the run folder ``directory`` (created if needed).
+
+    The files are written into a staging folder inside ``directory``
+    (``.encircle-partial-*``) and moved into place only when every one is
+    written, so a run folder never holds half a run: a process killed or a disk
+    filled meanwhile leaves the old run (or nothing) in place. A folder that
+    holds another run is refused unless ``overwrite``; then that run's files,
+    and staging folders left by runs that were killed, are removed first.
 
     Parameters
     ----------
@@ -115,19 +128,30 @@ def save_result(
         The scenario's analysis for ``metrics.json``; computed with
         :func:`~encircle.analyze` when not given, reusing what the run
         computed (:attr:`Result.setup <encircle.Result.setup>`).
+    overwrite : bool
+        Replace the run ``directory`` holds, if any (:data:`RUN_FILES`;
+        other files stay).
+    extras : callable, optional
+        ``extras(staging)`` writes more of the run's files (figures,
+        animations, logs; names among :data:`RUN_FILES`) into the staging
+        folder and returns their names, moved into place with the others: a
+        process killed while it draws leaves no run marked complete without
+        its figures.
 
     Returns
     -------
     list of pathlib.Path
         The files written: ``result.nc``, ``metrics.json``, ``scenario.toml``,
-        then the optional ones.
+        then the optional ones, then those of ``extras``.
 
     Raises
     ------
     InputError
-        ``csv`` or ``mat`` for a metrics-only result (no signals to write).
+        ``csv`` or ``mat`` for a metrics-only result (no signals to write), or
+        ``directory`` holds another run and ``overwrite`` is false.
     OSError
-        A file cannot be written.
+        A file cannot be written (its name in ``filename``); nothing was moved
+        into place.
     """
     if (csv or mat) and not result.has_signals:
         raise InputError(
@@ -135,6 +159,7 @@ def save_result(
             f"a record={result.record!r} result keeps no signals to write as "
             f"{'CSV' if csv else 'MATLAB'}; expected a run with record='full' or K",
         )
+    check_run_folder(directory, overwrite=overwrite, option="directory")
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     # The run hands over what it computed before its first step (result.setup).
@@ -142,12 +167,34 @@ def save_result(
     staging = Path(tempfile.mkdtemp(prefix=_PARTIAL_PREFIX, dir=out))
     try:
         names = _write_files(result, staging, document, csv=csv, mat=mat)
-        clear_run(out)
+        if extras is not None:
+            names += list(extras(staging))
+        clear_run(out, keep=staging)
         for name in names:
             (staging / name).replace(out / name)
+    except OSError as exc:
+        # Named by its place in the run folder, not in the staging folder.
+        failed = Path(exc.filename) if isinstance(exc.filename, str) else None
+        if failed is None or staging not in failed.parents:
+            raise
+        raise OSError(exc.errno, exc.strerror, str(out / failed.relative_to(staging))) from None
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return [out / name for name in names]
+
+
+def netcdf_bytes(ds: xr.Dataset, encoding: dict[str, Any]) -> bytes:
+    """The netCDF-4 file of ``ds`` (h5netcdf), made in memory, to be written with
+    :func:`encircle.files.atomic_write` (HDF5 never meets a full disk)."""
+    buffer = io.BytesIO()
+    # xarray takes a write lock of the active Dask scheduler, keyed by the target: a
+    # distributed client (a sweep's) knows no lock for a buffer. The dataset is in
+    # memory, so the synchronous scheduler, whose lock is a local one, is the right one.
+    dask = sys.modules.get("dask")
+    local = dask.config.set(scheduler="synchronous") if dask is not None else nullcontext()
+    with local:
+        ds.to_netcdf(buffer, engine="h5netcdf", encoding=encoding)
+    return buffer.getvalue()
 
 
 def _write_files(
@@ -162,10 +209,10 @@ def _write_files(
         for v in ds.data_vars
     }
     names = [NETCDF_FILE, METRICS_FILE, SCENARIO_FILE]
-    ds.to_netcdf(folder / NETCDF_FILE, engine="h5netcdf", encoding=encoding)
+    atomic_write(folder / NETCDF_FILE, netcdf_bytes(ds, encoding))
     text = json.dumps(document, indent=2, allow_nan=False) + "\n"
-    (folder / METRICS_FILE).write_text(text, encoding="utf-8")
-    (folder / SCENARIO_FILE).write_text(toml_text, encoding="utf-8")
+    atomic_write(folder / METRICS_FILE, text.encode("utf-8"))
+    atomic_write(folder / SCENARIO_FILE, toml_text.encode("utf-8"))
     if csv:
         names.append(_write_csv(ds, result.first_trial, folder / CSV_FILE).name)
     if mat:
@@ -179,9 +226,14 @@ def holds_run(directory: str | Path) -> bool:
     return folder.is_dir() and any((folder / name).exists() for name in RUN_FILES)
 
 
-def clear_run(directory: str | Path) -> None:
-    """Remove the files of a run (:data:`RUN_FILES`) from ``directory``; others stay."""
+def clear_run(directory: str | Path, *, keep: Path | None = None) -> None:
+    """Remove the files of a run (:data:`RUN_FILES`) from ``directory``, and the staging
+    folders (``.encircle-partial-*``) of runs killed before they finished, except
+    ``keep``; other files stay."""
     folder = Path(directory)
+    for stale in folder.glob(f"{_PARTIAL_PREFIX}*"):
+        if stale.is_dir() and not stale.is_symlink() and stale != keep:
+            shutil.rmtree(stale, ignore_errors=True)
     for name in RUN_FILES:
         path = folder / name
         if path.is_dir() and not path.is_symlink():
@@ -217,9 +269,18 @@ def check_run_folder(directory: str | Path, *, overwrite: bool, option: str = "-
 def metrics_document(result: Result, analysis: Analysis) -> dict[str, Any]:
     """What ``metrics.json`` holds: identity, metrics, per-trial metrics, units, analysis.
 
-    Plain JSON data (:func:`encircle.jsondata.to_json_data`): an undefined
-    metric is ``null``.
+    Plain JSON data (:func:`encircle.jsondata.to_json_data`), which has no NaN
+    or infinity: a metric that is not a finite number is ``null`` in
+    ``"metrics"``, and ``"non_finite"`` says which it is, by name: ``"nan"``
+    (undefined, e.g. no filter), ``"inf"`` or ``"-inf"`` (a run that diverged).
+    Per-trial values that are not finite are ``null``.
     """
+    metrics = result.metrics
+    non_finite = {
+        name: "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
+        for name, value in metrics.items()
+        if isinstance(value, float) and not math.isfinite(value)
+    }
     return {
         "scenario": result.scenario.name,
         "seed": result.seed,
@@ -228,7 +289,8 @@ def metrics_document(result: Result, analysis: Analysis) -> dict[str, Any]:
         "complete": result.complete,
         "message": result.message,
         "units": {m.name: m.unit for m in SUMMARY_METRICS},
-        "metrics": result.metrics,
+        "metrics": to_json_data(metrics),
+        "non_finite": non_finite,
         "trial_metrics": to_json_data(result.trial_metrics),
         "analysis": to_json_data(analysis.to_dict()),
     }
@@ -268,8 +330,14 @@ def _write_csv(ds: xr.Dataset, first_trial: int, path: Path) -> Path:
         frame.insert(0, "trial", first_trial)
     lead = ["trial", "time", "vehicle"]
     frame = frame[lead + [c for c in frame.columns if c not in lead]]
-    frame.to_csv(path, index=False)
-    return path
+
+    def write(stream: BinaryIO) -> None:
+        text = io.TextIOWrapper(stream, encoding="utf-8", newline="")
+        frame.to_csv(text, index=False)
+        text.flush()
+        text.detach()
+
+    return atomic_write(path, write)
 
 
 def _write_mat(result: Result, toml_text: str, path: Path) -> Path:
@@ -290,8 +358,11 @@ def _write_mat(result: Result, toml_text: str, path: Path) -> Path:
         scenario=toml_text,
         encircle_version=__version__,
     )
-    savemat(path, arrays, do_compression=True, oned_as="column")
-    return path
+    return atomic_write(
+        # savemat writes to a file object too (its stub names paths only).
+        path,
+        lambda stream: savemat(stream, arrays, do_compression=True, oned_as="column"),  # type: ignore[arg-type]
+    )
 
 
 def _attr_int(value: int) -> int | str:

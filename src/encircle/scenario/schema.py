@@ -44,6 +44,8 @@ class _Spec(BaseModel):
 
 Pair = Annotated[list[float], Field(min_length=2, max_length=2)]
 
+#: Vehicles of a scenario that does not say.
+DEFAULT_VEHICLES = 6
 #: Largest team: beyond it no run, analysis or graph fits in a machine's memory.
 MAX_VEHICLES = 1_000_000
 #: Largest root seed: 128 bits, the entropy NumPy's SeedSequence keeps by default.
@@ -59,6 +61,72 @@ MAX_CHANGING_EXACT = 300
 #: Most steps of a run, duration / dt: beyond 2^53 the step numbers k of t_k = k dt
 #: are no longer exact in double precision (and duration / dt may overflow to inf).
 MAX_STEPS = 2.0**53
+
+
+#: Most ``[[obstacles]]``: each is checked against the circle at every path sample,
+#: and the safety filter's half-planes of every vehicle scan them at every step.
+MAX_OBSTACLES = 1_000
+#: Most ``[[events]]`` (and at most two per vehicle: a join and a loss), and most
+#: ``[[graph.schedule]]`` entries: each starts an epoch of the changing team, whose
+#: reachability is checked and whose masks the compiled law holds.
+MAX_EVENTS = 1_000
+MAX_SCHEDULE = 1_000
+#: Most waypoints of a ``waypoints`` target.
+MAX_WAYPOINTS = 100_000
+#: Most edges of one edge list (``[graph] edges``, a schedule entry's, a join's).
+MAX_EDGES = 10 * MAX_VEHICLES
+
+
+def _check_lengths(data: Any) -> None:
+    """Refuse a list of the scenario longer than its cap, from its length alone.
+
+    Called on the raw mapping before anything else reads it (the nesting walk, the
+    validation of each item, the epochs), so that a list of millions of items is
+    refused in microseconds and with no memory beyond what the caller holds.
+    """
+    if not isinstance(data, dict):
+        return
+
+    def table(node: Any, key: str) -> Any:
+        return node.get(key) if isinstance(node, dict) else None
+
+    graph, target, vehicles = (table(data, k) for k in ("graph", "target", "vehicles"))
+    given = isinstance(vehicles, dict) and "count" in vehicles
+    count = table(vehicles, "count") if given else DEFAULT_VEHICLES
+    events = table(data, "events")
+    schedule = table(graph, "schedule")
+    caps: list[tuple[str, Any, int, str]] = [
+        ("obstacles", table(data, "obstacles"), MAX_OBSTACLES, "obstacles"),
+        ("events", events, MAX_EVENTS, "events"),
+        ("graph.schedule", schedule, MAX_SCHEDULE, "schedule entries"),
+        ("target.points", table(target, "points"), MAX_WAYPOINTS, "waypoints"),
+        ("graph.edges", table(graph, "edges"), MAX_EDGES, "edges"),
+    ]
+
+    def check(caps: list[tuple[str, Any, int, str]]) -> None:
+        for path, value, cap, what in caps:
+            if isinstance(value, list) and len(value) > cap:
+                raise ScenarioError(path, f"got {len(value):,} {what}, expected at most {cap:,}")
+
+    check(caps)
+    # The lists inside the items, once the number of items is known to be bounded.
+    check(
+        [
+            (f"graph.schedule[{k}].edges", table(entry, "edges"), MAX_EDGES, "edges")
+            for k, entry in enumerate(schedule if isinstance(schedule, list) else [])
+        ]
+        + [
+            (f"events[{k}].edges", table(event, "edges"), MAX_EDGES, "edges")
+            for k, event in enumerate(events if isinstance(events, list) else [])
+        ]
+    )
+    is_count = isinstance(count, int) and not isinstance(count, bool)
+    if isinstance(events, list) and is_count and len(events) > 2 * count:
+        raise ScenarioError(
+            "events",
+            f"got {len(events):,} events for {count:,} vehicles, expected at most two per "
+            "vehicle (a vehicle joins at most once and, once lost, stays lost)",
+        )
 
 
 def is_multiple(a: float, b: float) -> bool:
@@ -101,7 +169,7 @@ class Region(_Spec):
 class VehiclesSpec(_Spec):
     """The team: size, virtual-vehicle offset (6), gains of (14)-(15), initial poses."""
 
-    count: int = Field(6, ge=2, le=MAX_VEHICLES)
+    count: int = Field(DEFAULT_VEHICLES, ge=2, le=MAX_VEHICLES)
     offset: Pair = [0.2, 0.0]
     gain: float | list[float] = 1.5
     initial_poses: list[Annotated[list[float], Field(min_length=3, max_length=3)]] | None = None
@@ -420,6 +488,7 @@ class Scenario(_Spec):
     _team_parts: TeamParts | None = PrivateAttr(default=None)
 
     def __init__(self, **data: Any) -> None:
+        _check_lengths(data)
         check_nesting(data, "scenario")
         try:
             super().__init__(**data)

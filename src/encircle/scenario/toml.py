@@ -40,6 +40,10 @@ MAX_FILE_BYTES = 64 * 2**20
 MAX_NESTING = 16
 
 
+#: Types of values that contain no other value.
+_LEAVES = frozenset({int, float, str, bool, type(None)})
+
+
 def nesting_error(where: str) -> ScenarioError:
     """The refusal of a value nested deeper than :data:`MAX_NESTING`."""
     return ScenarioError(
@@ -64,7 +68,9 @@ def check_nesting(data: Any, where: str) -> None:
             continue
         if depth >= MAX_NESTING:
             raise nesting_error(where)
-        todo.extend((child, depth + 1) for child in children)
+        # Numbers, text and booleans hold nothing: only containers are walked on (a
+        # list of a million pairs is one pass over its items).
+        todo.extend((child, depth + 1) for child in children if type(child) not in _LEAVES)
 
 
 def long_integer_error(where: str) -> ScenarioError:

@@ -98,6 +98,7 @@ def sweep(
     scheduler: Any = None,
     cluster: ClusterProfile | Mapping[str, Any] | str | bool | None = None,
     progress: ProgressArg = None,
+    recompute: bool = False,
 ) -> xr.Dataset:
     """Run a sweep (or resume it) and return its per-trial metrics.
 
@@ -127,6 +128,11 @@ def sweep(
         Show a progress bar with ETA (default: when stderr is a terminal and
         the sweep lasts over a second), or a function ``progress(done, total)``
         called after every stored task.
+    recompute : bool
+        Compute every cell again when ``out`` holds cells computed by another
+        version of the code (another :func:`~encircle.version.numbers_digest`);
+        without it such a store is refused, so that one study never mixes the
+        numbers of two versions.
 
     Returns
     -------
@@ -136,7 +142,8 @@ def sweep(
     Raises
     ------
     ScenarioError
-        A bad sweep, or ``out`` holds a different sweep.
+        A bad sweep, or ``out`` holds a different sweep, or cells computed by
+        other code (without ``recompute``).
     SchedulerError
         The scheduler cannot be reached, the local cluster cannot start, or
         the batch system refuses the jobs (nothing is written to ``out``).
@@ -158,7 +165,8 @@ def sweep(
     if cluster is not None and cluster is not False:
         profile = resolve_profile(spec.cluster, cluster)
     store = Store(out, spec)
-    store.check()
+    if store.check(recompute=recompute) and store.stale() is not None:
+        store.discard_cells()
     store.drop_damaged()
     tasks = spec.tasks()
     done = store.done()

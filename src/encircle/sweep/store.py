@@ -2,13 +2,16 @@
 
 Layout of ``DIR``:
 
-* ``manifest.json``: the format, the digest and the fingerprint of the
-  resolved sweep (:meth:`~encircle.sweep.spec.SweepSpec.fingerprint`), so a
-  run of a different sweep into ``DIR`` is refused and a run of the same
-  sweep resumes, and the SHA-256 of every task file written (``"cells"``):
-  a task file that is damaged, edited, or not in the manifest does not
-  count as done and is recomputed on the next run (this does not stop
-  someone who rewrites the manifest too);
+* ``manifest.json``: the format, the encircle version and the digest of the
+  code that computed the cells (:func:`~encircle.version.numbers_digest`: a
+  store of other code is refused, or recomputed whole with ``recompute``), the
+  digest and the fingerprint of the resolved sweep
+  (:meth:`~encircle.sweep.spec.SweepSpec.fingerprint`), so a run of a different
+  sweep into ``DIR`` is refused and a run of the same sweep resumes, and the
+  SHA-256 of every task file written (``"cells"``): a task file that is
+  damaged, edited, not a regular file, or not in the manifest does not count
+  as done and is recomputed on the next run (this does not stop someone who
+  rewrites the manifest too); every field is checked for its type when read;
 * ``cells/cCCCCCCC-tAAAAAA-BBBBBB.npz``: the per-trial metrics of trials
   ``A .. B - 1`` of cell ``C``, one file per task;
 * ``sweep.nc``: every task assembled (:mod:`~encircle.sweep.assemble`).
@@ -23,9 +26,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import os
 import re
-import tempfile
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -34,10 +35,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..errors import ResultFileError, ScenarioError, shown
-from ..files import atomic_write, new_file_mode, read_regular
+from ..files import atomic_write, read_regular
 from ..jsondata import to_json_data
 from ..metrics import SUMMARY_METRICS
 from ..scenario.toml import check_nesting
+from ..version import __version__, numbers_digest
 from .spec import SweepSpec, Task, digest, is_zip_dim
 
 if TYPE_CHECKING:
@@ -112,8 +114,35 @@ class Store:
     def result_path(self) -> Path:
         return self.dir / RESULT
 
-    def check(self) -> bool:
-        """Check, writing nothing, that ``out`` is new, empty or holds this very sweep.
+    def stale(self) -> str | None:
+        """What other code computed the cells stored here (its version and numbers
+        digest, :func:`encircle.version.numbers_digest`), or ``None`` when it is this
+        code (or nothing is stored)."""
+        if not self.manifest_path.exists():
+            return None
+        if self._manifest is None:
+            self._manifest = read_manifest(self.dir)
+        stored = self._manifest.get("numbers")
+        if stored == numbers_digest():
+            return None
+        version = self._manifest.get("encircle_version", "an unknown version")
+        digest_text = f"numbers {str(stored)[:12]}" if stored else "no numbers digest"
+        return f"encircle {version} ({digest_text})"
+
+    def discard_cells(self) -> None:
+        """Delete every stored task and ``sweep.nc`` and stamp the manifest with this
+        code, so that the sweep computes every cell again (``recompute=True``)."""
+        if self._manifest is None:
+            self._manifest = read_manifest(self.dir)
+        for task in self.done():
+            self.task_path(task).unlink(missing_ok=True)
+        self.result_path.unlink(missing_ok=True)
+        self._manifest.update(cells={}, encircle_version=__version__, numbers=numbers_digest())
+        self._write_manifest()
+
+    def check(self, *, recompute: bool = False) -> bool:
+        """Check, writing nothing, that ``out`` is new, empty or holds this very sweep,
+        its cells computed by this code (unless ``recompute``: see :meth:`stale`).
 
         Returns
         -------
@@ -123,7 +152,8 @@ class Store:
         Raises
         ------
         ScenarioError
-            ``out`` holds a different sweep, or files that are not a sweep's.
+            ``out`` holds a different sweep, files that are not a sweep's, or cells
+            computed by other code while ``recompute`` is false.
         ResultFileError
             Its manifest cannot be read.
         """
@@ -137,6 +167,15 @@ class Store:
                     "out",
                     f"{self.dir} holds results of a different sweep (changed: {changed}); "
                     "expected the same sweep file to resume, or a new output directory",
+                )
+            other = self.stale()
+            if other is not None and not recompute:
+                raise ScenarioError(
+                    "out",
+                    f"{self.dir} holds cells computed by {other}, whose numbers may differ "
+                    f"from this code's (encircle {__version__}, numbers "
+                    f"{numbers_digest()[:12]}); expected cells of this code to resume, or "
+                    "--recompute (recompute=True) to compute them all again",
                 )
             return True
         if self.dir.exists() and any(self.dir.iterdir()):
@@ -156,8 +195,6 @@ class Store:
             self.cells.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise ScenarioError("out", f"cannot create {self.dir}: {exc.strerror}") from None
-        from ..version import __version__
-
         manifest = {
             "format": FORMAT,
             "digest": spec.digest,
@@ -167,6 +204,7 @@ class Store:
             "shape": list(spec.shape),
             "tasks": len(spec.tasks()),
             "encircle_version": __version__,
+            "numbers": numbers_digest(),
             "fingerprint": spec.fingerprint(),
             "cells": {},
         }
@@ -269,18 +307,12 @@ class Store:
         return arrays
 
     def write_result(self, ds: xr.Dataset) -> None:
-        """Write the assembled dataset to ``DIR/sweep.nc``."""
-        fd, tmp = tempfile.mkstemp(dir=self.dir, prefix=f".{RESULT}.", suffix=".tmp")
-        os.close(fd)
-        try:
-            # fletcher32: a checksum per chunk, verified by HDF5 when the file is read.
-            encoding = {str(v): {"fletcher32": True} for v in ds.data_vars}
-            ds.to_netcdf(tmp, engine="h5netcdf", encoding=encoding)
-            os.chmod(tmp, new_file_mode())
-            os.replace(tmp, self.result_path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        """Write the assembled dataset to ``DIR/sweep.nc`` (made in memory, written whole)."""
+        from ..io.run_folder import netcdf_bytes
+
+        # fletcher32: a checksum per chunk, verified by HDF5 when the file is read.
+        encoding = {str(v): {"fletcher32": True} for v in ds.data_vars}
+        atomic_write(self.result_path, netcdf_bytes(ds, encoding))
 
 
 def _sha256(payload: bytes) -> str:
@@ -330,6 +362,7 @@ _MANIFEST_TYPES: dict[str, tuple[type, ...]] = {
     "shape": (list,),
     "tasks": (int,),
     "encircle_version": (str,),
+    "numbers": (str,),
     "fingerprint": (dict,),
     "cells": (dict,),
 }
