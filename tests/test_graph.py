@@ -11,7 +11,6 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from encircle import TARGET, Graph, GraphError
-from encircle.graph import edge_arrays
 from strategies import rooted_edges
 
 RING6 = [[TARGET, 1], [TARGET, 2]] + [[i, i % 6 + 1] for i in range(1, 7)]
