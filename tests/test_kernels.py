@@ -106,7 +106,15 @@ def test_agrees_with_numpy_reference(sc: dict[str, Any]) -> None:
     ref = simulate_reference(sc, trials=2)
     np.testing.assert_array_equal(ours.time, ref.time)
     for name in ours.data:
-        _same(ours.data[name], ref.data[name], 1e-9)
+        # 1e-9 of the values' size: round-off grows with the numbers (positions of
+        # ~100 m agree to ~1e-12 relative, not to 1e-9 absolute).
+        _same(ours.data[name], ref.data[name], 1e-9 * _size(ref.data[name]))
+
+
+def _size(values: np.ndarray) -> float:
+    """The size of an array's values, at least 1: its largest finite magnitude."""
+    finite = np.abs(values[np.isfinite(values)])
+    return max(1.0, float(finite.max())) if finite.size else 1.0
 
 
 @pytest.mark.parametrize(

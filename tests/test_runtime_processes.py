@@ -423,8 +423,16 @@ def test_a_signalled_launcher_leaves_no_process_behind(tmp_path: Path, sig: sign
     assert health["interrupted"] == int(sig)
 
 
-def test_agents_leave_within_a_second_of_the_worlds_death(tmp_path: Path) -> None:
-    proc, out = _start_launcher(tmp_path, 20.0)
+def test_agents_leave_when_the_world_dies(tmp_path: Path) -> None:
+    """The world killed outright: every agent leaves because the world's liveliness token
+    went, before the world's silence (the idle timeout, the fallback) could end it.
+
+    The order of events, not a wall-clock bound: on a loaded machine the agents may take
+    longer than any fixed second to be scheduled, but the reason each one gives, and that
+    it left before its own idle timeout, hold however slow the machine is.
+    """
+    idle = 10.0  # --idle-timeout's default: the world's silence that would end an agent
+    proc, out = _start_launcher(tmp_path, 20.0, "--idle-timeout", str(idle))
     try:
         children = _children(out, 4, timeout=30)
         world = next(pid for pid in children if "world.npz" in
@@ -434,16 +442,25 @@ def test_agents_leave_within_a_second_of_the_worlds_death(tmp_path: Path) -> Non
             time.sleep(0.05)  # the run is under way once the first checkpoint is there
         time.sleep(1.5)
         os.kill(world, signal.SIGKILL)
+        killed = time.monotonic()
         agents = {pid for pid in children if pid != world}
-        start = time.monotonic()
-        while time.monotonic() - start < 10 and any(p in _team_processes(str(out)) for p in agents):
+        while time.monotonic() - killed < 3 * idle and any(
+            p in _team_processes(str(out)) for p in agents
+        ):
             time.sleep(0.02)
-        gone_after = time.monotonic() - start
+        gone_after = time.monotonic() - killed
         _, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert gone_after < 1.0, gone_after
+    # Each agent's log says why it left: the token, never the silence.
+    logs = sorted((out / "logs").glob("agent-*.log"))
+    assert len(logs) == len(agents), logs
+    for log in logs:
+        text = log.read_text(errors="replace")
+        assert "world_gone" in text and "world_silent" not in text, (log.name, text[-2000:])
+    # ... and left before the silence could have ended it (the fallback's own bound).
+    assert gone_after < idle, gone_after
     # The world's last checkpoint is saved as a partial result; the run is unhealthy.
     assert proc.returncode == EXIT_UNHEALTHY and "Traceback" not in err, err
     assert "world exit -9" in err
