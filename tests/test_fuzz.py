@@ -134,3 +134,108 @@ def test_fuzzed_set_strings(capsys: pytest.CaptureFixture[str], key: str, text: 
     _assert_valid_or_one_line(
         *_outcome(lambda: _sized(apply_overrides("paper-sim-case1", [item])), capsys)
     )
+
+
+# ------------------------------------------------------------------ item tables
+#: The keys of each list of tables, and a few that are not.
+ITEM_KEYS = {
+    "obstacles": ["center", "radius", "colour"],
+    "events": ["time", "kind", "vehicle", "pose", "edges", "when"],
+    "graph.schedule": ["time", "edges", "edgs"],
+}
+item_values = st.one_of(
+    values,
+    st.sampled_from(["lose", "join", "target", [1.0, 2.0], [[0, 1]], [["target", 1], [1, 2]]]),
+)
+
+
+@settings(FUZZ, max_examples=EXAMPLES // 2)
+@given(
+    table=st.sampled_from(sorted(ITEM_KEYS)),
+    items=st.lists(
+        st.dictionaries(st.sampled_from(sorted({k for v in ITEM_KEYS.values() for k in v})),
+                        item_values, max_size=5),
+        min_size=1,
+        max_size=3,
+    ),
+)  # fmt: skip
+def test_fuzzed_item_tables(
+    capsys: pytest.CaptureFixture[str], table: str, items: list[dict[str, Any]]
+) -> None:
+    data = {**CASE1.to_dict(), "mode": "sampled"}
+    if table == "graph.schedule":
+        data["graph"] = {**data.get("graph", {}), "schedule": items}
+    else:
+        data[table] = items
+    code, lines = _outcome(lambda: _sized(load_scenario(data)), capsys)
+    _assert_valid_or_one_line(code, lines)
+    if code:
+        assert not lines[0].rstrip().endswith("valid keys:"), lines
+
+
+# ------------------------------------------------------------------ damaged sweep stores
+SWEEP: dict[str, Any] = {
+    "base": "paper-sim-case1",
+    "trials": 2,
+    "trials_per_task": 1,
+    "set": {"duration": 0.5, "dt": 0.05},
+    "axes": {"filter.gain": [1.0]},
+}
+json_values = st.recursive(
+    st.one_of(st.none(), st.booleans(), st.integers(-(2**70), 2**70), st.text(max_size=8),
+              st.floats(allow_nan=False, allow_infinity=False)),
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=6), inner,
+                                                                max_size=3),
+    max_leaves=8,
+)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def sweep_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    import encircle
+
+    out = tmp_path_factory.mktemp("store") / "out"
+    encircle.sweep(SWEEP, out, workers=0)
+    (out / "sweep.nc").unlink()  # the manifest and the cells are what is read
+    return out
+
+
+@settings(FUZZ, max_examples=60)
+@given(
+    field=st.sampled_from(
+        ["digest", "name", "shape", "tasks", "fingerprint", "cells", "encircle_version",
+         "numbers", "format", "extra"]
+    ),
+    value=json_values,
+    flips=st.lists(st.tuples(st.integers(0, 10_000), st.integers(1, 255)), max_size=4),
+    cut=st.none() | st.integers(0, 2_000),
+)  # fmt: skip
+def test_fuzzed_damaged_sweep_stores(
+    capsys: pytest.CaptureFixture[str],
+    sweep_store: Path,
+    field: str,
+    value: Any,
+    flips: list[tuple[int, int]],
+    cut: int | None,
+) -> None:
+    import json
+
+    from encircle.sweep import load_sweep
+
+    manifest_path = sweep_store / "manifest.json"
+    cell = sorted((sweep_store / "cells").glob("*.npz"))[0]
+    manifest_bytes, cell_bytes = manifest_path.read_bytes(), cell.read_bytes()
+    try:
+        manifest = json.loads(manifest_bytes)
+        manifest[field] = value
+        manifest_path.write_text(json.dumps(manifest), encoding="utf-8")
+        damaged = bytearray(cell_bytes if cut is None else cell_bytes[:cut])
+        for offset, mask in flips:
+            if damaged:
+                damaged[offset % len(damaged)] ^= mask
+        cell.write_bytes(bytes(damaged))
+        code, lines = _outcome(lambda: load_sweep(sweep_store), capsys)
+        _assert_valid_or_one_line(code, lines)
+    finally:
+        manifest_path.write_bytes(manifest_bytes)
+        cell.write_bytes(cell_bytes)
