@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from pydantic import BaseModel
 
 import encircle
+from encircle import ScenarioError, load_scenario
 from encircle.scenario import (
     Scenario,
     apply_overrides,
@@ -321,3 +322,27 @@ def test_case2_hold_preset_differs_from_case2_only_in_the_target_speed() -> None
     for doc in (hold, base):
         del doc["name"], doc["description"]
     assert hold == base
+
+
+@pytest.mark.parametrize(
+    ("header", "text"),
+    [("[[obstacles]]", "got 200,000 obstacles"), ("[[ obstacles ]]", "more than 1,000")],
+)
+def test_an_array_of_tables_past_its_cap_is_refused_before_parsing(
+    tmp_path: Path, header: str, text: str
+) -> None:
+    import time
+    import tomllib
+
+    item = f"{header}\ncenter = [1.0, 2.0]\nradius = 0.1\n"
+    path = tmp_path / "many.toml"
+    path.write_text(item * 200_000, encoding="utf-8")
+    t0 = time.perf_counter()
+    with pytest.raises(ScenarioError, match=text):
+        load_scenario(path)
+    refused = time.perf_counter() - t0
+    # The reference: parsing the cap's worth of items (tomllib grows faster than the
+    # count, so parsing them all would take minutes).
+    t0 = time.perf_counter()
+    tomllib.loads(item * 1000)
+    assert refused < 20 * (time.perf_counter() - t0) + 0.05

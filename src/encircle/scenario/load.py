@@ -9,7 +9,7 @@ from typing import Any
 
 from ..errors import ScenarioError
 from .messages import did_you_mean
-from .schema import Scenario
+from .schema import ITEM_CAPS, Scenario
 from .toml import read_toml
 
 __all__ = ["load_preset", "load_scenario", "packaged_file", "packaged_names", "preset_names"]
@@ -45,7 +45,7 @@ def preset_names() -> list[str]:
 def load_preset(name: str) -> Scenario:
     """A built-in preset by name (see :func:`preset_names`)."""
     path = packaged_file("presets", name, "scenario", "a file or a preset")
-    return Scenario(**read_toml(path, label=name))
+    return Scenario(**read_toml(path, label=name, item_caps=ITEM_CAPS))
 
 
 def load_scenario(source: Scenario | Mapping[str, Any] | str | Path) -> Scenario:
@@ -72,7 +72,7 @@ def load_scenario(source: Scenario | Mapping[str, Any] | str | Path) -> Scenario
         if path.suffix == ".toml" or path.exists():
             if not path.exists():
                 raise ScenarioError("scenario", f"got {str(source)!r}, no such file")
-            return Scenario(**read_toml(path))
+            return Scenario(**read_toml(path, item_caps=ITEM_CAPS))
         return load_preset(str(source))
     raise ScenarioError(
         "scenario", f"got {type(source).__name__}, expected a Scenario, mapping, path or preset"

@@ -71,6 +71,12 @@ MAX_OBSTACLES = 1_000
 #: reachability is checked and whose masks the compiled law holds.
 MAX_EVENTS = 1_000
 MAX_SCHEDULE = 1_000
+#: The caps of the arrays of tables of a scenario file, by table, checked on its text.
+ITEM_CAPS = {
+    "obstacles": (MAX_OBSTACLES, "obstacles"),
+    "events": (MAX_EVENTS, "events"),
+    "graph.schedule": (MAX_SCHEDULE, "schedule entries"),
+}
 #: Most waypoints of a ``waypoints`` target.
 MAX_WAYPOINTS = 100_000
 #: Most edges of one edge list (``[graph] edges``, a schedule entry's, a join's).

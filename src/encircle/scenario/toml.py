@@ -104,8 +104,43 @@ def loads_toml(text: str, where: str) -> dict[str, Any]:
     return data
 
 
-def read_toml(path: str | Path, *, label: str | None = None) -> dict[str, Any]:
+#: The header of an array-of-tables item, ``[[name]]``, at the start of a line.
+_ITEM_HEADER = re.compile(rb"^[ \t]*\[\[[ \t]*([A-Za-z0-9_.\"' -]+?)[ \t]*\]\]", re.MULTILINE)
+
+
+def check_item_counts(raw: bytes, caps: Mapping[str, tuple[int, str]], where: str) -> None:
+    """Refuse TOML text with more ``[[name]]`` items than ``caps[name]`` allows, before
+    it is parsed (one pass of a pattern over the text).
+
+    ``tomllib`` takes time that grows faster than the number of items of an array of
+    tables (200,000 ``[[obstacles]]`` take over a minute and hundreds of MB), so a
+    count past its cap is refused from the headers alone.
+    """
+    for name, (cap, what) in caps.items():
+        # The usual spelling, counted at the speed of a byte search.
+        count = raw.count(b"[[" + name.encode() + b"]]")
+        if count > cap:
+            raise ScenarioError(name, f"got {count:,} {what} in {where}, expected at most {cap:,}")
+    counts: dict[str, int] = {}
+    for match in _ITEM_HEADER.finditer(raw):
+        # Any spelling (spaces, quoted keys): stopped as soon as one count is past its cap.
+        name = "".join(match[1].decode("utf-8", "replace").replace('"', "").split())
+        counts[name] = counts.get(name, 0) + 1
+        if name in caps and counts[name] > caps[name][0]:
+            cap, what = caps[name]
+            raise ScenarioError(name, f"got more than {cap:,} {what} in {where}")
+
+
+def read_toml(
+    path: str | Path,
+    *,
+    label: str | None = None,
+    item_caps: Mapping[str, tuple[int, str]] | None = None,
+) -> dict[str, Any]:
     """Parse a TOML file; a syntax error becomes a ScenarioError with line and column.
+
+    ``item_caps``: the most items of each array of tables (``"obstacles": (1000,
+    "obstacles")``), checked on the text before it is parsed (:func:`check_item_counts`).
 
     Only a regular file of at most :data:`MAX_FILE_BYTES` is read
     (:func:`encircle.files.read_regular`), so a huge file, a FIFO or a device
@@ -117,6 +152,8 @@ def read_toml(path: str | Path, *, label: str | None = None) -> dict[str, Any]:
     except OSError as exc:
         reason = exc.strerror or type(exc).__name__
         raise ScenarioError("", f"cannot read scenario file {where}: {reason}") from None
+    if item_caps:
+        check_item_counts(raw, item_caps, where)
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:
