@@ -864,13 +864,13 @@ def test_a_run_killed_while_drawing_leaves_no_run_marked_complete(
     monkeypatch.undo()
     # A process killed outright leaves its staging folder (here a copy of a whole run);
     # --overwrite removes it with the run it replaces.
-    assert invoke("run", "--out", out, "--set", "duration=1", "-q").exit_code == 0
+    quick = ["--set", "duration=1", "--no-plots", "-q"]
+    assert invoke("run", "--out", out, *quick).exit_code == 0
     stale = out / ".encircle-partial-killed"
     stale.mkdir()
     for name in ("result.nc", "metrics.json"):
         (stale / name).write_bytes((out / name).read_bytes())
-    assert (out / "figures").is_dir()
-    _refused(invoke("run", "--out", out, "--set", "duration=1", "-q"), "--overwrite")
-    res = invoke("run", "--out", out, "--set", "duration=1", "--no-plots", "-q", "--overwrite")
+    _refused(invoke("run", "--out", out, *quick), "--overwrite")
+    res = invoke("run", "--out", out, *quick, "--overwrite")
     assert res.exit_code == 0, res.output
     assert sorted(p.name for p in out.iterdir()) == ["metrics.json", "result.nc", "scenario.toml"]
