@@ -666,6 +666,8 @@ HOSTILE_CHECKS = [
     ("int-5000-digits", ["--set", "seed=" + "7" * 5000], "integer of more than 4,300 digits"),
     ("int-50-digits", ["--set", "vehicles.count=" + "7" * 50], "7777777777...(50 digits)"),
     ("seed-beyond-128-bits", ["--set", f"seed={2**128}"], "seed: got"),
+    ("key-named-bool", ["--set", "bool="], "unknown key 'bool' in the scenario"),
+    ("key-named-float", ["--set", "filter.float=1"], "unknown key 'float' in filter"),
 ]
 
 

@@ -36,14 +36,20 @@ def did_you_mean(word: str, choices: Sequence[str], *, cutoff: float = 0.6) -> s
     return f"; did you mean '{close}'?" if close else ""
 
 
-def _clean_loc(root: type[BaseModel], loc: Sequence[Any]) -> tuple[Any, ...]:
+def _clean_loc(
+    root: type[BaseModel], loc: Sequence[Any], *, key_last: bool = False
+) -> tuple[Any, ...]:
     """The key path of a pydantic location: drop union-member tags and type names.
 
-    ``("target", "line", "speed")`` -> ``("target", "speed")``.
+    ``("target", "line", "speed")`` -> ``("target", "speed")``. A location always starts
+    with a key, and with ``key_last`` (an unknown key) it ends with one, so those
+    are kept even when named like a type (``--set bool=...``).
     """
     out: list[Any] = []
-    for part in loc:
-        if isinstance(part, str) and (part in _TYPE_TAGS or part.startswith(_TYPE_PREFIXES)):
+    for k, part in enumerate(loc):
+        keep = k == 0 or (key_last and k == len(loc) - 1)
+        is_type = isinstance(part, str) and (part in _TYPE_TAGS or part.startswith(_TYPE_PREFIXES))
+        if is_type and not keep:
             continue
         parent = spec_at(root, out[:-1], {}) if out else None
         info = parent.model_fields.get(out[-1]) if parent is not None else None
@@ -82,7 +88,7 @@ def scenario_error(
             return inner
     errors.sort(key=lambda e: (e["type"] != "extra_forbidden", len(e["loc"])))
     err = errors[0]
-    loc = _clean_loc(root, err["loc"])
+    loc = _clean_loc(root, err["loc"], key_last=err["type"] == "extra_forbidden")
     path = format_path(loc)
     kind = err["type"]
     if kind == "extra_forbidden":
