@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import networkx as nx
 import numpy as np
 import pytest
@@ -152,3 +154,36 @@ def test_robustness_of_known_graphs() -> None:
     ring = Graph.from_edges(6, [("target", 1), *[(i, i % 6 + 1) for i in range(1, 7)]],
                             undirected=True)  # fmt: skip
     assert ring.robustness() == 1
+
+
+_LABELS = st.one_of(st.integers(-1, 7), st.just(TARGET), st.just("3"), st.just(True))
+
+
+@given(
+    n=st.integers(2, 6),
+    edges=st.lists(st.lists(_LABELS, min_size=1, max_size=3), min_size=1, max_size=10),
+    undirected=st.booleans(),
+)
+def test_whole_array_edge_check_agrees_with_the_edge_by_edge_walk(
+    n: int, edges: list[list[Any]], undirected: bool
+) -> None:
+    import encircle.graph as graph
+
+    def outcome() -> Any:
+        try:
+            return graph.edge_arrays(n, edges, undirected=undirected)
+        except GraphError as exc:
+            return str(exc)
+
+    fast = outcome()
+    whole = graph._valid_edge_arrays
+    try:
+        graph._valid_edge_arrays = lambda *args: None  # the walk alone
+        walked = outcome()
+    finally:
+        graph._valid_edge_arrays = whole
+    if isinstance(walked, str):
+        assert fast == walked  # the same error, naming the same edge
+    else:
+        np.testing.assert_array_equal(fast[0], walked[0])
+        np.testing.assert_array_equal(fast[1], walked[1])

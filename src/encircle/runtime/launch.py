@@ -781,7 +781,7 @@ def launch(
                 "agents": agents,
             },
         )
-        save_result(result, out)
+        save_result(result, out, overwrite=True)
         for kind in logs_wanted:
             if (logs / LOG_FILES[kind]).exists():
                 (logs / LOG_FILES[kind]).replace(out / LOG_FILES[kind])
@@ -969,7 +969,7 @@ def recover(out: str | Path) -> LaunchReport:
             {"config": cfg.as_dict(), "returncodes": {}, "health": health.as_dict(),
              "world": world, "agents": agents, "recovered": True},
         )  # fmt: skip
-        save_result(result, out)
+        save_result(result, out, overwrite=True)
     except OSError as exc:
         raise ScenarioError("DIR", f"cannot write the results to {str(out)!r}: {exc}") from None
     return LaunchReport(result, world, agents, {}, out, health)
