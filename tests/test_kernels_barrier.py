@@ -35,11 +35,17 @@ from encircle import safety
 from encircle.kernels import barrier, build
 from encircle.kernels.structures import (
     ESC,
+    GRX,
+    GRY,
     NOMX,
     NOMY,
     NW,
+    PX,
+    PY,
     SST,
+    STL,
     TH,
+    TMP0,
     TRX,
     TRY,
     TVX,
@@ -413,3 +419,92 @@ def test_driving_straight_at_the_target_or_an_obstacle_keeps_the_distance(
         # And it came to the half-plane's distance: the constraint was at work.
         assert g.min() < 1.02 * keep
     np.testing.assert_array_equal(runs[0]["x"], runs[1]["x"])
+
+
+# ------------------------------------------------------------------ the other safety phases
+def _outputs(n: int) -> Any:
+    sc = _scenario("exact", False, n)
+    return build.outputs(make_plan(sc), 1, 0, 0, every=1, metrics=True, ens_every=1)
+
+
+@pytest.mark.parametrize("grid", [0, 1])
+def test_the_body_metrics_equal_their_definition(grid: int) -> None:
+    """Smallest body-centre separation and target distance, and the overlapping pairs
+    counted once each over steps, by the pair loop and by the cell list."""
+    n = 9
+    case = _case("exact", False, n)
+    sf = case.sf._replace(grid=grid)
+    plan = make_plan(case.sc)
+    md = build.model(plan, True)
+    scr = build.scratch(plan, md._replace(safety=sf), 1)
+    cx, cy, start, fill, order = (x[0] for x in (scr.cx, scr.cy, scr.start, scr.fill, scr.order))
+    out = _outputs(n)
+    rng = np.random.default_rng(11)
+    grow = np.zeros(5)
+    overlapping: set[tuple[int, int]] = set()
+    best, tbest = math.inf, math.inf
+    cell2 = sf.cell**2
+    for _ in range(6):
+        st = np.zeros((n, CHANNELS))
+        st[:, PX], st[:, PY] = rng.uniform(-1.0, 1.0, (2, n))
+        grow[GRX], grow[GRY] = rng.normal(0.0, 0.5, 2)
+        barrier.separations(0, st, grow, sf, cx, cy, start, fill, order, out)
+        d2 = np.sum((st[:, None, :2] - st[None, :, :2]) ** 2, axis=2)
+        iu = np.triu_indices(n, 1)
+        best = min(best, float(d2[iu].min()))
+        overlapping |= {(int(i), int(j)) for i, j in zip(*iu, strict=True) if d2[i, j] < sf.coll2}
+        tbest = min(tbest, float(np.min(np.sum((st[:, :2] - grow[[GRX, GRY]]) ** 2, axis=1))))
+        # The cell list sees pairs within the sensing radius only, and says so.
+        assert out.sep[0] == (min(best, cell2) if grid else best)
+        assert out.tdist[0] == tbest
+        assert out.ncoll[0] == len(overlapping)
+    assert len(overlapping) > 1
+
+
+def test_the_escape_step_infeasible_count_and_deadlock_counters() -> None:
+    n = 6
+    case = _case("exact", False, n)
+    sf = case.sf._replace(escape=1, stall_steps=2, escape_steps=2)
+    rng = np.random.default_rng(12)
+    out = _outputs(n)
+    trow = np.zeros(10)
+    trow[[TRX, TRY, TVX, TVY]] = TARGET
+    w = np.zeros((NW, n))
+    count, esc = np.zeros(n, np.int64), np.zeros(n, np.int64)
+    stall, dead, infeasible = np.zeros(n, np.int64), 0, 0
+    for _ in range(12):
+        w[VVX], w[VVY] = rng.normal(0.0, 1.0, (2, n))
+        w[NOMX], w[NOMY] = rng.normal(0.0, 1.0, (2, n)) * rng.choice([0.0, 1.0], (2, n))
+        slow = rng.random(n) < 0.6
+        w[UX] = np.where(slow, TARGET[2], rng.normal(0.0, 1.0, n))
+        w[UY] = np.where(slow, TARGET[3], rng.normal(0.0, 1.0, n))
+        w[SST] = rng.choice([safety.UNCHANGED, safety.CONSTRAINED, safety.INFEASIBLE], n)
+        w[TMP0] = rng.choice([0.0, 2.0 * sf.stall_error], n)
+        w[STL], w[ESC] = count, esc
+        before = esc.copy()
+        for i in range(n):
+            count[i], esc[i] = safety.escape_update(
+                int(count[i]), int(esc[i]), int(w[SST, i]), (w[VVX, i], w[VVY, i]), TARGET,
+                (w[NOMX, i], w[NOMY, i]), (w[UX, i], w[UY, i]), sf.stall_speed, sf.demand,
+                sf.escape_steps,
+            )  # fmt: skip
+        changed = barrier.escape_step(0, n, w, sf, trow)
+        assert changed == int(np.sum(esc != before))
+        np.testing.assert_array_equal(w[STL], count)
+        np.testing.assert_array_equal(w[ESC], esc)
+        barrier.count_infeasible(0, w, out)
+        infeasible += int(np.sum(w[SST] == safety.INFEASIBLE))
+        assert out.infeas[0] == infeasible
+        barrier.deadlocks(0, w, sf, trow, out)
+        speed2 = (w[UX] - TARGET[2]) ** 2 + (w[UY] - TARGET[3]) ** 2
+        held = (w[SST] != safety.UNCHANGED) & (np.abs(w[TMP0]) > sf.stall_error)
+        held &= speed2 <= sf.stall_speed**2
+        stall = np.where(held, stall + 1, 0)
+        dead += int(np.sum(held & (stall == sf.stall_steps)))
+        np.testing.assert_array_equal(out.stall[0], stall)
+        assert out.dead[0] == dead
+    assert dead > 0 and infeasible > 0 and esc.any()
+    # Off, the escape changes nothing.
+    w[STL] = -7.0
+    assert barrier.escape_step(0, n, w, sf._replace(escape=0), trow) == 0
+    assert np.all(w[STL] == -7.0)
