@@ -7,7 +7,7 @@ EXTRAS ?= test,dev
 TEST_WORKERS ?= logical
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench install clean
+.PHONY: demo test lint bench mutate install clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -23,8 +23,8 @@ demo: $(STAMP)
 	$(BIN)/encircle run paper-sim-case1 --out runs/demo --overwrite
 
 lint: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks
-	$(BIN)/ruff format --check src tests benchmarks
+	$(BIN)/ruff check src tests benchmarks tools
+	$(BIN)/ruff format --check src tests benchmarks tools
 	$(BIN)/mypy src/encircle
 
 test: lint
@@ -32,6 +32,13 @@ test: lint
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py
+
+# Mutation testing of the modules that protect robots and data (tools/mutate.py, cosmic-ray;
+# docs/testing.md), never part of `make test`. MODULES="safety.py ..." (under src/encircle)
+# limits it, SAMPLE=N mutants per module and MINUTES=M per module bound it.
+mutate: $(STAMP)
+	$(BIN)/python tools/mutate.py $(MODULES) $(if $(SAMPLE),--sample $(SAMPLE)) \
+		$(if $(MINUTES),--minutes $(MINUTES))
 
 clean:
 	rm -rf $(VENV) build dist .pytest_cache .mypy_cache .ruff_cache

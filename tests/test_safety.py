@@ -792,3 +792,20 @@ def test_the_arc_bound_by_hand() -> None:
     assert form.target_distance == pytest.approx(
         math.sqrt((0.4 + e0) ** 2 + e0 * (2 * (0.4 + e0) + e0)), rel=1e-12
     )
+
+
+def test_qp2_finds_the_vertex_past_a_pair_of_parallel_lines() -> None:
+    # Lines 0 and 1 are parallel (x >= 1, x >= 0.5); the minimiser from the origin is
+    # (1, 1), the vertex of lines 0 and 2, enumerated after the parallel pair is skipped.
+    a = np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    b = np.array([1.0, 0.5, 1.0])
+    assert safety.solve_qp2(np.zeros(2), a, b, 3) == (1.0, 1.0, safety.CONSTRAINED)
+
+
+def test_formation_feasibility_tests_every_given_centre() -> None:
+    # The obstacle crosses the circle about the second centre only; the report names it.
+    obstacles = np.array([[6.0, 0.0, 0.1]])
+    centers = np.array([[0.0, 0.0], [4.0, 0.0], [8.0, 8.0]])
+    report = safety.formation_feasibility(2.0, 6, 1.0, 1.0, (0.2, 0.0), obstacles, centers=centers)
+    assert report["obstacles"] == [(0, 1, pytest.approx(-0.6))]
+    assert not safety.formation_feasibility(2.0, 6, 1.0, 1.0, (0.2, 0.0), obstacles)["obstacles"]
