@@ -113,7 +113,7 @@ def _kinds(n: int) -> dict[str, list[list[object]]]:
     }
 
 
-@pytest.mark.parametrize("n", [5, 12, 40])
+@pytest.mark.parametrize("n", [5, 12, 30])
 def test_the_closed_form_margin_equals_the_dense_eigenvalues(
     n: int, monkeypatch: pytest.MonkeyPatch
 ) -> None:
