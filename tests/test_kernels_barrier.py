@@ -430,8 +430,10 @@ def _outputs(n: int) -> Any:
 @pytest.mark.parametrize("grid", [0, 1])
 def test_the_body_metrics_equal_their_definition(grid: int) -> None:
     """Smallest body-centre separation and target distance, and the overlapping pairs
-    counted once each over steps, by the pair loop and by the cell list."""
-    n = 9
+    counted once each over steps, by the pair loop and by the cell list. The bodies come
+    in overlapping pairs about corners of the cells, so that every pair straddles their
+    edges, in every direction."""
+    n = 25
     case = _case("exact", False, n)
     sf = case.sf._replace(grid=grid)
     plan = make_plan(case.sc)
@@ -444,9 +446,19 @@ def test_the_body_metrics_equal_their_definition(grid: int) -> None:
     overlapping: set[tuple[int, int]] = set()
     best, tbest = math.inf, math.inf
     cell2 = sf.cell**2
+    # The same pairs at every step (each counted once), numbered in a random order.
+    numbering = rng.permutation(n)
     for _ in range(6):
         st = np.zeros((n, CHANNELS))
-        st[:, PX], st[:, PY] = rng.uniform(-1.0, 1.0, (2, n))
+        # The lowest body (the cells count from it) alone; each pair about a corner of
+        # the cells, one body on either side of it in both x and y.
+        pick = rng.choice(25, n // 2, replace=False)  # corners two cells apart
+        corners = -10.0 + sf.cell * (1 + 2 * np.column_stack([pick // 5, pick % 5]))
+        turn = rng.uniform(-math.pi, math.pi, n // 2)
+        half = 0.45 * math.sqrt(sf.coll2) * np.column_stack([np.cos(turn), np.sin(turn)])
+        lowest = np.array([[-10.0, -10.0]])
+        bodies = np.concatenate([corners + half, corners - half, lowest])[numbering]
+        st[:, PX], st[:, PY] = bodies.T
         grow[GRX], grow[GRY] = rng.normal(0.0, 0.5, 2)
         barrier.separations(0, st, grow, sf, cx, cy, start, fill, order, out)
         d2 = np.sum((st[:, None, :2] - st[None, :, :2]) ** 2, axis=2)
@@ -458,7 +470,7 @@ def test_the_body_metrics_equal_their_definition(grid: int) -> None:
         assert out.sep[0] == (min(best, cell2) if grid else best)
         assert out.tdist[0] == tbest
         assert out.ncoll[0] == len(overlapping)
-    assert len(overlapping) > 1
+    assert len(overlapping) == n // 2  # each pair once, however many steps it overlaps
 
 
 def test_the_escape_step_infeasible_count_and_deadlock_counters() -> None:
