@@ -809,3 +809,17 @@ def test_formation_feasibility_tests_every_given_centre() -> None:
     report = safety.formation_feasibility(2.0, 6, 1.0, 1.0, (0.2, 0.0), obstacles, centers=centers)
     assert report["obstacles"] == [(0, 1, pytest.approx(-0.6))]
     assert not safety.formation_feasibility(2.0, 6, 1.0, 1.0, (0.2, 0.0), obstacles)["obstacles"]
+
+
+def test_the_team_filters_defaults_and_keywords() -> None:
+    # The offset defaults to r_d = (1, 0): heading 0, v = u_x, so a nominal (2, 0) under
+    # v_max = 0.5 becomes (0.5, 0) (with beta = 1 it would be cut along u_x + u_y).
+    u, status = safety.filter_inputs(
+        np.zeros((1, 2)), np.array([[2.0, 0.0]]), distance=0.5, sensing_radius=1.0,
+        headings=np.zeros(1), v_max=0.5,
+    )  # fmt: skip
+    np.testing.assert_allclose(u, [[0.5, 0.0]], atol=1e-12)
+    assert status.tolist() == [safety.CONSTRAINED]
+    # Everything after the points and the inputs is by keyword.
+    with pytest.raises(TypeError):
+        safety.filter_inputs(np.zeros((1, 2)), np.zeros((1, 2)), 0.5, 1.0)  # type: ignore[misc]
