@@ -295,3 +295,15 @@ def test_epsilon_bound_by_hand_on_three_leaders() -> None:
     assert epsilon_bound(undirected, 2 * nu) == pytest.approx(2 * hand, rel=1e-12)
     doubled = FilterOperators(Graph.from_edges(3, path, undirected=True), 2 * kc)
     assert epsilon_bound(doubled, nu) == pytest.approx(hand / 2, rel=1e-12)
+
+
+def test_the_warning_names_the_first_of_several_one_way_leader_edges() -> None:
+    # Leaders 1, 2, 3 with one-way edges 1 -> 2 and 2 -> 3: both are listed, the first named.
+    g = Graph.from_edges(3, [[TARGET, 1], [TARGET, 2], [TARGET, 3], [1, 2], [2, 3]])
+    ops = FilterOperators(g, 5.0)
+    assert sorted(ops.asymmetric_edges()) == [(1, 2), (2, 3)]
+    first = ops.asymmetric_edges()[0]
+    with pytest.warns(encircle.EncircleWarning) as record:
+        ops.warn_if_asymmetric()
+    assert len(record) == 1
+    assert f"leader edge [{first[0]}, {first[1]}] has no reverse" in str(record[0].message)

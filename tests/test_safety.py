@@ -823,3 +823,16 @@ def test_the_team_filters_defaults_and_keywords() -> None:
     # Everything after the points and the inputs is by keyword.
     with pytest.raises(TypeError):
         safety.filter_inputs(np.zeros((1, 2)), np.zeros((1, 2)), 0.5, 1.0)  # type: ignore[misc]
+
+
+def test_sampled_feasibility_keeps_obstacles_at_their_tightened_distance() -> None:
+    # d = d_0 = 0.4 m, |r_d| = 0.1 m, T_s = 0.2 s: eps = 0.1125 m (by hand above); an
+    # obstacle of radius 0.1 m with the margin d / 2 keeps rho_o + mu = 0.3 m, d_1 =
+    # 0.4125 m, d_2 = sqrt(d_1^2 + eps (2 d_1 + eps)) = 0.525 m. One 0.47 m from the circle
+    # is clear of d_1 but not of d_2, the distance the sampled filter's half-plane keeps.
+    form = safety.sampled_form(0.4, 0.4, 0.1, 0.2, None, None, 0.0)
+    d2 = math.sqrt(0.4125**2 + 0.1125 * (2 * 0.4125 + 0.1125))
+    obstacle = np.array([[3.47, 0.0, 0.1]])
+    sampled = safety.formation_feasibility(3.0, 6, 0.4, 0.4, (0.1, 0.0), obstacle, form=form)
+    assert sampled["obstacles"] == [(0, 0, pytest.approx(0.47 - d2, rel=1e-9))]
+    assert not safety.formation_feasibility(3.0, 6, 0.4, 0.4, (0.1, 0.0), obstacle)["obstacles"]

@@ -70,7 +70,8 @@ TARGETS: tuple[Target, ...] = (
             "tests/test_safety.py",
             "tests/test_kernels_barrier.py",
             "-k",
-            "not driving and not case1 and not paired and not uses_the_distances and not safe_starts",
+            "not driving and not case1 and not paired and not uses_the_distances"
+            " and not safe_starts",
         ),
         True,
     ),
@@ -99,8 +100,24 @@ TARGETS: tuple[Target, ...] = (
     ),
     Target("io/run_folder.py", ("tests/test_io.py",), False),
     Target("sweep/store.py", ("tests/test_sweep.py",), False),
-    Target("control.py", ("tests/test_control.py",), False),
-    Target("filters.py", ("tests/test_filters.py",), False),
+    # The per-vehicle rows of the law and of the filter (the runtime's) are tested there.
+    Target(
+        "control.py",
+        (
+            "tests/test_control.py",
+            "tests/test_runtime.py::test_vehicle_law_stacks_to_the_sampled_law",
+            "tests/test_runtime.py::test_vehicle_law_without_any_neighbour_stops",
+        ),
+        False,
+    ),
+    Target(
+        "filters.py",
+        (
+            "tests/test_filters.py",
+            "tests/test_runtime.py::test_leader_filter_row_stacks_to_the_matrix_filter",
+        ),
+        False,
+    ),
 )
 
 #: The operators run (a regular expression each, matched on cosmic-ray's names).
