@@ -139,3 +139,19 @@ def test_the_closed_form_margin_equals_the_dense_eigenvalues(
         for t, stable in ((0.999 * best, True), (1.001 * best, False)):
             rho = np.max(np.abs(np.linalg.eigvals(tick_map(g, np.full(n, k), t))))
             assert (rho < 1.0) == stable, (kind, t, rho)
+
+
+def test_one_vehicles_row_with_moving_places_and_no_neighbour_rates() -> None:
+    # R_i' given but no neighbour's: the neighbours' rates count as zero.
+    from encircle.control import vehicle_sampled_input
+
+    rng = np.random.default_rng(8)
+    rhat, r_vobj, v_vobj, r_dot = rng.normal(size=(4, 2))
+    nbrs, u_prev = rng.normal(size=(2, 3, 2))
+    args = (1.3, 1.0, rhat, r_vobj, v_vobj, nbrs, u_prev, r_dot)
+    none = vehicle_sampled_input(*args)
+    zeros = vehicle_sampled_input(*args, np.zeros((3, 2)))
+    np.testing.assert_array_equal(none, zeros)
+    # (q + sum u_j) / deg with deg = b + d = 4 and q's rate term deg R_i'.
+    fixed = vehicle_sampled_input(*args[:-1])
+    np.testing.assert_allclose(none - fixed, r_dot, rtol=1e-12, atol=1e-12)
