@@ -113,11 +113,19 @@ def _case(mode: str, limits: bool, n: int) -> Case:
     return Case(sc, sf, alpha, beta, ref)
 
 
-def _draw(rng: np.random.Generator, n: int, case: Case, spread: bool) -> tuple[np.ndarray, ...]:
+def _draw(
+    rng: np.random.Generator, n: int, case: Case, spread: bool, ring: bool = False
+) -> tuple[np.ndarray, ...]:
     """Virtual points and nominal inputs: each vehicle near the target, near the obstacle
     or anywhere, heading at what it is near or anywhere. ``spread``: no two points within
-    the sensing radius (redrawn until so)."""
+    the sensing radius (redrawn until so). ``ring``: instead, one point and the others on
+    a ring about it, each sensing four or five others in the cells all round it."""
     sf = case.sf
+    if ring:
+        turn = rng.uniform(0.0, 2.0 * math.pi) + np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
+        pts = 0.65 * math.sqrt(sf.sensing2) * np.column_stack([np.cos(turn), np.sin(turn)])
+        pts[0] = 0.0
+        return pts[rng.permutation(n)] + rng.uniform(-3.0, 3.0, 2), rng.normal(0.0, 0.6, (n, 2))
     d0 = sf.d_target
     ro = float(sf.obs[0, 2])
     anchors = [np.array(TARGET[:2]), np.array(OBSTACLE[:2])]
@@ -212,7 +220,7 @@ class Paths(NamedTuple):
 
 def _run_draws(
     mode: str, schedule: str, limits: str, spread: bool, *, draws: int, seed: int,
-    grid: int = 0, escape: bool = False, cap: int | None = None,
+    grid: int = 0, escape: bool = False, cap: int | None = None, ring: bool = False,
 ) -> Paths:  # fmt: skip
     """``draws`` random teams through the kernels' filter, each checked against the
     reference with the path of every vehicle asserted; the paths taken, counted."""
@@ -232,7 +240,7 @@ def _run_draws(
     counts = dict(shortcut=0, full=0, target_out=0, obstacle_out=0, overfull=0)
     seen = [0, 0, 0]
     for _ in range(draws):
-        pts, nom = _draw(rng, n, case, spread)
+        pts, nom = _draw(rng, n, case, spread, ring)
         heads = rng.uniform(-math.pi, math.pi, n)
         esc = (rng.random(n) < 0.3) if escape else np.zeros(n, bool)
         w = np.full((NW, n), np.nan)
@@ -334,6 +342,10 @@ def test_the_cell_list_and_a_full_scratch_equal_the_reference(mode: str) -> None
         full = _run_draws(mode, "vehicles", "both", False, draws=15, seed=9, grid=g, cap=2)
         assert full.shortcut == 0 and full.status[safety.CONSTRAINED] > 0
         assert full.overfull > 0
+        # Every vehicle of a ring senses more than two, in the cells on all its sides.
+        ring = _run_draws(mode, "trials", "both", False, draws=6, seed=10, grid=g, cap=2,
+                          ring=True)  # fmt: skip
+        assert ring.overfull >= 5 * 6  # all but the two beside the gap in the ring
 
 
 def test_a_vehicle_heading_at_the_target_from_just_outside_d0_is_slowed() -> None:
