@@ -35,11 +35,17 @@ from encircle import safety
 from encircle.kernels import barrier, build
 from encircle.kernels.structures import (
     ESC,
+    GRX,
+    GRY,
     NOMX,
     NOMY,
     NW,
+    PX,
+    PY,
     SST,
+    STL,
     TH,
+    TMP0,
     TRX,
     TRY,
     TVX,
@@ -107,11 +113,19 @@ def _case(mode: str, limits: bool, n: int) -> Case:
     return Case(sc, sf, alpha, beta, ref)
 
 
-def _draw(rng: np.random.Generator, n: int, case: Case, spread: bool) -> tuple[np.ndarray, ...]:
+def _draw(
+    rng: np.random.Generator, n: int, case: Case, spread: bool, ring: bool = False
+) -> tuple[np.ndarray, ...]:
     """Virtual points and nominal inputs: each vehicle near the target, near the obstacle
     or anywhere, heading at what it is near or anywhere. ``spread``: no two points within
-    the sensing radius (redrawn until so)."""
+    the sensing radius (redrawn until so). ``ring``: instead, one point and the others on
+    a ring about it, each sensing four or five others in the cells all round it."""
     sf = case.sf
+    if ring:
+        turn = rng.uniform(0.0, 2.0 * math.pi) + np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
+        pts = 0.65 * math.sqrt(sf.sensing2) * np.column_stack([np.cos(turn), np.sin(turn)])
+        pts[0] = 0.0
+        return pts[rng.permutation(n)] + rng.uniform(-3.0, 3.0, 2), rng.normal(0.0, 0.6, (n, 2))
     d0 = sf.d_target
     ro = float(sf.obs[0, 2])
     anchors = [np.array(TARGET[:2]), np.array(OBSTACLE[:2])]
@@ -206,7 +220,7 @@ class Paths(NamedTuple):
 
 def _run_draws(
     mode: str, schedule: str, limits: str, spread: bool, *, draws: int, seed: int,
-    grid: int = 0, escape: bool = False, cap: int | None = None,
+    grid: int = 0, escape: bool = False, cap: int | None = None, ring: bool = False,
 ) -> Paths:  # fmt: skip
     """``draws`` random teams through the kernels' filter, each checked against the
     reference with the path of every vehicle asserted; the paths taken, counted."""
@@ -226,7 +240,7 @@ def _run_draws(
     counts = dict(shortcut=0, full=0, target_out=0, obstacle_out=0, overfull=0)
     seen = [0, 0, 0]
     for _ in range(draws):
-        pts, nom = _draw(rng, n, case, spread)
+        pts, nom = _draw(rng, n, case, spread, ring)
         heads = rng.uniform(-math.pi, math.pi, n)
         esc = (rng.random(n) < 0.3) if escape else np.zeros(n, bool)
         w = np.full((NW, n), np.nan)
@@ -328,6 +342,10 @@ def test_the_cell_list_and_a_full_scratch_equal_the_reference(mode: str) -> None
         full = _run_draws(mode, "vehicles", "both", False, draws=15, seed=9, grid=g, cap=2)
         assert full.shortcut == 0 and full.status[safety.CONSTRAINED] > 0
         assert full.overfull > 0
+        # Every vehicle of a ring senses more than two, in the cells on all its sides.
+        ring = _run_draws(mode, "trials", "both", False, draws=6, seed=10, grid=g, cap=2,
+                          ring=True)  # fmt: skip
+        assert ring.overfull >= 5 * 6  # all but the two beside the gap in the ring
 
 
 def test_a_vehicle_heading_at_the_target_from_just_outside_d0_is_slowed() -> None:
@@ -413,3 +431,104 @@ def test_driving_straight_at_the_target_or_an_obstacle_keeps_the_distance(
         # And it came to the half-plane's distance: the constraint was at work.
         assert g.min() < 1.02 * keep
     np.testing.assert_array_equal(runs[0]["x"], runs[1]["x"])
+
+
+# ------------------------------------------------------------------ the other safety phases
+def _outputs(n: int) -> Any:
+    sc = _scenario("exact", False, n)
+    return build.outputs(make_plan(sc), 1, 0, 0, every=1, metrics=True, ens_every=1)
+
+
+@pytest.mark.parametrize("grid", [0, 1])
+def test_the_body_metrics_equal_their_definition(grid: int) -> None:
+    """Smallest body-centre separation and target distance, and the overlapping pairs
+    counted once each over steps, by the pair loop and by the cell list. The bodies come
+    in overlapping pairs about corners of the cells, so that every pair straddles their
+    edges, in every direction."""
+    n = 25
+    case = _case("exact", False, n)
+    sf = case.sf._replace(grid=grid)
+    plan = make_plan(case.sc)
+    md = build.model(plan, True)
+    scr = build.scratch(plan, md._replace(safety=sf), 1)
+    cx, cy, start, fill, order = (x[0] for x in (scr.cx, scr.cy, scr.start, scr.fill, scr.order))
+    out = _outputs(n)
+    rng = np.random.default_rng(11)
+    grow = np.zeros(5)
+    overlapping: set[tuple[int, int]] = set()
+    best, tbest = math.inf, math.inf
+    cell2 = sf.cell**2
+    # The same pairs at every step (each counted once), numbered in a random order.
+    numbering = rng.permutation(n)
+    for _ in range(6):
+        st = np.zeros((n, CHANNELS))
+        # The lowest body (the cells count from it) alone; each pair about a corner of
+        # the cells, one body on either side of it in both x and y.
+        pick = rng.choice(25, n // 2, replace=False)  # corners two cells apart
+        corners = -10.0 + sf.cell * (1 + 2 * np.column_stack([pick // 5, pick % 5]))
+        turn = rng.uniform(-math.pi, math.pi, n // 2)
+        half = 0.45 * math.sqrt(sf.coll2) * np.column_stack([np.cos(turn), np.sin(turn)])
+        lowest = np.array([[-10.0, -10.0]])
+        bodies = np.concatenate([corners + half, corners - half, lowest])[numbering]
+        st[:, PX], st[:, PY] = bodies.T
+        grow[GRX], grow[GRY] = rng.normal(0.0, 0.5, 2)
+        barrier.separations(0, st, grow, sf, cx, cy, start, fill, order, out)
+        d2 = np.sum((st[:, None, :2] - st[None, :, :2]) ** 2, axis=2)
+        iu = np.triu_indices(n, 1)
+        best = min(best, float(d2[iu].min()))
+        overlapping |= {(int(i), int(j)) for i, j in zip(*iu, strict=True) if d2[i, j] < sf.coll2}
+        tbest = min(tbest, float(np.min(np.sum((st[:, :2] - grow[[GRX, GRY]]) ** 2, axis=1))))
+        # The cell list sees pairs within the sensing radius only, and says so.
+        assert out.sep[0] == (min(best, cell2) if grid else best)
+        assert out.tdist[0] == tbest
+        assert out.ncoll[0] == len(overlapping)
+    assert len(overlapping) == n // 2  # each pair once, however many steps it overlaps
+
+
+def test_the_escape_step_infeasible_count_and_deadlock_counters() -> None:
+    n = 6
+    case = _case("exact", False, n)
+    sf = case.sf._replace(escape=1, stall_steps=2, escape_steps=2)
+    rng = np.random.default_rng(12)
+    out = _outputs(n)
+    trow = np.zeros(10)
+    trow[[TRX, TRY, TVX, TVY]] = TARGET
+    w = np.zeros((NW, n))
+    count, esc = np.zeros(n, np.int64), np.zeros(n, np.int64)
+    stall, dead, infeasible = np.zeros(n, np.int64), 0, 0
+    for _ in range(12):
+        w[VVX], w[VVY] = rng.normal(0.0, 1.0, (2, n))
+        w[NOMX], w[NOMY] = rng.normal(0.0, 1.0, (2, n)) * rng.choice([0.0, 1.0], (2, n))
+        slow = rng.random(n) < 0.6
+        w[UX] = np.where(slow, TARGET[2], rng.normal(0.0, 1.0, n))
+        w[UY] = np.where(slow, TARGET[3], rng.normal(0.0, 1.0, n))
+        w[SST] = rng.choice([safety.UNCHANGED, safety.CONSTRAINED, safety.INFEASIBLE], n)
+        w[TMP0] = rng.choice([0.0, 2.0 * sf.stall_error], n)
+        w[STL], w[ESC] = count, esc
+        before = esc.copy()
+        for i in range(n):
+            count[i], esc[i] = safety.escape_update(
+                int(count[i]), int(esc[i]), int(w[SST, i]), (w[VVX, i], w[VVY, i]), TARGET,
+                (w[NOMX, i], w[NOMY, i]), (w[UX, i], w[UY, i]), sf.stall_speed, sf.demand,
+                sf.escape_steps,
+            )  # fmt: skip
+        changed = barrier.escape_step(0, n, w, sf, trow)
+        assert changed == int(np.sum(esc != before))
+        np.testing.assert_array_equal(w[STL], count)
+        np.testing.assert_array_equal(w[ESC], esc)
+        barrier.count_infeasible(0, w, out)
+        infeasible += int(np.sum(w[SST] == safety.INFEASIBLE))
+        assert out.infeas[0] == infeasible
+        barrier.deadlocks(0, w, sf, trow, out)
+        speed2 = (w[UX] - TARGET[2]) ** 2 + (w[UY] - TARGET[3]) ** 2
+        held = (w[SST] != safety.UNCHANGED) & (np.abs(w[TMP0]) > sf.stall_error)
+        held &= speed2 <= sf.stall_speed**2
+        stall = np.where(held, stall + 1, 0)
+        dead += int(np.sum(held & (stall == sf.stall_steps)))
+        np.testing.assert_array_equal(out.stall[0], stall)
+        assert out.dead[0] == dead
+    assert dead > 0 and infeasible > 0 and esc.any()
+    # Off, the escape changes nothing.
+    w[STL] = -7.0
+    assert barrier.escape_step(0, n, w, sf._replace(escape=0), trow) == 0
+    assert np.all(w[STL] == -7.0)

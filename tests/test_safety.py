@@ -792,3 +792,47 @@ def test_the_arc_bound_by_hand() -> None:
     assert form.target_distance == pytest.approx(
         math.sqrt((0.4 + e0) ** 2 + e0 * (2 * (0.4 + e0) + e0)), rel=1e-12
     )
+
+
+def test_qp2_finds_the_vertex_past_a_pair_of_parallel_lines() -> None:
+    # Lines 0 and 1 are parallel (x >= 1, x >= 0.5); the minimiser from the origin is
+    # (1, 1), the vertex of lines 0 and 2, enumerated after the parallel pair is skipped.
+    a = np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    b = np.array([1.0, 0.5, 1.0])
+    assert safety.solve_qp2(np.zeros(2), a, b, 3) == (1.0, 1.0, safety.CONSTRAINED)
+
+
+def test_formation_feasibility_tests_every_given_centre() -> None:
+    # The obstacle crosses the circle about the second centre only; the report names it.
+    obstacles = np.array([[6.0, 0.0, 0.1]])
+    centers = np.array([[0.0, 0.0], [4.0, 0.0], [8.0, 8.0]])
+    report = safety.formation_feasibility(2.0, 6, 1.0, 1.0, (0.2, 0.0), obstacles, centers=centers)
+    assert report["obstacles"] == [(0, 1, pytest.approx(-0.6))]
+    assert not safety.formation_feasibility(2.0, 6, 1.0, 1.0, (0.2, 0.0), obstacles)["obstacles"]
+
+
+def test_the_team_filters_defaults_and_keywords() -> None:
+    # The offset defaults to r_d = (1, 0): heading 0, v = u_x, so a nominal (2, 0) under
+    # v_max = 0.5 becomes (0.5, 0) (with beta = 1 it would be cut along u_x + u_y).
+    u, status = safety.filter_inputs(
+        np.zeros((1, 2)), np.array([[2.0, 0.0]]), distance=0.5, sensing_radius=1.0,
+        headings=np.zeros(1), v_max=0.5,
+    )  # fmt: skip
+    np.testing.assert_allclose(u, [[0.5, 0.0]], atol=1e-12)
+    assert status.tolist() == [safety.CONSTRAINED]
+    # Everything after the points and the inputs is by keyword.
+    with pytest.raises(TypeError):
+        safety.filter_inputs(np.zeros((1, 2)), np.zeros((1, 2)), 0.5, 1.0)  # type: ignore[misc]
+
+
+def test_sampled_feasibility_keeps_obstacles_at_their_tightened_distance() -> None:
+    # d = d_0 = 0.4 m, |r_d| = 0.1 m, T_s = 0.2 s: eps = 0.1125 m (by hand above); an
+    # obstacle of radius 0.1 m with the margin d / 2 keeps rho_o + mu = 0.3 m, d_1 =
+    # 0.4125 m, d_2 = sqrt(d_1^2 + eps (2 d_1 + eps)) = 0.525 m. One 0.47 m from the circle
+    # is clear of d_1 but not of d_2, the distance the sampled filter's half-plane keeps.
+    form = safety.sampled_form(0.4, 0.4, 0.1, 0.2, None, None, 0.0)
+    d2 = math.sqrt(0.4125**2 + 0.1125 * (2 * 0.4125 + 0.1125))
+    obstacle = np.array([[3.47, 0.0, 0.1]])
+    sampled = safety.formation_feasibility(3.0, 6, 0.4, 0.4, (0.1, 0.0), obstacle, form=form)
+    assert sampled["obstacles"] == [(0, 0, pytest.approx(0.47 - d2, rel=1e-9))]
+    assert not safety.formation_feasibility(3.0, 6, 0.4, 0.4, (0.1, 0.0), obstacle)["obstacles"]
