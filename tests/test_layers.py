@@ -42,3 +42,13 @@ def test_layer_contract() -> None:
         check=False,
     )
     assert run.returncode == 0, run.stdout[-4000:] + run.stderr[-2000:]
+
+
+def test_a_runtime_agent_loads_no_numba() -> None:
+    # A Zenoh agent (one process per vehicle) runs its own NumPy arithmetic: neither the
+    # compiled kernels nor Numba itself until its safety filter first solves.
+    code = "import sys, encircle.runtime.agent; print(sorted(m for m in sys.modules if m.split('.')[0] == 'numba' or m.startswith('encircle.kernels')))"
+    run = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True
+    )
+    assert run.stdout.strip() == "[]", run.stdout

@@ -646,12 +646,11 @@ def _sampled_team(n: int, **updates: object) -> object:
 
 @pytest.mark.parametrize("target", [{}, {"target": {"motion": "circle", "speed": 0.3}}])
 def test_sampled_feasibility_uses_the_distances_of_the_kernels(target: dict[str, object]) -> None:
-    from encircle.kernels import build
-    from encircle.plan import make_plan
+    from encircle.plan import make_plan, safety_constants
 
     sc = _sampled_team(12, **{"safety.enabled": True, "formation.radius": 3.0, **target})
     report = sc.safety_feasibility()  # type: ignore[attr-defined]
-    kernel = build.safety(make_plan(sc), exact=False)  # type: ignore[arg-type]
+    kernel = safety_constants(make_plan(sc), exact=False)  # type: ignore[arg-type]
     assert report["form"] == "sampled" and report["feasible"]
     assert report["distance"] == kernel.d_pair
     assert report["target_distance"] == kernel.d_target

@@ -4,7 +4,8 @@ r"""Static analysis of a scenario: spectra, bounds, stability margins and the fi
 predicts without simulating:
 
 * the spectra of the Laplacian :math:`\mathcal{L}_{N+1}` (3) and of the
-  grounded Laplacian :math:`M = L_f + \operatorname{diag}(b)` (NOTES section 3),
+  grounded Laplacian :math:`M = L_f + \operatorname{diag}(b)` (docs/paper-notes.md,
+  "The laws (14)-(15)"),
 * the consensus filter's matrix :math:`F = I + \mathcal{D}_m + \mathcal{L}_m`
   of (35), its Gershgorin interval (37) and Lemma 1's radius (38)
   :math:`\epsilon = \nu\sqrt{m}/(k_c\lambda_{min}(F))`,

@@ -153,7 +153,8 @@ def enclosing_rhs(
     v_vobj: np.ndarray,
     r_dot: np.ndarray | None,
 ) -> np.ndarray:
-    """The right-hand side ``q`` of :math:`MU = q` (NOTES section 3).
+    """The right-hand side ``q`` of :math:`MU = q` (docs/paper-notes.md, "The laws
+    (14)-(15) and the algebraic loop").
 
     Parameters
     ----------

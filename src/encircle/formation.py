@@ -10,7 +10,8 @@ vector of (25), so :math:`R_i = \xi[\cos\Theta_i, \sin\Theta_i]` with
 
 where :math:`\psi_i` is a heading statistic and :math:`s_i` a speed statistic
 of vehicle i's in-neighbours (the target counting as node N+1). Readings
-adopted (NOTES section 4), literal forms available as options:
+adopted (docs/paper-notes.md, "The speed-adaptive positions (25)-(26)"), literal
+forms available as options:
 
 * ``heading_rule = "mean"``: :math:`\psi_i` is the circular mean of the
   neighbours' headings (``"sum"``: their sum, the literal (26));

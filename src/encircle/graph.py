@@ -14,7 +14,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -27,9 +27,30 @@ if TYPE_CHECKING:
 else:
     sp = LazyModule("scipy.sparse")
 
-__all__ = ["TARGET", "Graph", "edge_arrays", "reached_from_target"]
+__all__ = ["TARGET", "Csr", "Graph", "csr", "edge_arrays", "reached_from_target"]
 
 TARGET = "target"
+
+
+class Csr(NamedTuple):
+    """A sparse matrix by compressed rows: row i's entries are ``e in [ptr[i], ptr[i+1])``.
+
+    The form the compiled kernels read the run's operators in, and the one that numbers a
+    changing team's links (:func:`encircle.plan.link_count`).
+    """
+
+    ptr: np.ndarray  # (rows + 1,) int64
+    idx: np.ndarray  # (nnz,) int64: column of entry e, increasing within a row (in the
+    #                  scenario's numbering: a renumbered run keeps each row's order)
+    dat: np.ndarray  # (nnz,) float64: value of entry e
+
+
+def csr(mat: Any) -> Csr:
+    """A SciPy sparse (or dense) matrix as a :class:`Csr` with sorted columns."""
+    a = sp.csr_array(mat)
+    a.sort_indices()
+    return Csr(a.indptr.astype(np.int64), a.indices.astype(np.int64), a.data.astype(float))
+
 
 Node = int | str
 

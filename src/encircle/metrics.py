@@ -1,4 +1,4 @@
-r"""Control objectives C1-C3 as error signals and summary metrics (NOTES section 7).
+r"""Control objectives C1-C3 as error signals and summary metrics (the paper's Section II).
 
 * C1 :math:`e^{rad}_i = \|r_{vv,i} - r_{vobj}\| - \xi`;
 * C2 :math:`e^{sp}_i = \operatorname{wrap}(\phi_{i+1} - \phi_i - (a_{i+1} - a_i))`,

@@ -37,10 +37,12 @@ from .errors import InputError, ScenarioError, UnstableSettingError
 from .filters import FilterOperators
 from .formation import FormationParams, adaptive_angle, circle_positions, heading_statistic
 from .layout import ANGLE, CHANNELS, ESTIMATE_VARS, FILT, POSE, VEHICLE_VARS
+from .metrics import SETTLE_FRACTION
 from .noise import draw_noise, noise_factor
+from .safety import SafetyConstants, sampled_distances, sampled_form
 from .scenario import Region, Scenario
 from .targets import Target, TargetState
-from .teams import Epoch, bernoulli_links, markov_links
+from .teams import Epoch, bernoulli_links, markov_links, respace_profile
 from .vehicles import VehicleParams
 
 if TYPE_CHECKING:
@@ -66,7 +68,9 @@ __all__ = [
     "link_instants",
     "make_plan",
     "memory_limit",
+    "respace_columns",
     "safe_poses",
+    "safety_constants",
     "time_grid",
     "trial_rng",
 ]
@@ -372,6 +376,98 @@ def epoch_index(
     step = np.ceil(starts / grid.tick - 1e-9).astype(np.int64) * grid.sub
     k = np.arange(grid.n_steps + 1)
     return (np.searchsorted(step, k, side="right") - 1).astype(np.int64)
+
+
+def respace_columns(
+    plan: Plan, times: np.ndarray, epochs: Sequence[Epoch] | None = None
+) -> np.ndarray:
+    r"""The re-spaced circle (16) on ``times``: columns ``4 i + (0 .. 3)`` are
+    :math:`R_i = \xi [\cos a_i, \sin a_i]` and :math:`\dot R_i = \xi \dot a_i
+    [-\sin a_i, \cos a_i]` (:func:`encircle.teams.respace_profile`), shape (n_t, 4 N).
+
+    ``epochs``: the membership to re-space for (default the scenario's epochs; a runtime
+    agent passes the epochs of the membership it has observed)."""
+    sc = plan.scenario
+    eps = sc.epochs if epochs is None else epochs
+    a, a_dot = respace_profile(times, eps, sc.angles, sc.formation.respace_rate)
+    xi = float(plan.formation.radius)
+    c, s = np.cos(a), np.sin(a)
+    cols = np.stack([xi * c, xi * s, -xi * a_dot * s, xi * a_dot * c], axis=2)
+    return cols.reshape(times.size, 4 * plan.n)
+
+
+# ------------------------------------------------------------ safety filter
+#: The safety phases loop over every pair up to this many vehicles, use a cell list beyond.
+PAIR_LOOP_LIMIT = 64
+#: A deadlock: a vehicle held by the filter, away from its circle (|C1| above the settling
+#: threshold) and moving relative to the target slower than STALL_FRACTION k_min |C1|
+#: (a tenth of what the nominal law asks), for DEADLOCK_WINDOW seconds.
+DEADLOCK_WINDOW = 5.0
+STALL_FRACTION = 0.1
+#: The deadlock escape (encircle.safety.escape_update) starts after ESCAPE_AFTER seconds
+#: of stalled commands: a vehicle held although its nominal input asks for at least
+#: k_min times the settling threshold (what the law asks at that error) relative to the
+#: target, and moving slower than STALL_FRACTION of that.
+ESCAPE_AFTER = 1.0
+
+
+def safety_constants(plan: Plan, exact: bool) -> SafetyConstants:
+    r"""The safety filter's constants of a run, the kernels' and a runtime agent's: the
+    scenario's distances (exact mode), or their sampled forms.
+
+    Sampled mode: the speed caps, the gain and the pair and target distances are those
+    of :func:`encircle.safety.sampled_form` (:math:`\kappa = 1`, :math:`\gamma = 1 / T_s`;
+    the caps :data:`encircle.safety.SAMPLED_STEP` and :data:`encircle.safety.SAMPLED_TURN`
+    when a limit is unset), with :math:`\varepsilon_0` the target's largest departure
+    from its tangent line over a hold (:meth:`encircle.targets.Target.hold_departure`),
+    the numbers :meth:`encircle.scenario.Scenario.safety_feasibility` checks the circle
+    with; each obstacle's radius (plus the margin) is tightened by :math:`\varepsilon`
+    (:func:`encircle.safety.sampled_distances`).
+    """
+    sc = plan.scenario
+    lim = sc.safety_limits
+    v = plan.vehicle
+    obs = np.array([[*o.center, o.radius + lim.margin] for o in sc.obstacles], dtype=float)
+    obs = obs.reshape(-1, 3)
+    d_pair, d_target, gamma = lim.distance, lim.target_distance, lim.gamma
+    settle = SETTLE_FRACTION * float(plan.formation.radius)
+    vcap = math.inf if v.v_max is None else float(v.v_max)
+    wcap = math.inf if v.omega_max is None else float(v.omega_max)
+    if not exact and sc.safety.enabled:
+        period = sc.sample_period
+        form = sampled_form(
+            lim.distance,
+            lim.target_distance,
+            math.hypot(v.alpha, v.beta),
+            period,
+            v.v_max,
+            v.omega_max,
+            plan.target.hold_departure(sc.duration, period, sc.dt),
+        )
+        vcap, wcap, gamma = form.v_cap, form.omega_cap, form.gamma
+        d_pair, d_target = form.distance, form.target_distance
+        for o in range(len(obs)):
+            obs[o, 2] = sampled_distances(float(obs[o, 2]), form.deviation, 1.0)[1]
+    return SafetyConstants(
+        on=int(sc.safety.enabled),
+        bodies=int(sc.safety.body_metrics),
+        coll2=(2.0 * lim.robot_radius) ** 2,
+        d_pair=float(d_pair),
+        d_target=float(d_target),
+        gamma=float(gamma),
+        sensing2=float(lim.sensing_radius) ** 2,
+        grid=int(plan.n > PAIR_LOOP_LIMIT),
+        cell=float(lim.sensing_radius),
+        obs=np.ascontiguousarray(obs),
+        vcap=vcap,
+        wcap=wcap,
+        stall_speed=STALL_FRACTION * float(np.min(plan.law.gains)) * settle,
+        stall_error=settle,
+        stall_steps=max(1, round(DEADLOCK_WINDOW / sc.dt)),
+        escape=int(sc.safety.escape),
+        demand=float(np.min(plan.law.gains)) * settle,
+        escape_steps=max(1, round(ESCAPE_AFTER / (sc.dt if exact else sc.sample_period))),
+    )
 
 
 #: Most poses a trial may redraw to start inside the safe set before the region is refused.

@@ -33,7 +33,7 @@ the verdict says so.
 The analysis part formats the scenario's :class:`~encircle.Analysis`: the
 Gershgorin interval (37), the bound (38) next to the filter error of a
 noise-free rerun, and the sampled controller's spectral radius and largest
-stable period (NOTES section 3).
+stable period (docs/paper-notes.md, "The sampled controller").
 """
 
 from __future__ import annotations
@@ -298,8 +298,8 @@ def analysis_rows(
     the target's largest speed over the run, and (``noise_free``) the measured
     filter error of a noise-free rerun. Controller: spectral radius of the
     sampled loop's tick-to-tick map at ``sample_period`` and the largest stable
-    period (NOTES section 3); for an exact-mode scenario these describe a
-    digital controller at that period, for reference.
+    period (docs/paper-notes.md, "The sampled controller"); for an exact-mode scenario
+    these describe a digital controller at that period, for reference.
     """
     a = analysis if analysis is not None else analyze(scenario)
     rows: list[tuple[str, str]] = [("leaders", ", ".join(str(i) for i in a.leaders))]

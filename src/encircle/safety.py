@@ -44,9 +44,9 @@ rates in rad/s, periods in s, barrier gains :math:`\gamma` in 1/s.
 from __future__ import annotations
 
 import math
+from functools import cache
 from typing import Any, NamedTuple
 
-import numba
 import numpy as np
 
 from .errors import ScenarioError
@@ -57,6 +57,7 @@ __all__ = [
     "SAMPLED_STEP",
     "SAMPLED_TURN",
     "UNCHANGED",
+    "SafetyConstants",
     "SampledForm",
     "arc_deviation_bound",
     "check_distance",
@@ -73,11 +74,40 @@ __all__ = [
     "sampled_distances",
     "sampled_form",
     "solve_qp2",
-    "solve_qp2_compiled",
+    "solve_qp2_compiled",  # noqa: F822 (made on first use: __getattr__)
     "speed_halfplanes",
     "target_halfplane",
     "team_deviation_bound",
 ]
+
+
+class SafetyConstants(NamedTuple):
+    """The safety filter's constants of a run, the kernels' and a runtime agent's
+    (:func:`encircle.plan.safety_constants`), and those of the body metrics.
+
+    Distances are those the half-planes use: the scenario's in exact mode, tightened
+    by the arc bound (:func:`sampled_distances`) in sampled mode.
+    """
+
+    on: int  # filter the inputs
+    bodies: int  # compute the body metrics (smallest separations, overlapping pairs)
+    coll2: float  # (2 rho)^2: body centres closer than 2 rho overlap, m^2
+    d_pair: float  # point distance of the pair half-planes, m
+    d_target: float  # point distance of the target half-plane, m
+    gamma: float  # barrier gain (kappa / T_s in sampled mode), 1/s
+    sensing2: float  # squared sensing radius, m^2
+    grid: int  # 1: neighbours by a cell list (large teams), 0: by a loop over all pairs
+    cell: float  # side of the cells (the sensing radius), m
+    obs: np.ndarray  # (K, 3) obstacles [cx, cy, radius + margin, tightened], m
+    vcap: float  # |v| limit of the QP: v_max, or in sampled mode a cap when unset, m/s
+    wcap: float  # |omega| limit of the QP likewise, rad/s
+    stall_speed: float  # a vehicle slower than this relative to the target stalls, m/s
+    stall_error: float  # ... while its |C1| exceeds this, m
+    stall_steps: int  # steps of a stall that make a deadlock
+    escape: int  # 1: the deadlock escape of escape_update
+    demand: float  # a nominal input this fast relative to the target asks for motion, m/s
+    escape_steps: int  # consecutive stalled commands (steps, or ticks) that start an escape
+
 
 #: :func:`solve_qp2` status: the nominal input satisfies every half-plane and is returned as is.
 UNCHANGED = 0
@@ -564,14 +594,27 @@ def solve_qp2(u_nom: np.ndarray, a: np.ndarray, b: np.ndarray, m: int) -> tuple[
     return 0.0, 0.0, INFEASIBLE
 
 
-#: :func:`solve_qp2` compiled by numba (no reference counting, cached on disk): the same
-#: arithmetic, the same results to the last bit.
-# ``_nrt`` is a real but undocumented njit option (numba's stubs do not list it).
-solve_qp2_compiled = numba.njit(cache=True, nogil=True, _nrt=False)(solve_qp2)  # type: ignore[call-overload]
+@cache
+def _compiled() -> tuple[Any, Any]:
+    """:func:`solve_qp2` and the cell list's pair search compiled by numba (cached on disk),
+    made on first use: every scenario imports this module, and a process that never
+    filters (a runtime agent without the filter) then loads no numba."""
+    import numba
+
+    # ``_nrt`` is a real but undocumented njit option (numba's stubs do not list it).
+    qp = numba.njit(cache=True, nogil=True, _nrt=False)(solve_qp2)  # type: ignore[call-overload]
+    return qp, numba.njit(cache=True, nogil=True)(_hash_grid_pairs)
+
+
+def __getattr__(name: str) -> Any:
+    """``solve_qp2_compiled``: :func:`solve_qp2` compiled by numba (no reference counting,
+    cached on disk), the same arithmetic, the same results to the last bit."""
+    if name == "solve_qp2_compiled":
+        return _compiled()[0]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # ------------------------------------------------------------------ cell list
-@numba.njit(cache=True, nogil=True)
 def _hash_grid_pairs(points: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
     n = points.shape[0]
     if n < 2:
@@ -693,7 +736,7 @@ def neighbour_pairs(points: np.ndarray, radius: float) -> tuple[np.ndarray, np.n
         raise ValueError("points: got non-finite values, expected finite positions")
     if len(pts) and float(np.ptp(pts, axis=0).max()) > 1e15 * radius:
         raise ValueError("points: spread over more than 1e15 radii, expected a bounded team")
-    return _hash_grid_pairs(pts, float(radius))
+    return _compiled()[1](pts, float(radius))
 
 
 # ------------------------------------------------------------------ the team filter
@@ -833,7 +876,7 @@ def filter_inputs(
             k += 1
         if headings is not None:
             k = speed_halfplanes(float(headings[i]), alpha, beta, v_max, omega_max, a, b, k)
-        ux, uy, st = solve_qp2_compiled(u_i, a, b, k)
+        ux, uy, st = _compiled()[0](u_i, a, b, k)
         out[i, 0] = ux
         out[i, 1] = uy
         status[i] = st

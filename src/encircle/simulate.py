@@ -11,7 +11,8 @@ Two modes (``scenario.mode``):
     classical fourth-order Runge-Kutta with fixed step ``dt``. Measurements
     are held over each step.
 ``"sampled"``
-    The digital controller of period ``sample_period`` (NOTES section 3):
+    The digital controller of period ``sample_period`` (docs/paper-notes.md, "The
+    sampled controller"):
     at each tick the inputs use current positions and the neighbours' inputs
     of the previous tick, :math:`[v, \omega] = B^{-1}u` is held and the
     unicycle drives exact arcs in between; the filter is its Euler form. The

@@ -57,7 +57,7 @@ REDUCE_LIMIT = 1.6e6
 CANCEL = 2.0**-45
 
 
-def reduce_half_pi(x):  # type: ignore[no-untyped-def]
+def reduce_half_pi(x):
     """(n, y0, y1) with x = n pi/2 + y0 + y1 for |x| < :data:`REDUCE_LIMIT` (float or array)."""
     fn = np.floor(x * INVPIO2 + 0.5)
     t = x - fn * PIO2_1
@@ -69,7 +69,7 @@ def reduce_half_pi(x):  # type: ignore[no-untyped-def]
     return fn, y0, y1
 
 
-def kernel_sin_cos(fn, y0, y1):  # type: ignore[no-untyped-def]
+def kernel_sin_cos(fn, y0, y1):
     """(sin x, cos x) from :func:`reduce_half_pi`'s (n, y0, y1): fdlibm's kernels, in its
     evaluation order, then the quadrant n mod 4 by exact multiplications by 0 and +-1."""
     z = y0 * y0
@@ -91,7 +91,7 @@ def kernel_sin_cos(fn, y0, y1):  # type: ignore[no-untyped-def]
     return s, c
 
 
-def library(x, y0):  # type: ignore[no-untyped-def]
+def library(x, y0):
     """Where :func:`sincos` takes the C library's values instead (see the module's text)."""
     return ~((np.abs(x) < REDUCE_LIMIT) & (np.abs(y0) >= CANCEL * np.abs(x)))
 

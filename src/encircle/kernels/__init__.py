@@ -62,7 +62,7 @@ phase (:mod:`.phases`)          computes
                                 speed-adaptive formation (25)-(26) through its low-pass
                                 states; :math:`\hat r_i = r_{vv,i} - R_i`
 ``law_rhs``                     :math:`q_i` of :math:`MU = q`, the stacked laws (14)-(15)
-                                (NOTES section 3)
+                                (docs/paper-notes.md, "The laws (14)-(15)")
 ``dense_solve``                 exact mode, small teams: :math:`U = M^{-1} q` in closed
                                 form, :math:`U = \dot R - (M^{-1} K M)\hat r + (M^{-1}
                                 B) c` (:math:`-k\hat r` for a common gain), no

@@ -21,12 +21,14 @@ _HERE = Path(__file__).resolve().parent
 
 
 def _source_stamp() -> bytes | None:
-    """A hash of every kernels module and of the layouts, safety blocks and sine-cosine
-    arithmetic they compile in (None: no sources)."""
+    """A hash of every kernels module and of what they compile in: the layouts, the sparse
+    matrices' named tuple (``graph``), the safety blocks and constants, and the sine-cosine
+    arithmetic (None: no sources)."""
     h = hashlib.sha256()
     try:
         for path in (
             *sorted(_HERE.glob("*.py")),
+            _HERE.parent / "graph.py",
             _HERE.parent / "layout.py",
             _HERE.parent / "safety.py",
             _HERE.parent / "trig.py",

@@ -97,13 +97,13 @@ _HY = 19349663
 
 
 @jit(forceinline=True)
-def _bucket(gx, gy, mask):  # type: ignore[no-untyped-def]
+def _bucket(gx, gy, mask):
     """Hash bucket of cell (gx, gy)."""
     return ((gx * _HX) ^ (gy * _HY)) & mask
 
 
 @jit(forceinline=True)
-def _block_cell(i, ox, oy, cx, cy, start, mask):  # type: ignore[no-untyped-def]
+def _block_cell(i, ox, oy, cx, cy, start, mask):
     """The cell (gx, gy) at offset (ox, oy) from vehicle i's and the range [e0, e1) of
     ``order`` holding its bucket's points (other cells' points may share the bucket)."""
     gx = cx[i] + ox
@@ -113,7 +113,7 @@ def _block_cell(i, ox, oy, cx, cy, start, mask):  # type: ignore[no-untyped-def]
 
 
 @jit()
-def bin_points(xs, ys, cell, cx, cy, start, fill, order):  # type: ignore[no-untyped-def]
+def bin_points(xs, ys, cell, cx, cy, start, fill, order):
     """Bin the points (xs[i], ys[i]) into cells of side ``cell`` (m) by a counting sort.
 
     Writes the cell coordinates ``cx, cy`` (N,) (from the lowest point, so they are
@@ -145,7 +145,7 @@ def bin_points(xs, ys, cell, cx, cy, start, fill, order):  # type: ignore[no-unt
 
 
 @jit(forceinline=True)
-def _pair_key(i, j, n, hits, count):  # type: ignore[no-untyped-def]
+def _pair_key(i, j, n, hits, count):
     """Insert the pair i < j into the open-addressing set ``hits``; 1 if it is new, else 0.
 
     ``count``: the pairs counted so far. Once it reaches half the set's size, every
@@ -170,7 +170,7 @@ def _pair_key(i, j, n, hits, count):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def _close_pair(tr, i, j, st, sf, out, best):  # type: ignore[no-untyped-def]
+def _close_pair(tr, i, j, st, sf, out, best):
     """The squared body distance of i and j; an overlap (< (2 rho)^2) enters the set."""
     dx = st[i, PX] - st[j, PX]
     dy = st[i, PY] - st[j, PY]
@@ -181,7 +181,7 @@ def _close_pair(tr, i, j, st, sf, out, best):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def separations(tr, st, grow, sf, cx, cy, start, fill, order, out):  # type: ignore[no-untyped-def]
+def separations(tr, st, grow, sf, cx, cy, start, fill, order, out):
     """The body metrics at one step: smallest squared body-centre distance (``out.sep``),
     to the target (``out.tdist``), and the overlapping pairs (``out.hits``, ``out.ncoll``).
 
@@ -217,7 +217,7 @@ def separations(tr, st, grow, sf, cx, cy, start, fill, order, out):  # type: ign
 
 
 @jit(forceinline=True)
-def _sensed(i, j, w, sf, a, b, k):  # type: ignore[no-untyped-def]
+def _sensed(i, j, w, sf, a, b, k):
     """Vehicle i's share of the pair condition with j, if j is within the sensing radius."""
     dx = w[VVX, i] - w[VVX, j]
     dy = w[VVY, i] - w[VVY, j]
@@ -230,7 +230,7 @@ def _sensed(i, j, w, sf, a, b, k):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def _apart(w, n, sensing2):  # type: ignore[no-untyped-def]
+def _apart(w, n, sensing2):
     """True if no two of the n virtual points are within the sensing radius (then no
     vehicle has a pair half-plane): one test per pair, the first close pair ends it."""
     for i in range(n):
@@ -243,7 +243,7 @@ def _apart(w, n, sensing2):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def _grid_sensed(i, w, sf, a, b, cx, cy, start, order, mask, cap):  # type: ignore[no-untyped-def]
+def _grid_sensed(i, w, sf, a, b, cx, cy, start, order, mask, cap):
     """Vehicle i's pair half-planes from the cell list, in increasing index of the other
     vehicle, into rows 0, 1, ... of ``a, b``; returns how many, or -1 if more than
     ``cap`` vehicles are sensed.
@@ -283,7 +283,7 @@ def _grid_sensed(i, w, sf, a, b, cx, cy, start, order, mask, cap):  # type: igno
 
 
 @jit(forceinline=True)
-def _merge_sensed(i, n, w, sf, a, b, cx, cy, start, order, mask, cap):  # type: ignore[no-untyped-def]
+def _merge_sensed(i, n, w, sf, a, b, cx, cy, start, order, mask, cap):
     """The first ``cap`` sensed vehicles of the 3 x 3 block by increasing index (a merge
     on the next smallest index; for a team packed beyond the bound of ``build.scratch``)."""
     k = 0
@@ -307,7 +307,7 @@ def _merge_sensed(i, n, w, sf, a, b, cx, cy, start, order, mask, cap):  # type: 
 
 
 @jit()
-def _filter_all(lo, hi, st, w, alpha, beta, sf, a, b, cx, cy, start, order, trow, apart):  # type: ignore[no-untyped-def]
+def _filter_all(lo, hi, st, w, alpha, beta, sf, a, b, cx, cy, start, order, trow, apart):
     """:func:`filter_inputs` of the vehicles lo <= i < hi, every half-plane assembled;
     ``apart``: :func:`_apart` of the virtual points (False with the cell list)."""
     n = st.shape[0]
@@ -364,7 +364,7 @@ def _filter_all(lo, hi, st, w, alpha, beta, sf, a, b, cx, cy, start, order, trow
 
 
 @jit(forceinline=True)
-def _kept(i, w, sf, trow):  # type: ignore[no-untyped-def]
+def _kept(i, w, sf, trow):
     """Whether vehicle i's nominal input satisfies its target and obstacle half-planes
     (the same numbers and the same exact test as :func:`_filter_all`)."""
     ux = w[UX, i]
@@ -384,7 +384,7 @@ def _kept(i, w, sf, trow):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def filter_inputs(lo, hi, st, w, alpha, beta, sf, a, b, cx, cy, start, order, trow):  # type: ignore[no-untyped-def]
+def filter_inputs(lo, hi, st, w, alpha, beta, sf, a, b, cx, cy, start, order, trow):
     """The filtered inputs of the vehicles lo <= i < hi into ``w[UX], w[UY]``, status ``w[SST]``.
 
     Reads every vehicle's virtual point ``w[VVX], w[VVY]`` (binned by
@@ -421,7 +421,7 @@ def filter_inputs(lo, hi, st, w, alpha, beta, sf, a, b, cx, cy, start, order, tr
 
 
 @jit(forceinline=True)
-def escape_step(lo, hi, w, sf, trow):  # type: ignore[no-untyped-def]
+def escape_step(lo, hi, w, sf, trow):
     """The deadlock escape's update of vehicles lo <= i < hi after a command (once a step,
     or a tick; :func:`encircle.safety.escape_update`); returns how many vehicles started
     or ended an escape. Reads the nominal, filtered input and status the filter left in
@@ -444,7 +444,7 @@ def escape_step(lo, hi, w, sf, trow):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def count_infeasible(tr, w, out):  # type: ignore[no-untyped-def]
+def count_infeasible(tr, w, out):
     """Add the vehicles whose last solve was infeasible to ``out.infeas[tr]``."""
     c = 0
     for i in range(w.shape[1]):
@@ -454,7 +454,7 @@ def count_infeasible(tr, w, out):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def deadlocks(tr, w, sf, trow, out):  # type: ignore[no-untyped-def]
+def deadlocks(tr, w, sf, trow, out):
     r"""Stall counters of the vehicles at one step, and the deadlocks they reach.
 
     Vehicle i stalls while the filter changed its input (``w[SST]``), its C1 error

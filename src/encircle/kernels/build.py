@@ -3,18 +3,24 @@ r"""The kernels' inputs from a :class:`~encircle.plan.Plan`: constants, tables a
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .._lazy import LazyModule
+from ..graph import Csr, csr
 from ..layout import CHANNELS, ESTIMATE_VARS, VEHICLE_VARS
 from ..metrics import SETTLE_FRACTION, filter_window, final_window
-from ..plan import Plan, TimeGrid, epoch_index, link_count, time_grid
-from ..safety import sampled_distances, sampled_form
+from ..plan import (
+    Plan,
+    TimeGrid,
+    epoch_index,
+    link_count,
+    respace_columns,
+    safety_constants,
+    time_grid,
+)
 from ..targets import TargetState, virtual_target
-from ..teams import Epoch, respace_profile
 from ..tracking import STATE, tracking_gains
 from . import iterative as itr
 from ._jit import jit
@@ -40,14 +46,12 @@ from .structures import (
     TTH,
     TVX,
     TVY,
-    Csr,
     Features,
     Filter,
     Formation,
     Law,
     Model,
     Outputs,
-    Safety,
     Scratch,
     Solver,
     Teams,
@@ -70,7 +74,6 @@ __all__ = [
     "outputs",
     "renumbered",
     "renumbering",
-    "safety",
     "scratch",
     "target_table",
     "teams",
@@ -88,35 +91,16 @@ SPARSE_LU_LIMIT = 2000
 #: that order, fill included) has at most this many entries per entry of M: a ring or
 #: a chain of clusters keeps its small factors.
 ENVELOPE_LIMIT = 20
-#: The safety phases loop over every pair up to this many vehicles, use a cell list beyond.
-PAIR_LOOP_LIMIT = 64
-#: A deadlock: a vehicle held by the filter, away from its circle (|C1| above the settling
-#: threshold) and moving relative to the target slower than STALL_FRACTION k_min |C1|
-#: (a tenth of what the nominal law asks), for DEADLOCK_WINDOW seconds.
-DEADLOCK_WINDOW = 5.0
-STALL_FRACTION = 0.1
-#: The deadlock escape (encircle.safety.escape_update) starts after ESCAPE_AFTER seconds
-#: of stalled commands: a vehicle held although its nominal input asks for at least
-#: k_min times the settling threshold (what the law asks at that error) relative to the
-#: target, and moving slower than STALL_FRACTION of that.
-ESCAPE_AFTER = 1.0
 
 
 # --------------------------------------------------------------- operators
-def csr(mat: Any) -> Csr:
-    """A SciPy sparse matrix as a :class:`Csr` with sorted columns."""
-    a = sp.csr_array(mat)
-    a.sort_indices()
-    return Csr(a.indptr.astype(np.int64), a.indices.astype(np.int64), a.data.astype(float))
-
-
 def empty_csr() -> Csr:
     """A placeholder for factors a run does not use (one compiled type for all runs)."""
     return Csr(np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), np.zeros(1))
 
 
 @jit(_nrt=True)
-def topological_order(n, ptr, idx):  # type: ignore[no-untyped-def]
+def topological_order(n, ptr, idx):
     """Kahn's order of the vehicles (each after all its in-neighbours); shorter if cyclic.
 
     ``ptr`` (n + 1,), ``idx`` (nnz,): the CSR pattern of the vehicles' adjacency,
@@ -279,10 +263,11 @@ def no_solver() -> Solver:
 def closed_form_inputs(graph: Any, law: Any, lead: np.ndarray, solver: Solver) -> Solver:
     r"""The dense exact solve's operators: U = M^-1 q in closed form.
 
-    With q = -K M r_hat + B c + M R' (NOTES section 3), c_p = r_vobj,p' + k_i r_vobj,p on
-    leader p = vehicle i, the solve is U = R' - (M^-1 K M) r_hat + (M^-1 B) c: with a
-    common gain k, M^-1 K M = k I. ``lead_w`` holds M^-1 B on the leaders' columns (N, m),
-    ``mkm`` M^-1 K M when the gains differ; ``solver`` the placeholder group.
+    With q = -K M r_hat + B c + M R' (docs/paper-notes.md, "The laws (14)-(15)"),
+    c_p = r_vobj,p' + k_i r_vobj,p on leader p = vehicle i, the solve is
+    U = R' - (M^-1 K M) r_hat + (M^-1 B) c: with a common gain k, M^-1 K M = k I.
+    ``lead_w`` holds M^-1 B on the leaders' columns (N, m), ``mkm`` M^-1 K M when the
+    gains differ; ``solver`` the placeholder group.
     """
     m = graph.grounded_laplacian.toarray()
     minv = np.linalg.inv(m)
@@ -399,7 +384,7 @@ def _model(plan: Plan, exact: bool) -> Model:
         solver=solver,
         L=lower,
         U=upper,
-        safety=safety(plan, exact),
+        safety=safety_constants(plan, exact),
         teams=teams(plan, time_grid(sc)),
     )
 
@@ -570,64 +555,6 @@ def estimated(plan: Plan) -> bool:
     return plan.scenario.filter.target_velocity == "estimated"
 
 
-def safety(plan: Plan, exact: bool) -> Safety:
-    r"""The safety group: the scenario's distances (exact mode), or their sampled forms.
-
-    Sampled mode: the speed caps, the gain and the pair and target distances are those
-    of :func:`encircle.safety.sampled_form` (:math:`\kappa = 1`, :math:`\gamma = 1 / T_s`;
-    the caps :data:`encircle.safety.SAMPLED_STEP` and :data:`encircle.safety.SAMPLED_TURN`
-    when a limit is unset), with :math:`\varepsilon_0` the target's largest departure
-    from its tangent line over a hold (:meth:`encircle.targets.Target.hold_departure`),
-    the numbers :meth:`encircle.scenario.Scenario.safety_feasibility` checks the circle
-    with; each obstacle's radius (plus the margin) is tightened by :math:`\varepsilon`
-    (:func:`encircle.safety.sampled_distances`).
-    """
-    sc = plan.scenario
-    lim = sc.safety_limits
-    v = plan.vehicle
-    obs = np.array([[*o.center, o.radius + lim.margin] for o in sc.obstacles], dtype=float)
-    obs = obs.reshape(-1, 3)
-    d_pair, d_target, gamma = lim.distance, lim.target_distance, lim.gamma
-    settle = SETTLE_FRACTION * float(plan.formation.radius)
-    vcap = math.inf if v.v_max is None else float(v.v_max)
-    wcap = math.inf if v.omega_max is None else float(v.omega_max)
-    if not exact and sc.safety.enabled:
-        period = sc.sample_period
-        form = sampled_form(
-            lim.distance,
-            lim.target_distance,
-            math.hypot(v.alpha, v.beta),
-            period,
-            v.v_max,
-            v.omega_max,
-            plan.target.hold_departure(sc.duration, period, sc.dt),
-        )
-        vcap, wcap, gamma = form.v_cap, form.omega_cap, form.gamma
-        d_pair, d_target = form.distance, form.target_distance
-        for o in range(len(obs)):
-            obs[o, 2] = sampled_distances(float(obs[o, 2]), form.deviation, 1.0)[1]
-    return Safety(
-        on=int(sc.safety.enabled),
-        bodies=int(sc.safety.body_metrics),
-        coll2=(2.0 * lim.robot_radius) ** 2,
-        d_pair=float(d_pair),
-        d_target=float(d_target),
-        gamma=float(gamma),
-        sensing2=float(lim.sensing_radius) ** 2,
-        grid=int(plan.n > PAIR_LOOP_LIMIT),
-        cell=float(lim.sensing_radius),
-        obs=np.ascontiguousarray(obs),
-        vcap=vcap,
-        wcap=wcap,
-        stall_speed=STALL_FRACTION * float(np.min(plan.law.gains)) * settle,
-        stall_error=settle,
-        stall_steps=max(1, round(DEADLOCK_WINDOW / sc.dt)),
-        escape=int(sc.safety.escape),
-        demand=float(np.min(plan.law.gains)) * settle,
-        escape_steps=max(1, round(ESCAPE_AFTER / (sc.dt if exact else sc.sample_period))),
-    )
-
-
 def _buckets(n: int) -> int:
     """Hash buckets of the cell list: the power of two of at least 2 N."""
     return 1 << max(1, (2 * n - 1).bit_length())
@@ -784,24 +711,6 @@ def timeline(plan: Plan, grid: TimeGrid, exact: bool) -> tuple[Timeline, TargetS
             est_vvar=np.ascontiguousarray(gains.velocity_variance),
         )
     return tl, steps
-
-
-def respace_columns(
-    plan: Plan, times: np.ndarray, epochs: Sequence[Epoch] | None = None
-) -> np.ndarray:
-    r"""The re-spaced circle (16) on ``times``: columns ``4 i + (0 .. 3)`` are
-    :math:`R_i = \xi [\cos a_i, \sin a_i]` and :math:`\dot R_i = \xi \dot a_i
-    [-\sin a_i, \cos a_i]` (:func:`encircle.teams.respace_profile`), shape (n_t, 4 N).
-
-    ``epochs``: the membership to re-space for (default the scenario's epochs; a runtime
-    agent passes the epochs of the membership it has observed)."""
-    sc = plan.scenario
-    eps = sc.epochs if epochs is None else epochs
-    a, a_dot = respace_profile(times, eps, sc.angles, sc.formation.respace_rate)
-    xi = float(plan.formation.radius)
-    c, s = np.cos(a), np.sin(a)
-    cols = np.stack([xi * c, xi * s, -xi * a_dot * s, xi * a_dot * c], axis=2)
-    return cols.reshape(times.size, 4 * plan.n)
 
 
 # ------------------------------------------------------------------ arrays

@@ -119,7 +119,7 @@ NKST = 6
 
 # ------------------------------------------------------------------ the kernel
 @jit(forceinline=True)
-def _matvec(solver, x, y):  # type: ignore[no-untyped-def]
+def _matvec(solver, x, y):
     """y = M x in the solve's numbering (M: ``solver.mptr``, ``midx``, ``mdat``)."""
     for i in range(x.size):
         acc = 0j
@@ -129,7 +129,7 @@ def _matvec(solver, x, y):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def _lower(solver, v):  # type: ignore[no-untyped-def]
+def _lower(solver, v):
     """v <- (D + E)^-1 v in place (forward substitution; E the strict lower part of M)."""
     for i in range(v.size):
         acc = v[i]
@@ -139,7 +139,7 @@ def _lower(solver, v):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def _upper(solver, v):  # type: ignore[no-untyped-def]
+def _upper(solver, v):
     """v <- (D + F)^-1 v in place (backward substitution; F the strict upper part of M)."""
     for i in range(v.size - 1, -1, -1):
         acc = v[i]
@@ -149,7 +149,7 @@ def _upper(solver, v):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def _operator(solver, v, out, tmp):  # type: ignore[no-untyped-def]
+def _operator(solver, v, out, tmp):
     """out = (D + E)^-1 M (D + F)^-1 D v by Eisenstat's trick, one pass over M's entries.
 
     With M = (D + E) + (D + F) - D: t = (D + F)^-1 D v, out = t + (D + E)^-1 D (v - t);
@@ -173,7 +173,7 @@ def _operator(solver, v, out, tmp):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def _norm(v):  # type: ignore[no-untyped-def]
+def _norm(v):
     """The planar norm (sum_i |v_i|^2)^(1/2), summed in vehicle order."""
     acc = 0.0
     for i in range(v.size):
@@ -182,7 +182,7 @@ def _norm(v):  # type: ignore[no-untyped-def]
 
 
 @jit()
-def iterative_solve(w, solver, kv, kh, kst):  # type: ignore[no-untyped-def]
+def iterative_solve(w, solver, kv, kh, kst):
     """U = M^-1 q into ``w[UX], w[UY]`` by GMRES(m) on :func:`_operator` (every vehicle).
 
     Sequential, and its sums in a fixed order, so that both schedules and any thread
@@ -318,7 +318,7 @@ def iterative_solve(w, solver, kv, kh, kst):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def _predict(kv, m, stage, later):  # type: ignore[no-untyped-def]
+def _predict(kv, m, stage, later):
     """The start of RK4 stage ``stage`` (0 ... 3) from the earlier stages' solutions.
 
     Stages 1 and 4 of a step are at t, stages 2 and 3 at t + dt/2, stage 4 at t + dt:

@@ -184,7 +184,7 @@ def wrap(a: float) -> float:
 
 
 @jit(forceinline=True)
-def neighbour_sums(i, w, adj, rx, ry):  # type: ignore[no-untyped-def]
+def neighbour_sums(i, w, adj, rx, ry):
     """sum_j a_ij (w[rx, j], w[ry, j]) over the in-neighbours j of vehicle i.
 
     The unweighted neighbour sums of q (14)-(15), of the sampled law and of the
@@ -202,7 +202,7 @@ def neighbour_sums(i, w, adj, rx, ry):  # type: ignore[no-untyped-def]
 
 # --------------------------------------------------------------- the command
 @jit(forceinline=True)
-def heading(i, st, w, turn):  # type: ignore[no-untyped-def]
+def heading(i, st, w, turn):
     """(cos theta_i, sin theta_i) of vehicle i's heading in ``st``, as ``turn`` says
     (:data:`.structures.HEAD_PLAIN` ...): :func:`.trig.sincos` (``HEAD_PLAIN``); at an
     exact step's first stage, sincos (``HEAD_ANCHOR``) or the last step's ``w[C0], w[S0]``
@@ -229,7 +229,7 @@ def heading(i, st, w, turn):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def headings(lo, hi, st, w, turn):  # type: ignore[no-untyped-def]
+def headings(lo, hi, st, w, turn):
     """Every vehicle's :func:`heading` into ``w[C], w[S]`` (and ``w[C0], w[S0]`` where it
     keeps them), to the bit, in two passes.
 
@@ -279,7 +279,7 @@ def headings(lo, hi, st, w, turn):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def virtual_points(lo, hi, st, w, law, turn):  # type: ignore[no-untyped-def]
+def virtual_points(lo, hi, st, w, law, turn):
     """Heading cosine and sine (:func:`headings`, ``turn`` as there), and the virtual point
     r_vv,i = r_i + Rot(theta_i) r_d (6). Writes ``w[C], w[S], w[VVX], w[VVY]``."""
     headings(lo, hi, st, w, turn)
@@ -291,7 +291,7 @@ def virtual_points(lo, hi, st, w, law, turn):  # type: ignore[no-untyped-def]
 
 
 @jit(inline="always")
-def enclosing_positions(lo, hi, st, w, law, adj, fm, tth, tcs, tsn):  # type: ignore[no-untyped-def]
+def enclosing_positions(lo, hi, st, w, law, adj, fm, tth, tcs, tsn):
     """Enclosing position R_i, its rate R_i' and r_hat_i = r_vv,i - R_i.
 
     The fixed circle (16), or the speed-adaptive position (25)-(26) read from the
@@ -346,7 +346,7 @@ def enclosing_positions(lo, hi, st, w, law, adj, fm, tth, tcs, tsn):  # type: ig
 
 
 @jit(forceinline=True)
-def measure(lo, hi, lw, filt, srow, noise, tr, si):  # type: ignore[no-untyped-def]
+def measure(lo, hi, lw, filt, srow, noise, tr, si):
     """Leader p's held measurement r_obj(t_s) + w_p (32) into ``lw[MX], lw[MY]``.
 
     ``srow`` (2,): the target at the sensor instant t_s; ``noise`` (T, S, m, 2): the
@@ -362,7 +362,7 @@ def measure(lo, hi, lw, filt, srow, noise, tr, si):  # type: ignore[no-untyped-d
 
 
 @jit(inline="always")
-def leader_estimates(lo, hi, st, lw, law, filt, F, G, trow, fresh):  # type: ignore[no-untyped-def]
+def leader_estimates(lo, hi, st, lw, law, filt, F, G, trow, fresh):
     """Leader p's filter derivative (35) and its estimate of the virtual target (12).
 
     (35): x_p' = k_c (G r_tilde - F x)_p, from the measurements ``lw[MX], lw[MY]`` and
@@ -439,7 +439,7 @@ def leader_estimates(lo, hi, st, lw, law, filt, F, G, trow, fresh):  # type: ign
 
 
 @jit(forceinline=True)
-def track_target(lo, hi, lw, law, filt, tl, noise, tr, si):  # type: ignore[no-untyped-def]
+def track_target(lo, hi, lw, law, filt, tl, noise, tr, si):
     """Leader p's Kalman filter of the target at sensor sample ``si`` (encircle.tracking).
 
     Sample 0 initialises x = [z_0, 0, 0]; later samples predict x^- = Phi x over the
@@ -490,7 +490,7 @@ def track_target(lo, hi, lw, law, filt, tl, noise, tr, si):  # type: ignore[no-u
 
 
 @jit(forceinline=True)
-def track_samples(lo, hi, k, lw, law, filt, tl, noise, tr):  # type: ignore[no-untyped-def]
+def track_samples(lo, hi, k, lw, law, filt, tl, noise, tr):
     """The sensor samples that arrive at step k, each through :func:`track_target`.
 
     Samples midx[k-1] + 1 ... midx[k] (0 ... midx[0] at k = 0), so that every sample is
@@ -502,7 +502,7 @@ def track_samples(lo, hi, k, lw, law, filt, tl, noise, tr):  # type: ignore[no-u
 
 
 @jit(forceinline=True)
-def consensus_q(i, k, b, vdeg, p, w, lw, nx, ny, rates, deg, rx, ry):  # type: ignore[no-untyped-def]
+def consensus_q(i, k, b, vdeg, p, w, lw, nx, ny, rates, deg, rx, ry):
     """q_i of (14)-(15) from its parts, as (qx, qy):
     b [r_vobj' - k (r_hat_i - r_vobj)] - k (vdeg r_hat_i - sum_j a_ij r_hat_j), plus
     (M R')_i = deg R_i' - sum_j a_ij R_j' when ``rates`` (the formation moves).
@@ -526,8 +526,8 @@ def consensus_q(i, k, b, vdeg, p, w, lw, nx, ny, rates, deg, rx, ry):  # type: i
 
 
 @jit(forceinline=True)
-def law_rhs(lo, hi, w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
-    """q_i of M U = q (14)-(15) (NOTES section 3) into ``w[QX], w[QY]``.
+def law_rhs(lo, hi, w, lw, law, adj, fm):
+    """q_i of M U = q (14)-(15) (docs/paper-notes.md, "The laws (14)-(15)") into ``w[QX], w[QY]``.
 
     q_i = b_i [r_vobj' - k_i (r_hat_i - r_vobj)] - k_i sum_j a_ij (r_hat_i - r_hat_j)
     + (M R')_i, with the leader's own estimate of the virtual target.
@@ -546,7 +546,7 @@ def law_rhs(lo, hi, w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
 
 # -------------------------------------------------------------------- solves
 @jit(forceinline=True)
-def sampled_solve(lo, hi, w, law, adj):  # type: ignore[no-untyped-def]
+def sampled_solve(lo, hi, w, law, adj):
     """The sampled law u_i^k = (q_i^k + sum_j a_ij u_j^(k-1)) / deg_i into ``w[UNX], w[UNY]``.
 
     Reads the neighbours' previous inputs ``w[UX], w[UY]``, so it cannot overwrite
@@ -559,7 +559,7 @@ def sampled_solve(lo, hi, w, law, adj):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def pack_neighbour_values(lo, hi, w, pk):  # type: ignore[no-untyped-def]
+def pack_neighbour_values(lo, hi, w, pk):
     """r_hat_i and u_i^(k-1) of vehicles lo..hi into their row of ``pk`` (N, PACK)."""
     for i in range(lo, hi):
         pk[i, PK_RHX] = w[RHX, i]
@@ -569,7 +569,7 @@ def pack_neighbour_values(lo, hi, w, pk):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def packed_sampled_law(lo, hi, w, lw, law, adj, pk):  # type: ignore[no-untyped-def]
+def packed_sampled_law(lo, hi, w, lw, law, adj, pk):
     """q_i (:func:`law_rhs`) and the sampled law u_i^k (:func:`sampled_solve`) of a fixed
     circle (no rates), with the neighbour sums read from ``pk``
     (:func:`pack_neighbour_values`): one row per link instead of four.
@@ -599,7 +599,7 @@ def packed_sampled_law(lo, hi, w, lw, law, adj, pk):  # type: ignore[no-untyped-
 
 
 @jit(forceinline=True)
-def take_sampled(lo, hi, w):  # type: ignore[no-untyped-def]
+def take_sampled(lo, hi, w):
     """u^k replaces u^(k-1): ``w[UX], w[UY]`` from ``w[UNX], w[UNY]``."""
     for i in range(lo, hi):
         w[UX, i] = w[UNX, i]
@@ -607,7 +607,7 @@ def take_sampled(lo, hi, w):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def leader_terms(i, ux, uy, lw, law, solver):  # type: ignore[no-untyped-def]
+def leader_terms(i, ux, uy, lw, law, solver):
     """(ux, uy) + (M^-1 B c)_i, with c_p = r_vobj,p' + k r_vobj,p of leader p (its gain k)
     in ``lw[CX], lw[CY]`` (:func:`leader_estimates`)."""
     for p in range(law.lead.size):
@@ -617,7 +617,7 @@ def leader_terms(i, ux, uy, lw, law, solver):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def dense_solve(lo, hi, w, lw, law, fm, solver):  # type: ignore[no-untyped-def]
+def dense_solve(lo, hi, w, lw, law, fm, solver):
     r"""Rows lo..hi of U = M^-1 q (14)-(15) in closed form into ``w[UX], w[UY]``.
 
     q = -K M r_hat + B c + M R' with c_p = r_vobj,p' + k_i r_vobj,p on leader p (vehicle
@@ -646,7 +646,7 @@ def dense_solve(lo, hi, w, lw, law, fm, solver):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def fixed_circle_inputs(lo, hi, st, w, lw, law, fm, solver, turn):  # type: ignore[no-untyped-def]
+def fixed_circle_inputs(lo, hi, st, w, lw, law, fm, solver, turn):
     r"""The command of a fixed circle (16) with a common gain k, vehicle by vehicle.
 
     :func:`virtual_points`, :func:`enclosing_positions`, :func:`dense_solve` and
@@ -683,7 +683,7 @@ def fixed_circle_inputs(lo, hi, st, w, lw, law, fm, solver, turn):  # type: igno
 
 
 @jit(forceinline=True)
-def sparse_solve(w, solver, L, U):  # type: ignore[no-untyped-def]
+def sparse_solve(w, solver, L, U):
     """U = M^-1 q from P_r M P_c = L U_f: forward then backward substitution (every vehicle).
 
     Sequential (each row needs the rows before it); uses ``w[TMP0], w[TMP1]``.
@@ -723,7 +723,7 @@ def sparse_solve(w, solver, L, U):  # type: ignore[no-untyped-def]
 
 # ------------------------------------------------------------ vehicle inputs
 @jit(forceinline=True)
-def unicycle_inputs(lo, hi, w, law):  # type: ignore[no-untyped-def]
+def unicycle_inputs(lo, hi, w, law):
     """[v, omega] = B^-1 u (10), then the common saturation scale, into ``w[V], w[OM]``."""
     for i in range(lo, hi):
         w[V, i], w[OM, i] = unicycle(w[C, i], w[S, i], w[UX, i], w[UY, i], law)
@@ -731,7 +731,7 @@ def unicycle_inputs(lo, hi, w, law):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def unicycle(c, s, ux, uy, law):  # type: ignore[no-untyped-def]
+def unicycle(c, s, ux, uy, law):
     """[v, omega] = B^-1 u (10) of one vehicle, from cos and sin of its heading."""
     # Times 1 / alpha (hoisted out of the loops) rather than over alpha: the division's
     # latency sat on the path of every command.
@@ -740,7 +740,7 @@ def unicycle(c, s, ux, uy, law):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def saturate(lo, hi, w, law):  # type: ignore[no-untyped-def]
+def saturate(lo, hi, w, law):
     """The common saturation scale of [v, omega] (``w[V], w[OM]``) under the limits."""
     # A pass of its own: inside the loop of [v, omega] the compiler computes both
     # quotients of the saturation on every vehicle, saturated or not.
@@ -758,7 +758,7 @@ def saturate(lo, hi, w, law):  # type: ignore[no-untyped-def]
 
 
 @jit(inline="always")
-def speed_statistic(lo, hi, st, w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
+def speed_statistic(lo, hi, st, w, lw, law, adj, fm):
     """Drive (s_i - s_bar_i) / tau of the low-pass speed state, s_i of (25), into ``w[DSPD]``.
 
     s_i: the mean (or sum) of the in-neighbours' speeds ||u_j|| (or of their speed
@@ -782,7 +782,7 @@ def speed_statistic(lo, hi, st, w, lw, law, adj, fm):  # type: ignore[no-untyped
 
 # --------------------------------------------------------- state evolution
 @jit(forceinline=True)
-def derivative(lo, hi, w, lw, law, fm, filter_on, kout):  # type: ignore[no-untyped-def]
+def derivative(lo, hi, w, lw, law, fm, filter_on, kout):
     """Time derivative of the state under the command in ``w`` (exact mode) into ``kout``.
 
     ``kout`` (N, NCH): the unicycle (4), the filter (35) on leaders, and the low-pass
@@ -808,7 +808,7 @@ def derivative(lo, hi, w, lw, law, fm, filter_on, kout):  # type: ignore[no-unty
 
 
 @jit(forceinline=True)
-def arc(lo, hi, st, w, dt):  # type: ignore[no-untyped-def]
+def arc(lo, hi, st, w, dt):
     """Exact arc of (4) over dt with v, omega held (sampled mode).
 
     The chord has length v dt sin(h)/h along the mid-arc heading theta + h,
@@ -834,7 +834,7 @@ def arc(lo, hi, st, w, dt):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def arc_move(i, st, w, dt, half, sh, ch):  # type: ignore[no-untyped-def]
+def arc_move(i, st, w, dt, half, sh, ch):
     """Vehicle i's arc of :func:`arc`, from its half-angle and that angle's sine and cosine."""
     sinc = sh / half if half != 0.0 else 1.0
     dist = w[V, i] * dt * sinc
@@ -846,7 +846,7 @@ def arc_move(i, st, w, dt, half, sh, ch):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def tick_update(lo, hi, st, w, lw, law, fm, filter_on, period, lp_gain):  # type: ignore[no-untyped-def]
+def tick_update(lo, hi, st, w, lw, law, fm, filter_on, period, lp_gain):
     """Discrete update at a tick (sampled mode) from the previous tick's drives.
 
     The filter's Euler step x_p += T x_p' (35) (``period`` T, s) and the exact
@@ -864,7 +864,7 @@ def tick_update(lo, hi, st, w, lw, law, fm, filter_on, period, lp_gain):  # type
 
 
 @jit(forceinline=True)
-def first_bad(lo, hi, st):  # type: ignore[no-untyped-def]
+def first_bad(lo, hi, st):
     """First vehicle in [lo, hi) whose pose is non-finite or diverged, or -1."""
     for i in range(lo, hi):
         x = st[i, PX]
@@ -879,7 +879,7 @@ def first_bad(lo, hi, st):  # type: ignore[no-untyped-def]
 
 # ------------------------------------------------------- records and metrics
 @jit(forceinline=True)
-def record(lo, hi, tr, j, st, w, lw, law, filter_on, rec):  # type: ignore[no-untyped-def]
+def record(lo, hi, tr, j, st, w, lw, law, filter_on, rec):
     """Record the vehicles at record index j: ``rec`` (T, len(VEHICLE_VARS), n_rec, N).
 
     Every entry of the instant, NaN where a vehicle has no value (a follower's
@@ -915,7 +915,7 @@ def record(lo, hi, tr, j, st, w, lw, law, filter_on, rec):  # type: ignore[no-un
 
 
 @jit(forceinline=True)
-def record_estimates(tr, j, lw, erec):  # type: ignore[no-untyped-def]
+def record_estimates(tr, j, lw, erec):
     """Record the leaders' estimates at record index j: ``erec`` (T, 4, n_rec, m)."""
     for p in range(erec.shape[3]):
         erec[tr, EREC_VX, j, p] = lw[EVX, p]
@@ -925,7 +925,7 @@ def record_estimates(tr, j, lw, erec):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def velocity_errors(tr, k, lw, m, tl, out):  # type: ignore[no-untyped-def]
+def velocity_errors(tr, k, lw, m, tl, out):
     """In the filter-RMSE window, the leaders' squared velocity-estimate errors into
     ``out.vsq``: the sum over the m leaders of |v_hat_p - r_obj'(t_k)|^2."""
     if tl.half[k]:
@@ -939,7 +939,7 @@ def velocity_errors(tr, k, lw, m, tl, out):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def objective_errors(lo, hi, st, w, fm, grow, full):  # type: ignore[no-untyped-def]
+def objective_errors(lo, hi, st, w, fm, grow, full):
     """C1 error into ``w[TMP0]``; if ``full``, the bearing phi_i and the C3 error into
     ``w[TMP1], w[TMP2]`` (needed only in the final window and at ensemble steps).
 
@@ -955,7 +955,7 @@ def objective_errors(lo, hi, st, w, fm, grow, full):  # type: ignore[no-untyped-
 
 
 @jit(forceinline=True)
-def accumulate(lo, hi, tr, k, w, fm, tl, out):  # type: ignore[no-untyped-def]
+def accumulate(lo, hi, tr, k, w, fm, tl, out):
     """C2 error into ``w[SPC]`` (needs every bearing; ``fm.succ``: the next vehicle round
     the circle) and, in the final window, the sums of |C1|, |C2|, |C3| into ``out.acc``."""
     for i in range(lo, hi):
@@ -968,13 +968,13 @@ def accumulate(lo, hi, tr, k, w, fm, tl, out):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def full_metrics_step(k, tl, out):  # type: ignore[no-untyped-def]
+def full_metrics_step(k, tl, out):
     """Whether step k needs bearings and heading errors (final window, ensemble point)."""
     return tl.tail[k] != 0 or k % out.ens_every == 0
 
 
 @jit(inline="always")
-def team_metrics(tr, k, st, w, law, filter_on, tl, out):  # type: ignore[no-untyped-def]
+def team_metrics(tr, k, st, w, law, filter_on, tl, out):
     """The metrics' reductions over vehicles at step k, in vehicle order (thread-count free).
 
     The last step with some |C1| above the settling threshold, the leaders'

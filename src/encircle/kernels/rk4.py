@@ -53,7 +53,7 @@ B_DEN = 6.0
 
 
 @intrinsic
-def _flat_view(typingctx, a):  # type: ignore[no-untyped-def]
+def _flat_view(typingctx, a):
     """A C-contiguous array's 1-D view of all its elements, in memory order.
 
     ``reshape`` gives the same view through a call to Numba's C helper, at every step;
@@ -63,7 +63,7 @@ def _flat_view(typingctx, a):  # type: ignore[no-untyped-def]
         return None
     flat = types.Array(a.dtype, 1, "C")
 
-    def codegen(context, builder, sig, args):  # type: ignore[no-untyped-def]
+    def codegen(context, builder, sig, args):
         src = make_array(sig.args[0])(context, builder, args[0])
         dst = make_array(flat)(context, builder)
         populate_array(
@@ -86,7 +86,7 @@ _flat = cast(Callable[[Any], Any], _flat_view)
 
 
 @jit(forceinline=True)
-def stage(lo, hi, w, lw, law, fm, filter_on, kout, y, ynext, h):  # type: ignore[no-untyped-def]
+def stage(lo, hi, w, lw, law, fm, filter_on, kout, y, ynext, h):
     """``kout`` = f(stage) from the command in ``w``; ``ynext`` = ``y`` + ``h`` ``kout``,
     and the heading's increment h omega into ``w[DTH]``.
 
@@ -106,7 +106,7 @@ def stage(lo, hi, w, lw, law, fm, filter_on, kout, y, ynext, h):  # type: ignore
 
 
 @jit(inline="always")
-def combine(lo, hi, y, ks, dt, w):  # type: ignore[no-untyped-def]
+def combine(lo, hi, y, ks, dt, w):
     """y += dt / 6 (k1 + 2 k2 + 2 k3 + k4), and the heading's increment into ``w[DSTEP]``;
     ``y`` (N, NCH), ``ks`` (>= 4, N, NCH), both C-contiguous."""
     yf = _flat(y)
@@ -124,7 +124,7 @@ def combine(lo, hi, y, ks, dt, w):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def _increment(k1, k2, k3, k4, dt):  # type: ignore[no-untyped-def]
+def _increment(k1, k2, k3, k4, dt):
     """dt / 6 (k1 + 2 k2 + 2 k3 + k4), with the weights B_NUM / B_DEN, in one order."""
     acc = B_NUM[0] * k1 + B_NUM[1] * k2
     acc = acc + B_NUM[2] * k3 + B_NUM[3] * k4

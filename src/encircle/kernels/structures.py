@@ -25,21 +25,21 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..graph import Csr
 from ..layout import ANGLE, CHANNELS, ESTIMATE_VARS, SPEED, STATE_CHANNELS, VEHICLE_VARS
+from ..safety import SafetyConstants
 
 __all__ = [
     "BLOCK",
     "DIVERGENCE_LIMIT",
     "NL",
     "NW",
-    "Csr",
     "Features",
     "Filter",
     "Formation",
     "Law",
     "Model",
     "Outputs",
-    "Safety",
     "Scratch",
     "Solver",
     "Teams",
@@ -145,15 +145,6 @@ NTRUTH = 5
 
 
 # ---------------------------------------------------------------- the constants
-class Csr(NamedTuple):
-    """A sparse matrix by compressed rows: row i's entries are ``e in [ptr[i], ptr[i+1])``."""
-
-    ptr: np.ndarray  # (rows + 1,) int64
-    idx: np.ndarray  # (nnz,) int64: column of entry e, increasing within a row (in the
-    #                  scenario's numbering: a renumbered run keeps each row's order)
-    dat: np.ndarray  # (nnz,) float64: value of entry e
-
-
 class Law(NamedTuple):
     """The vehicles and the enclosing law (10), (14)-(15): per-vehicle constants."""
 
@@ -226,33 +217,6 @@ class Solver(NamedTuple):
     mdat: np.ndarray  # (nnz,) float64
     mdiag: np.ndarray  # (N,) int64 position of row i's diagonal entry in midx, mdat
     dinv: np.ndarray  # (N,) 1 / M_ii, or (1,)
-
-
-class Safety(NamedTuple):
-    """The safety filter on the virtual points (:mod:`encircle.safety`) and the body metrics.
-
-    Distances are those the half-planes use: the scenario's in exact mode, tightened
-    by the arc bound (:func:`encircle.safety.sampled_distances`) in sampled mode.
-    """
-
-    on: int  # filter the inputs
-    bodies: int  # compute the body metrics (smallest separations, overlapping pairs)
-    coll2: float  # (2 rho)^2: body centres closer than 2 rho overlap, m^2
-    d_pair: float  # point distance of the pair half-planes, m
-    d_target: float  # point distance of the target half-plane, m
-    gamma: float  # barrier gain (kappa / T_s in sampled mode), 1/s
-    sensing2: float  # squared sensing radius, m^2
-    grid: int  # 1: neighbours by a cell list (large teams), 0: by a loop over all pairs
-    cell: float  # side of the cells (the sensing radius), m
-    obs: np.ndarray  # (K, 3) obstacles [cx, cy, radius + margin, tightened], m
-    vcap: float  # |v| limit of the QP: v_max, or in sampled mode a cap when unset, m/s
-    wcap: float  # |omega| limit of the QP likewise, rad/s
-    stall_speed: float  # a vehicle slower than this relative to the target stalls, m/s
-    stall_error: float  # ... while its |C1| exceeds this, m
-    stall_steps: int  # steps of a stall that make a deadlock
-    escape: int  # 1: the deadlock escape of encircle.safety.escape_update
-    demand: float  # a nominal input this fast relative to the target asks for motion, m/s
-    escape_steps: int  # consecutive stalled commands (steps, or ticks) that start an escape
 
 
 class Teams(NamedTuple):
@@ -328,7 +292,7 @@ class Model(NamedTuple):
     solver: Solver
     L: Csr  # (N, N) unit-lower factor of P_r M P_c, or empty (dense, iterative, sampled)
     U: Csr  # (N, N) upper factor, or empty
-    safety: Safety
+    safety: SafetyConstants
     teams: Teams
 
 
@@ -388,8 +352,8 @@ class Features(NamedTuple):
     one signature, compiled once and cached.
     """
 
-    safe: bool | None  # the safety filter (Safety.on)
-    bodies: bool | None  # the body metrics (Safety.bodies, with the summary metrics)
+    safe: bool | None  # the safety filter (SafetyConstants.on)
+    bodies: bool | None  # the body metrics (SafetyConstants.bodies, with the summary metrics)
     team: bool | None  # a changing team (Teams.on)
     fixed: bool | None  # a fixed team (the law on Model.adj)
     dense: bool | None  # exact mode, fixed team: U = M^-1 q in closed form (Solver.lead_w)

@@ -53,7 +53,7 @@ __all__ = [
 
 
 @jit(forceinline=True)
-def team_links(k, row, adj, tm, scr, sampled):  # type: ignore[no-untyped-def]
+def team_links(k, row, adj, tm, scr, sampled):
     """The law's weights at step k (``row``: its link instant, tick or step).
 
     Writes ``scr.wt``, ``scr.bt``, ``scr.vd``, ``scr.dg``, ``scr.here`` and ``scr.age`` (0 where the
@@ -86,7 +86,7 @@ def team_links(k, row, adj, tm, scr, sampled):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def link_weight(lt, on, row, tm, scr, sampled):  # type: ignore[no-untyped-def]
+def link_weight(lt, on, row, tm, scr, sampled):
     """Link ``lt``'s weight in the law now (1.0 or 0.0), its age ``scr.age[lt]`` updated.
 
     ``on``: the link is an edge of the epoch's graph. It delivers (age 0) when on and
@@ -105,7 +105,7 @@ def link_weight(lt, on, row, tm, scr, sampled):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def reachable(n, adj, scr):  # type: ignore[no-untyped-def]
+def reachable(n, adj, scr):
     """``scr.reach``: the vehicles a path of weighted edges from the target reaches."""
     for i in range(n):
         scr.reach[i] = 1 if scr.bt[i] != 0.0 else 0
@@ -123,7 +123,7 @@ def reachable(n, adj, scr):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def factor(n, adj, scr):  # type: ignore[no-untyped-def]
+def factor(n, adj, scr):
     r"""``scr.minv``: the inverse of the up sub-graph's M over the reachable vehicles.
 
     Row i of the reachable vehicles is :math:`\deg_i e_i - \sum_j a_{ij} e_j` over
@@ -174,7 +174,7 @@ def factor(n, adj, scr):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def team_measure(lo, hi, lw, law, scr, first):  # type: ignore[no-untyped-def]
+def team_measure(lo, hi, lw, law, scr, first):
     """Leader p holds its last measurement while its target link delivers nothing.
 
     After :func:`.phases.measure`: where the target link delivers (or at the first
@@ -193,7 +193,7 @@ def team_measure(lo, hi, lw, law, scr, first):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def team_estimates(lo, hi, lw, law, scr):  # type: ignore[no-untyped-def]
+def team_estimates(lo, hi, lw, law, scr):
     """Leader p's virtual-target estimate (12) held likewise (sampled mode).
 
     After :func:`.phases.leader_estimates`: ``lw[ROX] ... lw[VOY]`` kept where the
@@ -216,7 +216,7 @@ def team_estimates(lo, hi, lw, law, scr):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def team_positions(lo, hi, w, trow):  # type: ignore[no-untyped-def]
+def team_positions(lo, hi, w, trow):
     """The re-spaced circle: R_i, R_i' from the target row's extra columns; r_hat_i.
 
     ``trow`` (NTGT + 4 N,): columns ``NTGT + 4 i + (0 .. 3)`` are R_i x, y, R_i' x, y.
@@ -232,7 +232,7 @@ def team_positions(lo, hi, w, trow):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def team_receive(lo, hi, w, adj, scr):  # type: ignore[no-untyped-def]
+def team_receive(lo, hi, w, adj, scr):
     """Sampled mode: what each delivering link carries now, r_hat_j^k and u_j^(k-1), kept
     in ``scr.hold`` (after the enclosing positions, before the law)."""
     for i in range(lo, hi):
@@ -246,7 +246,7 @@ def team_receive(lo, hi, w, adj, scr):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def team_law_rhs(lo, hi, w, lw, law, adj, tm, scr, sampled):  # type: ignore[no-untyped-def]
+def team_law_rhs(lo, hi, w, lw, law, adj, tm, scr, sampled):
     """q_i of (14)-(15) on the links in the law (:func:`.phases.law_rhs` with weights).
 
     q_i = b_i [r_vobj' - k_i (r_hat_i - r_vobj)] - k_i sum_j a_ij (r_hat_i - r_hat_j)
@@ -279,7 +279,7 @@ def team_law_rhs(lo, hi, w, lw, law, adj, tm, scr, sampled):  # type: ignore[no-
 
 
 @jit(forceinline=True)
-def team_sampled_solve(lo, hi, w, adj, scr):  # type: ignore[no-untyped-def]
+def team_sampled_solve(lo, hi, w, adj, scr):
     """u_i^k = (q_i^k + sum_j a_ij u_j^(k-1)) / deg_i on the held inputs, into ``w[UNX], w[UNY]``;
     zero for a vehicle with no link in the law."""
     for i in range(lo, hi):
@@ -298,7 +298,7 @@ def team_sampled_solve(lo, hi, w, adj, scr):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def team_exact_solve(lo, hi, w, scr):  # type: ignore[no-untyped-def]
+def team_exact_solve(lo, hi, w, scr):
     """U = M_up^-1 q over the reachable vehicles, into ``w[UX], w[UY]``; zero elsewhere."""
     n = scr.minv.shape[0]
     for i in range(lo, hi):
@@ -314,7 +314,7 @@ def team_exact_solve(lo, hi, w, scr):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def team_stop(lo, hi, w, scr):  # type: ignore[no-untyped-def]
+def team_stop(lo, hi, w, scr):
     """A vehicle absent now (lost, or not yet joined) holds still: u = v = omega = 0."""
     for i in range(lo, hi):
         if scr.here[i] == 0:

@@ -62,7 +62,7 @@ __all__ = ["run_trials", "step_start", "steps_exact", "steps_sampled", "trial_sc
 
 
 @jit(inline="always")
-def command(  # type: ignore[no-untyped-def]
+def command(
     st, w, lw, md, trow, srow, noise, tr, si, scr, turn,
     exact, sampled, safe, team, fixed, dense, circle, sparse, gmres,
 ):  # fmt: skip
@@ -122,7 +122,7 @@ def command(  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def positions(st, w, md, trow, turn):  # type: ignore[no-untyped-def]
+def positions(st, w, md, trow, turn):
     """The virtual points (``turn`` as in :func:`command`) and the enclosing positions of
     every vehicle (r_hat)."""
     n = st.shape[0]
@@ -133,7 +133,7 @@ def positions(st, w, md, trow, turn):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def safe_filter(st, w, md, trow, scr):  # type: ignore[no-untyped-def]
+def safe_filter(st, w, md, trow, scr):
     """The safety filter of every vehicle (the virtual points binned first for the cell
     list), with ``scr``, the trial's scratch."""
     sf = md.safety
@@ -146,7 +146,7 @@ def safe_filter(st, w, md, trow, scr):  # type: ignore[no-untyped-def]
 
 
 @jit()
-def refilter(st, w, lw, md, trow, scr, team):  # type: ignore[no-untyped-def]
+def refilter(st, w, lw, md, trow, scr, team):
     """The end of a command again from its nominal inputs (``w[NOMX], w[NOMY]``): the
     safety filter, [v, omega] and the speed statistic, after the escape state changed.
 
@@ -168,7 +168,7 @@ def refilter(st, w, lw, md, trow, scr, team):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def changing_command(st, w, lw, md, trow, si, scr, exact, sampled):  # type: ignore[no-untyped-def]
+def changing_command(st, w, lw, md, trow, si, scr, exact, sampled):
     """The estimates, positions, q and solve of a changing team (:mod:`.teams`), after the
     measurements: the law on the links in the law now (held values in sampled mode)."""
     n = st.shape[0]
@@ -195,7 +195,7 @@ def changing_command(st, w, lw, md, trow, si, scr, exact, sampled):  # type: ign
 
 
 @jit(inline="always")
-def observe(  # type: ignore[no-untyped-def]
+def observe(
     tr, k, st, w, lw, md, tl, out, scr, tick, safe, bodies, est, record, metrics
 ):  # fmt: skip
     """Record and accumulate the metrics of one trial at step k (state and command current);
@@ -224,7 +224,7 @@ def observe(  # type: ignore[no-untyped-def]
 
 
 @jit(inline="always")
-def step_start(tr, k, lw, md, tl, noise, scr, sampled, team, est):  # type: ignore[no-untyped-def]
+def step_start(tr, k, lw, md, tl, noise, scr, sampled, team, est):
     """What step k of trial ``tr`` does before its command: the leaders' Kalman update at
     a new sensor sample (``est``) and a changing team's links; returns the sample s."""
     if est is not None:
@@ -241,7 +241,7 @@ def step_start(tr, k, lw, md, tl, noise, scr, sampled, team, est):  # type: igno
 # inlined step function: Numba's IR inlining of a function that has inlined others
 # (the command, the observation) measured 2 s of Case 1's 7 s compile.
 @jit()
-def steps_exact(  # type: ignore[no-untyped-def]
+def steps_exact(
     t0, t1, k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr,
     safe, bodies, team, fixed, dense, circle, sparse, gmres, est, record, metrics,
 ):  # fmt: skip
@@ -321,7 +321,7 @@ def steps_exact(  # type: ignore[no-untyped-def]
 
 
 @jit()
-def steps_sampled(  # type: ignore[no-untyped-def]
+def steps_sampled(
     t0, t1, k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr,
     safe, bodies, team, fixed, dense, circle, sparse, gmres, est, record, metrics,
 ):  # fmt: skip
@@ -368,13 +368,13 @@ def steps_sampled(  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def first_turn(k):  # type: ignore[no-untyped-def]
+def first_turn(k):
     """How exact step k's first stage finds its headings' cos and sin (:func:`.phases.heading`)."""
     return HEAD_ANCHOR if k % ANCHOR_STEPS == 0 else HEAD_FIRST
 
 
 @jit(inline="always")
-def trial_scratch(scr, tr):  # type: ignore[no-untyped-def]
+def trial_scratch(scr, tr):
     """Trial ``tr``'s slices of the chunk's :class:`.structures.Scratch`."""
     return Scratch(
         scr.a[tr], scr.b[tr], scr.cx[tr], scr.cy[tr], scr.start[tr], scr.fill[tr],
@@ -384,7 +384,7 @@ def trial_scratch(scr, tr):  # type: ignore[no-untyped-def]
     )  # fmt: skip
 
 
-def run_trials(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr, ft):  # type: ignore[no-untyped-def]
+def run_trials(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr, ft):
     """Steps k0 <= k < k1 of every trial of the chunk, in parallel across trials;
     ``scr``: the chunk's scratch (:class:`.structures.Scratch`), ``ft`` the run's
     :class:`.structures.Features`.

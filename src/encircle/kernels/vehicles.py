@@ -90,13 +90,13 @@ nb.get_num_threads()
 
 
 @jit()
-def n_blocks(n):  # type: ignore[no-untyped-def]
+def n_blocks(n):
     """Blocks of BLOCK vehicles covering N vehicles."""
     return (n + BLOCK - 1) // BLOCK
 
 
 @jit()
-def first_flag(flags):  # type: ignore[no-untyped-def]
+def first_flag(flags):
     """The first bad vehicle of the lowest block that has one, or -1."""
     for c in range(flags.size):
         if flags[c] >= 0:
@@ -108,7 +108,7 @@ def first_flag(flags):  # type: ignore[no-untyped-def]
 # Each sweep: for every block [lo, hi) in parallel, the phases named. The prange
 # index is unsigned; it is cast so that block bounds stay integers.
 @jit(parallel=True, _nrt=True)
-def sweep_virtual_points(st, w, law, turn):  # type: ignore[no-untyped-def]
+def sweep_virtual_points(st, w, law, turn):
     n = st.shape[0]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -116,7 +116,7 @@ def sweep_virtual_points(st, w, law, turn):  # type: ignore[no-untyped-def]
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_enclosing_positions(st, w, law, adj, fm, trow):  # type: ignore[no-untyped-def]
+def sweep_enclosing_positions(st, w, law, adj, fm, trow):
     n = st.shape[0]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -126,7 +126,7 @@ def sweep_enclosing_positions(st, w, law, adj, fm, trow):  # type: ignore[no-unt
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_law_rhs(w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
+def sweep_law_rhs(w, lw, law, adj, fm):
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -134,7 +134,7 @@ def sweep_law_rhs(w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_dense_solve(w, lw, law, fm, solver):  # type: ignore[no-untyped-def]
+def sweep_dense_solve(w, lw, law, fm, solver):
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -142,7 +142,7 @@ def sweep_dense_solve(w, lw, law, fm, solver):  # type: ignore[no-untyped-def]
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_unicycle_inputs(w, law):  # type: ignore[no-untyped-def]
+def sweep_unicycle_inputs(w, law):
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -150,7 +150,7 @@ def sweep_unicycle_inputs(w, law):  # type: ignore[no-untyped-def]
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_filter(st, w, law, sf, scr, trow):  # type: ignore[no-untyped-def]
+def sweep_filter(st, w, law, sf, scr, trow):
     """The safety filter of every vehicle (the points binned before, when ``sf.grid``)."""
     n = st.shape[0]
     for c_ in nb.prange(n_blocks(n)):
@@ -162,7 +162,7 @@ def sweep_filter(st, w, law, sf, scr, trow):  # type: ignore[no-untyped-def]
 
 
 @jit()
-def safe_inputs(st, w, law, sf, scr, trow):  # type: ignore[no-untyped-def]
+def safe_inputs(st, w, law, sf, scr, trow):
     """Bin the virtual points (large teams; sequential) and filter every vehicle's input."""
     if sf.grid:
         bin_points(w[VVX], w[VVY], sf.cell, scr.cx, scr.cy, scr.start, scr.fill, scr.order)
@@ -170,7 +170,7 @@ def safe_inputs(st, w, law, sf, scr, trow):  # type: ignore[no-untyped-def]
 
 
 @jit()
-def refilter(st, w, lw, md, trow, scr, team):  # type: ignore[no-untyped-def]
+def refilter(st, w, lw, md, trow, scr, team):
     """The end of a command again from its nominal inputs (``w[NOMX], w[NOMY]``): the
     safety filter, [v, omega] and the speed statistic, after the escape state changed
     (the same numbers as the whole command again)."""
@@ -186,7 +186,7 @@ def refilter(st, w, lw, md, trow, scr, team):  # type: ignore[no-untyped-def]
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_speed_statistic(st, w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
+def sweep_speed_statistic(st, w, lw, law, adj, fm):
     n = st.shape[0]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -194,7 +194,7 @@ def sweep_speed_statistic(st, w, lw, law, adj, fm):  # type: ignore[no-untyped-d
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_stage(kout, y, ynext, h, w, lw, law, fm, filter_on):  # type: ignore[no-untyped-def]
+def sweep_stage(kout, y, ynext, h, w, lw, law, fm, filter_on):
     n = y.shape[0]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -202,7 +202,7 @@ def sweep_stage(kout, y, ynext, h, w, lw, law, fm, filter_on):  # type: ignore[n
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_finish(y, ks, dt, w, lw, law, fm, filter_on, flags):  # type: ignore[no-untyped-def]
+def sweep_finish(y, ks, dt, w, lw, law, fm, filter_on, flags):
     """Last RK4 slope, the combination and the bad-state check, fused."""
     n = y.shape[0]
     for c_ in nb.prange(n_blocks(n)):
@@ -215,7 +215,7 @@ def sweep_finish(y, ks, dt, w, lw, law, fm, filter_on, flags):  # type: ignore[n
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_arc(st, w, dt, flags):  # type: ignore[no-untyped-def]
+def sweep_arc(st, w, dt, flags):
     """Exact arcs and the bad-state check, fused."""
     n = st.shape[0]
     for c_ in nb.prange(n_blocks(n)):
@@ -227,7 +227,7 @@ def sweep_arc(st, w, dt, flags):  # type: ignore[no-untyped-def]
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_record(tr, j, st, w, lw, law, filter_on, rec):  # type: ignore[no-untyped-def]
+def sweep_record(tr, j, st, w, lw, law, filter_on, rec):
     n = st.shape[0]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -235,7 +235,7 @@ def sweep_record(tr, j, st, w, lw, law, filter_on, rec):  # type: ignore[no-unty
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_objective_errors(st, w, fm, grow, full):  # type: ignore[no-untyped-def]
+def sweep_objective_errors(st, w, fm, grow, full):
     n = st.shape[0]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -243,7 +243,7 @@ def sweep_objective_errors(st, w, fm, grow, full):  # type: ignore[no-untyped-de
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_accumulate(tr, k, w, fm, tl, out):  # type: ignore[no-untyped-def]
+def sweep_accumulate(tr, k, w, fm, tl, out):
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -252,7 +252,7 @@ def sweep_accumulate(tr, k, w, fm, tl, out):  # type: ignore[no-untyped-def]
 
 # Fused sweeps of a sampled tick.
 @jit(parallel=True, _nrt=True)
-def sweep_tick_start(st, w, lw, law, adj, fm, filter_on, period, lp_gain, trow, update, pk):  # type: ignore[no-untyped-def]
+def sweep_tick_start(st, w, lw, law, adj, fm, filter_on, period, lp_gain, trow, update, pk):
     """The tick update (``update``: not at the first tick), the virtual points and,
     for the fixed circle (own values only), the enclosing positions and the values the
     sampled law sums over in-neighbours, packed (``pk``)."""
@@ -269,7 +269,7 @@ def sweep_tick_start(st, w, lw, law, adj, fm, filter_on, period, lp_gain, trow, 
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_sampled_solve(w, lw, law, adj, fm, pk):  # type: ignore[no-untyped-def]
+def sweep_sampled_solve(w, lw, law, adj, fm, pk):
     """q and the sampled law u^k (into the UN rows); for the fixed circle from the
     packed neighbour values (:func:`sweep_tick_start`), one cache line per link."""
     n = w.shape[1]
@@ -284,7 +284,7 @@ def sweep_sampled_solve(w, lw, law, adj, fm, pk):  # type: ignore[no-untyped-def
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_take_sampled(w):  # type: ignore[no-untyped-def]
+def sweep_take_sampled(w):
     """u^k replaces u^(k-1) (before the safety filter)."""
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
@@ -293,7 +293,7 @@ def sweep_take_sampled(w):  # type: ignore[no-untyped-def]
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_sampled_inputs(st, w, law, fm, grow, errors, full, taken):  # type: ignore[no-untyped-def]
+def sweep_sampled_inputs(st, w, law, fm, grow, errors, full, taken):
     """u^k replaces u^(k-1) (unless ``taken``: the safety filter ran in between), [v, omega]
     (10) and, with ``errors``, the C1-C3 errors."""
     n = st.shape[0]
@@ -309,7 +309,7 @@ def sweep_sampled_inputs(st, w, law, fm, grow, errors, full, taken):  # type: ig
 
 # Sweeps of a changing team (:mod:`.teams`).
 @jit(parallel=True, _nrt=True)
-def sweep_team_positions(w, trow):  # type: ignore[no-untyped-def]
+def sweep_team_positions(w, trow):
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -317,7 +317,7 @@ def sweep_team_positions(w, trow):  # type: ignore[no-untyped-def]
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_team_receive(w, adj, scr):  # type: ignore[no-untyped-def]
+def sweep_team_receive(w, adj, scr):
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -325,7 +325,7 @@ def sweep_team_receive(w, adj, scr):  # type: ignore[no-untyped-def]
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_team_law(w, lw, law, adj, tm, scr, sampled):  # type: ignore[no-untyped-def]
+def sweep_team_law(w, lw, law, adj, tm, scr, sampled):
     """q on the links in the law and, in sampled mode, the sampled law u^k (into UN)."""
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
@@ -337,7 +337,7 @@ def sweep_team_law(w, lw, law, adj, tm, scr, sampled):  # type: ignore[no-untype
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_team_exact_solve(w, scr):  # type: ignore[no-untyped-def]
+def sweep_team_exact_solve(w, scr):
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -345,7 +345,7 @@ def sweep_team_exact_solve(w, scr):  # type: ignore[no-untyped-def]
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_team_stop(w, scr):  # type: ignore[no-untyped-def]
+def sweep_team_stop(w, scr):
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -353,7 +353,7 @@ def sweep_team_stop(w, scr):  # type: ignore[no-untyped-def]
 
 
 @jit()
-def changing_sweeps(st, w, lw, md, trow, si, scr, exact, sampled):  # type: ignore[no-untyped-def]
+def changing_sweeps(st, w, lw, md, trow, si, scr, exact, sampled):
     """A changing team's estimates, positions, q and solve after the measurements, as
     :func:`.trials.changing_command` (sampled mode: u^k left in the UN rows)."""
     law = md.law
@@ -380,7 +380,7 @@ def changing_sweeps(st, w, lw, md, trow, si, scr, exact, sampled):  # type: igno
 # two kernels, which hold their step's body themselves (each function compiled on its own
 # is optimised again in every caller); the sweeps they call are compiled once each.
 @jit(inline="always")
-def command(  # type: ignore[no-untyped-def]
+def command(
     st, w, lw, md, trow, srow, noise, tr, si, scr, turn,
     safe, team, fixed, dense, circle, sparse, gmres,
 ):  # fmt: skip
@@ -418,7 +418,7 @@ def command(  # type: ignore[no-untyped-def]
 
 
 @jit(_nrt=True)
-def finish(y, ks, dt, w, lw, md):  # type: ignore[no-untyped-def]
+def finish(y, ks, dt, w, lw, md):
     """Last RK4 slope, the combination and the first bad vehicle, one sweep."""
     flags = np.full(n_blocks(y.shape[0]), -1, dtype=np.int64)
     sweep_finish(y, ks, dt, w, lw, md.law, md.formation, md.filter.on, flags)
@@ -426,7 +426,7 @@ def finish(y, ks, dt, w, lw, md):  # type: ignore[no-untyped-def]
 
 
 @jit(inline="always")
-def observe(  # type: ignore[no-untyped-def]
+def observe(
     tr, k, st, w, lw, md, tl, out, errors_done, scr, tick, safe, bodies, est, record, metrics
 ):  # fmt: skip
     """Record and metrics at step k; ``errors_done``: a fused sweep wrote the C1-C3 errors;
@@ -455,7 +455,7 @@ def observe(  # type: ignore[no-untyped-def]
 
 
 @jit(_nrt=True)
-def vehicles_exact(  # type: ignore[no-untyped-def]
+def vehicles_exact(
     k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr,
     safe, bodies, team, fixed, dense, circle, sparse, gmres, est, record, metrics,
 ):  # fmt: skip
@@ -521,7 +521,7 @@ def vehicles_exact(  # type: ignore[no-untyped-def]
 
 
 @jit(_nrt=True)
-def vehicles_sampled(  # type: ignore[no-untyped-def]
+def vehicles_sampled(
     k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr,
     safe, bodies, team, fixed, dense, circle, sparse, gmres, est, record, metrics,
 ):  # fmt: skip
@@ -586,7 +586,7 @@ def vehicles_sampled(  # type: ignore[no-untyped-def]
                 break
 
 
-def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr, ft):  # type: ignore[no-untyped-def]
+def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr, ft):
     """Steps k0 <= k < k1 of every trial of the chunk (:func:`vehicles_exact` or
     :func:`vehicles_sampled`); ``scr``: the chunk's scratch
     (:class:`.structures.Scratch`), ``ft`` the run's :class:`.structures.Features`."""

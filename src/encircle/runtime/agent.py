@@ -40,8 +40,7 @@ import numpy as np
 from ..control import vehicle_sampled_input
 from ..errors import ScenarioError
 from ..filters import leader_filter_rhs
-from ..kernels.build import safety as safety_group
-from ..plan import Plan, make_plan, time_grid
+from ..plan import Plan, make_plan, safety_constants, time_grid
 from ..safety import INFEASIBLE, UNCHANGED, escape_update, filter_inputs
 from ..scenario import Scenario, is_multiple
 from ..tracking import kinematics, nca_model, track_update, tracking_gains
@@ -545,7 +544,7 @@ class Agent(NodeBase):
     def _safety_setup(self, plan: Plan) -> None:
         """The safety filter's constants, those of the sampled kernels (distances tightened
         for the held inputs, gain 1 / T_s, the QP's speed caps), and the escape state."""
-        self.safety = safety_group(plan, exact=False) if plan.scenario.safety.enabled else None
+        self.safety = safety_constants(plan, exact=False) if plan.scenario.safety.enabled else None
         if self.safety is not None:
             # Load the compiled QP and cell list now, before the agent reports ready: the
             # first tick must not wait for them (a lock-step world would time it out).

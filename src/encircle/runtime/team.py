@@ -8,7 +8,7 @@ camera: :class:`~encircle.runtime.messages.Members`, the vehicles absent at t = 
 and every loss and join so far). From that it rebuilds the run's epochs with the
 simulator's own functions (:func:`encircle.teams.team_epochs`,
 :func:`encircle.plan.epoch_index`) and, with ``formation.respace``, the re-spaced
-circle (:func:`encircle.kernels.build.respace_columns` of
+circle (:func:`encircle.plan.respace_columns` of
 :func:`encircle.teams.respace_profile`): no node assigns angles to another.
 
 Link failures are the simulator's draws of trial 0
@@ -27,8 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from ..kernels.build import csr, respace_columns
-from ..plan import Plan, TimeGrid, draw_trials, epoch_index
+from ..graph import csr
+from ..plan import Plan, TimeGrid, draw_trials, epoch_index, respace_columns
 from ..teams import Epoch, TeamEvent, team_epochs
 
 __all__ = ["TeamView"]
