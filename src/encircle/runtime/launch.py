@@ -29,6 +29,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import Counter
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -44,7 +45,7 @@ from .agent import Agent, AgentRow, check_supported
 from .clock import NodeIO, run_node, write_json
 from .config import DEFAULT_ENDPOINT, DEFAULT_TLS_ENDPOINT, RuntimeConfig, is_loopback
 from .keys import WORLD, Keyring, identity, split_signed, vehicle_of
-from .messages import SECURITY_REASONS, Rejected, decode, key
+from .messages import IDENTITY_REASONS, SECURITY_REASONS, Rejected, decode, key
 from .transport import FaultyTransport, Security, Transport, ZenohTransport, acl_rules, fault_rng
 from .world import World, load_log
 
@@ -56,6 +57,7 @@ __all__ = [
     "LaunchReport",
     "launch",
     "read_scenario",
+    "recover",
     "run_agent",
     "run_world",
 ]
@@ -107,7 +109,9 @@ def _transport(
     if keys is not None:
         acl = acl_rules(config.team, {n: _publishers(config.team, n) for n in keys.identities})
         security = Security(str(keys.tls.ca), str(keys.tls.key), str(keys.tls.cert), acl)
-    net: Transport = ZenohTransport(listen, config.connect, security, config.zenoh_config)
+    net: Transport = ZenohTransport(
+        listen, config.connect, security, config.zenoh_config, insecure=config.insecure
+    )
     if config.faults.active:
         net = FaultyTransport(net, config.faults, fault_rng(fault_seed, src), time.monotonic)
     return net
@@ -115,8 +119,16 @@ def _transport(
 
 def insecure_warning(config: RuntimeConfig) -> str | None:
     """The warning to print when ``--insecure`` exposes an unauthenticated team."""
-    exposed = [ep for ep in (*config.listen, *config.connect) if not is_loopback(ep)]
-    if config.keys is not None or not exposed:
+    exposed = []
+    if config.keys is None:
+        exposed = [ep for ep in (*config.listen, *config.connect) if not is_loopback(ep)]
+    if config.insecure and config.zenoh_config is not None:
+        from .transport import file_exposure
+
+        exposed += file_exposure(
+            config.zenoh_config, config.listen, config.connect, secured=config.keys is not None
+        )
+    if not exposed:
         return None
     return (
         f"WARNING: --insecure: anyone who can reach {', '.join(exposed)} can join team "
@@ -198,6 +210,20 @@ def run_agent(
         if agent is not None and summary is not None:
             write_json(str(summary), agent.summary())
         _close(net)
+
+
+def agent_session(
+    scenario: Scenario, vehicle: int, config: RuntimeConfig
+) -> tuple[Transport, Keyring | None]:
+    """Vehicle ``vehicle``'s session on its team and, on a secured team, its keys (the
+    session :func:`run_agent` opens; close it with :func:`close_session`)."""
+    keys = keyring(config, vehicle)
+    return _transport(config, vehicle, _fault_seed(scenario, config), keys, config.listen), keys
+
+
+def close_session(net: Transport) -> None:
+    """Close a session opened by :func:`agent_session`, never hanging in it."""
+    _close(net)
 
 
 def world_time_limit(scenario: Scenario, config: RuntimeConfig) -> float:
@@ -640,6 +666,13 @@ def launch(
     if not sc.allow_unstable:
         check_sampled_stability(make_plan(sc))
     cfg = team_endpoints(config or RuntimeConfig())
+    if cfg.zenoh_config is not None and not cfg.insecure:
+        from .transport import file_exposure, refuse_exposure
+
+        for listen in (cfg.listen, (cfg.agent_listen,)):  # the world's, the agents'
+            refuse_exposure(
+                file_exposure(cfg.zenoh_config, listen, cfg.connect, secured=cfg.keys is not None)
+            )
     n = sc.vehicles.count
     for k in kills:
         if not 1 <= k.vehicle <= n:
@@ -653,6 +686,8 @@ def launch(
     logs = _prepare_out(out)
     scen_path = logs / "scenario.json"
     scen_path.write_text(json.dumps(sc.to_dict(), indent=1), encoding="utf-8")
+    # What `encircle recover` needs if the launcher dies before saving the result.
+    write_json(str(logs / "launch.json"), {"config": cfg.as_dict()})
     agent_cfg = replace(cfg, listen=(cfg.agent_listen,))
 
     team = _Team(logs)
@@ -722,7 +757,9 @@ def launch(
         agents[i] = [
             _read_json(logs / f"{tag_of(i, inc)}.json") for inc in range(incarnations[i] + 1)
         ]
-    health = _health(world_summary, agents, codes, killed, {k.vehicle for k in kills}, cfg)
+    health = _health(
+        world_summary, agents, codes, killed, {k.vehicle for k in kills}, cfg, result.time.size
+    )
     if interrupted is not None:
         health = replace(
             health,
@@ -813,8 +850,10 @@ def _health(
     killed: set[str],
     killed_vehicles: set[int],
     cfg: RuntimeConfig,
+    recorded: int,
 ) -> Health:
-    """The run's health from the nodes' summaries and exit statuses."""
+    """The run's health from the nodes' summaries and exit statuses; ``recorded``: the
+    steps of the record that was saved (what the result holds)."""
     security = dict.fromkeys(SECURITY_REASONS, 0)
     for summary in [world, *(s for inc in agents.values() for s in inc)]:
         for reason, count in summary.get("rejected", {}).items():
@@ -825,6 +864,7 @@ def _health(
     if refused:
         detail = ", ".join(f"{r} {c}" for r, c in security.items() if c)
         problems.append(f"security: {refused} messages refused ({detail})")
+    problems += _identity_lines(world, agents)
     clipped = sum(int(c) for c in world.get("commands_clipped", {}).values())
     if clipped:
         problems.append(f"commands: the world clipped {clipped} commands to its limits")
@@ -845,10 +885,93 @@ def _health(
         detail = ", ".join(f"{tag} exit {code}" for tag, code in died.items())
         problems.append(f"processes: unexpected exit ({detail})")
     if not world.get("complete", False):
-        problems.append(
-            f"world: the run is incomplete ({world.get('steps_recorded', 0)} steps recorded)"
-        )
+        why = "" if "missing" not in world else "; the world left no summary"
+        problems.append(f"world: the run is incomplete ({recorded} steps recorded{why})")
     return Health(tuple(problems), security, clipped, missed, died)
+
+
+def _identity_lines(world: dict[str, Any], agents: dict[int, list[dict[str, Any]]]) -> list[str]:
+    """One line per identity that another source spoke for (a second boot, a sequence
+    jump, a boot or stamp in the future), with the nodes that saw it."""
+    seen: dict[str, Counter[str]] = {}
+    where: dict[str, set[str]] = {}
+    nodes = [("world", world)] + [(f"agent {i}", s) for i, incs in agents.items() for s in incs]
+    isolated: dict[str, set[str]] = {}
+    for name, summary in nodes:
+        for who, counts in summary.get("refused_from", {}).items():
+            seen.setdefault(who, Counter()).update({r: int(c) for r, c in counts.items()})
+            where.setdefault(who, set()).add(name)
+        for j in summary.get("isolated", {}):
+            isolated.setdefault(identity(int(j)), set()).add(name)
+    lines = []
+    for who in sorted(seen):
+        detail = ", ".join(
+            f"{r} {c}" for r, c in sorted(seen[who].items()) if c and r in IDENTITY_REASONS
+        )
+        if detail:
+            lines.append(
+                f"identity: {who} was spoken for by another source ({detail}; seen by "
+                f"{', '.join(sorted(where[who]))})"
+            )
+        count = seen[who].get("implausible", 0)
+        if count:
+            by = isolated.get(who)
+            lines.append(
+                f"implausible: {who} sent {count} messages no honest run produces"
+                + (f"; isolated by {', '.join(sorted(by))}" if by else "")
+            )
+    return lines
+
+
+def recover(out: str | Path) -> LaunchReport:
+    """Build a launched run's outputs from what its processes saved, after the launcher
+    died before saving them (SIGKILL): ``result.nc`` and the rest from the world's
+    record (``logs/world.npz``, its last checkpoint if the world was killed too), and
+    ``runtime.json`` from the nodes' summaries. The health says it was recovered.
+
+    Raises
+    ------
+    ScenarioError
+        When ``out`` holds no launched run's record.
+    """
+    out = Path(out)
+    logs = out / "logs"
+    if not (logs / "world.npz").exists() or not (logs / "scenario.json").exists():
+        raise ScenarioError(
+            "DIR", f"no launched run's record in {str(out)!r} (expected logs/world.npz)"
+        )
+    sc = read_scenario(logs / "scenario.json")
+    saved = _read_json(logs / "launch.json").get("config")
+    cfg = RuntimeConfig.from_dict(saved) if isinstance(saved, dict) else RuntimeConfig()
+    result = load_log(sc, str(logs / "world.npz"))
+    world = _read_json(logs / "world.json")
+    agents: dict[int, list[dict[str, Any]]] = {}
+    for i in range(1, sc.vehicles.count + 1):
+        tags = sorted(
+            (p.stem for p in logs.glob(f"agent-{i}*.json")),
+            key=lambda t: int(t.partition(".")[2] or 0),
+        )
+        agents[i] = [
+            _read_json(logs / f"{t}.json") for t in tags if t.split(".")[0] == f"agent-{i}"
+        ]
+    health = _health(world, agents, {}, set(), set(), cfg, result.time.size)
+    health = replace(
+        health,
+        problems=(
+            "launcher: it ended without saving the run; recovered from the saved record",
+            *health.problems,
+        ),
+    )
+    try:
+        write_json(
+            str(out / "runtime.json"),
+            {"config": cfg.as_dict(), "returncodes": {}, "health": health.as_dict(),
+             "world": world, "agents": agents, "recovered": True},
+        )  # fmt: skip
+        save_result(result, out)
+    except OSError as exc:
+        raise ScenarioError("DIR", f"cannot write the results to {str(out)!r}: {exc}") from None
+    return LaunchReport(result, world, agents, {}, out, health)
 
 
 def _read_json(path: Path) -> dict[str, Any]:
