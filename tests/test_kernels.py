@@ -15,6 +15,7 @@ import dataclasses
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 from typing import Any
@@ -546,6 +547,93 @@ def test_the_sampled_phases_give_the_vehicle_models_numbers_to_the_bit() -> None
         assert np.array_equal(np.isfinite(w[C]), np.isfinite(th)) and np.isfinite(w[S]).sum() > 0
 
 
+# ------------------------------------------------------------ the phases' groups
+def _claims(fn: Any) -> tuple[set[str], set[str]]:
+    """The groups a phase's docstring says it reads and writes ("Groups: reads ...; ...")."""
+    doc = " ".join((fn.py_func.__doc__ or "").split())
+    found = re.search(r"Groups: reads ([a-z, ]+); writes ([a-z, ]+)\.", doc)
+    assert found, f"{fn.py_func.__name__}: no 'Groups:' line"
+    reads, writes = ({g.strip() for g in part.split(",")} - {"nothing"} for part in found.groups())
+    return reads, writes
+
+
+def _rows(groups: set[str], table: dict[str, tuple[int, int]]) -> list[int]:
+    return [r for g in groups if g in table for r in range(*table[g])]
+
+
+def test_each_phase_reads_and_writes_only_the_groups_its_docstring_names() -> None:
+    """Each phase runs twice on work arrays equal in the groups it claims to read and
+    filled with two different draws everywhere else: what it writes is the same both
+    times (it read nothing else), and every row outside the groups it claims to write
+    keeps its value."""
+    from encircle.kernels import build
+    from encircle.kernels import phases as ph
+    from encircle.kernels import teams as chg
+    from encircle.kernels.structures import (
+        HEAD_PLAIN,
+        LEADER_GROUPS,
+        NL,
+        NW,
+        RESPACE,
+        VEHICLE_GROUPS,
+    )
+    from encircle.layout import CHANNELS
+    from encircle.plan import make_plan
+
+    exact = build.model(make_plan(encircle.load_scenario("paper-sim-case1")), True)
+    adaptive = build.model(make_plan(encircle.load_scenario("paper-sim-case2")), False)
+    # The mean heading rule reads the neighbours' cos and sin; the estimated mode the
+    # leaders' Kalman estimates; later stages the held measurement term.
+    fm = adaptive.formation._replace(heading_sum=0, heading_ref=0, speed_ref=0)
+    filt = exact.filter._replace(est=1)
+    law, adj = exact.law, exact.adj
+    n, m = law.gains.size, law.lead.size
+    rng = np.random.default_rng(11)
+    st_ = rng.uniform(-2.0, 2.0, (n, CHANNELS))
+    trow = rng.uniform(-1.0, 1.0, 10)
+    rrow = rng.uniform(-1.0, 1.0, (n, RESPACE))
+    calls = {
+        ph.virtual_points: lambda w, lw: ph.virtual_points(0, n, st_, w, law, HEAD_PLAIN),
+        ph.enclosing_positions: lambda w, lw: ph.enclosing_positions(
+            0, n, st_, w, law, adj, fm, 0.3, math.cos(0.3), math.sin(0.3)
+        ),
+        ph.leader_estimates: lambda w, lw: ph.leader_estimates(
+            0, m, st_, lw, law, filt, exact.F, exact.G, trow, False
+        ),
+        ph.law_rhs: lambda w, lw: ph.law_rhs(0, n, w, lw, law, adj, fm),
+        ph.sampled_solve: lambda w, lw: ph.sampled_solve(0, n, w, law, adj),
+        ph.dense_solve: lambda w, lw: ph.dense_solve(0, n, w, lw, law, fm, exact.solver),
+        ph.unicycle_inputs: lambda w, lw: ph.unicycle_inputs(0, n, w, law),
+        ph.speed_statistic: lambda w, lw: ph.speed_statistic(0, n, st_, w, lw, law, adj, fm),
+        ph.objective_errors: lambda w, lw: ph.objective_errors(0, n, st_, w, fm, trow[:5], True),
+        chg.team_positions: lambda w, lw: chg.team_positions(0, n, w, rrow),
+    }
+    for fn, call in calls.items():
+        reads, writes = _claims(fn)
+        same = (rng.uniform(-1.0, 1.0, (NW, n)), rng.uniform(-1.0, 1.0, (NL, m)))
+        runs = []
+        for _ in range(2):
+            w = rng.uniform(-1.0, 1.0, (NW, n))
+            lw = rng.uniform(-1.0, 1.0, (NL, m))
+            w[_rows(reads, VEHICLE_GROUPS)] = same[0][_rows(reads, VEHICLE_GROUPS)]
+            lw[_rows(reads, LEADER_GROUPS)] = same[1][_rows(reads, LEADER_GROUPS)]
+            before = (w.copy(), lw.copy())
+            call(w, lw)
+            runs.append((before, (w, lw)))
+        name = fn.py_func.__name__
+        wrote = 0
+        for a, table in enumerate((VEHICLE_GROUPS, LEADER_GROUPS)):
+            mine = _rows(writes, table)
+            others = [r for r in range(runs[0][0][a].shape[0]) if r not in mine]
+            for before, after in runs:
+                np.testing.assert_array_equal(after[a][others], before[a][others], err_msg=name)
+            (b0, a0), (b1, a1) = ((r[0][a][mine], r[1][a][mine]) for r in runs)
+            written = (a0 != b0) | (a1 != b1)
+            np.testing.assert_array_equal(a0[written], a1[written], err_msg=name)
+            wrote += int(written.sum())
+        assert wrote > 0 or not writes, name
+
+
 @settings(max_examples=50, deadline=None)
 @given(
     theta=st.floats(-1e4, 1e4),
@@ -628,9 +716,10 @@ def test_the_headings_pass_gives_every_vehicles_heading_to_the_bit(turn: str) ->
 
 def test_the_stage_and_the_combination_are_the_tableaus_sums_elementwise() -> None:
     """rk4.stage's Y + h k and rk4.combine's y + dt/6 (k1 + 2 k2 + 2 k3 + k4) (a flat loop)
-    are NumPy's same sums bit for bit on vehicles lo..hi (and the heading's
-    increments into w[DTH], w[DSTEP]); the other vehicles are not touched."""
+    are NumPy's same sums bit for bit on vehicles lo..hi (and the kept channel's, the
+    heading's, increments into w[DTH], w[DSTEP]); the other vehicles are not touched."""
     from encircle.kernels import build, rk4
+    from encircle.kernels import phases as ph
     from encircle.kernels.structures import DSTEP, DTH, NL, NW, OM, TH
     from encircle.layout import CHANNELS
     from encircle.plan import make_plan
@@ -645,7 +734,8 @@ def test_the_stage_and_the_combination_are_the_tableaus_sums_elementwise() -> No
     ynext = np.full((n, CHANNELS), 7.0)
     h = 0.005
     w0 = w.copy()
-    rk4.stage(lo, hi, w, lw, md.law, md.formation, md.filter.on, kout, y, ynext, h)
+    ph.derivative(lo, hi, w, lw, md.law, md.formation, md.filter.on, kout)
+    rk4.stage(lo, hi, kout, y, ynext, h, TH, w[DTH])
     part = slice(lo, hi)
     np.testing.assert_array_equal(ynext[part], y[part] + h * kout[part])
     assert (ynext[:lo] == 7.0).all() and (ynext[hi:] == 7.0).all()
@@ -656,7 +746,7 @@ def test_the_stage_and_the_combination_are_the_tableaus_sums_elementwise() -> No
     slopes = rng.normal(0.0, 1.0, (rk4.STAGES + 1, n, CHANNELS))
     before = y.copy()
     dt = 0.01
-    rk4.combine(lo, hi, y, slopes, dt, w)
+    rk4.combine(lo, hi, y, slopes, dt, TH, w[DSTEP])
     k1, k2, k3, k4 = slopes[:4, part]
     acc = rk4.B_NUM[0] * k1 + rk4.B_NUM[1] * k2
     inc = (dt / rk4.B_DEN) * (acc + rk4.B_NUM[2] * k3 + rk4.B_NUM[3] * k4)

@@ -53,6 +53,7 @@ from ..safety import (
 )
 from ._jit import jit
 from .structures import (
+    E1,
     ESC,
     GRX,
     GRY,
@@ -63,7 +64,6 @@ from .structures import (
     SST,
     STL,
     TH,
-    TMP0,
     TRX,
     TRY,
     TVX,
@@ -402,6 +402,8 @@ def filter_inputs(lo, hi, st, w, alpha, beta, sf, a, b, cx, cy, start, order, tr
     nominal input satisfies its target and obstacle half-planes keeps it (``UNCHANGED``),
     exactly what :func:`_filter_all` returns; from the first vehicle that does not,
     :func:`_filter_all` (a call) filters the rest.
+
+    Groups: reads command, law, safety; writes law, safety.
     """
     # Once per call: it is every vehicle's test, and _filter_all's.
     apart = False
@@ -426,6 +428,8 @@ def escape_step(lo, hi, w, sf, trow):
     or a tick; :func:`encircle.safety.escape_update`); returns how many vehicles started
     or ended an escape. Reads the nominal, filtered input and status the filter left in
     ``w`` and the target row ``trow``; writes ``w[STL], w[ESC]``.
+
+    Groups: reads command, law, safety; writes safety.
     """
     changed = 0
     if not sf.escape:
@@ -445,7 +449,10 @@ def escape_step(lo, hi, w, sf, trow):
 
 @jit(forceinline=True)
 def count_infeasible(tr, w, out):
-    """Add the vehicles whose last solve was infeasible to ``out.infeas[tr]``."""
+    """Add the vehicles whose last solve was infeasible to ``out.infeas[tr]``.
+
+    Groups: reads safety; writes nothing.
+    """
     c = 0
     for i in range(w.shape[1]):
         if w[SST, i] == INFEASIBLE:
@@ -458,17 +465,19 @@ def deadlocks(tr, w, sf, trow, out):
     r"""Stall counters of the vehicles at one step, and the deadlocks they reach.
 
     Vehicle i stalls while the filter changed its input (``w[SST]``), its C1 error
-    (``w[TMP0]``) exceeds ``sf.stall_error`` and
+    (``w[E1]``) exceeds ``sf.stall_error`` and
     :math:`\|u_i - \dot r_{obj}\| \le` ``sf.stall_speed`` (``trow``: the target row);
     a vehicle that stalls for ``sf.stall_steps`` consecutive steps counts once in
     ``out.dead[tr]`` (the test of :func:`encircle.safety.detect_deadlock` over a
     sliding window, on the fly).
+
+    Groups: reads law, metrics, safety; writes nothing.
     """
     for i in range(w.shape[1]):
         dx = w[UX, i] - trow[TVX]
         dy = w[UY, i] - trow[TVY]
         held = w[SST, i] != UNCHANGED
-        if held and abs(w[TMP0, i]) > sf.stall_error and dx * dx + dy * dy <= sf.stall_speed**2:
+        if held and abs(w[E1, i]) > sf.stall_error and dx * dx + dy * dy <= sf.stall_speed**2:
             out.stall[tr, i] += 1
             if out.stall[tr, i] == sf.stall_steps:
                 out.dead[tr] += 1

@@ -36,6 +36,7 @@ from .structures import (
     NTRUTH,
     NW,
     PACK,
+    RESPACE,
     TCS,
     TOM,
     TOX,
@@ -680,9 +681,10 @@ def timeline(plan: Plan, grid: TimeGrid, exact: bool) -> tuple[Timeline, TargetS
     else:
         steps = plan.target.evaluate(grid.time)
         tgt = target_table(steps, alpha, beta)
+    respace = np.zeros((tgt.shape[0], 0, RESPACE))
     if plan.scenario.formation.respace:
         t_g = 0.5 * dt * np.arange(2 * n_steps + 1) if exact else grid.time
-        tgt = np.ascontiguousarray(np.hstack([tgt, respace_columns(plan, t_g)]))
+        respace = respace_columns(plan, t_g).reshape(t_g.size, plan.n, RESPACE)
     tau = plan.formation.tau
     tick = grid.tick
     tl = Timeline(
@@ -693,6 +695,7 @@ def timeline(plan: Plan, grid: TimeGrid, exact: bool) -> tuple[Timeline, TargetS
         lp_gain=float(-math.expm1(-tick / tau) * tau),
         n_steps=int(n_steps),
         tgt=tgt,
+        respace=np.ascontiguousarray(respace),
         sample_r=np.ascontiguousarray(plan.target.evaluate(grid.sample_time).r),
         midx=grid.sample_index,
         truth=truth_table(steps, alpha, beta),

@@ -191,6 +191,8 @@ def iterative_solve(w, solver, kv, kh, kst):
     ``solver.tol`` or after
     ``solver.maxit`` iterations, writing the status into ``kst`` (``KST_*``: on
     failure the vehicle with the largest residual, and the inputs of the last iterate).
+
+    Groups: reads law; writes law.
     """
     n = solver.perm_r.size
     m = solver.restart

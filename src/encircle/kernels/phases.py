@@ -44,6 +44,9 @@ from .structures import (
     DSPD,
     DSTEP,
     DTH,
+    E1,
+    E2,
+    E3,
     EAX,
     EAY,
     EOM,
@@ -72,6 +75,7 @@ from .structures import (
     MX,
     MY,
     OM,
+    PHI,
     PK_RHX,
     PK_RHY,
     PK_UX,
@@ -105,11 +109,9 @@ from .structures import (
     RY,
     S0,
     SBAR,
-    SPC,
+    SVX,
+    SVY,
     TH,
-    TMP0,
-    TMP1,
-    TMP2,
     TOM,
     TOX,
     TOY,
@@ -208,7 +210,10 @@ def heading(i, st, w, turn):
     exact step's first stage, sincos (``HEAD_ANCHOR``) or the last step's ``w[C0], w[S0]``
     turned by its increment ``w[DSTEP]`` (``HEAD_FIRST``), kept in ``w[C0], w[S0]``; at its
     later stages those turned by the stage's increment ``w[DTH]`` (:mod:`.trig`). A turn
-    that is not small takes sincos."""
+    that is not small takes sincos.
+
+    Groups: reads heading; writes heading.
+    """
     if turn == HEAD_TURN or turn == HEAD_FIRST:
         d = w[DTH, i] if turn == HEAD_TURN else w[DSTEP, i]
         if abs(d) <= SMALL_ANGLE:
@@ -239,6 +244,8 @@ def headings(lo, hi, st, w, turn):
     whether any vehicle needs the library's pair (a rare heading) or a sincos (a turn
     that is not small, or not finite); only then does a second pass redo those vehicles
     by :func:`heading` itself.
+
+    Groups: reads heading; writes heading.
     """
     if turn == HEAD_PLAIN or turn == HEAD_ANCHOR:
         rare = False
@@ -281,7 +288,10 @@ def headings(lo, hi, st, w, turn):
 @jit(forceinline=True)
 def virtual_points(lo, hi, st, w, law, turn):
     """Heading cosine and sine (:func:`headings`, ``turn`` as there), and the virtual point
-    r_vv,i = r_i + Rot(theta_i) r_d (6). Writes ``w[C], w[S], w[VVX], w[VVY]``."""
+    r_vv,i = r_i + Rot(theta_i) r_d (6). Writes ``w[C], w[S], w[VVX], w[VVY]``.
+
+    Groups: reads heading; writes heading, command.
+    """
     headings(lo, hi, st, w, turn)
     for i in range(lo, hi):
         c = w[C, i]
@@ -301,6 +311,8 @@ def enclosing_positions(lo, hi, st, w, law, adj, fm, tth, tcs, tsn):
     headings (and, on a leader, the target's: ``tth``, ``tcs``, ``tsn`` are its
     heading and their cosine and sine). Reads ``w[C], w[S]`` of the neighbours and
     ``w[VVX], w[VVY]``; writes ``w[RX] ... w[RHY]`` and ``w[DANG]``.
+
+    Groups: reads heading, command; writes command.
     """
     for i in range(lo, hi):
         if fm.adaptive:
@@ -351,6 +363,8 @@ def measure(lo, hi, lw, filt, srow, noise, tr, si):
 
     ``srow`` (2,): the target at the sensor instant t_s; ``noise`` (T, S, m, 2): the
     measurement noise of the chunk (read only when ``filt.noisy``); ``si``: the index s.
+
+    Groups: reads nothing; writes filter.
     """
     for p in range(lo, hi):
         if filt.noisy:
@@ -375,6 +389,8 @@ def leader_estimates(lo, hi, st, lw, law, filt, F, G, trow, fresh):
     Rot(theta) r_d) and the turn rate are the leader's Kalman estimates
     (:func:`track_target`). Writes ``lw[DFX] ... lw[VOY]`` and the leader's term
     ``lw[CX], lw[CY]`` of :func:`dense_solve`.
+
+    Groups: reads filter, tracking; writes filter.
     """
     for p in range(lo, hi):
         i = law.lead[p]
@@ -448,6 +464,8 @@ def track_target(lo, hi, lw, law, filt, tl, noise, tr, si):
     heading atan2(v_y, v_x), the turn rate (v_x a_y - v_y a_x) / |v|^2 (0 while
     |v|^2 <= ``tl.est_vvar[si]``) and the offset Rot(theta) r_d of (12). Writes
     ``lw[EPX] ... lw[EOY]``; ``noise`` (T, S, m, 2) as in :func:`measure`.
+
+    Groups: reads tracking; writes tracking.
     """
     for p in range(lo, hi):
         zx = tl.sample_r[si, 0]
@@ -495,6 +513,8 @@ def track_samples(lo, hi, k, lw, law, filt, tl, noise, tr):
 
     Samples midx[k-1] + 1 ... midx[k] (0 ... midx[0] at k = 0), so that every sample is
     filtered once, whatever the steps, the ticks or the segments of a run.
+
+    Groups: reads tracking; writes tracking.
     """
     first = 0 if k == 0 else tl.midx[k - 1] + 1
     for si in range(first, tl.midx[k] + 1):
@@ -531,6 +551,8 @@ def law_rhs(lo, hi, w, lw, law, adj, fm):
 
     q_i = b_i [r_vobj' - k_i (r_hat_i - r_vobj)] - k_i sum_j a_ij (r_hat_i - r_hat_j)
     + (M R')_i, with the leader's own estimate of the virtual target.
+
+    Groups: reads command, filter; writes law.
     """
     for i in range(lo, hi):
         nx, ny = neighbour_sums(i, w, adj, RHX, RHY)
@@ -551,6 +573,8 @@ def sampled_solve(lo, hi, w, law, adj):
 
     Reads the neighbours' previous inputs ``w[UX], w[UY]``, so it cannot overwrite
     them: :func:`take_sampled` does once every vehicle has its u^k.
+
+    Groups: reads law; writes law.
     """
     for i in range(lo, hi):
         ax, ay = neighbour_sums(i, w, adj, UX, UY)
@@ -560,7 +584,10 @@ def sampled_solve(lo, hi, w, law, adj):
 
 @jit(forceinline=True)
 def pack_neighbour_values(lo, hi, w, pk):
-    """r_hat_i and u_i^(k-1) of vehicles lo..hi into their row of ``pk`` (N, PACK)."""
+    """r_hat_i and u_i^(k-1) of vehicles lo..hi into their row of ``pk`` (N, PACK).
+
+    Groups: reads command, law; writes nothing.
+    """
     for i in range(lo, hi):
         pk[i, PK_RHX] = w[RHX, i]
         pk[i, PK_RHY] = w[RHY, i]
@@ -576,6 +603,8 @@ def packed_sampled_law(lo, hi, w, lw, law, adj, pk):
 
     The same sums, in the same order, so the same numbers as :func:`law_rhs` then
     :func:`sampled_solve`. Writes ``w[QX], w[QY], w[UNX], w[UNY]``.
+
+    Groups: reads command, filter, law; writes law.
     """
     for i in range(lo, hi):
         nx = 0.0
@@ -600,7 +629,10 @@ def packed_sampled_law(lo, hi, w, lw, law, adj, pk):
 
 @jit(forceinline=True)
 def take_sampled(lo, hi, w):
-    """u^k replaces u^(k-1): ``w[UX], w[UY]`` from ``w[UNX], w[UNY]``."""
+    """u^k replaces u^(k-1): ``w[UX], w[UY]`` from ``w[UNX], w[UNY]``.
+
+    Groups: reads law; writes law.
+    """
     for i in range(lo, hi):
         w[UX, i] = w[UNX, i]
         w[UY, i] = w[UNY, i]
@@ -625,6 +657,8 @@ def dense_solve(lo, hi, w, lw, law, fm, solver):
     (:func:`.build.closed_form_inputs`): no neighbour sums and no N x N product. Reads
     ``w[RHX], w[RHY]`` (and ``w[RDX], w[RDY]`` of a moving formation) and the leaders'
     terms ``lw[CX], lw[CY]`` (:func:`leader_terms`).
+
+    Groups: reads command, filter; writes law.
     """
     n = w.shape[1]
     for i in range(lo, hi):
@@ -655,6 +689,8 @@ def fixed_circle_inputs(lo, hi, st, w, lw, law, fm, solver, turn):
     input U_i = -k r_hat_i + (M^-1 B c)_i needs no other vehicle's state. The same
     expressions in the same order, so the same numbers. Needs the leaders' estimates
     (:func:`leader_estimates`) first.
+
+    Groups: reads heading, filter; writes heading, command, law.
     """
     k = solver.k
     headings(lo, hi, st, w, turn)
@@ -686,45 +722,50 @@ def fixed_circle_inputs(lo, hi, st, w, lw, law, fm, solver, turn):
 def sparse_solve(w, solver, L, U):
     """U = M^-1 q from P_r M P_c = L U_f: forward then backward substitution (every vehicle).
 
-    Sequential (each row needs the rows before it); uses ``w[TMP0], w[TMP1]``.
+    Sequential (each row needs the rows before it); uses ``w[SVX], w[SVY]``.
+
+    Groups: reads law; writes law.
     """
     n = solver.perm_r.size
     # y = P_r q: y[perm_r[i]] = q[i]
     for i in range(n):
-        w[TMP0, solver.perm_r[i]] = w[QX, i]
-        w[TMP1, solver.perm_r[i]] = w[QY, i]
+        w[SVX, solver.perm_r[i]] = w[QX, i]
+        w[SVY, solver.perm_r[i]] = w[QY, i]
     for i in range(n):  # unit lower: L y = P_r q
-        ax = w[TMP0, i]
-        ay = w[TMP1, i]
+        ax = w[SVX, i]
+        ay = w[SVY, i]
         for e in range(L.ptr[i], L.ptr[i + 1]):
             j = L.idx[e]
             if j < i:
-                ax -= L.dat[e] * w[TMP0, j]
-                ay -= L.dat[e] * w[TMP1, j]
-        w[TMP0, i] = ax
-        w[TMP1, i] = ay
+                ax -= L.dat[e] * w[SVX, j]
+                ay -= L.dat[e] * w[SVY, j]
+        w[SVX, i] = ax
+        w[SVY, i] = ay
     for i in range(n - 1, -1, -1):  # upper: U z = y
-        ax = w[TMP0, i]
-        ay = w[TMP1, i]
+        ax = w[SVX, i]
+        ay = w[SVY, i]
         diag = 1.0
         for e in range(U.ptr[i], U.ptr[i + 1]):
             j = U.idx[e]
             if j > i:
-                ax -= U.dat[e] * w[TMP0, j]
-                ay -= U.dat[e] * w[TMP1, j]
+                ax -= U.dat[e] * w[SVX, j]
+                ay -= U.dat[e] * w[SVY, j]
             elif j == i:
                 diag = U.dat[e]
-        w[TMP0, i] = ax / diag
-        w[TMP1, i] = ay / diag
+        w[SVX, i] = ax / diag
+        w[SVY, i] = ay / diag
     for i in range(n):  # x = P_c z: x[i] = z[perm_c[i]]
-        w[UX, i] = w[TMP0, solver.perm_c[i]]
-        w[UY, i] = w[TMP1, solver.perm_c[i]]
+        w[UX, i] = w[SVX, solver.perm_c[i]]
+        w[UY, i] = w[SVY, solver.perm_c[i]]
 
 
 # ------------------------------------------------------------ vehicle inputs
 @jit(forceinline=True)
 def unicycle_inputs(lo, hi, w, law):
-    """[v, omega] = B^-1 u (10), then the common saturation scale, into ``w[V], w[OM]``."""
+    """[v, omega] = B^-1 u (10), then the common saturation scale, into ``w[V], w[OM]``.
+
+    Groups: reads heading, law; writes command.
+    """
     for i in range(lo, hi):
         w[V, i], w[OM, i] = unicycle(w[C, i], w[S, i], w[UX, i], w[UY, i], law)
     saturate(lo, hi, w, law)
@@ -741,7 +782,10 @@ def unicycle(c, s, ux, uy, law):
 
 @jit(forceinline=True)
 def saturate(lo, hi, w, law):
-    """The common saturation scale of [v, omega] (``w[V], w[OM]``) under the limits."""
+    """The common saturation scale of [v, omega] (``w[V], w[OM]``) under the limits.
+
+    Groups: reads command; writes command.
+    """
     # A pass of its own: inside the loop of [v, omega] the compiler computes both
     # quotients of the saturation on every vehicle, saturated or not.
     if law.vmax < math.inf or law.omax < math.inf:
@@ -763,6 +807,8 @@ def speed_statistic(lo, hi, st, w, lw, law, adj, fm):
 
     s_i: the mean (or sum) of the in-neighbours' speeds ||u_j|| (or of their speed
     states) and, on a leader, of the virtual target's estimated speed.
+
+    Groups: reads law, filter; writes command.
     """
     for i in range(lo, hi):
         acc = 0.0
@@ -787,6 +833,8 @@ def derivative(lo, hi, w, lw, law, fm, filter_on, kout):
 
     ``kout`` (N, NCH): the unicycle (4), the filter (35) on leaders, and the low-pass
     states of (25)-(26) when the formation is speed-adaptive (zero otherwise).
+
+    Groups: reads heading, command, filter; writes nothing.
     """
     for i in range(lo, hi):
         kout[i, PX] = w[V, i] * w[C, i]
@@ -814,6 +862,8 @@ def arc(lo, hi, st, w, dt):
     The chord has length v dt sin(h)/h along the mid-arc heading theta + h,
     h = omega dt / 2; its direction comes from cos/sin theta (``w[C], w[S]``, current)
     by the angle-sum formulas, so one sine-cosine pair per vehicle is enough.
+
+    Groups: reads heading, command; writes nothing.
     """
     # The half-angles' pairs with no call (the loop vectorises); the rare arcs whose
     # half-angle needs the library's pair (:func:`.trig.sincos`) in a second loop.
@@ -852,6 +902,8 @@ def tick_update(lo, hi, st, w, lw, law, fm, filter_on, period, lp_gain):
     The filter's Euler step x_p += T x_p' (35) (``period`` T, s) and the exact
     zero-order hold of the low-pass states, state += ``lp_gain`` * drive with
     lp_gain = tau (1 - exp(-T / tau)).
+
+    Groups: reads command, filter; writes nothing.
     """
     for i in range(lo, hi):
         p = law.lpos[i]
@@ -884,6 +936,8 @@ def record(lo, hi, tr, j, st, w, lw, law, filter_on, rec):
 
     Every entry of the instant, NaN where a vehicle has no value (a follower's
     measurement, the filter state without the filter): the record is allocated unfilled.
+
+    Groups: reads command, law, filter; writes nothing.
     """
     for i in range(lo, hi):
         rec[tr, REC_X, j, i] = st[i, PX]
@@ -916,7 +970,10 @@ def record(lo, hi, tr, j, st, w, lw, law, filter_on, rec):
 
 @jit(forceinline=True)
 def record_estimates(tr, j, lw, erec):
-    """Record the leaders' estimates at record index j: ``erec`` (T, 4, n_rec, m)."""
+    """Record the leaders' estimates at record index j: ``erec`` (T, 4, n_rec, m).
+
+    Groups: reads tracking; writes nothing.
+    """
     for p in range(erec.shape[3]):
         erec[tr, EREC_VX, j, p] = lw[EVX, p]
         erec[tr, EREC_VY, j, p] = lw[EVY, p]
@@ -927,7 +984,10 @@ def record_estimates(tr, j, lw, erec):
 @jit(forceinline=True)
 def velocity_errors(tr, k, lw, m, tl, out):
     """In the filter-RMSE window, the leaders' squared velocity-estimate errors into
-    ``out.vsq``: the sum over the m leaders of |v_hat_p - r_obj'(t_k)|^2."""
+    ``out.vsq``: the sum over the m leaders of |v_hat_p - r_obj'(t_k)|^2.
+
+    Groups: reads tracking; writes nothing.
+    """
     if tl.half[k]:
         row = tl.tgt[2 * k if tl.exact else k]
         acc = 0.0
@@ -940,31 +1000,36 @@ def velocity_errors(tr, k, lw, m, tl, out):
 
 @jit(forceinline=True)
 def objective_errors(lo, hi, st, w, fm, grow, full):
-    """C1 error into ``w[TMP0]``; if ``full``, the bearing phi_i and the C3 error into
-    ``w[TMP1], w[TMP2]`` (needed only in the final window and at ensemble steps).
+    """C1 error into ``w[E1]``; if ``full``, the bearing phi_i and the C3 error into
+    ``w[PHI], w[E3]`` (needed only in the final window and at ensemble steps).
 
     ``grow`` (5,): the truth-table row of the step (columns ``GRX`` ... ``GTH``).
+
+    Groups: reads command; writes metrics.
     """
     for i in range(lo, hi):
         dx = w[VVX, i] - grow[GVX]
         dy = w[VVY, i] - grow[GVY]
-        w[TMP0, i] = math.sqrt(dx * dx + dy * dy) - fm.radius
+        w[E1, i] = math.sqrt(dx * dx + dy * dy) - fm.radius
         if full:
-            w[TMP1, i] = math.atan2(dy, dx)
-            w[TMP2, i] = wrap(st[i, TH] - grow[GTH])
+            w[PHI, i] = math.atan2(dy, dx)
+            w[E3, i] = wrap(st[i, TH] - grow[GTH])
 
 
 @jit(forceinline=True)
 def accumulate(lo, hi, tr, k, w, fm, tl, out):
-    """C2 error into ``w[SPC]`` (needs every bearing; ``fm.succ``: the next vehicle round
-    the circle) and, in the final window, the sums of |C1|, |C2|, |C3| into ``out.acc``."""
+    """C2 error into ``w[E2]`` (needs every bearing; ``fm.succ``: the next vehicle round
+    the circle) and, in the final window, the sums of |C1|, |C2|, |C3| into ``out.acc``.
+
+    Groups: reads metrics; writes metrics.
+    """
     for i in range(lo, hi):
-        sp = wrap(w[TMP1, fm.succ[i]] - w[TMP1, i] - fm.spacing[i])
-        w[SPC, i] = sp
+        sp = wrap(w[PHI, fm.succ[i]] - w[PHI, i] - fm.spacing[i])
+        w[E2, i] = sp
         if tl.tail[k]:
-            out.acc[tr, 0, i] += abs(w[TMP0, i])
+            out.acc[tr, 0, i] += abs(w[E1, i])
             out.acc[tr, 1, i] += abs(sp)
-            out.acc[tr, 2, i] += abs(w[TMP2, i])
+            out.acc[tr, 2, i] += abs(w[E3, i])
 
 
 @jit(forceinline=True)
@@ -980,10 +1045,12 @@ def team_metrics(tr, k, st, w, law, filter_on, tl, out):
     The last step with some |C1| above the settling threshold, the leaders'
     squared filter errors in the filter-RMSE window, and every ``ens_every``-th step
     the worst vehicle's |C1|, |C2|, |C3|.
+
+    Groups: reads metrics; writes nothing.
     """
     n = w.shape[1]
     for i in range(n):
-        if abs(w[TMP0, i]) > out.settle:
+        if abs(w[E1, i]) > out.settle:
             out.lastbad[tr] = k
             break
     if filter_on and tl.half[k]:
@@ -999,9 +1066,9 @@ def team_metrics(tr, k, st, w, law, filter_on, tl, out):
         e1 = 0.0
         e2 = 0.0
         for i in range(n):
-            e0 = max(e0, abs(w[TMP0, i]))
-            e1 = max(e1, abs(w[SPC, i]))
-            e2 = max(e2, abs(w[TMP2, i]))
+            e0 = max(e0, abs(w[E1, i]))
+            e1 = max(e1, abs(w[E2, i]))
+            e2 = max(e2, abs(w[E3, i]))
         j = k // out.ens_every
         out.ens[tr, 0, j] = e0
         out.ens[tr, 1, j] = e1

@@ -18,10 +18,15 @@ Each schedule's exact step runs this tableau as one loop over the stages
 (:func:`encircle.kernels.trials.steps_exact`, :func:`encircle.kernels.vehicles.vehicles_exact`):
 stage s computes the command at its stage state :math:`Y_s` and target row
 ``2k + C_HALF[s]`` of the half-step grid, then (s < 4) the slope
-:math:`k_s = f(Y_s)` and :math:`Y_{s+1}` (:func:`stage`); after the fourth command,
-:math:`k_4` and the combination (:func:`combine`). One copy of the command serves
-the four stages, and the first stage's command (at :math:`t_k, y`) is also the one
-step k records.
+:math:`k_s = f(Y_s)` (:func:`encircle.kernels.phases.derivative`) and :math:`Y_{s+1}`
+(:func:`stage`); after the fourth command, :math:`k_4` and the combination
+(:func:`combine`). One copy of the command serves the four stages, and the first
+stage's command (at :math:`t_k, y`) is also the one step k records.
+
+The integrator knows the state's width (``NCH`` channels per vehicle) and nothing of
+the model: the caller computes the slopes, and names the one channel whose increments
+it keeps (the heading's, by which the next stage's or step's command turns its cos and
+sin).
 """
 
 from __future__ import annotations
@@ -35,8 +40,7 @@ from numba.core.imputils import impl_ret_borrowed
 from numba.np.arrayobj import make_array, populate_array
 
 from ._jit import jit
-from .phases import derivative
-from .structures import DSTEP, DTH, NCH, TH
+from .structures import NCH
 
 __all__ = ["A_SUB", "B_DEN", "B_NUM", "C_HALF", "STAGES", "combine", "stage"]
 
@@ -86,41 +90,41 @@ _flat = cast(Callable[[Any], Any], _flat_view)
 
 
 @jit(forceinline=True)
-def stage(lo, hi, w, lw, law, fm, filter_on, kout, y, ynext, h):
-    """``kout`` = f(stage) from the command in ``w``; ``ynext`` = ``y`` + ``h`` ``kout``,
-    and the heading's increment h omega into ``w[DTH]``.
+def stage(lo, hi, kout, y, ynext, h, keep, kept):
+    """``ynext`` = ``y`` + ``h`` ``kout`` on vehicles lo..hi, and channel ``keep``'s
+    increments h ``kout[i, keep]`` into ``kept[i]``.
 
-    ``kout``, ``y``, ``ynext``: (N, NCH). Vehicle by vehicle rather than as
-    :func:`combine`'s flat loop, which measured slower here on Case 1: its vector loads
-    read ``kout`` right after the derivative's element-by-element stores.
+    ``kout`` (the stage's slope), ``y``, ``ynext``: (N, NCH); ``kept`` (N,). Vehicle by
+    vehicle rather than as :func:`combine`'s flat loop, which measured slower here on
+    Case 1: its vector loads read ``kout`` right after the slope's element-by-element
+    stores.
     """
-    derivative(lo, hi, w, lw, law, fm, filter_on, kout)
     for i in range(lo, hi):
         for c in range(NCH):
             inc = h * kout[i, c]
             ynext[i, c] = y[i, c] + inc
-            if c == TH:
-                # The heading's increment, by which the next stage turns cos and sin
-                # (phases.headings).
-                w[DTH, i] = inc
+            if c == keep:
+                kept[i] = inc
 
 
 @jit(inline="always")
-def combine(lo, hi, y, ks, dt, w):
-    """y += dt / 6 (k1 + 2 k2 + 2 k3 + k4), and the heading's increment into ``w[DSTEP]``;
-    ``y`` (N, NCH), ``ks`` (>= 4, N, NCH), both C-contiguous."""
+def combine(lo, hi, y, slopes, dt, keep, kept):
+    """y += dt / 6 (k1 + 2 k2 + 2 k3 + k4) on vehicles lo..hi, and channel ``keep``'s
+    increments into ``kept[i]``; ``y`` (N, NCH), ``slopes`` (>= 4, N, NCH), both C-contiguous,
+    ``kept`` (N,)."""
     yf = _flat(y)
-    k1 = _flat(ks[0])
-    k2 = _flat(ks[1])
-    k3 = _flat(ks[2])
-    k4 = _flat(ks[3])
+    k1 = _flat(slopes[0])
+    k2 = _flat(slopes[1])
+    k3 = _flat(slopes[2])
+    k4 = _flat(slopes[3])
     # Vehicles lo..hi are one run of the arrays' memory: a flat loop over it vectorises,
     # where a loop over the vehicles' seven channels did not.
     for e in range(lo * NCH, hi * NCH):
         yf[e] = yf[e] + _increment(k1[e], k2[e], k3[e], k4[e], dt)
     for i in range(lo, hi):
-        # By which the next step's first stage turns (phases.headings).
-        w[DSTEP, i] = _increment(ks[0, i, TH], ks[1, i, TH], ks[2, i, TH], ks[3, i, TH], dt)
+        kept[i] = _increment(
+            slopes[0, i, keep], slopes[1, i, keep], slopes[2, i, keep], slopes[3, i, keep], dt
+        )
 
 
 @jit(forceinline=True)

@@ -81,29 +81,35 @@ REC_FILTER_X = VEHICLE_VARS.index("filter_x")
 REC_FILTER_Y = VEHICLE_VARS.index("filter_y")
 
 # ------------------------------------------------------------- vehicle work rows
-# Rows of the vehicle work array w (NW, N) of one trial, written by the phases in
-# the order of a command (kernels/phases.py):
-#: cos and sin of the heading; virtual point r_vv (6)
-C, S, VVX, VVY = range(4)
-#: enclosing position R (16)/(25)-(26), its rate R', r_hat = r_vv - R; drive of Theta_bar
-RX, RY, RDX, RDY, RHX, RHY, DANG = range(4, 11)
-#: right-hand side q of M U = q; input u; the sampled input u^k before it replaces u^(k-1)
-QX, QY, UX, UY, UNX, UNY = range(11, 17)
-#: unicycle inputs v, omega (10); drive of s_bar (25)
-V, OM, DSPD = range(17, 20)
-#: scratch: the sparse solve's vectors, then the C1 error, bearing phi_i, C3 error
-TMP0, TMP1, TMP2 = range(20, 23)
-#: C2 error (of the metrics)
-SPC = 23
-#: the safety filter's status of the vehicle's last solve (encircle.safety.UNCHANGED ...)
-SST = 24
-#: the safety filter: the nominal input before it (and before a deadlock escape), the
-#: escape state (1 while escaping) and the consecutive stalls (encircle.safety.escape_update)
-NOMX, NOMY, ESC, STL = range(25, 29)
-#: cos and sin of the heading at the exact step's start, the heading increment a dt omega
-#: of the stage state from it, and the increment of the last step (kernels/trig.py)
-C0, S0, DTH, DSTEP = range(29, 33)
-NW = 33
+# The vehicle work array w (NW, N) of one trial is a stack of named groups, each a run
+# of rows and each row one meaning (VEHICLE_GROUPS; docs/architecture.md, "The kernel's
+# data flow"). Every phase's docstring names the groups it reads and writes
+# (kernels/phases.py; tests/test_kernels.py checks the claims on poisoned arrays).
+#: heading: cos and sin of the heading; at an exact step, the cos and sin of its start,
+#: the heading increment a dt omega of the stage state from it, and the increment of the
+#: last step (kernels/trig.py, kernels/rk4.py)
+C, S, C0, S0, DTH, DSTEP = range(6)
+#: command: virtual point r_vv (6); enclosing position R (16)/(25)-(26), its rate R',
+#: r_hat = r_vv - R; drive of Theta_bar; unicycle inputs v, omega (10); drive of s_bar (25)
+VVX, VVY, RX, RY, RDX, RDY, RHX, RHY, DANG, V, OM, DSPD = range(6, 18)
+#: law: right-hand side q of M U = q; input u; the sampled input u^k before it replaces
+#: u^(k-1); the sparse solve's vectors (P_r q, then its substitutions)
+QX, QY, UX, UY, UNX, UNY, SVX, SVY = range(18, 26)
+#: metrics: the C1 error, the bearing phi_i, the C3 error and the C2 error
+E1, PHI, E3, E2 = range(26, 30)
+#: safety: the filter's status of the vehicle's last solve (encircle.safety.UNCHANGED ...),
+#: the nominal input before it (and before a deadlock escape), the escape state (1 while
+#: escaping) and the consecutive stalls (encircle.safety.escape_update)
+SST, NOMX, NOMY, ESC, STL = range(30, 35)
+NW = 35
+#: The groups of w: name -> (first row, end row).
+VEHICLE_GROUPS = {
+    "heading": (C, DSTEP + 1),
+    "command": (VVX, DSPD + 1),
+    "law": (QX, SVY + 1),
+    "metrics": (E1, E2 + 1),
+    "safety": (SST, STL + 1),
+}
 
 #: How a command finds cos and sin of the headings (:func:`.phases.heading`): by sincos
 #: (sampled mode); an exact step's first stage by sincos (every ANCHOR_STEPS-th step) or
@@ -115,16 +121,17 @@ HEAD_PLAIN, HEAD_ANCHOR, HEAD_FIRST, HEAD_TURN = range(4)
 ANCHOR_STEPS = 16
 
 # -------------------------------------------------------------- leader work rows
-# Rows of the leader work array lw (NL, m) of one trial:
-#: filter derivative (35); virtual-target estimate r_vobj, its rate (12); measurement (32)
-DFX, DFY, ROX, ROY, VOX, VOY, MX, MY = range(8)
-#: the leader's Kalman state [p, v, a] of the target (encircle.tracking), persisting
-#: between steps; the heading, turn rate and offset Rot(theta) r_d derived from it
-EPX, EPY, EVX, EVY, EAX, EAY, ETH, EOM, EOX, EOY = range(8, 18)
-#: the measurement term (G r_tilde)_p of (35), the same at every stage of a step; the
-#: leader's term c_p = r_vobj,p' + k_i r_vobj,p of the dense solve's closed form
-GMX, GMY, CX, CY = range(18, 22)
+# The leader work array lw (NL, m) of one trial, in named groups as w:
+#: filter: filter derivative (35); virtual-target estimate r_vobj, its rate (12);
+#: measurement (32); the measurement term (G r_tilde)_p of (35), the same at every stage
+#: of a step; the leader's term c_p = r_vobj,p' + k_i r_vobj,p of the dense solve
+DFX, DFY, ROX, ROY, VOX, VOY, MX, MY, GMX, GMY, CX, CY = range(12)
+#: tracking: the leader's Kalman state [p, v, a] of the target (encircle.tracking),
+#: persisting between steps; the heading, turn rate and offset Rot(theta) r_d from it
+EPX, EPY, EVX, EVY, EAX, EAY, ETH, EOM, EOX, EOY = range(12, 22)
 NL = 22
+#: The groups of lw: name -> (first row, end row).
+LEADER_GROUPS = {"filter": (DFX, CY + 1), "tracking": (EPX, EOY + 1)}
 
 #: Rows of the estimate record (T, len(ESTIMATE_VARS), n_rec, m) (encircle.layout).
 EREC_VX = ESTIMATE_VARS.index("est_vx")
@@ -138,6 +145,10 @@ EREC_OM = ESTIMATE_VARS.index("est_omega")
 #: target (12) (computed once per instant: the same for every leader and trial).
 TRX, TRY, TVX, TVY, TTH, TOM, TCS, TSN, TOX, TOY = range(10)
 NTGT = 10
+#: Columns of the re-spaced circle Timeline.respace (n_g, N, 4): R_i x, y and R_i' x, y
+#: of vehicle i at the instant of the row (the re-spaced circle (16) of a changing team).
+RPX, RPY, RDPX, RDPY = range(4)
+RESPACE = 4
 #: Columns of the truth table (n_steps + 1, 5): true target position, true virtual
 #: target (12), target heading, at every step (the metrics' reference).
 GRX, GRY, GVX, GVY, GTH = range(5)
@@ -224,14 +235,13 @@ class Teams(NamedTuple):
 
     Links are numbered as :func:`encircle.plan.link_count` defines: the E entries of
     :attr:`Model.adj` (the union of the run's graphs) in CSR order, then the N target
-    links (link E + i: vehicle i's view of the target). With ``respace``, the target
-    table has 4 N more columns: ``NTGT + 4 i + (0, 1, 2, 3)`` hold R_i x, y and
-    R_i' x, y of vehicle i at the instant of the row (the re-spaced circle (16)).
+    links (link E + i: vehicle i's view of the target). With ``respace``, the re-spaced
+    circle is :attr:`Timeline.respace`.
     """
 
     on: int  # the team changes (every field below is read only then)
     links: int  # link failures are drawn (else every link is up)
-    respace: int  # the enclosing positions come from the target table's extra columns
+    respace: int  # the enclosing positions come from Timeline.respace
     stale: int  # sampled mode: ticks a held value is used after its last reception
     epoch: np.ndarray  # (n_steps + 1,) int64: epoch in force at step k
     emask: np.ndarray  # (n_ep, E) int8: entry e of adj is an edge of the epoch's graph
@@ -307,6 +317,8 @@ class Timeline(NamedTuple):
     n_steps: int
     tgt: np.ndarray  # (n_g, 10) target table: half-step grid (exact, n_g = 2 n_steps + 1)
     #                  or step grid (sampled, n_g = n_steps + 1)
+    respace: np.ndarray  # (n_g, N, RESPACE) the re-spaced circle on the target table's
+    #                      grid (Teams.respace), or (n_g, 0, RESPACE)
     sample_r: np.ndarray  # (S, 2) target position at the sensor instants
     midx: np.ndarray  # (n_steps + 1,) int64: sensor sample held at each step
     truth: np.ndarray  # (n_steps + 1, 5) truth table

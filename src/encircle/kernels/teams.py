@@ -33,9 +33,36 @@ from __future__ import annotations
 
 # The rows through their module: Numba compiles a module's int attribute in as a
 # constant, as it does an imported name.
-from . import structures as ks
 from ._jit import jit
 from .phases import consensus_q
+from .structures import (
+    MX,
+    MY,
+    OM,
+    QX,
+    QY,
+    RDPX,
+    RDPY,
+    RDX,
+    RDY,
+    RHX,
+    RHY,
+    ROX,
+    ROY,
+    RPX,
+    RPY,
+    RX,
+    RY,
+    UNX,
+    UNY,
+    UX,
+    UY,
+    VOX,
+    VOY,
+    VVX,
+    VVY,
+    V,
+)
 
 __all__ = [
     "factor",
@@ -180,16 +207,18 @@ def team_measure(lo, hi, lw, law, scr, first):
     After :func:`.phases.measure`: where the target link delivers (or at the first
     instant, ``first``, where the filter starts) ``lw[MX], lw[MY]`` are kept in
     ``scr.lhold``; elsewhere they are replaced by the held ones.
+
+    Groups: reads filter; writes filter.
     """
     ne = scr.wt.size
     for p in range(lo, hi):
         i = law.lead[p]
         if first or scr.age[ne + i] == 0:
-            scr.lhold[0, p] = lw[ks.MX, p]
-            scr.lhold[1, p] = lw[ks.MY, p]
+            scr.lhold[0, p] = lw[MX, p]
+            scr.lhold[1, p] = lw[MY, p]
         else:
-            lw[ks.MX, p] = scr.lhold[0, p]
-            lw[ks.MY, p] = scr.lhold[1, p]
+            lw[MX, p] = scr.lhold[0, p]
+            lw[MY, p] = scr.lhold[1, p]
 
 
 @jit(forceinline=True)
@@ -199,50 +228,57 @@ def team_estimates(lo, hi, lw, law, scr):
     After :func:`.phases.leader_estimates`: ``lw[ROX] ... lw[VOY]`` kept where the
     target link delivers, replaced by the held ones where it does not (a leader whose
     target link has never delivered has b_i = 0, so its estimate is not read).
+
+    Groups: reads filter; writes filter.
     """
     ne = scr.wt.size
     for p in range(lo, hi):
         i = law.lead[p]
         if scr.age[ne + i] == 0:
-            scr.lhold[2, p] = lw[ks.ROX, p]
-            scr.lhold[3, p] = lw[ks.ROY, p]
-            scr.lhold[4, p] = lw[ks.VOX, p]
-            scr.lhold[5, p] = lw[ks.VOY, p]
+            scr.lhold[2, p] = lw[ROX, p]
+            scr.lhold[3, p] = lw[ROY, p]
+            scr.lhold[4, p] = lw[VOX, p]
+            scr.lhold[5, p] = lw[VOY, p]
         else:
-            lw[ks.ROX, p] = scr.lhold[2, p]
-            lw[ks.ROY, p] = scr.lhold[3, p]
-            lw[ks.VOX, p] = scr.lhold[4, p]
-            lw[ks.VOY, p] = scr.lhold[5, p]
+            lw[ROX, p] = scr.lhold[2, p]
+            lw[ROY, p] = scr.lhold[3, p]
+            lw[VOX, p] = scr.lhold[4, p]
+            lw[VOY, p] = scr.lhold[5, p]
 
 
 @jit(forceinline=True)
-def team_positions(lo, hi, w, trow):
-    """The re-spaced circle: R_i, R_i' from the target row's extra columns; r_hat_i.
+def team_positions(lo, hi, w, rrow):
+    """The re-spaced circle: R_i, R_i' from the instant's row of the re-spaced circle; r_hat_i.
 
-    ``trow`` (NTGT + 4 N,): columns ``NTGT + 4 i + (0 .. 3)`` are R_i x, y, R_i' x, y.
+    ``rrow`` (N, RESPACE): row of :attr:`.structures.Timeline.respace`, R_i x, y and
+    R_i' x, y of vehicle i (columns ``RPX`` ... ``RDPY``).
+
+    Groups: reads command; writes command.
     """
     for i in range(lo, hi):
-        c = ks.NTGT + 4 * i
-        w[ks.RX, i] = trow[c]
-        w[ks.RY, i] = trow[c + 1]
-        w[ks.RDX, i] = trow[c + 2]
-        w[ks.RDY, i] = trow[c + 3]
-        w[ks.RHX, i] = w[ks.VVX, i] - w[ks.RX, i]
-        w[ks.RHY, i] = w[ks.VVY, i] - w[ks.RY, i]
+        w[RX, i] = rrow[i, RPX]
+        w[RY, i] = rrow[i, RPY]
+        w[RDX, i] = rrow[i, RDPX]
+        w[RDY, i] = rrow[i, RDPY]
+        w[RHX, i] = w[VVX, i] - w[RX, i]
+        w[RHY, i] = w[VVY, i] - w[RY, i]
 
 
 @jit(forceinline=True)
 def team_receive(lo, hi, w, adj, scr):
     """Sampled mode: what each delivering link carries now, r_hat_j^k and u_j^(k-1), kept
-    in ``scr.hold`` (after the enclosing positions, before the law)."""
+    in ``scr.hold`` (after the enclosing positions, before the law).
+
+    Groups: reads command, law; writes nothing.
+    """
     for i in range(lo, hi):
         for e in range(adj.ptr[i], adj.ptr[i + 1]):
             if scr.age[e] == 0:
                 j = adj.idx[e]
-                scr.hold[0, e] = w[ks.RHX, j]
-                scr.hold[1, e] = w[ks.RHY, j]
-                scr.hold[2, e] = w[ks.UX, j]
-                scr.hold[3, e] = w[ks.UY, j]
+                scr.hold[0, e] = w[RHX, j]
+                scr.hold[1, e] = w[RHY, j]
+                scr.hold[2, e] = w[UX, j]
+                scr.hold[3, e] = w[UY, j]
 
 
 @jit(forceinline=True)
@@ -253,6 +289,8 @@ def team_law_rhs(lo, hi, w, lw, law, adj, tm, scr, sampled):
     + (M R')_i (the last term with re-spacing), a_ij and b_i the current weights; the
     neighbours' r_hat_j are the held ones in sampled mode. With every link up and
     every vehicle present it is the fixed-graph q, to the bit.
+
+    Groups: reads command, filter; writes law.
     """
     for i in range(lo, hi):
         nx = 0.0
@@ -266,14 +304,14 @@ def team_law_rhs(lo, hi, w, lw, law, adj, tm, scr, sampled):
                     nx += scr.hold[0, e]
                     ny += scr.hold[1, e]
                 else:
-                    nx += w[ks.RHX, j]
-                    ny += w[ks.RHY, j]
-                rx += w[ks.RDX, j]
-                ry += w[ks.RDY, j]
+                    nx += w[RHX, j]
+                    ny += w[RHY, j]
+                rx += w[RDX, j]
+                ry += w[RDY, j]
         k = law.gains[i]
         # A leader whose view of the target is down is a follower for now (row -1).
         p = law.lpos[i] if scr.bt[i] != 0.0 else -1
-        w[ks.QX, i], w[ks.QY, i] = consensus_q(
+        w[QX, i], w[QY, i] = consensus_q(
             i, k, scr.bt[i], scr.vd[i], p, w, lw, nx, ny, tm.respace, scr.dg[i], rx, ry
         )
 
@@ -281,11 +319,14 @@ def team_law_rhs(lo, hi, w, lw, law, adj, tm, scr, sampled):
 @jit(forceinline=True)
 def team_sampled_solve(lo, hi, w, adj, scr):
     """u_i^k = (q_i^k + sum_j a_ij u_j^(k-1)) / deg_i on the held inputs, into ``w[UNX], w[UNY]``;
-    zero for a vehicle with no link in the law."""
+    zero for a vehicle with no link in the law.
+
+    Groups: reads law; writes law.
+    """
     for i in range(lo, hi):
         if scr.dg[i] == 0.0:
-            w[ks.UNX, i] = 0.0
-            w[ks.UNY, i] = 0.0
+            w[UNX, i] = 0.0
+            w[UNY, i] = 0.0
             continue
         ax = 0.0
         ay = 0.0
@@ -293,13 +334,16 @@ def team_sampled_solve(lo, hi, w, adj, scr):
             if scr.wt[e] != 0.0:
                 ax += scr.hold[2, e]
                 ay += scr.hold[3, e]
-        w[ks.UNX, i] = (w[ks.QX, i] + ax) / scr.dg[i]
-        w[ks.UNY, i] = (w[ks.QY, i] + ay) / scr.dg[i]
+        w[UNX, i] = (w[QX, i] + ax) / scr.dg[i]
+        w[UNY, i] = (w[QY, i] + ay) / scr.dg[i]
 
 
 @jit(forceinline=True)
 def team_exact_solve(lo, hi, w, scr):
-    """U = M_up^-1 q over the reachable vehicles, into ``w[UX], w[UY]``; zero elsewhere."""
+    """U = M_up^-1 q over the reachable vehicles, into ``w[UX], w[UY]``; zero elsewhere.
+
+    Groups: reads law; writes law.
+    """
     n = scr.minv.shape[0]
     for i in range(lo, hi):
         ax = 0.0
@@ -307,18 +351,21 @@ def team_exact_solve(lo, hi, w, scr):
         if scr.reach[i]:
             for j in range(n):
                 if scr.reach[j]:
-                    ax += scr.minv[i, j] * w[ks.QX, j]
-                    ay += scr.minv[i, j] * w[ks.QY, j]
-        w[ks.UX, i] = ax
-        w[ks.UY, i] = ay
+                    ax += scr.minv[i, j] * w[QX, j]
+                    ay += scr.minv[i, j] * w[QY, j]
+        w[UX, i] = ax
+        w[UY, i] = ay
 
 
 @jit(forceinline=True)
 def team_stop(lo, hi, w, scr):
-    """A vehicle absent now (lost, or not yet joined) holds still: u = v = omega = 0."""
+    """A vehicle absent now (lost, or not yet joined) holds still: u = v = omega = 0.
+
+    Groups: reads nothing; writes command, law.
+    """
     for i in range(lo, hi):
         if scr.here[i] == 0:
-            w[ks.UX, i] = 0.0
-            w[ks.UY, i] = 0.0
-            w[ks.V, i] = 0.0
-            w[ks.OM, i] = 0.0
+            w[UX, i] = 0.0
+            w[UY, i] = 0.0
+            w[V, i] = 0.0
+            w[OM, i] = 0.0

@@ -42,6 +42,8 @@ from .iterative import KST_FAILED, KST_VEHICLE, iterative_solve
 from .rk4 import A_SUB, C_HALF, STAGES, combine, stage
 from .structures import (
     ANCHOR_STEPS,
+    DSTEP,
+    DTH,
     HEAD_ANCHOR,
     HEAD_FIRST,
     HEAD_PLAIN,
@@ -49,6 +51,7 @@ from .structures import (
     NOMX,
     NOMY,
     TCS,
+    TH,
     TSN,
     TTH,
     UX,
@@ -63,7 +66,7 @@ __all__ = ["run_trials", "step_start", "steps_exact", "steps_sampled", "trial_sc
 
 @jit(inline="always")
 def command(
-    st, w, lw, md, trow, srow, noise, tr, si, scr, turn,
+    st, w, lw, md, trow, rrow, srow, noise, tr, si, scr, turn,
     exact, sampled, safe, team, fixed, dense, circle, sparse, gmres,
 ):  # fmt: skip
     """The controller of one trial at one instant: every phase over every vehicle.
@@ -75,8 +78,9 @@ def command(
     ``sampled`` law), the safety filter (``safe``, with ``scr``, the trial's scratch),
     [v, omega] (10) and the speed statistic of (25). ``turn``: how the headings' cos and
     sin are found (:func:`.phases.heading`); the measurements are new unless it is
-    ``HEAD_TURN`` (an exact step's later stages). The flags are
-    :class:`.structures.Features`.
+    ``HEAD_TURN`` (an exact step's later stages). ``trow``, ``rrow``: the instant's rows of
+    the target table and of the re-spaced circle (:class:`.structures.Timeline`). The
+    flags are :class:`.structures.Features`.
     """
     n = st.shape[0]
     law = md.law
@@ -85,7 +89,7 @@ def command(
     ph.measure(0, m, lw, md.filter, srow, noise, tr, si)
     if team is not None:
         ph.virtual_points(0, n, st, w, law, turn)
-        changing_command(st, w, lw, md, trow, si, scr, exact, sampled)
+        changing_command(st, w, lw, md, trow, rrow, si, scr, exact, sampled)
         ph.unicycle_inputs(0, n, w, law)
     if fixed is not None:
         fresh = turn != HEAD_TURN
@@ -168,7 +172,7 @@ def refilter(st, w, lw, md, trow, scr, team):
 
 
 @jit(forceinline=True)
-def changing_command(st, w, lw, md, trow, si, scr, exact, sampled):
+def changing_command(st, w, lw, md, trow, rrow, si, scr, exact, sampled):
     """The estimates, positions, q and solve of a changing team (:mod:`.teams`), after the
     measurements: the law on the links in the law now (held values in sampled mode)."""
     n = st.shape[0]
@@ -181,7 +185,7 @@ def changing_command(st, w, lw, md, trow, si, scr, exact, sampled):
     if sampled is not None:
         chg.team_estimates(0, m, lw, law, scr)
     if tm.respace:
-        chg.team_positions(0, n, w, trow)
+        chg.team_positions(0, n, w, rrow)
     else:
         ph.enclosing_positions(0, n, st, w, law, md.adj, fm, trow[TTH], trow[TCS], trow[TSN])
     if sampled is not None:
@@ -242,7 +246,7 @@ def step_start(tr, k, lw, md, tl, noise, scr, sampled, team, est):
 # (the command, the observation) measured 2 s of Case 1's 7 s compile.
 @jit()
 def steps_exact(
-    t0, t1, k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr,
+    t0, t1, k0, k1, state, work, lwork, kwork, md, tl, noise, out, chunk_scr,
     safe, bodies, team, fixed, dense, circle, sparse, gmres, est, record, metrics,
 ):  # fmt: skip
     """Exact-mode steps k0 <= k < k1 of trials t0 <= tr < t1 of the chunk, one trial after
@@ -254,7 +258,7 @@ def steps_exact(
     copy of the command.
 
     ``state`` (T, N, NCH), ``work`` (T, NW, N), ``lwork`` (T, NL, m), ``kwork``
-    (T, STAGES + 1, N, NCH), ``scr`` (:class:`.structures.Scratch`, the chunk's): the
+    (T, STAGES + 1, N, NCH), ``chunk_scr`` (:class:`.structures.Scratch`, the chunk's): the
     chunk's arrays, of which trial tr's slices are its own. The last eleven arguments are
     the run's :class:`.structures.Features`.
     """
@@ -266,54 +270,55 @@ def steps_exact(
         st = state[tr]
         w = work[tr]
         lw = lwork[tr]
-        ks = kwork[tr]
-        mine = trial_scratch(scr, tr)
-        ystage = ks[STAGES]
+        slopes = kwork[tr]
+        scr = trial_scratch(chunk_scr, tr)
+        ystage = slopes[STAGES]
         for k in range(k0, k1):
             if out.fail[tr, 0] >= 0:
                 break
-            si = step_start(tr, k, lw, md, tl, noise, mine, sampled, team, est)
+            si = step_start(tr, k, lw, md, tl, noise, scr, sampled, team, est)
             srow = tl.sample_r[si]
             over = False
             for s in range(STAGES):
                 y = st if s == 0 else ystage
-                trow = tl.tgt[2 * k + C_HALF[s]]
+                g = 2 * k + C_HALF[s]
+                trow = tl.tgt[g]
                 turn = HEAD_TURN if s > 0 else first_turn(k)
                 command(
-                    y, w, lw, md, trow, srow, noise, tr, si, mine, turn,
+                    y, w, lw, md, trow, tl.respace[g], srow, noise, tr, si, scr, turn,
                     exact, sampled, safe, team, fixed, dense, circle, sparse, gmres,
                 )  # fmt: skip
                 if s == 0:
-                    if gmres is not None and mine.kst[KST_FAILED] != 0.0:
+                    if gmres is not None and scr.kst[KST_FAILED] != 0.0:
                         # The iterative solve did not converge: step k's command is not
                         # the law's.
                         out.fail[tr, 0] = k
-                        out.fail[tr, 1] = np.int64(mine.kst[KST_VEHICLE])
+                        out.fail[tr, 1] = np.int64(scr.kst[KST_VEHICLE])
                         over = True
                         break
                     if safe is not None and bar.escape_step(0, n, w, md.safety, trow) > 0:
                         # An escape started or ended: the step's command again, with the
                         # new state.
-                        refilter(st, w, lw, md, trow, mine, team)
+                        refilter(st, w, lw, md, trow, scr, team)
                     observe(
-                        tr, k, st, w, lw, md, tl, out, mine, True, safe, bodies, est, record,
+                        tr, k, st, w, lw, md, tl, out, scr, True, safe, bodies, est, record,
                         metrics,
                     )  # fmt: skip
                     if k == tl.n_steps:
                         over = True
                         break
                 if s < STAGES - 1:
-                    stage(
-                        0, n, w, lw, md.law, md.formation, md.filter.on, ks[s], st, ystage,
-                        A_SUB[s] * dt,
-                    )  # fmt: skip
+                    # The stage's slope, and the next stage's state with its heading's
+                    # increments, by which that stage's command turns (phases.headings).
+                    ph.derivative(0, n, w, lw, md.law, md.formation, md.filter.on, slopes[s])
+                    stage(0, n, slopes[s], st, ystage, A_SUB[s] * dt, TH, w[DTH])
             if over:
                 break
-            ph.derivative(0, n, w, lw, md.law, md.formation, md.filter.on, ks[STAGES - 1])
-            combine(0, n, st, ks, dt, w)
+            ph.derivative(0, n, w, lw, md.law, md.formation, md.filter.on, slopes[STAGES - 1])
+            combine(0, n, st, slopes, dt, TH, w[DSTEP])  # the next step's first stage turns
             bad = ph.first_bad(0, n, st)
-            if gmres is not None and mine.kst[KST_FAILED] != 0.0 and bad < 0:
-                bad = np.int64(mine.kst[KST_VEHICLE])  # a stage's solve did not converge
+            if gmres is not None and scr.kst[KST_FAILED] != 0.0 and bad < 0:
+                bad = np.int64(scr.kst[KST_VEHICLE])  # a stage's solve did not converge
             if bad >= 0:
                 out.fail[tr, 0] = k + 1
                 out.fail[tr, 1] = bad
@@ -322,7 +327,7 @@ def steps_exact(
 
 @jit()
 def steps_sampled(
-    t0, t1, k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr,
+    t0, t1, k0, k1, state, work, lwork, kwork, md, tl, noise, out, chunk_scr,
     safe, bodies, team, fixed, dense, circle, sparse, gmres, est, record, metrics,
 ):  # fmt: skip
     """Sampled-mode steps k0 <= k < k1 of trials t0 <= tr < t1, as :func:`steps_exact`:
@@ -336,11 +341,11 @@ def steps_sampled(
         st = state[tr]
         w = work[tr]
         lw = lwork[tr]
-        mine = trial_scratch(scr, tr)
+        scr = trial_scratch(chunk_scr, tr)
         for k in range(k0, k1):
             if out.fail[tr, 0] >= 0:
                 break
-            si = step_start(tr, k, lw, md, tl, noise, mine, sampled, team, est)
+            si = step_start(tr, k, lw, md, tl, noise, scr, sampled, team, est)
             tick = k % tl.sub == 0
             if tick:
                 if k > 0:
@@ -349,14 +354,15 @@ def steps_sampled(
                         tl.lp_gain,
                     )  # fmt: skip
                 command(
-                    st, w, lw, md, tl.tgt[k], tl.sample_r[si], noise, tr, si, mine, HEAD_PLAIN,
+                    st, w, lw, md, tl.tgt[k], tl.respace[k], tl.sample_r[si], noise, tr, si, scr,
+                    HEAD_PLAIN,
                     exact, sampled, safe, team, fixed, dense, circle, sparse, gmres,
                 )  # fmt: skip
                 if safe is not None:
                     bar.escape_step(0, n, w, md.safety, tl.tgt[k])
             else:
                 ph.virtual_points(0, n, st, w, md.law, HEAD_PLAIN)
-            observe(tr, k, st, w, lw, md, tl, out, mine, tick, safe, bodies, est, record, metrics)
+            observe(tr, k, st, w, lw, md, tl, out, scr, tick, safe, bodies, est, record, metrics)
             if k == tl.n_steps:
                 break
             ph.arc(0, n, st, w, tl.dt)

@@ -65,11 +65,14 @@ from .phases import (
 from .rk4 import A_SUB, C_HALF, STAGES, combine, stage
 from .structures import (
     BLOCK,
+    DSTEP,
+    DTH,
     HEAD_PLAIN,
     HEAD_TURN,
     NOMX,
     NOMY,
     TCS,
+    TH,
     TSN,
     TTH,
     UX,
@@ -107,6 +110,17 @@ def first_flag(flags):
 # ------------------------------------------------------------------ sweeps
 # Each sweep: for every block [lo, hi) in parallel, the phases named. The prange
 # index is unsigned; it is cast so that block bounds stay integers.
+#
+# Why a family of sweeps and not one sweep that takes the phase as an argument: Numba
+# types a function argument by its dispatcher object, whose key holds the function's
+# address, so the signature differs in every process and the disk cache never hits.
+# Measured (Numba 0.68, a 4-line phase, a parallel sweep(phase, a, law), two fresh
+# processes on one cache folder, a loaded machine): 11.1 s and 11.6 s on the first
+# call, a cache miss both times; the same sweep naming its phase took 9.3 s, then 3.5 s
+# in the second process (a cache hit, most of it Numba's start). Every process would
+# recompile every sweep (minutes on this machine); and the groups cannot travel as
+# one tuple of arguments either (a parallel loop refuses a tuple field that is itself
+# a tuple: kernels/structures.py).
 @jit(parallel=True, _nrt=True)
 def sweep_virtual_points(st, w, law, turn):
     n = st.shape[0]
@@ -198,19 +212,22 @@ def sweep_stage(kout, y, ynext, h, w, lw, law, fm, filter_on):
     n = y.shape[0]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
-        stage(lo, min(n, lo + BLOCK), w, lw, law, fm, filter_on, kout, y, ynext, h)
+        hi = min(n, lo + BLOCK)
+        # The stage's slope, and the next stage's state with its heading's increments.
+        derivative(lo, hi, w, lw, law, fm, filter_on, kout)
+        stage(lo, hi, kout, y, ynext, h, TH, w[DTH])
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_finish(y, ks, dt, w, lw, law, fm, filter_on, flags):
+def sweep_finish(y, slopes, dt, w, lw, law, fm, filter_on, flags):
     """Last RK4 slope, the combination and the bad-state check, fused."""
     n = y.shape[0]
     for c_ in nb.prange(n_blocks(n)):
         c = np.int64(c_)
         lo = c * BLOCK
         hi = min(n, lo + BLOCK)
-        derivative(lo, hi, w, lw, law, fm, filter_on, ks[3])
-        combine(lo, hi, y, ks, dt, w)
+        derivative(lo, hi, w, lw, law, fm, filter_on, slopes[3])
+        combine(lo, hi, y, slopes, dt, TH, w[DSTEP])
         flags[c] = first_bad(lo, hi, y)
 
 
@@ -309,11 +326,11 @@ def sweep_sampled_inputs(st, w, law, fm, grow, errors, full, taken):
 
 # Sweeps of a changing team (:mod:`.teams`).
 @jit(parallel=True, _nrt=True)
-def sweep_team_positions(w, trow):
+def sweep_team_positions(w, rrow):
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
-        chg.team_positions(lo, min(n, lo + BLOCK), w, trow)
+        chg.team_positions(lo, min(n, lo + BLOCK), w, rrow)
 
 
 @jit(parallel=True, _nrt=True)
@@ -353,7 +370,7 @@ def sweep_team_stop(w, scr):
 
 
 @jit()
-def changing_sweeps(st, w, lw, md, trow, si, scr, exact, sampled):
+def changing_sweeps(st, w, lw, md, trow, rrow, si, scr, exact, sampled):
     """A changing team's estimates, positions, q and solve after the measurements, as
     :func:`.trials.changing_command` (sampled mode: u^k left in the UN rows)."""
     law = md.law
@@ -363,7 +380,7 @@ def changing_sweeps(st, w, lw, md, trow, si, scr, exact, sampled):
     if sampled is not None:
         chg.team_estimates(0, m, lw, law, scr)
     if md.teams.respace:
-        sweep_team_positions(w, trow)
+        sweep_team_positions(w, rrow)
     else:
         sweep_enclosing_positions(st, w, law, md.adj, md.formation, trow)
     if sampled is not None:
@@ -381,7 +398,7 @@ def changing_sweeps(st, w, lw, md, trow, si, scr, exact, sampled):
 # is optimised again in every caller); the sweeps they call are compiled once each.
 @jit(inline="always")
 def command(
-    st, w, lw, md, trow, srow, noise, tr, si, scr, turn,
+    st, w, lw, md, trow, rrow, srow, noise, tr, si, scr, turn,
     safe, team, fixed, dense, circle, sparse, gmres,
 ):  # fmt: skip
     """The controller at one instant of an exact-mode stage, sweep after sweep; ``turn``
@@ -392,7 +409,7 @@ def command(
     sweep_virtual_points(st, w, law, turn)
     measure(0, m, lw, md.filter, srow, noise, tr, si)
     if team is not None:
-        changing_sweeps(st, w, lw, md, trow, si, scr, True, None)
+        changing_sweeps(st, w, lw, md, trow, rrow, si, scr, True, None)
     if fixed is not None:
         leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow, True)
         sweep_enclosing_positions(st, w, law, md.adj, fm, trow)
@@ -418,10 +435,10 @@ def command(
 
 
 @jit(_nrt=True)
-def finish(y, ks, dt, w, lw, md):
+def finish(y, slopes, dt, w, lw, md):
     """Last RK4 slope, the combination and the first bad vehicle, one sweep."""
     flags = np.full(n_blocks(y.shape[0]), -1, dtype=np.int64)
-    sweep_finish(y, ks, dt, w, lw, md.law, md.formation, md.filter.on, flags)
+    sweep_finish(y, slopes, dt, w, lw, md.law, md.formation, md.filter.on, flags)
     return first_flag(flags)
 
 
@@ -456,7 +473,7 @@ def observe(
 
 @jit(_nrt=True)
 def vehicles_exact(
-    k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr,
+    k0, k1, state, work, lwork, kwork, md, tl, noise, out, chunk_scr,
     safe, bodies, team, fixed, dense, circle, sparse, gmres, est, record, metrics,
 ):  # fmt: skip
     """Exact-mode steps k0 <= k < k1, trial after trial, in the order of
@@ -468,37 +485,38 @@ def vehicles_exact(
         st = state[tr]
         w = work[tr]
         lw = lwork[tr]
-        ks = kwork[tr]
-        mine = trial_scratch(scr, tr)
-        ystage = ks[STAGES]
+        slopes = kwork[tr]
+        scr = trial_scratch(chunk_scr, tr)
+        ystage = slopes[STAGES]
         for k in range(k0, k1):
             if out.fail[tr, 0] >= 0:
                 break
-            si = step_start(tr, k, lw, md, tl, noise, mine, sampled, team, est)
+            si = step_start(tr, k, lw, md, tl, noise, scr, sampled, team, est)
             srow = tl.sample_r[si]
             over = False
             for s in range(STAGES):
                 y = st if s == 0 else ystage
-                trow = tl.tgt[2 * k + C_HALF[s]]
+                g = 2 * k + C_HALF[s]
+                trow = tl.tgt[g]
                 command(
-                    y, w, lw, md, trow, srow, noise, tr, si, mine,
+                    y, w, lw, md, trow, tl.respace[g], srow, noise, tr, si, scr,
                     HEAD_TURN if s > 0 else first_turn(k),
                     safe, team, fixed, dense, circle, sparse, gmres,
                 )  # fmt: skip
                 if s == 0:
-                    if gmres is not None and mine.kst[KST_FAILED] != 0.0:
+                    if gmres is not None and scr.kst[KST_FAILED] != 0.0:
                         # The iterative solve did not converge: step k's command is not
                         # the law's.
                         out.fail[tr, 0] = k
-                        out.fail[tr, 1] = np.int64(mine.kst[KST_VEHICLE])
+                        out.fail[tr, 1] = np.int64(scr.kst[KST_VEHICLE])
                         over = True
                         break
                     if safe is not None and escape_step(0, st.shape[0], w, md.safety, trow) > 0:
                         # An escape started or ended: the step's command again, with the
                         # new state.
-                        refilter(st, w, lw, md, trow, mine, team)
+                        refilter(st, w, lw, md, trow, scr, team)
                     observe(
-                        tr, k, st, w, lw, md, tl, out, False, mine, True, safe, bodies, est,
+                        tr, k, st, w, lw, md, tl, out, False, scr, True, safe, bodies, est,
                         record, metrics,
                     )  # fmt: skip
                     if k == tl.n_steps:
@@ -506,14 +524,14 @@ def vehicles_exact(
                         break
                 if s < STAGES - 1:
                     sweep_stage(
-                        ks[s], st, ystage, A_SUB[s] * tl.dt, w, lw, md.law, md.formation,
+                        slopes[s], st, ystage, A_SUB[s] * tl.dt, w, lw, md.law, md.formation,
                         md.filter.on,
                     )  # fmt: skip
             if over:
                 break
-            bad = finish(st, ks, tl.dt, w, lw, md)
-            if gmres is not None and mine.kst[KST_FAILED] != 0.0 and bad < 0:
-                bad = np.int64(mine.kst[KST_VEHICLE])  # a stage's solve did not converge
+            bad = finish(st, slopes, tl.dt, w, lw, md)
+            if gmres is not None and scr.kst[KST_FAILED] != 0.0 and bad < 0:
+                bad = np.int64(scr.kst[KST_VEHICLE])  # a stage's solve did not converge
             if bad >= 0:
                 out.fail[tr, 0] = k + 1
                 out.fail[tr, 1] = bad
@@ -522,7 +540,7 @@ def vehicles_exact(
 
 @jit(_nrt=True)
 def vehicles_sampled(
-    k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr,
+    k0, k1, state, work, lwork, kwork, md, tl, noise, out, chunk_scr,
     safe, bodies, team, fixed, dense, circle, sparse, gmres, est, record, metrics,
 ):  # fmt: skip
     """Sampled-mode steps k0 <= k < k1, trial after trial, each sweep parallel across
@@ -536,43 +554,43 @@ def vehicles_sampled(
         st = state[tr]
         w = work[tr]
         lw = lwork[tr]
-        mine = trial_scratch(scr, tr)
+        scr = trial_scratch(chunk_scr, tr)
         for k in range(k0, k1):
             if out.fail[tr, 0] >= 0:
                 break
-            si = step_start(tr, k, lw, md, tl, noise, mine, sampled, team, est)
+            si = step_start(tr, k, lw, md, tl, noise, scr, sampled, team, est)
             trow = tl.tgt[k]
             tick = k % tl.sub == 0
             if tick:
                 sweep_tick_start(
                     st, w, lw, law, md.adj, fm, md.filter.on, tl.period, tl.lp_gain, trow,
-                    k > 0, mine.pk,
+                    k > 0, scr.pk,
                 )  # fmt: skip
                 measure(0, m, lw, md.filter, tl.sample_r[si], noise, tr, si)
                 if team is not None:
-                    changing_sweeps(st, w, lw, md, trow, si, mine, None, True)
+                    changing_sweeps(st, w, lw, md, trow, tl.respace[k], si, scr, None, True)
                 if fixed is not None:
                     leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow, True)
                     if fm.adaptive:
                         sweep_enclosing_positions(st, w, law, md.adj, fm, trow)
-                    sweep_sampled_solve(w, lw, law, md.adj, fm, mine.pk)
+                    sweep_sampled_solve(w, lw, law, md.adj, fm, scr.pk)
                 full = full_metrics_step(k, tl, out)
                 taken = False
                 if safe is not None:
                     sweep_take_sampled(w)
-                    safe_inputs(st, w, law, md.safety, mine, trow)
+                    safe_inputs(st, w, law, md.safety, scr, trow)
                     escape_step(0, st.shape[0], w, md.safety, trow)
                     taken = True
                 errors = metrics is not None
                 sweep_sampled_inputs(st, w, law, fm, tl.truth[k], errors, full, taken)
                 if team is not None:
-                    sweep_team_stop(w, mine)
+                    sweep_team_stop(w, scr)
                 if fm.adaptive:
                     sweep_speed_statistic(st, w, lw, law, md.adj, fm)
             else:
                 sweep_virtual_points(st, w, law, HEAD_PLAIN)
             observe(
-                tr, k, st, w, lw, md, tl, out, tick, mine, tick, safe, bodies, est, record,
+                tr, k, st, w, lw, md, tl, out, tick, scr, tick, safe, bodies, est, record,
                 metrics,
             )  # fmt: skip
             if k == tl.n_steps:
