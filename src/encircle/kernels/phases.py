@@ -44,6 +44,9 @@ from .structures import (
     DSPD,
     DSTEP,
     DTH,
+    E1,
+    E2,
+    E3,
     EAX,
     EAY,
     EOM,
@@ -72,6 +75,7 @@ from .structures import (
     MX,
     MY,
     OM,
+    PHI,
     PK_RHX,
     PK_RHY,
     PK_UX,
@@ -105,11 +109,9 @@ from .structures import (
     RY,
     S0,
     SBAR,
-    SPC,
+    SVX,
+    SVY,
     TH,
-    TMP0,
-    TMP1,
-    TMP2,
     TOM,
     TOX,
     TOY,
@@ -184,7 +186,7 @@ def wrap(a: float) -> float:
 
 
 @jit(forceinline=True)
-def neighbour_sums(i, w, adj, rx, ry):  # type: ignore[no-untyped-def]
+def neighbour_sums(i, w, adj, rx, ry):
     """sum_j a_ij (w[rx, j], w[ry, j]) over the in-neighbours j of vehicle i.
 
     The unweighted neighbour sums of q (14)-(15), of the sampled law and of the
@@ -202,13 +204,16 @@ def neighbour_sums(i, w, adj, rx, ry):  # type: ignore[no-untyped-def]
 
 # --------------------------------------------------------------- the command
 @jit(forceinline=True)
-def heading(i, st, w, turn):  # type: ignore[no-untyped-def]
+def heading(i, st, w, turn):
     """(cos theta_i, sin theta_i) of vehicle i's heading in ``st``, as ``turn`` says
     (:data:`.structures.HEAD_PLAIN` ...): :func:`.trig.sincos` (``HEAD_PLAIN``); at an
     exact step's first stage, sincos (``HEAD_ANCHOR``) or the last step's ``w[C0], w[S0]``
     turned by its increment ``w[DSTEP]`` (``HEAD_FIRST``), kept in ``w[C0], w[S0]``; at its
     later stages those turned by the stage's increment ``w[DTH]`` (:mod:`.trig`). A turn
-    that is not small takes sincos."""
+    that is not small takes sincos.
+
+    Groups: reads heading; writes heading.
+    """
     if turn == HEAD_TURN or turn == HEAD_FIRST:
         d = w[DTH, i] if turn == HEAD_TURN else w[DSTEP, i]
         if abs(d) <= SMALL_ANGLE:
@@ -229,7 +234,7 @@ def heading(i, st, w, turn):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def headings(lo, hi, st, w, turn):  # type: ignore[no-untyped-def]
+def headings(lo, hi, st, w, turn):
     """Every vehicle's :func:`heading` into ``w[C], w[S]`` (and ``w[C0], w[S0]`` where it
     keeps them), to the bit, in two passes.
 
@@ -239,6 +244,8 @@ def headings(lo, hi, st, w, turn):  # type: ignore[no-untyped-def]
     whether any vehicle needs the library's pair (a rare heading) or a sincos (a turn
     that is not small, or not finite); only then does a second pass redo those vehicles
     by :func:`heading` itself.
+
+    Groups: reads heading; writes heading.
     """
     if turn == HEAD_PLAIN or turn == HEAD_ANCHOR:
         rare = False
@@ -279,9 +286,12 @@ def headings(lo, hi, st, w, turn):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def virtual_points(lo, hi, st, w, law, turn):  # type: ignore[no-untyped-def]
+def virtual_points(lo, hi, st, w, law, turn):
     """Heading cosine and sine (:func:`headings`, ``turn`` as there), and the virtual point
-    r_vv,i = r_i + Rot(theta_i) r_d (6). Writes ``w[C], w[S], w[VVX], w[VVY]``."""
+    r_vv,i = r_i + Rot(theta_i) r_d (6). Writes ``w[C], w[S], w[VVX], w[VVY]``.
+
+    Groups: reads heading; writes heading, command.
+    """
     headings(lo, hi, st, w, turn)
     for i in range(lo, hi):
         c = w[C, i]
@@ -291,7 +301,7 @@ def virtual_points(lo, hi, st, w, law, turn):  # type: ignore[no-untyped-def]
 
 
 @jit(inline="always")
-def enclosing_positions(lo, hi, st, w, law, adj, fm, tth, tcs, tsn):  # type: ignore[no-untyped-def]
+def enclosing_positions(lo, hi, st, w, law, adj, fm, tth, tcs, tsn):
     """Enclosing position R_i, its rate R_i' and r_hat_i = r_vv,i - R_i.
 
     The fixed circle (16), or the speed-adaptive position (25)-(26) read from the
@@ -301,6 +311,8 @@ def enclosing_positions(lo, hi, st, w, law, adj, fm, tth, tcs, tsn):  # type: ig
     headings (and, on a leader, the target's: ``tth``, ``tcs``, ``tsn`` are its
     heading and their cosine and sine). Reads ``w[C], w[S]`` of the neighbours and
     ``w[VVX], w[VVY]``; writes ``w[RX] ... w[RHY]`` and ``w[DANG]``.
+
+    Groups: reads heading, command; writes command.
     """
     for i in range(lo, hi):
         if fm.adaptive:
@@ -346,11 +358,13 @@ def enclosing_positions(lo, hi, st, w, law, adj, fm, tth, tcs, tsn):  # type: ig
 
 
 @jit(forceinline=True)
-def measure(lo, hi, lw, filt, srow, noise, tr, si):  # type: ignore[no-untyped-def]
+def measure(lo, hi, lw, filt, srow, noise, tr, si):
     """Leader p's held measurement r_obj(t_s) + w_p (32) into ``lw[MX], lw[MY]``.
 
     ``srow`` (2,): the target at the sensor instant t_s; ``noise`` (T, S, m, 2): the
     measurement noise of the chunk (read only when ``filt.noisy``); ``si``: the index s.
+
+    Groups: reads nothing; writes filter.
     """
     for p in range(lo, hi):
         if filt.noisy:
@@ -362,7 +376,7 @@ def measure(lo, hi, lw, filt, srow, noise, tr, si):  # type: ignore[no-untyped-d
 
 
 @jit(inline="always")
-def leader_estimates(lo, hi, st, lw, law, filt, F, G, trow, fresh):  # type: ignore[no-untyped-def]
+def leader_estimates(lo, hi, st, lw, law, filt, F, G, trow, fresh):
     """Leader p's filter derivative (35) and its estimate of the virtual target (12).
 
     (35): x_p' = k_c (G r_tilde - F x)_p, from the measurements ``lw[MX], lw[MY]`` and
@@ -375,6 +389,8 @@ def leader_estimates(lo, hi, st, lw, law, filt, F, G, trow, fresh):  # type: ign
     Rot(theta) r_d) and the turn rate are the leader's Kalman estimates
     (:func:`track_target`). Writes ``lw[DFX] ... lw[VOY]`` and the leader's term
     ``lw[CX], lw[CY]`` of :func:`dense_solve`.
+
+    Groups: reads filter, tracking; writes filter.
     """
     for p in range(lo, hi):
         i = law.lead[p]
@@ -439,7 +455,7 @@ def leader_estimates(lo, hi, st, lw, law, filt, F, G, trow, fresh):  # type: ign
 
 
 @jit(forceinline=True)
-def track_target(lo, hi, lw, law, filt, tl, noise, tr, si):  # type: ignore[no-untyped-def]
+def track_target(lo, hi, lw, law, filt, tl, noise, tr, si):
     """Leader p's Kalman filter of the target at sensor sample ``si`` (encircle.tracking).
 
     Sample 0 initialises x = [z_0, 0, 0]; later samples predict x^- = Phi x over the
@@ -448,6 +464,8 @@ def track_target(lo, hi, lw, law, filt, tl, noise, tr, si):  # type: ignore[no-u
     heading atan2(v_y, v_x), the turn rate (v_x a_y - v_y a_x) / |v|^2 (0 while
     |v|^2 <= ``tl.est_vvar[si]``) and the offset Rot(theta) r_d of (12). Writes
     ``lw[EPX] ... lw[EOY]``; ``noise`` (T, S, m, 2) as in :func:`measure`.
+
+    Groups: reads tracking; writes tracking.
     """
     for p in range(lo, hi):
         zx = tl.sample_r[si, 0]
@@ -490,11 +508,13 @@ def track_target(lo, hi, lw, law, filt, tl, noise, tr, si):  # type: ignore[no-u
 
 
 @jit(forceinline=True)
-def track_samples(lo, hi, k, lw, law, filt, tl, noise, tr):  # type: ignore[no-untyped-def]
+def track_samples(lo, hi, k, lw, law, filt, tl, noise, tr):
     """The sensor samples that arrive at step k, each through :func:`track_target`.
 
     Samples midx[k-1] + 1 ... midx[k] (0 ... midx[0] at k = 0), so that every sample is
     filtered once, whatever the steps, the ticks or the segments of a run.
+
+    Groups: reads tracking; writes tracking.
     """
     first = 0 if k == 0 else tl.midx[k - 1] + 1
     for si in range(first, tl.midx[k] + 1):
@@ -502,7 +522,7 @@ def track_samples(lo, hi, k, lw, law, filt, tl, noise, tr):  # type: ignore[no-u
 
 
 @jit(forceinline=True)
-def consensus_q(i, k, b, vdeg, p, w, lw, nx, ny, rates, deg, rx, ry):  # type: ignore[no-untyped-def]
+def consensus_q(i, k, b, vdeg, p, w, lw, nx, ny, rates, deg, rx, ry):
     """q_i of (14)-(15) from its parts, as (qx, qy):
     b [r_vobj' - k (r_hat_i - r_vobj)] - k (vdeg r_hat_i - sum_j a_ij r_hat_j), plus
     (M R')_i = deg R_i' - sum_j a_ij R_j' when ``rates`` (the formation moves).
@@ -526,11 +546,13 @@ def consensus_q(i, k, b, vdeg, p, w, lw, nx, ny, rates, deg, rx, ry):  # type: i
 
 
 @jit(forceinline=True)
-def law_rhs(lo, hi, w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
-    """q_i of M U = q (14)-(15) (NOTES section 3) into ``w[QX], w[QY]``.
+def law_rhs(lo, hi, w, lw, law, adj, fm):
+    """q_i of M U = q (14)-(15) (docs/paper-notes.md, "The laws (14)-(15)") into ``w[QX], w[QY]``.
 
     q_i = b_i [r_vobj' - k_i (r_hat_i - r_vobj)] - k_i sum_j a_ij (r_hat_i - r_hat_j)
     + (M R')_i, with the leader's own estimate of the virtual target.
+
+    Groups: reads command, filter; writes law.
     """
     for i in range(lo, hi):
         nx, ny = neighbour_sums(i, w, adj, RHX, RHY)
@@ -546,11 +568,13 @@ def law_rhs(lo, hi, w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
 
 # -------------------------------------------------------------------- solves
 @jit(forceinline=True)
-def sampled_solve(lo, hi, w, law, adj):  # type: ignore[no-untyped-def]
+def sampled_solve(lo, hi, w, law, adj):
     """The sampled law u_i^k = (q_i^k + sum_j a_ij u_j^(k-1)) / deg_i into ``w[UNX], w[UNY]``.
 
     Reads the neighbours' previous inputs ``w[UX], w[UY]``, so it cannot overwrite
     them: :func:`take_sampled` does once every vehicle has its u^k.
+
+    Groups: reads law; writes law.
     """
     for i in range(lo, hi):
         ax, ay = neighbour_sums(i, w, adj, UX, UY)
@@ -559,8 +583,11 @@ def sampled_solve(lo, hi, w, law, adj):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def pack_neighbour_values(lo, hi, w, pk):  # type: ignore[no-untyped-def]
-    """r_hat_i and u_i^(k-1) of vehicles lo..hi into their row of ``pk`` (N, PACK)."""
+def pack_neighbour_values(lo, hi, w, pk):
+    """r_hat_i and u_i^(k-1) of vehicles lo..hi into their row of ``pk`` (N, PACK).
+
+    Groups: reads command, law; writes nothing.
+    """
     for i in range(lo, hi):
         pk[i, PK_RHX] = w[RHX, i]
         pk[i, PK_RHY] = w[RHY, i]
@@ -569,13 +596,15 @@ def pack_neighbour_values(lo, hi, w, pk):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def packed_sampled_law(lo, hi, w, lw, law, adj, pk):  # type: ignore[no-untyped-def]
+def packed_sampled_law(lo, hi, w, lw, law, adj, pk):
     """q_i (:func:`law_rhs`) and the sampled law u_i^k (:func:`sampled_solve`) of a fixed
     circle (no rates), with the neighbour sums read from ``pk``
     (:func:`pack_neighbour_values`): one row per link instead of four.
 
     The same sums, in the same order, so the same numbers as :func:`law_rhs` then
     :func:`sampled_solve`. Writes ``w[QX], w[QY], w[UNX], w[UNY]``.
+
+    Groups: reads command, filter, law; writes law.
     """
     for i in range(lo, hi):
         nx = 0.0
@@ -599,15 +628,18 @@ def packed_sampled_law(lo, hi, w, lw, law, adj, pk):  # type: ignore[no-untyped-
 
 
 @jit(forceinline=True)
-def take_sampled(lo, hi, w):  # type: ignore[no-untyped-def]
-    """u^k replaces u^(k-1): ``w[UX], w[UY]`` from ``w[UNX], w[UNY]``."""
+def take_sampled(lo, hi, w):
+    """u^k replaces u^(k-1): ``w[UX], w[UY]`` from ``w[UNX], w[UNY]``.
+
+    Groups: reads law; writes law.
+    """
     for i in range(lo, hi):
         w[UX, i] = w[UNX, i]
         w[UY, i] = w[UNY, i]
 
 
 @jit(forceinline=True)
-def leader_terms(i, ux, uy, lw, law, solver):  # type: ignore[no-untyped-def]
+def leader_terms(i, ux, uy, lw, law, solver):
     """(ux, uy) + (M^-1 B c)_i, with c_p = r_vobj,p' + k r_vobj,p of leader p (its gain k)
     in ``lw[CX], lw[CY]`` (:func:`leader_estimates`)."""
     for p in range(law.lead.size):
@@ -617,7 +649,7 @@ def leader_terms(i, ux, uy, lw, law, solver):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def dense_solve(lo, hi, w, lw, law, fm, solver):  # type: ignore[no-untyped-def]
+def dense_solve(lo, hi, w, lw, law, fm, solver):
     r"""Rows lo..hi of U = M^-1 q (14)-(15) in closed form into ``w[UX], w[UY]``.
 
     q = -K M r_hat + B c + M R' with c_p = r_vobj,p' + k_i r_vobj,p on leader p (vehicle
@@ -625,6 +657,8 @@ def dense_solve(lo, hi, w, lw, law, fm, solver):  # type: ignore[no-untyped-def]
     (:func:`.build.closed_form_inputs`): no neighbour sums and no N x N product. Reads
     ``w[RHX], w[RHY]`` (and ``w[RDX], w[RDY]`` of a moving formation) and the leaders'
     terms ``lw[CX], lw[CY]`` (:func:`leader_terms`).
+
+    Groups: reads command, filter; writes law.
     """
     n = w.shape[1]
     for i in range(lo, hi):
@@ -646,7 +680,7 @@ def dense_solve(lo, hi, w, lw, law, fm, solver):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def fixed_circle_inputs(lo, hi, st, w, lw, law, fm, solver, turn):  # type: ignore[no-untyped-def]
+def fixed_circle_inputs(lo, hi, st, w, lw, law, fm, solver, turn):
     r"""The command of a fixed circle (16) with a common gain k, vehicle by vehicle.
 
     :func:`virtual_points`, :func:`enclosing_positions`, :func:`dense_solve` and
@@ -655,6 +689,8 @@ def fixed_circle_inputs(lo, hi, st, w, lw, law, fm, solver, turn):  # type: igno
     input U_i = -k r_hat_i + (M^-1 B c)_i needs no other vehicle's state. The same
     expressions in the same order, so the same numbers. Needs the leaders' estimates
     (:func:`leader_estimates`) first.
+
+    Groups: reads heading, filter; writes heading, command, law.
     """
     k = solver.k
     headings(lo, hi, st, w, turn)
@@ -683,55 +719,60 @@ def fixed_circle_inputs(lo, hi, st, w, lw, law, fm, solver, turn):  # type: igno
 
 
 @jit(forceinline=True)
-def sparse_solve(w, solver, L, U):  # type: ignore[no-untyped-def]
+def sparse_solve(w, solver, L, U):
     """U = M^-1 q from P_r M P_c = L U_f: forward then backward substitution (every vehicle).
 
-    Sequential (each row needs the rows before it); uses ``w[TMP0], w[TMP1]``.
+    Sequential (each row needs the rows before it); uses ``w[SVX], w[SVY]``.
+
+    Groups: reads law; writes law.
     """
     n = solver.perm_r.size
     # y = P_r q: y[perm_r[i]] = q[i]
     for i in range(n):
-        w[TMP0, solver.perm_r[i]] = w[QX, i]
-        w[TMP1, solver.perm_r[i]] = w[QY, i]
+        w[SVX, solver.perm_r[i]] = w[QX, i]
+        w[SVY, solver.perm_r[i]] = w[QY, i]
     for i in range(n):  # unit lower: L y = P_r q
-        ax = w[TMP0, i]
-        ay = w[TMP1, i]
+        ax = w[SVX, i]
+        ay = w[SVY, i]
         for e in range(L.ptr[i], L.ptr[i + 1]):
             j = L.idx[e]
             if j < i:
-                ax -= L.dat[e] * w[TMP0, j]
-                ay -= L.dat[e] * w[TMP1, j]
-        w[TMP0, i] = ax
-        w[TMP1, i] = ay
+                ax -= L.dat[e] * w[SVX, j]
+                ay -= L.dat[e] * w[SVY, j]
+        w[SVX, i] = ax
+        w[SVY, i] = ay
     for i in range(n - 1, -1, -1):  # upper: U z = y
-        ax = w[TMP0, i]
-        ay = w[TMP1, i]
+        ax = w[SVX, i]
+        ay = w[SVY, i]
         diag = 1.0
         for e in range(U.ptr[i], U.ptr[i + 1]):
             j = U.idx[e]
             if j > i:
-                ax -= U.dat[e] * w[TMP0, j]
-                ay -= U.dat[e] * w[TMP1, j]
+                ax -= U.dat[e] * w[SVX, j]
+                ay -= U.dat[e] * w[SVY, j]
             elif j == i:
                 diag = U.dat[e]
-        w[TMP0, i] = ax / diag
-        w[TMP1, i] = ay / diag
+        w[SVX, i] = ax / diag
+        w[SVY, i] = ay / diag
     for i in range(n):  # x = P_c z: x[i] = z[perm_c[i]]
-        w[UX, i] = w[TMP0, solver.perm_c[i]]
-        w[UY, i] = w[TMP1, solver.perm_c[i]]
+        w[UX, i] = w[SVX, solver.perm_c[i]]
+        w[UY, i] = w[SVY, solver.perm_c[i]]
 
 
 # ------------------------------------------------------------ vehicle inputs
 @jit(forceinline=True)
-def unicycle_inputs(lo, hi, w, law):  # type: ignore[no-untyped-def]
-    """[v, omega] = B^-1 u (10), then the common saturation scale, into ``w[V], w[OM]``."""
+def unicycle_inputs(lo, hi, w, law):
+    """[v, omega] = B^-1 u (10), then the common saturation scale, into ``w[V], w[OM]``.
+
+    Groups: reads heading, law; writes command.
+    """
     for i in range(lo, hi):
         w[V, i], w[OM, i] = unicycle(w[C, i], w[S, i], w[UX, i], w[UY, i], law)
     saturate(lo, hi, w, law)
 
 
 @jit(forceinline=True)
-def unicycle(c, s, ux, uy, law):  # type: ignore[no-untyped-def]
+def unicycle(c, s, ux, uy, law):
     """[v, omega] = B^-1 u (10) of one vehicle, from cos and sin of its heading."""
     # Times 1 / alpha (hoisted out of the loops) rather than over alpha: the division's
     # latency sat on the path of every command.
@@ -740,8 +781,11 @@ def unicycle(c, s, ux, uy, law):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def saturate(lo, hi, w, law):  # type: ignore[no-untyped-def]
-    """The common saturation scale of [v, omega] (``w[V], w[OM]``) under the limits."""
+def saturate(lo, hi, w, law):
+    """The common saturation scale of [v, omega] (``w[V], w[OM]``) under the limits.
+
+    Groups: reads command; writes command.
+    """
     # A pass of its own: inside the loop of [v, omega] the compiler computes both
     # quotients of the saturation on every vehicle, saturated or not.
     if law.vmax < math.inf or law.omax < math.inf:
@@ -758,11 +802,13 @@ def saturate(lo, hi, w, law):  # type: ignore[no-untyped-def]
 
 
 @jit(inline="always")
-def speed_statistic(lo, hi, st, w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
+def speed_statistic(lo, hi, st, w, lw, law, adj, fm):
     """Drive (s_i - s_bar_i) / tau of the low-pass speed state, s_i of (25), into ``w[DSPD]``.
 
     s_i: the mean (or sum) of the in-neighbours' speeds ||u_j|| (or of their speed
     states) and, on a leader, of the virtual target's estimated speed.
+
+    Groups: reads law, filter; writes command.
     """
     for i in range(lo, hi):
         acc = 0.0
@@ -782,11 +828,13 @@ def speed_statistic(lo, hi, st, w, lw, law, adj, fm):  # type: ignore[no-untyped
 
 # --------------------------------------------------------- state evolution
 @jit(forceinline=True)
-def derivative(lo, hi, w, lw, law, fm, filter_on, kout):  # type: ignore[no-untyped-def]
+def derivative(lo, hi, w, lw, law, fm, filter_on, kout):
     """Time derivative of the state under the command in ``w`` (exact mode) into ``kout``.
 
     ``kout`` (N, NCH): the unicycle (4), the filter (35) on leaders, and the low-pass
     states of (25)-(26) when the formation is speed-adaptive (zero otherwise).
+
+    Groups: reads heading, command, filter; writes nothing.
     """
     for i in range(lo, hi):
         kout[i, PX] = w[V, i] * w[C, i]
@@ -808,12 +856,14 @@ def derivative(lo, hi, w, lw, law, fm, filter_on, kout):  # type: ignore[no-unty
 
 
 @jit(forceinline=True)
-def arc(lo, hi, st, w, dt):  # type: ignore[no-untyped-def]
+def arc(lo, hi, st, w, dt):
     """Exact arc of (4) over dt with v, omega held (sampled mode).
 
     The chord has length v dt sin(h)/h along the mid-arc heading theta + h,
     h = omega dt / 2; its direction comes from cos/sin theta (``w[C], w[S]``, current)
     by the angle-sum formulas, so one sine-cosine pair per vehicle is enough.
+
+    Groups: reads heading, command; writes nothing.
     """
     # The half-angles' pairs with no call (the loop vectorises); the rare arcs whose
     # half-angle needs the library's pair (:func:`.trig.sincos`) in a second loop.
@@ -834,7 +884,7 @@ def arc(lo, hi, st, w, dt):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def arc_move(i, st, w, dt, half, sh, ch):  # type: ignore[no-untyped-def]
+def arc_move(i, st, w, dt, half, sh, ch):
     """Vehicle i's arc of :func:`arc`, from its half-angle and that angle's sine and cosine."""
     sinc = sh / half if half != 0.0 else 1.0
     dist = w[V, i] * dt * sinc
@@ -846,12 +896,14 @@ def arc_move(i, st, w, dt, half, sh, ch):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def tick_update(lo, hi, st, w, lw, law, fm, filter_on, period, lp_gain):  # type: ignore[no-untyped-def]
+def tick_update(lo, hi, st, w, lw, law, fm, filter_on, period, lp_gain):
     """Discrete update at a tick (sampled mode) from the previous tick's drives.
 
     The filter's Euler step x_p += T x_p' (35) (``period`` T, s) and the exact
     zero-order hold of the low-pass states, state += ``lp_gain`` * drive with
     lp_gain = tau (1 - exp(-T / tau)).
+
+    Groups: reads command, filter; writes nothing.
     """
     for i in range(lo, hi):
         p = law.lpos[i]
@@ -864,7 +916,7 @@ def tick_update(lo, hi, st, w, lw, law, fm, filter_on, period, lp_gain):  # type
 
 
 @jit(forceinline=True)
-def first_bad(lo, hi, st):  # type: ignore[no-untyped-def]
+def first_bad(lo, hi, st):
     """First vehicle in [lo, hi) whose pose is non-finite or diverged, or -1."""
     for i in range(lo, hi):
         x = st[i, PX]
@@ -879,11 +931,13 @@ def first_bad(lo, hi, st):  # type: ignore[no-untyped-def]
 
 # ------------------------------------------------------- records and metrics
 @jit(forceinline=True)
-def record(lo, hi, tr, j, st, w, lw, law, filter_on, rec):  # type: ignore[no-untyped-def]
+def record(lo, hi, tr, j, st, w, lw, law, filter_on, rec):
     """Record the vehicles at record index j: ``rec`` (T, len(VEHICLE_VARS), n_rec, N).
 
     Every entry of the instant, NaN where a vehicle has no value (a follower's
     measurement, the filter state without the filter): the record is allocated unfilled.
+
+    Groups: reads command, law, filter; writes nothing.
     """
     for i in range(lo, hi):
         rec[tr, REC_X, j, i] = st[i, PX]
@@ -915,8 +969,11 @@ def record(lo, hi, tr, j, st, w, lw, law, filter_on, rec):  # type: ignore[no-un
 
 
 @jit(forceinline=True)
-def record_estimates(tr, j, lw, erec):  # type: ignore[no-untyped-def]
-    """Record the leaders' estimates at record index j: ``erec`` (T, 4, n_rec, m)."""
+def record_estimates(tr, j, lw, erec):
+    """Record the leaders' estimates at record index j: ``erec`` (T, 4, n_rec, m).
+
+    Groups: reads tracking; writes nothing.
+    """
     for p in range(erec.shape[3]):
         erec[tr, EREC_VX, j, p] = lw[EVX, p]
         erec[tr, EREC_VY, j, p] = lw[EVY, p]
@@ -925,9 +982,12 @@ def record_estimates(tr, j, lw, erec):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def velocity_errors(tr, k, lw, m, tl, out):  # type: ignore[no-untyped-def]
+def velocity_errors(tr, k, lw, m, tl, out):
     """In the filter-RMSE window, the leaders' squared velocity-estimate errors into
-    ``out.vsq``: the sum over the m leaders of |v_hat_p - r_obj'(t_k)|^2."""
+    ``out.vsq``: the sum over the m leaders of |v_hat_p - r_obj'(t_k)|^2.
+
+    Groups: reads tracking; writes nothing.
+    """
     if tl.half[k]:
         row = tl.tgt[2 * k if tl.exact else k]
         acc = 0.0
@@ -939,51 +999,58 @@ def velocity_errors(tr, k, lw, m, tl, out):  # type: ignore[no-untyped-def]
 
 
 @jit(forceinline=True)
-def objective_errors(lo, hi, st, w, fm, grow, full):  # type: ignore[no-untyped-def]
-    """C1 error into ``w[TMP0]``; if ``full``, the bearing phi_i and the C3 error into
-    ``w[TMP1], w[TMP2]`` (needed only in the final window and at ensemble steps).
+def objective_errors(lo, hi, st, w, fm, grow, full):
+    """C1 error into ``w[E1]``; if ``full``, the bearing phi_i and the C3 error into
+    ``w[PHI], w[E3]`` (needed only in the final window and at ensemble steps).
 
     ``grow`` (5,): the truth-table row of the step (columns ``GRX`` ... ``GTH``).
+
+    Groups: reads command; writes metrics.
     """
     for i in range(lo, hi):
         dx = w[VVX, i] - grow[GVX]
         dy = w[VVY, i] - grow[GVY]
-        w[TMP0, i] = math.sqrt(dx * dx + dy * dy) - fm.radius
+        w[E1, i] = math.sqrt(dx * dx + dy * dy) - fm.radius
         if full:
-            w[TMP1, i] = math.atan2(dy, dx)
-            w[TMP2, i] = wrap(st[i, TH] - grow[GTH])
+            w[PHI, i] = math.atan2(dy, dx)
+            w[E3, i] = wrap(st[i, TH] - grow[GTH])
 
 
 @jit(forceinline=True)
-def accumulate(lo, hi, tr, k, w, fm, tl, out):  # type: ignore[no-untyped-def]
-    """C2 error into ``w[SPC]`` (needs every bearing; ``fm.succ``: the next vehicle round
-    the circle) and, in the final window, the sums of |C1|, |C2|, |C3| into ``out.acc``."""
+def accumulate(lo, hi, tr, k, w, fm, tl, out):
+    """C2 error into ``w[E2]`` (needs every bearing; ``fm.succ``: the next vehicle round
+    the circle) and, in the final window, the sums of |C1|, |C2|, |C3| into ``out.acc``.
+
+    Groups: reads metrics; writes metrics.
+    """
     for i in range(lo, hi):
-        sp = wrap(w[TMP1, fm.succ[i]] - w[TMP1, i] - fm.spacing[i])
-        w[SPC, i] = sp
+        sp = wrap(w[PHI, fm.succ[i]] - w[PHI, i] - fm.spacing[i])
+        w[E2, i] = sp
         if tl.tail[k]:
-            out.acc[tr, 0, i] += abs(w[TMP0, i])
+            out.acc[tr, 0, i] += abs(w[E1, i])
             out.acc[tr, 1, i] += abs(sp)
-            out.acc[tr, 2, i] += abs(w[TMP2, i])
+            out.acc[tr, 2, i] += abs(w[E3, i])
 
 
 @jit(forceinline=True)
-def full_metrics_step(k, tl, out):  # type: ignore[no-untyped-def]
+def full_metrics_step(k, tl, out):
     """Whether step k needs bearings and heading errors (final window, ensemble point)."""
     return tl.tail[k] != 0 or k % out.ens_every == 0
 
 
 @jit(inline="always")
-def team_metrics(tr, k, st, w, law, filter_on, tl, out):  # type: ignore[no-untyped-def]
+def team_metrics(tr, k, st, w, law, filter_on, tl, out):
     """The metrics' reductions over vehicles at step k, in vehicle order (thread-count free).
 
     The last step with some |C1| above the settling threshold, the leaders'
     squared filter errors in the filter-RMSE window, and every ``ens_every``-th step
     the worst vehicle's |C1|, |C2|, |C3|.
+
+    Groups: reads metrics; writes nothing.
     """
     n = w.shape[1]
     for i in range(n):
-        if abs(w[TMP0, i]) > out.settle:
+        if abs(w[E1, i]) > out.settle:
             out.lastbad[tr] = k
             break
     if filter_on and tl.half[k]:
@@ -999,9 +1066,9 @@ def team_metrics(tr, k, st, w, law, filter_on, tl, out):  # type: ignore[no-unty
         e1 = 0.0
         e2 = 0.0
         for i in range(n):
-            e0 = max(e0, abs(w[TMP0, i]))
-            e1 = max(e1, abs(w[SPC, i]))
-            e2 = max(e2, abs(w[TMP2, i]))
+            e0 = max(e0, abs(w[E1, i]))
+            e1 = max(e1, abs(w[E2, i]))
+            e2 = max(e2, abs(w[E3, i]))
         j = k // out.ens_every
         out.ens[tr, 0, j] = e0
         out.ens[tr, 1, j] = e1

@@ -65,11 +65,14 @@ from .phases import (
 from .rk4 import A_SUB, C_HALF, STAGES, combine, stage
 from .structures import (
     BLOCK,
+    DSTEP,
+    DTH,
     HEAD_PLAIN,
     HEAD_TURN,
     NOMX,
     NOMY,
     TCS,
+    TH,
     TSN,
     TTH,
     UX,
@@ -90,13 +93,13 @@ nb.get_num_threads()
 
 
 @jit()
-def n_blocks(n):  # type: ignore[no-untyped-def]
+def n_blocks(n):
     """Blocks of BLOCK vehicles covering N vehicles."""
     return (n + BLOCK - 1) // BLOCK
 
 
 @jit()
-def first_flag(flags):  # type: ignore[no-untyped-def]
+def first_flag(flags):
     """The first bad vehicle of the lowest block that has one, or -1."""
     for c in range(flags.size):
         if flags[c] >= 0:
@@ -107,8 +110,19 @@ def first_flag(flags):  # type: ignore[no-untyped-def]
 # ------------------------------------------------------------------ sweeps
 # Each sweep: for every block [lo, hi) in parallel, the phases named. The prange
 # index is unsigned; it is cast so that block bounds stay integers.
+#
+# Why a family of sweeps and not one sweep that takes the phase as an argument: Numba
+# types a function argument by its dispatcher object, whose key holds the function's
+# address, so the signature differs in every process and the disk cache never hits.
+# Measured (Numba 0.68, a 4-line phase, a parallel sweep(phase, a, law), two fresh
+# processes on one cache folder, a loaded machine): 11.1 s and 11.6 s on the first
+# call, a cache miss both times; the same sweep naming its phase took 9.3 s, then 3.5 s
+# in the second process (a cache hit, most of it Numba's start). Every process would
+# recompile every sweep (minutes on this machine); and the groups cannot travel as
+# one tuple of arguments either (a parallel loop refuses a tuple field that is itself
+# a tuple: kernels/structures.py).
 @jit(parallel=True, _nrt=True)
-def sweep_virtual_points(st, w, law, turn):  # type: ignore[no-untyped-def]
+def sweep_virtual_points(st, w, law, turn):
     n = st.shape[0]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -116,7 +130,7 @@ def sweep_virtual_points(st, w, law, turn):  # type: ignore[no-untyped-def]
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_enclosing_positions(st, w, law, adj, fm, trow):  # type: ignore[no-untyped-def]
+def sweep_enclosing_positions(st, w, law, adj, fm, trow):
     n = st.shape[0]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -126,7 +140,7 @@ def sweep_enclosing_positions(st, w, law, adj, fm, trow):  # type: ignore[no-unt
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_law_rhs(w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
+def sweep_law_rhs(w, lw, law, adj, fm):
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -134,7 +148,7 @@ def sweep_law_rhs(w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_dense_solve(w, lw, law, fm, solver):  # type: ignore[no-untyped-def]
+def sweep_dense_solve(w, lw, law, fm, solver):
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -142,7 +156,7 @@ def sweep_dense_solve(w, lw, law, fm, solver):  # type: ignore[no-untyped-def]
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_unicycle_inputs(w, law):  # type: ignore[no-untyped-def]
+def sweep_unicycle_inputs(w, law):
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -150,7 +164,7 @@ def sweep_unicycle_inputs(w, law):  # type: ignore[no-untyped-def]
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_filter(st, w, law, sf, scr, trow):  # type: ignore[no-untyped-def]
+def sweep_filter(st, w, law, sf, scr, trow):
     """The safety filter of every vehicle (the points binned before, when ``sf.grid``)."""
     n = st.shape[0]
     for c_ in nb.prange(n_blocks(n)):
@@ -162,7 +176,7 @@ def sweep_filter(st, w, law, sf, scr, trow):  # type: ignore[no-untyped-def]
 
 
 @jit()
-def safe_inputs(st, w, law, sf, scr, trow):  # type: ignore[no-untyped-def]
+def safe_inputs(st, w, law, sf, scr, trow):
     """Bin the virtual points (large teams; sequential) and filter every vehicle's input."""
     if sf.grid:
         bin_points(w[VVX], w[VVY], sf.cell, scr.cx, scr.cy, scr.start, scr.fill, scr.order)
@@ -170,7 +184,7 @@ def safe_inputs(st, w, law, sf, scr, trow):  # type: ignore[no-untyped-def]
 
 
 @jit()
-def refilter(st, w, lw, md, trow, scr, team):  # type: ignore[no-untyped-def]
+def refilter(st, w, lw, md, trow, scr, team):
     """The end of a command again from its nominal inputs (``w[NOMX], w[NOMY]``): the
     safety filter, [v, omega] and the speed statistic, after the escape state changed
     (the same numbers as the whole command again)."""
@@ -186,7 +200,7 @@ def refilter(st, w, lw, md, trow, scr, team):  # type: ignore[no-untyped-def]
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_speed_statistic(st, w, lw, law, adj, fm):  # type: ignore[no-untyped-def]
+def sweep_speed_statistic(st, w, lw, law, adj, fm):
     n = st.shape[0]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -194,28 +208,31 @@ def sweep_speed_statistic(st, w, lw, law, adj, fm):  # type: ignore[no-untyped-d
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_stage(kout, y, ynext, h, w, lw, law, fm, filter_on):  # type: ignore[no-untyped-def]
+def sweep_stage(kout, y, ynext, h, w, lw, law, fm, filter_on):
     n = y.shape[0]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
-        stage(lo, min(n, lo + BLOCK), w, lw, law, fm, filter_on, kout, y, ynext, h)
+        hi = min(n, lo + BLOCK)
+        # The stage's slope, and the next stage's state with its heading's increments.
+        derivative(lo, hi, w, lw, law, fm, filter_on, kout)
+        stage(lo, hi, kout, y, ynext, h, TH, w[DTH])
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_finish(y, ks, dt, w, lw, law, fm, filter_on, flags):  # type: ignore[no-untyped-def]
+def sweep_finish(y, slopes, dt, w, lw, law, fm, filter_on, flags):
     """Last RK4 slope, the combination and the bad-state check, fused."""
     n = y.shape[0]
     for c_ in nb.prange(n_blocks(n)):
         c = np.int64(c_)
         lo = c * BLOCK
         hi = min(n, lo + BLOCK)
-        derivative(lo, hi, w, lw, law, fm, filter_on, ks[3])
-        combine(lo, hi, y, ks, dt, w)
+        derivative(lo, hi, w, lw, law, fm, filter_on, slopes[3])
+        combine(lo, hi, y, slopes, dt, TH, w[DSTEP])
         flags[c] = first_bad(lo, hi, y)
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_arc(st, w, dt, flags):  # type: ignore[no-untyped-def]
+def sweep_arc(st, w, dt, flags):
     """Exact arcs and the bad-state check, fused."""
     n = st.shape[0]
     for c_ in nb.prange(n_blocks(n)):
@@ -227,7 +244,7 @@ def sweep_arc(st, w, dt, flags):  # type: ignore[no-untyped-def]
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_record(tr, j, st, w, lw, law, filter_on, rec):  # type: ignore[no-untyped-def]
+def sweep_record(tr, j, st, w, lw, law, filter_on, rec):
     n = st.shape[0]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -235,7 +252,7 @@ def sweep_record(tr, j, st, w, lw, law, filter_on, rec):  # type: ignore[no-unty
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_objective_errors(st, w, fm, grow, full):  # type: ignore[no-untyped-def]
+def sweep_objective_errors(st, w, fm, grow, full):
     n = st.shape[0]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -243,7 +260,7 @@ def sweep_objective_errors(st, w, fm, grow, full):  # type: ignore[no-untyped-de
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_accumulate(tr, k, w, fm, tl, out):  # type: ignore[no-untyped-def]
+def sweep_accumulate(tr, k, w, fm, tl, out):
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -252,7 +269,7 @@ def sweep_accumulate(tr, k, w, fm, tl, out):  # type: ignore[no-untyped-def]
 
 # Fused sweeps of a sampled tick.
 @jit(parallel=True, _nrt=True)
-def sweep_tick_start(st, w, lw, law, adj, fm, filter_on, period, lp_gain, trow, update, pk):  # type: ignore[no-untyped-def]
+def sweep_tick_start(st, w, lw, law, adj, fm, filter_on, period, lp_gain, trow, update, pk):
     """The tick update (``update``: not at the first tick), the virtual points and,
     for the fixed circle (own values only), the enclosing positions and the values the
     sampled law sums over in-neighbours, packed (``pk``)."""
@@ -269,7 +286,7 @@ def sweep_tick_start(st, w, lw, law, adj, fm, filter_on, period, lp_gain, trow, 
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_sampled_solve(w, lw, law, adj, fm, pk):  # type: ignore[no-untyped-def]
+def sweep_sampled_solve(w, lw, law, adj, fm, pk):
     """q and the sampled law u^k (into the UN rows); for the fixed circle from the
     packed neighbour values (:func:`sweep_tick_start`), one cache line per link."""
     n = w.shape[1]
@@ -284,7 +301,7 @@ def sweep_sampled_solve(w, lw, law, adj, fm, pk):  # type: ignore[no-untyped-def
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_take_sampled(w):  # type: ignore[no-untyped-def]
+def sweep_take_sampled(w):
     """u^k replaces u^(k-1) (before the safety filter)."""
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
@@ -293,7 +310,7 @@ def sweep_take_sampled(w):  # type: ignore[no-untyped-def]
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_sampled_inputs(st, w, law, fm, grow, errors, full, taken):  # type: ignore[no-untyped-def]
+def sweep_sampled_inputs(st, w, law, fm, grow, errors, full, taken):
     """u^k replaces u^(k-1) (unless ``taken``: the safety filter ran in between), [v, omega]
     (10) and, with ``errors``, the C1-C3 errors."""
     n = st.shape[0]
@@ -309,15 +326,15 @@ def sweep_sampled_inputs(st, w, law, fm, grow, errors, full, taken):  # type: ig
 
 # Sweeps of a changing team (:mod:`.teams`).
 @jit(parallel=True, _nrt=True)
-def sweep_team_positions(w, trow):  # type: ignore[no-untyped-def]
+def sweep_team_positions(w, rrow):
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
-        chg.team_positions(lo, min(n, lo + BLOCK), w, trow)
+        chg.team_positions(lo, min(n, lo + BLOCK), w, rrow)
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_team_receive(w, adj, scr):  # type: ignore[no-untyped-def]
+def sweep_team_receive(w, adj, scr):
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -325,7 +342,7 @@ def sweep_team_receive(w, adj, scr):  # type: ignore[no-untyped-def]
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_team_law(w, lw, law, adj, tm, scr, sampled):  # type: ignore[no-untyped-def]
+def sweep_team_law(w, lw, law, adj, tm, scr, sampled):
     """q on the links in the law and, in sampled mode, the sampled law u^k (into UN)."""
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
@@ -337,7 +354,7 @@ def sweep_team_law(w, lw, law, adj, tm, scr, sampled):  # type: ignore[no-untype
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_team_exact_solve(w, scr):  # type: ignore[no-untyped-def]
+def sweep_team_exact_solve(w, scr):
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -345,7 +362,7 @@ def sweep_team_exact_solve(w, scr):  # type: ignore[no-untyped-def]
 
 
 @jit(parallel=True, _nrt=True)
-def sweep_team_stop(w, scr):  # type: ignore[no-untyped-def]
+def sweep_team_stop(w, scr):
     n = w.shape[1]
     for c_ in nb.prange(n_blocks(n)):
         lo = np.int64(c_) * BLOCK
@@ -353,7 +370,7 @@ def sweep_team_stop(w, scr):  # type: ignore[no-untyped-def]
 
 
 @jit()
-def changing_sweeps(st, w, lw, md, trow, si, scr, exact, sampled):  # type: ignore[no-untyped-def]
+def changing_sweeps(st, w, lw, md, trow, rrow, si, scr, exact, sampled):
     """A changing team's estimates, positions, q and solve after the measurements, as
     :func:`.trials.changing_command` (sampled mode: u^k left in the UN rows)."""
     law = md.law
@@ -363,7 +380,7 @@ def changing_sweeps(st, w, lw, md, trow, si, scr, exact, sampled):  # type: igno
     if sampled is not None:
         chg.team_estimates(0, m, lw, law, scr)
     if md.teams.respace:
-        sweep_team_positions(w, trow)
+        sweep_team_positions(w, rrow)
     else:
         sweep_enclosing_positions(st, w, law, md.adj, md.formation, trow)
     if sampled is not None:
@@ -380,8 +397,8 @@ def changing_sweeps(st, w, lw, md, trow, si, scr, exact, sampled):  # type: igno
 # two kernels, which hold their step's body themselves (each function compiled on its own
 # is optimised again in every caller); the sweeps they call are compiled once each.
 @jit(inline="always")
-def command(  # type: ignore[no-untyped-def]
-    st, w, lw, md, trow, srow, noise, tr, si, scr, turn,
+def command(
+    st, w, lw, md, trow, rrow, srow, noise, tr, si, scr, turn,
     safe, team, fixed, dense, circle, sparse, gmres,
 ):  # fmt: skip
     """The controller at one instant of an exact-mode stage, sweep after sweep; ``turn``
@@ -392,7 +409,7 @@ def command(  # type: ignore[no-untyped-def]
     sweep_virtual_points(st, w, law, turn)
     measure(0, m, lw, md.filter, srow, noise, tr, si)
     if team is not None:
-        changing_sweeps(st, w, lw, md, trow, si, scr, True, None)
+        changing_sweeps(st, w, lw, md, trow, rrow, si, scr, True, None)
     if fixed is not None:
         leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow, True)
         sweep_enclosing_positions(st, w, law, md.adj, fm, trow)
@@ -418,15 +435,15 @@ def command(  # type: ignore[no-untyped-def]
 
 
 @jit(_nrt=True)
-def finish(y, ks, dt, w, lw, md):  # type: ignore[no-untyped-def]
+def finish(y, slopes, dt, w, lw, md):
     """Last RK4 slope, the combination and the first bad vehicle, one sweep."""
     flags = np.full(n_blocks(y.shape[0]), -1, dtype=np.int64)
-    sweep_finish(y, ks, dt, w, lw, md.law, md.formation, md.filter.on, flags)
+    sweep_finish(y, slopes, dt, w, lw, md.law, md.formation, md.filter.on, flags)
     return first_flag(flags)
 
 
 @jit(inline="always")
-def observe(  # type: ignore[no-untyped-def]
+def observe(
     tr, k, st, w, lw, md, tl, out, errors_done, scr, tick, safe, bodies, est, record, metrics
 ):  # fmt: skip
     """Record and metrics at step k; ``errors_done``: a fused sweep wrote the C1-C3 errors;
@@ -455,8 +472,8 @@ def observe(  # type: ignore[no-untyped-def]
 
 
 @jit(_nrt=True)
-def vehicles_exact(  # type: ignore[no-untyped-def]
-    k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr,
+def vehicles_exact(
+    k0, k1, state, work, lwork, kwork, md, tl, noise, out, chunk_scr,
     safe, bodies, team, fixed, dense, circle, sparse, gmres, est, record, metrics,
 ):  # fmt: skip
     """Exact-mode steps k0 <= k < k1, trial after trial, in the order of
@@ -468,37 +485,38 @@ def vehicles_exact(  # type: ignore[no-untyped-def]
         st = state[tr]
         w = work[tr]
         lw = lwork[tr]
-        ks = kwork[tr]
-        mine = trial_scratch(scr, tr)
-        ystage = ks[STAGES]
+        slopes = kwork[tr]
+        scr = trial_scratch(chunk_scr, tr)
+        ystage = slopes[STAGES]
         for k in range(k0, k1):
             if out.fail[tr, 0] >= 0:
                 break
-            si = step_start(tr, k, lw, md, tl, noise, mine, sampled, team, est)
+            si = step_start(tr, k, lw, md, tl, noise, scr, sampled, team, est)
             srow = tl.sample_r[si]
             over = False
             for s in range(STAGES):
                 y = st if s == 0 else ystage
-                trow = tl.tgt[2 * k + C_HALF[s]]
+                g = 2 * k + C_HALF[s]
+                trow = tl.tgt[g]
                 command(
-                    y, w, lw, md, trow, srow, noise, tr, si, mine,
+                    y, w, lw, md, trow, tl.respace[g], srow, noise, tr, si, scr,
                     HEAD_TURN if s > 0 else first_turn(k),
                     safe, team, fixed, dense, circle, sparse, gmres,
                 )  # fmt: skip
                 if s == 0:
-                    if gmres is not None and mine.kst[KST_FAILED] != 0.0:
+                    if gmres is not None and scr.kst[KST_FAILED] != 0.0:
                         # The iterative solve did not converge: step k's command is not
                         # the law's.
                         out.fail[tr, 0] = k
-                        out.fail[tr, 1] = np.int64(mine.kst[KST_VEHICLE])
+                        out.fail[tr, 1] = np.int64(scr.kst[KST_VEHICLE])
                         over = True
                         break
                     if safe is not None and escape_step(0, st.shape[0], w, md.safety, trow) > 0:
                         # An escape started or ended: the step's command again, with the
                         # new state.
-                        refilter(st, w, lw, md, trow, mine, team)
+                        refilter(st, w, lw, md, trow, scr, team)
                     observe(
-                        tr, k, st, w, lw, md, tl, out, False, mine, True, safe, bodies, est,
+                        tr, k, st, w, lw, md, tl, out, False, scr, True, safe, bodies, est,
                         record, metrics,
                     )  # fmt: skip
                     if k == tl.n_steps:
@@ -506,14 +524,14 @@ def vehicles_exact(  # type: ignore[no-untyped-def]
                         break
                 if s < STAGES - 1:
                     sweep_stage(
-                        ks[s], st, ystage, A_SUB[s] * tl.dt, w, lw, md.law, md.formation,
+                        slopes[s], st, ystage, A_SUB[s] * tl.dt, w, lw, md.law, md.formation,
                         md.filter.on,
                     )  # fmt: skip
             if over:
                 break
-            bad = finish(st, ks, tl.dt, w, lw, md)
-            if gmres is not None and mine.kst[KST_FAILED] != 0.0 and bad < 0:
-                bad = np.int64(mine.kst[KST_VEHICLE])  # a stage's solve did not converge
+            bad = finish(st, slopes, tl.dt, w, lw, md)
+            if gmres is not None and scr.kst[KST_FAILED] != 0.0 and bad < 0:
+                bad = np.int64(scr.kst[KST_VEHICLE])  # a stage's solve did not converge
             if bad >= 0:
                 out.fail[tr, 0] = k + 1
                 out.fail[tr, 1] = bad
@@ -521,8 +539,8 @@ def vehicles_exact(  # type: ignore[no-untyped-def]
 
 
 @jit(_nrt=True)
-def vehicles_sampled(  # type: ignore[no-untyped-def]
-    k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr,
+def vehicles_sampled(
+    k0, k1, state, work, lwork, kwork, md, tl, noise, out, chunk_scr,
     safe, bodies, team, fixed, dense, circle, sparse, gmres, est, record, metrics,
 ):  # fmt: skip
     """Sampled-mode steps k0 <= k < k1, trial after trial, each sweep parallel across
@@ -536,43 +554,43 @@ def vehicles_sampled(  # type: ignore[no-untyped-def]
         st = state[tr]
         w = work[tr]
         lw = lwork[tr]
-        mine = trial_scratch(scr, tr)
+        scr = trial_scratch(chunk_scr, tr)
         for k in range(k0, k1):
             if out.fail[tr, 0] >= 0:
                 break
-            si = step_start(tr, k, lw, md, tl, noise, mine, sampled, team, est)
+            si = step_start(tr, k, lw, md, tl, noise, scr, sampled, team, est)
             trow = tl.tgt[k]
             tick = k % tl.sub == 0
             if tick:
                 sweep_tick_start(
                     st, w, lw, law, md.adj, fm, md.filter.on, tl.period, tl.lp_gain, trow,
-                    k > 0, mine.pk,
+                    k > 0, scr.pk,
                 )  # fmt: skip
                 measure(0, m, lw, md.filter, tl.sample_r[si], noise, tr, si)
                 if team is not None:
-                    changing_sweeps(st, w, lw, md, trow, si, mine, None, True)
+                    changing_sweeps(st, w, lw, md, trow, tl.respace[k], si, scr, None, True)
                 if fixed is not None:
                     leader_estimates(0, m, st, lw, law, md.filter, md.F, md.G, trow, True)
                     if fm.adaptive:
                         sweep_enclosing_positions(st, w, law, md.adj, fm, trow)
-                    sweep_sampled_solve(w, lw, law, md.adj, fm, mine.pk)
+                    sweep_sampled_solve(w, lw, law, md.adj, fm, scr.pk)
                 full = full_metrics_step(k, tl, out)
                 taken = False
                 if safe is not None:
                     sweep_take_sampled(w)
-                    safe_inputs(st, w, law, md.safety, mine, trow)
+                    safe_inputs(st, w, law, md.safety, scr, trow)
                     escape_step(0, st.shape[0], w, md.safety, trow)
                     taken = True
                 errors = metrics is not None
                 sweep_sampled_inputs(st, w, law, fm, tl.truth[k], errors, full, taken)
                 if team is not None:
-                    sweep_team_stop(w, mine)
+                    sweep_team_stop(w, scr)
                 if fm.adaptive:
                     sweep_speed_statistic(st, w, lw, law, md.adj, fm)
             else:
                 sweep_virtual_points(st, w, law, HEAD_PLAIN)
             observe(
-                tr, k, st, w, lw, md, tl, out, tick, mine, tick, safe, bodies, est, record,
+                tr, k, st, w, lw, md, tl, out, tick, scr, tick, safe, bodies, est, record,
                 metrics,
             )  # fmt: skip
             if k == tl.n_steps:
@@ -586,7 +604,7 @@ def vehicles_sampled(  # type: ignore[no-untyped-def]
                 break
 
 
-def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr, ft):  # type: ignore[no-untyped-def]
+def run_vehicles(k0, k1, state, work, lwork, kwork, md, tl, noise, out, scr, ft):
     """Steps k0 <= k < k1 of every trial of the chunk (:func:`vehicles_exact` or
     :func:`vehicles_sampled`); ``scr``: the chunk's scratch
     (:class:`.structures.Scratch`), ``ft`` the run's :class:`.structures.Features`."""
