@@ -230,6 +230,8 @@ def _run_draws(
     sf = case.sf._replace(grid=grid, escape=int(escape))
     if limits == "v only":  # one limit is enough to leave the shortcut
         sf = sf._replace(wcap=math.inf)
+    if limits == "omega only":
+        sf = sf._replace(vcap=math.inf)
     case = case._replace(sf=sf)
     ref_kw = {**case.ref, "v_max": sf.vcap, "omega_max": sf.wcap}
     plan = make_plan(case.sc)
@@ -306,7 +308,7 @@ def test_the_shortcut_and_the_full_filter_equal_the_reference_exact_mode(schedul
     assert spread.status[safety.UNCHANGED] > 0 and spread.status[safety.CONSTRAINED] > 0
     close = _run_draws("exact", schedule, "none", False, draws=15, seed=2)
     assert close.full > close.shortcut  # points within sensing: the shortcut is off
-    for limits in ("both", "v only"):
+    for limits in ("both", "v only", "omega only"):
         lim = _run_draws("exact", schedule, limits, True, draws=12, seed=3)
         assert lim.shortcut == 0 and lim.status[safety.CONSTRAINED] > 0
 
@@ -460,6 +462,13 @@ def test_the_body_metrics_equal_their_definition(grid: int) -> None:
     cell2 = sf.cell**2
     # The same pairs at every step (each counted once), numbered in a random order.
     numbering = rng.permutation(n)
+    # Bodies further apart than the sensing radius: the cell list keeps it as the smallest.
+    st = np.zeros((n, CHANNELS))
+    st[:, PX] = 2.0 * sf.cell * np.arange(n)
+    barrier.separations(0, st, grow, sf, cx, cy, start, fill, order, out)
+    apart = float(np.diff(st[:, PX]).min() ** 2)
+    assert out.sep[0] == (cell2 if grid else apart)
+    out.sep[0] = out.tdist[0] = math.inf
     for _ in range(6):
         st = np.zeros((n, CHANNELS))
         # The lowest body (the cells count from it) alone; each pair about a corner of
@@ -503,7 +512,7 @@ def test_the_escape_step_infeasible_count_and_deadlock_counters() -> None:
         w[UX] = np.where(slow, TARGET[2], rng.normal(0.0, 1.0, n))
         w[UY] = np.where(slow, TARGET[3], rng.normal(0.0, 1.0, n))
         w[SST] = rng.choice([safety.UNCHANGED, safety.CONSTRAINED, safety.INFEASIBLE], n)
-        w[TMP0] = rng.choice([0.0, 2.0 * sf.stall_error], n)
+        w[TMP0] = rng.choice([0.0, sf.stall_error, 2.0 * sf.stall_error], n)  # at it: no stall
         w[STL], w[ESC] = count, esc
         before = esc.copy()
         for i in range(n):
@@ -532,3 +541,56 @@ def test_the_escape_step_infeasible_count_and_deadlock_counters() -> None:
     w[STL] = -7.0
     assert barrier.escape_step(0, n, w, sf._replace(escape=0), trow) == 0
     assert np.all(w[STL] == -7.0)
+
+
+@pytest.mark.parametrize("mode", ["exact", "sampled"])
+def test_the_cell_list_writes_the_half_planes_of_the_pair_loop_in_their_order(mode: str) -> None:
+    """The sensed vehicles' half-planes in increasing index of the other vehicle, whichever
+    neighbour search found them: the same rows of the scratch, bit for bit."""
+    n = 7
+    case = _case(mode, True, n)
+    plan = make_plan(case.sc)
+    md = build.model(plan, mode == "exact")
+    rows = []
+    for grid in (0, 1):
+        sf = case.sf._replace(grid=grid)
+        scr = build.scratch(plan, md._replace(safety=sf), 1)
+        cx, cy, start, fill, order = (
+            x[0] for x in (scr.cx, scr.cy, scr.start, scr.fill, scr.order)
+        )
+        draw = np.random.default_rng(14)
+        got = []
+        for _ in range(5):
+            pts, nom = _draw(draw, n, case._replace(sf=sf), False, ring=True)
+            w = np.zeros((NW, n))
+            w[VVX], w[VVY], w[UX], w[UY] = pts[:, 0], pts[:, 1], nom[:, 0], nom[:, 1]
+            a, b = np.full(scr.a.shape[1:], np.nan), np.full(scr.b.shape[1:], np.nan)
+            if grid:
+                barrier.bin_points(w[VVX], w[VVY], sf.cell, cx, cy, start, fill, order)
+            barrier.filter_inputs(
+                0, n, np.zeros((n, CHANNELS)), w, case.alpha, case.beta, sf, a, b, cx, cy,
+                start, order, np.zeros(10),
+            )  # fmt: skip
+            got.append((a, b))
+        rows.append(got)
+    for (a0, b0), (a1, b1) in zip(*rows, strict=True):
+        np.testing.assert_array_equal(a0, a1)
+        np.testing.assert_array_equal(b0, b1)
+
+
+def test_the_overlap_set_counts_each_pair_once_through_collisions() -> None:
+    # Pairs whose keys hash to the same slot of a 16-slot set: each is new once, then not.
+    hits = np.full(16, -1, dtype=np.int64)
+    n = 50
+    slot = {}
+    for i in range(n):
+        for j in range(i + 1, n):
+            slot.setdefault((i * n + j) * barrier._HX & 15, []).append((i, j))
+    same = max(slot.values(), key=len)[:5]
+    assert len(same) == 5
+    count = 0
+    for i, j in same:
+        count += barrier._pair_key(i, j, n, hits, count)
+    assert count == 5
+    for i, j in same:
+        assert barrier._pair_key(i, j, n, hits, count) == 0
