@@ -173,6 +173,21 @@ def test_numerical_failure_exits_3_and_keeps_partial(tmp_path: Path) -> None:
     assert doc["complete"] is False and "numerical failure" in doc["message"]
 
 
+def test_a_failure_with_an_infinite_metric_keeps_its_partial_result(tmp_path: Path) -> None:
+    out = tmp_path / "inf"
+    args = ["--set", "filter.gain=1e6", "--set", "vehicles.v_max=1.0", "--set", "duration=2"]
+    res = invoke("run", "paper-sim-case1", "-o", out, "--no-plots", *args)
+    assert res.exit_code == 3, res.output
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "is saved in" in lines[0], res.stderr
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["complete"] is False
+    # JSON has no infinity: the metric is null, and named as infinite.
+    assert doc["non_finite"] == {"filter_rmse": "inf"}
+    assert doc["metrics"]["filter_rmse"] is None
+    assert math.isinf(encircle.load_result(out).metrics["filter_rmse"])
+
+
 # ------------------------------------------------------------------ other commands
 def test_presets_lists_every_preset() -> None:
     res = invoke("presets")
@@ -296,11 +311,13 @@ def test_runtime_commands_share_the_runtime_options() -> None:
         for cmd in ("agent", "world", "launch")
     }
     shared = {f.name for f in dataclasses.fields(cli._RuntimeOptions)}
-    assert len(shared) == 21
+    assert len(shared) == 22
     for cmd, params in names.items():
         assert shared <= params, cmd
-    assert names["agent"] - shared == {"scenario", "vehicle", "summary"}
-    assert names["world"] - shared == {"scenario", "log", "summary", "rerun", "mcap"}
+    ros2 = {"ros2", "namespace", "pose_type", "target_type", "stamped", "frame", "team_frame"}
+    ros2 |= {"transform", "stale"}
+    assert names["agent"] - shared == {"scenario", "vehicle", "summary", *ros2}
+    assert names["world"] - shared == {"scenario", "log", "summary", "rerun", "mcap", "ros2"}
     assert names["launch"] - shared == {"scenario", "out", "kill", "no_plots", "rerun", "mcap"}
     # The options a launcher passes to its children give back the same configuration.
     cfg = cli._RuntimeOptions(team="t", loss=0.2, wait=0.1, seed=4).config("tcp/127.0.0.1:0")
@@ -651,6 +668,8 @@ HOSTILE_CHECKS = [
     ("int-5000-digits", ["--set", "seed=" + "7" * 5000], "integer of more than 4,300 digits"),
     ("int-50-digits", ["--set", "vehicles.count=" + "7" * 50], "7777777777...(50 digits)"),
     ("seed-beyond-128-bits", ["--set", f"seed={2**128}"], "seed: got"),
+    ("key-named-bool", ["--set", "bool="], "unknown key 'bool' in the scenario"),
+    ("key-named-float", ["--set", "filter.float=1"], "unknown key 'float' in filter"),
 ]
 
 
@@ -805,3 +824,57 @@ def test_initial_poses_override_a_preset_region() -> None:
     poses = "[" + ", ".join(f"[{i}.0, 0.0, 0.0]" for i in range(6)) + "]"
     res = invoke("check", "paper-sim-case1", "--set", f"vehicles.initial_poses={poses}")
     assert res.exit_code == 0, res.output
+
+
+def test_a_full_disk_is_one_line_for_run_view_and_sweep(tmp_path: Path, full_disk: Path) -> None:
+    quick = ["--set", "duration=1", "--no-plots", "-q"]
+    res = invoke("run", "--out", full_disk / "r", *quick)
+    _refused(res, "No space left on device")
+    assert "result.nc" in res.stderr and ".encircle-partial" not in res.stderr
+    assert not (full_disk / "r").exists()  # nothing half-written, no empty folder
+    assert invoke("run", "--out", tmp_path / "ok", *quick).exit_code == 0
+    pytest.importorskip("bokeh")
+    res = invoke("view", tmp_path / "ok", "--out", full_disk / "v.html")
+    assert res.exit_code == 2, res.output
+    # The page's note, then the error: one line, no traceback.
+    assert res.stderr.strip().splitlines()[-1].startswith("error: ")
+    assert res.stderr.strip().endswith("v.html: No space left on device")
+    assert "Traceback" not in res.output
+    sweep = tmp_path / "s.toml"
+    sweep.write_text(
+        'base = "paper-sim-case1"\n[set]\nduration = 1.0\n[axes]\n"filter.gain" = [1.0]\n',
+        encoding="utf-8",
+    )
+    res = invoke("sweep", sweep, "--out", full_disk / "s", "-w", "0", "-q", "--no-figures")
+    _refused(res, "No space left on device")
+    leftovers = [p.name for p in full_disk.rglob("*") if p.name.endswith(".tmp")]
+    assert leftovers == []
+
+
+def test_a_run_killed_while_drawing_leaves_no_run_marked_complete(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import encircle.plotting
+
+    out = tmp_path / "r"
+
+    def killed(*args: Any, **kwargs: Any) -> list[Path]:
+        raise KeyboardInterrupt  # as Ctrl-C (or SIGTERM) would, half-way through the figures
+
+    monkeypatch.setattr(encircle.plotting, "plot_result", killed)
+    res = invoke("run", "--out", out, "--set", "duration=1", "-q")
+    assert res.exit_code != 0
+    assert not (out / "result.nc").exists() and not (out / "metrics.json").exists()
+    monkeypatch.undo()
+    # A process killed outright leaves its staging folder (here a copy of a whole run);
+    # --overwrite removes it with the run it replaces.
+    quick = ["--set", "duration=1", "--no-plots", "-q"]
+    assert invoke("run", "--out", out, *quick).exit_code == 0
+    stale = out / ".encircle-partial-killed"
+    stale.mkdir()
+    for name in ("result.nc", "metrics.json"):
+        (stale / name).write_bytes((out / name).read_bytes())
+    _refused(invoke("run", "--out", out, *quick), "--overwrite")
+    res = invoke("run", "--out", out, *quick, "--overwrite")
+    assert res.exit_code == 0, res.output
+    assert sorted(p.name for p in out.iterdir()) == ["metrics.json", "result.nc", "scenario.toml"]

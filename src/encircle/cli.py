@@ -11,6 +11,7 @@ reports.
 
 from __future__ import annotations
 
+import errno
 import functools
 import inspect
 import json
@@ -135,6 +136,12 @@ def fail(message: str, code: int = EXIT_BAD_INPUT) -> typer.Exit:
     return typer.Exit(code)
 
 
+#: Errors of a file system that cannot take what is written: one line even unnamed.
+_DISK_ERRORS = frozenset(
+    {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EIO, errno.EACCES}
+)
+
+
 def guarded(fn: Callable[[], T], on_numerical: Callable[[NumericalError], str] | None = None) -> T:
     """Run ``fn``, mapping library errors to the CLI's exit codes.
 
@@ -157,9 +164,11 @@ def guarded(fn: Callable[[], T], on_numerical: Callable[[NumericalError], str] |
     except EncircleError as exc:
         raise fail(str(exc)) from None
     except OSError as exc:
-        if exc.filename is None:
-            raise
-        raise fail(f"{exc.filename}: {exc.strerror or exc}") from None
+        if exc.filename is not None:
+            raise fail(f"{exc.filename}: {exc.strerror or exc}") from None
+        if exc.errno in _DISK_ERRORS:
+            raise fail(exc.strerror or str(exc)) from None
+        raise
 
 
 def _version(value: bool) -> None:
@@ -307,14 +316,22 @@ def _metrics_table(result: Result) -> Any:
     return table
 
 
-def _save(result: Result, directory: Path, csv: bool, mat: bool) -> list[Path]:
+def _save(
+    result: Result,
+    directory: Path,
+    csv: bool,
+    mat: bool,
+    extras: Callable[[Path], list[str]] | None = None,
+) -> list[Path]:
+    """Save the run (``run`` checked the folder already: it overwrites what it may)."""
     from .io import save_result
 
     try:
-        return save_result(result, directory, csv=csv, mat=mat)
+        return save_result(result, directory, csv=csv, mat=mat, overwrite=True, extras=extras)
     except OSError as exc:
         reason = exc.strerror or str(exc)
-        raise fail(f"--out: cannot write the result to '{directory}' ({reason})") from None
+        where = f" ({exc.filename})" if exc.filename else ""
+        raise fail(f"--out: cannot write the result to '{directory}': {reason}{where}") from None
 
 
 def _note(message: str, quiet: bool) -> None:
@@ -322,17 +339,58 @@ def _note(message: str, quiet: bool) -> None:
         err_console.print(message, highlight=False, soft_wrap=True)
 
 
-def _figures(result: Result, directory: Path, *, plots: bool, animate: bool, quiet: bool) -> None:
-    if not (plots or animate):
-        return
-    from . import plotting
+@dataclass
+class _Drawings:
+    """The figures, animation and logs of a run, drawn into its staging folder
+    (:func:`encircle.io.save_result`'s ``extras``), so that they are moved into place
+    with the result: a run killed while it draws leaves no run that looks complete.
 
-    if plots:
-        files = guarded(lambda: plotting.plot_result(result, directory / "figures"))
-        _note(f"figures: {len(files)} PNG file(s) in {directory / 'figures'}", quiet)
-    if animate:
-        files = guarded(lambda: plotting.animate(result, directory))
-        _note(f"animation: {', '.join(str(f) for f in files)}", quiet)
+    A drawing that fails (a full disk, a missing encoder) keeps the result: what was
+    drawn whole is kept, and the failure is reported once the result is saved.
+    """
+
+    result: Result
+    plots: bool
+    animate: bool
+    logs: list[Any]
+    failure: str | None = None
+    notes: list[Callable[[Path], str]] = field(default_factory=list)
+
+    def __call__(self, staging: Path) -> list[str]:
+        from . import plotting
+
+        names: list[str] = []
+        steps: list[tuple[str, Callable[[], list[Path]]]] = []
+        if self.plots:
+            steps.append(
+                ("figures", lambda: plotting.plot_result(self.result, staging / "figures"))
+            )
+        if self.animate:
+            steps.append(("animation", lambda: plotting.animate(self.result, staging)))
+        if self.logs:
+            from .logs import write_logs
+
+            steps.append(("logs", lambda: write_logs(self.result, staging, self.logs)))
+        with _warnings_as_lines():
+            for what, draw in steps:
+                try:
+                    files = draw()
+                except (EncircleError, OSError, RuntimeError, ValueError) as exc:
+                    reason = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
+                    self.failure = f"{what}: could not be written ({reason})"
+                    break
+                top = sorted({f.relative_to(staging).parts[0] for f in files})
+                names += top
+                self.notes.append(_drawn_note(what, files, staging))
+        return names
+
+
+def _drawn_note(what: str, files: list[Path], staging: Path) -> Callable[[Path], str]:
+    """The line that says where the drawings went, once moved from ``staging`` to a folder."""
+    relative = [f.relative_to(staging) for f in files]
+    if what == "figures":
+        return lambda folder: f"figures: {len(files)} PNG file(s) in {folder / 'figures'}"
+    return lambda folder: f"{what}: {', '.join(str(folder / r) for r in relative)}"
 
 
 def _parse_record(value: str) -> Literal["full", "metrics"] | int:
@@ -468,11 +526,15 @@ def _run_into(
 
     def save_partial(exc: NumericalError) -> str:
         """Save the partial result; where it is, for the error's one line."""
+        import numpy as np
+
         from .io import save_result
 
         partial = exc.result
         try:
-            save_result(partial, directory, csv=csv, mat=mat)
+            # The metrics of a diverged run overflow on purpose: no warning lines.
+            with np.errstate(all="ignore"):
+                save_result(partial, directory, csv=csv, mat=mat, overwrite=True)
         except Exception as save_exc:  # the numerical error is the one to report
             return f"the partial result could not be saved in '{directory}' ({save_exc})"
         span = f"0..{partial.time[-1]:g} s" if partial.time.size else "no steps"
@@ -487,17 +549,17 @@ def _run_into(
         result = guarded(
             lambda: simulate(sc, trials=trials, progress=bar, record=keep), save_partial
         )
-    _save(result, directory, csv, mat)
+    drawings = None
+    if keep != "metrics":
+        drawings = _Drawings(result, plots=not no_plots, animate=animate, logs=list(logs or []))
+    _save(result, directory, csv, mat, drawings)
     if keep == "metrics":
         _note("figures: none (--record metrics keeps no signals to draw)", quiet or no_plots)
-    else:
-        with _warnings_as_lines():
-            _figures(result, directory, plots=not no_plots, animate=animate, quiet=quiet)
-        if logs:
-            from .logs import write_logs
-
-            files = guarded(lambda: write_logs(result, directory, logs))
-            _note(f"logs: {', '.join(str(f) for f in files)}", quiet)
+    elif drawings is not None:
+        for note in drawings.notes:
+            _note(note(directory), quiet)
+        if drawings.failure is not None:
+            raise fail(f"{drawings.failure}; the result is saved in '{directory}'")
     if not quiet:
         console.print(_metrics_table(result))
         console.print(f"result written to {directory}", highlight=False, soft_wrap=True)
@@ -600,6 +662,8 @@ def scenario_summary(sc: Scenario, analysis: Analysis) -> dict[str, Any]:
 
     The stability margin of a sampled scenario is read from ``analysis``.
     """
+    from .graph import ROBUSTNESS_LIMIT
+
     g = sc.network
     summary: dict[str, Any] = {
         "name": sc.name,
@@ -612,6 +676,8 @@ def scenario_summary(sc: Scenario, analysis: Analysis) -> dict[str, Any]:
         "followers": list(g.followers),
         "edges": [list(e) for e in g.edges],
         "reachable": not g.unreachable(),
+        # W-MSR (`--resilient F` of the runtime) needs (2F + 1)-robustness.
+        "robustness": g.robustness() if g.n <= ROBUSTNESS_LIMIT else None,
         "formation": sc.formation.kind,
         "radius_m": sc.formation.radius,
         "angles_rad": sc.angles.tolist(),
@@ -804,6 +870,13 @@ def sweep_command(
         bool, typer.Option("--list-studies", help="List the built-in studies.")
     ] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    recompute: Annotated[
+        bool,
+        typer.Option(
+            "--recompute",
+            help="Compute every cell again if OUT holds cells of another encircle version.",
+        ),
+    ] = False,
 ) -> None:
     """Run a parameter sweep / Monte Carlo study locally or on a Dask cluster (resumable)."""
     from pathlib import Path
@@ -874,6 +947,7 @@ def sweep_command(
                 scheduler=scheduler,
                 cluster=profile,
                 progress=False if quiet else None,
+                recompute=recompute,
             )
         )
     except KeyboardInterrupt:
@@ -898,7 +972,7 @@ def sweep_command(
     if figures:
         from .sweep.plots import summary_figures
 
-        paths = summary_figures(ds, folder / "figures")
+        paths = guarded(lambda: summary_figures(ds, folder / "figures"))
         console.print(f"{len(paths)} figures in {folder / 'figures'}", highlight=False)
 
 
@@ -968,22 +1042,22 @@ def _tune_table(result: Any) -> Any:
         + ", ".join(f"{k} = {x:.4g}" for k, x in best.params.items())
         + f") on {v['trials']} fresh trials"
     )
-    table = Table(title=title, title_justify="left")
-    for column in ("objective", "tuned", "original", "tuned - original (mean)", "unit"):
-        table.add_column(column, justify="left" if column == "objective" else "right")
+    table = Table(title=title, title_justify="left", caption="[95 % intervals]")
+    table.add_column("objective (unit)", no_wrap=True)
+    for column in ("tuned", "original", "tuned - original, mean"):
+        table.add_column(column, justify="right")
 
     def ci(value: float, lo_hi: list[float]) -> str:
         lo, hi = lo_hi
-        return f"{value:.4g} [{lo:.4g}, {hi:.4g}]"
+        return f"{value:.4g} [{lo:.3g}, {hi:.3g}]"
 
     for row in v["objectives"]:
         b, o, d = row["best"], row["original"], row["paired_difference"]
         table.add_row(
-            row["objective"],
+            f"{row['objective']} ({row['unit']})",
             ci(b["value"], b["value_ci95"]),
             ci(o["value"], o["value_ci95"]),
             ci(d["mean"], d["ci95"]),
-            row["unit"],
         )
     return table
 
@@ -1045,9 +1119,15 @@ def tune_command(
         bool, typer.Option("--slurm", help="Run the workers as SLURM batch jobs (dask-jobqueue).")
     ] = False,
     pbs: Annotated[bool, typer.Option("--pbs", help="Run the workers as PBS batch jobs.")] = False,
-    jobs: Annotated[int | None, _batch("how many.")] = None,
     partition: Annotated[str | None, _batch("partition (PBS: queue).")] = None,
+    account: Annotated[str | None, _batch("account to charge.")] = None,
     walltime: Annotated[str | None, _batch("time limit, [D-]HH:MM:SS.")] = None,
+    job_cores: Annotated[int | None, _batch("cores (workers) per job.")] = None,
+    job_memory: Annotated[str | None, _batch("memory per job, e.g. 4GB.")] = None,
+    jobs: Annotated[int | None, _batch("how many.")] = None,
+    job_extra: Annotated[
+        list[str] | None, _batch("one more #SBATCH/#PBS directive (repeat).")
+    ] = None,
     figures: Annotated[
         bool, typer.Option("--figures/--no-figures", help="Write figures to OUT/figures.")
     ] = True,
@@ -1088,15 +1168,24 @@ def tune_command(
     where = [name for name, on in places if on]
     if len(where) > 1:
         raise fail(f"{where[0]}: got {' and '.join(where)}, expected at most one")
-    job_options = {
-        k: v for k, v in (("jobs", jobs), ("partition", partition), ("walltime", walltime)) if v
-    }
+    given_jobs = (
+        ("partition", partition),
+        ("account", account),
+        ("walltime", walltime),
+        ("cores", job_cores),
+        ("memory", job_memory),
+        ("jobs", jobs),
+        ("extra", job_extra or None),
+    )
+    job_options = {key: value for key, value in given_jobs if value is not None}
     cluster: dict[str, Any] | None = None
     if slurm or pbs:
         cluster = {"system": "slurm" if slurm else "pbs", **job_options}
     elif job_options:
+        option = {"cores": "job-cores", "memory": "job-memory", "extra": "job-extra"}
+        first = next(iter(job_options))
         raise fail(
-            f"--{next(iter(job_options))}: a batch-job option, expected with --slurm or --pbs"
+            f"--{option.get(first, first)}: a batch-job option, expected with --slurm or --pbs"
         )
     sc = guarded(lambda: _load(scenario or DEFAULT_SCENARIO, list(set_ or [])))
     try:
@@ -1220,6 +1309,7 @@ class _RuntimeOptions:
     max_missed: float = _option(0.05, "Fraction of ticks a vehicle may miss.")
     max_speed: float = _option(100.0, "Hard limit on commanded speed, m/s.")
     max_turn_rate: float = _option(100.0, "Hard limit on commanded turn rate, rad/s.")
+    resilient: int = _option(0, "W-MSR: drop the F most extreme neighbour terms (F).")
 
     def config(self, default_listen: str) -> RuntimeConfig:
         """The :class:`~encircle.runtime.config.RuntimeConfig` these options describe.
@@ -1367,12 +1457,35 @@ def world_cmd(
     summary: _RtSummary = None,
     rerun: Annotated[str | None, typer.Option("--rerun", help="Write a Rerun .rrd live.")] = None,
     mcap: Annotated[str | None, typer.Option("--mcap", help="Write an MCAP file live.")] = None,
+    ros2: Annotated[
+        bool, typer.Option("--ros2", help="Simulate the team as ROS 2 robots (docs/ros2.md).")
+    ] = False,
 ) -> None:
     """Emulate the plant and the camera, run the clock and log the run."""
     from .runtime.config import DEFAULT_ENDPOINT
     from .runtime.launch import read_scenario, run_world
 
     live: dict[Any, str] = {k: p for k, p in (("rerun", rerun), ("mcap", mcap)) if p is not None}
+    if ros2:
+        if rerun or log:
+            raise fail("--ros2: the ROS 2 world writes --summary and --mcap (no --log/--rerun)")
+        from .runtime.ros2.frames import Ros2Options
+
+        sc = guarded(lambda: read_scenario(scenario))
+        try:
+            from .runtime.ros2.world import run_ros2_world
+        except ImportError as exc:
+            raise fail(
+                f"--ros2: needs the ros2 extra (pip install 'encircle[ros2]'): {exc}"
+            ) from None
+        cfg = guarded(lambda: runtime.config(DEFAULT_ENDPOINT))
+        opts = Ros2Options(ros_args=tuple(_ROS_ARGS))
+        out = guarded(lambda: run_ros2_world(sc, cfg, opts, summary, mcap))
+        if out["stopped"].startswith("signal-"):
+            raise typer.Exit(128 + int(out["stopped"].partition("-")[2]))
+        return
+    if _ROS_ARGS:
+        raise fail("--ros-args: only with --ros2")
 
     def go() -> World:
         cfg = runtime.config(DEFAULT_ENDPOINT)
@@ -1527,6 +1640,7 @@ _ROS_ARGS: list[str] = []
 def entry(argv: list[str] | None = None) -> Any:
     """Console-script entry point (``--ros-args ...`` at the end is handed to ROS)."""
     args = list(argv if argv is not None else sys.argv[1:])
+    _ROS_ARGS[:] = []
     if "--ros-args" in args:
         at = args.index("--ros-args")
         _ROS_ARGS[:] = args[at + 1 :]

@@ -27,7 +27,14 @@ if TYPE_CHECKING:
 else:
     sp = LazyModule("scipy.sparse")
 
-__all__ = ["TARGET", "Graph", "edge_arrays", "reached_from_target"]
+__all__ = [
+    "ROBUSTNESS_LIMIT",
+    "TARGET",
+    "Graph",
+    "edge_arrays",
+    "reached_from_target",
+    "robustness",
+]
 
 TARGET = "target"
 
@@ -71,6 +78,10 @@ def edge_arrays(
     """
     if n < 2:
         raise GraphError("vehicles.count", f"got {n}, expected at least 2 vehicles")
+    fast = _valid_edge_arrays(n, edges, undirected)
+    if fast is not None:
+        return fast
+    # The edge-by-edge walk: slower, and names the first bad edge.
     seen: dict[tuple[int, int], int] = {}
     src: list[int] = []
     dst: list[int] = []
@@ -106,6 +117,43 @@ def edge_arrays(
     return np.array(src, dtype=np.int64), np.array(dst, dtype=np.int64)
 
 
+def _valid_edge_arrays(
+    n: int, edges: Iterable[Sequence[Node]], undirected: bool
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """:func:`edge_arrays` of a list of valid edges, checked as whole arrays (a million
+    edges in a fraction of a second); ``None`` for anything else (a bad edge, a label
+    given as text other than ``"target"``), which the edge-by-edge walk then names."""
+    if not isinstance(edges, list) or not edges:
+        return None
+    if not all(type(e) is list and len(e) == 2 for e in edges):
+        return None
+    flat = [node for e in edges for node in e]
+    if not all(type(v) is int or v == TARGET for v in flat):
+        return None
+    is_target = np.array([v == TARGET for v in flat], dtype=bool)
+    number = np.array([0 if v == TARGET else v for v in flat], dtype=np.int64)
+    if ((number[~is_target] < 1) | (number[~is_target] > n)).any():
+        return None
+    index = np.where(is_target, n, number - 1)
+    a, b = index[0::2], index[1::2]
+    if (b == n).any() or (a == b).any():
+        return None
+    if undirected:
+        # Each edge, then its reverse unless it leaves the target: the walk's order.
+        both = np.empty((a.size, 2, 2), dtype=np.int64)
+        both[:, 0, 0], both[:, 0, 1], both[:, 1, 0], both[:, 1, 1] = a, b, b, a
+        keep = np.ones((a.size, 2), dtype=bool)
+        keep[:, 1] = a != n
+        pairs = both[keep]
+        src, dst = pairs[:, 0], pairs[:, 1]
+    else:
+        src, dst = a, b
+    codes = src * (n + 1) + dst
+    if np.unique(codes).size != codes.size:
+        return None
+    return src.copy(), dst.copy()
+
+
 def reached_from_target(n: int, sources: np.ndarray, targets: np.ndarray) -> np.ndarray:
     """Which vehicles a directed path from the target reaches, shape (N,) bool (Assumption 2)."""
     # csgraph pulls in scipy.linalg: imported here to keep ``import encircle`` light.
@@ -118,6 +166,59 @@ def reached_from_target(n: int, sources: np.ndarray, targets: np.ndarray) -> np.
     reached = np.zeros(m, dtype=bool)
     reached[order] = True
     return reached[:n]
+
+
+#: Most nodes whose robustness :func:`robustness` computes exactly (it enumerates the
+#: 2^n subsets: 2^16 of them, a fraction of a second).
+ROBUSTNESS_LIMIT = 16
+
+
+def robustness(n: int, sources: np.ndarray, targets: np.ndarray) -> int:
+    r"""The largest r for which the digraph on nodes ``0..n-1`` is r-robust.
+
+    LeBlanc et al. (2013): a nonempty set S is *r-reachable* when some node of S
+    has at least r in-neighbours outside S; the graph is **r-robust** when of any
+    two nonempty disjoint sets S_1, S_2, at least one is r-reachable. With F
+    faulty neighbours per node (F-local), W-MSR (each node drops the F largest
+    and the F smallest neighbour values beyond its own) brings the normal nodes
+    to agreement when the graph is (2F + 1)-robust.
+
+    Exact, over the 2^n subsets: the sets that are not r-reachable, U, and by a
+    sum over subsets (zeta transform) whether the complement of each holds one
+    of them; the graph is r-robust when no set of U has another of U in its
+    complement. Every graph is 0-robust; none of n >= 2 nodes is more than
+    ceil(n / 2)-robust (the complete graph is exactly that).
+
+    Parameters
+    ----------
+    n : int
+        Nodes, at most :data:`ROBUSTNESS_LIMIT`.
+    sources, targets : numpy.ndarray of int, shape (E,)
+        The edges ``sources[e] -> targets[e]``.
+    """
+    if n > ROBUSTNESS_LIMIT:
+        raise GraphError("graph", f"robustness of {n} nodes: at most {ROBUSTNESS_LIMIT}")
+    full = (1 << n) - 1
+    sets = np.arange(1 << n, dtype=np.int64)
+    in_mask = np.zeros(n, dtype=np.int64)
+    for u, v in zip(np.asarray(sources).tolist(), np.asarray(targets).tolist(), strict=True):
+        in_mask[v] |= 1 << u
+    # outside[v, S]: in-neighbours of v outside S (only read where v is in S).
+    outside = np.stack([np.bitwise_count(in_mask[v] & (full & ~sets)) for v in range(n)])
+    member = ((sets[None, :] >> np.arange(n)[:, None]) & 1).astype(bool)
+    best = 0
+    for r in range(1, (n + 1) // 2 + 1):
+        reach = np.any(member & (outside >= r), axis=0)
+        unreach = ~reach
+        unreach[0] = False  # the empty set is not a candidate
+        holds = unreach.copy()
+        for bit in range(n):  # holds[C]: some subset of C is not r-reachable
+            has = (sets >> bit) & 1 == 1
+            holds[has] |= holds[sets[has] ^ (1 << bit)]
+        if np.any(unreach & holds[full & ~sets]):
+            break
+        best = r
+    return best
 
 
 @dataclass(frozen=True, eq=False)
@@ -317,6 +418,14 @@ class Graph:
         return index, sp.csr_array(sub)
 
     # -------------------------------------------------------------- reachability
+    def robustness(self) -> int:
+        """The largest r for which the vehicle graph (the vehicles and the edges between
+        them; the target's edges are the trusted camera, which W-MSR does not filter)
+        is r-robust (:func:`robustness`): W-MSR tolerates F faulty vehicles per
+        neighbourhood when it is at least 2F + 1."""
+        keep = self.sources < self.n
+        return robustness(self.n, self.sources[keep], self.targets[keep])
+
     def unreachable(self) -> list[int]:
         """Vehicles (1-based) with no directed path from the target (Assumption 2)."""
         reached = reached_from_target(self.n, self.sources, self.targets)

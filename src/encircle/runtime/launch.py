@@ -41,7 +41,7 @@ from ..logs import LOG_FILES, LogKind, open_log
 from ..plan import check_sampled_stability, make_plan
 from ..results import Result
 from ..scenario import Scenario, load_scenario
-from .agent import Agent, AgentRow, check_supported
+from .agent import Agent, AgentRow, check_resilient, check_supported
 from .clock import NodeIO, run_node, write_json
 from .config import DEFAULT_ENDPOINT, DEFAULT_TLS_ENDPOINT, RuntimeConfig, is_loopback
 from .keys import WORLD, Keyring, identity, split_signed, vehicle_of
@@ -666,6 +666,7 @@ def launch(
     if not sc.allow_unstable:
         check_sampled_stability(make_plan(sc))
     cfg = team_endpoints(config or RuntimeConfig())
+    check_resilient(sc, cfg.resilient)
     if cfg.zenoh_config is not None and not cfg.insecure:
         from .transport import file_exposure, refuse_exposure
 
@@ -780,7 +781,7 @@ def launch(
                 "agents": agents,
             },
         )
-        save_result(result, out)
+        save_result(result, out, overwrite=True)
         for kind in logs_wanted:
             if (logs / LOG_FILES[kind]).exists():
                 (logs / LOG_FILES[kind]).replace(out / LOG_FILES[kind])
@@ -968,7 +969,7 @@ def recover(out: str | Path) -> LaunchReport:
             {"config": cfg.as_dict(), "returncodes": {}, "health": health.as_dict(),
              "world": world, "agents": agents, "recovered": True},
         )  # fmt: skip
-        save_result(result, out)
+        save_result(result, out, overwrite=True)
     except OSError as exc:
         raise ScenarioError("DIR", f"cannot write the results to {str(out)!r}: {exc}") from None
     return LaunchReport(result, world, agents, {}, out, health)
