@@ -243,7 +243,9 @@ def run(target: Target, sample: int | None, minutes: float | None, seed: int) ->
     env = _env(target, copy)
     db = copy / "session.sqlite"
     tool = str(Path(sys.executable).with_name("cosmic-ray"))
-    cfg = _config(target, copy, timeout=600.0)
+    # A mutant that loops for ever (a loop bound or a break changed) is stopped and
+    # counted killed: the tests of a module take well under a minute unmutated.
+    cfg = _config(target, copy, timeout=150.0)
     subprocess.run([tool, "init", str(cfg), str(db)], cwd=copy, env=env, check=True)
     total, chosen = _select(db, sample, seed)
     print(f"[mutate] {target.path}: {chosen} of {total} mutants", flush=True)
