@@ -34,6 +34,7 @@ import encircle
 from encircle import safety
 from encircle.kernels import barrier, build
 from encircle.kernels.structures import (
+    E1,
     ESC,
     GRX,
     GRY,
@@ -45,7 +46,6 @@ from encircle.kernels.structures import (
     SST,
     STL,
     TH,
-    TMP0,
     TRX,
     TRY,
     TVX,
@@ -56,7 +56,7 @@ from encircle.kernels.structures import (
     VVY,
 )
 from encircle.layout import CHANNELS
-from encircle.plan import make_plan
+from encircle.plan import make_plan, safety_constants
 
 #: The obstacle of the scenarios here, off the enclosing circle: centre x, y and radius, m.
 OBSTACLE = (1.5, 7.5, 0.4)
@@ -87,7 +87,7 @@ class Case(NamedTuple):
 def _case(mode: str, limits: bool, n: int) -> Case:
     sc = _scenario(mode, limits, n)
     plan = make_plan(sc)
-    sf = build.safety(plan, exact=mode == "exact")
+    sf = safety_constants(plan, exact=mode == "exact")
     lim = sc.safety_limits
     alpha, beta = (float(x) for x in sc.vehicles.offset)
     obs = np.array([OBSTACLE])
@@ -390,7 +390,7 @@ def _straight_at(what: str, mode: str) -> tuple[encircle.Scenario, np.ndarray, f
         # An obstacle beyond vehicle 1's place on the circle, (alpha + xi, 0).
         centre, bound = np.array([alpha + xi + 1.5, 0.0]), 0.3 + lim.margin
         sc = sc.replace(obstacles=[{"center": centre.tolist(), "radius": 0.3}])
-    sf = build.safety(make_plan(sc), exact=mode == "exact")
+    sf = safety_constants(make_plan(sc), exact=mode == "exact")
     keep = sf.d_target if what == "target" else float(sf.obs[0, 2])
     if what == "target":  # on the other side of the target from its place
         point, heading = np.array([-1.05 * keep, 0.0]), 0.0
@@ -512,7 +512,7 @@ def test_the_escape_step_infeasible_count_and_deadlock_counters() -> None:
         w[UX] = np.where(slow, TARGET[2], rng.normal(0.0, 1.0, n))
         w[UY] = np.where(slow, TARGET[3], rng.normal(0.0, 1.0, n))
         w[SST] = rng.choice([safety.UNCHANGED, safety.CONSTRAINED, safety.INFEASIBLE], n)
-        w[TMP0] = rng.choice([0.0, sf.stall_error, 2.0 * sf.stall_error], n)  # at it: no stall
+        w[E1] = rng.choice([0.0, sf.stall_error, 2.0 * sf.stall_error], n)  # at it: no stall
         w[STL], w[ESC] = count, esc
         before = esc.copy()
         for i in range(n):
@@ -530,7 +530,7 @@ def test_the_escape_step_infeasible_count_and_deadlock_counters() -> None:
         assert out.infeas[0] == infeasible
         barrier.deadlocks(0, w, sf, trow, out)
         speed2 = (w[UX] - TARGET[2]) ** 2 + (w[UY] - TARGET[3]) ** 2
-        held = (w[SST] != safety.UNCHANGED) & (np.abs(w[TMP0]) > sf.stall_error)
+        held = (w[SST] != safety.UNCHANGED) & (np.abs(w[E1]) > sf.stall_error)
         held &= speed2 <= sf.stall_speed**2
         stall = np.where(held, stall + 1, 0)
         dead += int(np.sum(held & (stall == sf.stall_steps)))
