@@ -178,3 +178,46 @@ def test_the_rules_are_a_configuration_zenoh_takes(acl: dict[str, Any]) -> None:
     conf = zenoh.Config()
     conf.insert_json5("access_control", json.dumps(acl))
     assert json.loads(conf.get_json("access_control"))["default_permission"] == "deny"
+
+
+# ------------------------------------------------------------------ the team's key files
+def test_private_keys_are_the_owners_alone_and_certificates_readable(keys: Path) -> None:
+    for path in keys.iterdir():
+        mode = path.stat().st_mode & 0o777
+        if path.suffix == ".key":
+            assert mode == 0o600, path.name
+        elif path.suffix == ".pem":
+            assert mode == 0o644, path.name
+
+
+def test_certificates_are_valid_now_for_their_stated_time(keys: Path) -> None:
+    import datetime
+
+    from cryptography import x509
+
+    from encircle.runtime.keys import VALID_DAYS
+
+    now = datetime.datetime.now(datetime.UTC)
+    ca = x509.load_pem_x509_certificate((keys / "ca.pem").read_bytes())
+    leaf = x509.load_pem_x509_certificate((keys / "vehicle-2.pem").read_bytes())
+    assert VALID_DAYS == 365
+    for cert, days in ((ca, 10 * VALID_DAYS), (leaf, VALID_DAYS)):
+        # Valid from a few minutes before it was made (clocks of a team differ a little).
+        start, end = cert.not_valid_before_utc, cert.not_valid_after_utc
+        assert now - datetime.timedelta(minutes=6) < start < now - datetime.timedelta(minutes=4)
+        assert abs((end - start) - datetime.timedelta(days=days, minutes=5)).total_seconds() < 60
+    usage = ca.extensions.get_extension_for_class(x509.KeyUsage).value
+    assert usage.key_cert_sign and usage.crl_sign and usage.digital_signature
+    assert not (usage.content_commitment or usage.key_encipherment or usage.data_encipherment)
+
+
+def test_a_missing_key_names_the_command_that_makes_it(keys: Path) -> None:
+    from encircle.errors import ScenarioError
+
+    for name, hint in (("vehicle-9", "--vehicle 9`"), (WORLD, "--world`")):
+        missing = keys.parent / f"without-{name}"
+        missing.mkdir(exist_ok=True)
+        (missing / "ca.pem").write_bytes((keys / "ca.pem").read_bytes())
+        with pytest.raises(ScenarioError, match="encircle keys issue") as info:
+            Keyring(missing, name)
+        assert str(info.value).endswith(hint), str(info.value)
