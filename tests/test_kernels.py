@@ -18,6 +18,7 @@ import os
 import re
 import subprocess
 import sys
+from pathlib import Path
 from typing import Any
 
 import numba
@@ -246,6 +247,31 @@ print(json.dumps([right, sum(cachedmod.twice.stats.cache_misses.values())]))
     from encircle.kernels._jit import LOCK_NAME
 
     assert any(tmp_path.joinpath("cache").rglob(LOCK_NAME))
+
+
+def test_a_cache_index_naming_a_type_that_has_moved_is_compiled_again(
+    tmp_path: Any, monkeypatch: Any
+) -> None:
+    # A cache written by an earlier version of the package pickles kernels' types that a
+    # later version may have moved: the first call must compile again, not raise.
+    import importlib
+    import pickle
+
+    (tmp_path / "movedmod.py").write_text(_CACHED_MODULE)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    mod = importlib.import_module("movedmod")
+    assert mod.twice(2) == 4  # compiled and saved (beside the module, or in NUMBA_CACHE_DIR)
+    index = Path(mod.twice._cache._cache_file._index_path)
+    with open(index, "rb") as f:
+        version = pickle.load(f)
+    # Numba's version, then a pickle whose first opcode names a type no module has.
+    index.write_bytes(pickle.dumps(version) + b"cencircle.kernels.structures\nNoSuchType\n.")
+    with pytest.raises(AttributeError):
+        pickle.loads(b"cencircle.kernels.structures\nNoSuchType\n.")
+    monkeypatch.delitem(sys.modules, "movedmod")
+    again = importlib.import_module("movedmod")
+    assert again.twice(3) == 6
+    assert sum(again.twice.stats.cache_misses.values()) == 1
 
 
 _PARALLEL_MODULE = """

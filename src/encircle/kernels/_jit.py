@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import pickle
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -89,6 +90,30 @@ def _locked(method: Callable[..., Any], folder: str, exclusive: bool) -> Callabl
     return call
 
 
+#: What unpickling a cache index written by other code can raise: a type it names that
+#: has since moved or gone (AttributeError, ImportError), or bytes of another format.
+_OBSOLETE_INDEX = (AttributeError, ImportError, pickle.UnpicklingError, EOFError, TypeError)
+
+
+def _tolerant(load_index: Callable[[], dict[Any, Any]]) -> Callable[[], dict[Any, Any]]:
+    """Numba's index loader, reading an index it cannot unpickle as an empty (obsolete) one.
+
+    Numba compares its version before it unpickles an index, but the index also pickles
+    the kernels' own types (the named tuples of :mod:`.structures`); a cache written by
+    an earlier version of the package can name a type that has since moved, and Numba
+    lets that error escape from the first call of a kernel. Such an index is as stale as
+    one with another stamp: the kernel compiles again and the next save replaces it.
+    """
+
+    def load() -> dict[Any, Any]:
+        try:
+            return load_index()
+        except _OBSOLETE_INDEX:
+            return {}
+
+    return load
+
+
 def jit(**kw: Any) -> Any:
     """``numba.njit`` with the kernels' options: cached, no GIL, NumPy error model.
 
@@ -125,6 +150,8 @@ def jit(**kw: Any) -> Any:
         cache_file: Any = getattr(getattr(dispatcher, "_cache", None), "_cache_file", None)
         if SOURCE_STAMP is not None and hasattr(cache_file, "_source_stamp"):
             cache_file._source_stamp = SOURCE_STAMP
+        if hasattr(cache_file, "_load_index"):
+            cache_file._load_index = _tolerant(cache_file._load_index)
         folder = getattr(cache_file, "_cache_path", None)
         if isinstance(folder, str) and hasattr(cache_file, "save"):
             cache_file.save = _locked(cache_file.save, folder, exclusive=True)
