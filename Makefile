@@ -3,10 +3,8 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 EXTRAS ?= test,dev
-# Test processes (pytest-xdist): three on the two-core machines the suite is sized for. The
-# runtime's and ROS 2's multi-process tests spend most of their time waiting on real-time
-# processes, and a third worker computes while they wait; TEST_WORKERS=0 runs them in one.
-TEST_WORKERS ?= 3
+# Test processes: one per logical core (pytest-xdist); TEST_WORKERS=0 runs them in one.
+TEST_WORKERS ?= logical
 STAMP := $(VENV)/.installed
 
 .PHONY: demo test lint bench mutate install clean

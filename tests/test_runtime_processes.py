@@ -424,8 +424,9 @@ def test_a_signalled_launcher_leaves_no_process_behind(tmp_path: Path, sig: sign
         # The launcher saved nothing; `encircle recover` builds the result from the record
         # the world saved (when the kill came before the first checkpoint: one line, exit 2).
         done = _cli("recover", str(out), "--no-plots", timeout=60)
-        if not (out / "logs" / "world.npz").exists():
-            assert done.returncode == 2 and "no launched run" in done.stderr, done.stderr
+        if done.returncode == 2:  # killed before the world saved a step: nothing to recover
+            assert "no launched run" in done.stderr, done.stderr
+            assert len(done.stderr.strip().splitlines()) == 1, done.stderr
             return
         assert done.returncode == EXIT_UNHEALTHY, done.stderr
         assert "unhealthy: launcher: it ended without saving" in done.stderr

@@ -945,6 +945,10 @@ def recover(out: str | Path) -> LaunchReport:
     saved = _read_json(logs / "launch.json").get("config")
     cfg = RuntimeConfig.from_dict(saved) if isinstance(saved, dict) else RuntimeConfig()
     result = load_log(sc, str(logs / "world.npz"))
+    if result.time.size == 0:  # killed after the record's first save, before its first step
+        raise ScenarioError(
+            "DIR", f"no launched run's steps in {str(out)!r} (logs/world.npz holds none yet)"
+        )
     world = _read_json(logs / "world.json")
     agents: dict[int, list[dict[str, Any]]] = {}
     for i in range(1, sc.vehicles.count + 1):
