@@ -611,13 +611,8 @@ LIAR = textwrap.dedent(
     session = zenoh.open(conf)
     ring = Keyring(d, "vehicle-2")
     heard = []
+    session.declare_subscriber(f"encircle/{team}/**", lambda s: heard.append(time.monotonic()))
     key = f"encircle/{team}/state/2"
-    # The team's traffic, not this peer's own puts (Zenoh delivers those to it too, which
-    # would keep it lying long after the run is over).
-    session.declare_subscriber(
-        f"encircle/{team}/**",
-        lambda s: str(s.key_expr) != key and heard.append(time.monotonic()),
-    )
     boot, seq, sent = time.time_ns(), 0, 0
     lie = {"r_vv": [1e5, 1e5], "R": [1.0, 0.0], "u": [0.0, 0.0], "xc": [1e5, 1e5],
            "meas": [1e5, 1e5]}
@@ -655,8 +650,8 @@ def test_a_stolen_vehicle_key_is_isolated_and_named(tmp_path: Path, keys: Path) 
         stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": SRC},
     )  # fmt: skip
     worker, box = _launch_in_thread(_case(tmp_path, sc), tmp_path / "out", cfg)
-    worker.join(timeout=120)
-    out, _ = peer.communicate(timeout=60)  # it stops 3 s after the team falls silent
+    out, _ = peer.communicate(timeout=120)
+    worker.join(timeout=90)
     report = box["report"]
     assert report.world["complete"] and not report.health.ok, out
     for j in (1, 3):
